@@ -1,0 +1,7 @@
+"""``python -m calharp``: the calharp command line."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,230 @@
+"""The measurement pipeline: photo -> edges -> line support -> lines -> smoothed points -> figures.
+
+Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .edges import chains as edge_chains
+from .edges import devernay
+from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
+from .lines import LineParams, build_lines
+from .results import ImageResult, LineResult, MeasureResult
+from .straightness import smooth_points, tls_fit
+from .support import assign_points, detect_segments
+
+__all__ = ["MeasureParams", "measure", "measure_image", "NoLinesError"]
+
+
+class NoLinesError(InputError):
+    """The photo holds no usable string edge."""
+
+
+@dataclass(frozen=True)
+class MeasureParams:
+    """Every parameter of a measurement, with its default.
+
+    Attributes
+    ----------
+    t : float
+        Smoothing and sub-sampling factor (Gaussian sigma 0.8 sqrt(t^2 - 1)); 30 as DistCorr.
+    m : int
+        Over-sampling of the uniform re-sampling step.
+    sigma : float
+        Gaussian pre-filter of the edge detector, pixels.
+    variant : str
+        Devernay sub-pixel variant: 'ipol' (default, more accurate) or 'seed'.
+    low, high : float or None
+        Hysteresis thresholds on the gradient norm (units 0..255 per pixel); automatic from the
+        noise level when None.
+    lsd_scale : float or None
+        LSD's working scale (automatic when None, see :func:`calharp.support.auto_lsd_scale`).
+    lsd_density : float
+        LSD's density threshold.
+    lines : LineParams
+        Splitting, joining, rejection and pairing of lines.
+    channel : str or None
+        Colour channel ('r', 'g', 'b'), luminance when None.
+    max_pixels : int
+        Largest photo accepted.
+    """
+
+    t: float = 30.0
+    m: int = 1
+    sigma: float = 1.0
+    variant: str = "ipol"
+    low: float | None = None
+    high: float | None = None
+    lsd_scale: float | None = None
+    lsd_density: float = 0.7
+    lines: LineParams = field(default_factory=LineParams)
+    channel: str | None = None
+    max_pixels: int = DEFAULT_MAX_PIXELS
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+Corrector = Callable[[np.ndarray], np.ndarray]
+
+
+def _corrector(model: Any) -> Corrector | None:
+    if model is None:
+        return None
+    if callable(model) and not hasattr(model, "undistort"):
+        return model
+    return model.undistort
+
+
+def measure_image(
+    image: np.ndarray | str | os.PathLike | ImageData,
+    params: MeasureParams | None = None,
+    *,
+    model: Any = None,
+) -> ImageResult:
+    """Measure the straightness of the string edges of one photo.
+
+    Parameters
+    ----------
+    image : ndarray, path or ImageData
+        The photo (gray or RGB array, any of PNG/JPEG/TIFF/PGM/RAW on disk).
+    params : MeasureParams, optional
+    model : object with ``undistort(xy)`` or a callable, optional
+        A distortion correction applied to the raw edge points before smoothing, so the
+        figures are those of the corrected lines (no image resampling).
+
+    Returns
+    -------
+    ImageResult
+
+    Raises
+    ------
+    InputError
+        The photo cannot be read, is blank, or holds no string edge (:class:`NoLinesError`).
+    """
+    p = params or MeasureParams()
+    tm: dict[str, float] = {}
+    t0 = time.perf_counter()
+    img = as_image_data(image, channel=p.channel, max_pixels=p.max_pixels)
+    name = img.path or "<array>"
+    gray = img.gray
+    if gray.size == 0 or min(gray.shape) < 16:
+        raise InputError(f"{name}: image too small ({gray.shape[1]}x{gray.shape[0]})")
+    lo, hi = float(np.min(gray)), float(np.max(gray))
+    if hi - lo < 1.0:
+        raise InputError(f"{name}: the image is uniform (all pixels near {lo:.0f}); no strings")
+    tm["read"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    edges = devernay(gray, sigma=p.sigma, low=p.low, high=p.high, variant=p.variant)
+    chain_list = edge_chains(edges, min_points=p.lines.min_piece_points)
+    tm["edges"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    segs = detect_segments(gray, scale=p.lsd_scale, density_th=p.lsd_density)
+    tm["lsd"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    seg_of = assign_points(segs, edges.xy, edges.grad, gray.shape)
+    raw_lines = build_lines(edges.xy, edges.grad, chain_list, seg_of, segs.direction,
+                            gray.shape, p.lines)
+    tm["lines"] = time.perf_counter() - t1
+    if not raw_lines:
+        raise NoLinesError(
+            f"{name}: no string edge found ({len(edges)} edge points, {len(segs)} LSD segments);"
+            " is this a harp photo? strings should cross most of the frame"
+        )
+    t1 = time.perf_counter()
+    correct = _corrector(model)
+    out = []
+    for k, rl in enumerate(raw_lines):
+        pts = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
+        length = rl.length_px * img.scale
+        if correct is not None:
+            pts = np.asarray(correct(pts), dtype=np.float64)
+        sm = smooth_points(pts, t=p.t, m=p.m)
+        raw_fit = tls_fit(pts)
+        fit = tls_fit(sm) if len(sm) >= 2 else raw_fit
+        out.append(LineResult(
+            id=k, string=rl.string, polarity=rl.polarity, n_points=len(pts),
+            length_px=float(length), angle_deg=fit.angle_deg, rms_px=fit.rms_px,
+            rms_raw_px=raw_fit.rms_px, max_px=fit.max_px, peak_to_peak_px=fit.peak_to_peak_px,
+            points=sm, raw_points=pts, residuals_px=fit.residuals_px,
+        ))
+    tm["straightness"] = time.perf_counter() - t1
+    tm["total"] = time.perf_counter() - t0
+    return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,
+                       timings_s=tm, n_edge_points=len(edges), n_segments=len(segs))
+
+
+def measure(
+    images: np.ndarray | str | os.PathLike | ImageData | Sequence[Any] | Iterable[Any],
+    params: MeasureParams | None = None,
+    *,
+    model: Any = None,
+    on_error: str = "record",
+    progress: Callable[[ImageResult], None] | None = None,
+    **overrides: Any,
+) -> MeasureResult:
+    """Measure the straightness of the string edges in one or several harp photos.
+
+    Parameters
+    ----------
+    images : path, array, ImageData, or a sequence of them
+        The photos.
+    params : MeasureParams, optional
+        Parameters; keyword ``overrides`` (``t=60``, ``sigma=1.5``...) replace single fields.
+    model : object with ``undistort(xy)`` or a callable, optional
+        A distortion correction applied to the edge points before smoothing.
+    on_error : {'record', 'raise'}
+        Whether a bad photo is recorded (``error`` set, the others measured) or raises.
+    progress : callable, optional
+        Called with each :class:`ImageResult` as it is done.
+
+    Returns
+    -------
+    MeasureResult
+
+    Examples
+    --------
+    >>> from calharp.synth import render_harp
+    >>> harp = render_harp(640, 480, n_strings=4, noise=0.5, seed=1)
+    >>> res = measure(harp.image)
+    >>> res.summary.n_lines
+    8
+    """
+    p = params or MeasureParams()
+    if overrides:
+        line_fields = {f for f in LineParams.__dataclass_fields__}
+        lp = {k: v for k, v in overrides.items() if k in line_fields}
+        mp = {k: v for k, v in overrides.items() if k not in line_fields}
+        p = replace(p, **mp)
+        if lp:
+            p = replace(p, lines=replace(p.lines, **lp))
+    if on_error not in ("record", "raise"):
+        raise ValueError(f"on_error should be 'record' or 'raise', got {on_error!r}")
+    if isinstance(images, (str, os.PathLike, ImageData)) or (
+        isinstance(images, np.ndarray) and images.ndim in (2, 3) and images.dtype != object
+    ):
+        items = [images]
+    else:
+        items = list(images)
+    results = []
+    for item in items:
+        try:
+            r = measure_image(item, p, model=model)
+        except InputError as exc:
+            if on_error == "raise":
+                raise
+            path = str(item) if isinstance(item, (str, os.PathLike)) else getattr(item, "path",
+                                                                                  None)
+            r = ImageResult(path=path, width=None, height=None, lines=[], error=str(exc))
+        results.append(r)
+        if progress is not None:
+            progress(r)
+    return MeasureResult(images=results, parameters=p.to_dict())

@@ -1,0 +1,209 @@
+"""Result types of a measurement and their versioned JSON schema ``calharp.measure/1``.
+
+All lengths are in pixels of the photo, with (0, 0) at the centre of the top-left pixel, x to the
+right and y down. See ``docs/schema-measure.md`` for the schema.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+
+SCHEMA_MEASURE = "calharp.measure/1"
+
+__all__ = ["LineResult", "ImageResult", "Summary", "MeasureResult", "summarize", "SCHEMA_MEASURE"]
+
+
+@dataclass(frozen=True)
+class LineResult:
+    """Straightness of one edge line.
+
+    Attributes
+    ----------
+    id : int
+        Index of the line in its image.
+    string : int or None
+        Index of the string whose edge this is (the two edges of a string share it), counted
+        across the strings' common normal; None for a line that is not paired with another.
+    polarity : int
+        +1 or -1: the sign of cross(direction, gradient), the direction having its angle in
+        [0, 180) degrees; the two edges of a string have opposite polarity.
+    n_points : int
+        Number of raw edge points.
+    length_px : float
+        Length of the raw edge chain (the sum of its point spacings, gaps excluded).
+    angle_deg : float
+        Angle of the TLS line from the x axis, in [0, 180) degrees (y down).
+    rms_px : float
+        Straightness: RMS distance of the smoothed points to their TLS line (the seed's S).
+    rms_raw_px : float
+        The same on the raw edge points.
+    max_px, peak_to_peak_px : float
+        Largest absolute and peak-to-peak residual of the smoothed points.
+    points : ndarray of shape (K, 2)
+        The smoothed points the figures are computed on.
+    raw_points : ndarray of shape (N, 2)
+        The raw edge points (kept in memory, written to JSON only on request).
+    """
+
+    id: int
+    string: int | None
+    polarity: int
+    n_points: int
+    length_px: float
+    angle_deg: float
+    rms_px: float
+    rms_raw_px: float
+    max_px: float
+    peak_to_peak_px: float
+    points: np.ndarray
+    raw_points: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
+    residuals_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+    def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
+        d = {
+            "id": self.id,
+            "string": self.string,
+            "polarity": self.polarity,
+            "n_points": self.n_points,
+            "length_px": round(self.length_px, 3),
+            "angle_deg": round(self.angle_deg, 4),
+            "rms_px": self.rms_px,
+            "rms_raw_px": self.rms_raw_px,
+            "max_px": self.max_px,
+            "peak_to_peak_px": self.peak_to_peak_px,
+            "points": np.round(self.points, 5).tolist(),
+        }
+        if raw:
+            d["raw_points"] = np.round(self.raw_points, 4).tolist()
+        return d
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Figures pooled over lines.
+
+    Attributes
+    ----------
+    n_lines : int
+    n_points : int
+        Number of smoothed points pooled.
+    rms_px : float or None
+        RMS distance of all smoothed points of all lines to their own line.
+    max_px : float or None
+        Largest absolute residual of any line.
+    mean_line_rms_px : float or None
+        Mean over lines of each line's ``rms_px``.
+    d_max_px : float or None
+        The JOSA peak-to-peak figure: RMS over lines of each line's peak-to-peak residual.
+    """
+
+    n_lines: int
+    n_points: int
+    rms_px: float | None
+    max_px: float | None
+    mean_line_rms_px: float | None
+    d_max_px: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "n_lines": self.n_lines,
+            "n_points": self.n_points,
+            "rms_px": self.rms_px,
+            "max_px": self.max_px,
+            "mean_line_rms_px": self.mean_line_rms_px,
+            "d_max_px": self.d_max_px,
+        }
+
+
+def summarize(lines: list[LineResult]) -> Summary:
+    """Pool the figures of several lines (possibly from several images)."""
+    if not lines:
+        return Summary(0, 0, None, None, None, None)
+    r2 = sum(float(np.sum(ln.residuals_px**2)) for ln in lines)
+    n = sum(len(ln.residuals_px) for ln in lines)
+    return Summary(
+        n_lines=len(lines),
+        n_points=n,
+        rms_px=float(np.sqrt(r2 / max(n, 1))),
+        max_px=float(max(ln.max_px for ln in lines)),
+        mean_line_rms_px=float(np.mean([ln.rms_px for ln in lines])),
+        d_max_px=float(np.sqrt(np.mean([ln.peak_to_peak_px**2 for ln in lines]))),
+    )
+
+
+@dataclass(frozen=True)
+class ImageResult:
+    """Measurement of one photo; ``error`` is set (and ``lines`` empty) when it failed."""
+
+    path: str | None
+    width: int | None
+    height: int | None
+    lines: list[LineResult]
+    error: str | None = None
+    timings_s: dict[str, float] = field(default_factory=dict, repr=False)
+    n_edge_points: int = 0
+    n_segments: int = 0
+
+    @property
+    def summary(self) -> Summary:
+        return summarize(self.lines)
+
+    def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
+        return {
+            "path": self.path,
+            "width": self.width,
+            "height": self.height,
+            "error": self.error,
+            "lines": [ln.to_dict(raw=raw) for ln in self.lines],
+            "summary": self.summary.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class MeasureResult:
+    """Measurement of a set of photos."""
+
+    images: list[ImageResult]
+    parameters: dict[str, Any]
+
+    @property
+    def summary(self) -> Summary:
+        return summarize([ln for im in self.images for ln in im.lines])
+
+    @property
+    def n_failed(self) -> int:
+        return sum(im.error is not None for im in self.images)
+
+    def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
+        return {
+            "schema": SCHEMA_MEASURE,
+            "calharp_version": __version__,
+            "parameters": self.parameters,
+            "images": [im.to_dict(raw=raw) for im in self.images],
+            "summary": {**self.summary.to_dict(), "n_images": len(self.images),
+                        "n_failed": self.n_failed},
+        }
+
+    def to_csv(self) -> str:
+        """One row per line (and one per failed image), for spreadsheets."""
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        cols = ["path", "line", "string", "polarity", "n_points", "length_px", "angle_deg",
+                "rms_px", "rms_raw_px", "max_px", "peak_to_peak_px", "error"]
+        w.writerow(cols)
+        for im in self.images:
+            if im.error is not None:
+                w.writerow([im.path, "", "", "", "", "", "", "", "", "", "", im.error])
+            for ln in im.lines:
+                w.writerow([im.path, ln.id, "" if ln.string is None else ln.string,
+                            ln.polarity, ln.n_points, f"{ln.length_px:.2f}",
+                            f"{ln.angle_deg:.3f}", f"{ln.rms_px:.6f}", f"{ln.rms_raw_px:.6f}",
+                            f"{ln.max_px:.6f}", f"{ln.peak_to_peak_px:.6f}", ""])
+        return buf.getvalue()

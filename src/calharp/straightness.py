@@ -1,0 +1,188 @@
+"""Smoothing of edge points along a line, and the straightness figures.
+
+Follows section 4.3 and 4.4 of the 2011 calibration-harp note (Tang, Grompone von Gioi, Monasse,
+Morel): the edge points of one line are re-sampled uniformly along the line (step = mean spacing / m,
+linear interpolation), the x(s) and y(s) signals are convolved with a Gaussian of standard deviation
+0.8 sqrt(t^2 - 1) (in units of the original spacing), and every (m t)-th sample is kept. The
+straightness of the resulting points is the RMS distance to their total-least-squares line.
+
+The signal is extended beyond the ends of the line by point reflection (odd symmetry about the end
+point), which keeps a straight line exactly straight and leaves the end points where they are; the
+kernel is truncated at 4 sigma (the reference code's 0.8 sigma truncation is not copied).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LineFit", "smooth_points", "tls_fit", "gaussian_sigma"]
+
+KERNEL_TRUNCATE = 4.0
+
+
+def gaussian_sigma(t: float) -> float:
+    """Return the anti-aliasing Gaussian sigma 0.8 sqrt(t^2 - 1) for a sub-sampling factor t.
+
+    Parameters
+    ----------
+    t : float
+        Sub-sampling factor, ``t >= 1``.
+
+    Returns
+    -------
+    float
+        Sigma in units of the original point spacing (0 for ``t == 1``).
+
+    Examples
+    --------
+    >>> round(gaussian_sigma(30), 3)
+    23.987
+    """
+    if t < 1:
+        raise ValueError(f"the sub-sampling factor t should be >= 1, got {t}")
+    return 0.8 * float(np.sqrt(t * t - 1.0))
+
+
+def _resample_uniform(points: np.ndarray, step: float) -> np.ndarray:
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = int(np.floor(s[-1] / step + 1e-9)) + 1
+    # centre the samples on the polyline so both ends are treated alike
+    start = 0.5 * (s[-1] - (n - 1) * step)
+    si = start + step * np.arange(n)
+    keep = np.concatenate([[True], seg > 0])
+    return np.column_stack(
+        [np.interp(si, s[keep], points[keep, 0]), np.interp(si, s[keep], points[keep, 1])]
+    )
+
+
+def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndarray:
+    """Re-sample, smooth and sub-sample the edge points of one line.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        Edge points ordered along the line, in pixels.
+    t : float, optional
+        Sub-sampling factor; the Gaussian has sigma ``0.8 sqrt(t^2 - 1)`` original spacings.
+        ``t = 1`` keeps the re-sampled points unsmoothed.
+    m : int, optional
+        Over-sampling factor of the uniform re-sampling (step = mean spacing / m).
+
+    Returns
+    -------
+    ndarray of shape (K, 2)
+        The smoothed points, about ``N / t`` of them (at least one).
+
+    Notes
+    -----
+    The Gaussian is applied to x(s) and y(s) separately, with the kernel truncated at
+    4 sigma and the signals extended by point reflection about the end points.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points should have shape (N, 2), got {pts.shape}")
+    if m < 1 or int(m) != m:
+        raise ValueError(f"the re-sampling factor m should be a positive integer, got {m}")
+    if len(pts) < 2:
+        return pts.copy()
+    spacing = float(np.mean(np.hypot(*np.diff(pts, axis=0).T)))
+    if spacing <= 0:
+        return pts[:1].copy()
+    res = _resample_uniform(pts, spacing / m)
+    sigma = gaussian_sigma(t) * m
+    step = max(1, int(round(m * t)))
+    n = len(res)
+    if sigma > 0:
+        radius = int(np.ceil(KERNEL_TRUNCATE * sigma))
+        k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+        k /= k.sum()
+        padded = np.pad(res, ((radius, radius), (0, 0)), mode="reflect", reflect_type="odd")
+        start = ((n - 1) % step) // 2
+        idx = np.arange(start, n, step)
+        # direct evaluation at the kept samples only: cheaper than a full convolution
+        win = idx[:, None] + np.arange(2 * radius + 1)[None, :]
+        out = np.einsum("kj,j->k", padded[win, 0], k), np.einsum("kj,j->k", padded[win, 1], k)
+        return np.column_stack(out)
+    start = ((n - 1) % step) // 2
+    return res[start::step].copy()
+
+
+@dataclass(frozen=True)
+class LineFit:
+    """Total-least-squares line through points, and the straightness figures.
+
+    Attributes
+    ----------
+    centroid : ndarray of shape (2,)
+        Centroid of the points (the TLS line passes through it).
+    direction : ndarray of shape (2,)
+        Unit direction of the line, with angle in [0, 180) degrees from the x axis (y down).
+    normal : ndarray of shape (2,)
+        Unit normal, ``(-direction[1], direction[0])``.
+    residuals_px : ndarray of shape (N,)
+        Signed distance of each point to the line along ``normal``.
+    rms_px : float
+        RMS distance to the line: the straightness S of the seed (sqrt of the smallest eigenvalue
+        of the points' covariance).
+    max_px : float
+        Largest absolute distance.
+    peak_to_peak_px : float
+        Largest minus smallest signed distance.
+    """
+
+    centroid: np.ndarray
+    direction: np.ndarray
+    normal: np.ndarray
+    residuals_px: np.ndarray
+    rms_px: float
+    max_px: float
+    peak_to_peak_px: float
+
+    @property
+    def angle_deg(self) -> float:
+        """Angle of ``direction`` from the x axis, in [0, 180) degrees."""
+        return float(np.degrees(np.arctan2(self.direction[1], self.direction[0])) % 180.0)
+
+
+def tls_fit(points: np.ndarray) -> LineFit:
+    """Fit the total-least-squares line to points and measure their straightness.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        At least two distinct points.
+
+    Returns
+    -------
+    LineFit
+
+    Examples
+    --------
+    >>> fit = tls_fit(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 0.0]]))
+    >>> round(fit.rms_px, 4), round(fit.peak_to_peak_px, 4)
+    (0.4714, 1.0)
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+        raise ValueError(f"points should have shape (N, 2) with N >= 2, got {pts.shape}")
+    c = pts.mean(axis=0)
+    d = pts - c
+    cov = d.T @ d / len(pts)
+    w, v = np.linalg.eigh(cov)
+    direction = v[:, 1]
+    if direction[1] < 0 or (direction[1] == 0 and direction[0] < 0):
+        direction = -direction
+    normal = np.array([-direction[1], direction[0]])
+    r = d @ normal
+    return LineFit(
+        centroid=c,
+        direction=direction,
+        normal=normal,
+        residuals_px=r,
+        rms_px=float(np.sqrt(max(w[0], 0.0))),
+        max_px=float(np.max(np.abs(r))),
+        peak_to_peak_px=float(np.max(r) - np.min(r)),
+    )
