@@ -2,6 +2,9 @@
 
 A line is built from the chains of sub-pixel edge points (see :mod:`calharp.edges`):
 
+0. Edge points closer than ``border_px`` to the image border are dropped: the pre-filter's
+   support reaches past the border there and biases them (5 px: 3 sigma of the default blur plus
+   the detector's own 2 px).
 1. **Pieces.** Chains are cut where their tangent turns by more than the LSD tolerance
    (22.5 degrees) between the 8 points before and the 8 points after a point: corners, the
    harp's frame, a string meeting the vignetting ring.
@@ -46,6 +49,7 @@ __all__ = ["LineParams", "RawLine", "build_lines"]
 class LineParams:
     """Parameters of line building; every default is meant for harp photos of any size."""
 
+    border_px: float = 5.0
     min_support: float = 0.3
     max_unsupported_end: int = 200
     min_piece_points: int = 8
@@ -125,6 +129,11 @@ def _pieces(
     lens = np.array([len(c) for c in chains])
     idx = np.concatenate(chains)
     cid = np.repeat(np.arange(len(chains)), lens)
+    # points marked -2 (too near the image border) are removed, cutting their chain
+    inside = seg_of_point[idx] != -2
+    if not np.all(inside):
+        run = np.cumsum(~inside)
+        idx, cid = idx[inside], cid[inside] * (len(idx) + 1) + run[inside]
     sup = seg_of_point[idx] >= 0
     cut = np.zeros(len(idx), dtype=bool)
     cut[1:] = cid[1:] != cid[:-1]
@@ -360,6 +369,12 @@ def build_lines(
         )
     pdir = np.column_stack([-grad[:, 1], grad[:, 0]])
     pdir = pdir / np.maximum(np.hypot(*pdir.T), 1e-12)[:, None]
+    h, w = shape
+    b = params.border_px
+    near = (xy[:, 0] < b) | (xy[:, 1] < b) | (xy[:, 0] > w - 1 - b) | (xy[:, 1] > h - 1 - b)
+    if np.any(near):
+        seg_of_point = seg_of_point.copy()
+        seg_of_point[near] = -2
     pieces = _pieces(chains, seg_of_point, pdir, params)
     # orient every piece like LSD does, so that joins run head to tail
     for i, p in enumerate(pieces):
@@ -381,7 +396,6 @@ def build_lines(
         d /= max(np.hypot(*d), 1e-12)
         del seglen
         lines.append(RawLine(points=pts, grad=grad[idx], direction=d, length_px=within))
-    h, w = shape
     _pair(lines, params, float(np.hypot(h, w)))
     n_str = len({ln.string for ln in lines if ln.string is not None})
     if params.pairs == "require" or (params.pairs == "auto" and n_str >= 2):

@@ -6,9 +6,10 @@ linear interpolation), the x(s) and y(s) signals are convolved with a Gaussian o
 0.8 sqrt(t^2 - 1) (in units of the original spacing), and every (m t)-th sample is kept. The
 straightness of the resulting points is the RMS distance to their total-least-squares line.
 
-The signal is extended beyond the ends of the line by point reflection (odd symmetry about the end
-point), which keeps a straight line exactly straight and leaves the end points where they are; the
-kernel is truncated at 4 sigma (the reference code's 0.8 sigma truncation is not copied).
+The kernel is truncated at 4 sigma (the reference code's 0.8 sigma truncation is not copied). Near
+the ends of a line it is also truncated to the line and renormalised: the end samples average the
+points on one side only, which keeps a straight line straight and averages their noise as well
+(a point reflection about the end point would keep the end point's own, unsmoothed, noise).
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
     Notes
     -----
     The Gaussian is applied to x(s) and y(s) separately, with the kernel truncated at
-    4 sigma and the signals extended by point reflection about the end points.
+    4 sigma, and near the ends truncated to the line and renormalised.
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2:
@@ -99,12 +100,14 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
         radius = int(np.ceil(KERNEL_TRUNCATE * sigma))
         k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
         k /= k.sum()
-        padded = np.pad(res, ((radius, radius), (0, 0)), mode="reflect", reflect_type="odd")
+        padded = np.pad(res, ((radius, radius), (0, 0)))
+        inside = np.pad(np.ones(n), radius)
         start = ((n - 1) % step) // 2
         idx = np.arange(start, n, step)
         # direct evaluation at the kept samples only: cheaper than a full convolution
         win = idx[:, None] + np.arange(2 * radius + 1)[None, :]
-        out = np.einsum("kj,j->k", padded[win, 0], k), np.einsum("kj,j->k", padded[win, 1], k)
+        wsum = inside[win] @ k
+        out = (padded[win, 0] @ k) / wsum, (padded[win, 1] @ k) / wsum
         return np.column_stack(out)
     start = ((n - 1) % step) // 2
     return res[start::step].copy()

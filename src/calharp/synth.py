@@ -1,0 +1,1211 @@
+"""Render synthetic calibration-harp photos with exactly known distortion.
+
+Synopsis::
+
+    calharp synth OUT.png --truth OUT.json [--width 1600] [--height 1200] [--strings 12]
+                  [--angle 0] [--string-width 4] [--k1 0 | --corner-shift PX] [--k2 0]
+                  [--noise 1] [--blur 1] [--vignetting 0] [--bit-depth 8] [--colour]
+                  [--frame] [--seed 0]
+
+What it draws
+-------------
+A back-lit harp: ``n_strings`` dark, opaque, parallel bars of width ``string_width_px`` on a
+bright background, straight in the *ideal* (pinhole) image, then seen through a known radial
+(+ tangential) lens, :class:`RadialLens`.  Every photo pixel is mapped to its ideal position
+(``lens.undistort``) and its value is computed analytically there::
+
+    I = V(r) * (background - contrast * coverage)
+    coverage = Phi((d + w/2) / s) - Phi((d - w/2) / s),   s = sqrt(blur**2 + 1 / (12 n**2))
+
+``d`` is the signed distance of the ideal position to the string's centre line, ``w`` the string
+width, ``Phi`` the standard normal CDF, ``blur`` the Gaussian optical blur (sigma, px) and the
+``1/(12 n**2)`` term the pixel-area integration (box of side ``1/n``, with ``n`` the
+``supersample`` factor; ``n = 1`` by default, where the box is approximated by its variance).
+With a frame, the frame's coverage ``F`` is combined as ``1 - (1 - coverage) (1 - F)``.
+
+The blur is applied in ideal coordinates: the local scale of the lens is *not* taken into
+account (the photo-space blur differs from ``blur`` by the local magnification, less than 1 %
+for the usual distortions).  This does not move the half-contrast transition.
+
+Ground truth
+------------
+The TRUE edge curve of a string edge is the distorted image (``lens.distort``) of the ideal edge
+line ``d = +/- w/2``, i.e. where the image crosses the nominal half contrast
+``V * (background - contrast / 2)``, up to the tail of the string's other edge, which moves
+that crossing inwards by ``s Phi(-w/s) / phi(0)`` (1.6e-4 px with the defaults, 0.003 px at
+``w / s = 3``).  A thin, blurred string may not reach full darkness in its middle: this is half
+of the *nominal* contrast, not half of the observed dip.  Vignetting is not taken into account
+either (its gradient moves a local half-level crossing by a negligible amount): the truth is
+geometric.  Each edge is given as a dense polyline in photo
+coordinates (spacing <= 0.25 px; decimated to about 1 px in the JSON file), clipped to the
+image with a ``margin_px`` border, to inside a vignetting ring and to inside the frame (with
+a further ``4 s + 1`` px so that the frame's blur does not touch the edge); the longest
+visible run is kept and edges shorter than ``min_edge_length_px`` are dropped.
+
+Geometry and conventions
+------------------------
+(0, 0) is the centre of the top-left pixel, x to the right (column), y down (row); arrays are
+indexed ``[row, col]``.  ``angle_deg`` is the angle of the strings' normal from the +x axis
+towards +y (the Hough normal form): string ``i`` is the ideal line
+``x cos(angle) + y sin(angle) = c_i``; 0 gives vertical strings, 90 horizontal ones.  All
+strings and edges share the normal ``n = (a, b) = (cos, sin)`` and the direction
+``t = (-b, a)`` (pointing down, +y, for vertical strings; towards -x for horizontal ones).
+Edge polylines are ordered along ``t``.
+
+Polarity: ``+1`` if the intensity increases along ``+n`` across the edge (the edge on the
+``+n`` side of the string, ``c = c_i + w/2``: dark to bright along ``+n``), ``-1`` for the
+other edge (``c = c_i - w/2``).  Equivalently ``polarity = sign(n . grad I)
+= -sign(t x grad I)`` with ``t x g = t_x g_y - t_y g_x``.
+
+Lens: with ``(x, y) = (ideal - centre) / r_norm`` and ``r2 = x**2 + y**2``::
+
+    L  = 1 + k1 r2 + k2 r2**2 + k3 r2**3
+    x' = x L + 2 p1 x y + p2 (r2 + 2 x**2)
+    y' = y L + p1 (r2 + 2 y**2) + 2 p2 x y
+    photo = centre + r_norm (x', y')
+
+(the OpenCV/Brown-Conrady form with an explicit normalising radius, ``r_norm`` = half the image
+diagonal by default).  Negative ``k1`` is barrel distortion (corners pulled inwards).
+``corner_shift_px`` chooses ``k1`` so that the ideal point at the image corner moves radially by
+that many pixels (signed: ``-40`` is a 40 px barrel).
+
+Other effects
+-------------
+``noise``: additive Gaussian noise, sigma in 8-bit units (``SNR = contrast / noise``), from
+``numpy.random.default_rng(seed)``, added before quantisation.  ``vignetting`` ``v`` in [0, 1):
+``V(r) = 1 - v (r / r_max)**2`` with ``r`` the photo distance to the lens centre and ``r_max``
+that of the farthest corner; ``ring_radius_frac`` adds a black image-circle border of that
+radius (fraction of ``r_max``), blurred like the strings.  ``frame``: a dark band of
+``frame_px`` (default 6 % of the smaller image side) along the border of the ideal image,
+straight in the ideal image like the harp's frame, crossing the strings' ends (and parallel to
+the outer strings).  ``bit_depth`` 16 scales the 8-bit values by 65535/255 before rounding.
+``colour``: an RGB ``(H, W, 3)`` image with a light-blue tint whose BT.601 luminance
+(0.299 R + 0.587 G + 0.114 B, as ``cv2.COLOR_RGB2GRAY``) equals the gray value (up to rounding
+and to clipping of saturated channels); the noise is added to the gray value before tinting.
+Files are written in BGR order by OpenCV (PNG) and RGB by tifffile (TIFF).
+
+Rendering maps the image through a quintic spline of the exact inverse lens sampled every 16 px
+(error well below 1e-5 px; see :func:`ideal_map`).  When not to use it: the renderer has no
+lens blur variation, no chromatic aberration, no string vibration or sag, no sensor
+non-linearity nor demosaicing; it cannot invert lenses that fold (very strong barrel).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "EdgeTruth",
+    "RadialLens",
+    "StringTruth",
+    "SynthHarp",
+    "edge_truth_distance",
+    "ideal_map",
+    "render_harp",
+    "synth_main",
+    "SCHEMA",
+]
+
+SCHEMA = "calharp.synth/1"
+
+_LUMA = (0.299, 0.587, 0.114)
+# light-blue tint with unit BT.601 luminance: 0.299 R + 0.587 G + 0.114 B = 1
+_TINT_RGB = (0.92, (1.0 - 0.299 * 0.92 - 0.114 * 1.20) / 0.587, 1.20)
+_MAP_STEP_PX = 16
+
+
+# --------------------------------------------------------------------------------------------
+# lens
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RadialLens:
+    """Radial + tangential lens mapping ideal (pinhole) pixels to photo pixels.
+
+    Parameters
+    ----------
+    cx, cy : float
+        Distortion centre in pixels.
+    k1, k2, k3 : float
+        Radial coefficients of ``r2, r2**2, r2**3`` with ``r = |ideal - centre| / r_norm``.
+    p1, p2 : float
+        Tangential (decentring) coefficients, OpenCV convention.
+    r_norm : float, keyword-only
+        Normalising radius in pixels (:meth:`for_image` uses half the image diagonal).
+
+    Notes
+    -----
+    See the module docstring for the formula.  ``distort`` maps ideal to photo coordinates,
+    ``undistort`` is its exact inverse (Newton iterations).
+    """
+
+    cx: float
+    cy: float
+    k1: float = 0.0
+    k2: float = 0.0
+    k3: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    r_norm: float = field(kw_only=True)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.r_norm) and self.r_norm > 0):
+            raise ValueError(f"r_norm should be a positive number, got {self.r_norm}")
+        for name in ("cx", "cy", "k1", "k2", "k3", "p1", "p2"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} should be finite")
+
+    # ---- constructors ------------------------------------------------------------------
+    @classmethod
+    def for_image(
+        cls,
+        width: int,
+        height: int,
+        *,
+        k1: float = 0.0,
+        k2: float = 0.0,
+        k3: float = 0.0,
+        p1: float = 0.0,
+        p2: float = 0.0,
+        cx: float | None = None,
+        cy: float | None = None,
+        r_norm: float | None = None,
+    ) -> RadialLens:
+        """Lens centred on the image, ``r_norm`` = half the image diagonal.
+
+        Parameters
+        ----------
+        width, height : int
+            Image size in pixels.
+        k1, k2, k3, p1, p2 : float
+            Distortion coefficients.
+        cx, cy : float, optional
+            Centre; default the image centre ``((width - 1) / 2, (height - 1) / 2)``.
+        r_norm : float, optional
+            Normalising radius; default ``hypot(width, height) / 2``.
+
+        Returns
+        -------
+        RadialLens
+        """
+        return cls(
+            (width - 1) / 2.0 if cx is None else float(cx),
+            (height - 1) / 2.0 if cy is None else float(cy),
+            float(k1), float(k2), float(k3), float(p1), float(p2),
+            r_norm=math.hypot(width, height) / 2.0 if r_norm is None else float(r_norm),
+        )
+
+    @classmethod
+    def for_corner_shift(
+        cls,
+        width: int,
+        height: int,
+        shift_px: float,
+        *,
+        k2: float = 0.0,
+        cx: float | None = None,
+        cy: float | None = None,
+        r_norm: float | None = None,
+    ) -> RadialLens:
+        """Lens whose ``k1`` moves the farthest image corner radially by ``shift_px``.
+
+        Parameters
+        ----------
+        width, height : int
+            Image size in pixels.
+        shift_px : float
+            Signed radial displacement ``|distort(corner) - c| - |corner - c|`` of the ideal
+            point at the corner pixel centre farthest from the centre: negative for barrel
+            (corners pulled inwards, ``k1 < 0``), positive for pincushion.
+        k2 : float, optional
+            Fixed ``k2``; ``k1`` absorbs the rest of the shift.
+        cx, cy, r_norm : float, optional
+            As in :meth:`for_image`.
+
+        Returns
+        -------
+        RadialLens
+        """
+        base = cls.for_image(width, height, cx=cx, cy=cy, r_norm=r_norm)
+        corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1]],
+                           dtype=float)
+        r_c = float(np.max(np.hypot(corners[:, 0] - base.cx, corners[:, 1] - base.cy)))
+        if r_c == 0:
+            raise ValueError("the image should be larger than one pixel")
+        rho2 = (r_c / base.r_norm) ** 2
+        k1 = (shift_px / r_c - k2 * rho2**2) / rho2
+        return cls(base.cx, base.cy, k1, float(k2), r_norm=base.r_norm)
+
+    # ---- mapping -----------------------------------------------------------------------
+    def _forward(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Normalised forward model and its Jacobian."""
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        dradial = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2)
+        xy = x * y
+        xd = x * radial + 2.0 * self.p1 * xy + self.p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * xy
+        j_xx = radial + 2.0 * x * x * dradial + 2.0 * self.p1 * y + 6.0 * self.p2 * x
+        j_xy = 2.0 * xy * dradial + 2.0 * self.p1 * x + 2.0 * self.p2 * y
+        j_yy = radial + 2.0 * y * y * dradial + 6.0 * self.p1 * y + 2.0 * self.p2 * x
+        return xd, yd, j_xx, j_xy, j_yy
+
+    def distort(self, xy_ideal: np.ndarray) -> np.ndarray:
+        """Map ideal (pinhole) pixel coordinates to photo pixel coordinates.
+
+        Parameters
+        ----------
+        xy_ideal : ndarray of shape (N, 2)
+            Ideal points ``(x, y)`` in pixels.
+
+        Returns
+        -------
+        ndarray of shape (N, 2)
+            Photo points in pixels.
+        """
+        p = np.asarray(xy_ideal, dtype=np.float64)
+        x = (p[..., 0] - self.cx) / self.r_norm
+        y = (p[..., 1] - self.cy) / self.r_norm
+        # the displacement alone, so that a null lens is exactly the identity
+        r2 = x * x + y * y
+        extra = r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        xy = x * y
+        dx = x * extra + 2.0 * self.p1 * xy + self.p2 * (r2 + 2.0 * x * x)
+        dy = y * extra + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * xy
+        return np.stack([p[..., 0] + self.r_norm * dx, p[..., 1] + self.r_norm * dy], axis=-1)
+
+    def jacobian(self, xy_ideal: np.ndarray) -> np.ndarray:
+        """Jacobian ``d photo / d ideal`` at ideal points.
+
+        Parameters
+        ----------
+        xy_ideal : ndarray of shape (N, 2)
+
+        Returns
+        -------
+        ndarray of shape (N, 2, 2)
+            ``J[i, row, col] = d photo_row / d ideal_col``.
+        """
+        p = np.asarray(xy_ideal, dtype=np.float64)
+        x = (p[..., 0] - self.cx) / self.r_norm
+        y = (p[..., 1] - self.cy) / self.r_norm
+        _, _, j_xx, j_xy, j_yy = self._forward(x, y)
+        return np.stack([np.stack([j_xx, j_xy], -1), np.stack([j_xy, j_yy], -1)], -2)
+
+    def undistort(
+        self, xy_photo: np.ndarray, *, max_iter: int = 50, strict: bool = True
+    ) -> np.ndarray:
+        """Map photo pixel coordinates to ideal ones (exact inverse of :meth:`distort`).
+
+        Parameters
+        ----------
+        xy_photo : ndarray of shape (N, 2)
+            Photo points in pixels.
+        max_iter : int, optional
+            Newton iterations at most (default 50; 3 to 6 are typical).
+        strict : bool, optional
+            Raise when a point has no valid inverse (default True); otherwise return NaN
+            there.
+
+        Returns
+        -------
+        ndarray of shape (N, 2)
+            Ideal points; ``distort(undistort(p))`` equals ``p`` to about 1e-12 px.
+
+        Raises
+        ------
+        ValueError
+            If ``strict`` and Newton does not converge for some point, or converges beyond
+            the fold of the lens (radial factor or Jacobian determinant not positive).
+        """
+        p = np.asarray(xy_photo, dtype=np.float64)
+        shape = p.shape
+        p = p.reshape(-1, 2)
+        tx = (p[:, 0] - self.cx) / self.r_norm
+        ty = (p[:, 1] - self.cy) / self.r_norm
+        # start from a one-term radial inverse, then Newton on the full model
+        r2 = tx * tx + ty * ty
+        start = 1.0 / (1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3)))
+        start = np.where(np.isfinite(start) & (start > 0.2) & (start < 5.0), start, 1.0)
+        x = tx * start
+        y = ty * start
+        tol = 1e-13 * max(1.0, 1.0 / self.r_norm)
+        todo = np.arange(x.size)
+        for _ in range(max_iter):
+            xs, ys = x[todo], y[todo]
+            xd, yd, j_xx, j_xy, j_yy = self._forward(xs, ys)
+            fx = xd - tx[todo]
+            fy = yd - ty[todo]
+            det = j_xx * j_yy - j_xy * j_xy
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dx = (j_yy * fx - j_xy * fy) / det
+                dy = (j_xx * fy - j_xy * fx) / det
+            x[todo] = xs - dx
+            y[todo] = ys - dy
+            step = np.hypot(dx, dy)
+            keep = ~(step <= tol)
+            todo = todo[keep]
+            if todo.size == 0:
+                break
+        bad = np.zeros(x.size, dtype=bool)
+        bad[todo] = True
+        # reject roots beyond the fold (radial factor or Jacobian not positive)
+        xd, yd, j_xx, j_xy, j_yy = self._forward(x, y)
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        bad |= ~((radial > 0) & (j_xx * j_yy - j_xy * j_xy > 0))
+        if bad.any():
+            if strict:
+                raise ValueError(
+                    f"undistort did not converge for {int(bad.sum())} point(s): the lens is "
+                    "not invertible there (distortion too strong for the field of view?)"
+                )
+            x[bad] = np.nan
+            y[bad] = np.nan
+        out = np.stack([self.cx + self.r_norm * x, self.cy + self.r_norm * y], axis=-1)
+        return out.reshape(shape)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable parameters (model name, coefficients, centre, ``r_norm``)."""
+        return {
+            "model": "radial-tangential",
+            "cx_px": self.cx, "cy_px": self.cy, "r_norm_px": self.r_norm,
+            "k1": self.k1, "k2": self.k2, "k3": self.k3, "p1": self.p1, "p2": self.p2,
+        }
+
+
+def ideal_map(
+    lens: RadialLens,
+    width: int,
+    height: int,
+    *,
+    offset: tuple[float, float] = (0.0, 0.0),
+    step_px: int = _MAP_STEP_PX,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ideal coordinates of every photo pixel, ``lens.undistort`` over the whole image.
+
+    Parameters
+    ----------
+    lens : RadialLens
+    width, height : int
+        Image size.
+    offset : (float, float), optional
+        Sub-pixel offset ``(dx, dy)`` added to the pixel centres (supersampling).
+    step_px : int, optional
+        Spacing of the exactly undistorted grid (default 16); ``0`` undistorts every pixel.
+
+    Returns
+    -------
+    x_ideal, y_ideal : ndarray of shape (height, width), float64
+
+    Notes
+    -----
+    The exact inverse is computed on a grid every ``step_px`` pixels, extended 3 nodes beyond
+    the image (fewer if the lens folds there), and interpolated by a quintic tensor spline;
+    for ordinary lenses the map error is far below 1e-5 px (the tests check < 1e-4 px).
+    """
+    xs = np.arange(width, dtype=np.float64) + offset[0]
+    ys = np.arange(height, dtype=np.float64) + offset[1]
+    if step_px <= 0 or min(width, height) < 4 * step_px:
+        gx, gy = np.meshgrid(xs, ys)
+        q = lens.undistort(np.stack([gx.ravel(), gy.ravel()], axis=1))
+        return q[:, 0].reshape(height, width), q[:, 1].reshape(height, width)
+    from scipy.interpolate import RectBivariateSpline
+
+    for pad_nodes in (3, 1, 0):
+        pad = pad_nodes * step_px
+        nx = np.arange(-pad, width - 1 + pad + step_px, step_px, dtype=np.float64) + offset[0]
+        ny = np.arange(-pad, height - 1 + pad + step_px, step_px, dtype=np.float64) + offset[1]
+        gx, gy = np.meshgrid(nx, ny)
+        q = lens.undistort(np.stack([gx.ravel(), gy.ravel()], axis=1), strict=False)
+        if np.isfinite(q).all():
+            break
+    else:  # the lens folds just outside the image: exact inverse pixel by pixel
+        return ideal_map(lens, width, height, offset=offset, step_px=0)
+    # interpolate the displacement (small and smooth), not the coordinates
+    dx = (q[:, 0] - gx.ravel()).reshape(gx.shape)
+    dy = (q[:, 1] - gy.ravel()).reshape(gy.shape)
+    sx = RectBivariateSpline(ny, nx, dx, kx=5, ky=5, s=0)
+    sy = RectBivariateSpline(ny, nx, dy, kx=5, ky=5, s=0)
+    x_ideal = sx(ys, xs, grid=True)
+    x_ideal += xs[None, :]
+    y_ideal = sy(ys, xs, grid=True)
+    y_ideal += ys[:, None]
+    return x_ideal, y_ideal
+
+
+# --------------------------------------------------------------------------------------------
+# truth
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StringTruth:
+    """One string in the ideal image.
+
+    Attributes
+    ----------
+    index : int
+        Position in :attr:`SynthHarp.strings` (increasing along the normal).
+    point : (float, float)
+        The point of the centre line nearest to the lens centre (ideal pixels).
+    direction : (float, float)
+        Unit direction ``t = (-sin, cos)`` of the angle.
+    normal : (float, float)
+        Unit normal ``n = (cos, sin)``.
+    c_px : float
+        Offset of the centre line ``n . p = c_px``.
+    width_px : float
+        String width in ideal pixels.
+    """
+
+    index: int
+    point: tuple[float, float]
+    direction: tuple[float, float]
+    normal: tuple[float, float]
+    c_px: float
+    width_px: float
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeTruth:
+    """The true curve of one string edge.
+
+    Attributes
+    ----------
+    string : int
+        Index of the string.
+    polarity : int
+        ``+1`` if the intensity increases along the line normal ``(a, b)`` across this edge,
+        ``-1`` otherwise (see the module docstring).
+    line : (float, float, float)
+        Ideal edge line ``(a, b, c)``: ``a x + b y = c``, ``a**2 + b**2 = 1``.
+    points : ndarray of shape (N, 2)
+        Dense polyline of the true edge in photo coordinates, ordered along ``(-b, a)``,
+        spacing <= 0.25 px, clipped to the visible region.
+    t_range : (float, float)
+        Range of the ideal arc-length parameter ``t`` of the polyline: the ideal point is
+        ``origin + t (-b, a)``, ``origin`` being the point of the line nearest to the lens
+        centre (see :meth:`ideal_point`).
+    lens : RadialLens
+        The lens that maps the ideal line to the curve.
+    rms_px : float
+        True straightness: RMS distance of ``points`` to their total-least-squares line.
+    ptp_px : float
+        Peak-to-peak of the signed distances to that line.
+    """
+
+    string: int
+    polarity: int
+    line: tuple[float, float, float]
+    points: np.ndarray
+    t_range: tuple[float, float]
+    lens: RadialLens
+    rms_px: float
+    ptp_px: float
+
+    @property
+    def origin(self) -> np.ndarray:
+        """Ideal point of the line nearest to the lens centre (``t = 0``)."""
+        a, b, c = self.line
+        d = c - (a * self.lens.cx + b * self.lens.cy)
+        return np.array([self.lens.cx + a * d, self.lens.cy + b * d])
+
+    @property
+    def direction(self) -> np.ndarray:
+        """Unit direction ``(-b, a)`` of the ideal line."""
+        a, b, _ = self.line
+        return np.array([-b, a])
+
+    @property
+    def length_px(self) -> float:
+        """Length of the photo polyline in pixels."""
+        return float(np.sum(np.hypot(*np.diff(self.points, axis=0).T)))
+
+    def ideal_point(self, t: np.ndarray) -> np.ndarray:
+        """Ideal points ``origin + t * direction`` of shape ``t.shape + (2,)``."""
+        t = np.asarray(t, dtype=np.float64)
+        return self.origin + t[..., None] * self.direction
+
+    def curve(self, t: np.ndarray) -> np.ndarray:
+        """Photo points of the true curve at ideal parameters ``t``."""
+        return self.lens.distort(self.ideal_point(t))
+
+    def to_dict(self, *, spacing_px: float = 1.0) -> dict[str, Any]:
+        """JSON-serialisable truth, polyline decimated to about ``spacing_px``."""
+        pts = self.points
+        if len(pts) > 2 and spacing_px > 0:
+            seg = np.hypot(*np.diff(pts, axis=0).T)
+            k = max(1, int(spacing_px / max(float(seg.mean()), 1e-12)))
+            idx = np.arange(0, len(pts), k)
+            if idx[-1] != len(pts) - 1:
+                idx = np.append(idx, len(pts) - 1)
+            pts = pts[idx]
+        return {
+            "string": self.string,
+            "polarity": self.polarity,
+            "line": [float(v) for v in self.line],
+            "t_range_px": [float(v) for v in self.t_range],
+            "length_px": self.length_px,
+            "straightness_rms_px": self.rms_px,
+            "straightness_ptp_px": self.ptp_px,
+            "n_points": int(len(pts)),
+            "polyline_px": np.round(pts, 6).tolist(),
+        }
+
+
+def _tls(points: np.ndarray) -> tuple[float, float]:
+    """RMS and peak-to-peak distance of points to their total-least-squares line."""
+    if len(points) < 3:
+        return 0.0, 0.0
+    centred = points - points.mean(axis=0)
+    cov = centred.T @ centred / len(points)
+    w, v = np.linalg.eigh(cov)
+    res = centred @ v[:, 0]
+    return float(math.sqrt(max(w[0], 0.0))), float(res.max() - res.min())
+
+
+def edge_truth_distance(
+    points_photo: np.ndarray, edge: EdgeTruth, *, iterations: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
+    """Signed perpendicular distances of photo points to the true edge curve.
+
+    Parameters
+    ----------
+    points_photo : ndarray of shape (N, 2)
+        Points in photo coordinates (e.g. detected edge points).
+    edge : EdgeTruth
+        The true edge.
+    iterations : int, optional
+        Foot-point refinements (default 4; convergence is quadratic-like).
+
+    Returns
+    -------
+    distance : ndarray of shape (N,)
+        Signed distance in pixels, positive on the side the ideal normal ``(a, b)`` points to
+        (the bright side for ``polarity = +1``).
+    foot : ndarray of shape (N, 2)
+        The nearest points of the curve, in photo coordinates.
+
+    Notes
+    -----
+    The curve is the exact distorted ideal line, extended beyond the clipped polyline; the
+    foot parameter starts at the projection of the undistorted point on the ideal line and is
+    refined by Gauss-Newton on ``(C(t) - p) . C'(t) = 0``.
+    """
+    p = np.asarray(points_photo, dtype=np.float64).reshape(-1, 2)
+    if p.size == 0:
+        return np.zeros(0), np.zeros((0, 2))
+    origin, direction = edge.origin, edge.direction
+    q = edge.lens.undistort(p)
+    t = (q - origin) @ direction
+    for _ in range(iterations):
+        ideal = edge.ideal_point(t)
+        c = edge.lens.distort(ideal)
+        dc = edge.lens.jacobian(ideal) @ direction
+        t = t - np.einsum("ij,ij->i", c - p, dc) / np.einsum("ij,ij->i", dc, dc)
+    ideal = edge.ideal_point(t)
+    foot = edge.lens.distort(ideal)
+    dc = edge.lens.jacobian(ideal) @ direction
+    normal = np.stack([dc[:, 1], -dc[:, 0]], axis=1)
+    normal /= np.hypot(normal[:, 0], normal[:, 1])[:, None]
+    return np.einsum("ij,ij->i", p - foot, normal), foot
+
+
+# --------------------------------------------------------------------------------------------
+# result
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class SynthHarp:
+    """A rendered harp photo and its ground truth.
+
+    Attributes
+    ----------
+    image : ndarray of shape (H, W) or (H, W, 3)
+        ``uint8`` or ``uint16``; RGB order when colour.
+    lens : RadialLens
+        The true lens.
+    strings : list of StringTruth
+        Every string of the ideal harp (visible or not).
+    edges : list of EdgeTruth
+        Every visible string edge.
+    params : dict
+        The rendering parameters.
+    """
+
+    image: np.ndarray
+    lens: RadialLens
+    strings: list[StringTruth]
+    edges: list[EdgeTruth]
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def truth_dict(self, *, spacing_px: float = 1.0) -> dict[str, Any]:
+        """JSON-serialisable truth, schema ``calharp.synth/1``.
+
+        Parameters
+        ----------
+        spacing_px : float, optional
+            Approximate spacing of the stored polylines (default 1 px; 0 keeps them dense).
+
+        Returns
+        -------
+        dict
+            Keys ``schema``, ``width_px``, ``height_px``, ``bit_depth``, ``colour``,
+            ``params``, ``lens``, ``strings``, ``edges`` (with ``straightness_rms_px``,
+            ``straightness_ptp_px``, ``polyline_px``) and ``conventions``.
+        """
+        h, w = self.image.shape[:2]
+        rms = [e.rms_px for e in self.edges]
+        return {
+            "schema": SCHEMA,
+            "width_px": int(w),
+            "height_px": int(h),
+            "bit_depth": int(self.image.dtype.itemsize * 8),
+            "colour": bool(self.image.ndim == 3),
+            "conventions": (
+                "(0,0) = centre of top-left pixel, x right, y down; lines a x + b y = c with "
+                "(a,b) the common string normal; polarity +1 = intensity increases along +(a,b); "
+                "polylines ordered along (-b,a); truth = distorted ideal edge line"
+            ),
+            "params": _jsonable(self.params),
+            "lens": self.lens.to_dict(),
+            "strings": [
+                {
+                    "index": s.index, "point_px": list(s.point), "direction": list(s.direction),
+                    "normal": list(s.normal), "c_px": s.c_px, "width_px": s.width_px,
+                }
+                for s in self.strings
+            ],
+            "edges": [e.to_dict(spacing_px=spacing_px) for e in self.edges],
+            "straightness_rms_px": {
+                "max": max(rms) if rms else 0.0,
+                "pooled": float(math.sqrt(np.mean(np.square(rms)))) if rms else 0.0,
+            },
+        }
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+# --------------------------------------------------------------------------------------------
+# rendering
+# --------------------------------------------------------------------------------------------
+def _check(cond: bool, message: str) -> None:
+    if not cond:
+        raise ValueError(message)
+
+
+def _smooth_box(x: np.ndarray, lo: float, hi: float, s: float) -> np.ndarray:
+    """Gaussian-blurred indicator of ``lo <= x <= hi``."""
+    from scipy.special import ndtr
+
+    return ndtr((x - lo) / s) - ndtr((x - hi) / s)
+
+
+def _string_cover(
+    u: np.ndarray, c0: float, spacing: float, n: int, w2: float, s: float
+) -> np.ndarray:
+    """Blurred coverage of the strings ``|u - c0 - k spacing| <= w2``; ``u`` is overwritten."""
+    from scipy.special import ndtr
+
+    u -= c0
+    k = np.rint(u / spacing)
+    np.clip(k, 0, n - 1, out=k)
+    # only the nearest string matters unless neighbours' blur tails reach (> 1e-16)
+    neighbours = (spacing - 2.0 * w2) / 2.0 < 8.5 * s and n > 1
+    cover = np.zeros_like(u) if neighbours else None
+    for dk in (-1, 0, 1) if neighbours else (0,):
+        kk = k + dk
+        d = u - kk * spacing
+        hi = d + w2
+        hi /= s
+        ndtr(hi, out=hi)
+        d -= w2
+        d /= s
+        ndtr(d, out=d)
+        hi -= d
+        if cover is None:
+            cover = hi
+        else:
+            hi[(kk < 0) | (kk > n - 1)] = 0.0
+            cover += hi
+    return cover
+
+
+def render_harp(
+    width: int = 1600,
+    height: int = 1200,
+    *,
+    n_strings: int = 12,
+    angle_deg: float = 0.0,
+    string_width_px: float = 4.0,
+    spacing_px: float | None = None,
+    k1: float = 0.0,
+    k2: float = 0.0,
+    corner_shift_px: float | None = None,
+    lens: RadialLens | None = None,
+    background: float = 200.0,
+    contrast: float = 100.0,
+    noise: float = 1.0,
+    blur: float = 1.0,
+    vignetting: float = 0.0,
+    ring_radius_frac: float | None = None,
+    bit_depth: int = 8,
+    colour: bool = False,
+    margin_px: float = 2.0,
+    frame: bool = False,
+    frame_px: float | None = None,
+    supersample: int = 1,
+    min_edge_length_px: float = 20.0,
+    seed: int = 0,
+) -> SynthHarp:
+    """Render a synthetic calibration-harp photo with its ground truth.
+
+    Parameters
+    ----------
+    width, height : int
+        Image size in pixels (default 1600 x 1200).
+    n_strings : int
+        Number of strings (default 12).
+    angle_deg : float
+        Angle of the strings' normal from +x towards +y (default 0: vertical strings; 90:
+        horizontal).
+    string_width_px : float
+        String width in ideal pixels (default 4).
+    spacing_px : float, optional
+        Distance between string centre lines; default: the strings cover the (ideal) visible
+        field, or the inside of the frame, evenly, half a spacing from its ends.
+    k1, k2 : float
+        Radial coefficients of the true lens (default 0), ``r_norm`` = half diagonal, centre
+        at the image centre.
+    corner_shift_px : float, optional
+        If given, overrides ``k1`` (:meth:`RadialLens.for_corner_shift`, signed, negative =
+        barrel).
+    lens : RadialLens, optional
+        If given, the true lens (overrides ``k1``, ``k2`` and ``corner_shift_px``).
+    background : float
+        Bright level in 8-bit units (default 200).
+    contrast : float
+        Background minus the level of a fully opaque string (default 100).
+    noise : float
+        Standard deviation of the additive Gaussian noise in 8-bit units (default 1; 0: none).
+    blur : float
+        Gaussian optical blur sigma in pixels (default 1).
+    vignetting : float
+        ``v`` in [0, 1): brightness falls as ``1 - v (r / r_max)**2`` (default 0).
+    ring_radius_frac : float, optional
+        Black border outside a circle of radius ``ring_radius_frac * r_max`` (default none).
+    bit_depth : {8, 16}
+        Output depth (default 8); 16-bit values are the 8-bit ones times 65535/255.
+    colour : bool
+        RGB output with a light-blue tint of the same luminance (default False).
+    margin_px : float
+        Truth polylines keep at least this distance from the image border (default 2).
+    frame : bool
+        Draw a dark frame band around the ideal image (default False).
+    frame_px : float, optional
+        Frame band width (default 6 % of the smaller side).
+    supersample : int
+        Sub-pixel samples per axis (default 1; the pixel box is then modelled by its variance).
+    min_edge_length_px : float
+        Visible edges shorter than this are not reported (default 20).
+    seed : int
+        Seed of ``numpy.random.default_rng`` for the noise (default 0).
+
+    Returns
+    -------
+    SynthHarp
+
+    Examples
+    --------
+    >>> harp = render_harp(320, 240, n_strings=4, corner_shift_px=-5, noise=0)
+    >>> harp.image.shape, len(harp.edges)
+    ((240, 320), 8)
+    """
+    _check(int(width) == width and width >= 8, "width should be an integer >= 8")
+    _check(int(height) == height and height >= 8, "height should be an integer >= 8")
+    width, height = int(width), int(height)
+    _check(int(n_strings) == n_strings and n_strings >= 1, "n_strings should be >= 1")
+    _check(string_width_px > 0, "string_width_px should be positive")
+    _check(noise >= 0, "noise should be >= 0")
+    _check(blur >= 0, "blur should be >= 0")
+    _check(0 <= vignetting < 1, "vignetting should be in [0, 1)")
+    _check(bit_depth in (8, 16), "bit_depth should be 8 or 16")
+    _check(int(supersample) == supersample and supersample >= 1, "supersample should be >= 1")
+    _check(margin_px >= 0, "margin_px should be >= 0")
+    _check(ring_radius_frac is None or ring_radius_frac > 0, "ring_radius_frac should be > 0")
+    _check(all(math.isfinite(v) for v in (angle_deg, background, contrast, k1, k2)),
+           "parameters should be finite")
+    n_strings, supersample = int(n_strings), int(supersample)
+
+    if lens is None:
+        if corner_shift_px is not None:
+            lens = RadialLens.for_corner_shift(width, height, corner_shift_px, k2=k2)
+        else:
+            lens = RadialLens.for_image(width, height, k1=k1, k2=k2)
+    s = math.sqrt(blur**2 + 1.0 / (12.0 * supersample**2))
+    theta = math.radians(angle_deg)
+    a, b = math.cos(theta), math.sin(theta)
+    a, b = (0.0 if abs(a) < 1e-15 else a), (0.0 if abs(b) < 1e-15 else b)
+    tdir = np.array([-b, a])
+    ndir = np.array([a, b])
+    w2 = string_width_px / 2.0
+
+    # ideal image of the photo border: extent of the visible ideal field
+    border = _border_points(width, height)
+    ideal_border = lens.undistort(border)
+    if frame:
+        fw = 0.06 * min(width, height) if frame_px is None else float(frame_px)
+        _check(0 < fw < min(width, height) / 2 - 2, "frame_px should fit inside the image")
+        inner = (fw, width - 1 - fw, fw, height - 1 - fw)
+        field_pts = np.array([[inner[0], inner[2]], [inner[1], inner[2]],
+                              [inner[0], inner[3]], [inner[1], inner[3]]])
+    else:
+        fw, inner = 0.0, None
+        field_pts = ideal_border
+    u_field = field_pts @ ndir
+    u_lo, u_hi = float(u_field.min()), float(u_field.max())
+    if spacing_px is None:
+        spacing = (u_hi - u_lo) / n_strings
+    else:
+        spacing = float(spacing_px)
+    _check(spacing > string_width_px, "the string spacing should exceed the string width")
+    u_centre = 0.5 * (u_lo + u_hi)
+    c_strings = u_centre + (np.arange(n_strings) - (n_strings - 1) / 2.0) * spacing
+
+    centre = np.array([lens.cx, lens.cy])
+    strings = []
+    for i, c in enumerate(c_strings):
+        foot = centre + (c - centre @ ndir) * ndir
+        strings.append(StringTruth(i, (float(foot[0]), float(foot[1])),
+                                   (float(tdir[0]), float(tdir[1])), (a, b), float(c),
+                                   float(string_width_px)))
+
+    # ---- image ---------------------------------------------------------------------------
+    from scipy.special import ndtr
+
+    acc = np.zeros((height, width), dtype=np.float64)
+    offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+    for oy in offsets:
+        for ox in offsets:
+            xi, yi = ideal_map(lens, width, height, offset=(float(ox), float(oy)))
+            cover = _string_cover(xi * a + yi * b, c_strings[0], spacing, n_strings, w2, s)
+            if inner is not None:
+                inside = _smooth_box(xi, inner[0], inner[1], s) * _smooth_box(
+                    yi, inner[2], inner[3], s)
+                cover = 1.0 - (1.0 - cover) * inside
+            acc += cover
+            del xi, yi, cover
+    acc /= supersample**2
+    gray = background - contrast * acc
+    del acc
+
+    r_max = float(np.max(np.hypot(border[:, 0] - lens.cx, border[:, 1] - lens.cy)))
+    ring_r = None if ring_radius_frac is None else ring_radius_frac * r_max
+    if vignetting > 0 or ring_r is not None:
+        rr = np.hypot(np.arange(width, dtype=np.float64)[None, :] - lens.cx,
+                      np.arange(height, dtype=np.float64)[:, None] - lens.cy)
+        if vignetting > 0:
+            gray *= 1.0 - vignetting * (rr / r_max) ** 2
+        if ring_r is not None:
+            gray *= ndtr((ring_r - rr) / s)
+        del rr
+    if noise > 0:
+        rng = np.random.default_rng(seed)
+        gray += rng.normal(0.0, noise, size=gray.shape)
+
+    image = _quantise(gray, bit_depth, colour)
+
+    # ---- truth ---------------------------------------------------------------------------
+    edges = []
+    t_extent = float(np.max(np.abs((ideal_border - centre) @ tdir))) + 10.0
+    for st in strings:
+        for pol, cc in ((-1, st.c_px - w2), (+1, st.c_px + w2)):
+            e = _edge_truth(lens, st.index, pol, (a, b, float(cc)), t_extent, width, height,
+                            margin_px, inner, 4.0 * s + 1.0, centre, ring_r)
+            if e is not None and e.length_px >= min_edge_length_px:
+                edges.append(e)
+
+    params = {
+        "width": width, "height": height, "n_strings": n_strings, "angle_deg": angle_deg,
+        "string_width_px": string_width_px, "spacing_px": spacing, "k1": lens.k1,
+        "k2": lens.k2, "corner_shift_px": corner_shift_px, "background": background,
+        "contrast": contrast, "noise": noise, "blur": blur, "sigma_total_px": s,
+        "vignetting": vignetting, "ring_radius_frac": ring_radius_frac,
+        "bit_depth": bit_depth, "colour": colour, "margin_px": margin_px, "frame": frame,
+        "frame_px": fw if frame else None, "supersample": supersample,
+        "min_edge_length_px": min_edge_length_px, "seed": seed,
+    }
+    return SynthHarp(image=image, lens=lens, strings=strings, edges=edges, params=params)
+
+
+def _border_points(width: int, height: int, step: float = 4.0) -> np.ndarray:
+    """Points along the image border (pixel-centre rectangle)."""
+    xs = np.linspace(0, width - 1, max(2, int((width - 1) / step) + 1))
+    ys = np.linspace(0, height - 1, max(2, int((height - 1) / step) + 1))
+    return np.concatenate([
+        np.stack([xs, np.zeros_like(xs)], 1),
+        np.stack([xs, np.full_like(xs, height - 1)], 1),
+        np.stack([np.zeros_like(ys), ys], 1),
+        np.stack([np.full_like(ys, width - 1), ys], 1),
+    ])
+
+
+def _quantise(gray: np.ndarray, bit_depth: int, colour: bool) -> np.ndarray:
+    if colour:
+        gray = gray[..., None] * np.asarray(_TINT_RGB)
+    if bit_depth == 16:
+        return np.clip(np.rint(gray * (65535.0 / 255.0)), 0, 65535).astype(np.uint16)
+    return np.clip(np.rint(gray), 0, 255).astype(np.uint8)
+
+
+def _longest_run(mask: np.ndarray) -> tuple[int, int] | None:
+    """Start and stop (exclusive) of the longest run of True."""
+    if not mask.any():
+        return None
+    m = np.concatenate([[0], mask.astype(np.int8), [0]])
+    d = np.diff(m)
+    starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    j = int(np.argmax(stops - starts))
+    return int(starts[j]), int(stops[j])
+
+
+def _edge_truth(
+    lens: RadialLens,
+    string: int,
+    polarity: int,
+    line: tuple[float, float, float],
+    t_extent: float,
+    width: int,
+    height: int,
+    margin: float,
+    inner: tuple[float, float, float, float] | None,
+    inner_margin: float,
+    centre: np.ndarray,
+    ring_r: float | None,
+) -> EdgeTruth | None:
+    a, b, c = line
+    origin = centre + (c - centre @ np.array([a, b])) * np.array([a, b])
+    tdir = np.array([-b, a])
+    dt = 0.2
+    for _ in range(6):
+        t = np.arange(-t_extent, t_extent + dt, dt)
+        ideal = origin + t[:, None] * tdir
+        photo = lens.distort(ideal)
+        ok = ((photo[:, 0] >= margin) & (photo[:, 0] <= width - 1 - margin)
+              & (photo[:, 1] >= margin) & (photo[:, 1] <= height - 1 - margin))
+        if inner is not None:
+            ok &= ((ideal[:, 0] >= inner[0] + inner_margin)
+                   & (ideal[:, 0] <= inner[1] - inner_margin)
+                   & (ideal[:, 1] >= inner[2] + inner_margin)
+                   & (ideal[:, 1] <= inner[3] - inner_margin))
+        if ring_r is not None:
+            ok &= np.hypot(photo[:, 0] - centre[0], photo[:, 1] - centre[1]) <= (
+                ring_r - inner_margin)
+        run = _longest_run(ok)
+        if run is None or run[1] - run[0] < 2:
+            return None
+        pts = photo[run[0]:run[1]]
+        spacing = float(np.max(np.hypot(*np.diff(pts, axis=0).T)))
+        if spacing <= 0.25:
+            break
+        dt *= 0.9 * 0.25 / spacing
+    else:
+        return None
+    rms, ptp = _tls(pts)
+    return EdgeTruth(string=string, polarity=polarity, line=(a, b, c), points=pts,
+                     t_range=(float(t[run[0]]), float(t[run[1] - 1])), lens=lens,
+                     rms_px=rms, ptp_px=ptp)
+
+
+# --------------------------------------------------------------------------------------------
+# command line
+# --------------------------------------------------------------------------------------------
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> Any:  # one-line usage errors, no exit
+        raise _UsageError(message)
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="calharp synth",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("out", metavar="OUT", help="output image: .png (8/16 bit) or .tif/.tiff")
+    p.add_argument("--truth", metavar="JSON", default=None,
+                   help="write the ground truth (schema calharp.synth/1) here (default: none)")
+    p.add_argument("--width", type=int, default=1600, help="image width in px (default 1600)")
+    p.add_argument("--height", type=int, default=1200, help="image height in px (default 1200)")
+    p.add_argument("--strings", type=int, default=12, help="number of strings (default 12)")
+    p.add_argument("--angle", type=float, default=0.0,
+                   help="angle of the strings' normal from +x towards +y, degrees; "
+                        "0 = vertical strings, 90 = horizontal (default 0)")
+    p.add_argument("--string-width", type=float, default=4.0,
+                   help="string width in px (default 4)")
+    p.add_argument("--spacing", type=float, default=None,
+                   help="distance between strings in px (default: cover the field evenly)")
+    p.add_argument("--k1", type=float, default=0.0,
+                   help="radial k1, r normalised by half the diagonal (default 0)")
+    p.add_argument("--k2", type=float, default=0.0, help="radial k2 (default 0)")
+    p.add_argument("--corner-shift", type=float, default=None, metavar="PX",
+                   help="choose k1 so that the corner moves radially by PX, negative = barrel; "
+                        "overrides --k1 (default: not used)")
+    p.add_argument("--noise", type=float, default=1.0,
+                   help="Gaussian noise sigma in 8-bit units, 0 = none (default 1)")
+    p.add_argument("--contrast", type=float, default=100.0,
+                   help="background minus string level, 8-bit units (default 100)")
+    p.add_argument("--background", type=float, default=200.0,
+                   help="background level, 8-bit units (default 200)")
+    p.add_argument("--blur", type=float, default=1.0,
+                   help="Gaussian optical blur sigma in px (default 1)")
+    p.add_argument("--vignetting", type=float, default=0.0,
+                   help="brightness falloff 1 - v (r/r_max)^2, v in [0, 1) (default 0)")
+    p.add_argument("--ring", type=float, default=None, metavar="FRAC",
+                   help="black border outside radius FRAC * r_max (default: none)")
+    p.add_argument("--bit-depth", type=int, default=8, choices=(8, 16),
+                   help="8 or 16 bits per sample (default 8)")
+    p.add_argument("--colour", "--color", action="store_true",
+                   help="RGB image with a light-blue tint of equal luminance (default: gray)")
+    p.add_argument("--frame", action="store_true",
+                   help="draw a dark frame band along the border (default: no frame)")
+    p.add_argument("--supersample", type=int, default=1,
+                   help="sub-pixel samples per axis (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    return p
+
+
+def _write_atomic(path: Path, write: Any) -> None:
+    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it."""
+    folder = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + path.stem + ".", suffix=path.suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _write_image(path: Path, image: np.ndarray) -> None:
+    ext = path.suffix.lower()
+    if ext in (".tif", ".tiff"):
+        import tifffile
+
+        def write(tmp: str) -> None:
+            tifffile.imwrite(tmp, image, photometric="rgb" if image.ndim == 3 else "minisblack")
+    else:
+        import cv2
+
+        data = image[..., ::-1].copy() if image.ndim == 3 else image
+
+        def write(tmp: str) -> None:
+            if not cv2.imwrite(tmp, data):
+                raise OSError(f"OpenCV could not write {path}")
+    _write_atomic(path, write)
+
+
+def _dump_truth(truth: dict[str, Any]) -> str:
+    """Indented JSON, with each polyline on one line."""
+    polylines = []
+    for i, edge in enumerate(truth["edges"]):
+        polylines.append(json.dumps(edge["polyline_px"], separators=(",", ":")))
+        edge["polyline_px"] = f"@@polyline{i}@@"
+    text = json.dumps(truth, indent=1)
+    for i, poly in enumerate(polylines):
+        text = text.replace(f'"@@polyline{i}@@"', poly, 1)
+        truth["edges"][i]["polyline_px"] = json.loads(poly)
+    return text
+
+
+def synth_main(argv: list[str] | None = None) -> int:
+    """Run ``calharp synth``; see the module docstring.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 on success, 2 for usage errors, 1 for other failures.
+    """
+    parser = _build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as exc:
+        print(f"calharp synth: error: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".tif", ".tiff"):
+        print(f"calharp synth: error: unsupported image extension '{out.suffix}' "
+              "(use .png, .tif or .tiff)", file=sys.stderr)
+        return 2
+    for p in [out] + ([Path(args.truth)] if args.truth else []):
+        if not (p.parent if str(p.parent) else Path(".")).is_dir():
+            print(f"calharp synth: error: folder '{p.parent}' does not exist", file=sys.stderr)
+            return 2
+    try:
+        harp = render_harp(
+            args.width, args.height, n_strings=args.strings, angle_deg=args.angle,
+            string_width_px=args.string_width, spacing_px=args.spacing, k1=args.k1,
+            k2=args.k2, corner_shift_px=args.corner_shift, background=args.background,
+            contrast=args.contrast, noise=args.noise, blur=args.blur,
+            vignetting=args.vignetting, ring_radius_frac=args.ring, bit_depth=args.bit_depth,
+            colour=args.colour, frame=args.frame, supersample=args.supersample, seed=args.seed,
+        )
+    except ValueError as exc:
+        print(f"calharp synth: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        _write_image(out, harp.image)
+        if args.truth:
+            truth = harp.truth_dict()
+            truth["provenance"] = {
+                "command": "calharp synth " + " ".join(sys.argv[1:] if argv is None else argv)
+            }
+            text = _dump_truth(truth)
+
+            def write(tmp: str) -> None:
+                Path(tmp).write_text(text + "\n", encoding="utf-8")
+            _write_atomic(Path(args.truth), write)
+    except OSError as exc:
+        print(f"calharp synth: error: {exc}", file=sys.stderr)
+        return 1
+    max_rms = max((e.rms_px for e in harp.edges), default=0.0)
+    print(f"wrote {out} ({args.width}x{args.height}, {args.bit_depth}-bit "
+          f"{'colour' if args.colour else 'gray'}, {len(harp.strings)} strings, "
+          f"{len(harp.edges)} edges, k1={harp.lens.k1:.6g}, "
+          f"max true straightness {max_rms:.4f} px)"
+          + (f"; truth {args.truth}" if args.truth else ""))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(synth_main())
