@@ -75,8 +75,8 @@ def _measure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--high", type=float, help="high hysteresis threshold (default: automatic)")
     p.add_argument("--min-length", type=_positive_float, default=200.0, metavar="PX",
                    help="shortest line kept, px of edge chain (default: 200)")
-    p.add_argument("--max-gap", type=float, default=40.0, metavar="PX",
-                   help="largest gap bridged when joining pieces of one line (default: 40)")
+    p.add_argument("--max-gap", type=float, default=60.0, metavar="PX",
+                   help="largest gap bridged when joining pieces of one line (default: 60)")
     p.add_argument("--pairs", choices=("auto", "require", "keep"), default="auto",
                    help="lines not paired into a string: dropped once 2 strings are found "
                         "(auto, default), always dropped (require), or kept (keep)")

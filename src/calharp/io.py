@@ -1,11 +1,11 @@
 """Reading photos and writing outputs.
 
-Photos are read as 2-D float32 arrays in intensity units 0..255 whatever their bit depth, so 16-bit
-data keeps its precision (float32 holds 24 bits) while thresholds keep one meaning. Colour photos are
-reduced to luminance (Rec. 709 weights) unless a channel is chosen. RAW files (through the optional
-``rawpy``) are reduced to their Bayer green sites: the two greens of each 2x2 cell are averaged into a
-half-resolution image, and the points measured on it are mapped back to sensor pixels
-(``x_sensor = 2 x + 0.5``), so geometry never goes through a demosaicing algorithm.
+Photos are read as 2-D float32 arrays in intensity units 0..255 whatever their bit depth, so
+16-bit data keeps its precision (float32 holds 24 bits) while thresholds keep one meaning. Colour
+photos are reduced to luminance (Rec. 709 weights) unless a channel is chosen. RAW files (through
+the optional ``rawpy``) are reduced to their Bayer green sites: the two greens of each 2x2 cell
+are averaged into a half-resolution image, and the points measured on it are mapped back to
+sensor pixels (``x_sensor = 2 x + 0.5``), so geometry never goes through a demosaicing algorithm.
 
 Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 """
@@ -184,7 +184,9 @@ def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
                 raise InputError(f"unknown channel {channel!r}; use r, g, b or luminance")
             plane = rgb[..., idx].astype(np.float32)
     else:
-        raise InputError(f"{what}: unsupported image shape {arr.shape}; give a 2-D gray or RGB image")
+        raise InputError(
+            f"{what}: unsupported image shape {arr.shape}; give a 2-D gray or RGB image"
+        )
     if arr.dtype == np.uint16:
         plane *= np.float32(255.0 / 65535.0)
     elif arr.dtype.kind == "f":

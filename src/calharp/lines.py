@@ -22,10 +22,15 @@ A line is built from the chains of sub-pixel edge points (see :mod:`calharp.edge
    ``max_join_angle_deg``; and b within ``max_join_offset_px`` (plus 2% of the gap) of the chord
    predicted by the mean tangent, which for smooth curves holds to second order. The cheapest
    joins are taken first, each end at most once.
-4. **Rejection.** Lines shorter than ``min_length_px``, not monotonic along their own axis, bending
+4. **Kinks.** A joined line is cut where its direction steps by more than ``max_kink_deg``
+   (2 degrees, or 6 robust standard deviations of the line's own jitter if larger) between the
+   chords over ``kink_window`` (40) points before and after a point, the smooth trend of the
+   turn (curvature) being removed first: a string edge that runs into the harp's frame, or a
+   wrong join, is cut there.
+5. **Rejection.** Lines shorter than ``min_length_px``, not monotonic along their own axis, bending
    more than ``max_sagitta_ratio`` of their length (rings, circles) or rough (RMS residual to a
    degree-5 polynomial above ``max_roughness_px``: dust, text, textures) are dropped.
-5. **Pairing.** The two edges of a string are lines of opposite polarity whose gradients point away
+6. **Pairing.** The two edges of a string are lines of opposite polarity whose gradients point away
    from each other (a dark string; ``string_polarity='bright'`` for bright ones), near-parallel and
    close: each line is paired with the nearest such line on its dark side, and pairs are grouped
    into strings. With ``pairs='auto'`` (default), once two or more strings are found the unpaired
@@ -53,8 +58,10 @@ class LineParams:
     min_support: float = 0.3
     max_unsupported_end: int = 200
     min_piece_points: int = 8
-    max_gap_px: float = 40.0
-    max_join_angle_deg: float = 12.0
+    max_gap_px: float = 60.0
+    max_join_angle_deg: float = 8.0
+    kink_window: int = 40
+    max_kink_deg: float = 2.0
     max_join_offset_px: float = 1.5
     min_length_px: float = 200.0
     max_sagitta_ratio: float = 0.15
@@ -87,25 +94,27 @@ def _turns(pdir: np.ndarray, idx: np.ndarray, cid: np.ndarray, window: int) -> n
     """Mark positions where a chain's tangent turns by more than the LSD tolerance.
 
     The tangent (from the gradient) at each point is compared with the mean tangent of the
-    ``window`` points before it and of the ``window`` points after it, so that both sharp corners
-    and turns spread over a few pixels cut the chain, while slowly curving edges do not.
+    ``window`` points before it and of the ``window`` points after it (fewer near the chain's
+    ends, but at least 3), so that both sharp corners and turns spread over a few pixels cut the
+    chain, while slowly curving edges do not.
     """
     n = len(idx)
     t = pdir[idx]
     cs = np.concatenate([np.zeros((1, 2)), np.cumsum(t, axis=0)])
-    cc = np.concatenate([[0], np.cumsum(np.ones(n))])
+    new = np.ones(n, dtype=bool)
+    new[1:] = cid[1:] != cid[:-1]
+    starts = np.nonzero(new)[0]
+    ends = np.concatenate([starts[1:], [n]])
+    which = np.cumsum(new) - 1
     i = np.arange(n)
-    lo = np.maximum(i - window, 0)
-    hi = np.minimum(i + window, n)
+    lo = np.maximum(i - window, starts[which])
+    hi = np.minimum(i + window, ends[which])
     before = cs[i] - cs[lo]
     after = cs[hi] - cs[i]
-    # windows must not straddle another chain
-    same_b = cid[lo] == cid[i]
-    same_a = cid[np.maximum(hi - 1, 0)] == cid[i]
     nb = np.hypot(*before.T)
     na = np.hypot(*after.T)
     cosang = np.einsum("ij,ij->i", before, after) / np.maximum(nb * na, 1e-12)
-    ok = same_b & same_a & (cc[i] - cc[lo] >= 3) & (cc[hi] - cc[i] >= 3)
+    ok = (i - lo >= 3) & (hi - i >= 3)
     turn = np.zeros(n, dtype=bool)
     turn[ok] = cosang[ok] < np.cos(np.radians(22.5))
     return turn
@@ -137,7 +146,15 @@ def _pieces(
     sup = seg_of_point[idx] >= 0
     cut = np.zeros(len(idx), dtype=bool)
     cut[1:] = cid[1:] != cid[:-1]
-    cut |= _turns(pdir, idx, cid, 8)
+    turn = _turns(pdir, idx, cid, 8)
+    if np.any(turn):
+        # the points around a turn belong to neither side: drop them, cutting the chain
+        near_turn = np.convolve(turn, np.ones(2 * 5 + 1), mode="same") > 0
+        run = np.cumsum(near_turn)
+        keep = ~near_turn
+        idx, cid, sup = idx[keep], cid[keep] * (len(run) + 1) + run[keep], sup[keep]
+        cut = np.zeros(len(idx), dtype=bool)
+        cut[1:] = cid[1:] != cid[:-1]
     bounds = np.concatenate([np.nonzero(cut)[0], [len(idx)]])
     if bounds[0] != 0:
         bounds = np.concatenate([[0], bounds])
@@ -161,28 +178,26 @@ def _pieces(
     return pieces
 
 
-def _end_tangent(pts: np.ndarray, at_end: bool, span: int = 25) -> np.ndarray:
-    sub = pts[-span:] if at_end else pts[:span]
-    d = sub[-1] - sub[0]
-    n = np.hypot(*d)
-    if len(sub) >= 4:
-        fit = tls_fit(sub)
-        u = fit.direction if np.dot(fit.direction, d) >= 0 else -fit.direction
-        return u
-    return d / max(n, 1e-12)
-
-
 def _join(pieces: list[np.ndarray], xy: np.ndarray, pdir: np.ndarray, params: LineParams):
     """Join pieces that continue each other; return lists of piece indices in order."""
     k = len(pieces)
     if k == 0:
         return []
-    pts = [xy[p] for p in pieces]
-    a_end = np.array([p[-1] for p in pts])
-    b_start = np.array([p[0] for p in pts])
-    u_end = np.array([_end_tangent(p, True) for p in pts])
-    v_start = np.array([_end_tangent(p, False) for p in pts])
-    mean_dir = np.array([pdir[p].mean(axis=0) for p in pieces])
+    a_end = xy[[p[-1] for p in pieces]]
+    b_start = xy[[p[0] for p in pieces]]
+    # tangents at the ends: the chord over the last (first) points, which for the short
+    # pieces between two grid crossings is steadier than the gradient direction
+    span = 25
+    a_back = xy[[p[max(0, len(p) - span)] for p in pieces]]
+    b_fwd = xy[[p[min(len(p) - 1, span)] for p in pieces]]
+    u_end = a_end - a_back
+    v_start = b_fwd - b_start
+    u_end /= np.maximum(np.hypot(*u_end.T), 1e-12)[:, None]
+    v_start /= np.maximum(np.hypot(*v_start.T), 1e-12)[:, None]
+    lens = np.array([len(p) for p in pieces])
+    cum = np.concatenate([np.zeros((1, 2)), np.cumsum(pdir[np.concatenate(pieces)], axis=0)])
+    off = np.concatenate([[0], np.cumsum(lens)])
+    mean_dir = cum[off[1:]] - cum[off[:-1]]
     mean_dir /= np.maximum(np.hypot(*mean_dir.T), 1e-12)[:, None]
     tree = cKDTree(b_start)
     cand = []
@@ -231,6 +246,40 @@ def _join(pieces: list[np.ndarray], xy: np.ndarray, pdir: np.ndarray, params: Li
             g.append(int(nxt[g[-1]]))
         groups.append(g)
     return groups
+
+
+def _kinks(pts: np.ndarray, window: int, max_kink_deg: float) -> np.ndarray:
+    """Positions where a line's direction steps by more than ``max_kink_deg``.
+
+    The direction of the chord over the ``window`` points after each point is compared with the
+    chord over the ``window`` points before it; the smooth part of this turn (the curvature of
+    a distorted string) is removed by a running median over 8 windows, so only steps remain:
+    where a string edge runs into the harp's frame or into another edge at a shallow angle.
+    Returns the indices at which to cut, at most one per ``window`` points.
+    """
+    n = len(pts)
+    if n < 4 * window:
+        return np.zeros(0, dtype=np.int64)
+    i = np.arange(window, n - window)
+    fwd = pts[i + window] - pts[i]
+    bwd = pts[i] - pts[i - window]
+    turn = np.arctan2(bwd[:, 0] * fwd[:, 1] - bwd[:, 1] * fwd[:, 0],
+                      np.einsum("ij,ij->i", bwd, fwd))
+    from scipy.ndimage import median_filter
+
+    trend = median_filter(turn, size=min(len(turn), 8 * window + 1), mode="nearest")
+    step = np.abs(turn - trend)
+    # the jitter of real edges varies from camera to camera: the threshold is at least
+    # 6 robust standard deviations of the turn itself
+    noise = 1.4826 * float(np.median(step))
+    bad = step > max(np.radians(max_kink_deg), 6.0 * noise)
+    if not np.any(bad):
+        return np.zeros(0, dtype=np.int64)
+    cuts = []
+    s_run, e_run = _runs(bad)
+    for s0, e0 in zip(s_run, e_run, strict=True):
+        cuts.append(int(i[s0 + int(np.argmax(step[s0:e0]))]))
+    return np.array(cuts, dtype=np.int64)
 
 
 def _accept(pts: np.ndarray, length: float, params: LineParams) -> bool:
@@ -385,17 +434,23 @@ def build_lines(
     lines: list[RawLine] = []
     for g in groups:
         idx = np.concatenate([pieces[i] for i in g])
-        pts = xy[idx]
-        seglen = np.hypot(*np.diff(pts, axis=0).T)
-        within = float(sum(np.hypot(*np.diff(xy[pieces[i]], axis=0).T).sum() for i in g))
-        if within < params.min_length_px:
+        # a gap between joined pieces does not count in the length
+        inner = np.concatenate([np.ones(len(pieces[i]), dtype=bool) for i in g])
+        inner[np.cumsum([len(pieces[i]) for i in g])[:-1] - 1] = False
+        step = np.hypot(*np.diff(xy[idx], axis=0).T) * inner[:-1]
+        if step.sum() < params.min_length_px:
             continue
-        if not _accept(pts, within, params):
-            continue
-        d = pdir[idx].mean(axis=0)
-        d /= max(np.hypot(*d), 1e-12)
-        del seglen
-        lines.append(RawLine(points=pts, grad=grad[idx], direction=d, length_px=within))
+        cuts = _kinks(xy[idx], params.kink_window, params.max_kink_deg)
+        bounds = np.concatenate([[0], cuts, [len(idx)]])
+        for a0, b0 in zip(bounds[:-1], bounds[1:], strict=True):
+            sub = idx[a0:b0]
+            within = float(step[a0:b0 - 1].sum()) if b0 - a0 > 1 else 0.0
+            pts = xy[sub]
+            if not _accept(pts, within, params):
+                continue
+            d = pdir[sub].mean(axis=0)
+            d /= max(np.hypot(*d), 1e-12)
+            lines.append(RawLine(points=pts, grad=grad[sub], direction=d, length_px=within))
     _pair(lines, params, float(np.hypot(h, w)))
     n_str = len({ln.string for ln in lines if ln.string is not None})
     if params.pairs == "require" or (params.pairs == "auto" and n_str >= 2):
@@ -403,7 +458,8 @@ def build_lines(
     _number_strings(lines)
     for ln in lines:
         fit_dir = tls_fit(ln.points[:: max(1, len(ln.points) // 500)]).direction
-        ln.polarity = 1 if (fit_dir[0] * ln.grad[:, 1] - fit_dir[1] * ln.grad[:, 0]).mean() > 0 else -1
+        cross = fit_dir[0] * ln.grad[:, 1] - fit_dir[1] * ln.grad[:, 0]
+        ln.polarity = 1 if cross.mean() > 0 else -1
     lines.sort(key=lambda ln: (ln.string if ln.string is not None else 10**9,
                                -ln.polarity, float(ln.points[:, 0].mean())))
     return lines

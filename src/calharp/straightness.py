@@ -1,15 +1,17 @@
 """Smoothing of edge points along a line, and the straightness figures.
 
-Follows section 4.3 and 4.4 of the 2011 calibration-harp note (Tang, Grompone von Gioi, Monasse,
-Morel): the edge points of one line are re-sampled uniformly along the line (step = mean spacing / m,
-linear interpolation), the x(s) and y(s) signals are convolved with a Gaussian of standard deviation
-0.8 sqrt(t^2 - 1) (in units of the original spacing), and every (m t)-th sample is kept. The
-straightness of the resulting points is the RMS distance to their total-least-squares line.
+Follows sections 4.3 and 4.4 of the 2011 calibration-harp note (Tang, Grompone von Gioi, Monasse,
+Morel): the edge points of one line are re-sampled uniformly along the line (step = mean spacing
+/ m, linear interpolation), the x(s) and y(s) signals are convolved with a Gaussian of standard
+deviation 0.8 sqrt(t^2 - 1) (in units of the original spacing), and every (m t)-th sample is
+kept. The straightness of the resulting points is the RMS distance to their total-least-squares
+line.
 
-The kernel is truncated at 4 sigma (the reference code's 0.8 sigma truncation is not copied). Near
-the ends of a line it is also truncated to the line and renormalised: the end samples average the
-points on one side only, which keeps a straight line straight and averages their noise as well
-(a point reflection about the end point would keep the end point's own, unsmoothed, noise).
+The kernel is truncated at 4 sigma (the reference code's 0.8 sigma truncation is not copied).
+Near the ends of a line it is also truncated to the line and renormalised: the end samples
+average the points on one side only, which keeps a straight line straight and averages their
+noise as well (a point reflection about the end point would keep the end point's own, unsmoothed,
+noise).
 """
 
 from __future__ import annotations
@@ -185,7 +187,8 @@ def tls_fit(points: np.ndarray) -> LineFit:
         direction=direction,
         normal=normal,
         residuals_px=r,
-        rms_px=float(np.sqrt(max(w[0], 0.0))),
+        # from the residuals, not sqrt(w[0]): the small eigenvalue loses digits to cancellation
+        rms_px=float(np.sqrt(np.mean(r * r))),
         max_px=float(np.max(np.abs(r))),
         peak_to_peak_px=float(np.max(r) - np.min(r)),
     )

@@ -1,0 +1,582 @@
+"""Figures of a measurement: the detected lines over the photo, and each line's residuals.
+
+Every function draws on its own :class:`matplotlib.figure.Figure` with the Agg canvas (no pyplot,
+no global state, no display needed), imports matplotlib only when called, and writes its file
+atomically with :func:`calharp.io.write_atomic`.
+
+Coordinates are those of the measurement: (0, 0) is the centre of the top-left pixel, x to the
+right, y down; a photo of W x H pixels covers ``(-0.5, W - 0.5) x (-0.5, H - 0.5)``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .io import write_atomic
+from .results import ImageResult, LineResult
+from .straightness import tls_fit
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.colors import Colormap, Normalize
+    from matplotlib.figure import Figure
+
+__all__ = [
+    "plot_lines",
+    "plot_residuals",
+    "plot_image",
+    "plot_field",
+    "lines_png_size",
+    "residual_page_paths",
+    "CMAP",
+]
+
+#: Perceptual colour map of the line RMS, shared by all figures.
+CMAP = "viridis"
+DPI = 100
+# Margins of the lines figure around the photo, in output pixels.
+_ML, _MR, _MT, _MB = 8, 118, 64, 8
+_PER_PAGE = 48
+
+
+# -- helpers ------------------------------------------------------------------------------------
+def _new_figure(width_px: float, height_px: float) -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_px / DPI, height_px / DPI), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path: str | os.PathLike) -> Path:
+    dest = Path(path)
+    write_atomic(dest, lambda tmp: fig.savefig(tmp, dpi=DPI))
+    return dest
+
+
+def _name(image_result: ImageResult) -> str:
+    return Path(image_result.path).name if image_result.path else "<array>"
+
+
+def _fmt(v: float | None, unit: str = " px") -> str:
+    if v is None or not np.isfinite(v):
+        return "n/a"
+    a = abs(v)
+    if a >= 100:
+        s = f"{v:.0f}"
+    elif a >= 10:
+        s = f"{v:.1f}"
+    elif a >= 1:
+        s = f"{v:.2f}"
+    else:
+        s = f"{v:.3g}"
+    return s + unit
+
+
+def _rms_norm(lines: Sequence[LineResult]) -> Normalize:
+    from matplotlib.colors import Normalize
+
+    vals = [ln.rms_px for ln in lines if np.isfinite(ln.rms_px)]
+    vmax = max(vals) if vals else 1.0
+    return Normalize(vmin=0.0, vmax=vmax if vmax > 0 else 1e-3)
+
+
+def _cmap() -> Colormap:
+    import matplotlib
+
+    return matplotlib.colormaps[CMAP]
+
+
+def _label(ln: LineResult) -> str:
+    return f"{ln.id}" if ln.string is None else f"{ln.id}\u00b7s{ln.string}"
+
+
+def _break_gaps(xy: np.ndarray, factor: float = 6.0) -> np.ndarray:
+    """Insert NaN rows where consecutive points are much further apart than usual."""
+    if len(xy) < 3:
+        return xy
+    step = np.hypot(*np.diff(xy, axis=0).T)
+    med = float(np.median(step))
+    cut = np.flatnonzero(step > max(factor * med, 3.0))
+    if cut.size == 0:
+        return xy
+    return np.insert(xy, cut + 1, np.nan, axis=0)
+
+
+def _frame_size(image_result: ImageResult, gray: np.ndarray | None) -> tuple[int, int]:
+    if image_result.width and image_result.height:
+        return int(image_result.width), int(image_result.height)
+    if gray is not None:
+        return int(gray.shape[1]), int(gray.shape[0])
+    pts = [ln.raw_points for ln in image_result.lines if len(ln.raw_points)]
+    pts += [ln.points for ln in image_result.lines if len(ln.points)]
+    if pts:
+        hi = np.nanmax(np.vstack(pts), axis=0)
+        return max(int(np.ceil(hi[0] + 1)), 16), max(int(np.ceil(hi[1] + 1)), 16)
+    return 640, 480
+
+
+def _display_scale(width: int, height: int, max_size: int, min_size: int) -> float:
+    long_side = max(width, height)
+    if long_side > max_size:
+        return max_size / long_side
+    if long_side < min_size:
+        return min_size / long_side
+    return 1.0
+
+
+def lines_png_size(
+    width: int, height: int, *, max_size: int = 2000, min_size: int = 640
+) -> tuple[int, int]:
+    """Size (width, height) in pixels of the PNG :func:`plot_lines` writes for a W x H photo.
+
+    The photo is shown ``round(W s) x round(H s)`` pixels, ``s`` bringing its long side down to
+    `max_size` (or up to `min_size` for small photos), with fixed margins for the title and the
+    colour bar.
+    """
+    s = _display_scale(width, height, max_size, min_size)
+    dw, dh = max(1, round(width * s)), max(1, round(height * s))
+    return dw + _ML + _MR, dh + _MT + _MB
+
+
+def _dimmed(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
+    """The photo as a light, low-contrast float image of dh x dw pixels in [0, 1]."""
+    import cv2
+
+    g = np.asarray(gray)
+    if g.ndim == 3:
+        g = g[..., :3].mean(axis=2)
+    g = np.ascontiguousarray(g, dtype=np.float32)
+    if g.shape != (dh, dw):
+        interp = cv2.INTER_AREA if dw < g.shape[1] else cv2.INTER_LINEAR
+        g = cv2.resize(g, (dw, dh), interpolation=interp)
+    fin = g[np.isfinite(g)]
+    if fin.size == 0:
+        return np.full((dh, dw), 0.8, dtype=np.float32)
+    lo, hi = np.percentile(fin[:: max(1, fin.size // 200_000)], [0.5, 99.5])
+    v = np.clip((g - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
+    return np.nan_to_num(0.5 + 0.42 * v, nan=0.8).astype(np.float32)
+
+
+# -- the lines over the photo -------------------------------------------------------------------
+def plot_lines(
+    image_result: ImageResult,
+    gray_image: np.ndarray | None,
+    path: str | os.PathLike,
+    *,
+    max_size: int = 2000,
+    min_size: int = 640,
+) -> Path:
+    """Draw every detected line over the (dimmed) photo, coloured by its RMS straightness.
+
+    Each line's raw edge points are drawn as a polyline (broken at gaps in the chain) coloured by
+    the line's ``rms_px`` with a perceptual colour map, and labelled ``id·s<string>`` at one end
+    (the two edges of a string at opposite ends). Lines paired with no other edge (``string`` is
+    None) are dashed. The title gives the image name and the pooled figures.
+
+    Parameters
+    ----------
+    image_result : ImageResult
+        The measurement of the photo. Its points must be in photo pixels (a measurement made
+        with a distortion ``model`` holds corrected points, which are drawn as they are).
+    gray_image : ndarray of shape (M, N) or None
+        The photo (any dtype; the gray plane of :func:`calharp.io.read_image`). It may be a
+        reduced plane of the frame (a RAW green plane): it is stretched over the frame of
+        ``image_result.width x image_result.height``. None draws on a plain background.
+    path : str or path-like
+        The file to write (PNG; the format follows the extension).
+    max_size : int
+        Photos with a long side above this are shown downscaled to it.
+    min_size : int
+        Photos with a long side below this are shown enlarged to it, for legible labels.
+
+    Returns
+    -------
+    Path
+        The file written; its pixel size is :func:`lines_png_size` of the frame.
+    """
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.patheffects import withStroke
+
+    width, height = _frame_size(image_result, gray_image)
+    s = _display_scale(width, height, max_size, min_size)
+    dw, dh = max(1, round(width * s)), max(1, round(height * s))
+    fw, fh = lines_png_size(width, height, max_size=max_size, min_size=min_size)
+    fig = _new_figure(fw, fh)
+    ax = fig.add_axes((_ML / fw, _MB / fh, dw / fw, dh / fh))
+    extent = (-0.5, width - 0.5, height - 0.5, -0.5)
+    bg = (_dimmed(gray_image, dw, dh) if gray_image is not None
+          else np.full((dh, dw), 0.85, dtype=np.float32))
+    ax.imshow(bg, cmap="gray", vmin=0.0, vmax=1.0, extent=extent, interpolation="nearest",
+              aspect="auto", resample=False)
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_axis_off()
+
+    lines = image_result.lines
+    norm = _rms_norm(lines)
+    cmap = _cmap()
+    # About 1.8 output pixels of colour inside a 0.6 px black outline each side: the two edges
+    # of a thin string stay apart and the string shows between them.
+    lw = 1.8 * 72.0 / DPI
+    outline = [withStroke(linewidth=lw + 1.2 * 72.0 / DPI, foreground="black")]
+    fontsize = 8.5 if max(dw, dh) < 1000 else 10
+    for ln in lines:
+        xy = ln.raw_points if len(ln.raw_points) >= 2 else ln.points
+        if len(xy) < 2:
+            continue
+        xy = _break_gaps(np.asarray(xy, dtype=np.float64))
+        color = cmap(norm(ln.rms_px))
+        ax.plot(xy[:, 0], xy[:, 1], color=color, lw=lw,
+                ls=(0, (4, 2.5)) if ln.string is None else "-",
+                path_effects=outline, solid_capstyle="butt", zorder=3)
+        ok = xy[np.all(np.isfinite(xy), axis=1)]
+        # Label at the end of larger y (x for near-horizontal lines) for polarity -1, the other
+        # end for +1, so the two edges of a string do not overprint.
+        fit_axis = 1 if np.ptp(ok[:, 1]) >= np.ptp(ok[:, 0]) else 0
+        order = np.argsort(ok[:, fit_axis])
+        end = ok[order[-1]] if ln.polarity < 0 else ok[order[0]]
+        inner = ok[order[-min(len(ok), 40)]] if ln.polarity < 0 else ok[order[min(len(ok), 40) - 1]]
+        # Push the label a little beyond the end, along the line, kept inside the frame.
+        d = end - inner
+        d = d / (np.hypot(*d) or 1.0)
+        pos = end + d * 14.0 / s
+        pos[0] = np.clip(pos[0], 18.0 / s, width - 18.0 / s)
+        pos[1] = np.clip(pos[1], 10.0 / s, height - 10.0 / s)
+        ax.text(pos[0], pos[1], _label(ln), fontsize=fontsize, ha="center", va="center",
+                zorder=5, color="black",
+                bbox={"boxstyle": "round,pad=0.18", "fc": "white", "ec": color, "lw": 1.2,
+                      "alpha": 0.85})
+
+    summ = image_result.summary
+    title = _name(image_result)
+    if image_result.error:
+        sub = f"measurement failed: {image_result.error}"
+    else:
+        sub = (f"{summ.n_lines} lines, pooled RMS {_fmt(summ.rms_px)}, "
+               f"mean line RMS {_fmt(summ.mean_line_rms_px)}, d_max {_fmt(summ.d_max_px)}, "
+               f"max {_fmt(summ.max_px)}")
+    fig.text(_ML / fw, 1 - 6 / fh, title, ha="left", va="top", fontsize=12, weight="bold")
+    fig.text(_ML / fw, 1 - 26 / fh, sub, ha="left", va="top", fontsize=10, wrap=True)
+    fig.text(_ML / fw, 1 - 44 / fh,
+             f"{width}x{height} px; labels id\u00b7s<string>; solid: edge of a paired string, "
+             "dashed: unpaired edge", ha="left", va="top", fontsize=8.5, color="0.3")
+
+    cax = fig.add_axes(((_ML + dw + 16) / fw, (_MB + 0.1 * dh) / fh, 16 / fw, 0.8 * dh / fh))
+    cb = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax)
+    cb.set_label("line RMS (px)")
+    return _save(fig, path)
+
+
+# -- residuals along each line ------------------------------------------------------------------
+def _line_profile(ln: LineResult) -> dict[str, Any] | None:
+    """Positions and residuals of the raw and smoothed points to the line of the smoothed ones."""
+    sm = np.asarray(ln.points, dtype=np.float64).reshape(-1, 2)
+    raw = np.asarray(ln.raw_points, dtype=np.float64).reshape(-1, 2)
+    base = sm if len(sm) >= 2 else raw
+    if len(base) < 2:
+        return None
+    fit = tls_fit(base)
+    out: dict[str, Any] = {"fit": fit}
+    for key, pts in (("sm", sm), ("raw", raw)):
+        d = pts - fit.centroid
+        out[key + "_s"] = d @ fit.direction
+        out[key + "_r"] = d @ fit.normal
+    if len(ln.residuals_px) == len(sm) and len(sm) >= 2:
+        out["sm_r"] = np.asarray(ln.residuals_px, dtype=np.float64)
+    out["s0"] = float(np.min(np.concatenate([out["sm_s"], out["raw_s"]])))
+    extent = [np.max(np.abs(out["sm_r"]))] if len(sm) else [0.0]
+    if len(raw):
+        extent.append(float(np.percentile(np.abs(out["raw_r"]), 99.5)))
+    out["extent"] = float(max(extent))
+    return out
+
+
+def residual_page_paths(
+    path: str | os.PathLike, n_lines: int, per_page: int = _PER_PAGE
+) -> list[Path]:
+    """The files :func:`plot_residuals` writes: `path`, then ``<stem>_2<suffix>``, ``_3``..."""
+    p = Path(path)
+    n_pages = max(1, math.ceil(n_lines / per_page))
+    return [p] + [p.with_name(f"{p.stem}_{k}{p.suffix}") for k in range(2, n_pages + 1)]
+
+
+def _grid(n: int) -> tuple[int, int]:
+    ncols = max(1, min(8, math.ceil(math.sqrt(n * 1.5))))
+    return ncols, max(1, math.ceil(n / ncols))
+
+
+def plot_residuals(
+    image_result: ImageResult,
+    path: str | os.PathLike,
+    *,
+    exaggerate: float | None = None,
+    per_page: int = _PER_PAGE,
+) -> list[Path]:
+    """Residuals of each line along its length, one small panel per line (the seed's Fig. 7).
+
+    In each panel x is the position along the line (px, from its first point) and y the signed
+    distance (px) to the TLS line of the smoothed points: raw edge points in thin grey, smoothed
+    points coloured by the line's RMS (the colour map of :func:`plot_lines`) with markers. The
+    panel title gives the line id, string, RMS and peak-to-peak of the smoothed points. All panels
+    share one y range unless the lines differ by more than a factor 5 in extent (then each panel
+    has its own, and the page says so).
+
+    Parameters
+    ----------
+    image_result : ImageResult
+    path : str or path-like
+        The first page (PNG). With more than `per_page` lines the next pages are
+        ``<stem>_2<suffix>``, ``<stem>_3<suffix>``... (see :func:`residual_page_paths`); lines go
+        in id order. With no line a single page says so.
+    exaggerate : float, optional
+        When given, page 1 also shows a map of the frame with every line drawn as its smoothed
+        points, their residual magnified by this factor about the TLS line (the bow of the
+        lines made visible); the grey segment is the TLS line.
+    per_page : int
+        Panels per page.
+
+    Returns
+    -------
+    list of Path
+        The pages written.
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    if per_page < 1:
+        raise ValueError(f"per_page should be >= 1, got {per_page}")
+    if exaggerate is not None and not (np.isfinite(exaggerate) and exaggerate > 0):
+        raise ValueError(f"exaggerate should be a positive number, got {exaggerate!r}")
+    lines = sorted(image_result.lines, key=lambda ln: ln.id)
+    pages = residual_page_paths(path, len(lines), per_page)
+    name = _name(image_result)
+    if not lines:
+        fig = _new_figure(640, 240)
+        msg = (f"measurement failed: {image_result.error}" if image_result.error
+               else "no line detected")
+        fig.text(0.5, 0.6, f"{name}: residuals", ha="center", fontsize=12, weight="bold")
+        fig.text(0.5, 0.4, msg, ha="center", fontsize=10, wrap=True)
+        return [_save(fig, pages[0])]
+
+    profiles = [_line_profile(ln) for ln in lines]
+    extents = np.array([p["extent"] for p in profiles if p is not None and p["extent"] > 0])
+    common = None
+    if extents.size and float(np.max(extents)) <= 5.0 * float(np.median(extents)):
+        common = 1.08 * float(np.max(extents))
+    norm = _rms_norm(lines)
+    cmap = _cmap()
+    summ = image_result.summary
+    written = []
+    for k, page in enumerate(pages):
+        chunk = list(range(k * per_page, min(len(lines), (k + 1) * per_page)))
+        ncols, nrows = _grid(len(chunk))
+        pw, ph = 250, 150
+        map_h = 0
+        if exaggerate is not None and k == 0:
+            fw0, fh0 = _frame_size(image_result, None)
+            map_h = int(min(560, max(300, ncols * pw * 0.5 * fh0 / fw0)))
+        head = 86
+        fw, fh = ncols * pw + 80, nrows * ph + head + 50 + map_h
+        fig = _new_figure(fw, fh)
+        gs = fig.add_gridspec(nrows, ncols, left=70 / fw, right=1 - 10 / fw,
+                              bottom=50 / fh, top=1 - (head + map_h) / fh,
+                              hspace=0.55, wspace=0.28)
+        for j, idx in enumerate(chunk):
+            ln, prof = lines[idx], profiles[idx]
+            ax = fig.add_subplot(gs[j // ncols, j % ncols])
+            ax.tick_params(labelsize=7, length=2, pad=1.5)
+            ax.xaxis.set_major_locator(MaxNLocator(nbins=3, integer=True))
+            ax.yaxis.set_major_locator(MaxNLocator(nbins=4, symmetric=common is not None))
+            if common is not None and j % ncols:
+                ax.tick_params(labelleft=False)
+            ax.axhline(0.0, color="0.6", lw=0.6, zorder=1)
+            # A plain text rather than set_title: title placement costs a layout pass per axes.
+            ax.text(0.5, 1.03, f"{_label(ln)}  rms {_fmt(ln.rms_px, '')}  p2p "
+                    f"{_fmt(ln.peak_to_peak_px, '')}", fontsize=7.5, ha="center",
+                    va="bottom", transform=ax.transAxes)
+            if prof is None:
+                ax.text(0.5, 0.5, "too few points", ha="center", va="center",
+                        transform=ax.transAxes, fontsize=8)
+                continue
+            color = cmap(norm(ln.rms_px))
+            if len(prof["raw_s"]):
+                o = np.argsort(prof["raw_s"], kind="stable")
+                xy = _break_gaps(np.column_stack([prof["raw_s"][o] - prof["s0"],
+                                                  prof["raw_r"][o]]), factor=8.0)
+                ax.plot(xy[:, 0], xy[:, 1], color="0.55", lw=0.5, zorder=2)
+            if len(prof["sm_s"]):
+                ax.plot(prof["sm_s"] - prof["s0"], prof["sm_r"], color=color, lw=1.1,
+                        marker="o", ms=2.4, mec="black", mew=0.4, zorder=3)
+            if common is not None:
+                ax.set_ylim(-common, common)
+            ax.margins(x=0.01)
+        fig.supxlabel("position along the line (px)", fontsize=9, y=8 / fh, va="bottom")
+        fig.supylabel("residual (px)", fontsize=9, x=8 / fw, ha="left")
+        first, last = chunk[0], chunk[-1]
+        page_note = (f"page {k + 1}/{len(pages)}: lines {lines[first].id}-{lines[last].id} "
+                     f"of {len(lines)}; " if len(pages) > 1 else "")
+        yr = (f"common y range \u00b1{_fmt(common)}" if common is not None
+              else "y range per panel (lines differ a lot)")
+        fig.text(10 / fw, 1 - 6 / fh, f"{name}: residuals to each line's TLS line", ha="left",
+                 va="top", fontsize=12, weight="bold")
+        fig.text(10 / fw, 1 - 26 / fh,
+                 f"{summ.n_lines} lines, pooled RMS {_fmt(summ.rms_px)}, d_max "
+                 f"{_fmt(summ.d_max_px)}; grey: raw edge points, colour (line RMS): smoothed "
+                 "points", ha="left", va="top", fontsize=9)
+        fig.text(10 / fw, 1 - 44 / fh, page_note + yr + "; title: id\u00b7s<string>, rms and "
+                 "peak-to-peak of the smoothed points (px)", ha="left", va="top", fontsize=8.5,
+                 color="0.3")
+        if map_h:
+            _residual_map(fig, image_result, lines, profiles, float(exaggerate or 1.0), norm,
+                          rect=(70 / fw, 1 - (head + map_h - 30) / fh, 1 - 80 / fw,
+                                (map_h - 50) / fh))
+        written.append(_save(fig, page))
+    return written
+
+
+def _residual_map(fig: Figure, image_result: ImageResult, lines: Sequence[LineResult],
+                  profiles: Sequence[dict[str, Any] | None], k: float, norm: Normalize,
+                  rect: tuple[float, float, float, float]) -> None:
+    width, height = _frame_size(image_result, None)
+    ax = fig.add_axes(rect)
+    cmap = _cmap()
+    for ln, prof in zip(lines, profiles, strict=True):
+        if prof is None or not len(prof["sm_s"]):
+            continue
+        fit = prof["fit"]
+        s, r = prof["sm_s"], prof["sm_r"]
+        ends = fit.centroid + np.outer([s.min(), s.max()], fit.direction)
+        ax.plot(ends[:, 0], ends[:, 1], color="0.7", lw=0.6, zorder=1)
+        q = fit.centroid + np.outer(s, fit.direction) + np.outer(k * r, fit.normal)
+        ax.plot(q[:, 0], q[:, 1], color=cmap(norm(ln.rms_px)), lw=1.3, zorder=2)
+    ax.set_xlim(-0.5, width - 0.5)
+    ax.set_ylim(height - 0.5, -0.5)
+    ax.set_aspect("equal", adjustable="box")
+    ax.tick_params(labelsize=7)
+    ax.set_title(f"smoothed points, residuals magnified \u00d7{k:g} about each TLS line (grey)",
+                 fontsize=9)
+
+
+# -- everything for one photo -------------------------------------------------------------------
+def plot_image(
+    image_result: ImageResult,
+    gray_image: np.ndarray | None,
+    out_dir: str | os.PathLike,
+    stem: str,
+    *,
+    max_size: int = 2000,
+    exaggerate: float | None = None,
+) -> list[Path]:
+    """Write ``{stem}_lines.png`` and ``{stem}_residuals.png`` (plus any further pages).
+
+    Parameters
+    ----------
+    image_result : ImageResult
+    gray_image : ndarray or None
+        The photo, see :func:`plot_lines`.
+    out_dir : str or path-like
+        Created if missing.
+    stem : str
+        File name prefix.
+    max_size : int
+        See :func:`plot_lines`.
+    exaggerate : float, optional
+        See :func:`plot_residuals`.
+
+    Returns
+    -------
+    list of Path
+        The files written, the lines figure first.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [plot_lines(image_result, gray_image, out / f"{stem}_lines.png", max_size=max_size)]
+    paths += plot_residuals(image_result, out / f"{stem}_residuals.png", exaggerate=exaggerate)
+    return paths
+
+
+# -- a distortion field -------------------------------------------------------------------------
+def plot_field(
+    model: Any,
+    image_size: Sequence[int],
+    path: str | os.PathLike,
+    *,
+    step: float | None = None,
+    title: str | None = None,
+) -> Path:
+    """Draw the displacement ``undistort(p) - p`` of a distortion model over the frame.
+
+    The background is the displacement magnitude (px, with contours), the arrows its direction
+    on a coarse grid, magnified so the longest is about one grid step (the factor is printed).
+
+    Parameters
+    ----------
+    model : object with ``undistort(xy)``, or a callable mapping (N, 2) to (N, 2)
+    image_size : (width, height)
+    path : str or path-like
+    step : float, optional
+        Arrow spacing in pixels (about 1/16 of the long side by default).
+    title : str, optional
+
+    Returns
+    -------
+    Path
+    """
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    undistort = model.undistort if hasattr(model, "undistort") else model
+    width, height = int(image_size[0]), int(image_size[1])
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image_size should be (width, height) > 0, got {image_size!r}")
+    # Magnitude on a grid of about 160 samples along the long side.
+    n = 160
+    gx = np.linspace(-0.5, width - 0.5, max(2, round(n * width / max(width, height))))
+    gy = np.linspace(-0.5, height - 0.5, max(2, round(n * height / max(width, height))))
+    xx, yy = np.meshgrid(gx, gy)
+    p = np.column_stack([xx.ravel(), yy.ravel()])
+    dq = np.asarray(undistort(p), dtype=np.float64).reshape(-1, 2) - p
+    mag = np.hypot(dq[:, 0], dq[:, 1]).reshape(xx.shape)
+
+    step = float(step) if step else max(width, height) / 16.0
+    ax_ = np.arange(step / 2, width, step)
+    ay_ = np.arange(step / 2, height, step)
+    qx, qy = np.meshgrid(ax_, ay_)
+    qp = np.column_stack([qx.ravel(), qy.ravel()])
+    qd = np.asarray(undistort(qp), dtype=np.float64).reshape(-1, 2) - qp
+    qmax = float(np.nanmax(np.hypot(qd[:, 0], qd[:, 1]))) if len(qd) else 0.0
+    gain = 0.9 * step / qmax if qmax > 0 else 1.0
+
+    disp_w = 900
+    disp_h = round(disp_w * height / width)
+    fw, fh = disp_w + 150, disp_h + 90
+    fig = _new_figure(fw, fh)
+    ax = fig.add_axes((50 / fw, 40 / fh, disp_w / fw, disp_h / fh))
+    fin = mag[np.isfinite(mag)]
+    vmax = float(fin.max()) if fin.size and fin.max() > 0 else 1.0
+    norm = Normalize(0.0, vmax)
+    ax.imshow(mag, cmap="magma", norm=norm, extent=(-0.5, width - 0.5, height - 0.5, -0.5),
+              interpolation="bilinear", aspect="auto")
+    if fin.size and np.ptp(fin) > 0:
+        cs = ax.contour(xx, yy, mag, levels=8, colors="white", linewidths=0.5, alpha=0.6)
+        ax.clabel(cs, fontsize=7, fmt=lambda v: f"{v:.3g}")
+    ax.quiver(qp[:, 0], qp[:, 1], qd[:, 0] * gain, qd[:, 1] * gain, angles="xy",
+              scale_units="xy", scale=1.0, color="cyan", width=0.0025)
+    ax.set_xlim(-0.5, width - 0.5)
+    ax.set_ylim(height - 0.5, -0.5)
+    ax.tick_params(labelsize=8)
+    name = title or getattr(model, "type_name", "") or type(model).__name__
+    fig.text(50 / fw, 1 - 8 / fh, f"{name}: undistort(p) - p over {width}x{height} px",
+             ha="left", va="top", fontsize=12, weight="bold")
+    fig.text(50 / fw, 1 - 30 / fh, f"max {_fmt(vmax)}; arrows magnified \u00d7{gain:.3g}",
+             ha="left", va="top", fontsize=9)
+    cax = fig.add_axes(((60 + disp_w) / fw, (40 + 0.1 * disp_h) / fh, 16 / fw,
+                        0.8 * disp_h / fh))
+    fig.colorbar(ScalarMappable(norm=norm, cmap="magma"), cax=cax).set_label("displacement (px)")
+    return _save(fig, path)

@@ -1,0 +1,171 @@
+"""Tests of the figures (calharp.plot) on synthetic results built from numbers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calharp.plot import (
+    lines_png_size,
+    plot_field,
+    plot_image,
+    plot_lines,
+    plot_residuals,
+    residual_page_paths,
+)
+from calharp.results import ImageResult, LineResult
+from calharp.straightness import tls_fit
+
+# Margins of the lines figure (left, top) in output pixels, as documented by lines_png_size.
+ML, MT = 8, 64
+
+
+def make_line(k: int, p0, p1, *, string: int | None = 0, polarity: int = 1, n: int = 600,
+              noise: float = 0.2, bow: float = 0.0, seed: int = 0) -> LineResult:
+    """A line from p0 to p1 with Gaussian noise and an optional parabolic bow (px)."""
+    rng = np.random.default_rng(seed + k)
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    u = np.linspace(0.0, 1.0, n)
+    d = (p1 - p0) / np.hypot(*(p1 - p0))
+    nrm = np.array([-d[1], d[0]])
+    off = bow * 4 * u * (1 - u) + rng.normal(0.0, noise, n)
+    raw = p0 + np.outer(u, p1 - p0) + np.outer(off, nrm)
+    pts = np.array([raw[i:i + 30].mean(axis=0) for i in range(0, n - 29, 30)])
+    fit, raw_fit = tls_fit(pts), tls_fit(raw)
+    return LineResult(
+        id=k, string=string, polarity=polarity, n_points=n,
+        length_px=float(np.hypot(*(p1 - p0))), angle_deg=fit.angle_deg, rms_px=fit.rms_px,
+        rms_raw_px=raw_fit.rms_px, max_px=fit.max_px, peak_to_peak_px=fit.peak_to_peak_px,
+        points=pts, raw_points=raw, residuals_px=fit.residuals_px,
+    )
+
+
+def make_result(width: int, height: int, lines: list[LineResult]) -> ImageResult:
+    return ImageResult(path=f"/some/where/synthetic_{width}x{height}.png", width=width,
+                       height=height, lines=lines)
+
+
+def read_png(path: Path) -> np.ndarray:
+    assert path.is_file()
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None
+    return img
+
+
+def chroma(img: np.ndarray, x: float, y: float, r: int = 1) -> int:
+    """Largest colour saturation (max - min channel) in a small window around (x, y)."""
+    xi, yi = round(x), round(y)
+    win = img[yi - r:yi + r + 1, xi - r:xi + r + 1].astype(int)
+    return int((win.max(axis=2) - win.min(axis=2)).max())
+
+
+def to_png(x: float, y: float, s: float) -> tuple[float, float]:
+    """Photo coordinates (pixel centres at integers) to pixel coordinates of the lines PNG."""
+    return ML + (x + 0.5) * s - 0.5, MT + (y + 0.5) * s - 0.5
+
+
+@pytest.fixture(scope="module")
+def big():
+    """A 4000 x 2500 photo with two vertical lines (one string) and an unpaired slanted one."""
+    w, h = 4000, 2500
+    gray = np.full((h, w), 150.0, np.float32)
+    gray += np.linspace(-40, 40, w, dtype=np.float32)[None, :]
+    lines = [
+        make_line(0, (1000, 100), (1000, 2400), string=0, polarity=1, bow=3.0),
+        make_line(1, (1040, 100), (1040, 2400), string=0, polarity=-1, bow=3.0),
+        make_line(2, (3000, 200), (3300, 2300), string=None, noise=0.5),
+    ]
+    return make_result(w, h, lines), gray
+
+
+def test_plot_lines_downscaled(tmp_path, big):
+    res, gray = big
+    out = plot_lines(res, gray, tmp_path / "lines.png", max_size=800)
+    img = read_png(out)
+    s = 800 / 4000
+    assert (img.shape[1], img.shape[0]) == lines_png_size(4000, 2500, max_size=800)
+    assert img.shape[1] > 800 and img.shape[0] > 500  # photo area plus margins
+    # The dimmed photo is gray: no colour away from the lines.
+    for x, y in [(2000, 1250), (500, 600), (3600, 1800)]:
+        assert chroma(img, *to_png(x, y, s)) < 8
+    # The lines are coloured where they are, in the downscaled coordinates.
+    for x, y in [(1000, 700), (1040, 1800), (3000 + 300 * 0.5, 1250)]:
+        assert chroma(img, *to_png(x, y, s)) > 40, (x, y)
+    # A vertical line at x = 1000 is not drawn 2 display pixels (10 photo px) off to the left.
+    px, py = to_png(1000, 1000, s)
+    assert chroma(img, px - 4, py, r=0) < 8
+
+
+def test_plot_lines_small_photo_enlarged_and_no_photo(tmp_path):
+    lines = [make_line(0, (50, 20), (60, 280), string=None),
+             make_line(1, (300, 20), (310, 280), string=None)]
+    res = make_result(400, 300, lines)
+    gray = np.random.default_rng(3).uniform(0, 255, (300, 400)).astype(np.uint8)
+    img = read_png(plot_lines(res, gray, tmp_path / "a.png"))
+    assert (img.shape[1], img.shape[0]) == lines_png_size(400, 300)
+    s = 640 / 400  # shown with a long side of 640 px
+    assert chroma(img, *to_png(55, 150, s), r=3) > 40  # dashed: look around
+    assert chroma(img, *to_png(180, 150, s)) < 8
+    img2 = read_png(plot_lines(res, None, tmp_path / "b.png"))
+    assert img2.shape == img.shape
+
+
+def test_plot_lines_failed_image(tmp_path):
+    res = ImageResult(path="x.png", width=320, height=240, lines=[], error="unreadable")
+    img = read_png(plot_lines(res, None, tmp_path / "f.png"))
+    assert (img.shape[1], img.shape[0]) == lines_png_size(320, 240)
+
+
+def test_plot_residuals_zero_lines(tmp_path):
+    res = make_result(640, 480, [])
+    paths = plot_residuals(res, tmp_path / "r.png")
+    assert paths == [tmp_path / "r.png"]
+    assert read_png(paths[0]).shape[0] > 100
+
+
+def test_plot_residuals_pages(tmp_path):
+    lines = [make_line(k, (20 + 6 * k, 10), (25 + 6 * k, 470), string=k // 2, n=120, bow=k % 3)
+             for k in range(100)]
+    res = make_result(640, 480, lines)
+    paths = plot_residuals(res, tmp_path / "img_residuals.png")
+    assert paths == residual_page_paths(tmp_path / "img_residuals.png", 100)
+    assert [p.name for p in paths] == ["img_residuals.png", "img_residuals_2.png",
+                                       "img_residuals_3.png"]
+    sizes = [read_png(p).shape for p in paths]
+    assert sizes[0] == sizes[1] and sizes[2][0] < sizes[0][0]  # last page: 4 lines, fewer rows
+    assert sorted(tmp_path.iterdir()) == sorted(paths)  # no temporary file left
+
+
+def test_plot_residuals_draws_and_exaggerates(tmp_path, big):
+    res, _ = big
+    plain = read_png(plot_residuals(res, tmp_path / "p.png")[0])
+    assert (plain.max(axis=2).astype(int) - plain.min(axis=2)).max() > 40  # coloured curves
+    ex = read_png(plot_residuals(res, tmp_path / "e.png", exaggerate=50)[0])
+    assert ex.shape[0] > plain.shape[0]  # the map is added above the panels
+    with pytest.raises(ValueError):
+        plot_residuals(res, tmp_path / "bad.png", exaggerate=-1)
+
+
+def test_plot_image_and_no_raw_points(tmp_path):
+    ln = make_line(0, (100, 10), (110, 470))
+    bare = LineResult(**{**ln.__dict__, "id": 1, "raw_points": np.zeros((0, 2)), "string": None})
+    res = make_result(640, 480, [ln, bare])
+    gray = np.full((480, 640), 100, np.uint8)
+    paths = plot_image(res, gray, tmp_path / "out", "harp")
+    assert [p.name for p in paths] == ["harp_lines.png", "harp_residuals.png"]
+    for p in paths:
+        read_png(p)
+
+
+def test_plot_field(tmp_path):
+    from calharp.models import DivisionModel
+
+    model = DivisionModel((640, 480), k=(-0.1,))
+    img = read_png(plot_field(model, (640, 480), tmp_path / "field.png"))
+    assert img.shape[0] > 300 and img.shape[1] > 600
+    # A plain callable also works; zero displacement must not fail.
+    read_png(plot_field(lambda p: p, (640, 480), tmp_path / "id.png"))
