@@ -115,8 +115,9 @@ def _fmt(v: float | None, nd: int = 4) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
 
 
-def print_table(result, file=sys.stdout) -> None:
+def print_table(result, file=None) -> None:
     """Print a readable table of a MeasureResult."""
+    file = sys.stdout if file is None else file
     for im in result.images:
         if im.error is not None:
             continue

@@ -82,13 +82,34 @@ def _check_truncated(path: Path, data: bytes) -> None:
     elif ext in (".jpg", ".jpeg"):
         if not data.startswith(b"\xff\xd8"):
             raise InputError(f"{path}: not a JPEG file (bad signature)")
-        if b"\xff\xd9" not in data[-1024:]:
+        if b"\xff\xd9" not in data[-1024:] and not _jpeg_decodes(data):
             raise InputError(f"{path}: truncated JPEG file (no end marker); copy the photo again")
+
+
+def _jpeg_decodes(data: bytes) -> bool:
+    """Whether a JPEG without an end marker near its end still decodes whole (trailing data)."""
+    import io as _io
+
+    from PIL import Image, ImageFile
+
+    ImageFile.LOAD_TRUNCATED_IMAGES = False
+    try:
+        with Image.open(_io.BytesIO(data)) as im:
+            im.load()
+        return True
+    except Exception:
+        return False
 
 
 def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
     """Decode a photo with its own bit depth; return (array, bit_depth)."""
     import cv2
+
+    # our own one-line errors replace OpenCV's decoder chatter on stderr
+    try:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    except AttributeError:  # older OpenCV builds without the logging utilities
+        pass
 
     ext = path.suffix.lower()
     if ext in (".tif", ".tiff"):
@@ -117,6 +138,8 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
         raise InputError(_too_big(path, size[0], size[1], max_pixels))
     buf = np.frombuffer(data, dtype=np.uint8)
     arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION)
+    if arr is None and ext in (".pgm", ".ppm", ".pnm", ".pbm"):
+        raise InputError(f"{path}: truncated or corrupt PNM file; copy the photo again")
     if arr is None:
         raise InputError(
             f"{path}: not a readable image (PNG, JPEG, TIFF, PGM; RAW with calharp[raw])"

@@ -1,0 +1,20 @@
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = ROOT.parent / "shared" / "data"
+BUNDLED = ROOT / "src" / "calharp" / "data"
+
+
+def shared(rel: str) -> Path:
+    """A photo of ../shared/data, or skip the test when it is absent (fresh clones elsewhere)."""
+    p = SHARED_DATA / rel
+    if not p.exists():
+        pytest.skip(f"{p} not available")
+    return p
+
+
+@pytest.fixture(scope="session")
+def harp_photo() -> Path:
+    return BUNDLED / "harp_test.png"
