@@ -18,3 +18,9 @@ def shared(rel: str) -> Path:
 @pytest.fixture(scope="session")
 def harp_photo() -> Path:
     return BUNDLED / "harp_test.png"
+
+
+@pytest.fixture(scope="session")
+def shared_photo():
+    """``shared_photo("discorpy/x.jpg")``: a path in ../shared/data, or skip if it is absent."""
+    return shared

@@ -1,0 +1,76 @@
+"""Real photos: the bundled harp photo, and line grids from ../shared/data (skipped if absent)."""
+
+import numpy as np
+import pytest
+
+from calharp import measure_image
+from calharp.straightness import tls_fit
+
+
+def _span(points):
+    f = tls_fit(points)
+    return float(np.ptp((points - f.centroid) @ f.direction))
+
+
+@pytest.fixture(scope="module")
+def harp_result(harp_photo):
+    return measure_image(harp_photo)
+
+
+def test_harp_every_string_both_edges_one_line_each(harp_result):
+    res = harp_result
+    strings = {}
+    for ln in res.lines:
+        assert ln.string is not None  # nothing unpaired: no ring, no frame
+        strings.setdefault(ln.string, []).append(ln)
+    # 11 strings cross this photo (10 fully, one inside the vignetting on the left)
+    assert len(strings) >= 10
+    for s, lines in strings.items():
+        assert sorted(ln.polarity for ln in lines) == [-1, 1], f"string {s}"
+    # the strings of the bright middle of the frame are measured from top to bottom
+    middle = [ln for ln in res.lines if 500 < ln.points[:, 0].mean() < 1600]
+    assert len(middle) >= 12
+    for ln in middle:
+        assert _span(ln.raw_points) > 0.85 * res.height, f"line {ln.id} cut short"
+
+
+def test_harp_nothing_on_the_vignetting_ring(harp_result, harp_photo):
+    from calharp.io import read_image
+
+    gray = read_image(harp_photo).gray
+    for ln in harp_result.lines:
+        assert 80 <= ln.angle_deg <= 100  # the strings are near vertical; the ring is not
+        # a string edge has the bright sheet on one side: the ring's dark band has not
+        p = np.rint(ln.raw_points).astype(int)
+        bright = np.percentile(gray[p[:, 1], np.clip(p[:, 0] + 6, 0, gray.shape[1] - 1)], 50)
+        dark = np.percentile(gray[p[:, 1], np.clip(p[:, 0] - 6, 0, gray.shape[1] - 1)], 50)
+        assert max(bright, dark) > 60
+
+
+def test_harp_is_strongly_barrel(harp_result):
+    # the source's own crude check says about 2.7 px RMS before correction
+    assert 1.5 < harp_result.summary.rms_px < 6.0
+    # strings bow away from the centre: the line's middle is farther from the image centre
+    cx = harp_result.width / 2
+    for ln in harp_result.lines:
+        x = ln.raw_points[:, 0]
+        if abs(x.mean() - cx) < 300 or _span(ln.raw_points) < 1000:
+            continue
+        ends = 0.5 * (x[:20].mean() + x[-20:].mean())
+        mid = x[len(x) // 2 - 10: len(x) // 2 + 10].mean()
+        assert abs(mid - cx) > abs(ends - cx)
+
+
+def test_line_grid_both_directions_joined_across_crossings(shared_photo):
+    res = measure_image(shared_photo("discorpy/line_pattern_01.jpg"))
+    ang = np.array([ln.angle_deg for ln in res.lines])
+    horizontal = [ln for ln, a in zip(res.lines, ang, strict=True) if a < 45 or a > 135]
+    vertical = [ln for ln, a in zip(res.lines, ang, strict=True) if 45 <= a <= 135]
+    # about 35 grid lines each way, two edges each
+    assert len(horizontal) >= 60 and len(vertical) >= 60
+    # each edge crosses some 40 grid lines: joined, it spans the frame
+    h_span = np.median([_span(ln.raw_points) for ln in horizontal])
+    v_span = np.median([_span(ln.raw_points) for ln in vertical])
+    assert h_span > 0.9 * res.width and v_span > 0.9 * res.height
+    # the joins are right: a wrong join would show as a step of a grid spacing (62 px)
+    assert max(ln.max_px for ln in res.lines) < 5.0
