@@ -294,11 +294,14 @@ def _accept(pts: np.ndarray, length: float, params: LineParams) -> bool:
     span = float(np.ptp(s))
     if fit.peak_to_peak_px > params.max_sagitta_ratio * span:
         return False
-    # roughness: residual to a smooth curve of the line's own axis
-    sn = (s - s.mean()) / max(span / 2, 1e-9)
-    deg = min(5, len(pts) // 10)
-    coef = np.polynomial.chebyshev.chebfit(sn, fit.residuals_px, deg)
-    rough = fit.residuals_px - np.polynomial.chebyshev.chebval(sn, coef)
+    # roughness: residual to a smooth curve of the line's own axis (on at most 400 points:
+    # plenty for an RMS, and the least-squares fit stays cheap on long lines)
+    k = max(1, len(pts) // 400)
+    sn = (s[::k] - s.mean()) / max(span / 2, 1e-9)
+    r = fit.residuals_px[::k]
+    deg = min(5, len(sn) // 10)
+    coef = np.polynomial.chebyshev.chebfit(sn, r, deg)
+    rough = r - np.polynomial.chebyshev.chebval(sn, coef)
     return float(np.sqrt(np.mean(rough**2))) <= params.max_roughness_px
 
 
