@@ -37,9 +37,12 @@ sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS dist
 points to their total-least-squares line. Results: a table on stdout, and on request JSON
 (schema calharp.measure/1, docs/schema-measure.md), CSV and pictures.
 
-With --model, the edge points are corrected by a distortion model (calharp.model/1 JSON, or a
-third-party calibration) before smoothing: the figures are then the residual straightness of the
-correction, with no image resampling.
+With --model, the edge points are corrected by a distortion model before smoothing: the figures
+are then the residual straightness of the correction, with no image resampling. The model is a
+calharp.model/1 JSON (calharp calibrate), or any tool's calibration: OpenCV YAML/XML/JSON
+(camera_matrix + distortion_coefficients, rational or fisheye), COLMAP cameras.txt (OPENCV,
+FULL_OPENCV, RADIAL, OPENCV_FISHEYE, ...; its half-pixel offset is removed) or mrcal
+.cameramodel (LENSMODEL_OPENCV4..12): one absolute yardstick for every calibration tool.
 """
 
 
@@ -59,7 +62,14 @@ def _measure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="DIR",
                    help="write for each photo a picture of its lines and of their residuals")
     p.add_argument("--model", metavar="MODEL",
-                   help="correct the edge points with this distortion model before measuring")
+                   help="correct the edge points with this distortion model before measuring: "
+                        "a calharp.model/1 JSON, or a third-party calibration (OpenCV YAML/XML, "
+                        "COLMAP cameras.txt, mrcal .cameramodel)")
+    p.add_argument("--camera-id", type=int,
+                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
+    p.add_argument("--scale-model", action="store_true",
+                   help="rescale a third-party calibration made for another image size (for "
+                        "photos that are plain resizes of the calibrated frame; default: refuse)")
     p.add_argument("-t", "--subsample", type=float, default=30.0, metavar="T",
                    help="smoothing/sub-sampling factor t, Gaussian sigma 0.8 sqrt(t^2-1) "
                         "(default: 30; 1 = no smoothing)")
@@ -140,19 +150,36 @@ def print_table(result, file=None) -> None:
           f"d_max {_fmt(s.d_max_px)} px", file=file)
 
 
-def _load_model(path: str):
+def _load_model(path: str, camera_id: int | None = None):
+    """A calharp model file, or a third-party calibration (OpenCV, COLMAP, mrcal)."""
     from .io import InputError
+    from .thirdparty import is_third_party, load_calibration
 
     try:
+        if is_third_party(path):
+            return load_calibration(path, camera_id=camera_id)
         from .models import load_model
-    except ImportError as exc:  # pragma: no cover - models ship with the package
-        raise InputError(f"models unavailable: {exc}") from None
-    try:
+
         return load_model(path)
     except FileNotFoundError:
         raise InputError(f"{path}: no such model file") from None
     except (ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{path}: not a usable model file ({exc})") from None
+
+
+def _model_for(model, path: str, width: int, height: int, scale: bool, name: str):
+    """The model fitted to a photo's size: refuse a mismatch unless asked to rescale."""
+    from .io import InputError
+
+    size = getattr(model, "image_size", None)
+    if size is None or (int(size[0]), int(size[1])) == (width, height):
+        return model
+    if scale and hasattr(model, "scaled_to"):
+        return model.scaled_to(width, height)
+    hint = (" pass --scale-model if the photo is a resize of the calibrated frame"
+            if hasattr(model, "scaled_to") else "")
+    raise InputError(f"{name}: the model {path} is for {size[0]}x{size[1]} images, the photo is "
+                     f"{width}x{height};{hint or ' use a model made for this image size'}")
 
 
 def cmd_measure(a: argparse.Namespace) -> int:
@@ -161,12 +188,14 @@ def cmd_measure(a: argparse.Namespace) -> int:
     from .results import ImageResult, MeasureResult
 
     params = _params_from_args(a)
-    model = _load_model(a.model) if a.model else None
+    model = _load_model(a.model, a.camera_id) if a.model else None
     results = []
     for path in a.images:
         try:
             img = read_image(path, channel=params.channel, max_pixels=params.max_pixels)
-            r = measure_image(img, params, model=model)
+            m = None if model is None else _model_for(model, a.model, img.width, img.height,
+                                                      a.scale_model, str(path))
+            r = measure_image(img, params, model=m)
             if a.plot:
                 from .plot import plot_image
 
