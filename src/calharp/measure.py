@@ -21,7 +21,7 @@ from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .support import assign_points, detect_segments
 
-__all__ = ["MeasureParams", "measure", "measure_image", "NoLinesError"]
+__all__ = ["MeasureParams", "measure", "measure_image", "remeasure", "NoLinesError"]
 
 
 class NoLinesError(InputError):
@@ -84,6 +84,50 @@ def _corrector(model: Any) -> Corrector | None:
     return model.undistort
 
 
+def _line_result(k: int, string: int | None, polarity: int, pts: np.ndarray, length: float,
+                 p: MeasureParams, correct: Corrector | None) -> LineResult:
+    if correct is not None:
+        pts = np.asarray(correct(pts), dtype=np.float64)
+    sm = smooth_points(pts, t=p.t, m=p.m)
+    raw_fit = tls_fit(pts)
+    fit = tls_fit(sm) if len(sm) >= 2 else raw_fit
+    return LineResult(
+        id=k, string=string, polarity=polarity, n_points=len(pts), length_px=float(length),
+        angle_deg=fit.angle_deg, rms_px=fit.rms_px, rms_raw_px=raw_fit.rms_px,
+        max_px=fit.max_px, peak_to_peak_px=fit.peak_to_peak_px, points=sm, raw_points=pts,
+        residuals_px=fit.residuals_px,
+    )
+
+
+def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = None
+              ) -> ImageResult:
+    """The figures of an already measured photo after correcting its edge points by a model.
+
+    The raw edge points of each line (in photo pixels, uncorrected) go through ``model`` and the
+    same smoothing and straightness as :func:`measure_image` with ``model=``, without detecting
+    the edges again.
+
+    Parameters
+    ----------
+    result : ImageResult
+        A measurement made without a model.
+    model : object with ``undistort(xy)`` or a callable
+    params : MeasureParams, optional
+        Smoothing parameters (``t``, ``m``); those of the measurement by default.
+
+    Returns
+    -------
+    ImageResult
+    """
+    p = params or MeasureParams()
+    correct = _corrector(model)
+    lines = [_line_result(ln.id, ln.string, ln.polarity, ln.raw_points, ln.length_px, p, correct)
+             for ln in result.lines]
+    return ImageResult(path=result.path, width=result.width, height=result.height, lines=lines,
+                       error=result.error, n_edge_points=result.n_edge_points,
+                       n_segments=result.n_segments)
+
+
 def measure_image(
     image: np.ndarray | str | os.PathLike | ImageData,
     params: MeasureParams | None = None,
@@ -144,18 +188,8 @@ def measure_image(
     out = []
     for k, rl in enumerate(raw_lines):
         pts = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
-        length = rl.length_px * img.scale
-        if correct is not None:
-            pts = np.asarray(correct(pts), dtype=np.float64)
-        sm = smooth_points(pts, t=p.t, m=p.m)
-        raw_fit = tls_fit(pts)
-        fit = tls_fit(sm) if len(sm) >= 2 else raw_fit
-        out.append(LineResult(
-            id=k, string=rl.string, polarity=rl.polarity, n_points=len(pts),
-            length_px=float(length), angle_deg=fit.angle_deg, rms_px=fit.rms_px,
-            rms_raw_px=raw_fit.rms_px, max_px=fit.max_px, peak_to_peak_px=fit.peak_to_peak_px,
-            points=sm, raw_points=pts, residuals_px=fit.residuals_px,
-        ))
+        out.append(_line_result(k, rl.string, rl.polarity, pts, rl.length_px * img.scale,
+                                p, correct))
     tm["straightness"] = time.perf_counter() - t1
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,

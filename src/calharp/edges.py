@@ -1,0 +1,647 @@
+"""Sub-pixel edge points (Canny/Devernay) and their chains.
+
+Step 1 of the harp pipeline: blur the photo with a Gaussian, take the gradient by central
+differences, keep the pixels whose gradient norm is a local maximum along the gradient
+(non-maximum suppression), and place each edge point at the vertex of the parabola through three
+gradient norms.  Points are then chained to their neighbours along the edge, and hysteresis
+thresholds are applied to whole chains.
+
+Two variants of the sub-pixel step are implemented (see :func:`devernay`):
+
+``"ipol"``
+    Grompone von Gioi & Randall (IPOL 2017): compare and fit horizontally when ``|gx| >= |gy|``,
+    vertically otherwise.  The default: it is the more accurate of the two on harp-like edges
+    (``docs/devernay.md`` has the measurements).
+``"seed"``
+    The 2011 harp note (its Fig. 5): norms one step along and against the gradient direction,
+    interpolated linearly between two of the 8 neighbours, and the offset applied along the
+    gradient direction.
+
+Coordinates: (0, 0) is the centre of the top-left pixel, x to the right (column), y down (row).
+Written from the papers (F. Devernay, INRIA RR-2724, 1995; R. Grompone von Gioi and G. Randall,
+IPOL 2017, doi:10.5201/ipol.2017.216; Z. Tang et al., 2011 harp note) and ``METHOD.md``; no code
+of their implementations (all GPL/AGPL) was used.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+__all__ = ["EdgePoints", "chains", "devernay", "noise_gradient_sigma"]
+
+VARIANTS = ("ipol", "seed")
+
+#: Automatic thresholds, in units of the estimated standard deviation of one gradient component
+#: due to noise (see :func:`noise_gradient_sigma`).
+HIGH_NOISE_FACTOR = 6.0
+LOW_NOISE_FACTOR = 3.0
+
+#: Lower bound of the estimated noise of a gradient component, intensity units per pixel (images
+#: are in 0..255 units).  Only matters on (nearly) noise-free images.
+MIN_NOISE_GRADIENT = 0.01
+
+# The noise probe: the mixed fourth difference d2/dx2 d2/dy2 (Immerkaer's mask), which vanishes on
+# flat areas, on linear shading and on vertical and horizontal edges.
+_PROBE = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]], dtype=np.float32)
+
+# Half-size of the chaining neighbourhood: 5x5 pixels.
+_CHAIN_RADIUS = 2
+_DIFF_X = np.array([[-0.5, 0.0, 0.5]], dtype=np.float32)
+_DIFF_Y = _DIFF_X.T.copy()
+# Pixels this close to the image border never produce points: their 3x3 norms are not all valid.
+_BORDER = 2
+
+
+@dataclass(frozen=True, eq=False)
+class EdgePoints:
+    """Sub-pixel edge points and the links that chain them.
+
+    Attributes
+    ----------
+    xy : ndarray of shape (N, 2), float64
+        Sub-pixel edge positions (x, y), pixel-centre convention.
+    pixel : ndarray of shape (N, 2), int32
+        (col, row) of the pixel that produced each point.
+    grad : ndarray of shape (N, 2), float64
+        Gradient (gx, gy) of the blurred image at that pixel, by central differences divided by 2
+        (intensity units per pixel).  It points from dark to bright.
+    strength : ndarray of shape (N,), float64
+        Gradient norm at that pixel.
+    next, prev : ndarray of shape (N,), int64
+        Index of the next / previous point along its chain, -1 if none.  Links are mutual
+        (``prev[next[i]] == i``).  Walking along ``next``, the dark side is on the right (the
+        direction of travel is the gradient rotated by +90 degrees in image coordinates, y down).
+    """
+
+    xy: np.ndarray
+    pixel: np.ndarray
+    grad: np.ndarray
+    strength: np.ndarray
+    next: np.ndarray
+    prev: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.strength.shape[0])
+
+
+def devernay(
+    image: np.ndarray,
+    *,
+    sigma: float = 1.0,
+    low: float | None = None,
+    high: float | None = None,
+    variant: str = "ipol",
+    mask: np.ndarray | None = None,
+) -> EdgePoints:
+    """Detect sub-pixel edge points with Devernay's method, chain them, apply hysteresis.
+
+    Parameters
+    ----------
+    image : ndarray of shape (M, N)
+        Grey image, float32 or float64 (integer types are converted), in intensity units 0..255
+        whatever the original bit depth (scale 16-bit data by 255/65535, as floats).
+    sigma : float, optional
+        Standard deviation of the Gaussian pre-filter, pixels.  0 means no blur.
+    low, high : float, optional
+        Hysteresis thresholds on the gradient norm (intensity units per pixel): a point is kept
+        when its norm exceeds `low` and its chain holds at least one point of norm >= `high`.
+        When None, ``LOW_NOISE_FACTOR`` (3) and ``HIGH_NOISE_FACTOR`` (6) times the standard
+        deviation of a gradient component due to noise, estimated by
+        :func:`noise_gradient_sigma` (for Gaussian noise 1 % of the pixels exceed `low` and
+        1.5e-8 exceed `high`).  If only one is given, the other keeps the ratio 2.
+    variant : {"ipol", "seed"}, optional
+        Sub-pixel method.  ``"ipol"`` (default; Grompone von Gioi & Randall 2017) compares and
+        fits the gradient norm along x only when ``|gx| >= |gy|``, else along y only.
+        ``"seed"`` (the 2011 harp note, Fig. 5) interpolates the norms along the gradient
+        direction between two of the 8 neighbours and moves the point along the gradient.
+        ``"ipol"`` is the default because it is the more accurate: both are unbiased on straight
+        edges, but the spread of ``"ipol"`` does not grow with the edge angle (0.017-0.021 px at
+        SNR 100), while ``"seed"`` oscillates on oblique edges, 2-3 times more at 30-45 degrees
+        (0.040-0.048 px at SNR 100; ``docs/devernay.md``).
+    mask : ndarray of bool of shape (M, N), optional
+        Only pixels where True may produce points.  The automatic thresholds are still
+        estimated on the whole image.
+
+    Returns
+    -------
+    EdgePoints
+        Points in raster order of their pixels, with their chain links.
+
+    Raises
+    ------
+    ValueError
+        On a non-2-D or non-real image, non-finite values, a negative `sigma`, ``low > high``,
+        an unknown `variant` or a mask of the wrong shape.
+
+    See Also
+    --------
+    chains : the ordered index arrays of the chains.
+    noise_gradient_sigma : the noise estimate behind the automatic thresholds.
+
+    Notes
+    -----
+    Full-image work is done in float32, the sub-pixel work on the local maxima (``"ipol"``) or
+    on the pixels above `low` (``"seed"``) only, in float64.
+
+    1. Blur with ``cv2.GaussianBlur`` (kernel truncated at 4 sigma, mirrored borders).
+    2. Gradient ``g = (I[x+1] - I[x-1]) / 2`` along x and y, norm ``|g|``.
+    3. Candidates: pixels with ``|g| > low``, at least 2 pixels from the border, inside `mask`.
+    4. Non-maximum suppression: with the norms ``a`` behind, ``b`` at and ``c`` ahead of the
+       pixel, keep it when ``a < b >= c`` (strict on one side so that a plateau of two equal
+       values gives one point).  ``"ipol"``: behind/ahead are the left/right (or up/down)
+       neighbours.  ``"seed"``: they are where the line through the pixel along the gradient
+       crosses the ring of the 8 neighbours, interpolated linearly between the two neighbours
+       on either side; the distance ``d`` to them is ``1 / max(|ux|, |uy|)`` with ``u`` the
+       unit gradient.
+    5. Offset ``0.5 (a - c) / (a - 2b + c)``, in [-0.5, 0.5], applied along x or y
+       (``"ipol"``) or, times ``d``, along ``u`` (``"seed"``).
+    6. Chaining: each point links to the closest point of its 5x5 neighbourhood that lies ahead
+       along the edge (the gradient rotated by +90 degrees, seen from both points) with a
+       gradient less than 90 degrees away; a link is kept only if it is also the closest
+       backward choice of the other point, so links are mutual and chains keep one polarity.
+    7. Hysteresis: chains without a point of norm >= `high` are dropped.
+
+    References
+    ----------
+    .. [1] F. Devernay, "A non-maxima suppression method for edge detection with sub-pixel
+           accuracy", INRIA RR-2724, 1995.
+    .. [2] R. Grompone von Gioi, G. Randall, "A Sub-Pixel Edge Detector: an Implementation of
+           the Canny/Devernay Algorithm", Image Processing On Line, 2017,
+           doi:10.5201/ipol.2017.216.
+    .. [3] Z. Tang, R. Grompone von Gioi, P. Monasse, J.-M. Morel, "Lens distortion correction
+           with a calibration harp", ICIP 2011.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x = np.arange(40.0)
+    >>> image = np.tile(np.where(x < 20, 50.0, 150.0), (30, 1))
+    >>> edges = devernay(image, low=1.0, high=5.0)
+    >>> bool(np.allclose(edges.xy[:, 0], 19.5, atol=1e-6))
+    True
+    >>> len(chains(edges))
+    1
+    """
+    img = _check_image(image)
+    sigma = _check_sigma(sigma)
+    variant = _check_variant(variant)
+    if mask is not None:
+        mask = _check_mask(mask, img.shape)
+
+    blurred = _blur(img, sigma)
+    gx, gy, mag = _gradient(blurred)
+    low, high = _thresholds(blurred, sigma, low, high)
+
+    if variant == "ipol":
+        lin, xy = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, mask), gx, gy, mag)
+    else:
+        lin, xy = _subpixel_seed(_candidates(mag, low, mask), gx, gy, mag)
+
+    px, py = xy
+    gpx = gx.ravel()[lin].astype(np.float64)
+    gpy = gy.ravel()[lin].astype(np.float64)
+    strength = mag.ravel()[lin].astype(np.float64)
+    nxt, prv = _link(px, py, gpx, gpy, lin, img.shape)
+
+    keep = _hysteresis(nxt, strength, high)
+    if not keep.all():
+        nxt, prv = _renumber(nxt, keep), _renumber(prv, keep)
+        lin, px, py, gpx, gpy, strength = (a[keep] for a in (lin, px, py, gpx, gpy, strength))
+    row, col = np.divmod(lin, img.shape[1])
+    return EdgePoints(
+        xy=np.stack([px, py], axis=1),
+        pixel=np.stack([col, row], axis=1).astype(np.int32),
+        grad=np.stack([gpx, gpy], axis=1),
+        strength=strength,
+        next=nxt,
+        prev=prv,
+    )
+
+
+def chains(edges: EdgePoints, *, min_points: int = 2) -> list[np.ndarray]:
+    """Ordered index arrays of the chains of `edges`.
+
+    Parameters
+    ----------
+    edges : EdgePoints
+        Points and links, as returned by :func:`devernay`.
+    min_points : int, optional
+        Chains with fewer points are left out.
+
+    Returns
+    -------
+    list of ndarray of int64
+        One array per chain, the indices of its points in order along ``next``.  A closed chain
+        starts at its smallest index and does not repeat it at the end.  Chains are sorted by
+        decreasing length, ties by smallest index.
+    """
+    n = len(edges)
+    if n == 0:
+        return []
+    labels = _components(edges.next)
+    count = int(labels.max()) + 1
+    smallest = np.full(count, n, dtype=np.int64)
+    np.minimum.at(smallest, labels, np.arange(n, dtype=np.int64))
+    # Cut each closed chain just before its smallest index so that every chain is a path.  A
+    # chain is closed when none of its points lacks a predecessor (an open chain whose smallest
+    # index lies inside it must not be cut there).
+    has_head = np.zeros(count, dtype=bool)
+    has_head[labels[edges.prev < 0]] = True
+    succ = edges.next.copy()
+    closed = smallest[~has_head]
+    succ[edges.prev[closed]] = -1
+    rank = _distance_to_end(succ)
+
+    order = np.lexsort((-rank, labels))
+    sizes = np.bincount(labels, minlength=count)
+    pieces = np.split(order, np.cumsum(sizes)[:-1])
+    keep = np.flatnonzero(sizes >= min_points)
+    keep = keep[np.lexsort((smallest[keep], -sizes[keep]))]
+    return [pieces[k] for k in keep]
+
+
+def noise_gradient_sigma(image: np.ndarray, sigma: float = 1.0) -> float:
+    """Robust estimate of the noise in the gradient that :func:`devernay` computes.
+
+    Parameters
+    ----------
+    image : ndarray of shape (M, N)
+        Grey image in intensity units.
+    sigma : float, optional
+        Standard deviation of the Gaussian pre-filter, pixels.
+
+    Returns
+    -------
+    float
+        Standard deviation of one gradient component (gx or gy, intensity units per pixel) due
+        to noise, at least ``MIN_NOISE_GRADIENT``.
+
+    Notes
+    -----
+    The blurred image is filtered with Immerkaer's mask ``[[1, -2, 1], [-2, 4, -2], [1, -2, 1]]``
+    (a mixed fourth difference).  It vanishes on flat areas, on smooth shading and on vertical or
+    horizontal edges, and responds only weakly to oblique edges once blurred, so the median of
+    its absolute value over the image measures the noise even on a dense harp.  Responses 100
+    times below the floor's equivalent are left out first, so that clipped or blank areas (which
+    are exactly flat) do not pull the estimate to zero.  The robust standard deviation (median
+    of absolute value / 0.6745) is converted to the standard deviation of a gradient component
+    with the ratio of the two filters' gains on white noise.  Correlated noise (demosaicing,
+    JPEG) has less power at the probe's frequencies than at the gradient's, so the estimate errs
+    on the low side there.  Every 4th row and column of the response is used.
+    """
+    img = _check_image(image)
+    sigma = _check_sigma(sigma)
+    return _noise_from_blurred(_blur(img, sigma), sigma)
+
+
+def _noise_from_blurred(blurred: np.ndarray, sigma: float) -> float:
+    probe_gain, grad_gain = _noise_gains(sigma)
+    # The probe on every 4th row and column only: separable, second differences along y then x.
+    rows = blurred[1:-3:4] - 2.0 * blurred[2:-2:4] + blurred[3:-1:4]
+    sample = np.abs(rows[:, 1:-3:4] - 2.0 * rows[:, 2:-2:4] + rows[:, 3:-1:4])
+    sample = sample[sample > 0.01 * MIN_NOISE_GRADIENT * probe_gain / grad_gain]
+    if sample.size == 0:
+        return MIN_NOISE_GRADIENT
+    noise = float(np.median(sample)) / 0.6745
+    return max(noise * grad_gain / probe_gain, MIN_NOISE_GRADIENT)
+
+
+@functools.lru_cache(maxsize=16)
+def _noise_gains(sigma: float) -> tuple[float, float]:
+    """Root sums of squared weights of the blurred probe and of the blurred gx filter."""
+    half = int(np.ceil(4.0 * sigma)) + 3
+    delta = np.zeros((2 * half + 1, 2 * half + 1), dtype=np.float32)
+    delta[half, half] = 1.0
+    blurred = _blur(delta, sigma)
+    probe = cv2.filter2D(blurred, cv2.CV_32F, _PROBE, borderType=cv2.BORDER_CONSTANT)
+    gx = cv2.filter2D(blurred, cv2.CV_32F, _DIFF_X, borderType=cv2.BORDER_CONSTANT)
+    probe_gain = float(np.linalg.norm(probe.astype(np.float64)))
+    grad_gain = float(np.linalg.norm(gx.astype(np.float64)))
+    return probe_gain, grad_gain
+
+
+# --- input checks -------------------------------------------------------------------------------
+
+
+def _check_image(image: np.ndarray) -> np.ndarray:
+    arr = np.asarray(image)
+    if arr.ndim != 2:
+        raise ValueError(
+            f"image should be a 2-D grey array of shape (rows, cols), got shape {arr.shape}"
+        )
+    if arr.dtype == bool or not (
+        np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+    ):
+        raise ValueError(f"image should hold real numbers, got dtype {arr.dtype}")
+    # 6, not 5: OpenCV would take the 1x1 inner part of a 5x5 image for a scalar.
+    if min(arr.shape) < 2 * _BORDER + 2:
+        raise ValueError(
+            f"image should be at least {2 * _BORDER + 2} pixels on each side, got {arr.shape}"
+        )
+    img = np.ascontiguousarray(arr, dtype=np.float32)
+    if not np.isfinite(img).all():
+        raise ValueError("image should hold finite values only (no NaN or inf)")
+    return img
+
+
+def _check_sigma(sigma: float) -> float:
+    sigma = float(sigma)
+    if not np.isfinite(sigma) or sigma < 0:
+        raise ValueError(f"sigma should be a finite number >= 0, got {sigma}")
+    return sigma
+
+
+def _check_variant(variant: str) -> str:
+    if variant not in VARIANTS:
+        raise ValueError(f"variant should be one of {VARIANTS}, got {variant!r}")
+    return variant
+
+
+def _check_mask(mask: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    m = np.asarray(mask)
+    if m.shape != shape:
+        raise ValueError(f"mask should have the image's shape {shape}, got {m.shape}")
+    return m.astype(bool, copy=False)
+
+
+def _thresholds(
+    blurred: np.ndarray, sigma: float, low: float | None, high: float | None
+) -> tuple[float, float]:
+    if low is None and high is None:
+        s = _noise_from_blurred(blurred, sigma)
+        low, high = LOW_NOISE_FACTOR * s, HIGH_NOISE_FACTOR * s
+    elif low is None:
+        low = float(high) * LOW_NOISE_FACTOR / HIGH_NOISE_FACTOR
+    elif high is None:
+        high = float(low) * HIGH_NOISE_FACTOR / LOW_NOISE_FACTOR
+    low, high = float(low), float(high)
+    if not (np.isfinite(low) and np.isfinite(high)) or low < 0:
+        raise ValueError(f"low and high should be finite and >= 0, got low={low}, high={high}")
+    if low > high:
+        raise ValueError(f"low should be lower than or equal to high, got low={low} > high={high}")
+    return low, high
+
+
+# --- detection ----------------------------------------------------------------------------------
+
+
+def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur truncated at 4 sigma, mirrored borders; sigma 0 returns the image."""
+    if sigma == 0:
+        return img
+    ksize = 2 * int(np.ceil(4.0 * sigma)) + 1
+    return cv2.GaussianBlur(
+        img, (ksize, ksize), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT_101
+    )
+
+
+def _gradient(blurred: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Central-difference gradient (halved) and its norm, all float32."""
+    # The outer rows/columns only feed pixels that never produce points: the border rule does
+    # not matter.
+    gx = cv2.filter2D(blurred, cv2.CV_32F, _DIFF_X, borderType=cv2.BORDER_REFLECT_101)
+    gy = cv2.filter2D(blurred, cv2.CV_32F, _DIFF_Y, borderType=cv2.BORDER_REFLECT_101)
+    return gx, gy, cv2.magnitude(gx, gy)
+
+
+def _inner_to_linear(k: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Linear indices in the full image of flat indices `k` into the inner (un-bordered) view."""
+    b = _BORDER
+    rows, cols = np.divmod(k.astype(np.int64), shape[1] - 2 * b)
+    return (rows + b) * shape[1] + (cols + b)
+
+
+def _candidates(mag: np.ndarray, low: float, mask: np.ndarray | None) -> np.ndarray:
+    """Linear indices of the pixels that may produce points, in raster order."""
+    b = _BORDER
+    inner = mag[b:-b, b:-b] > low
+    if mask is not None:
+        inner &= mask[b:-b, b:-b]
+    return _inner_to_linear(np.flatnonzero(inner), mag.shape)
+
+
+def _peaks_ipol(
+    gx: np.ndarray, gy: np.ndarray, mag: np.ndarray, low: float, mask: np.ndarray | None
+) -> np.ndarray:
+    """Linear indices of the horizontal/vertical local maxima above `low` (full-image NMS).
+
+    OpenCV's element-wise operations (on views, 0/255 masks) are 2-3 times faster than numpy's
+    here, which matters on 8-40 Mpx images.
+    """
+    b = _BORDER
+    centre = mag[b:-b, b:-b]
+    horiz = cv2.compare(
+        cv2.absdiff(gx[b:-b, b:-b], 0.0), cv2.absdiff(gy[b:-b, b:-b], 0.0), cv2.CMP_GE
+    )
+    along_x = cv2.bitwise_and(
+        cv2.compare(mag[b:-b, b - 1 : -b - 1], centre, cv2.CMP_LT),
+        cv2.compare(centre, mag[b:-b, b + 1 : 1 - b], cv2.CMP_GE),
+    )
+    along_y = cv2.bitwise_and(
+        cv2.compare(mag[b - 1 : -b - 1, b:-b], centre, cv2.CMP_LT),
+        cv2.compare(centre, mag[b + 1 : 1 - b, b:-b], cv2.CMP_GE),
+    )
+    peak = cv2.bitwise_or(
+        cv2.bitwise_and(horiz, along_x), cv2.bitwise_and(cv2.bitwise_not(horiz), along_y)
+    )
+    peak = cv2.bitwise_and(peak, cv2.compare(centre, float(low), cv2.CMP_GT))
+    if mask is not None:
+        peak = cv2.bitwise_and(peak, np.ascontiguousarray(mask[b:-b, b:-b]).view(np.uint8))
+    return _inner_to_linear(np.flatnonzero(peak), mag.shape)
+
+
+def _vertex(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Abscissa of the vertex of the parabola through (-1, a), (0, b), (1, c); b is a maximum."""
+    return 0.5 * (a - c) / (a - 2.0 * b + c)
+
+
+def _subpixel_ipol(
+    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Sub-pixel (x, y) of the local maxima `lin`, offset along x or y."""
+    width = mag.shape[1]
+    m = mag.ravel()
+    horiz = np.abs(gx.ravel()[lin]) >= np.abs(gy.ravel()[lin])
+    step = np.where(horiz, 1, width)
+    a, b, c = (m[lin + k].astype(np.float64) for k in (-step, 0, step))
+    off = _vertex(a, b, c)
+    row, col = np.divmod(lin, width)
+    return lin, (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off))
+
+
+def _subpixel_seed(
+    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The candidates `lin` that are maxima along the gradient, and their sub-pixel (x, y)."""
+    width = mag.shape[1]
+    m = mag.ravel()
+    b = m[lin].astype(np.float64)
+    ux = gx.ravel()[lin] / b
+    uy = gy.ravel()[lin] / b
+    ax, ay = np.abs(ux), np.abs(uy)
+    sx = np.sign(ux).astype(np.int64)
+    sy = np.sign(uy).astype(np.int64)
+    horiz = ax >= ay
+    # The line along u crosses the ring of the 8 neighbours between an axis neighbour and a
+    # diagonal one, at the fraction t of the way; it is d pixels from the centre.
+    t = np.where(horiz, ay / np.where(horiz, ax, 1.0), ax / np.where(horiz, 1.0, ay))
+    d = 1.0 / np.maximum(ax, ay)
+    axis = np.where(horiz, sx, sy * width)
+    diag = sx + sy * width
+    ahead = (1.0 - t) * m[lin + axis] + t * m[lin + diag]
+    behind = (1.0 - t) * m[lin - axis] + t * m[lin - diag]
+    peak = (behind < b) & (b >= ahead)
+    off = _vertex(behind[peak], b[peak], ahead[peak]) * d[peak]
+    lin = lin[peak]
+    row, col = np.divmod(lin, width)
+    return lin, (col + off * ux[peak], row + off * uy[peak])
+
+
+# --- chaining -----------------------------------------------------------------------------------
+
+
+def _link(
+    x: np.ndarray,
+    y: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    lin: np.ndarray,
+    shape: tuple[int, ...],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual closest forward/backward links within the 5x5 neighbourhood.
+
+    `x`, `y`, `gx`, `gy` are the points' positions and gradients, `lin` their pixels' linear
+    indices in an image of `shape`.
+    """
+    n = x.shape[0]
+    nxt = np.full(n, -1, dtype=np.int64)
+    prv = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return nxt, prv
+    r = _CHAIN_RADIUS
+    pw = shape[1] + 2 * r
+    index = np.full((shape[0] + 2 * r) * pw, -1, dtype=np.int32)
+    row, col = np.divmod(lin, shape[1])
+    plin = (row + r) * pw + (col + r)
+    index[plin] = np.arange(n, dtype=np.int32)
+    points = (x, y, gx, gy)
+
+    # Each pair is seen once, from the point whose neighbour lies at a "positive" offset.
+    half = [(dy, dx) for dy in range(r + 1) for dx in range(-r, r + 1) if dy > 0 or dx > 0]
+    inner = [o for o in half if max(abs(o[0]), abs(o[1])) == 1]
+    outer = [o for o in half if max(abs(o[0]), abs(o[1])) > 1]
+    found = []
+    for dy, dx in inner:
+        j = index[plin + (dy * pw + dx)]
+        i = np.flatnonzero(j >= 0)
+        found.append(_oriented_pairs(points, i, j[i].astype(np.int64)))
+    # A pair of the outer ring can only matter to a point whose best forward or backward link so
+    # far is no shorter than the pair's shortest possible length (its pixel offset less both
+    # sub-pixel shifts): skip the others, which are most of them.
+    src, dst, dist = (np.concatenate(a) for a in zip(*found, strict=True))
+    best_f_len = np.full(n, np.inf)
+    best_b_len = np.full(n, np.inf)
+    np.minimum.at(best_f_len, src, dist)
+    np.minimum.at(best_b_len, dst, dist)
+    reach = np.maximum(best_f_len, best_b_len) + 1e-9
+    shift = np.hypot(x - col, y - row)
+    for dy, dx in outer:
+        j = index[plin + (dy * pw + dx)]
+        i = np.flatnonzero(j >= 0)
+        j = j[i].astype(np.int64)
+        useful = np.hypot(dx, dy) - shift[i] - shift[j] <= np.maximum(reach[i], reach[j])
+        found.append(_oriented_pairs(points, i[useful], j[useful]))
+
+    src, dst, dist = (np.concatenate(a) for a in zip(*found, strict=True))
+    best_f = _closest(n, src, dst, dist)
+    best_b = _closest(n, dst, src, dist)
+    has = np.flatnonzero(best_f >= 0)
+    mutual = has[best_b[best_f[has]] == has]
+    nxt[mutual] = best_f[mutual]
+    prv[best_f[mutual]] = mutual
+    return nxt, prv
+
+
+def _oriented_pairs(
+    points: tuple[np.ndarray, ...], i: np.ndarray, j: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pairs (i, j) that may be links, each as (from, to, length) in its forward direction.
+
+    A link goes forward along the tangent, the gradient rotated by +90 degrees (x right, y
+    down): (-gy, gx).  It must go forward for both points, whose gradients must agree in
+    sign (less than 90 degrees apart).
+    """
+    x, y, gx, gy = points
+    gxi, gyi, gxj, gyj = gx[i], gy[i], gx[j], gy[j]
+    vx = x[j] - x[i]
+    vy = y[j] - y[i]
+    along_i = vy * gxi - vx * gyi
+    along_j = vy * gxj - vx * gyj
+    same = gxi * gxj + gyi * gyj > 0
+    d = np.hypot(vx, vy)
+    fwd = same & (along_i > 0) & (along_j > 0)  # i -> j
+    bwd = same & (along_i < 0) & (along_j < 0)  # j -> i
+    return (
+        np.concatenate([i[fwd], j[bwd]]),
+        np.concatenate([j[fwd], i[bwd]]),
+        np.concatenate([d[fwd], d[bwd]]),
+    )
+
+
+def _closest(n: int, who: np.ndarray, other: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """For each of n points, the `other` of its closest pair in (`who`, `other`), or -1.
+
+    The distance (< 5 px within a 5x5 neighbourhood, quantised to 2**-24 px) and the index are
+    packed in one int64 key so that one unbuffered minimum gives both; ties go to the smaller
+    index.
+    """
+    key = (np.round(dist * 2.0**24).astype(np.int64) << 31) | other
+    best = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(best, who, key)
+    return np.where(best == np.iinfo(np.int64).max, -1, best & (2**31 - 1))
+
+
+def _components(nxt: np.ndarray) -> np.ndarray:
+    """Chain label of each point (0, 1, ...)."""
+    n = nxt.shape[0]
+    src = np.flatnonzero(nxt >= 0)
+    graph = coo_matrix((np.ones(src.size, dtype=np.int8), (src, nxt[src])), shape=(n, n))
+    _, labels = connected_components(graph, directed=True, connection="weak")
+    return labels.astype(np.int64)
+
+
+def _distance_to_end(succ: np.ndarray) -> np.ndarray:
+    """Number of links from each point to the end of its path (pointer jumping)."""
+    dist = (succ >= 0).astype(np.int64)
+    jump = succ.copy()
+    active = np.flatnonzero(jump >= 0)
+    while active.size:
+        target = jump[active]
+        dist[active] += dist[target]
+        jump[active] = jump[target]
+        active = active[jump[active] >= 0]
+    return dist
+
+
+def _hysteresis(nxt: np.ndarray, strength: np.ndarray, high: float) -> np.ndarray:
+    """Boolean mask of the points whose chain holds a point of norm >= high."""
+    if strength.size == 0 or strength.min() >= high:
+        return np.ones(strength.size, dtype=bool)
+    labels = _components(nxt)
+    chain_max = np.zeros(int(labels.max()) + 1)
+    np.maximum.at(chain_max, labels, strength)
+    return chain_max[labels] >= high
+
+
+def _renumber(link: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Links of the kept points, in the kept points' numbering (links to dropped points cut)."""
+    new_index = np.cumsum(keep) - 1
+    new_index[~keep] = -1
+    link = link[keep]
+    return np.where(link >= 0, new_index[link], -1)
