@@ -10,7 +10,8 @@ Prints two markdown tables (the ones in ``docs/method.md``):
    several angles: mean line ``rms_px`` for t = 1, 10, 30, 60 (the true value is 0);
 2. a barrel lens moving the corners by 40 px: per angle, the number of edges found as one line,
    the smallest coverage of an edge by its line, and the largest difference between a line's
-   ``rms_px`` and the true straightness of the same curve sampled at the same places.
+   ``rms_px`` and the true straightness of the same curve sampled at the same places, for the
+   edges and for the strings' centre lines.
 """
 
 from __future__ import annotations
@@ -40,8 +41,9 @@ def main() -> int:
     measurable = lp.min_length_px + 2 * lp.border_px + 20
     print("\nbarrel lens, corners moved by 40 px, SNR 100, 1600x1200")
     print("| angle | edges measurable | found as one line | min coverage | "
-          "max abs(rms_px - true) px | true straightness range px |")
-    print("|---|---|---|---|---|---|")
+          "max abs(rms_px - true) px, edges | same, string centre lines | "
+          "true straightness range px |")
+    print("|---|---|---|---|---|---|---|")
     for a in (0, 30, 60):
         harp = render_harp(1600, 1200, n_strings=10, angle_deg=a, corner_shift_px=-40,
                            contrast=100, noise=1.0, seed=11)
@@ -59,8 +61,17 @@ def main() -> int:
             t = tls_fit(edge_truth_distance(ln.points, e)[1]).rms_px
             err.append(abs(ln.rms_px - t))
             true.append(t)
+        cerr = []
+        for c in res.centres:
+            # the true centre curve at the same places: the ideal foot points, distorted
+            q = harp.lens.undistort(c.points)
+            st = min(harp.strings, key=lambda x: abs(float(np.mean(q @ np.array(x.normal)))
+                                                     - x.c_px))
+            n = np.array(st.normal)
+            foot = q - ((q @ n) - st.c_px)[:, None] * n
+            cerr.append(abs(c.rms_px - tls_fit(harp.lens.distort(foot)).rms_px))
         print(f"| {a} deg | {len(meas)} | {len(one)} | {min(cover):.3f} | {max(err):.4f} | "
-              f"{min(true):.2f} - {max(true):.2f} |")
+              f"{max(cerr):.4f} | {min(true):.2f} - {max(true):.2f} |")
     return 0
 
 

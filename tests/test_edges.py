@@ -282,3 +282,26 @@ def test_bad_input_raises_value_error(kwargs, match):
     image = kwargs.pop("image")
     with pytest.raises(ValueError, match=match):
         devernay(image, **kwargs)
+
+
+def test_gaussian_vertex_removes_pixel_locking():
+    """The log-parabola vertex is exact for a blurred step; the parabola's bias is +-0.02 px."""
+    from scipy.special import erf
+
+    def step(x0: float) -> np.ndarray:
+        xs = (np.arange(40 * 16) + 0.5) / 16 - 0.5
+        prof = 100 + 50 * (1 + erf((xs - x0) / np.sqrt(2)))
+        return np.tile(prof.reshape(40, 16).mean(1), (40, 1)).astype(np.float32)
+
+    worst = {}
+    for vertex in ("gaussian", "parabola"):
+        errs = []
+        for x0 in np.linspace(20, 21, 11):
+            e = devernay(step(x0), vertex=vertex)
+            xs = e.xy[(e.xy[:, 1] > 5) & (e.xy[:, 1] < 35), 0]
+            errs.append(abs(xs.mean() - x0))
+        worst[vertex] = max(errs)
+    assert worst["gaussian"] < 0.002
+    assert worst["parabola"] > 0.01
+    with pytest.raises(ValueError, match="vertex"):
+        devernay(step(20.0), vertex="cubic")

@@ -174,3 +174,17 @@ def test_lens_fixture_sanity():
     corner = np.array([[0.0, 0.0]])
     moved = lens.distort(corner)
     assert np.hypot(*(moved - corner)[0]) == pytest.approx(40, abs=0.5)
+
+
+def test_centre_lines_cancel_the_thin_string_bias():
+    # 4 px strings under a 40 px barrel: each edge is pushed out by an amount that follows the
+    # string's image width; the centre line is free of it
+    harp = render_harp(1600, 1200, n_strings=10, angle_deg=0, corner_shift_px=-40,
+                       string_width_px=4.0, noise=1.0, seed=1)
+    res = measure_image(harp.image, model=harp.lens)
+    assert len(res.centres) == 10
+    assert all(c.polarity == 0 for c in res.centres)
+    edges = res.summary.mean_line_rms_px
+    centres = res.centre_summary.mean_line_rms_px
+    assert centres < 0.005
+    assert edges > 1.5 * centres

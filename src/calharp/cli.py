@@ -80,6 +80,10 @@ def _measure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variant", choices=("ipol", "seed"), default="ipol",
                    help="Devernay sub-pixel variant (default: ipol, the more accurate; "
                         "docs/devernay.md)")
+    p.add_argument("--vertex", choices=("gaussian", "parabola"), default="gaussian",
+                   help="sub-pixel offset from the three gradient norms: parabola through their "
+                        "logarithms (gaussian, default: no pixel-locking bias) or through the "
+                        "norms (parabola, Devernay's)")
     p.add_argument("--low", type=float, help="low hysteresis threshold on the gradient norm, "
                    "0..255 units per px (default: automatic from the noise)")
     p.add_argument("--high", type=float, help="high hysteresis threshold (default: automatic)")
@@ -112,7 +116,7 @@ def _params_from_args(a: argparse.Namespace):
     lp = LineParams(min_length_px=a.min_length, max_gap_px=a.max_gap, pairs=a.pairs,
                     string_polarity=a.strings)
     return MeasureParams(t=a.subsample, m=a.oversample, sigma=a.sigma, variant=a.variant,
-                         low=a.low, high=a.high, lsd_scale=a.lsd_scale, lines=lp,
+                         vertex=a.vertex, low=a.low, high=a.high, lsd_scale=a.lsd_scale, lines=lp,
                          channel=None if a.channel == "luminance" else a.channel,
                          max_pixels=int(a.max_pixels))
 
@@ -143,6 +147,11 @@ def print_table(result, file=None) -> None:
         print(f"  image: pooled RMS {_fmt(s.rms_px)} px, max {_fmt(s.max_px)} px, "
               f"mean line RMS {_fmt(s.mean_line_rms_px)} px, d_max {_fmt(s.d_max_px)} px",
               file=file)
+        if im.centres:
+            c = im.centre_summary
+            print(f"  {c.n_lines} string centre lines: pooled RMS {_fmt(c.rms_px)} px, "
+                  f"mean line RMS {_fmt(c.mean_line_rms_px)} px, d_max {_fmt(c.d_max_px)} px",
+                  file=file)
     s = result.summary
     n_ok = len(result.images) - result.n_failed
     print(f"\nall: {n_ok} image(s), {s.n_lines} lines, pooled RMS {_fmt(s.rms_px)} px, "

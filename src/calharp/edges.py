@@ -36,6 +36,7 @@ from scipy.sparse.csgraph import connected_components
 __all__ = ["EdgePoints", "chains", "devernay", "noise_gradient_sigma"]
 
 VARIANTS = ("ipol", "seed")
+VERTICES = ("gaussian", "parabola")
 
 #: Automatic thresholds, in units of the estimated standard deviation of one gradient component
 #: due to noise (see :func:`noise_gradient_sigma`).
@@ -97,6 +98,7 @@ def devernay(
     low: float | None = None,
     high: float | None = None,
     variant: str = "ipol",
+    vertex: str = "gaussian",
     mask: np.ndarray | None = None,
 ) -> EdgePoints:
     """Detect sub-pixel edge points with Devernay's method, chain them, apply hysteresis.
@@ -124,6 +126,16 @@ def devernay(
         edges, but the spread of ``"ipol"`` does not grow with the edge angle (0.017-0.021 px at
         SNR 100), while ``"seed"`` oscillates on oblique edges, 2-3 times more at 30-45 degrees
         (0.040-0.048 px at SNR 100; ``docs/devernay.md``).
+    vertex : {"gaussian", "parabola"}, optional
+        How the offset is found from the three gradient norms a, b, c. ``"parabola"``
+        (Devernay's) takes the vertex of the parabola through them, 0.5 (a - c) / (a - 2b + c):
+        on a blurred step its error depends on where the edge falls in the pixel, up to
+        +-0.019 px for a blur of 1 px (+-0.024 px at 0.7), a "pixel-locking" bias that
+        smoothing along a line cannot remove where a curved edge's sub-pixel phase drifts
+        slowly (near-vertical or near-horizontal strings under distortion). ``"gaussian"``
+        (default) fits the parabola to the logarithms of the norms, which is exact for the
+        Gaussian gradient profile of a blurred step: the bias falls to +-0.0002 px at blur 1
+        (+-0.0009 px at 0.7) with the same noise (``docs/devernay.md``).
     mask : ndarray of bool of shape (M, N), optional
         Only pixels where True may produce points.  The automatic thresholds are still
         estimated on the whole image.
@@ -191,6 +203,8 @@ def devernay(
     img = _check_image(image)
     sigma = _check_sigma(sigma)
     variant = _check_variant(variant)
+    if vertex not in VERTICES:
+        raise ValueError(f"vertex should be one of {VERTICES}, got {vertex!r}")
     if mask is not None:
         mask = _check_mask(mask, img.shape)
 
@@ -199,9 +213,9 @@ def devernay(
     low, high = _thresholds(blurred, sigma, low, high)
 
     if variant == "ipol":
-        lin, xy = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, mask), gx, gy, mag)
+        lin, xy = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, mask), gx, gy, mag, vertex)
     else:
-        lin, xy = _subpixel_seed(_candidates(mag, low, mask), gx, gy, mag)
+        lin, xy = _subpixel_seed(_candidates(mag, low, mask), gx, gy, mag, vertex)
 
     px, py = xy
     gpx = gx.ravel()[lin].astype(np.float64)
@@ -456,13 +470,22 @@ def _peaks_ipol(
     return _inner_to_linear(np.flatnonzero(peak), mag.shape)
 
 
-def _vertex(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Abscissa of the vertex of the parabola through (-1, a), (0, b), (1, c); b is a maximum."""
-    return 0.5 * (a - c) / (a - 2.0 * b + c)
+def _vertex(a: np.ndarray, b: np.ndarray, c: np.ndarray, kind: str = "gaussian") -> np.ndarray:
+    """Abscissa of the vertex of the parabola through (-1, a), (0, b), (1, c); b is a maximum.
+
+    With ``kind="gaussian"`` the parabola goes through the logarithms of the values (the peak
+    of the Gaussian through the three points).
+    """
+    if kind == "gaussian":
+        tiny = 1e-12
+        a, b, c = (np.log(np.maximum(v, tiny)) for v in (a, b, c))
+    den = a - 2.0 * b + c
+    off = 0.5 * (a - c) / np.where(den < 0, den, -1.0)
+    return np.clip(np.where(den < 0, off, 0.0), -0.5, 0.5)
 
 
 def _subpixel_ipol(
-    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray
+    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray, vertex: str = "gaussian"
 ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """Sub-pixel (x, y) of the local maxima `lin`, offset along x or y."""
     width = mag.shape[1]
@@ -470,13 +493,13 @@ def _subpixel_ipol(
     horiz = np.abs(gx.ravel()[lin]) >= np.abs(gy.ravel()[lin])
     step = np.where(horiz, 1, width)
     a, b, c = (m[lin + k].astype(np.float64) for k in (-step, 0, step))
-    off = _vertex(a, b, c)
+    off = _vertex(a, b, c, vertex)
     row, col = np.divmod(lin, width)
     return lin, (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off))
 
 
 def _subpixel_seed(
-    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray
+    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray, vertex: str = "gaussian"
 ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """The candidates `lin` that are maxima along the gradient, and their sub-pixel (x, y)."""
     width = mag.shape[1]
@@ -497,7 +520,7 @@ def _subpixel_seed(
     ahead = (1.0 - t) * m[lin + axis] + t * m[lin + diag]
     behind = (1.0 - t) * m[lin - axis] + t * m[lin - diag]
     peak = (behind < b) & (b >= ahead)
-    off = _vertex(behind[peak], b[peak], ahead[peak]) * d[peak]
+    off = _vertex(behind[peak], b[peak], ahead[peak], vertex) * d[peak]
     lin = lin[peak]
     row, col = np.divmod(lin, width)
     return lin, (col + off * ux[peak], row + off * uy[peak])

@@ -42,6 +42,9 @@ class MeasureParams:
         Gaussian pre-filter of the edge detector, pixels.
     variant : str
         Devernay sub-pixel variant: 'ipol' (default, more accurate) or 'seed'.
+    vertex : str
+        Offset from the three gradient norms: 'gaussian' (default, parabola through their
+        logarithms, free of pixel-locking bias) or 'parabola' (Devernay's).
     low, high : float or None
         Hysteresis thresholds on the gradient norm (units 0..255 per pixel); automatic from the
         noise level when None.
@@ -61,6 +64,7 @@ class MeasureParams:
     m: int = 1
     sigma: float = 1.0
     variant: str = "ipol"
+    vertex: str = "gaussian"
     low: float | None = None
     high: float | None = None
     lsd_scale: float | None = None
@@ -99,6 +103,64 @@ def _line_result(k: int, string: int | None, polarity: int, pts: np.ndarray, len
     )
 
 
+def string_centres(lines: list[tuple[int | None, int, np.ndarray]]
+                   ) -> list[tuple[int, np.ndarray]]:
+    """Centre lines of the strings: the mid-line of each string's two edges.
+
+    Parameters
+    ----------
+    lines : list of (string, polarity, points)
+        Edge lines with their string index and ordered points (photo pixels).
+
+    Returns
+    -------
+    list of (string, points)
+        For each string with an edge of each polarity (the longest of each when an edge comes
+        in pieces), the midpoints of the two edges where both exist, ordered along the string.
+
+    Notes
+    -----
+    Both edges are expressed in the frame of the first edge's TLS line (abscissa s along it,
+    offset across it); the offsets are interpolated at the first edge's abscissae and averaged.
+    Cutting two nearly parallel curves by a line at a small angle to their normal gives the
+    midpoint of the centre curve to first order.
+    """
+    by: dict[int, dict[int, np.ndarray]] = {}
+    for string, pol, pts in lines:
+        if string is None:
+            continue
+        cur = by.setdefault(string, {})
+        if pol not in cur or len(pts) > len(cur[pol]):
+            cur[pol] = pts
+    out = []
+    for string in sorted(by):
+        pair = by[string]
+        if set(pair) != {-1, 1}:
+            continue
+        a, b = pair[1], pair[-1]
+        f = tls_fit(a)
+        sa, pa = (a - f.centroid) @ f.direction, (a - f.centroid) @ f.normal
+        sb, pb = (b - f.centroid) @ f.direction, (b - f.centroid) @ f.normal
+        oa, ob = np.argsort(sa), np.argsort(sb)
+        lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
+        s = np.sort(sa[(sa >= lo) & (sa <= hi)])
+        if len(s) < 10:
+            continue
+        mid = 0.5 * (np.interp(s, sa[oa], pa[oa]) + np.interp(s, sb[ob], pb[ob]))
+        out.append((string, f.centroid + s[:, None] * f.direction + mid[:, None] * f.normal))
+    return out
+
+
+def _centres(lines: list[LineResult], p: MeasureParams, correct: Corrector | None
+             ) -> list[LineResult]:
+    cen = string_centres([(ln.string, ln.polarity, ln.raw_points) for ln in lines])
+    out = []
+    for k, (string, pts) in enumerate(cen):
+        length = float(np.hypot(*np.diff(pts, axis=0).T).sum())
+        out.append(_line_result(k, string, 0, pts, length, p, correct))
+    return out
+
+
 def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = None
               ) -> ImageResult:
     """The figures of an already measured photo after correcting its edge points by a model.
@@ -123,9 +185,11 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
     correct = _corrector(model)
     lines = [_line_result(ln.id, ln.string, ln.polarity, ln.raw_points, ln.length_px, p, correct)
              for ln in result.lines]
+    centres = [_line_result(ln.id, ln.string, 0, ln.raw_points, ln.length_px, p, correct)
+               for ln in result.centres]
     return ImageResult(path=result.path, width=result.width, height=result.height, lines=lines,
                        error=result.error, n_edge_points=result.n_edge_points,
-                       n_segments=result.n_segments)
+                       n_segments=result.n_segments, centres=centres)
 
 
 def measure_image(
@@ -167,7 +231,8 @@ def measure_image(
         raise InputError(f"{name}: the image is uniform (all pixels near {lo:.0f}); no strings")
     tm["read"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    edges = devernay(gray, sigma=p.sigma, low=p.low, high=p.high, variant=p.variant)
+    edges = devernay(gray, sigma=p.sigma, low=p.low, high=p.high, variant=p.variant,
+                     vertex=p.vertex)
     chain_list = edge_chains(edges, min_points=p.lines.min_piece_points)
     tm["edges"] = time.perf_counter() - t1
     t1 = time.perf_counter()
@@ -190,9 +255,14 @@ def measure_image(
         pts = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
         out.append(_line_result(k, rl.string, rl.polarity, pts, rl.length_px * img.scale,
                                 p, correct))
+    # centre lines from the photo's points (uncorrected), corrected like the edges
+    photo_lines = [replace(ln, raw_points=rl.points * img.scale + img.offset)
+                   for ln, rl in zip(out, raw_lines, strict=True)]
+    centres = _centres(photo_lines, p, correct)
     tm["straightness"] = time.perf_counter() - t1
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,
+                       centres=centres,
                        timings_s=tm, n_edge_points=len(edges), n_segments=len(segs))
 
 

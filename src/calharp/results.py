@@ -140,7 +140,12 @@ def summarize(lines: list[LineResult]) -> Summary:
 
 @dataclass(frozen=True)
 class ImageResult:
-    """Measurement of one photo; ``error`` is set (and ``lines`` empty) when it failed."""
+    """Measurement of one photo; ``error`` is set (and ``lines`` empty) when it failed.
+
+    ``lines`` are the string edges. ``centres`` are the strings' centre lines (the mid-line of
+    each string's two edges, polarity 0): free of the bias by which the two edges of a thin
+    string push each other apart, which varies with the string's image width.
+    """
 
     path: str | None
     width: int | None
@@ -150,6 +155,11 @@ class ImageResult:
     timings_s: dict[str, float] = field(default_factory=dict, repr=False)
     n_edge_points: int = 0
     n_segments: int = 0
+    centres: list[LineResult] = field(default_factory=list)
+
+    @property
+    def centre_summary(self) -> Summary:
+        return summarize(self.centres)
 
     @property
     def summary(self) -> Summary:
@@ -163,6 +173,8 @@ class ImageResult:
             "error": self.error,
             "lines": [ln.to_dict(raw=raw) for ln in self.lines],
             "summary": self.summary.to_dict(),
+            "centres": [ln.to_dict(raw=raw) for ln in self.centres],
+            "centre_summary": self.centre_summary.to_dict(),
         }
 
 
