@@ -346,9 +346,22 @@ def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Non
         raise
 
 
+def _finite(obj: Any) -> Any:
+    """JSON has no NaN or infinity: they become null."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _finite(obj.item())
+    return obj
+
+
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    """Write ``obj`` as indented JSON, atomically."""
-    text = json.dumps(obj, indent=1, allow_nan=False)
+    """Write ``obj`` as indented JSON, atomically; NaN and infinities are written as null."""
+    text = json.dumps(_finite(obj), indent=1, allow_nan=False)
 
     def _w(p: Path) -> None:
         p.write_text(text + "\n", encoding="utf-8")

@@ -1,0 +1,210 @@
+"""Private kernels of the plumb-line fit: packed lines, TLS residuals and their exact Jacobian,
+a normal-equation Levenberg-Marquardt, and a BLAS thread limit.
+
+Kept apart from `calharp.fit` so that the public module reads as the method does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import scipy.sparse
+
+__all__ = ["Packed", "blas_limits", "lm", "residual_jac", "solve_normal", "tls"]
+
+
+class Packed:
+    """All points of the active lines, contiguous per line.
+
+    `lines` holds objects with ``points`` (N, 2) and ``weight``; `masks` the kept points per line.
+    """
+
+    def __init__(self, lines: Sequence[Any], line_idx: Sequence[int],
+                 masks: dict[int, np.ndarray]) -> None:
+        pts, ids, w = [], [], []
+        for k, li in enumerate(line_idx):
+            p = lines[li].points[masks[li]]
+            pts.append(p)
+            ids.append(np.full(p.shape[0], k))
+            w.append(lines[li].weight)
+        self.line_idx = np.asarray(line_idx, dtype=int)
+        self.points = np.concatenate(pts)
+        self.lid = np.concatenate(ids)
+        self.n_lines = len(line_idx)
+        self.counts = np.bincount(self.lid, minlength=self.n_lines).astype(np.float64)
+        self.starts = np.concatenate([[0], np.cumsum(self.counts[:-1])]).astype(int)
+        self.sqrt_w = np.sqrt(np.asarray(w))[self.lid]
+        self.unit_weights = bool(np.all(np.asarray(w) == 1.0))
+
+
+def tls(q: np.ndarray, pk: Packed):
+    """Per-line TLS: normals n, directions t, signed residuals r, abscissae s, eigenvalue gap."""
+    lid, cnt = pk.lid, pk.counts
+    mx = np.bincount(lid, q[:, 0], pk.n_lines) / cnt
+    my = np.bincount(lid, q[:, 1], pk.n_lines) / cnt
+    dx = q[:, 0] - mx[lid]
+    dy = q[:, 1] - my[lid]
+    sxx = np.bincount(lid, dx * dx, pk.n_lines) / cnt
+    syy = np.bincount(lid, dy * dy, pk.n_lines) / cnt
+    sxy = np.bincount(lid, dx * dy, pk.n_lines) / cnt
+    phi = 0.5 * np.arctan2(2 * sxy, sxx - syy)
+    t = np.column_stack([np.cos(phi), np.sin(phi)])
+    n = np.column_stack([-t[:, 1], t[:, 0]])
+    gap = np.hypot(sxx - syy, 2 * sxy)
+    r = dx * n[lid, 0] + dy * n[lid, 1]
+    s = dx * t[lid, 0] + dy * t[lid, 1]
+    return n, t, r, s, gap
+
+
+def residual_jac(q: np.ndarray, dq: tuple[np.ndarray, np.ndarray] | None, pk: Packed,
+                  want_jac: bool = True):
+    """Residuals (weighted) and their exact Jacobian under the TLS elimination.
+
+    ``dq = (dqx, dqy)``, each of shape (N, P): derivatives of the corrected x and y. With
+    r_i = n . (q_i - qbar), the derivative is
+    ``n . (dq_i - dqbar) + s_i (t^T dC n) / (lambda_n - lambda_t)``, with
+    ``t^T dC n = mean_j (r_j t . dq_j + s_j n . dq_j)`` (first-order eigenvector perturbation).
+    """
+    n, t, r, s, gap = tls(q, pk)
+    res = r * pk.sqrt_w
+    if not want_jac or dq is None:
+        return res, None
+    dqx, dqy = dq
+    lid, nl, npts = pk.lid, pk.n_lines, q.shape[0]
+    inv_cnt = (1.0 / pk.counts)[lid]
+    nx, ny = n[lid, 0], n[lid, 1]
+    tx, ty = t[lid, 0], t[lid, 1]
+    hgap = (1.0 / np.maximum(gap, 1e-12))[lid]
+    rows = np.concatenate([lid, lid + nl])
+    cols = np.concatenate([np.arange(npts)] * 2)
+    # Rows 0..L-1: per-line means of n . dq; rows L..2L-1: (t^T dC n) / gap.
+    sx = scipy.sparse.csr_matrix(
+        (np.concatenate([nx * inv_cnt, (r * tx + s * nx) * inv_cnt * hgap]), (rows, cols)),
+        shape=(2 * nl, npts))
+    sy = scipy.sparse.csr_matrix(
+        (np.concatenate([ny * inv_cnt, (r * ty + s * ny) * inv_cnt * hgap]), (rows, cols)),
+        shape=(2 * nl, npts))
+    g = sx @ dqx + sy @ dqy
+    expand = scipy.sparse.csr_matrix(
+        (np.concatenate([np.ones(npts), s]), (cols, rows)), shape=(npts, 2 * nl))
+    jac = dqx * nx[:, None]
+    jac += dqy * ny[:, None]
+    jac -= expand @ g
+    if not pk.unit_weights:
+        jac *= pk.sqrt_w[:, None]
+    return res, jac
+
+
+
+_OPENBLAS_SETTERS = (
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+    ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+)
+
+
+@contextlib.contextmanager
+def openblas_one_thread():
+    """Set every loaded OpenBLAS to one thread (Linux, via /proc/self/maps), then restore."""
+    import ctypes
+
+    restore = []
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as fh:
+            paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()})
+        for path in paths:
+            lib = ctypes.CDLL(path)
+            for get_name, set_name in _OPENBLAS_SETTERS:
+                if hasattr(lib, get_name) and hasattr(lib, set_name):
+                    getter, setter = getattr(lib, get_name), getattr(lib, set_name)
+                    before = int(getter())
+                    setter(1)
+                    restore.append((setter, before))
+                    break
+    except OSError:
+        pass
+    try:
+        yield
+    finally:
+        for setter, before in restore:
+            setter(before)
+
+
+def blas_limits():
+    """One BLAS thread during a fit.
+
+    The products here are small (N x ~150); on a busy 2-core machine a multi-threaded BLAS spends
+    more time waiting for its second thread than computing (measured 3x to 10x slower). Uses
+    threadpoolctl when installed, else OpenBLAS's own setter where it can be found.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return openblas_one_thread()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+
+def lm(fun_jac, theta0: np.ndarray, max_nfev: int | None, *, ftol: float = 1e-7,
+        max_iter: int = 100) -> tuple[np.ndarray, int]:
+    """Levenberg-Marquardt on the normal equations (Marquardt's diagonal scaling).
+
+    The problems here are small (P <= ~150 parameters) and tall (N ~ 1e4 residuals), so forming
+    J^T J with BLAS and a Cholesky solve per trial step is far cheaper than MINPACK's QR.
+    ``fun_jac(theta, want_jac)`` returns ``(r, J or None)``.
+    """
+    theta = np.asarray(theta0, dtype=np.float64).copy()
+    r, jac = fun_jac(theta, True)
+    cost = float(r @ r)
+    nfev = 1
+    lam = 1e-4
+    limit = max_nfev if max_nfev is not None else max_iter * 4
+    for _ in range(max_iter):
+        jtj = jac.T @ jac
+        grad = jac.T @ r
+        diag = np.maximum(np.diag(jtj).copy(), 1e-300)
+        accepted = False
+        while nfev < limit:
+            a = jtj + lam * np.diag(diag)
+            try:
+                step = -np.linalg.solve(a, grad)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            new_theta = theta + step
+            new_r, _ = fun_jac(new_theta, False)
+            nfev += 1
+            new_cost = float(new_r @ new_r)
+            if np.isfinite(new_cost) and new_cost <= cost:
+                accepted = True
+                break
+            lam *= 10.0
+            if lam > 1e12:
+                break
+        if not accepted:
+            break
+        gain = cost - new_cost
+        theta = new_theta
+        r, jac = fun_jac(theta, True)
+        nfev += 1
+        cost = float(r @ r)
+        lam = max(lam / 10.0, 1e-12)
+        if gain <= ftol * max(cost, 1e-300) or nfev >= limit:
+            break
+    return theta, nfev
+
+
+def solve_normal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least squares ``min |a x - b|`` by the column-scaled normal equations (a is tall)."""
+    norms = np.linalg.norm(a, axis=0)
+    norms[norms == 0] = 1.0
+    an = a / norms
+    try:
+        x = np.linalg.solve(an.T @ an, an.T @ b)
+    except np.linalg.LinAlgError:
+        x, *_ = np.linalg.lstsq(an, b, rcond=None)
+    return x / norms

@@ -1,0 +1,297 @@
+"""The protocol every distortion model follows, and the shared numerical helpers.
+
+A model maps *photo* pixels (where a point is seen in the photo) to *corrected* pixels (where an
+ideal pinhole camera would have seen it), ``undistort``, and back, ``distort``. Both take and return
+float arrays of shape (N, 2) in pixels, with (0, 0) the centre of the top-left pixel, x to the right
+and y down.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = ["DistortionModel", "as_points", "newton_solve"]
+
+
+def as_points(xy: Any, name: str = "xy") -> np.ndarray:
+    """Return `xy` as a float64 array of shape (N, 2), or raise ValueError.
+
+    Parameters
+    ----------
+    xy : array_like of shape (N, 2) or (2,)
+        Points in pixels.
+    name : str
+        Name used in the error message.
+
+    Returns
+    -------
+    ndarray of shape (N, 2)
+    """
+    arr = np.asarray(xy, dtype=np.float64)
+    if arr.ndim == 1 and arr.shape[0] == 2:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{name} should have shape (N, 2), got {np.shape(xy)}")
+    return arr
+
+
+def newton_solve(
+    func_jac: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    target: np.ndarray,
+    x0: np.ndarray,
+    *,
+    tol: float = 1e-10,
+    max_iter: int = 50,
+    max_step: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``f(x) = target`` point by point with Newton's method on 2x2 Jacobians.
+
+    Parameters
+    ----------
+    func_jac : callable
+        ``func_jac(x) -> (f, J)`` with `x`, `f` of shape (N, 2) and `J` of shape (N, 2, 2),
+        ``J[:, i, j] = d f_i / d x_j``.
+    target : ndarray of shape (N, 2)
+        Right-hand side.
+    x0 : ndarray of shape (N, 2)
+        Initial guess.
+    tol : float
+        Stop when every residual ``|f(x) - target|`` is below `tol` (same units as `f`).
+    max_iter : int
+        Maximum number of iterations.
+    max_step : float, optional
+        Clip each Newton step to this length (same units as `x`) to keep far guesses stable.
+
+    Returns
+    -------
+    x : ndarray of shape (N, 2)
+        The solution; points that did not converge are NaN.
+    converged : ndarray of bool, shape (N,)
+    """
+    x = np.array(x0, dtype=np.float64, copy=True)
+    active = np.arange(x.shape[0])
+    converged = np.zeros(x.shape[0], dtype=bool)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        f, jac = func_jac(x[active])
+        res = f - target[active]
+        err = np.hypot(res[:, 0], res[:, 1])
+        done = err < tol
+        converged[active[done]] = True
+        keep = ~done & np.isfinite(err)
+        active, res, jac = active[keep], res[keep], jac[keep]
+        if active.size == 0:
+            break
+        det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dx = (jac[:, 1, 1] * res[:, 0] - jac[:, 0, 1] * res[:, 1]) / det
+            dy = (-jac[:, 1, 0] * res[:, 0] + jac[:, 0, 0] * res[:, 1]) / det
+        step = np.stack([dx, dy], axis=1)
+        if max_step is not None:
+            length = np.hypot(dx, dy)
+            factor = np.minimum(1.0, max_step / np.maximum(length, 1e-300))
+            step *= factor[:, None]
+        x[active] -= step
+    if active.size:
+        f, _ = func_jac(x[active])
+        err = np.hypot(*(f - target[active]).T)
+        converged[active[err < tol]] = True
+    x[~converged] = np.nan
+    return x, converged
+
+
+class DistortionModel(ABC):
+    """Base class of the distortion models.
+
+    Subclasses define `type_name`, the forward and backward maps, their parameter vector (the
+    quantities a plumb-line fit may adjust) and their JSON form.
+
+    Attributes
+    ----------
+    image_size : tuple of int
+        (width, height) of the photos the model describes, in pixels.
+    meta : dict
+        Free-form ``{"fit": {...}, "provenance": {...}}`` carried through the model file.
+    """
+
+    type_name: ClassVar[str] = ""
+
+    def __init__(self, image_size: Sequence[int]) -> None:
+        if len(image_size) != 2 or min(int(image_size[0]), int(image_size[1])) <= 0:
+            raise ValueError(f"image_size should be (width, height) > 0, got {image_size!r}")
+        self.image_size: tuple[int, int] = (int(image_size[0]), int(image_size[1]))
+        self.meta: dict[str, Any] = {}
+
+    # -- the two maps -------------------------------------------------------------------------
+    @abstractmethod
+    def undistort(self, xy: Any) -> np.ndarray:
+        """Map photo pixels (N, 2) to corrected pixels (N, 2).
+
+        Where the map is implicit (``opencv``), points whose Newton iterations do not converge
+        come back as NaN.
+        """
+
+    @abstractmethod
+    def distort(self, xy: Any) -> np.ndarray:
+        """Map corrected pixels (N, 2) to photo pixels (N, 2).
+
+        Where the map is implicit (``poly``, ``radial``, ``division``), points whose Newton
+        iterations do not converge (far outside the frame) come back as NaN.
+        """
+
+    def jacobian(self, xy: Any) -> np.ndarray:
+        """Jacobian of `undistort` at photo points, shape (N, 2, 2), ``J[:, i, j] = dq_i/dp_j``.
+
+        The default uses central finite differences; subclasses override it analytically.
+        """
+        p = as_points(xy)
+        h = 1e-3
+        jac = np.empty((p.shape[0], 2, 2))
+        for j in range(2):
+            e = np.zeros(2)
+            e[j] = h
+            jac[:, :, j] = (self.undistort(p + e) - self.undistort(p - e)) / (2 * h)
+        return jac
+
+    # -- parameters seen by the fit -------------------------------------------------------------
+    @property
+    @abstractmethod
+    def param_names(self) -> list[str]:
+        """Names of the entries of `params`."""
+
+    @property
+    @abstractmethod
+    def params(self) -> np.ndarray:
+        """The adjustable parameters as a flat float64 vector."""
+
+    @abstractmethod
+    def with_params(self, params: np.ndarray) -> DistortionModel:
+        """Return a copy of the model with `params` replaced."""
+
+    @property
+    def n_params(self) -> int:
+        """Number of adjustable parameters."""
+        return len(self.param_names)
+
+    def dundistort_dparams(
+        self, xy: np.ndarray, free: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Corrected points and their derivatives with respect to the parameters.
+
+        Parameters
+        ----------
+        xy : ndarray of shape (N, 2)
+            Photo points.
+        free : ndarray of int, optional
+            Indices of the parameters to differentiate (all by default).
+
+        Returns
+        -------
+        q : ndarray of shape (N, 2)
+        dq : ndarray of shape (N, 2, P)
+            ``dq[:, i, k] = d q_i / d params[free[k]]`` (central finite differences by default).
+        """
+        p = as_points(xy)
+        theta = self.params
+        idx = np.arange(theta.size) if free is None else np.asarray(free)
+        q = self.undistort(p)
+        dq = np.empty((p.shape[0], 2, idx.size))
+        for k, i in enumerate(idx):
+            h = 1e-6 * max(1.0, abs(theta[i]))
+            tp, tm = theta.copy(), theta.copy()
+            tp[i] += h
+            tm[i] -= h
+            plus = self.with_params(tp).undistort(p)
+            minus = self.with_params(tm).undistort(p)
+            dq[:, :, k] = (plus - minus) / (2 * h)
+        return q, dq
+
+    # -- serialisation --------------------------------------------------------------------------
+    @abstractmethod
+    def _parameters_dict(self) -> dict[str, Any]:
+        """The type-specific ``parameters`` block of the model file."""
+
+    @classmethod
+    @abstractmethod
+    def _from_parameters(
+        cls, image_size: tuple[int, int], centre: tuple[float, float], scale: float,
+        parameters: dict[str, Any],
+    ) -> DistortionModel:
+        """Build a model from the blocks of a model file (already checked for presence)."""
+
+    @property
+    @abstractmethod
+    def centre(self) -> tuple[float, float]:
+        """The distortion centre (or the normalisation centre), in pixels."""
+
+    @property
+    @abstractmethod
+    def scale(self) -> float:
+        """The normalisation length, in pixels: normalised = (pixel - centre) / scale."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The model as a JSON-ready ``calharp.model/1`` dictionary (see docs/model-format.md)."""
+        from .io import SCHEMA
+
+        return {
+            "schema": SCHEMA,
+            "type": self.type_name,
+            "image_size": [int(self.image_size[0]), int(self.image_size[1])],
+            "centre": [float(self.centre[0]), float(self.centre[1])],
+            "scale": float(self.scale),
+            "parameters": self._parameters_dict(),
+            "fit": self.meta.get("fit"),
+            "provenance": self.meta.get("provenance"),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DistortionModel:
+        """Build a model from a ``calharp.model/1`` dictionary (any registered type)."""
+        from .io import model_from_dict
+
+        model = model_from_dict(d)
+        if cls is not DistortionModel and not isinstance(model, cls):
+            raise ValueError(f"model type {model.type_name!r} is not a {cls.type_name!r} model")
+        return model
+
+    def __repr__(self) -> str:
+        names = self.param_names
+        vals = self.params
+        shown = ", ".join(f"{n}={v:.6g}" for n, v in list(zip(names, vals, strict=True))[:8])
+        more = ", ..." if len(names) > 8 else ""
+        return f"{type(self).__name__}(image_size={self.image_size}, {shown}{more})"
+
+
+def default_centre(image_size: Sequence[int]) -> tuple[float, float]:
+    """The image centre, ((W - 1) / 2, (H - 1) / 2), in the pixel-centre convention."""
+    return ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
+
+
+def default_scale(image_size: Sequence[int]) -> float:
+    """Half the image diagonal, in pixels: the default normalisation length."""
+    return 0.5 * float(np.hypot(image_size[0], image_size[1]))
+
+
+def frame_grid(image_size: Sequence[int], step: float, margin: float = 0.0) -> np.ndarray:
+    """Points of a regular grid over the frame (edges and corners included), shape (N, 2).
+
+    Parameters
+    ----------
+    image_size : (W, H)
+    step : float
+        Approximate spacing in pixels.
+    margin : float
+        Extend the frame by this many pixels on every side.
+    """
+    w, h = image_size
+    x0, x1 = -0.5 - margin, w - 0.5 + margin
+    y0, y1 = -0.5 - margin, h - 0.5 + margin
+    nx = max(2, int(np.ceil((x1 - x0) / step)) + 1)
+    ny = max(2, int(np.ceil((y1 - y0) / step)) + 1)
+    gx, gy = np.meshgrid(np.linspace(x0, x1, nx), np.linspace(y0, y1, ny))
+    return np.column_stack([gx.ravel(), gy.ravel()])
