@@ -23,6 +23,7 @@ from calharp.edges import chains, devernay
 ANGLES_DEG = (0.0, 5.0, 10.0, 22.5, 30.0, 45.0, 60.0, 80.0)
 SNRS = (np.inf, 100.0, 30.0, 10.0)
 VARIANTS = ("ipol", "seed")
+VERTICES = ("gaussian", "parabola")
 CONTRAST = 100.0
 BACKGROUND = 180.0
 BLUR = 1.0
@@ -75,7 +76,7 @@ def inner(edges, shape):
     return (c >= MARGIN) & (c < shape[1] - MARGIN) & (r >= MARGIN) & (r < shape[0] - MARGIN)
 
 
-def measure(variant, angle, snr, *, width=None, trials=12, seed=0):
+def measure(variant, angle, snr, *, width=None, trials=12, seed=0, vertex="gaussian"):
     """Per-point errors over trials with sub-pixel offsets spread evenly over a pixel, and noise.
 
     Returns the signed errors perpendicular to the edge (for a bar: of each edge, positive
@@ -90,7 +91,7 @@ def measure(variant, angle, snr, *, width=None, trials=12, seed=0):
         img = render(shape, angle, offset, width=width)
         if np.isfinite(snr):
             img = img + rng.normal(0.0, CONTRAST / snr, shape)
-        edges = devernay(img, variant=variant)
+        edges = devernay(img, variant=variant, vertex=vertex)
         d = signed_distance(edges.xy, shape, angle, offset)[inner(edges, shape)]
         if width is None:
             errors.append(d[np.abs(d) < 2.0])
@@ -107,15 +108,16 @@ def table_steps(trials):
         " sigma 1, automatic thresholds): bias / std of the signed error perpendicular to the"
         " edge, px\n"
     )
-    print("| variant | SNR | " + " | ".join(f"{a:g} deg" for a in ANGLES_DEG) + " |")
-    print("|" + "---|" * (len(ANGLES_DEG) + 2))
+    print("| variant | vertex | SNR | " + " | ".join(f"{a:g} deg" for a in ANGLES_DEG) + " |")
+    print("|" + "---|" * (len(ANGLES_DEG) + 3))
     for variant in VARIANTS:
-        for snr in SNRS:
-            cells = []
-            for angle in ANGLES_DEG:
-                e, _ = measure(variant, angle, snr, trials=trials)
-                cells.append(f"{e.mean():+.4f} / {e.std():.4f}")
-            print(f"| {variant} | {snr:g} | " + " | ".join(cells) + " |")
+        for vertex in VERTICES:
+            for snr in SNRS:
+                cells = []
+                for angle in ANGLES_DEG:
+                    e, _ = measure(variant, angle, snr, trials=trials, vertex=vertex)
+                    cells.append(f"{e.mean():+.4f} / {e.std():.4f}")
+                print(f"| {variant} | {vertex} | {snr:g} | " + " | ".join(cells) + " |")
     print()
 
 

@@ -84,8 +84,13 @@ def test_barrel_each_edge_is_one_line(barrel, angle):
         assert ln.rms_px == pytest.approx(tls_fit(ln.points).rms_px, rel=1e-12)
 
 
-def test_string_pairs_have_opposite_polarity(barrel):
-    res = measure_image(barrel[0].image)
+@pytest.mark.parametrize("angle", [0, 90])
+def test_string_pairs_have_opposite_polarity(angle):
+    # 90 degrees: horizontal strings, whose two edges' own angles may read 0.1 and 179.9
+    harp = render_harp(1600, 1200, n_strings=10, angle_deg=angle, corner_shift_px=-40,
+                       noise=1.0, seed=11)
+    res = measure_image(harp.image)
+    assert len(res.centres) == 10
     by_string: dict[int, list[int]] = {}
     for ln in res.lines:
         assert ln.string is not None
@@ -94,7 +99,8 @@ def test_string_pairs_have_opposite_polarity(barrel):
     for pols in by_string.values():
         assert sorted(pols) == [-1, 1]
     # strings are numbered across the frame
-    xs = [np.mean([ln.points[:, 0].mean() for ln in res.lines if ln.string == s])
+    axis = 0 if angle == 0 else 1
+    xs = [np.mean([ln.points[:, axis].mean() for ln in res.lines if ln.string == s])
           for s in sorted(by_string)]
     assert xs == sorted(xs)
 

@@ -373,7 +373,8 @@ def _number_strings(lines: list[RawLine]) -> None:
     dirs = np.array([ln.direction if ln.direction[1] >= 0 else -ln.direction for ln in lines])
     d = dirs.mean(axis=0)
     normal = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-12)
-    if normal[0] < 0 or (normal[0] == 0 and normal[1] < 0):
+    # left to right for near-vertical strings, top to bottom for near-horizontal ones
+    if normal[int(np.argmax(np.abs(normal)))] < 0:
         normal = -normal
     order = sorted(ids, key=lambda s: float(cen[s] @ normal))
     new = {s: k for k, s in enumerate(order)}
@@ -459,8 +460,14 @@ def build_lines(
     if params.pairs == "require" or (params.pairs == "auto" and n_str >= 2):
         lines = [ln for ln in lines if ln.string is not None]
     _number_strings(lines)
-    for ln in lines:
-        fit_dir = tls_fit(ln.points[:: max(1, len(ln.points) // 500)]).direction
+    # polarity against one direction per string (that of its longest edge, angle in [0, 180)),
+    # so that the two edges of a near-horizontal string, whose own angles may read 0.1 and
+    # 179.9 degrees, still come out opposite
+    ref: dict[int | None, np.ndarray] = {}
+    for ln in sorted(lines, key=lambda x: -x.length_px):
+        d = tls_fit(ln.points[:: max(1, len(ln.points) // 500)]).direction
+        key = ln.string if ln.string is not None else id(ln)
+        fit_dir = ref.setdefault(key, d)
         cross = fit_dir[0] * ln.grad[:, 1] - fit_dir[1] * ln.grad[:, 0]
         ln.polarity = 1 if cross.mean() > 0 else -1
     lines.sort(key=lambda ln: (ln.string if ln.string is not None else 10**9,

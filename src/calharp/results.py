@@ -32,8 +32,9 @@ class LineResult:
         Index of the string whose edge this is (the two edges of a string share it), counted
         across the strings' common normal; None for a line that is not paired with another.
     polarity : int
-        +1 or -1: the sign of cross(direction, gradient), the direction having its angle in
-        [0, 180) degrees; the two edges of a string have opposite polarity.
+        +1 or -1: the sign of cross(direction, gradient), the direction being that of the
+        string's longest edge with its angle in [0, 180) degrees (the line's own for an
+        unpaired line); the two edges of a string have opposite polarity. 0 for centre lines.
     n_points : int
         Number of raw edge points.
     length_px : float

@@ -1,0 +1,108 @@
+"""calibrate / validate / undistort end to end on synthetic harps through a known lens."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from calharp import load_model, measure_image
+from calharp.cli import main
+from calharp.synth import RadialLens, render_harp
+
+W, H = 1600, 1200
+
+
+@pytest.fixture(scope="module")
+def harp_set(tmp_path_factory):
+    d = tmp_path_factory.mktemp("set")
+    lens = RadialLens.for_corner_shift(W, H, -40)
+    paths = {}
+    for a in (0, 45, 90, 135, 20):
+        harp = render_harp(W, H, n_strings=10, angle_deg=a, lens=lens, noise=1.0, seed=a + 1)
+        p = d / f"harp{a:03d}.png"
+        cv2.imwrite(str(p), harp.image)
+        paths[a] = p
+    return d, lens, paths
+
+
+@pytest.fixture(scope="module")
+def calibrated(harp_set):
+    d, lens, paths = harp_set
+    model = d / "model.json"
+    report = d / "report.json"
+    rc = main(["calibrate", *[str(paths[a]) for a in (0, 45, 90, 135)], "-o", str(model),
+               "--json", str(report), "--validate", "0"])
+    assert rc == 0
+    return model, report
+
+
+def test_calibrate_then_held_out_orientation(harp_set, calibrated, capsys):
+    _d, lens, paths = harp_set
+    model_path, report = calibrated
+    rep = json.loads(report.read_text())
+    assert rep["schema"] == "calharp.calibrate/1" and len(rep["photos"]) == 4
+    for ph in rep["photos"]:
+        assert ph["before"]["mean_line_rms_px"] > 0.5
+        assert ph["in_sample"]["mean_line_rms_px"] < 0.02
+    model = load_model(model_path)
+    held = measure_image(paths[20], model=model).summary
+    # an orientation the fit did not see: the reference C++ program reaches 0.021 px
+    assert held.mean_line_rms_px <= 0.01
+    # the fitted field is the true one modulo a homography
+    from calharp.fit import field_difference
+
+    class TrueInverse:
+        image_size = (W, H)
+
+        def undistort(self, xy):
+            return lens.undistort(xy)
+
+        def distort(self, xy):
+            return lens.distort(xy)
+
+    diff = field_difference(model, TrueInverse(), (W, H))
+    assert diff.max_px <= 0.05
+
+
+def test_validate_command(harp_set, calibrated, capsys, tmp_path):
+    _d, _lens, paths = harp_set
+    model_path, _report = calibrated
+    j = tmp_path / "v.json"
+    assert main(["validate", "--model", str(model_path), str(paths[20]), "--json", str(j)]) == 0
+    row = json.loads(j.read_text())["photos"][0]
+    assert row["before"]["mean_line_rms_px"] > 0.5 and row["after"]["mean_line_rms_px"] < 0.01
+
+
+def test_undistort_command_keeps_inputs_and_depth(harp_set, calibrated, tmp_path, capsys):
+    _d, _lens, paths = harp_set
+    model_path, _ = calibrated
+    src = paths[20]
+    before = src.read_bytes()
+    out = tmp_path / "out"
+    assert main(["undistort", "--model", str(model_path), str(src), "-o", str(out)]) == 0
+    res = cv2.imread(str(out / src.name), cv2.IMREAD_UNCHANGED)
+    assert res.shape == (H, W) and res.dtype == np.uint8
+    assert src.read_bytes() == before
+    corrected = measure_image(out / src.name).summary
+    assert corrected.mean_line_rms_px < 0.01
+    # refuses to overwrite its input
+    assert main(["undistort", "--model", str(model_path), str(src), "-o", str(src.parent)]) == 1
+    assert "overwrite" in capsys.readouterr().err
+    assert src.read_bytes() == before
+
+
+def test_calibrate_refuses_one_orientation(harp_set, tmp_path, capsys):
+    _d, _lens, paths = harp_set
+    rc = main(["calibrate", str(paths[0]), "-o", str(tmp_path / "m.json"), "--validate", "0"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "orientation" in err and "Traceback" not in err
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_calibrate_usage_errors(harp_set, tmp_path):
+    _d, _lens, paths = harp_set
+    assert main(["calibrate", str(paths[0])]) == 2  # no -o
+    assert main(["calibrate", str(paths[0]), "-o", str(tmp_path / "m.json"),
+                 "--degree", "4"]) == 2
