@@ -146,7 +146,11 @@ def save_model(
     d = model.to_dict()
     if not d.get("provenance"):
         d["provenance"] = provenance(command)
-    text = json.dumps(d, indent=1, allow_nan=False) + "\n"
+    # the model's own numbers must be finite; a statistic that could not be computed is null
+    _check_finite({k: v for k, v in d.items() if k not in ("fit", "provenance")}, str(path))
+    from ..io import _finite
+
+    text = json.dumps(_finite(d), indent=1, allow_nan=False) + "\n"
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
