@@ -106,3 +106,21 @@ def test_calibrate_usage_errors(harp_set, tmp_path):
     assert main(["calibrate", str(paths[0])]) == 2  # no -o
     assert main(["calibrate", str(paths[0]), "-o", str(tmp_path / "m.json"),
                  "--degree", "4"]) == 2
+
+
+def test_calibrate_api_with_leave_one_out(harp_set):
+    from calharp import calibrate
+
+    _d, _lens, paths = harp_set
+    results = [measure_image(paths[a]) for a in (0, 45, 90, 135)]
+    cal = calibrate(results, validate="loo")
+    assert len(cal.photos) == 4 and cal.cross_validation is not None
+    for ph in cal.photos:
+        assert ph.before.mean_line_rms_px > 0.5
+        assert ph.in_sample.mean_line_rms_px < 0.01
+        # held out: fitted without this photo (or, where that leaves fewer than 4
+        # orientations, without alternate lines), and still straight
+        assert ph.held_out_mean_line_rms_px is not None
+        assert ph.held_out_mean_line_rms_px < 0.02
+    d = cal.to_dict()
+    assert d["schema"] == "calharp.calibrate/1" and len(d["photos"]) == 4

@@ -10,6 +10,7 @@ Coordinates everywhere: (0, 0) is the centre of the top-left pixel, x to the rig
 
 __version__ = "0.1.0"
 
+from .calibration import Calibration, calibrate  # noqa: E402
 from .io import ImageData, InputError, read_image  # noqa: E402
 from .measure import MeasureParams, measure, measure_image  # noqa: E402
 from .results import ImageResult, LineResult, MeasureResult, Summary  # noqa: E402
@@ -18,6 +19,8 @@ __all__ = [
     "__version__",
     "measure",
     "measure_image",
+    "calibrate",
+    "Calibration",
     "MeasureParams",
     "MeasureResult",
     "ImageResult",

@@ -153,107 +153,47 @@ def calibrate_main(argv: list[str] | None = None) -> int:
         p.error(f"--validate should be 'loo', 0 or a number of folds, got {a.validate!r}")
     params = _params(a)
 
-    from .fit import LineObs, cross_validate, fit_model
+    from .calibration import calibrate
     from .io import write_json_atomic
-    from .measure import remeasure
     from .models import save_model
-    from .straightness import smooth_points
 
-    results, errors = _measure_all(a.images, params)
-    ok = [(i, r) for i, r in enumerate(results) if r is not None]
-    if not ok:
-        raise InputError("no photo could be measured; nothing to fit")
-    sizes = {(r.width, r.height) for _i, r in ok}
-    if len(sizes) > 1:
-        raise InputError(f"the photos have different sizes {sorted(sizes)}; a model is for one "
-                         "camera and one image size")
-    size = sizes.pop()
-    lines, used = [], []
-    for k, (_i, r) in enumerate(ok):
-        use = r.centres if a.lines == "centres" and r.centres else r.lines
-        what = "string" if use is r.centres else "line"
-        used.append(use)
-        for ln in use:
-            idx = ln.string if use is r.centres else ln.id
-            pts = smooth_points(ln.raw_points, t=a.fit_t)[:: max(1, round(a.subsample / a.fit_t))]
-            lines.append(LineObs(points=pts, image=k, label=f"{r.path} {what} {idx}"))
-    fit_kw: dict[str, Any] = dict(model=a.model, image_size=size,
-                                  allow_single_orientation=a.allow_single_orientation,
-                                  command="calharp calibrate " + shlex.join(argv or sys.argv[2:]))
-    if a.model == "poly":
-        fit_kw["degree"] = a.degree
-    elif a.model == "radial":
-        fit_kw["tangential"] = a.tangential
+    extra: dict[str, Any] = {"allow_single_orientation": a.allow_single_orientation}
+    if a.model == "radial":
+        extra["tangential"] = a.tangential
     elif a.model == "opencv":
-        fit_kw["opencv_terms"] = a.terms
-    try:
-        fit = fit_model(lines, **fit_kw)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    if not np.all(np.isfinite(np.asarray(fit.model.params, dtype=np.float64))):
-        raise InputError(f"the {a.model} fit did not converge (non-finite parameters); try "
-                         "another --model, fewer --terms or photos in more orientations")
-    save_model(fit.model, a.output, command=fit_kw["command"])
+        extra["opencv_terms"] = a.terms
+    command = "calharp calibrate " + shlex.join(argv if argv is not None else sys.argv[2:])
+    cal = calibrate(a.images, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
+                    validate=a.validate, params=params, command=command, **extra)
+    for e in cal.errors:
+        print(f"calharp calibrate: {e}", file=sys.stderr)
+    fit = cal.fit
+    save_model(cal.model, a.output, command=command)
     for w in fit.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    for n in fit.notes:
+    for n in fit.notes + (cal.cross_validation.notes if cal.cross_validation else ()):
         print(f"note: {n}", file=sys.stderr)
     print(fit.coverage_text, file=sys.stderr)
-
-    held: dict[int, tuple[float, float]] = {}
-    cv_notes: tuple[str, ...] = ()
-    if a.validate != "0" and (len(ok) >= 2 or len(lines) >= 4):
-        folds = None if a.validate == "loo" else int(a.validate)
-        kw = {k: v for k, v in fit_kw.items() if k != "command"}
-        try:
-            cv = cross_validate(lines, folds=folds, **kw)
-        except ValueError as exc:
-            print(f"warning: cross-validation not possible: {exc}", file=sys.stderr)
-        else:
-            for row in cv.rows:
-                held[row.image] = (row.held_out_rms_px, row.held_out_mean_line_rms_px)
-            cv_notes = cv.notes
-            for n in cv_notes:
-                print(f"note: {n}", file=sys.stderr)
-
-    rows = []
-    dropped = set(fit.dropped_lines)
     print(f"{'photo':<28} {'lines':>5} {'dropped':>7} {'before':>9} {'fit':>9} {'held-out':>9}"
           f"   pooled RMS before / fit: {'':>4} [px]")
-    start = 0
-    for k, (_i, r) in enumerate(ok):
-        n = len(used[k])
-        keep = [ln for j, ln in enumerate(used[k]) if start + j not in dropped]
-        start += n
-        kept = replace(r, lines=keep, centres=[])
-        after = remeasure(kept, fit.model, params)
-        b, f = kept.summary, after.summary
-        h = held.get(k, (None, None))
-        name = Path(r.path or "?").name
-        print(f"{name[:28]:<28} {n:>5} {n - len(keep):>7} {_fmt(b.mean_line_rms_px):>9} "
-              f"{_fmt(f.mean_line_rms_px):>9} {_fmt(h[1]):>9}   {_fmt(b.rms_px)} / "
-              f"{_fmt(f.rms_px)}")
-        rows.append({"path": r.path, "n_lines": n, "n_dropped": n - len(keep),
-                     "before": b.to_dict(), "in_sample": f.to_dict(),
-                     "held_out": {"rms_px": h[0], "mean_line_rms_px": h[1]}})
-    print("(mean line RMS over the lines fitted; held-out: fitted without this photo)")
-    print(f"fit: {fit.model.type_name}, {fit.n_lines} {a.lines if used and used[0] else 'lines'}"
-          f", {fit.n_points} points, RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; "
-          f"dropped {len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} "
-          f"points; model written to {a.output}")
+    for ph in cal.photos:
+        name = Path(ph.path or "?").name
+        print(f"{name[:28]:<28} {ph.n_lines:>5} {ph.n_dropped:>7} "
+              f"{_fmt(ph.before.mean_line_rms_px):>9} {_fmt(ph.in_sample.mean_line_rms_px):>9} "
+              f"{_fmt(ph.held_out_mean_line_rms_px):>9}   {_fmt(ph.before.rms_px)} / "
+              f"{_fmt(ph.in_sample.rms_px)}")
+    print("(mean line RMS of the fitted lines, px; held-out: corrected by a model fitted "
+          "without this photo)")
+    degree = f" degree {cal.model.degree}" if hasattr(cal.model, "degree") else ""
+    print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {a.lines}, {fit.n_points} points, "
+          f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
+          f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
+          f"model written to {a.output}")
     for j in fit.dropped_lines:
-        print(f"  dropped: {lines[j].label}", file=sys.stderr)
+        print(f"  dropped: {cal.labels[j]}", file=sys.stderr)
     if a.json:
-        write_json_atomic(a.json, {
-            "schema": "calharp.calibrate/1", "model": str(a.output), "photos": rows,
-            "errors": errors, "fit": {
-                "rms_before_px": fit.rms_before_px, "rms_after_px": fit.rms_after_px,
-                "mean_line_rms_after_px": fit.mean_line_rms_after_px,
-                "dropped_lines": [lines[j].label for j in fit.dropped_lines],
-                "dropped_points": int(sum(fit.dropped_points.values())),
-                "warnings": list(fit.warnings), "notes": list(fit.notes) + list(cv_notes),
-                "coverage": np.asarray(fit.coverage).tolist()}})
-    return EXIT_FAILED if errors else EXIT_OK
+        write_json_atomic(a.json, {**cal.to_dict(), "model": str(a.output)})
+    return EXIT_FAILED if cal.errors else EXIT_OK
 
 
 def validate_main(argv: list[str] | None = None) -> int:
