@@ -74,3 +74,37 @@ def test_line_grid_both_directions_joined_across_crossings(shared_photo):
     assert h_span > 0.9 * res.width and v_span > 0.9 * res.height
     # the joins are right: a wrong join would show as a step of a grid spacing (62 px)
     assert max(ln.max_px for ln in res.lines) < 5.0
+
+
+@pytest.mark.parametrize("name,before_min,after_max,held_max", [
+    ("discorpy/line_pattern_01.jpg", 0.3, 0.012, 0.02),
+    ("discorpy/GoPro8_line_pattern_2000x1500_fig1.jpg", 5.0, 0.04, 0.08),
+])
+def test_line_grid_calibration(shared_photo, name, before_min, after_max, held_max):
+    """One photo, lines of two directions: fit, and predict held-out lines (split alternately)."""
+    import warnings
+
+    from calharp import calibrate
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # FEW ORIENTATIONS: two directions only, said loudly
+        cal = calibrate([shared_photo(name)], validate="loo")
+    ph = cal.photos[0]
+    assert ph.before.mean_line_rms_px > before_min
+    assert ph.in_sample.mean_line_rms_px < after_max
+    assert ph.held_out_mean_line_rms_px < held_max
+    assert any("ORIENTATIONS" in w or "orientation" in w for w in cal.fit.warnings)
+    assert cal.degree_chosen_by.startswith("held-out")
+
+
+def test_gopro_radial_centre_near_published(shared_photo):
+    from calharp import calibrate
+
+    cal = calibrate([shared_photo("discorpy/GoPro8_line_pattern_2000x1500_fig1.jpg")],
+                    model="division", validate=0)
+    # discorpy's centre for the 4000x3000 original, halved; it corrected perspective first,
+    # which straightness cannot see, so only rough agreement is expected
+    published = ((2004.21 + 0.5) / 2 - 0.5, (1525.29 + 0.5) / 2 - 0.5)
+    dx, dy = np.subtract(cal.model.centre, published)
+    assert np.hypot(dx, dy) < 40
+    assert cal.photos[0].in_sample.mean_line_rms_px < 0.2

@@ -75,6 +75,9 @@ class Calibration:
         One line per photo that failed.
     labels : list of str
         The fitted lines, as "path string 3" / "path line 7", in the fit's order.
+    degree_chosen_by : str
+        How the poly degree was chosen: "given", "bic" (4 or more line orientations), or the
+        held-out mean line RMS of each degree tried (fewer orientations).
     """
 
     model: Any
@@ -84,6 +87,7 @@ class Calibration:
     results: list[ImageResult | None]
     errors: list[str] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
+    degree_chosen_by: str = "given"
 
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
@@ -91,6 +95,8 @@ class Calibration:
                                  else [])
         return {
             "schema": "calharp.calibrate/1", "model_type": self.model.type_name,
+            "degree": getattr(self.model, "degree", None),
+            "degree_chosen_by": self.degree_chosen_by,
             "photos": [p.to_dict() for p in self.photos], "errors": self.errors,
             "fit": {"n_lines": f.n_lines, "n_points": f.n_points,
                     "rms_before_px": f.rms_before_px, "rms_after_px": f.rms_after_px,
@@ -164,7 +170,10 @@ def calibrate(
         135 degrees). Already measured photos (ImageResult) are used as they are.
     model : {"poly", "radial", "division", "opencv"}
     degree : int or "auto"
-        Degree of the poly model; "auto" keeps the degree of lowest BIC up to 11.
+        Degree of the poly model. "auto": with 4 or more line orientations, the degree of lowest
+        BIC up to 11; with fewer (a line grid, two harp orientations), where the polynomial is
+        poorly constrained away from the lines and BIC overfits, the degree whose fit best
+        predicts held-out lines (half of the lines, alternately), when validation is on.
     lines : {"centres", "edges"}
         What is fitted (see :func:`fit_lines`).
     fit_t : float
@@ -221,6 +230,26 @@ def calibrate(
         fit = fit_model(obs, command=command, **kw)
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    chosen_by = "bic" if model == "poly" and degree == "auto" else "given"
+    if (chosen_by == "bic" and len(fit.orientations_deg) < 4
+            and validate not in (0, "0", None) and len(obs) >= 8):
+        # with fewer than 4 line orientations the polynomial is poorly constrained away from
+        # the lines and BIC, which only sees the fitted lines, climbs to degree 11; hold out
+        # half of the lines instead and keep the degree that predicts them best
+        scores = {}
+        for d in (3, 5, 7, 9, 11):
+            try:
+                cvd = cross_validate(obs, split="lines", **{**kw, "degree": d})
+            except ValueError:
+                continue
+            scores[d] = cvd.held_out_mean_line_rms_px
+        finite = {d: v for d, v in scores.items() if np.isfinite(v)}
+        if finite:
+            best = min(finite, key=finite.get)
+            kw["degree"] = best
+            fit = fit_model(obs, command=command, **kw)
+            chosen_by = "held-out lines: " + ", ".join(f"{d}: {v:.4f} px"
+                                                       for d, v in finite.items())
     if not np.all(np.isfinite(np.asarray(fit.model.params, dtype=np.float64))):
         raise InputError(f"the {model} fit did not converge (non-finite parameters); try "
                          "another model, fewer terms or photos in more orientations")
@@ -247,4 +276,4 @@ def calibrate(
             held_out_rms_px=None if h is None else h.held_out_rms_px,
             held_out_mean_line_rms_px=None if h is None else h.held_out_mean_line_rms_px))
     return Calibration(model=fit.model, fit=fit, cross_validation=cv, photos=photos,
-                       results=results, errors=errors, labels=labels)
+                       results=results, errors=errors, labels=labels, degree_chosen_by=chosen_by)

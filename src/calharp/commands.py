@@ -122,7 +122,8 @@ def calibrate_main(argv: list[str] | None = None) -> int:
                    help="model family (default: poly)")
     p.add_argument("--degree", default="auto",
                    help="total degree of the poly model, odd 3..11, or 'auto' (default): the "
-                        "degree of lowest BIC up to 11")
+                        "degree of lowest BIC up to 11 with 4 or more line orientations, else "
+                        "the degree that best predicts held-out lines")
     p.add_argument("--tangential", action="store_true",
                    help="radial model: also fit p1, p2 (default: off)")
     p.add_argument("--terms", default="brown", choices=("radial", "brown", "rational", "full"),
@@ -184,7 +185,8 @@ def calibrate_main(argv: list[str] | None = None) -> int:
               f"{_fmt(ph.in_sample.rms_px)}")
     print("(mean line RMS of the fitted lines, px; held-out: corrected by a model fitted "
           "without this photo)")
-    degree = f" degree {cal.model.degree}" if hasattr(cal.model, "degree") else ""
+    degree = (f" degree {cal.model.degree} ({cal.degree_chosen_by})"
+              if hasattr(cal.model, "degree") else "")
     print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {a.lines}, {fit.n_points} points, "
           f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
           f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
