@@ -164,8 +164,12 @@ def calibrate_main(argv: list[str] | None = None) -> int:
     elif a.model == "opencv":
         extra["opencv_terms"] = a.terms
     command = "calharp calibrate " + shlex.join(argv if argv is not None else sys.argv[2:])
-    cal = calibrate(a.images, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
-                    validate=a.validate, params=params, command=command, **extra)
+    try:
+        cal = calibrate(a.images, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
+                        validate=a.validate, params=params, command=command, **extra)
+    except InputError as exc:
+        raise InputError(str(exc).replace("allow_single_orientation=True",
+                                          "--allow-single-orientation")) from None
     for e in cal.errors:
         print(f"calharp calibrate: {e}", file=sys.stderr)
     fit = cal.fit
