@@ -295,3 +295,24 @@ def frame_grid(image_size: Sequence[int], step: float, margin: float = 0.0) -> n
     ny = max(2, int(np.ceil((y1 - y0) / step)) + 1)
     gx, gy = np.meshgrid(np.linspace(x0, x1, nx), np.linspace(y0, y1, ny))
     return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+class ExplicitUndistort(DistortionModel):
+    """A model whose ``undistort`` is explicit (``_forward``, with its Jacobian); ``distort`` is
+    solved by Newton's method to 1e-9 px."""
+
+    @abstractmethod
+    def _forward(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corrected points of photo points ``p`` (N, 2), and d corrected / d photo (N, 2, 2)."""
+
+    def undistort(self, xy: Any) -> np.ndarray:
+        return self._forward(as_points(xy))[0]
+
+    def jacobian(self, xy: Any) -> np.ndarray:
+        return self._forward(as_points(xy))[1]
+
+    def distort(self, xy: Any) -> np.ndarray:
+        q = as_points(xy)
+        p, _ = newton_solve(self._forward, q, q.copy(), tol=1e-9, max_iter=50,
+                            max_step=0.1 * self.scale)
+        return p

@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from .base import DistortionModel, as_points, default_centre, default_scale, newton_solve
+from .base import ExplicitUndistort, as_points, default_centre, default_scale
 
 __all__ = ["DivisionModel"]
 
 
-class DivisionModel(DistortionModel):
+class DivisionModel(ExplicitUndistort):
     """One- or two-parameter division model with a free centre.
 
     Parameters
@@ -89,18 +89,6 @@ class DivisionModel(DistortionModel):
         jac[:, 1, 0] = jac[:, 0, 1]
         jac[:, 1, 1] = 1 / den + v * v * g
         return q, jac
-
-    def undistort(self, xy: Any) -> np.ndarray:
-        return self._forward(as_points(xy))[0]
-
-    def jacobian(self, xy: Any) -> np.ndarray:
-        return self._forward(as_points(xy))[1]
-
-    def distort(self, xy: Any) -> np.ndarray:
-        q = as_points(xy)
-        p, _ = newton_solve(self._forward, q, q.copy(), tol=1e-9, max_iter=50,
-                            max_step=0.1 * self._scale)
-        return p
 
     @property
     def param_names(self) -> list[str]:

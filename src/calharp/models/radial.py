@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from .base import DistortionModel, as_points, default_centre, default_scale, newton_solve
+from .base import ExplicitUndistort, as_points, default_centre, default_scale
 
 __all__ = ["RadialModel"]
 
 
-class RadialModel(DistortionModel):
+class RadialModel(ExplicitUndistort):
     """Brown radial model k1..k3 with a free centre and optional tangential p1, p2.
 
     Parameters
@@ -101,18 +101,6 @@ class RadialModel(DistortionModel):
             jac[:, 1, 1] += 6 * p2 * v + 2 * p1 * u
         q = np.column_stack([self._centre[0] + s * qu, self._centre[1] + s * qv])
         return q, jac
-
-    def undistort(self, xy: Any) -> np.ndarray:
-        return self._forward(as_points(xy))[0]
-
-    def jacobian(self, xy: Any) -> np.ndarray:
-        return self._forward(as_points(xy))[1]
-
-    def distort(self, xy: Any) -> np.ndarray:
-        q = as_points(xy)
-        p, _ = newton_solve(self._forward, q, q.copy(), tol=1e-9, max_iter=50,
-                            max_step=0.1 * self._scale)
-        return p
 
     @property
     def param_names(self) -> list[str]:
