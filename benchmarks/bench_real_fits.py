@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     photos = {"discorpy line_pattern_01.jpg": Path(a.data) / "discorpy" / "line_pattern_01.jpg",
               "GoPro8 line grid": Path(a.data) / "discorpy"
               / "GoPro8_line_pattern_2000x1500_fig1.jpg"}
-    models = [("poly", {}), ("division", {}), ("radial", {}), ("opencv", {})]
+    models = [("poly", {}), ("division", {}), ("radial", {}), ("opencv", {})]  # each explicitly
     print("| photo | model | lines fitted (dropped) | mean line RMS before | in-sample after | "
           "held out (split lines) | pooled RMS before / after | centre (x, y) |")
     print("|---|---|---|---|---|---|---|---|")

@@ -124,3 +124,20 @@ def test_calibrate_api_with_leave_one_out(harp_set):
         assert ph.held_out_mean_line_rms_px < 0.02
     d = cal.to_dict()
     assert d["schema"] == "calharp.calibrate/1" and len(d["photos"]) == 4
+
+
+def test_three_orientations_fall_back_to_radial(harp_set, capsys):
+    """A polynomial fitted to 3 orientations goes wild on the 4th; the default model does not."""
+    from calharp import calibrate
+
+    _d, _lens, paths = harp_set
+    results = [measure_image(paths[a]) for a in (0, 45, 90)]
+    with pytest.warns(UserWarning, match="FEW ORIENTATIONS"):
+        poly = calibrate(results, model="poly", degree=7, validate=0)
+    assert poly.fit.field_sigma_max_px > 1.0  # it knows it is unconstrained
+    auto = calibrate(results, validate=0)
+    assert auto.model.type_name == "radial"
+    held = measure_image(paths[135], model=auto.model).summary.mean_line_rms_px
+    assert held < 0.01
+    wild = measure_image(paths[135], model=poly.model).summary.mean_line_rms_px
+    assert wild > 10 * held

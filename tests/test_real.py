@@ -88,13 +88,21 @@ def test_line_grid_calibration(shared_photo, name, before_min, after_max, held_m
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # FEW ORIENTATIONS: two directions only, said loudly
-        cal = calibrate([shared_photo(name)], validate="loo")
+        cal = calibrate([shared_photo(name)], model="poly", validate="loo")
     ph = cal.photos[0]
     assert ph.before.mean_line_rms_px > before_min
     assert ph.in_sample.mean_line_rms_px < after_max
     assert ph.held_out_mean_line_rms_px < held_max
     assert any("ORIENTATIONS" in w or "orientation" in w for w in cal.fit.warnings)
     assert cal.degree_chosen_by.startswith("held-out")
+    # two directions leave maps x' = f(x), y' = g(y) unseen: the default model says so and
+    # takes the radial family instead
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        auto = calibrate(cal.results, validate=0)
+    assert auto.model.type_name == "radial"
+    assert "cannot constrain a polynomial" in auto.model_chosen_by
+    assert auto.photos[0].in_sample.mean_line_rms_px < 0.6 * ph.before.mean_line_rms_px
 
 
 def test_gopro_radial_centre_near_published(shared_photo):

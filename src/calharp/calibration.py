@@ -78,6 +78,8 @@ class Calibration:
     degree_chosen_by : str
         How the poly degree was chosen: "given", "bic" (4 or more line orientations), or the
         held-out mean line RMS of each degree tried (fewer orientations).
+    model_chosen_by : str
+        With ``model="auto"``, which family was kept and why.
     """
 
     model: Any
@@ -88,6 +90,7 @@ class Calibration:
     errors: list[str] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
     degree_chosen_by: str = "given"
+    model_chosen_by: str = "given"
 
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
@@ -97,6 +100,7 @@ class Calibration:
             "schema": "calharp.calibrate/1", "model_type": self.model.type_name,
             "degree": getattr(self.model, "degree", None),
             "degree_chosen_by": self.degree_chosen_by,
+            "model_chosen_by": self.model_chosen_by,
             "photos": [p.to_dict() for p in self.photos], "errors": self.errors,
             "fit": {"n_lines": f.n_lines, "n_points": f.n_points,
                     "rms_before_px": f.rms_before_px, "rms_after_px": f.rms_after_px,
@@ -152,7 +156,7 @@ def fit_lines(results: Sequence[ImageResult], *, lines: str = "centres", fit_t: 
 def calibrate(
     images: Sequence[str | os.PathLike | np.ndarray | ImageResult],
     *,
-    model: str = "poly",
+    model: str = "auto",
     degree: int | str = "auto",
     lines: str = "centres",
     fit_t: float = 10.0,
@@ -168,7 +172,12 @@ def calibrate(
     images : sequence of paths, arrays or ImageResult
         Harp photos of one camera and image size, ideally in several orientations (0, 45, 90,
         135 degrees). Already measured photos (ImageResult) are used as they are.
-    model : {"poly", "radial", "division", "opencv"}
+    model : {"auto", "poly", "radial", "division", "opencv"}
+        "auto" (default): the polynomial when the lines constrain it (its predicted 1-sigma
+        uncertainty stays below ``max_field_sigma_px``, 0.2 px, over the whole frame, which
+        takes about 4 line orientations covering the frame), else the radial model with
+        tangential terms and a free centre, whose structure the lines can pin down; the
+        reason is in ``model_chosen_by``.
     degree : int or "auto"
         Degree of the poly model. "auto": with 4 or more line orientations, the degree of lowest
         BIC up to 11; with fewer (a line grid, two harp orientations), where the polynomial is
@@ -223,14 +232,48 @@ def calibrate(
                          "camera and one image size")
     size = sizes.pop()
     obs, labels, used = fit_lines(ok, lines=lines, fit_t=fit_t, t=p.t)
-    kw: dict[str, Any] = dict(model=model, image_size=size, **fit_kwargs)
-    if model == "poly":
+    if model not in ("auto", "poly", "radial", "division", "opencv"):
+        raise ValueError(f"unknown model {model!r}; use auto, poly, radial, division or opencv")
+    family = "poly" if model == "auto" else model
+    kw: dict[str, Any] = dict(model=family, image_size=size, **fit_kwargs)
+    if family == "poly":
         kw["degree"] = degree
-    try:
-        fit = fit_model(obs, command=command, **kw)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    chosen_by = "bic" if model == "poly" and degree == "auto" else "given"
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            fit = fit_model(obs, command=command, **kw)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+    model_chosen_by = "given"
+    limit = float(fit_kwargs.get("max_field_sigma_px", 0.2))
+    sigma = float(getattr(fit, "field_sigma_max_px", 0.0))
+    if model == "auto":
+        model_chosen_by = (f"poly: predicted uncertainty of the correction <= {sigma:.3g} px "
+                           "over the frame")
+        if not sigma <= limit:
+            # the lines cannot pin a polynomial down away from them (fewer than 4 line
+            # orientations, or uncovered parts of the frame): a radial model's structure can
+            rkw = {**{k: v for k, v in kw.items() if k != "degree"}, "model": "radial",
+                   "tangential": True}
+            try:
+                rfit = fit_model(obs, command=command, **rkw)
+            except ValueError:
+                rfit = None
+            rsig = float(getattr(rfit, "field_sigma_max_px", np.inf)) if rfit else np.inf
+            if rfit is not None and rsig < sigma:
+                model_chosen_by = (
+                    f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a "
+                    f"polynomial (its predicted uncertainty reaches {sigma:.3g} px away from the "
+                    f"lines, with {len(fit.orientations_deg)} line orientations); the radial "
+                    f"model's is {rsig:.3g} px. Photograph the harp at 0/45/90/135 degrees for "
+                    "a polynomial, or pass --model poly to force one")
+                fit, kw, family = rfit, rkw, "radial"
+                caught = []  # the polynomial's warnings are answered by the fall-back
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    chosen_by = "bic" if family == "poly" and degree == "auto" else "given"
     if (chosen_by == "bic" and len(fit.orientations_deg) < 4
             and validate not in (0, "0", None) and len(obs) >= 8):
         # with fewer than 4 line orientations the polynomial is poorly constrained away from
@@ -276,4 +319,5 @@ def calibrate(
             held_out_rms_px=None if h is None else h.held_out_rms_px,
             held_out_mean_line_rms_px=None if h is None else h.held_out_mean_line_rms_px))
     return Calibration(model=fit.model, fit=fit, cross_validation=cv, photos=photos,
-                       results=results, errors=errors, labels=labels, degree_chosen_by=chosen_by)
+                       results=results, errors=errors, labels=labels, degree_chosen_by=chosen_by,
+                       model_chosen_by=model_chosen_by)

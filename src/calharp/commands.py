@@ -118,8 +118,11 @@ def calibrate_main(argv: list[str] | None = None) -> int:
     p.add_argument("images", nargs="+", help="harp photos, all of one camera and size")
     p.add_argument("-o", "--output", required=True, metavar="MODEL.json",
                    help="model file to write (calharp.model/1)")
-    p.add_argument("--model", choices=("poly", "radial", "division", "opencv"), default="poly",
-                   help="model family (default: poly)")
+    p.add_argument("--model", choices=("auto", "poly", "radial", "division", "opencv"),
+                   default="auto",
+                   help="model family (default: auto = poly where the lines constrain it, i.e. "
+                        "its predicted uncertainty stays below 0.2 px over the frame, else "
+                        "radial with tangential terms, and say why)")
     p.add_argument("--degree", default="auto",
                    help="total degree of the poly model, odd 3..11, or 'auto' (default): the "
                         "degree of lowest BIC up to 11 with 4 or more line orientations, else "
@@ -191,6 +194,8 @@ def calibrate_main(argv: list[str] | None = None) -> int:
           "without this photo)")
     degree = (f" degree {cal.model.degree} ({cal.degree_chosen_by})"
               if hasattr(cal.model, "degree") else "")
+    if cal.model_chosen_by != "given":
+        print(f"model: {cal.model_chosen_by}", file=sys.stderr)
     print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {a.lines}, {fit.n_points} points, "
           f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
           f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
