@@ -141,3 +141,37 @@ def test_three_orientations_fall_back_to_radial(harp_set, capsys):
     assert held < 0.01
     wild = measure_image(paths[135], model=poly.model).summary.mean_line_rms_px
     assert wild > 10 * held
+
+
+def test_undistort_keeps_exif_and_16_bit_colour(harp_set, calibrated, tmp_path):
+    from PIL import Image
+
+    _d, _lens, paths = harp_set
+    model_path, _ = calibrated
+    gray = cv2.imread(str(paths[20]), cv2.IMREAD_UNCHANGED)
+    jpg = tmp_path / "photo.jpg"
+    exif = Image.Exif()
+    exif[0x010F] = "calharp test camera"  # Make
+    Image.fromarray(gray).save(jpg, exif=exif, quality=95)
+    tif = tmp_path / "photo16.tif"
+    import tifffile
+
+    rgb16 = np.stack([gray.astype(np.uint16) * 257] * 3, axis=-1)
+    tifffile.imwrite(tif, rgb16)
+    out = tmp_path / "out"
+    assert main(["undistort", "--model", str(model_path), str(jpg), str(tif), "-o",
+                 str(out)]) == 0
+    with Image.open(out / "photo.jpg") as im:
+        assert im.getexif().get(0x010F) == "calharp test camera"
+    res = tifffile.imread(out / "photo16.tif")
+    assert res.dtype == np.uint16 and res.shape == rgb16.shape
+
+
+def test_load_model_reads_third_party(tmp_path):
+    from calharp import load_model
+
+    p = tmp_path / "cameras.txt"
+    p.write_text("1 SIMPLE_RADIAL 640 480 500 320.5 240.5 -0.1\n")
+    m = load_model(p)
+    xy = np.array([[10.0, 10.0], [600.0, 400.0]])
+    assert np.abs(m.distort(m.undistort(xy)) - xy).max() < 1e-6

@@ -33,8 +33,25 @@ __all__ = [
 ]
 
 
-def load_model(path):
-    """Load a distortion model file (``calharp.model/1``); see :func:`calharp.models.load_model`."""
-    from .models import load_model as _load
+def load_model(path, *, camera_id=None):
+    """Load a correction model: a ``calharp.model/1`` file or another tool's calibration.
 
+    Parameters
+    ----------
+    path : str or path-like
+        A calharp model (JSON), or an OpenCV YAML/XML/JSON, COLMAP ``cameras.txt`` or mrcal
+        ``.cameramodel`` calibration.
+    camera_id : int, optional
+        Which camera of a COLMAP file with several.
+
+    Returns
+    -------
+    object with ``undistort(xy)`` and ``distort(xy)`` on (N, 2) arrays, and ``image_size``
+        Pixel convention: (0, 0) is the centre of the top-left pixel.
+    """
+    from .models import load_model as _load
+    from .thirdparty import is_third_party, load_calibration
+
+    if is_third_party(path):
+        return load_calibration(path, camera_id=camera_id)
     return _load(path)

@@ -147,6 +147,8 @@ def calibrate_main(argv: list[str] | None = None) -> int:
     p.add_argument("--allow-single-orientation", action="store_true",
                    help="fit even when all strings have one orientation (warned)")
     p.add_argument("--json", metavar="FILE", help="write the report as JSON")
+    p.add_argument("--plot", metavar="DIR",
+                   help="write a picture of the fitted correction field (DIR/<model>_field.png)")
     _measure_options(p)
     a = p.parse_args(argv)
     if a.degree != "auto":
@@ -204,6 +206,13 @@ def calibrate_main(argv: list[str] | None = None) -> int:
         print(f"  dropped: {cal.labels[j]}", file=sys.stderr)
     if a.json:
         write_json_atomic(a.json, {**cal.to_dict(), "model": str(a.output)})
+    if a.plot:
+        from .plot import plot_field
+
+        out = Path(a.plot) / f"{Path(a.output).stem}_field.png"
+        plot_field(cal.model, cal.model.image_size, out,
+                   title=f"{cal.model.type_name} correction (modulo a homography)")
+        print(f"field picture: {out}", file=sys.stderr)
     return EXIT_FAILED if cal.errors else EXIT_OK
 
 
