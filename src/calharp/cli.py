@@ -206,9 +206,18 @@ def cmd_measure(a: argparse.Namespace) -> int:
                                                       a.scale_model, str(path))
             r = measure_image(img, params, model=m)
             if a.plot:
-                from .plot import plot_image
+                from dataclasses import replace
 
-                plot_image(r, img.gray, Path(a.plot), Path(path).stem)
+                from .plot import plot_lines, plot_residuals
+
+                out, stem = Path(a.plot), Path(path).stem
+                shown = r
+                if m is not None:
+                    # the figures are of the corrected lines; draw them where they are seen
+                    shown = replace(r, lines=[replace(ln, raw_points=m.distort(ln.raw_points))
+                                              for ln in r.lines])
+                plot_lines(shown, img.gray, out / f"{stem}_lines.png")
+                plot_residuals(r, out / f"{stem}_residuals.png")
         except InputError as exc:
             print(f"calharp measure: {exc}", file=sys.stderr)
             r = ImageResult(path=str(path), width=None, height=None, lines=[], error=str(exc))
