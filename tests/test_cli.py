@@ -92,3 +92,14 @@ def test_python_m_calharp_help():
     r = subprocess.run([sys.executable, "-m", "calharp", "measure", "--help"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "straightness" in r.stdout
+
+
+def test_measure_a_folder(harp_png, tmp_path, capsys):
+    d = tmp_path / "photos"
+    d.mkdir()
+    (d / "a.png").write_bytes(harp_png.read_bytes())
+    (d / "notes.txt").write_text("not a photo")
+    j = tmp_path / "r.json"
+    assert main(["measure", str(d), "--json", str(j), "-q"]) == 0
+    imgs = json.loads(j.read_text())["images"]
+    assert [im["path"] for im in imgs] == [str(d / "a.png")]

@@ -87,7 +87,7 @@ def test_not_an_image_and_missing(tmp_path):
         read_image(q)
     with pytest.raises(InputError, match="no such file"):
         read_image(tmp_path / "nothere.png")
-    with pytest.raises(InputError, match="is a folder"):
+    with pytest.raises(InputError, match="a folder with no photo"):
         read_image(tmp_path)
 
 

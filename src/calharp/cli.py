@@ -54,7 +54,8 @@ def _positive_float(s: str) -> float:
 
 
 def _measure_parser(p: argparse.ArgumentParser) -> None:
-    p.add_argument("images", nargs="+", help="harp photos (PNG, JPEG, TIFF, PGM; RAW with rawpy)")
+    p.add_argument("images", nargs="+",
+                   help="harp photos (PNG, JPEG, TIFF, PGM; RAW with rawpy), or folders of them")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON (calharp.measure/1)")
     p.add_argument("--raw-points", action="store_true",
                    help="also write each line's raw edge points into the JSON (default: off)")
@@ -192,14 +193,14 @@ def _model_for(model, path: str, width: int, height: int, scale: bool, name: str
 
 
 def cmd_measure(a: argparse.Namespace) -> int:
-    from .io import InputError, read_image, write_atomic, write_json_atomic
+    from .io import InputError, expand_inputs, read_image, write_atomic, write_json_atomic
     from .measure import measure_image
     from .results import ImageResult, MeasureResult
 
     params = _params_from_args(a)
     model = _load_model(a.model, a.camera_id) if a.model else None
     results = []
-    for path in a.images:
+    for path in expand_inputs(a.images):
         try:
             img = read_image(path, channel=params.channel, max_pixels=params.max_pixels)
             m = None if model is None else _model_for(model, a.model, img.width, img.height,

@@ -160,7 +160,7 @@ def calibrate_main(argv: list[str] | None = None) -> int:
     params = _params(a)
 
     from .calibration import calibrate
-    from .io import write_json_atomic
+    from .io import expand_inputs, write_json_atomic
     from .models import save_model
 
     extra: dict[str, Any] = {"allow_single_orientation": a.allow_single_orientation}
@@ -170,8 +170,9 @@ def calibrate_main(argv: list[str] | None = None) -> int:
         extra["opencv_terms"] = a.terms
     command = "calharp calibrate " + shlex.join(argv if argv is not None else sys.argv[2:])
     try:
-        cal = calibrate(a.images, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
-                        validate=a.validate, params=params, command=command, **extra)
+        cal = calibrate(expand_inputs(a.images), model=a.model, degree=a.degree,
+                        lines=a.lines, fit_t=a.fit_t, validate=a.validate, params=params,
+                        command=command, **extra)
     except InputError as exc:
         raise InputError(str(exc).replace("allow_single_orientation=True",
                                           "--allow-single-orientation")) from None
@@ -228,10 +229,11 @@ def validate_main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     params = _params(a)
     from .cli import _load_model, _model_for
-    from .io import write_json_atomic
+    from .io import expand_inputs, write_json_atomic
     from .measure import remeasure
 
     model = _load_model(a.model)
+    a.images = expand_inputs(a.images)
     results, errors = _measure_all(a.images, params)
     rows = []
     print(f"{'photo':<32} {'lines':>5} {'RMS before':>10} {'after':>9} {'mean line before':>17} "

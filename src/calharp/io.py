@@ -30,6 +30,7 @@ __all__ = [
     "write_atomic",
     "write_json_atomic",
     "DEFAULT_MAX_PIXELS",
+    "expand_inputs",
 ]
 
 #: Default largest photo accepted, in pixels (raise it with ``max_pixels`` / ``--max-pixels``).
@@ -289,7 +290,7 @@ def read_image(
     if not p.exists():
         raise InputError(f"{p}: no such file")
     if p.is_dir():
-        raise InputError(f"{p}: is a folder, not an image")
+        raise InputError(f"{p}: a folder with no photo in it (PNG, JPEG, TIFF, PGM or RAW)")
     if p.suffix.lower() in RAW_EXTENSIONS:
         return _read_raw(p, max_pixels)
     try:
@@ -326,6 +327,30 @@ def as_image_data(
     return ImageData(
         gray=plane, width=plane.shape[1], height=plane.shape[0], bit_depth=_bit_depth(arr)
     )
+
+
+IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pgm", ".ppm", ".pnm"}
+
+
+def expand_inputs(paths: list[str]) -> list[str]:
+    """Command-line inputs with every folder replaced by the photos in it (sorted by name).
+
+    Files are kept as given, whatever their extension (a wrong one gets its own error); a
+    folder contributes its PNG, JPEG, TIFF, PNM and RAW files, not recursively.
+    """
+    out: list[str] = []
+    for p in paths:
+        q = Path(p)
+        if q.is_dir():
+            found = sorted(str(f) for f in q.iterdir() if f.is_file()
+                           and f.suffix.lower() in IMAGE_EXTENSIONS | RAW_EXTENSIONS
+                           and not f.name.startswith("."))
+            if not found:
+                out.append(str(q))  # reported as "is a folder, not an image"
+            out.extend(found)
+        else:
+            out.append(p)
+    return out
 
 
 def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> None:
