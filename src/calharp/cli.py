@@ -71,6 +71,12 @@ def _measure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale-model", action="store_true",
                    help="rescale a third-party calibration made for another image size (for "
                         "photos that are plain resizes of the calibrated frame; default: refuse)")
+    add_measurement_options(p)
+    p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
+
+
+def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """The options that set :class:`calharp.measure.MeasureParams` (shared by the commands)."""
     p.add_argument("-t", "--subsample", type=float, default=30.0, metavar="T",
                    help="smoothing/sub-sampling factor t, Gaussian sigma 0.8 sqrt(t^2-1) "
                         "(default: 30; 1 = no smoothing)")
@@ -103,10 +109,11 @@ def _measure_parser(p: argparse.ArgumentParser) -> None:
                    help="colour channel to measure (default: luminance)")
     p.add_argument("--max-pixels", type=float, default=120e6, metavar="N",
                    help="refuse photos above N pixels (default: 120e6, about 7 GB of memory)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
 
 
-def _params_from_args(a: argparse.Namespace):
+def params_from_args(a: argparse.Namespace):
+    """:class:`calharp.measure.MeasureParams` from the options of
+    :func:`add_measurement_options`."""
     from .lines import LineParams
     from .measure import MeasureParams
 
@@ -197,7 +204,7 @@ def cmd_measure(a: argparse.Namespace) -> int:
     from .measure import measure_image
     from .results import ImageResult, MeasureResult
 
-    params = _params_from_args(a)
+    params = params_from_args(a)
     model = _load_model(a.model, a.camera_id) if a.model else None
     results = []
     for path in expand_inputs(a.images):

@@ -57,33 +57,15 @@ must not be the photos' own folder unless --suffix is given.
 
 
 def _measure_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("measurement (as calharp measure)")
-    g.add_argument("-t", "--subsample", type=float, default=30.0, metavar="T",
-                   help="smoothing/sub-sampling factor t (default: 30)")
-    g.add_argument("--sigma", type=float, default=1.0,
-                   help="Gaussian pre-filter of the edge detector, px (default: 1.0)")
-    g.add_argument("--min-length", type=float, default=200.0, metavar="PX",
-                   help="shortest line kept, px (default: 200)")
-    g.add_argument("--pairs", choices=("auto", "require", "keep"), default="auto",
-                   help="unpaired lines: auto (default), require, keep")
-    g.add_argument("--strings", choices=("dark", "bright"), default="dark",
-                   help="strings darker (default) or brighter than the background")
-    g.add_argument("--channel", choices=("luminance", "r", "g", "b"),
-                   help="colour channel (default: luminance)")
-    g.add_argument("--max-pixels", type=float, default=120e6, metavar="N",
-                   help="refuse photos above N pixels (default: 120e6)")
+    from .cli import add_measurement_options
+
+    add_measurement_options(p.add_argument_group("measurement (as calharp measure)"))
 
 
 def _params(a: argparse.Namespace):
-    from .lines import LineParams
-    from .measure import MeasureParams
+    from .cli import params_from_args
 
-    if a.subsample < 1:
-        raise InputError(f"-t/--subsample should be >= 1, got {a.subsample}")
-    lp = LineParams(min_length_px=a.min_length, pairs=a.pairs, string_polarity=a.strings)
-    return MeasureParams(t=a.subsample, sigma=a.sigma, lines=lp,
-                         channel=None if a.channel == "luminance" else a.channel,
-                         max_pixels=int(a.max_pixels))
+    return params_from_args(a)
 
 
 def _measure_all(paths: list[str], params) -> tuple[list, list[str]]:

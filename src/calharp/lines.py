@@ -83,6 +83,14 @@ class RawLine:
     polarity: int = 0
 
 
+def _find(root: np.ndarray, a: int) -> int:
+    """Root of ``a`` in a union-find forest, halving the path on the way."""
+    while root[a] != a:
+        root[a] = root[root[a]]
+        a = root[a]
+    return a
+
+
 def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start and end (exclusive) of the runs of True in a 1-D bool array."""
     m = np.concatenate([[False], mask, [False]]).astype(np.int8)
@@ -224,10 +232,7 @@ def _join(pieces: list[np.ndarray], xy: np.ndarray, pdir: np.ndarray, params: Li
     root = np.arange(k)
 
     def find(a: int) -> int:
-        while root[a] != a:
-            root[a] = root[root[a]]
-            a = root[a]
-        return a
+        return _find(root, a)
 
     for _c, i, j in cand:
         if nxt[i] >= 0 or prv[j] >= 0:
@@ -344,10 +349,7 @@ def _pair(lines: list[RawLine], params: LineParams, diag: float) -> None:
     root = np.arange(n)
 
     def find(a: int) -> int:
-        while root[a] != a:
-            root[a] = root[root[a]]
-            a = root[a]
-        return a
+        return _find(root, a)
 
     for i in range(n):
         if best[i] >= 0:

@@ -95,14 +95,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .io import write_atomic
+from .straightness import tls_fit
 
 __all__ = [
     "EdgeTruth",
@@ -565,11 +566,8 @@ def _tls(points: np.ndarray) -> tuple[float, float]:
     """RMS and peak-to-peak distance of points to their total-least-squares line."""
     if len(points) < 3:
         return 0.0, 0.0
-    centred = points - points.mean(axis=0)
-    cov = centred.T @ centred / len(points)
-    w, v = np.linalg.eigh(cov)
-    res = centred @ v[:, 0]
-    return float(math.sqrt(max(w[0], 0.0))), float(res.max() - res.min())
+    fit = tls_fit(points)
+    return fit.rms_px, fit.peak_to_peak_px
 
 
 def edge_truth_distance(
@@ -1093,39 +1091,22 @@ def _build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _write_atomic(path: Path, write: Any) -> None:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it."""
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + path.stem + ".", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _write_image(path: Path, image: np.ndarray) -> None:
     ext = path.suffix.lower()
     if ext in (".tif", ".tiff"):
         import tifffile
 
-        def write(tmp: str) -> None:
+        def write(tmp: Path) -> None:
             tifffile.imwrite(tmp, image, photometric="rgb" if image.ndim == 3 else "minisblack")
     else:
         import cv2
 
         data = image[..., ::-1].copy() if image.ndim == 3 else image
 
-        def write(tmp: str) -> None:
-            if not cv2.imwrite(tmp, data):
+        def write(tmp: Path) -> None:
+            if not cv2.imwrite(str(tmp), data):
                 raise OSError(f"OpenCV could not write {path}")
-    _write_atomic(path, write)
+    write_atomic(path, write)
 
 
 def _dump_truth(truth: dict[str, Any]) -> str:
@@ -1192,9 +1173,9 @@ def synth_main(argv: list[str] | None = None) -> int:
             }
             text = _dump_truth(truth)
 
-            def write(tmp: str) -> None:
-                Path(tmp).write_text(text + "\n", encoding="utf-8")
-            _write_atomic(Path(args.truth), write)
+            def write(tmp: Path) -> None:
+                tmp.write_text(text + "\n", encoding="utf-8")
+            write_atomic(Path(args.truth), write)
     except OSError as exc:
         print(f"calharp synth: error: {exc}", file=sys.stderr)
         return 1
