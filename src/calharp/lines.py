@@ -390,7 +390,6 @@ def build_lines(
     grad: np.ndarray,
     chains: list[np.ndarray],
     seg_of_point: np.ndarray,
-    seg_dir: np.ndarray,
     shape: tuple[int, int],
     params: LineParams | None = None,
 ) -> list[RawLine]:
@@ -404,8 +403,6 @@ def build_lines(
         Ordered index arrays of chained edge points.
     seg_of_point : ndarray of shape (N,)
         Supporting LSD segment of each point, or -1 (see :func:`calharp.support.assign_points`).
-    seg_dir : ndarray of shape (K, 2)
-        Unit direction of each LSD segment.
     shape : (height, width)
         Size of the plane.
     params : LineParams, optional

@@ -151,9 +151,9 @@ def string_centres(lines: list[tuple[int | None, int, np.ndarray]]
     return out
 
 
-def _centres(lines: list[LineResult], p: MeasureParams, correct: Corrector | None
-             ) -> list[LineResult]:
-    cen = string_centres([(ln.string, ln.polarity, ln.raw_points) for ln in lines])
+def _centres(lines: list[tuple[int | None, int, np.ndarray]], p: MeasureParams,
+             correct: Corrector | None) -> list[LineResult]:
+    cen = string_centres(lines)
     out = []
     for k, (string, pts) in enumerate(cen):
         length = float(np.hypot(*np.diff(pts, axis=0).T).sum())
@@ -240,7 +240,7 @@ def measure_image(
     tm["lsd"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     seg_of = assign_points(segs, edges.xy, edges.grad, gray.shape)
-    raw_lines = build_lines(edges.xy, edges.grad, chain_list, seg_of, segs.direction,
+    raw_lines = build_lines(edges.xy, edges.grad, chain_list, seg_of,
                             gray.shape, p.lines)
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:
@@ -250,15 +250,14 @@ def measure_image(
         )
     t1 = time.perf_counter()
     correct = _corrector(model)
-    out = []
+    out, photo = [], []
     for k, rl in enumerate(raw_lines):
         pts = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
+        photo.append((rl.string, rl.polarity, pts))
         out.append(_line_result(k, rl.string, rl.polarity, pts, rl.length_px * img.scale,
                                 p, correct))
     # centre lines from the photo's points (uncorrected), corrected like the edges
-    photo_lines = [replace(ln, raw_points=rl.points * img.scale + img.offset)
-                   for ln, rl in zip(out, raw_lines, strict=True)]
-    centres = _centres(photo_lines, p, correct)
+    centres = _centres(photo, p, correct)
     tm["straightness"] = time.perf_counter() - t1
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,
