@@ -326,11 +326,12 @@ def _pair(lines: list[RawLine], params: LineParams, diag: float) -> None:
     mids = np.array([ln.points[len(ln.points) // 2] for ln in lines])
     mtree = cKDTree(mids)
     best = np.full(n, -1)
+    half_longest = 0.5 * max(x.length_px for x in lines)
     for i, ln in enumerate(lines):
-        reach = wmax + 0.5 * ln.length_px
+        reach = wmax + 0.5 * ln.length_px + half_longest
         sp, sg = samples[i]
         best_w = np.inf
-        for j in mtree.query_ball_point(mids[i], reach + 0.5 * max(x.length_px for x in lines)):
+        for j in mtree.query_ball_point(mids[i], reach):
             if j == i or np.dot(ln.direction, lines[j].direction) > -0.8:
                 continue
             dist, nn = trees[j].query(sp, distance_upper_bound=wmax)
