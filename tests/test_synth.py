@@ -11,13 +11,13 @@ import pytest
 import tifffile
 from scipy.special import ndtr
 
+from calharp.cli import main
 from calharp.synth import (
     SCHEMA,
     RadialLens,
     edge_truth_distance,
     ideal_map,
     render_harp,
-    synth_main,
 )
 
 LENSES = [
@@ -324,4 +324,9 @@ def test_cli_usage_errors(tmp_path, capsys, argv) -> None:
 
 def test_cli_help(capsys) -> None:
     assert synth_main(["--help"]) == 0
-    assert "half contrast" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "half contrast" in out and "``" not in out  # a manual, not a docstring
+
+
+def synth_main(argv: list[str]) -> int:
+    return main(["synth", *argv])

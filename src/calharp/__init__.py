@@ -10,10 +10,30 @@ Coordinates everywhere: (0, 0) is the centre of the top-left pixel, x to the rig
 
 __version__ = "0.1.0"
 
-from .calibration import Calibration, calibrate  # noqa: E402
-from .io import ImageData, InputError, read_image  # noqa: E402
-from .measure import MeasureParams, measure, measure_image  # noqa: E402
-from .results import ImageResult, LineResult, MeasureResult, Summary  # noqa: E402
+import importlib
+from typing import Any
+
+# The public API, imported on first use so that ``calharp --help`` does not load OpenCV.
+_LAZY = {
+    "calibrate": ".calibration", "Calibration": ".calibration",
+    "ImageData": ".io", "InputError": ".io", "read_image": ".io",
+    "MeasureParams": ".measure", "measure": ".measure", "measure_image": ".measure",
+    "ImageResult": ".results", "LineResult": ".results", "MeasureResult": ".results",
+    "Summary": ".results",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'calharp' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "__version__",

@@ -92,17 +92,12 @@ non-linearity nor demosaicing; it cannot invert lenses that fold (very strong ba
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .io import write_atomic
 from .straightness import tls_fit
 
 __all__ = [
@@ -113,7 +108,6 @@ __all__ = [
     "edge_truth_distance",
     "ideal_map",
     "render_harp",
-    "synth_main",
     "SCHEMA",
 ]
 
@@ -1028,165 +1022,3 @@ def _edge_truth(
     return EdgeTruth(string=string, polarity=polarity, line=(a, b, c), points=pts,
                      t_range=(float(t[run[0]]), float(t[run[1] - 1])), lens=lens,
                      rms_px=rms, ptp_px=ptp)
-
-
-# --------------------------------------------------------------------------------------------
-# command line
-# --------------------------------------------------------------------------------------------
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> Any:  # one-line usage errors, no exit
-        raise _UsageError(message)
-
-
-def _build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
-        prog="calharp synth",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("out", metavar="OUT", help="output image: .png (8/16 bit) or .tif/.tiff")
-    p.add_argument("--truth", metavar="JSON", default=None,
-                   help="write the ground truth (schema calharp.synth/1) here (default: none)")
-    p.add_argument("--width", type=int, default=1600, help="image width in px (default 1600)")
-    p.add_argument("--height", type=int, default=1200, help="image height in px (default 1200)")
-    p.add_argument("--strings", type=int, default=12, help="number of strings (default 12)")
-    p.add_argument("--angle", type=float, default=0.0,
-                   help="angle of the strings' normal from +x towards +y, degrees; "
-                        "0 = vertical strings, 90 = horizontal (default 0)")
-    p.add_argument("--string-width", type=float, default=4.0,
-                   help="string width in px (default 4)")
-    p.add_argument("--spacing", type=float, default=None,
-                   help="distance between strings in px (default: cover the field evenly)")
-    p.add_argument("--k1", type=float, default=0.0,
-                   help="radial k1, r normalised by half the diagonal (default 0)")
-    p.add_argument("--k2", type=float, default=0.0, help="radial k2 (default 0)")
-    p.add_argument("--corner-shift", type=float, default=None, metavar="PX",
-                   help="choose k1 so that the corner moves radially by PX, negative = barrel; "
-                        "overrides --k1 (default: not used)")
-    p.add_argument("--noise", type=float, default=1.0,
-                   help="Gaussian noise sigma in 8-bit units, 0 = none (default 1)")
-    p.add_argument("--contrast", type=float, default=100.0,
-                   help="background minus string level, 8-bit units (default 100)")
-    p.add_argument("--background", type=float, default=200.0,
-                   help="background level, 8-bit units (default 200)")
-    p.add_argument("--blur", type=float, default=1.0,
-                   help="Gaussian optical blur sigma in px (default 1)")
-    p.add_argument("--vignetting", type=float, default=0.0,
-                   help="brightness falloff 1 - v (r/r_max)^2, v in [0, 1) (default 0)")
-    p.add_argument("--ring", type=float, default=None, metavar="FRAC",
-                   help="black border outside radius FRAC * r_max (default: none)")
-    p.add_argument("--bit-depth", type=int, default=8, choices=(8, 16),
-                   help="8 or 16 bits per sample (default 8)")
-    p.add_argument("--colour", "--color", action="store_true",
-                   help="RGB image with a light-blue tint of equal luminance (default: gray)")
-    p.add_argument("--frame", action="store_true",
-                   help="draw a dark frame band along the border (default: no frame)")
-    p.add_argument("--supersample", type=int, default=1,
-                   help="sub-pixel samples per axis (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    return p
-
-
-def _write_image(path: Path, image: np.ndarray) -> None:
-    ext = path.suffix.lower()
-    if ext in (".tif", ".tiff"):
-        import tifffile
-
-        def write(tmp: Path) -> None:
-            tifffile.imwrite(tmp, image, photometric="rgb" if image.ndim == 3 else "minisblack")
-    else:
-        import cv2
-
-        data = image[..., ::-1].copy() if image.ndim == 3 else image
-
-        def write(tmp: Path) -> None:
-            if not cv2.imwrite(str(tmp), data):
-                raise OSError(f"OpenCV could not write {path}")
-    write_atomic(path, write)
-
-
-def _dump_truth(truth: dict[str, Any]) -> str:
-    """Indented JSON, with each polyline on one line."""
-    polylines = []
-    for i, edge in enumerate(truth["edges"]):
-        polylines.append(json.dumps(edge["polyline_px"], separators=(",", ":")))
-        edge["polyline_px"] = f"@@polyline{i}@@"
-    text = json.dumps(truth, indent=1)
-    for i, poly in enumerate(polylines):
-        text = text.replace(f'"@@polyline{i}@@"', poly, 1)
-        truth["edges"][i]["polyline_px"] = json.loads(poly)
-    return text
-
-
-def synth_main(argv: list[str] | None = None) -> int:
-    """Run ``calharp synth``; see the module docstring.
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        Arguments without the program name (default ``sys.argv[1:]``).
-
-    Returns
-    -------
-    int
-        0 on success, 2 for usage errors, 1 for other failures.
-    """
-    parser = _build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except _UsageError as exc:
-        print(f"calharp synth: error: {exc}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    out = Path(args.out)
-    if out.suffix.lower() not in (".png", ".tif", ".tiff"):
-        print(f"calharp synth: error: unsupported image extension '{out.suffix}' "
-              "(use .png, .tif or .tiff)", file=sys.stderr)
-        return 2
-    for p in [out] + ([Path(args.truth)] if args.truth else []):
-        if not (p.parent if str(p.parent) else Path(".")).is_dir():
-            print(f"calharp synth: error: folder '{p.parent}' does not exist", file=sys.stderr)
-            return 2
-    try:
-        harp = render_harp(
-            args.width, args.height, n_strings=args.strings, angle_deg=args.angle,
-            string_width_px=args.string_width, spacing_px=args.spacing, k1=args.k1,
-            k2=args.k2, corner_shift_px=args.corner_shift, background=args.background,
-            contrast=args.contrast, noise=args.noise, blur=args.blur,
-            vignetting=args.vignetting, ring_radius_frac=args.ring, bit_depth=args.bit_depth,
-            colour=args.colour, frame=args.frame, supersample=args.supersample, seed=args.seed,
-        )
-    except ValueError as exc:
-        print(f"calharp synth: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        _write_image(out, harp.image)
-        if args.truth:
-            truth = harp.truth_dict()
-            truth["provenance"] = {
-                "command": "calharp synth " + " ".join(sys.argv[1:] if argv is None else argv)
-            }
-            text = _dump_truth(truth)
-
-            def write(tmp: Path) -> None:
-                tmp.write_text(text + "\n", encoding="utf-8")
-            write_atomic(Path(args.truth), write)
-    except OSError as exc:
-        print(f"calharp synth: error: {exc}", file=sys.stderr)
-        return 1
-    max_rms = max((e.rms_px for e in harp.edges), default=0.0)
-    print(f"wrote {out} ({args.width}x{args.height}, {args.bit_depth}-bit "
-          f"{'colour' if args.colour else 'gray'}, {len(harp.strings)} strings, "
-          f"{len(harp.edges)} edges, k1={harp.lens.k1:.6g}, "
-          f"max true straightness {max_rms:.4f} px)"
-          + (f"; truth {args.truth}" if args.truth else ""))
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(synth_main())

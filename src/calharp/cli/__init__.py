@@ -1,0 +1,121 @@
+"""calharp: measure lens distortion, and the precision of a distortion correction, with a harp.
+
+Commands
+--------
+calharp measure IMAGES... [--json FILE] [--csv FILE] [--plot DIR] [--model MODEL.json]
+    Detect the string edges in harp photos and report each line's straightness: the RMS
+    distance of its smoothed sub-pixel edge points to their total-least-squares line.
+calharp synth OUT.png --truth OUT.json [--k1 .. --angle .. --noise .. --blur ..]
+    Render a synthetic harp photo through a known lens, with its true edge curves.
+calharp calibrate IMAGES... -o MODEL.json [--model poly --degree 11] [--validate K]
+    Fit a distortion model to the lines of several harp photos (plumb-line method).
+calharp validate --model MODEL.json IMAGES...
+    Straightness of photos the fit did not see, corrected by a model.
+calharp undistort --model MODEL.json IMAGES... -o DIR
+    Resample photos into corrected images.
+
+Run ``calharp COMMAND --help`` for the options of each command. Exit status: 0 when every photo
+was processed, 1 when some failed (the others are still processed), 2 for usage errors.
+Coordinates everywhere: (0, 0) is the centre of the top-left pixel, x to the right, y down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+from .options import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Parser, UsageError
+
+__all__ = ["main", "build_parser", "COMMANDS"]
+
+#: command name -> (module, one-line help). Each module has ``HELP``, ``add_arguments(parser)``
+#: and ``run(args) -> int``; it is imported only when its command runs.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "measure": ("calharp.cli.measure", "measure the straightness of harp strings"),
+    "synth": ("calharp.cli.synth", "render a synthetic harp photo with its truth"),
+    "calibrate": ("calharp.cli.calibrate", "fit a distortion model to harp photos"),
+    "validate": ("calharp.cli.validate", "straightness of held-out photos under a model"),
+    "undistort": ("calharp.cli.undistort", "resample photos into corrected images"),
+}
+
+
+def command_parser(name: str) -> Parser:
+    """The full parser of one command (its module imported)."""
+    mod = importlib.import_module(COMMANDS[name][0])
+    p = Parser(prog=f"calharp {name}", description=mod.HELP,
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    mod.add_arguments(p)
+    return p
+
+
+def build_parser(command: str | None = None, *, full: bool = False) -> Parser:
+    """The calharp parser with the full sub-parser of ``command`` (of every command if
+    ``full``); only those commands' modules are imported, so ``calharp --help`` is instant."""
+    from .. import __version__
+
+    parser = Parser(prog="calharp", description=__doc__,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"calharp {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    for name, (modname, helptext) in COMMANDS.items():
+        if full or name == command:
+            mod = importlib.import_module(modname)
+            p = sub.add_parser(name, help=helptext, description=mod.HELP,
+                               formatter_class=argparse.RawDescriptionHelpFormatter)
+            mod.add_arguments(p)
+        else:
+            sub.add_parser(name, help=helptext, add_help=False)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the calharp command line; return the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    if debug:
+        argv.remove("--debug")
+    name = argv[0] if argv and argv[0] in COMMANDS else None
+    try:
+        parser = build_parser(name)
+        a = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version
+        return EXIT_USAGE if exc.code not in (0, None) else EXIT_OK
+    except UsageError as exc:
+        print(f"calharp{' ' + name if name else ''}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if a.command is None:
+        parser.print_help()
+        return EXIT_USAGE
+    a.argv = argv[1:]  # the command's own words, for the provenance of what it writes
+    mod = importlib.import_module(COMMANDS[a.command][0])
+    return run_guarded(lambda: mod.run(a), a.command, debug)
+
+
+def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
+    """Run a command: one line on stderr for every error, and its exit status."""
+    from ..io import InputError
+
+    try:
+        return fn()
+    except SystemExit as exc:
+        return EXIT_USAGE if exc.code not in (0, None) else EXIT_OK
+    except UsageError as exc:
+        print(f"calharp {name}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (InputError, FileNotFoundError, PermissionError, IsADirectoryError) as exc:
+        if debug:
+            raise
+        print(f"calharp {name}: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"calharp {name}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"calharp {name}: internal error: {type(exc).__name__}: {exc} "
+              "(run with --debug for the traceback, and please report it)", file=sys.stderr)
+        return EXIT_FAILED

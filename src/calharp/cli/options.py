@@ -1,0 +1,173 @@
+"""What the commands share: exit codes, the one-line usage parser, the measurement options,
+model loading and the output checks.
+
+Nothing here imports numpy or OpenCV at module level, so that ``calharp --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any, NoReturn
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """A usage error: printed as one line, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and raise :class:`UsageError`."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+def positive_float(s: str) -> float:
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"should be > 0, got {s}")
+    return v
+
+
+def fmt(v: float | None, nd: int = 4, width: int = 0) -> str:
+    """A figure with ``nd`` decimals, ``-`` when missing or not finite."""
+    import math
+
+    if v is None or not math.isfinite(v):
+        return f"{'-':>{width}}"
+    return f"{v:{width}.{nd}f}"
+
+
+def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """The options that set :class:`calharp.measure.MeasureParams` (shared by the commands)."""
+    p.add_argument("-t", "--subsample", type=float, default=30.0, metavar="T",
+                   help="smoothing/sub-sampling factor t, Gaussian sigma 0.8 sqrt(t^2-1) "
+                        "(default: 30; 1 = no smoothing)")
+    p.add_argument("-m", "--oversample", type=int, default=1, metavar="M",
+                   help="re-sampling step = mean point spacing / M (default: 1)")
+    p.add_argument("--sigma", type=float, default=1.0,
+                   help="Gaussian pre-filter of the edge detector, px (default: 1.0)")
+    p.add_argument("--variant", choices=("ipol", "seed"), default="ipol",
+                   help="Devernay sub-pixel variant (default: ipol, the more accurate; "
+                        "docs/devernay.md)")
+    p.add_argument("--vertex", choices=("gaussian", "parabola"), default="gaussian",
+                   help="sub-pixel offset from the three gradient norms: parabola through their "
+                        "logarithms (gaussian, default: no pixel-locking bias) or through the "
+                        "norms (parabola, Devernay's)")
+    p.add_argument("--low", type=float, help="low hysteresis threshold on the gradient norm, "
+                   "0..255 units per px (default: automatic from the noise)")
+    p.add_argument("--high", type=float, help="high hysteresis threshold (default: automatic)")
+    p.add_argument("--min-length", type=positive_float, default=200.0, metavar="PX",
+                   help="shortest line kept, px of edge chain (default: 200)")
+    p.add_argument("--max-gap", type=float, default=60.0, metavar="PX",
+                   help="largest gap bridged when joining pieces of one line (default: 60)")
+    p.add_argument("--pairs", choices=("auto", "require", "keep"), default="auto",
+                   help="lines not paired into a string: dropped once 2 strings are found "
+                        "(auto, default), always dropped (require), or kept (keep)")
+    p.add_argument("--strings", choices=("dark", "bright"), default="dark",
+                   help="strings darker (default) or brighter than the background")
+    p.add_argument("--lsd-scale", type=positive_float,
+                   help="LSD working scale (default: automatic, 0.5 down to 0.35 on big photos)")
+    p.add_argument("--channel", choices=("luminance", "r", "g", "b"),
+                   help="colour channel to measure (default: luminance)")
+    p.add_argument("--max-pixels", type=float, default=120e6, metavar="N",
+                   help="refuse photos above N pixels (default: 120e6, about 7 GB of memory)")
+
+
+def add_measurement_group(p: argparse.ArgumentParser) -> None:
+    """The measurement options as a group of their own (commands that measure as a step)."""
+    add_measurement_options(p.add_argument_group("measurement (as calharp measure)"))
+
+
+def params_from_args(a: argparse.Namespace):
+    """:class:`calharp.measure.MeasureParams` from the options of
+    :func:`add_measurement_options`."""
+    from ..lines import LineParams
+    from ..measure import MeasureParams
+
+    if a.subsample < 1:
+        raise UsageError(f"-t/--subsample should be >= 1, got {a.subsample}")
+    if a.oversample < 1:
+        raise UsageError(f"-m/--oversample should be >= 1, got {a.oversample}")
+    lp = LineParams(min_length_px=a.min_length, max_gap_px=a.max_gap, pairs=a.pairs,
+                    string_polarity=a.strings)
+    return MeasureParams(t=a.subsample, m=a.oversample, sigma=a.sigma, variant=a.variant,
+                         vertex=a.vertex, low=a.low, high=a.high, lsd_scale=a.lsd_scale, lines=lp,
+                         channel=None if a.channel == "luminance" else a.channel,
+                         max_pixels=int(a.max_pixels))
+
+
+def load_model_arg(path: str, camera_id: int | None = None) -> Any:
+    """A calharp model file, or a third-party calibration (OpenCV, COLMAP, mrcal)."""
+    from ..io import InputError
+    from ..thirdparty import is_third_party, load_calibration
+
+    try:
+        if is_third_party(path):
+            return load_calibration(path, camera_id=camera_id)
+        from ..models import load_model
+
+        return load_model(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such model file") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: not a usable model file ({exc})") from None
+
+
+def model_for_image(model: Any, path: str, width: int, height: int, scale: bool,
+                    name: str) -> Any:
+    """The model fitted to a photo's size: refuse a mismatch unless asked to rescale."""
+    from ..io import InputError
+
+    size = getattr(model, "image_size", None)
+    if size is None or (int(size[0]), int(size[1])) == (width, height):
+        return model
+    if scale and hasattr(model, "scaled_to"):
+        return model.scaled_to(width, height)
+    hint = (" pass --scale-model if the photo is a resize of the calibrated frame"
+            if hasattr(model, "scaled_to") else "")
+    raise InputError(f"{name}: the model {path} is for {size[0]}x{size[1]} images, the photo is "
+                     f"{width}x{height};{hint or ' use a model made for this image size'}")
+
+
+def path_key(p: Path) -> str:
+    return os.path.normcase(os.path.realpath(p))
+
+
+def check_outputs(outputs: Iterable[str | os.PathLike | None],
+                  inputs: Iterable[str | os.PathLike]) -> None:
+    """Check the output files of a command before any work starts.
+
+    Refuses an output that is one of the inputs (whatever the path that names it, links
+    followed) and two outputs with one path, then creates the outputs' folders.
+
+    Raises
+    ------
+    UsageError
+        Naming the output and what to do.
+    """
+    ins = {path_key(Path(p)) for p in inputs}
+    seen: dict[str, str] = {}
+    for out in outputs:
+        if out is None or str(out) == "-":
+            continue
+        k = path_key(Path(out))
+        if k in ins:
+            raise UsageError(f"the output {out} is one of the inputs; it would be overwritten: "
+                             "choose another output path")
+        if k in seen:
+            raise UsageError(f"two outputs are both written to {out} ({seen[k]}); give them "
+                             "distinct paths")
+        seen[k] = str(out)
+    for out in seen.values():
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+
+
+def warn(name: str, message: str) -> None:
+    """A one-line diagnostic on stderr."""
+    print(f"calharp {name}: {message}", file=sys.stderr)

@@ -1,0 +1,154 @@
+"""``calharp synth``: render a synthetic harp photo through a known lens, with its truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..io import write_atomic
+from ..synth import render_harp
+from .options import UsageError
+
+HELP = """Render a synthetic harp photo through a known lens, with its true edge curves.
+
+Dark, opaque, parallel strings on a bright back-lit background, straight in the ideal (pinhole)
+image, are seen through a radial (+ tangential) lens and rendered analytically: each string's
+coverage of a pixel is the difference of two normal CDFs of the signed distance to its edges,
+blurred by --blur (sigma, px), with Gaussian noise (--noise, 8-bit units: SNR = contrast / noise),
+vignetting, an optional dark frame and image-circle ring, in 8 or 16 bits, gray or colour.
+
+The lens: with (x, y) = (ideal - centre) / r_norm (r_norm = half the image diagonal) and
+r2 = x^2 + y^2, L = 1 + k1 r2 + k2 r2^2, photo = centre + r_norm (x L, y L). Negative k1 is barrel
+distortion; --corner-shift PX chooses k1 so that the image corner moves radially by PX.
+
+--truth writes the ground truth (schema calharp.synth/1): every edge as a dense polyline in
+photo coordinates (where the ideal image crosses half contrast), with its true straightness
+(RMS distance of the curve to its total-least-squares line, px).
+Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``calharp synth``."""
+    p.add_argument("out", metavar="OUT", help="output image: .png (8/16 bit) or .tif/.tiff")
+    p.add_argument("--truth", metavar="JSON", default=None,
+                   help="write the ground truth (schema calharp.synth/1) here (default: none)")
+    p.add_argument("--width", type=int, default=1600, help="image width in px (default 1600)")
+    p.add_argument("--height", type=int, default=1200, help="image height in px (default 1200)")
+    p.add_argument("--strings", type=int, default=12, help="number of strings (default 12)")
+    p.add_argument("--angle", type=float, default=0.0,
+                   help="angle of the strings' normal from +x towards +y, degrees; "
+                        "0 = vertical strings, 90 = horizontal (default 0)")
+    p.add_argument("--string-width", type=float, default=4.0,
+                   help="string width in px (default 4)")
+    p.add_argument("--spacing", type=float, default=None,
+                   help="distance between strings in px (default: cover the field evenly)")
+    p.add_argument("--k1", type=float, default=0.0,
+                   help="radial k1, r normalised by half the diagonal (default 0)")
+    p.add_argument("--k2", type=float, default=0.0, help="radial k2 (default 0)")
+    p.add_argument("--corner-shift", type=float, default=None, metavar="PX",
+                   help="choose k1 so that the corner moves radially by PX, negative = barrel; "
+                        "overrides --k1 (default: not used)")
+    p.add_argument("--noise", type=float, default=1.0,
+                   help="Gaussian noise sigma in 8-bit units, 0 = none (default 1)")
+    p.add_argument("--contrast", type=float, default=100.0,
+                   help="background minus string level, 8-bit units (default 100)")
+    p.add_argument("--background", type=float, default=200.0,
+                   help="background level, 8-bit units (default 200)")
+    p.add_argument("--blur", type=float, default=1.0,
+                   help="Gaussian optical blur sigma in px (default 1)")
+    p.add_argument("--vignetting", type=float, default=0.0,
+                   help="brightness falloff 1 - v (r/r_max)^2, v in [0, 1) (default 0)")
+    p.add_argument("--ring", type=float, default=None, metavar="FRAC",
+                   help="black border outside radius FRAC * r_max (default: none)")
+    p.add_argument("--bit-depth", type=int, default=8, choices=(8, 16),
+                   help="8 or 16 bits per sample (default 8)")
+    p.add_argument("--colour", "--color", action="store_true",
+                   help="RGB image with a light-blue tint of equal luminance (default: gray)")
+    p.add_argument("--frame", action="store_true",
+                   help="draw a dark frame band along the border (default: no frame)")
+    p.add_argument("--supersample", type=int, default=1,
+                   help="sub-pixel samples per axis (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+
+
+def _write_image(path: Path, image: np.ndarray) -> None:
+    ext = path.suffix.lower()
+    if ext in (".tif", ".tiff"):
+        import tifffile
+
+        def write(tmp: Path) -> None:
+            tifffile.imwrite(tmp, image, photometric="rgb" if image.ndim == 3 else "minisblack")
+    else:
+        import cv2
+
+        data = image[..., ::-1].copy() if image.ndim == 3 else image
+
+        def write(tmp: Path) -> None:
+            if not cv2.imwrite(str(tmp), data):
+                raise OSError(f"OpenCV could not write {path}")
+    write_atomic(path, write)
+
+
+def _dump_truth(truth: dict[str, Any]) -> str:
+    """Indented JSON, with each polyline on one line."""
+    polylines = []
+    for i, edge in enumerate(truth["edges"]):
+        polylines.append(json.dumps(edge["polyline_px"], separators=(",", ":")))
+        edge["polyline_px"] = f"@@polyline{i}@@"
+    text = json.dumps(truth, indent=1)
+    for i, poly in enumerate(polylines):
+        text = text.replace(f'"@@polyline{i}@@"', poly, 1)
+        truth["edges"][i]["polyline_px"] = json.loads(poly)
+    return text
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``calharp synth``; return the exit status (0, 1 on write errors, 2 on usage)."""
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".tif", ".tiff"):
+        raise UsageError(f"unsupported image extension '{out.suffix}' (use .png, .tif or .tiff)")
+    for p in [out] + ([Path(args.truth)] if args.truth else []):
+        if not (p.parent if str(p.parent) else Path(".")).is_dir():
+            raise UsageError(f"folder '{p.parent}' does not exist")
+    try:
+        harp = render_harp(
+            args.width, args.height, n_strings=args.strings, angle_deg=args.angle,
+            string_width_px=args.string_width, spacing_px=args.spacing, k1=args.k1,
+            k2=args.k2, corner_shift_px=args.corner_shift, background=args.background,
+            contrast=args.contrast, noise=args.noise, blur=args.blur,
+            vignetting=args.vignetting, ring_radius_frac=args.ring, bit_depth=args.bit_depth,
+            colour=args.colour, frame=args.frame, supersample=args.supersample, seed=args.seed,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        _write_image(out, harp.image)
+        if args.truth:
+            truth = harp.truth_dict()
+            truth["provenance"] = {
+                "command": "calharp synth " + shlex.join(args.argv)
+            }
+            text = _dump_truth(truth)
+
+            def write(tmp: Path) -> None:
+                tmp.write_text(text + "\n", encoding="utf-8")
+            write_atomic(Path(args.truth), write)
+    except OSError as exc:
+        print(f"calharp synth: error: {exc}", file=sys.stderr)
+        return 1
+    max_rms = max((e.rms_px for e in harp.edges), default=0.0)
+    print(f"wrote {out} ({args.width}x{args.height}, {args.bit_depth}-bit "
+          f"{'colour' if args.colour else 'gray'}, {len(harp.strings)} strings, "
+          f"{len(harp.edges)} edges, k1={harp.lens.k1:.6g}, "
+          f"max true straightness {max_rms:.4f} px)"
+          + (f"; truth {args.truth}" if args.truth else ""))
+    return 0
+
+
