@@ -86,7 +86,7 @@ def load_model(path, *, camera_id=None):
         Pixel convention: (0, 0) is the centre of the top-left pixel.
     """
     from .models import load_model as _load
-    from .thirdparty import is_third_party, load_calibration
+    from .models.formats import is_third_party, load_calibration
 
     if is_third_party(path):
         return load_calibration(path, camera_id=camera_id)

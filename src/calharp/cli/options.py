@@ -105,7 +105,7 @@ def params_from_args(a: argparse.Namespace):
 def load_model_arg(path: str, camera_id: int | None = None) -> Any:
     """A calharp model file, or a third-party calibration (OpenCV, COLMAP, mrcal)."""
     from ..io import InputError
-    from ..thirdparty import is_third_party, load_calibration
+    from ..models.formats import is_third_party, load_calibration
 
     try:
         if is_third_party(path):
