@@ -13,6 +13,12 @@ calharp validate --model MODEL.json IMAGES...
     Straightness of photos the fit did not see, corrected by a model.
 calharp undistort --model MODEL.json IMAGES... -o DIR
     Resample photos into corrected images.
+calharp compare --model A --model B ... IMAGES... [--json FILE] [--plot DIR]
+    Straightness of the same photos under several models, and their fields' difference.
+calharp export --model MODEL.json --to opencv|colmap|mrcal|ros -o FILE
+    The closest camera of another tool's lens model, with the fit's residual.
+calharp chessboard IMAGES... --pattern 9x6 -o opencv.yml
+    OpenCV's calibration from chessboard photos (a baseline to judge with the harp).
 
 Run ``calharp COMMAND --help`` for the options of each command. Exit status: 0 when every photo
 was processed, 1 when some failed (the others are still processed), 2 for usage errors.
@@ -38,6 +44,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("calharp.cli.calibrate", "fit a distortion model to harp photos"),
     "validate": ("calharp.cli.validate", "straightness of held-out photos under a model"),
     "undistort": ("calharp.cli.undistort", "resample photos into corrected images"),
+    "compare": ("calharp.cli.compare", "straightness of several models on the same photos"),
+    "export": ("calharp.cli.export", "the closest OpenCV/COLMAP/mrcal/ROS camera to a model"),
+    "chessboard": ("calharp.cli.chessboard", "OpenCV calibration from chessboard photos"),
 }
 
 

@@ -1,0 +1,169 @@
+"""``calharp compare``: several corrections judged on the same harp photos."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    UsageError,
+    add_measurement_group,
+    check_outputs,
+    fmt,
+    load_model_arg,
+    model_for_image,
+    params_from_args,
+)
+
+HELP = """Judge several distortion corrections on the same harp photos.
+
+Each photo is measured once (edges, lines, pairing); its raw edge points are then corrected by
+each model and measured again exactly as `calharp measure --model` does (same smoothing, same
+figures: the numbers are identical). The table shows, per photo and pooled over the photos, the
+pooled RMS distance to the lines, the largest residual and the mean line RMS, for the photo
+uncorrected and under each model.
+
+Then, for each pair of models, the difference of their corrections over the frame after
+removing the best homography of the corrected image (which straightness cannot see): max and
+RMS (px), and the same without the homography. With --plot, a picture per pair: the magnitude
+of the difference over the frame, with arrows.
+
+Models: calharp.model/1 JSON files, or any tool's calibration calharp reads (OpenCV, ROS,
+COLMAP, mrcal, discorpy), recognised by content.
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``calharp compare``."""
+    p.add_argument("images", nargs="+", help="harp photos (ideally ones no model was fitted on)")
+    p.add_argument("--model", action="append", required=True, metavar="MODEL", dest="models",
+                   help="a model to judge (repeat the option for each)")
+    p.add_argument("--json", metavar="FILE", help="write the figures as JSON (calharp.compare/1)")
+    p.add_argument("--plot", metavar="DIR",
+                   help="write a picture of each pair's field difference into DIR")
+    p.add_argument("--camera-id", type=int,
+                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
+    p.add_argument("--scale-model", action="store_true",
+                   help="rescale third-party calibrations made for another image size")
+    add_measurement_group(p)
+
+
+def _labels(paths: list[str]) -> list[str]:
+    names = [Path(m).name for m in paths]
+    if len(set(names)) < len(names):
+        names = list(paths)
+    if len(set(names)) < len(names):
+        names = [f"{n} #{i + 1}" for i, n in enumerate(names)]
+    return names
+
+
+def run(a: argparse.Namespace) -> int:
+    """Run ``calharp compare``; return the exit status."""
+    from ..io import InputError, expand_inputs, write_json_atomic
+    from ..measure import measure_image, remeasure
+    from ..models.compare import apply_homography, field_difference
+    from ..results import MeasureResult
+
+    params = params_from_args(a)
+    paths = expand_inputs(a.images)
+    labels = _labels(a.models)
+    pairs = [(i, j) for i in range(len(a.models)) for j in range(i + 1, len(a.models))]
+    plots = [Path(a.plot) / f"field_{i + 1}_vs_{j + 1}.png" for i, j in pairs] if a.plot else []
+    check_outputs([a.json, *plots], [*paths, *a.models])
+    if len(set(a.models)) < len(a.models):
+        raise UsageError("a model is given twice")
+    models = [load_model_arg(m, a.camera_id) for m in a.models]
+    errors: list[str] = []
+    per_model: list[list] = [[] for _ in models]
+    before, rows, size = [], [], None
+    for path in paths:
+        try:
+            r = measure_image(path, params)
+        except InputError as exc:
+            print(f"calharp compare: {exc}", file=sys.stderr)
+            errors.append(str(exc))
+            rows.append({"path": str(path), "error": str(exc)})
+            continue
+        try:
+            ms = [model_for_image(m, mp, r.width, r.height, a.scale_model, str(path))
+                  for m, mp in zip(models, a.models, strict=True)]
+        except InputError as exc:
+            print(f"calharp compare: {exc}", file=sys.stderr)
+            errors.append(str(exc))
+            rows.append({"path": str(path), "error": str(exc)})
+            continue
+        size = size or (r.width, r.height)
+        before.append(r)
+        row = {"path": str(path), "width": r.width, "height": r.height,
+               "uncorrected": r.summary.to_dict(), "models": {}}
+        for k, m in enumerate(ms):
+            after = remeasure(r, m, params)
+            per_model[k].append(after)
+            row["models"][labels[k]] = after.summary.to_dict()
+        rows.append(row)
+
+    w = max([len(lb) for lb in labels] + [13])
+    head = (f"{'':<2}{'model':<{w}} {'lines':>5} {'RMS px':>9} {'max px':>9} "
+            f"{'mean line RMS':>13} {'d_max':>9}")
+
+    def line(label, s):
+        return (f"  {label:<{w}} {s.n_lines:>5} {fmt(s.rms_px, 4, 9)} {fmt(s.max_px, 4, 9)} "
+                f"{fmt(s.mean_line_rms_px, 4, 13)} {fmt(s.d_max_px, 4, 9)}")
+
+    for k, r in enumerate(before):
+        print(f"\n{r.path}  ({r.width}x{r.height})")
+        print(head)
+        print(line("(uncorrected)", r.summary))
+        for j in range(len(models)):
+            print(line(labels[j], per_model[j][k].summary))
+    pooled = {}
+    if before:
+        print(f"\nall {len(before)} photo(s)")
+        print(head)
+        print(line("(uncorrected)", MeasureResult(images=before).summary))
+        for j in range(len(models)):
+            s = MeasureResult(images=per_model[j]).summary
+            pooled[labels[j]] = s.to_dict()
+            print(line(labels[j], s))
+
+    diffs = []
+    if pairs:
+        if size is None:
+            size = next((tuple(m.image_size) for m in models
+                         if getattr(m, "image_size", None) is not None), None)
+        if size is None:
+            raise InputError("no photo measured and no model records its image size: cannot "
+                             "compare the fields")
+        print(f"\nfield difference over the {size[0]}x{size[1]} frame, after the best homography "
+              "(raw: without it)")
+        for (i, j), plot in zip(pairs, plots or [None] * len(pairs), strict=True):
+            mi = model_for_image(models[i], a.models[i], size[0], size[1], a.scale_model,
+                                 "the comparison")
+            mj = model_for_image(models[j], a.models[j], size[0], size[1], a.scale_model,
+                                 "the comparison")
+            fd = field_difference(mi, mj, size)
+            print(f"  {labels[i]} vs {labels[j]}: max {fmt(fd.max_px)} px, RMS {fmt(fd.rms_px)} "
+                  f"px (raw: max {fmt(fd.raw_max_px, 3)} px, RMS {fmt(fd.raw_rms_px, 3)} px)")
+            diffs.append({"a": labels[i], "b": labels[j], "max_px": fd.max_px,
+                          "rms_px": fd.rms_px, "raw_max_px": fd.raw_max_px,
+                          "raw_rms_px": fd.raw_rms_px, "n_points": fd.n_points,
+                          "homography_b_to_a": fd.homography.tolist()})
+            if plot is not None:
+                from ..plot import plot_field
+
+                hh = fd.homography
+
+                def diff(p, mi=mi, mj=mj, hh=hh):
+                    return p + (mi.undistort(p) - apply_homography(hh, mj.undistort(p)))
+
+                plot_field(diff, size, plot,
+                           title=f"{labels[i]} - H({labels[j]})")
+    if a.json:
+        write_json_atomic(a.json, {
+            "schema": "calharp.compare/1", "models": list(a.models), "labels": labels,
+            "parameters": params.to_dict(), "photos": rows, "pooled": pooled,
+            "field_differences": diffs, "errors": errors})
+    return EXIT_FAILED if errors else EXIT_OK

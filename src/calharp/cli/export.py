@@ -1,0 +1,120 @@
+"""``calharp export``: the closest OpenCV, COLMAP, mrcal or ROS camera to a calharp model."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .options import EXIT_OK, UsageError, check_outputs, load_model_arg, warn
+
+HELP = """Export a distortion correction to OpenCV, COLMAP, mrcal or ROS.
+
+Fits the closest camera of the target's lens model to the correction (any calharp model, poly
+included, or another tool's calibration), by least squares over a dense grid of the frame, and
+prints that fit's residual (max and RMS, px): what the format loses. Straightness cannot see a
+homography of the corrected image, so the camera is fitted modulo one: it maps photo pixels to
+the pinhole pixels of its camera matrix K, and equals calharp's correction followed by the
+homography recorded in the file's notes.
+
+K: with --camera-matrix FILE (any calibration file calharp reads, e.g. a chessboard
+calibration's OpenCV YAML), fx, fy, cx, cy are adopted as given and only the distortion is
+fitted. Otherwise K is nominal: fx = fy = half the image diagonal (straightness cannot observe
+the focal length; for the OpenCV model it does not change the pixel map) and the principal
+point is the fitted distortion centre; a note says so in the file and on stderr.
+
+Formats (--to):
+  opencv   cv2.FileStorage YAML/XML/JSON by the extension of -o (camera_matrix,
+           distortion_coefficients, image_width, image_height)
+  colmap   cameras.txt, OPENCV (--terms 4) or FULL_OPENCV (8; OPENCV_FISHEYE with --fisheye);
+           principal point in COLMAP's convention (centre of the top-left pixel at 0.5, 0.5)
+  mrcal    .cameramodel with LENSMODEL_OPENCV4/5/8/12
+  ros      camera_info YAML: plumb_bob (5), rational_polynomial (8), equidistant (--fisheye)
+
+Pixel convention of calharp, OpenCV, mrcal and ROS: (0, 0) is the centre of the top-left pixel.
+"""
+
+_DEFAULT_TERMS = {"opencv": 8, "colmap": 8, "mrcal": 8, "ros": 8}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``calharp export``."""
+    p.add_argument("--model", required=True, metavar="MODEL",
+                   help="the correction to export: a calharp.model/1 JSON, or another tool's "
+                        "calibration")
+    p.add_argument("--to", required=True, choices=("opencv", "colmap", "mrcal", "ros"),
+                   help="target format")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="file to write")
+    p.add_argument("--terms", type=int, choices=(4, 5, 8, 12),
+                   help="distortion coefficients: 4 (k1 k2 p1 p2), 5 (+k3), 8 (+k4 k5 k6, "
+                        "rational), 12 (+s1..s4 thin prism) (default: 8; COLMAP takes 4 or 8, "
+                        "ROS 5 or 8)")
+    p.add_argument("--fisheye", action="store_true",
+                   help="OpenCV's fisheye (Kannala-Brandt k1..k4) model instead (opencv, colmap, "
+                        "ros; its fit depends on the focal length: give --camera-matrix)")
+    p.add_argument("--camera-matrix", metavar="FILE",
+                   help="adopt fx, fy, cx, cy from this calibration file (OpenCV, ROS, COLMAP, "
+                        "mrcal); default: a nominal K")
+    p.add_argument("--camera-id", type=int,
+                   help="camera of a COLMAP file holding several (for --model or "
+                        "--camera-matrix)")
+
+
+def run(a: argparse.Namespace) -> int:
+    """Run ``calharp export``; return the exit status."""
+    from pathlib import Path
+
+    from ..export import TERMS, fit_camera
+    from ..io import InputError
+    from ..models.formats import write_calibration
+
+    terms = a.terms or _DEFAULT_TERMS[a.to]
+    if a.fisheye and a.to == "mrcal":
+        raise UsageError("mrcal's OpenCV lens models have no fisheye variant; use --to opencv, "
+                         "colmap or ros")
+    if not a.fisheye and terms not in TERMS[a.to]:
+        raise UsageError(f"--to {a.to} takes --terms {' or '.join(map(str, TERMS[a.to]))}, "
+                         f"not {terms}")
+    if a.to == "opencv" and Path(a.output).suffix.lower() not in (".yml", ".yaml", ".xml",
+                                                                  ".json"):
+        raise UsageError(f"an OpenCV file is .yml, .yaml, .xml or .json: {a.output}")
+    inputs = [a.model] + ([a.camera_matrix] if a.camera_matrix else [])
+    check_outputs([a.output], inputs)
+    model = load_model_arg(a.model, a.camera_id)
+    size = getattr(model, "image_size", None)
+    if size is None:
+        raise InputError(f"{a.model}: the model records no image size; export needs the frame")
+    k = None
+    if a.camera_matrix:
+        cam = load_model_arg(a.camera_matrix, a.camera_id)
+        k = getattr(cam, "K", None)
+        if k is None:
+            raise InputError(f"{a.camera_matrix}: holds no camera matrix")
+        csize = getattr(cam, "image_size", None)
+        if csize is not None and tuple(csize) != tuple(size):
+            raise InputError(f"{a.camera_matrix}: the camera matrix is for {csize[0]}x{csize[1]}"
+                             f" images, the model for {size[0]}x{size[1]}")
+    try:
+        fit = fit_camera(model, terms=terms, fisheye=a.fisheye, camera_matrix=k,
+                         source=str(a.model))
+    except ValueError as exc:
+        raise InputError(f"{a.model}: {exc}") from None
+    command = "calharp export " + " ".join(getattr(a, "argv", []) or [])
+    fit.camera.meta["notes"] = [command, *fit.notes]
+    try:
+        write_calibration(fit.camera, a.output, a.to)
+    except ValueError as exc:
+        raise InputError(f"{a.output}: {exc}") from None
+    family = ("fisheye k1..k4" if a.fisheye else
+              {4: "k1 k2 p1 p2", 5: "k1 k2 p1 p2 k3", 8: "k1 k2 p1 p2 k3 k4 k5 k6 (rational)",
+               12: "rational + thin prism s1..s4"}[terms])
+    kk = fit.camera.K
+    print(f"{a.output}: {a.to} camera, {family}, fx {kk[0, 0]:.6g} fy {kk[1, 1]:.6g} "
+          f"cx {kk[0, 2]:.6g} cy {kk[1, 2]:.6g}")
+    print(f"fit residual over the {size[0]}x{size[1]} frame (modulo a homography, "
+          f"{fit.n_points} points): max {fit.max_px:.4f} px, RMS {fit.rms_px:.4f} px")
+    if fit.nominal_k:
+        warn("export", "the camera matrix is NOMINAL (fx = fy = half the image diagonal; "
+             "straightness cannot observe the focal length): give --camera-matrix FILE for real "
+             "ray directions")
+    sys.stdout.flush()
+    return EXIT_OK

@@ -1,0 +1,226 @@
+"""Export a correction to other tools: the closest camera of an OpenCV-family lens model.
+
+calharp's correction ``U`` (photo pixels -> corrected pixels) is known only modulo a homography
+of the corrected image: straightness cannot see one, so the poly model fixes its affine part to
+the identity and its projective part by a gauge. Another tool's camera is a camera matrix ``K``
+and a distortion ``D`` in normalised coordinates, ``photo = K D(K^-1 q)`` for a pinhole pixel
+``q``, with ``D(x) = x + O(|x|^2)`` about the principal point.
+
+What is fitted. With ``K`` given (``camera_matrix``) or nominal, the distortion coefficients and
+a homography ``H`` (8 parameters) are chosen to minimise, over a dense grid of the frame (edges
+and corners included),
+
+    | undistort_K,D(p) - H(U(p)) |^2      (px, in the pinhole image of K)
+
+so the exported camera maps photo pixels to the pinhole pixels of ``K`` and agrees with calharp's
+correction up to the homography ``H`` that straightness cannot see. The residual is evaluated
+to first order through the Jacobian of ``D`` (explicit, no inverse in the loop); the figures
+reported (``max_px``, ``rms_px``) are then computed exactly with ``cv2.undistortPoints``
+(COUNT + EPS, 200, 1e-15), which is what OpenCV users will run.
+
+The choice of K. Without a camera matrix the focal length is nominal (fx = fy = half the image
+diagonal): for the OpenCV rational model it is a pure gauge (scaling f by a and k1, k2, k3 by
+a^2, a^4, a^6, p1, p2 by a gives the same pixel map), so the fit and its residual do not depend
+on it, but ray directions ``K^-1 q`` do. The principal point is then fitted (it is the
+distortion centre of the family, which straightness does see). With ``camera_matrix`` (from a
+chessboard calibration, say), fx, fy, cx, cy (and skew) are kept as given and only the
+distortion and ``H`` are fitted. For the fisheye family (angles ``atan |x|``) the focal length is
+not a gauge: a nominal one may fit worse than the true one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .models.base import frame_grid
+from .models.compare import apply_homography
+from .models.formats import CameraCalibration
+
+__all__ = ["ExportFit", "TERMS", "fit_camera", "forward"]
+
+#: distortion terms each target can hold (OpenCV's distCoeffs lengths)
+TERMS: dict[str, tuple[int, ...]] = {"opencv": (4, 5, 8, 12), "colmap": (4, 8),
+                                     "mrcal": (4, 5, 8, 12), "ros": (5, 8)}
+
+
+@dataclass(frozen=True)
+class ExportFit:
+    """The closest camera of a family to a correction.
+
+    Attributes
+    ----------
+    camera : CameraCalibration
+        K and the fitted distortion; ``camera.undistort`` maps photo to pinhole pixels.
+    homography : ndarray of shape (3, 3)
+        H mapping the model's corrected pixels to the camera's pinhole pixels.
+    max_px, rms_px : float
+        Over the frame grid, ``|camera.undistort(p) - H(model.undistort(p))|``.
+    n_points : int
+        Grid points used.
+    nominal_k : bool
+        Whether K is nominal (no camera matrix given).
+    notes : list of str
+    """
+
+    camera: CameraCalibration
+    homography: np.ndarray
+    max_px: float
+    rms_px: float
+    n_points: int
+    nominal_k: bool
+    notes: list[str] = field(default_factory=list)
+
+
+def forward(q: np.ndarray, k: np.ndarray, dist: np.ndarray, fisheye: bool = False
+            ) -> np.ndarray:
+    """Pinhole pixels (N, 2) -> photo pixels, as ``cv2.projectPoints`` (or ``cv2.fisheye``).
+
+    ``dist`` in OpenCV's order (k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4), any length up
+    to 12 (missing terms are 0), or (k1, k2, k3, k4) with ``fisheye``.
+    """
+    kinv = np.linalg.inv(k)
+    h = np.column_stack([q, np.ones(len(q))]) @ kinv.T
+    x, y = h[:, 0] / h[:, 2], h[:, 1] / h[:, 2]
+    r2 = x * x + y * y
+    if fisheye:
+        d = np.zeros(4)
+        d[:len(dist)] = dist
+        r = np.sqrt(r2)
+        th = np.arctan(r)
+        t2 = th * th
+        thd = th * (1 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3]))))
+        s = np.where(r > 1e-12, thd / np.where(r > 1e-12, r, 1.0), 1.0)
+        xd, yd = x * s, y * s
+    else:
+        c = np.zeros(12)
+        c[:len(dist)] = dist
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = c
+        rad = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r2 * r2
+        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r2 * r2
+    return np.column_stack([k[0, 0] * xd + k[0, 1] * yd + k[0, 2], k[1, 1] * yd + k[1, 2]])
+
+
+def _jacobian(q: np.ndarray, k: np.ndarray, dist: np.ndarray, fisheye: bool) -> np.ndarray:
+    h = 1e-3
+    jac = np.empty((len(q), 2, 2))
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        jac[:, :, j] = (forward(q + e, k, dist, fisheye) - forward(q - e, k, dist, fisheye)) / (
+            2 * h)
+    return jac
+
+
+def fit_camera(
+    model: Any,
+    *,
+    terms: int = 8,
+    fisheye: bool = False,
+    camera_matrix: np.ndarray | None = None,
+    image_size: Sequence[int] | None = None,
+    step: float | None = None,
+    source: str = "",
+) -> ExportFit:
+    """Fit the closest OpenCV-family camera to a correction, modulo a homography.
+
+    Parameters
+    ----------
+    model : object with ``undistort(xy)`` (and ``image_size``)
+        A calharp model (any type), or another tool's camera.
+    terms : {4, 5, 8, 12}
+        Distortion coefficients: k1 k2 p1 p2 (4), + k3 (5), + k4 k5 k6 (8, rational), + s1..s4
+        (12, thin prism). Ignored with ``fisheye`` (k1..k4).
+    fisheye : bool
+        OpenCV's fisheye (Kannala-Brandt) family instead.
+    camera_matrix : ndarray of shape (3, 3), optional
+        Adopt this K (fx, fy, cx, cy, skew kept fixed); by default a nominal focal length (half
+        the diagonal) and a fitted principal point.
+    image_size : (W, H), optional
+        The frame (default: the model's).
+    step : float, optional
+        Grid spacing, px (default: the long side / 60).
+    source : str
+        Recorded in the camera's ``source``.
+
+    Returns
+    -------
+    ExportFit
+
+    Raises
+    ------
+    ValueError
+        An unknown number of terms, no image size, or a correction that is not finite on the
+        frame.
+    """
+    if not fisheye and terms not in (4, 5, 8, 12):
+        raise ValueError(f"terms should be 4, 5, 8 or 12, got {terms}")
+    size = image_size if image_size is not None else getattr(model, "image_size", None)
+    if size is None:
+        raise ValueError("the model records no image size; give image_size")
+    w, h = int(size[0]), int(size[1])
+    p = frame_grid((w, h), step or max(w, h) / 60.0)
+    q0 = np.asarray(model.undistort(p), dtype=np.float64)
+    ok = np.all(np.isfinite(q0), axis=1)
+    if ok.sum() < 50:
+        raise ValueError("the correction is not finite over the frame; nothing to export")
+    p, q0 = p[ok], q0[ok]
+    n = 4 if fisheye else terms
+    nominal = camera_matrix is None
+    if nominal:
+        f = 0.5 * float(np.hypot(w, h))
+        k0 = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+    else:
+        k0 = np.asarray(camera_matrix, dtype=np.float64).copy()
+        f = float(k0[0, 0])
+    # H acts in coordinates normalised about the image centre, so its 8 entries are O(1)
+    s = 0.5 * float(np.hypot(w, h))
+    t = np.array([[1 / s, 0, -(w - 1) / 2 / s], [0, 1 / s, -(h - 1) / 2 / s], [0, 0, 1.0]])
+    tinv = np.linalg.inv(t)
+
+    def unpack(theta):
+        dist = theta[:n]
+        hn = np.append(theta[n:n + 8], 1.0).reshape(3, 3) + np.diag([1.0, 1.0, 0.0])
+        k = k0.copy()
+        if nominal:
+            k[0, 2] += theta[n + 8] * s
+            k[1, 2] += theta[n + 9] * s
+        return dist, tinv @ hn @ t, k
+
+    def residual(theta):
+        dist, hh, k = unpack(theta)
+        q = apply_homography(hh, q0)
+        e = p - forward(q, k, dist, fisheye)
+        jac = _jacobian(q, k, dist, fisheye)
+        return np.linalg.solve(jac, e[:, :, None])[:, :, 0].ravel()
+
+    theta0 = np.zeros(n + 8 + (2 if nominal else 0))
+    sol = least_squares(residual, theta0, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12,
+                        gtol=1e-12, max_nfev=2000)
+    dist, hh, k = unpack(sol.x)
+    hh = hh / hh[2, 2]
+    notes = list(source and [f"exported by calharp from {source}"] or [])
+    cam = CameraCalibration(k, np.asarray(dist, dtype=np.float64), fisheye, (w, h),
+                            f"calharp export of {source or 'a model'}", {})
+    d = np.hypot(*(cam.undistort(p) - apply_homography(hh, q0)).T)
+    d = d[np.isfinite(d)] if np.isfinite(d).any() else np.array([np.inf])
+    max_px, rms_px = float(d.max()), float(np.sqrt(np.mean(d * d)))
+    notes.append(f"fit residual over the {w}x{h} frame ({len(p)} grid points, modulo a "
+                 f"homography): max {max_px:.4f} px, RMS {rms_px:.4f} px")
+    if nominal:
+        notes.append(f"NOMINAL camera matrix: fx = fy = {f:.6g} px (half the image diagonal) is "
+                     "not observable from straightness; the principal point is the fitted "
+                     "distortion centre. Re-export with --camera-matrix for real ray directions")
+    else:
+        notes.append("camera matrix adopted as given (fx, fy, cx, cy fixed); distortion fitted")
+    notes.append("pinhole pixels = H(calharp corrected pixels), H = "
+                 + np.array2string(hh.ravel(), precision=10, separator=",",
+                                   max_line_width=10_000).replace("\n", ""))
+    cam.meta["notes"] = notes
+    return ExportFit(camera=cam, homography=hh, max_px=max_px, rms_px=rms_px, n_points=len(p),
+                     nominal_k=nominal, notes=notes)
