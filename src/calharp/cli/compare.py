@@ -98,11 +98,13 @@ def run(a: argparse.Namespace) -> int:
         size = size or (r.width, r.height)
         before.append(r)
         row = {"path": str(path), "width": r.width, "height": r.height,
-               "uncorrected": r.summary.to_dict(), "models": {}}
+               "uncorrected": r.summary.to_dict(),
+               "uncorrected_centres": r.centre_summary.to_dict(), "models": {}, "centres": {}}
         for k, m in enumerate(ms):
             after = remeasure(r, m, params)
             per_model[k].append(after)
             row["models"][labels[k]] = after.summary.to_dict()
+            row["centres"][labels[k]] = after.centre_summary.to_dict()
         rows.append(row)
 
     w = max([len(lb) for lb in labels] + [13])
@@ -119,13 +121,18 @@ def run(a: argparse.Namespace) -> int:
         print(line("(uncorrected)", r.summary))
         for j in range(len(models)):
             print(line(labels[j], per_model[j][k].summary))
+        if r.centres:
+            print(f"  {len(r.centres)} string centre lines:")
+            print(line("(uncorrected)", r.centre_summary))
+            for j in range(len(models)):
+                print(line(labels[j], per_model[j][k].centre_summary))
     pooled = {}
     if before:
         print(f"\nall {len(before)} photo(s)")
         print(head)
-        print(line("(uncorrected)", MeasureResult(images=before).summary))
+        print(line("(uncorrected)", MeasureResult(images=before, parameters={}).summary))
         for j in range(len(models)):
-            s = MeasureResult(images=per_model[j]).summary
+            s = MeasureResult(images=per_model[j], parameters={}).summary
             pooled[labels[j]] = s.to_dict()
             print(line(labels[j], s))
 
