@@ -1,9 +1,13 @@
+import os
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = ROOT.parent / "shared" / "data"
+# ../shared/data beside the checkout; $CALHARP_SHARED or /work/shared from a worktree elsewhere
+SHARED_DATA = next((p for p in (Path(os.environ.get("CALHARP_SHARED", ROOT.parent / "shared"))
+                                / "data", Path("/work/shared/data")) if p.exists()),
+                   ROOT.parent / "shared" / "data")
 BUNDLED = ROOT / "src" / "calharp" / "data"
 
 

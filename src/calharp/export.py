@@ -117,6 +117,45 @@ def _jacobian(q: np.ndarray, k: np.ndarray, dist: np.ndarray, fisheye: bool) -> 
     return jac
 
 
+def _linear_start(p: np.ndarray, q: np.ndarray, k: np.ndarray, n: int, fisheye: bool
+                  ) -> np.ndarray:
+    """Distortion coefficients by linear least squares with H = I (the rational denominator
+    k4..k6 left at 0): the terms of ``D(x) - x`` are linear in them."""
+    kinv = np.linalg.inv(k)
+
+    def norm(a):
+        h = np.column_stack([a, np.ones(len(a))]) @ kinv.T
+        return h[:, 0] / h[:, 2], h[:, 1] / h[:, 2]
+
+    x, y = norm(q)
+    xp, yp = norm(p)
+    r2 = x * x + y * y
+    zero = np.zeros_like(x)
+    cols: list[tuple[int, np.ndarray, np.ndarray]] = []
+    if fisheye:
+        r = np.sqrt(r2)
+        th = np.arctan(r)
+        g = np.where(r > 1e-12, th / np.where(r > 1e-12, r, 1.0), 1.0)
+        base = (x * g, y * g)
+        for i in range(4):
+            cols.append((i, x * g * th ** (2 * i + 2), y * g * th ** (2 * i + 2)))
+    else:
+        base = (x, y)
+        cols += [(0, x * r2, y * r2), (1, x * r2 * r2, y * r2 * r2),
+                 (2, 2 * x * y, r2 + 2 * y * y), (3, r2 + 2 * x * x, 2 * x * y)]
+        if n >= 5:
+            cols.append((4, x * r2 ** 3, y * r2 ** 3))
+        if n >= 12:
+            cols += [(8, r2, zero), (9, r2 * r2, zero), (10, zero, r2), (11, zero, r2 * r2)]
+    a = np.column_stack([np.concatenate([cx, cy]) for _, cx, cy in cols])
+    b = np.concatenate([xp - base[0], yp - base[1]])
+    sol = np.linalg.lstsq(a, b, rcond=None)[0]
+    out = np.zeros(n)
+    for (i, _, _), v in zip(cols, sol, strict=True):
+        out[i] = v
+    return out
+
+
 def fit_camera(
     model: Any,
     *,
@@ -164,12 +203,14 @@ def fit_camera(
     if size is None:
         raise ValueError("the model records no image size; give image_size")
     w, h = int(size[0]), int(size[1])
-    p = frame_grid((w, h), step or max(w, h) / 60.0)
-    q0 = np.asarray(model.undistort(p), dtype=np.float64)
-    ok = np.all(np.isfinite(q0), axis=1)
+    p_all = frame_grid((w, h), step or max(w, h) / 60.0)
+    q_all = np.asarray(model.undistort(p_all), dtype=np.float64)
+    ok = np.all(np.isfinite(q_all), axis=1)
     if ok.sum() < 50:
         raise ValueError("the correction is not finite over the frame; nothing to export")
-    p, q0 = p[ok], q0[ok]
+    p_all, q_all = p_all[ok], q_all[ok]
+    # fitted on every other grid point, judged on all of them
+    p, q0 = p_all[::2], q_all[::2]
     n = 4 if fisheye else terms
     nominal = camera_matrix is None
     if nominal:
@@ -192,21 +233,29 @@ def fit_camera(
             k[1, 2] += theta[n + 9] * s
         return dist, tinv @ hn @ t, k
 
-    def residual(theta):
+    def residual(theta, winv):
         dist, hh, k = unpack(theta)
-        q = apply_homography(hh, q0)
-        e = p - forward(q, k, dist, fisheye)
-        jac = _jacobian(q, k, dist, fisheye)
-        return np.linalg.solve(jac, e[:, :, None])[:, :, 0].ravel()
+        e = p - forward(apply_homography(hh, q0), k, dist, fisheye)
+        return np.einsum("nij,nj->ni", winv, e).ravel()
 
-    theta0 = np.zeros(n + 8 + (2 if nominal else 0))
-    sol = least_squares(residual, theta0, method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12,
-                        gtol=1e-12, max_nfev=2000)
-    dist, hh, k = unpack(sol.x)
+    # photo-space residuals mapped to the pinhole image through the inverse Jacobian of D,
+    # frozen per pass (first order in the residual); the second pass re-evaluates it at the
+    # first pass's solution, which changes the result by much less than the residual
+    theta = np.zeros(n + 8 + (2 if nominal else 0))
+    theta[:n] = _linear_start(p, q0, k0, n, fisheye)
+    winv = np.broadcast_to(np.eye(2), (len(p), 2, 2))
+    for _ in range(2):
+        sol = least_squares(residual, theta, args=(winv,), method="lm", x_scale="jac",
+                            xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=500)
+        theta = sol.x
+        dist, hh, k = unpack(theta)
+        winv = np.linalg.inv(_jacobian(apply_homography(hh, q0), k, dist, fisheye))
+    dist, hh, k = unpack(theta)
     hh = hh / hh[2, 2]
     notes = list(source and [f"exported by calharp from {source}"] or [])
     cam = CameraCalibration(k, np.asarray(dist, dtype=np.float64), fisheye, (w, h),
                             f"calharp export of {source or 'a model'}", {})
+    p, q0 = p_all, q_all
     d = np.hypot(*(cam.undistort(p) - apply_homography(hh, q0)).T)
     d = d[np.isfinite(d)] if np.isfinite(d).any() else np.array([np.inf])
     max_px, rms_px = float(d.max()), float(np.sqrt(np.mean(d * d)))

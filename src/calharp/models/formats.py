@@ -350,80 +350,136 @@ def _camera(k, d, fisheye, size, source, meta=None) -> CameraCalibration:
 # ----------------------------------------------------------------------------------------------
 # readers: text -> camera
 # ----------------------------------------------------------------------------------------------
+def _opencv_tree(text: str) -> Any:
+    """The content of an OpenCV FileStorage text (YAML, XML or JSON) as plain Python values.
+
+    Parsed here rather than by ``cv2.FileStorage``, which aborts the process on some malformed
+    files (a C++ assertion cannot be caught): YAML by PyYAML's safe loader once the ``%YAML:1.0``
+    directive and the ``!!opencv-matrix`` tags are removed, XML by ElementTree, JSON by json.
+    A matrix becomes a mapping with ``rows``, ``cols`` and ``data``.
+    """
+    head = text.lstrip()
+    if head.startswith(("<?xml", "<opencv_storage")):
+        import xml.etree.ElementTree as ET
+
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError as exc:
+            raise _Bad(f"not well-formed XML ({exc})") from None
+
+        def conv(el):
+            kids = list(el)
+            if kids:
+                return {c.tag: conv(c) for c in kids}
+            tok = (el.text or "").split()
+            return tok[0] if len(tok) == 1 else tok
+
+        return conv(root)
+    if head.startswith("{"):
+        try:
+            return json.loads(text)
+        except ValueError as exc:
+            raise _Bad(f"invalid JSON ({str(exc)[:80]})") from None
+    import yaml
+
+    body = re.sub(r"^\s*%YAML[:\s][^\n]*\n", "", text, count=1)
+    body = re.sub(r"!!opencv-[A-Za-z-]+", "", body)
+    try:
+        return yaml.safe_load(body)
+    except yaml.YAMLError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "syntax error"
+        raise _Bad(f"not valid YAML ({first[:100]})") from None
+
+
+def _matrix(node: Any, what: str) -> np.ndarray:
+    """A matrix node (mapping with rows, cols, data; or a plain list) as a float array."""
+    if isinstance(node, dict):
+        if "data" not in node:
+            raise _Bad(f"{what} should have rows, cols and data")
+        data = node["data"]
+        data = [data] if isinstance(data, (int, float, str)) and not isinstance(data, bool) \
+            else data
+        vals = np.array(_nums(data, what))
+        if "rows" in node and "cols" in node:
+            r, c = _num(node["rows"], f"{what} rows"), _num(node["cols"], f"{what} cols")
+            if r != int(r) or c != int(c) or r < 1 or c < 1 or r * c != len(vals):
+                raise _Bad(f"{what}: rows x cols is {node['rows']} x {node['cols']} but data "
+                           f"holds {len(vals)} numbers")
+            return vals.reshape(int(r), int(c))
+        return vals
+    if isinstance(node, list):
+        return np.array(_nums(node, what))
+    kind = "text" if isinstance(node, str) else type(node).__name__
+    raise _Bad(f"{what} should be a matrix, got {kind}")
+
+
+def _camera_from_tree(d: Any, source: str, ros: bool) -> CameraCalibration:
+    if not isinstance(d, dict):
+        raise _Bad("the file should be a mapping of named entries")
+
+    def get(*names: str) -> Any:
+        for n in names:
+            if n in d and d[n] is not None:
+                return d[n]
+        return None
+
+    kn = get("camera_matrix", "cameraMatrix", "K", "M1", "M", "intrinsics")
+    if kn is None:
+        raise _Bad("no camera matrix (camera_matrix, cameraMatrix, K or M1)")
+    k = _matrix(kn, "the camera matrix")
+    if k.size != 9:
+        raise _Bad(f"the camera matrix should be 3x3, got {k.size} numbers")
+    k = k.reshape(3, 3)
+    dn = get("distortion_coefficients", "dist_coeffs", "distCoeffs", "D", "D1", "distortion")
+    dist = np.zeros(0) if dn is None else _matrix(dn, "the distortion coefficients").ravel()
+    size = None
+    w, h = get("image_width", "imageWidth", "width"), get("image_height", "imageHeight",
+                                                             "height")
+    if w is not None or h is not None:
+        size = _size(w, h)
+    else:
+        sn = get("image_size", "imageSize")
+        if sn is not None:
+            if isinstance(sn, dict) and "data" in sn:
+                sn = sn["data"]
+            if not isinstance(sn, list) or len(sn) != 2:
+                raise _Bad(f"image_size should be [width, height], got {str(sn)[:40]}")
+            size = _size(sn[0], sn[1])
+    model = get("distortion_model", "model")
+    if model is not None and not isinstance(model, str):
+        raise _Bad(f"distortion_model should be text, got {str(model)[:30]}")
+    model = (model or "").strip().lower()
+    fisheye = any(w in model for w in ("fish", "equidistant", "kannala"))
+    fl = get("fisheye")
+    if fl is not None:
+        fisheye = fisheye or bool(_num(fl, "fisheye"))
+    meta: dict[str, Any] = {}
+    if ros:
+        model = model or "plumb_bob"
+        if model not in _ROS_MODELS:
+            raise _Bad(f"ROS distortion model '{model[:40]}' is not supported (use plumb_bob, "
+                       "rational_polynomial or equidistant)")
+        want = _ROS_MODELS[model]
+        if len(dist) == 0:
+            dist = np.zeros(want[0])
+        if len(dist) not in want:
+            raise _Bad(f"ROS {model} has {' or '.join(map(str, want))} coefficients, got "
+                       f"{len(dist)}")
+        meta["ros_model"] = model
+        if isinstance(d.get("camera_name"), str):
+            meta["camera_name"] = d["camera_name"]
+        source = f"ROS {model} {source}"
+    else:
+        source = f"OpenCV {source}"
+    return _camera(k, dist, fisheye, size, source, meta)
+
+
 def _read_opencv(text: str, name: str) -> CameraCalibration:
-    import cv2
-
-    try:
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    except AttributeError:  # pragma: no cover - older builds
-        pass
-    try:
-        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except Exception as exc:  # cv2.error, or SystemError from the binding
-        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
-        raise _Bad(f"not a readable OpenCV FileStorage file ({msg[:120]})") from None
-    if not fs.isOpened():
-        raise _Bad("not a readable OpenCV FileStorage file")
-    try:
-        def node(*names: str):
-            for n in names:
-                nd = fs.getNode(n)
-                if not nd.empty():
-                    return nd
-            return None
-
-        def mat(nd, what):
-            if not (nd.isMap() or nd.isSeq()):
-                raise _Bad(f"{what} should be a matrix, got "
-                           f"{'text' if nd.isString() else 'a single number'}")
-            m = nd.mat()
-            if m is None:
-                if nd.isSeq():
-                    return np.array(_nums([nd.at(i).real() for i in range(nd.size())], what))
-                raise _Bad(f"{what} is not a readable matrix")
-            return np.asarray(m, dtype=np.float64)
-
-        kn = node("camera_matrix", "cameraMatrix", "K", "M1", "M", "intrinsics")
-        dn = node("distortion_coefficients", "dist_coeffs", "distCoeffs", "D", "D1",
-                  "distortion")
-        if kn is None:
-            raise _Bad("no camera matrix (camera_matrix, cameraMatrix, K or M1)")
-        k = mat(kn, "the camera matrix")
-        if k.size == 9:
-            k = k.reshape(3, 3)
-        d = np.zeros(0) if dn is None else mat(dn, "the distortion coefficients").ravel()
-        size = None
-        wn = node("image_width", "imageWidth", "width")
-        hn = node("image_height", "imageHeight", "height")
-        if wn is not None and hn is not None:
-            size = _size(wn.real(), hn.real())
-        else:
-            sn = node("image_size", "imageSize")
-            if sn is not None and sn.isSeq() and sn.size() == 2:
-                size = _size(sn.at(0).real(), sn.at(1).real())
-        mn = node("model", "distortion_model")
-        fisheye = mn is not None and mn.isString() and any(
-            w in str(mn.string()).lower() for w in ("fish", "equidistant", "kannala"))
-        fn = node("fisheye")
-        if fn is not None and fn.isReal() or fn is not None and fn.isInt():
-            fisheye = fisheye or fn.real() != 0
-    finally:
-        fs.release()
-    return _camera(k, d, fisheye, size, f"OpenCV {name}")
+    return _camera_from_tree(_opencv_tree(text), name, ros=False)
 
 
 _ROS_MODELS = {"plumb_bob": (5,), "rational_polynomial": (8, 12, 14), "equidistant": (4,),
                "fisheye": (4,)}
-
-
-def _ros_matrix(d: dict, key: str, rows: int, cols: int) -> np.ndarray:
-    m = d.get(key)
-    if not isinstance(m, dict) or "data" not in m:
-        raise _Bad(f"'{key}' should be a mapping with rows, cols and data")
-    data = _nums(m["data"], f"{key}.data")
-    if len(data) != rows * cols:
-        raise _Bad(f"{key}.data should hold {rows * cols} numbers, got {len(data)}")
-    return np.array(data).reshape(rows, cols)
 
 
 def _read_ros(text: str, name: str) -> CameraCalibration:
@@ -434,35 +490,7 @@ def _read_ros(text: str, name: str) -> CameraCalibration:
     except yaml.YAMLError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else "syntax error"
         raise _Bad(f"not valid YAML ({first[:100]})") from None
-    if not isinstance(d, dict):
-        raise _Bad("a ROS camera_info file should be a YAML mapping")
-    k = _ros_matrix(d, "camera_matrix", 3, 3)
-    model = d.get("distortion_model", "plumb_bob")
-    if not isinstance(model, str):
-        raise _Bad(f"distortion_model should be text, got {model!r}")
-    model = model.strip().lower()
-    if model not in _ROS_MODELS:
-        raise _Bad(f"ROS distortion model '{model}' is not supported (use plumb_bob, "
-                   "rational_polynomial or equidistant)")
-    dd = d.get("distortion_coefficients")
-    dist = np.zeros(0)
-    if dd is not None:
-        if not isinstance(dd, dict) or "data" not in dd:
-            raise _Bad("'distortion_coefficients' should be a mapping with rows, cols and data")
-        dist = np.array(_nums(dd["data"], "distortion_coefficients.data"))
-    fisheye = model in ("equidistant", "fisheye")
-    want = _ROS_MODELS[model]
-    if len(dist) == 0:
-        dist = np.zeros(want[0])
-    if len(dist) not in want:
-        raise _Bad(f"ROS {model} has {' or '.join(map(str, want))} coefficients, got {len(dist)}")
-    size = None
-    if "image_width" in d or "image_height" in d:
-        size = _size(d.get("image_width"), d.get("image_height"))
-    meta = {"ros_model": model}
-    if isinstance(d.get("camera_name"), str):
-        meta["camera_name"] = d["camera_name"]
-    return _camera(k, dist, fisheye, size, f"ROS {model} {name}", meta)
+    return _camera_from_tree(d, name, ros=True)
 
 
 _COLMAP = {
@@ -815,6 +843,14 @@ def _notes(cam: Any) -> list[str]:
     return [str(n) for n in cam.meta.get("notes", [])]
 
 
+def _fov_line(cam: FOVCamera, camera_id: int) -> str:
+    w, h = _need_size(cam)  # type: ignore[arg-type]
+    k = cam.K
+    params = [k[0, 0], k[1, 1], k[0, 2] + 0.5, k[1, 2] + 0.5, cam.omega]
+    return " ".join([str(int(cam.meta.get("camera_id", camera_id))), "FOV", str(w), str(h),
+                     *(repr(float(v)) for v in params)])
+
+
 def _check_writable(cam: Any) -> CameraCalibration:
     if not isinstance(cam, CameraCalibration):
         raise ValueError(f"a {getattr(cam, 'type_name', type(cam).__name__)} camera cannot be "
@@ -874,13 +910,15 @@ def _colmap_model(cam: CameraCalibration) -> tuple[str, list[float]]:
 
 def colmap_text(cam: CameraCalibration, camera_id: int = 1) -> str:
     """A COLMAP ``cameras.txt`` holding one camera (principal point shifted by +0.5 px)."""
-    cam = _check_writable(cam)
-    w, h = _need_size(cam)
-    model, params = _colmap_model(cam)
     lines = ["# Camera list with one line of data per camera:",
              "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]",
              "# Number of cameras: 1"]
     lines += [f"# {n}" for n in _notes(cam)]
+    if isinstance(cam, FOVCamera):
+        return "\n".join([*lines, _fov_line(cam, camera_id)]) + "\n"
+    cam = _check_writable(cam)
+    w, h = _need_size(cam)
+    model, params = _colmap_model(cam)
     lines.append(" ".join([str(int(cam.meta.get("camera_id", camera_id))), model, str(w),
                            str(h), *(repr(float(v)) for v in params)]))
     return "\n".join(lines) + "\n"
