@@ -233,10 +233,18 @@ def fit_camera(
             k[1, 2] += theta[n + 9] * s
         return dist, tinv @ hn @ t, k
 
+    # the rational denominator (k4..k6) and the thin-prism terms (s1..s4) are nearly
+    # degenerate with the numerator and with H's projective part: a faint pull to 0 (1e-3 px per
+    # unit coefficient and point, far below any residual that matters) keeps them from
+    # wandering to large cancelling values, where cv2.undistortPoints converges badly
+    soft = [i for i in (5, 6, 7, 8, 9, 10, 11) if i < n and not fisheye]
+    weight = 1e-3 * np.sqrt(len(p))
+
     def residual(theta, winv):
         dist, hh, k = unpack(theta)
         e = p - forward(apply_homography(hh, q0), k, dist, fisheye)
-        return np.einsum("nij,nj->ni", winv, e).ravel()
+        return np.concatenate([np.einsum("nij,nj->ni", winv, e).ravel(),
+                               weight * dist[soft]])
 
     # photo-space residuals mapped to the pinhole image through the inverse Jacobian of D,
     # frozen per pass (first order in the residual); the second pass re-evaluates it at the

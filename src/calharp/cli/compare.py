@@ -133,7 +133,8 @@ def run(a: argparse.Namespace) -> int:
         print(line("(uncorrected)", MeasureResult(images=before, parameters={}).summary))
         for j in range(len(models)):
             s = MeasureResult(images=per_model[j], parameters={}).summary
-            pooled[labels[j]] = s.to_dict()
+            pooled[labels[j]] = {**s.to_dict(), "n_images": len(paths),
+                                 "n_failed": len(paths) - len(before)}
             print(line(labels[j], s))
 
     diffs = []
