@@ -194,10 +194,10 @@ def test_mrcal_opencv_models(n, tmp_path):
     d = [-0.2, 0.03, 0.001, -0.0004, 0.01, 0.02, 0.001, 0.0002, 0.0003, -0.0001, 0.0002, 0.0001]
     intr = [811.0, 809.5, 500.2, 373.8, *d[:n]]
     path = tmp_path / "cam.cameramodel"
-    path.write_text("# mrcal\n{\n    'lensmodel':  'LENSMODEL_OPENCV%d',\n"
+    path.write_text(f"# mrcal\n{{\n    'lensmodel':  'LENSMODEL_OPENCV{n}',\n"
                     "    # intrinsics are fx,fy,cx,cy,distortion0,distortion1,....\n"
-                    "    'intrinsics': %r,\n    'extrinsics': [0, 0, 0, 0, 0, 0],\n"
-                    "    'imagersize': [%d, %d],\n}\n" % (n, intr, W, H))
+                    f"    'intrinsics': {intr!r},\n    'extrinsics': [0, 0, 0, 0, 0, 0],\n"
+                    f"    'imagersize': [{W}, {H}],\n}}\n")
     cam = load_calibration(path)
     k = np.array([[811.0, 0, 500.2], [0, 809.5, 373.8], [0, 0, 1]])
     p = _points().reshape(-1, 1, 2)
@@ -249,8 +249,8 @@ def test_discorpy_backward_polynomial(tmp_path):
     assert again.centre == cam.centre and np.array_equal(again.factors, cam.factors)
     # the JSON variant reads the same
     js = tmp_path / "coefficients.json"
-    js.write_text('{"xcenter": %r, "ycenter": %r, "list_fact": %r}'
-                  % (*GOPRO_CENTRE, GOPRO_FACTORS))
+    js.write_text(f'{{"xcenter": {GOPRO_CENTRE[0]!r}, "ycenter": {GOPRO_CENTRE[1]!r}, '
+                  f'"list_fact": {GOPRO_FACTORS!r}}}')
     assert np.array_equal(load_calibration(js).factors, cam.factors)
 
 
@@ -352,10 +352,10 @@ def test_cli_reports_a_bad_model_in_one_line(tmp_path, capsys):
 def _valid_files():
     k = np.array([[500.0, 0, 320], [0, 501, 240], [0, 0, 1]])
     cam = CameraCalibration(k, np.array([-0.1, 0.01, 0.001, 0.0, 0.002]), image_size=(640, 480))
-    from calharp.models.formats import colmap_text, discorpy_text, mrcal_text, ros_text
-
     import tempfile
     from pathlib import Path
+
+    from calharp.models.formats import colmap_text, discorpy_text, mrcal_text, ros_text
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "o.yml"
@@ -422,3 +422,39 @@ def test_valid_files_do_read():
         cam = parse_calibration(text, "f")
         assert np.all(np.isfinite(cam.undistort(np.array([[100.0, 100.0]]))))
     assert math.isclose(parse_calibration(VALID[4], "f").omega, 0.8)
+
+
+@pytest.mark.parametrize("ext", [".yml", ".xml", ".json"])
+@pytest.mark.parametrize("n", [5, 8, 12, 14])
+def test_opencv_files_round_trip_exactly(ext, n, tmp_path):
+    d = RNG.normal(0, 0.01, n)
+    k = np.array([[812.123456789, 0.25, 501.987654321], [0, 815.5, 372.125], [0, 0, 1]])
+    cam = CameraCalibration(k, d, False, (W, H), meta={"notes": ["a note: kept as a comment"]})
+    path = tmp_path / f"cam{ext}"
+    write_calibration(cam, path, "opencv")
+    back = load_calibration(path)
+    assert np.array_equal(back.K, k) and np.array_equal(back.dist, d)
+    assert back.image_size == (W, H) and not back.fisheye
+    # and cv2.FileStorage reads what was written
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    assert np.array_equal(fs.getNode("camera_matrix").mat(), k)
+    fs.release()
+    p = _points(50).reshape(-1, 1, 2)
+    ref = cv2.undistortPoints(p, k, d, P=k, criteria=CRIT).reshape(-1, 2)
+    assert np.abs(back.undistort(p.reshape(-1, 2)) - ref).max() < 1e-6
+
+
+@pytest.mark.parametrize("to,name", [("ros", "cam.yaml"), ("mrcal", "cam.cameramodel"),
+                                     ("colmap", "cameras.txt"), ("opencv", "cam.yml")])
+def test_export_of_a_camera_into_its_own_format_gives_it_back(to, name, tmp_path, capsys):
+    k = np.array([[812.5, 0, 501.25], [0, 815.0, 372.75], [0, 0, 1]])
+    d = np.array([-0.21, 0.034, 0.0011, -0.0007, 0.012, 0.05, 0.002, 0.0004])
+    src = tmp_path / f"src_{name}"
+    write_calibration(CameraCalibration(k, d, False, (W, H)), src, to)
+    out = tmp_path / name
+    assert main(["export", "--model", str(src), "--camera-matrix", str(src), "--to", to,
+                 "--terms", "8", "-o", str(out)]) == 0
+    assert "max 0.0000 px" in capsys.readouterr().out
+    back = load_calibration(out)
+    assert np.array_equal(back.K, load_calibration(src).K)
+    assert np.allclose(back.dist, d, rtol=1e-6, atol=1e-9)

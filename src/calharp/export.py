@@ -156,6 +156,22 @@ def _linear_start(p: np.ndarray, q: np.ndarray, k: np.ndarray, n: int, fisheye: 
     return out
 
 
+def _same_family_start(model: Any, k: np.ndarray, n: int, fisheye: bool, nominal: bool
+                       ) -> np.ndarray | None:
+    """A camera of the target family with the same K starts from its own coefficients (and
+    the soft pull holds them there): re-exporting a file into its format gives it back."""
+    if nominal or not isinstance(model, CameraCalibration) or model.fisheye != fisheye:
+        return None
+    if not np.array_equal(np.asarray(model.K), k):
+        return None
+    d = np.asarray(model.dist, dtype=np.float64)
+    if len(d) > n and np.any(d[n:] != 0):
+        return None
+    out = np.zeros(n)
+    out[:min(n, len(d))] = d[:n]
+    return out
+
+
 def fit_camera(
     model: Any,
     *,
@@ -244,13 +260,16 @@ def fit_camera(
         dist, hh, k = unpack(theta)
         e = p - forward(apply_homography(hh, q0), k, dist, fisheye)
         return np.concatenate([np.einsum("nij,nj->ni", winv, e).ravel(),
-                               weight * dist[soft]])
+                               weight * (dist[soft] - start[soft])])
 
     # photo-space residuals mapped to the pinhole image through the inverse Jacobian of D,
     # frozen per pass (first order in the residual); the second pass re-evaluates it at the
     # first pass's solution, which changes the result by much less than the residual
     theta = np.zeros(n + 8 + (2 if nominal else 0))
-    theta[:n] = _linear_start(p, q0, k0, n, fisheye)
+    start = _same_family_start(model, k0, n, fisheye, nominal)
+    if start is None:
+        start = _linear_start(p, q0, k0, n, fisheye)
+    theta[:n] = start
     winv = np.broadcast_to(np.eye(2), (len(p), 2, 2))
     for _ in range(2):
         sol = least_squares(residual, theta, args=(winv,), method="lm", x_scale="jac",
