@@ -75,8 +75,9 @@ def load_model(path, *, camera_id=None):
     Parameters
     ----------
     path : str or path-like
-        A calharp model (JSON), or an OpenCV YAML/XML/JSON, COLMAP ``cameras.txt`` or mrcal
-        ``.cameramodel`` calibration.
+        A calharp model (JSON), or another tool's calibration recognised by its content
+        (OpenCV YAML/XML/JSON, ROS camera_info, COLMAP ``cameras.txt``, mrcal ``.cameramodel``,
+        discorpy coefficients; see :mod:`calharp.models.formats`).
     camera_id : int, optional
         Which camera of a COLMAP file with several.
 

@@ -28,10 +28,12 @@ points to their total-least-squares line. Results: a table on stdout, and on req
 
 With --model, the edge points are corrected by a distortion model before smoothing: the figures
 are then the residual straightness of the correction, with no image resampling. The model is a
-calharp.model/1 JSON (calharp calibrate), or any tool's calibration: OpenCV YAML/XML/JSON
-(camera_matrix + distortion_coefficients, rational or fisheye), COLMAP cameras.txt (OPENCV,
-FULL_OPENCV, RADIAL, OPENCV_FISHEYE, ...; its half-pixel offset is removed) or mrcal
-.cameramodel (LENSMODEL_OPENCV4..12): one absolute yardstick for every calibration tool.
+calharp.model/1 JSON (calharp calibrate), or any tool's calibration, recognised by its content:
+OpenCV YAML/XML/JSON (camera_matrix + distortion_coefficients, rational or fisheye), ROS
+camera_info YAML (plumb_bob, rational_polynomial, equidistant), COLMAP cameras.txt (OPENCV,
+FULL_OPENCV, RADIAL, SIMPLE_RADIAL, OPENCV_FISHEYE, FOV, ...; its half-pixel offset is
+removed), mrcal .cameramodel (LENSMODEL_OPENCV4..12) or discorpy coefficients (xcenter,
+ycenter, factor0..): one absolute yardstick for every calibration tool.
 """
 
 
@@ -48,8 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write for each photo a picture of its lines and of their residuals")
     p.add_argument("--model", metavar="MODEL",
                    help="correct the edge points with this distortion model before measuring: "
-                        "a calharp.model/1 JSON, or a third-party calibration (OpenCV YAML/XML, "
-                        "COLMAP cameras.txt, mrcal .cameramodel)")
+                        "a calharp.model/1 JSON, or a third-party calibration (OpenCV YAML/XML/"
+                        "JSON, ROS camera_info, COLMAP cameras.txt, mrcal .cameramodel, discorpy)")
     p.add_argument("--camera-id", type=int,
                    help="camera of a COLMAP cameras.txt holding several (default: the only one)")
     p.add_argument("--scale-model", action="store_true",

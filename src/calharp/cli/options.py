@@ -103,7 +103,8 @@ def params_from_args(a: argparse.Namespace):
 
 
 def load_model_arg(path: str, camera_id: int | None = None) -> Any:
-    """A calharp model file, or a third-party calibration (OpenCV, COLMAP, mrcal)."""
+    """A calharp model file, or a third-party calibration (OpenCV, ROS, COLMAP, mrcal,
+    discorpy), told apart by content."""
     from ..io import InputError
     from ..models.formats import is_third_party, load_calibration
 
