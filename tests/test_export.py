@@ -227,3 +227,30 @@ def test_chessboard_baseline_on_the_pjlab_camera(shared_photo, tmp_path, capsys)
     # right ends are short pieces inside the vignetting ring
     better = [a.rms_px < b.rms_px / 5 for a, b in zip(after.centres, harp.centres, strict=True)]
     assert sum(better) >= 8
+
+
+def test_calharp_opencv_model_exports_with_its_focal_or_a_real_one(tmp_path, capsys):
+    from calharp.models import OpenCVModel
+
+    m = OpenCVModel((W, H), {"k1": -0.12, "k2": 0.02, "p1": 5e-4, "p2": -3e-4, "k3": 0.004},
+                    centre=(503.0, 371.0))
+    path = tmp_path / "ocv.json"
+    save_model(m, path, command="test")
+    out = tmp_path / "nominal.yml"
+    _export(path, "opencv", out, capsys, "--terms", "5")
+    cam = load_calibration(out)
+    # the nominal K is the model's own (f = half the diagonal, its centre): same coefficients
+    assert cam.K[0, 0] == m.focal and np.allclose(cam.K[:2, 2], m.centre, atol=1e-6)
+    assert np.allclose(cam.dist, m.dist_coeffs()[:5], rtol=1e-6, atol=1e-10)
+    # a real focal length twice as long: the same pixel map, coefficients in its units
+    kfile = tmp_path / "k.yml"
+    fs = cv2.FileStorage(str(kfile), cv2.FILE_STORAGE_WRITE)
+    fs.write("camera_matrix", np.array([[2 * m.focal, 0, 503.0], [0, 2 * m.focal, 371.0],
+                                        [0, 0, 1]]))
+    fs.release()
+    real = tmp_path / "real.yml"
+    max_px, _rms, _cap = _export(path, "opencv", real, capsys, "--terms", "5",
+                                 "--camera-matrix", str(kfile))
+    assert max_px < 1e-4
+    d = load_calibration(real).dist
+    assert np.allclose(d, [-0.12 * 4, 0.02 * 16, 5e-4 * 2, -3e-4 * 2, 0.004 * 64], rtol=1e-5)
