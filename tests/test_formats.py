@@ -3,6 +3,7 @@ trips through the writers, detection by content, and hardening against bad files
 
 import ast
 import math
+import re
 
 import cv2
 import numpy as np
@@ -12,6 +13,7 @@ from hypothesis import strategies as st
 
 from calharp.cli import main
 from calharp.io import InputError
+from calharp.models.compare import apply_homography, fit_homography
 from calharp.models.formats import (
     CameraCalibration,
     DiscorpyCamera,
@@ -429,7 +431,8 @@ def test_valid_files_do_read():
 def test_opencv_files_round_trip_exactly(ext, n, tmp_path):
     d = RNG.normal(0, 0.01, n)
     k = np.array([[812.123456789, 0.25, 501.987654321], [0, 815.5, 372.125], [0, 0, 1]])
-    cam = CameraCalibration(k, d, False, (W, H), meta={"notes": ["a note: kept as a comment"]})
+    notes = ["a note: kept as a comment", "calharp export --to opencv"]
+    cam = CameraCalibration(k, d, False, (W, H), meta={"notes": notes})
     path = tmp_path / f"cam{ext}"
     write_calibration(cam, path, "opencv")
     back = load_calibration(path)
@@ -458,3 +461,22 @@ def test_export_of_a_camera_into_its_own_format_gives_it_back(to, name, tmp_path
     back = load_calibration(out)
     assert np.array_equal(back.K, load_calibration(src).K)
     assert np.allclose(back.dist, d, rtol=1e-6, atol=1e-9)
+
+
+def test_discorpy_coefficients_export_to_opencv(tmp_path, capsys):
+    # discorpy's backward polynomial (corrected -> photo, radial in pixels) is Brown-like: the
+    # OpenCV family holds it closely once its frame is given
+    path = tmp_path / "coefficients.txt"
+    path.write_text("xcenter = 1002.1\nycenter = 762.6\nfactor0 = 1.0\nfactor1 = 0.0\n"
+                    "factor2 = -6e-8\nfactor3 = 0.0\nfactor4 = 1e-14\n")
+    out = tmp_path / "cam.yml"
+    assert main(["export", "--model", str(path), "--to", "opencv", "-o", str(out)]) == 1
+    assert "--image-size" in capsys.readouterr().err
+    assert main(["export", "--model", str(path), "--to", "opencv", "-o", str(out),
+                 "--image-size", "2000x1500", "--terms", "5"]) == 0
+    max_px = float(re.search(r"max ([0-9.]+) px", capsys.readouterr().out).group(1))
+    assert max_px < 0.05
+    cam, ref = load_calibration(out), load_calibration(path)
+    p = np.column_stack([RNG.uniform(0, 1999, 100), RNG.uniform(0, 1499, 100)])
+    hh = fit_homography(ref.undistort(p), cam.undistort(p))
+    assert np.abs(cam.undistort(p) - apply_homography(hh, ref.undistort(p))).max() <= max_px + 1e-4

@@ -13,10 +13,15 @@ and corners included),
     | undistort_K,D(p) - H(U(p)) |^2      (px, in the pinhole image of K)
 
 so the exported camera maps photo pixels to the pinhole pixels of ``K`` and agrees with calharp's
-correction up to the homography ``H`` that straightness cannot see. The residual is evaluated
-to first order through the Jacobian of ``D`` (explicit, no inverse in the loop); the figures
-reported (``max_px``, ``rms_px``) are then computed exactly with ``cv2.undistortPoints``
-(COUNT + EPS, 200, 1e-15), which is what OpenCV users will run.
+correction up to the homography ``H`` that straightness cannot see. In the fit, the residual is
+the photo-space error ``p - K D(K^-1 H(U(p)))`` mapped into the pinhole image by the inverse
+Jacobian of the projection (first order in the residual; no iterative undistortion in the
+loop), frozen per pass, two passes; the start is a linear least-squares solution for the
+polynomial terms with H = I. The figures reported (``max_px``, ``rms_px``) are then computed
+exactly, with ``cv2.undistortPoints`` (COUNT + EPS, 200, 1e-15): what OpenCV users will run.
+The rational denominator (k4..k6) and the thin-prism terms (s1..s4) are nearly degenerate with
+the numerator and with H's projective part; a faint pull towards their starting values (1e-3 px
+per unit coefficient) keeps them from wandering to large cancelling values.
 
 The choice of K. Without a camera matrix the focal length is nominal (fx = fy = half the image
 diagonal): for the OpenCV rational model it is a pure gauge (scaling f by a and k1, k2, k3 by

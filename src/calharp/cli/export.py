@@ -54,6 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-matrix", metavar="FILE",
                    help="adopt fx, fy, cx, cy from this calibration file (OpenCV, ROS, COLMAP, "
                         "mrcal); default: a nominal K")
+    p.add_argument("--image-size", metavar="WxH",
+                   help="the frame, for a model that records no image size (discorpy)")
     p.add_argument("--camera-id", type=int,
                    help="camera of a COLMAP file holding several (for --model or "
                         "--camera-matrix)")
@@ -81,8 +83,19 @@ def run(a: argparse.Namespace) -> int:
     check_outputs([a.output], inputs)
     model = load_model_arg(a.model, a.camera_id)
     size = getattr(model, "image_size", None)
+    if a.image_size:
+        try:
+            given = tuple(int(v) for v in a.image_size.lower().split("x"))
+        except ValueError:
+            given = ()
+        if len(given) != 2 or min(given) < 2:
+            raise UsageError(f"--image-size should be WxH, e.g. 1920x1080, got {a.image_size}")
+        if size is not None and tuple(size) != given:
+            raise UsageError(f"--image-size {a.image_size} differs from the model's "
+                             f"{size[0]}x{size[1]}")
+        size = given
     if size is None:
-        raise InputError(f"{a.model}: the model records no image size; export needs the frame")
+        raise InputError(f"{a.model}: the model records no image size; give --image-size WxH")
     k = None
     if a.camera_matrix:
         cam = load_model_arg(a.camera_matrix, a.camera_id)
@@ -95,7 +108,7 @@ def run(a: argparse.Namespace) -> int:
                              f" images, the model for {size[0]}x{size[1]}")
     try:
         fit = fit_camera(model, terms=terms, fisheye=a.fisheye, camera_matrix=k,
-                         source=str(a.model))
+                         image_size=size, source=str(a.model))
     except ValueError as exc:
         raise InputError(f"{a.model}: {exc}") from None
     command = "calharp export " + " ".join(getattr(a, "argv", []) or [])

@@ -869,7 +869,8 @@ def write_opencv(cam: CameraCalibration, path: Path) -> None:
         ext = path.suffix.lower()
         if ext != ".json":
             for n in _notes(cam):
-                fs.writeComment(n)
+                # XML comments cannot hold "--" (command-line options)
+                fs.writeComment(re.sub(r"-(?=-)", "- ", n) if ext == ".xml" else n)
         fs.write("image_width", w)
         fs.write("image_height", h)
         fs.write("camera_matrix", np.asarray(cam.K, dtype=np.float64))
