@@ -480,3 +480,12 @@ def test_discorpy_coefficients_export_to_opencv(tmp_path, capsys):
     p = np.column_stack([RNG.uniform(0, 1999, 100), RNG.uniform(0, 1499, 100)])
     hh = fit_homography(ref.undistort(p), cam.undistort(p))
     assert np.abs(cam.undistort(p) - apply_homography(hh, ref.undistort(p))).max() <= max_px + 1e-4
+
+
+def test_opencv_variants_without_header_or_with_nested_lists():
+    cam = parse_calibration("camera_matrix: !!opencv-matrix\n  rows: 3\n  cols: 3\n  dt: d\n"
+                            "  data: [500., 0., 320., 0., 501., 240., 0., 0., 1.]\n", "f")
+    assert cam.K[1, 1] == 501 and cam.source.startswith("OpenCV")
+    cam = parse_calibration('{"K": [[500, 0, 320], [0, 501, 240], [0, 0, 1]], '
+                            '"D": [-0.1, 0.01, 0, 0, 0]}', "f.json")
+    assert cam.K[1, 1] == 501 and cam.dist[0] == -0.1

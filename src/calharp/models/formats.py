@@ -408,6 +408,10 @@ def _matrix(node: Any, what: str) -> np.ndarray:
             return vals.reshape(int(r), int(c))
         return vals
     if isinstance(node, list):
+        if node and all(isinstance(r, list) for r in node):  # [[fx, 0, cx], [0, fy, cy], ...]
+            if len({len(r) for r in node}) != 1:
+                raise _Bad(f"{what}: rows of different lengths")
+            return np.array([_nums(r, what) for r in node])
         return np.array(_nums(node, what))
     kind = "text" if isinstance(node, str) else type(node).__name__
     raise _Bad(f"{what} should be a matrix, got {kind}")
@@ -691,7 +695,7 @@ def detect_format(text: str, suffix: str = "") -> str:
     head = body.lstrip()[:200]
     if not head:
         raise _Bad("the file holds only comments")
-    if head.startswith(("%YAML", "<?xml", "<opencv_storage")):
+    if head.startswith(("%YAML", "<?xml", "<opencv_storage")) or "!!opencv-" in text[:100000]:
         return "opencv"
     if "calharp.model/" in text[:4000] and head.startswith("{"):
         return "calharp"
