@@ -812,8 +812,9 @@ def load_calibration(path: str | os.PathLike, *, camera_id: int | None = None) -
 def is_third_party(path: str | os.PathLike) -> bool:
     """Whether a model path is another tool's calibration rather than a ``calharp.model/1``.
 
-    Decided by content: a JSON object naming the ``calharp.model/`` schema is calharp's,
-    anything else is handed to :func:`load_calibration` (whose errors say what it is not).
+    Decided by content: a JSON object naming the ``calharp.model/`` schema (or with the
+    ``type`` and ``parameters`` keys of one, so that a damaged model file gets calharp's own
+    message) is calharp's, anything else is handed to :func:`load_calibration` (whose errors say what it is not).
     A missing or unreadable file is not third-party (the calharp loader reports it).
     """
     p = Path(path)
@@ -823,7 +824,8 @@ def is_third_party(path: str | os.PathLike) -> bool:
     except OSError:
         return False
     text = head.decode("utf-8", errors="replace").lstrip("\ufeff").lstrip()
-    return not (text.startswith("{") and "calharp.model/" in text)
+    calharp_like = "calharp.model/" in text or ('"parameters"' in text and '"type"' in text)
+    return not (text.startswith("{") and calharp_like)
 
 
 # ----------------------------------------------------------------------------------------------
