@@ -814,7 +814,8 @@ def is_third_party(path: str | os.PathLike) -> bool:
 
     Decided by content: a JSON object naming the ``calharp.model/`` schema (or with the
     ``type`` and ``parameters`` keys of one, so that a damaged model file gets calharp's own
-    message) is calharp's, anything else is handed to :func:`load_calibration` (whose errors say what it is not).
+    message) is calharp's, anything else is handed to :func:`load_calibration` (whose errors
+    say what it is not).
     A missing or unreadable file is not third-party (the calharp loader reports it).
     """
     p = Path(path)
