@@ -191,20 +191,20 @@ def test_coverage_warning():
     assert res.coverage.shape == (6, 8)
     assert (res.coverage[:, 4:] == 0).all() and (res.coverage[:, :3] > 0).all()
     assert any("hold no line point" in w for w in res.warnings)
-    counts, text = coverage_map(np.array([[0.0, 0.0], [3503.0, 2335.0]]), SIZE)
+    counts = coverage_map(np.array([[0.0, 0.0], [3503.0, 2335.0]]), SIZE)
+    assert counts.shape == (6, 8)
     assert counts[0, 0] == 1 and counts[5, 7] == 1 and counts.sum() == 2
-    assert text.count("\n") == 6
 
 
 def test_cross_validate_photos():
     lines = _lines(RADIAL, angles=(0, 45, 90, 135, 20), step=90.0, seed=6)
     cv = cross_validate(lines, degree=7, image_size=SIZE)
-    assert cv.split == "photos" and cv.n_folds == 5
+    # every photo is its own orientation: leaving one out keeps 4, enough for a polynomial
+    assert cv.split == "orientations" and cv.n_folds == 5
     assert [r.image for r in cv.rows] == [0, 1, 2, 3, 4]
     for row in cv.rows:
         assert 0.015 < row.in_sample_rms_px < 0.022
         assert row.held_out_rms_px < 0.05
-    assert "held-out" in cv.table()
     one = cross_validate(lines, held_out=[4], degree=7, image_size=SIZE)
     assert [r.image for r in one.rows] == [4]
     assert one.rows[0].held_out_mean_line_rms_px < 0.03
@@ -218,7 +218,7 @@ def test_cross_validate_four_orientations_splits_lines():
     assert forced.held_out_rms_px > 1.0  # pixels: the degeneracy is real
     cv = cross_validate(lines, degree=5, image_size=SIZE)
     assert cv.split == "lines" and cv.n_folds == 2
-    assert any("fewer than 4 line orientations" in n for n in cv.notes)
+    assert any("needs 4 line orientations" in n for n in cv.notes)
     assert len(cv.rows) == 4 and cv.held_out_rms_px < 0.03
 
 
@@ -240,7 +240,7 @@ def test_cross_validate_single_photo_splits_lines():
     lines = [(p, 0) for p, _ in _lines(RADIAL, step=60.0, seed=7)]
     cv = cross_validate(lines, degree=5, image_size=SIZE)
     assert cv.split == "lines" and cv.n_folds == 2 and len(cv.rows) == 1
-    assert any("alternately" in n for n in cv.notes)
+    assert any("alternate lines" in n for n in cv.notes)
     assert cv.held_out_rms_px < 0.03
 
 
@@ -282,7 +282,7 @@ def test_fit_from_initial_model_and_tuple_input():
 
 
 def test_exact_jacobian_of_tls_residuals():
-    from calharp.models._lsq import Packed, residual_jac
+    from calharp.fit._lsq import Packed, residual_jac
 
     lines = [LineObs(p, i) for p, i in _lines(RADIAL, step=200.0)]
     pk = Packed(lines, range(len(lines)), {i: np.ones(len(o.points), bool)

@@ -1,7 +1,7 @@
 """Private kernels of the plumb-line fit: packed lines, TLS residuals and their exact Jacobian,
 a normal-equation Levenberg-Marquardt, and a BLAS thread limit.
 
-Kept apart from `calharp.fit` so that the public module reads as the method does.
+Kept apart from the stages of `calharp.fit` so that they read as the method does.
 """
 
 from __future__ import annotations

@@ -1,0 +1,402 @@
+"""Cross-validation: fit without some lines, measure them with the model fitted without them.
+
+Lines are held out by the strongest split the set affords (`LEVELS`):
+
+1. **orientations**: the photos are grouped by string direction and one group is left out at a
+   time: the held-out figure says how the model predicts an orientation it has not seen, which
+   is what a new photo asks of it;
+2. **photos**: one photo (or one of K groups of photos) at a time;
+3. **lines**: alternate lines of every photo. Neighbouring lines carry nearly the same
+   information, so this underestimates the error on a new photo.
+
+A split is affordable when every training fold keeps the line orientations the model needs (4
+for a polynomial: three families of lines can be kept straight by maps that are not
+homographies; 2 for the physical models). The folds reuse the full fit: its outlier decisions
+(the held-out and training lines are the points it kept) and, for the polynomial, one ladder
+3, 5, ..., d per fold scores every degree at once.
+"""
+
+from __future__ import annotations
+
+import warnings as _warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ._lsq import blas_limits
+from .core import FitResult, fit_model
+from .lines import (
+    LineObs,
+    as_lines,
+    group_index,
+    orientation_groups,
+    orientations_deg,
+    pack_all,
+    straightness_from_residuals,
+)
+from .options import FitOptions, needed_orientations
+from .stages import linear_refine, residuals
+
+__all__ = ["LEVELS", "CrossValidation", "CrossValidationRow", "FoldPlan", "cross_validate",
+           "plan_folds"]
+
+LEVELS = ("orientations", "photos", "lines")
+_MIN_GROUP_LINES = 3  # lines of one direction needed to count it as an orientation
+
+
+@dataclass(frozen=True)
+class FoldPlan:
+    """Which fold holds out each line.
+
+    Attributes
+    ----------
+    level : {"orientations", "photos", "lines"}
+    fold_of : ndarray of int, shape (L,)
+        Per line, the fold that holds it out (-1: never held out).
+    weak : tuple of (int, int)
+        (fold, orientations left for training) of the folds that keep fewer orientations than
+        the model needs.
+    n_folds : int
+    """
+
+    level: str
+    fold_of: np.ndarray
+    weak: tuple[tuple[int, int], ...]
+    n_folds: int
+
+    @property
+    def affordable(self) -> bool:
+        return not self.weak and self.n_folds >= 2
+
+
+def _orientation_keys(lines: Sequence[LineObs], gidx: np.ndarray) -> dict[int, frozenset]:
+    images = np.array([o.image for o in lines])
+    keys = {}
+    for im in np.unique(images):
+        g = gidx[images == im]
+        vals, cnt = np.unique(g, return_counts=True)
+        strong = vals[cnt >= min(_MIN_GROUP_LINES, cnt.max())]
+        keys[int(im)] = frozenset(int(v) for v in strong)
+    return keys
+
+
+def _n_orientations(gidx: np.ndarray) -> int:
+    if gidx.size == 0:
+        return 0
+    _, cnt = np.unique(gidx, return_counts=True)
+    return int((cnt >= min(_MIN_GROUP_LINES, cnt.max())).sum())
+
+
+def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | None = None,
+               held_out: Sequence[int] | None = None) -> FoldPlan:
+    """Hold out lines by orientation group, photo or alternate line (see the module notes).
+
+    Parameters
+    ----------
+    lines : sequence of LineObs
+    level : {"orientations", "photos", "lines"}
+    need : int
+        Orientations every training fold should keep.
+    folds : int, optional
+        With "photos": group the photos into this many folds (default one per photo).
+    held_out : sequence of int, optional
+        With "photos": hold out these photos only (one fold).
+
+    Returns
+    -------
+    FoldPlan
+    """
+    if level not in LEVELS:
+        raise ValueError(f"split should be one of {', '.join(LEVELS)}, got {level!r}")
+    images = np.array([o.image for o in lines])
+    uniq = [int(u) for u in np.unique(images)]
+    gidx = group_index(orientations_deg(lines), orientation_groups(orientations_deg(lines)))
+    if level == "orientations":
+        keys = _orientation_keys(lines, gidx)
+        distinct = sorted(set(keys.values()), key=lambda k: sorted(k))
+        fold_of = np.array([distinct.index(keys[int(i)]) for i in images])
+    elif level == "photos":
+        if held_out is not None:
+            ho = {int(h) for h in held_out}
+            missing = ho - set(uniq)
+            if missing:
+                raise ValueError(f"held_out photos {sorted(missing)} have no lines")
+            fold_of = np.where(np.isin(images, sorted(ho)), 0, -1)
+        else:
+            nf = len(uniq) if folds is None else max(1, min(int(folds), len(uniq)))
+            assign = {u: k % nf for k, u in enumerate(uniq)}
+            fold_of = np.array([assign[int(i)] for i in images])
+    else:
+        fold_of = np.empty(len(lines), dtype=int)
+        for u in uniq:
+            idx = np.flatnonzero(images == u)
+            fold_of[idx] = np.arange(idx.size) % 2
+    ids = sorted(set(fold_of[fold_of >= 0].tolist()))
+    weak = tuple((f, n) for f in ids if (n := _n_orientations(gidx[fold_of != f])) < need)
+    n_folds = len(ids) if held_out is None else max(len(ids), 2)
+    return FoldPlan(level, fold_of, weak, n_folds)
+
+
+def auto_plan(lines: Sequence[LineObs], need: int) -> tuple[FoldPlan, str | None]:
+    """The strongest affordable split, and a note when it is not by orientations."""
+    tried = []
+    for level in LEVELS:
+        plan = plan_folds(lines, level, need)
+        if plan.affordable:
+            break
+        if plan.n_folds < 2:
+            tried.append(f"{level}: the set has one")
+        else:
+            f, n = plan.weak[0]
+            tried.append(f"{level}: fold {f} would keep {n}")
+    note = None
+    if plan.level != "orientations":
+        note = (f"held out by {plan.level}: the set cannot afford a stronger split (the model "
+                f"needs {need} line orientations in every training fold; " + "; ".join(tried)
+                + ")")
+        if not plan.affordable:
+            note += "; its held-out figures mostly measure an unconstrained model"
+    return plan, note
+
+
+@dataclass(frozen=True)
+class FoldScores:
+    """Held-out straightness of every line under the model fitted without its fold."""
+
+    line_rms_px: np.ndarray
+    line_n: np.ndarray
+    fold_mean_line_rms_px: tuple[float, ...]
+    n_fits: int
+
+    @property
+    def held(self) -> np.ndarray:
+        return self.line_n > 0
+
+    @property
+    def mean_line_rms_px(self) -> float:
+        sel = self.held
+        return float(self.line_rms_px[sel].mean()) if sel.any() else float("nan")
+
+    @property
+    def rms_px(self) -> float:
+        sel = self.held
+        if not sel.any():
+            return float("nan")
+        return float(np.sqrt(np.sum(self.line_rms_px[sel] ** 2 * self.line_n[sel])
+                             / self.line_n[sel].sum()))
+
+
+def fold_options(options: FitOptions) -> FitOptions:
+    """Options of a fold fit: no outlier rejection (the full fit's decisions are reused), no
+    diagnostics, and the fold may hold fewer orientations than the full set."""
+    return replace(options, robust=False, diagnostics=False, allow_single_orientation=True)
+
+
+def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[FitOptions],
+                image_size: Sequence[int]) -> list[FoldScores]:
+    """Fit every candidate without each fold of `plan`, measure the fold's lines.
+
+    Polynomial candidates of odd degrees share one ladder per fold: the model after LM at each
+    degree, then its linear refinement, is exactly what a fit to that degree gives.
+    """
+    n = len(lines)
+    rms = [np.full(n, np.nan) for _ in candidates]
+    cnt = [np.zeros(n, dtype=int) for _ in candidates]
+    per_fold: list[list[float]] = [[] for _ in candidates]
+    n_fits = [0] * len(candidates)
+    ids = sorted(set(plan.fold_of[plan.fold_of >= 0].tolist()))
+    poly = [k for k, c in enumerate(candidates)
+            if c.is_poly and isinstance(c.degree, int) and c.degree % 2 == 1 and c.refine]
+    top = max((candidates[k].degree for k in poly), default=0)
+    with _warnings.catch_warnings(), blas_limits():
+        _warnings.simplefilter("ignore")  # fold fits may hold few orientations: scored, not told
+        for f in ids:
+            train = [o for o, fo in zip(lines, plan.fold_of, strict=True) if fo != f]
+            test = [i for i in np.flatnonzero(plan.fold_of == f) if lines[i].points.shape[0] >= 3]
+            if not test:
+                continue
+            pk_test = pack_all([lines[i] for i in test])
+            models: dict[int, Any] = {}
+            if poly:
+                base = fold_options(replace(candidates[poly[0]], degree=top))
+                try:
+                    res = fit_model(train, base, image_size=image_size)
+                    pk_train = pack_all(train)
+                    by_degree = {s.degree: s for s in res.ladder}
+                    for k in poly:
+                        d = candidates[k].degree
+                        models[k] = (res.model if d == top else
+                                     linear_refine(by_degree[d].model, by_degree[d].dq,
+                                                   pk_train)[0])
+                except (ValueError, np.linalg.LinAlgError, KeyError):
+                    pass
+                for k in poly:
+                    n_fits[k] += 1
+            for k, c in enumerate(candidates):
+                if k in poly:
+                    continue
+                n_fits[k] += 1
+                try:
+                    models[k] = fit_model(train, fold_options(c), image_size=image_size).model
+                except (ValueError, np.linalg.LinAlgError):
+                    continue
+            for k in range(len(candidates)):
+                m = models.get(k)
+                if m is None:
+                    per_fold[k].append(float("nan"))
+                    continue
+                r = residuals(m, pk_test)
+                if not np.all(np.isfinite(r)):
+                    per_fold[k].append(float("nan"))
+                    continue
+                st = straightness_from_residuals(r, pk_test.lid, pk_test.n_lines)
+                rms[k][test] = st.line_rms_px
+                cnt[k][test] = [lines[i].points.shape[0] for i in test]
+                per_fold[k].append(st.mean_line_rms_px)
+    out = []
+    for k in range(len(candidates)):
+        failed = any(not np.isfinite(v) for v in per_fold[k])
+        if failed:
+            cnt[k][:] = 0
+        out.append(FoldScores(rms[k], cnt[k], tuple(per_fold[k]), n_fits[k]))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CrossValidationRow:
+    """Straightness of one photo's lines, fitted with them (in-sample) and without (held out)."""
+
+    image: int
+    n_lines: int
+    in_sample_rms_px: float
+    in_sample_mean_line_rms_px: float
+    held_out_rms_px: float
+    held_out_mean_line_rms_px: float
+
+
+@dataclass(frozen=True)
+class CrossValidation:
+    """Result of `cross_validate` (or of the chosen candidate of `choose_model`).
+
+    Attributes
+    ----------
+    rows : tuple of CrossValidationRow
+        One per photo with held-out lines.
+    held_out_rms_px, held_out_mean_line_rms_px : float
+        Pooled over all held-out lines.
+    split : {"orientations", "photos", "lines"}
+        How lines were held out (see `LEVELS`).
+    n_folds : int
+    in_sample : FitResult
+        The fit on all lines.
+    notes : tuple of str
+    n_fits : int
+        Fits run for the folds (the full fit is reused, not repeated).
+    """
+
+    rows: tuple[CrossValidationRow, ...]
+    held_out_rms_px: float
+    held_out_mean_line_rms_px: float
+    split: str
+    n_folds: int
+    in_sample: FitResult
+    notes: tuple[str, ...]
+    n_fits: int = 0
+
+
+def rows_from_scores(lines: Sequence[LineObs], idx: Sequence[int], full: FitResult,
+                     scores: FoldScores) -> tuple[CrossValidationRow, ...]:
+    """Per photo: in-sample figures of `full`, held-out ones of `scores` (kept line `k` is input
+    line ``idx[k]``)."""
+    images = np.array([o.image for o in lines])
+    idx = np.asarray(idx)
+    rows = []
+    for u in np.unique(images):
+        sel = np.flatnonzero((images == u) & scores.held)
+        if sel.size == 0:
+            continue
+        ins = np.concatenate([full.residuals_px[idx[i]] for i in sel])
+        ins = ins[np.isfinite(ins)]
+        n = scores.line_n[sel]
+        rows.append(CrossValidationRow(
+            image=int(u), n_lines=int(sel.size),
+            in_sample_rms_px=float(np.sqrt(np.mean(ins**2))) if ins.size else float("nan"),
+            in_sample_mean_line_rms_px=float(np.nanmean(full.line_rms_px[idx[sel]])),
+            held_out_rms_px=float(np.sqrt(np.sum(scores.line_rms_px[sel] ** 2 * n) / n.sum())),
+            held_out_mean_line_rms_px=float(scores.line_rms_px[sel].mean())))
+    return tuple(rows)
+
+
+def cross_validate(
+    lines: Iterable[Any],
+    options: FitOptions | None = None,
+    *,
+    image_size: Sequence[int],
+    held_out: Sequence[int] | None = None,
+    folds: int | None = None,
+    split: str = "auto",
+    full: FitResult | None = None,
+    **changes: Any,
+) -> CrossValidation:
+    """Fit without some lines, measure their straightness with the model fitted without them.
+
+    Parameters
+    ----------
+    lines : sequence of LineObs or (points, image_index)
+    options : FitOptions, optional
+        How to fit (``**changes`` change its fields, as in `fit_model`).
+    image_size : (W, H)
+    held_out : sequence of int, optional
+        Photo indices to hold out (one fold; implies ``split="photos"``).
+    folds : int, optional
+        With ``split="photos"``: group the photos into this many folds (default one per photo).
+    split : {"auto", "orientations", "photos", "lines"}
+        "auto": the strongest split whose training folds keep the orientations the model needs
+        (see `LEVELS`), with a note when it is not by orientations.
+    full : FitResult, optional
+        The fit on all lines, when already done (it is not repeated).
+
+    Returns
+    -------
+    CrossValidation
+        In-sample (fit on all lines) and held-out straightness side by side for each photo.
+    """
+    obs = as_lines(lines)
+    opts = FitOptions.from_kwargs(options, **changes)
+    if split not in ("auto", *LEVELS):
+        raise ValueError(f"split should be 'auto', 'orientations', 'photos' or 'lines', got "
+                         f"{split!r}")
+    if full is None:
+        full = fit_model(obs, opts, image_size=image_size)
+    kept = full.kept_lines(obs)
+    idx = [i for i, _ in kept]
+    kl = [o for _, o in kept]
+    need = needed_orientations(opts)
+    notes = ["held-out figures use the lines and points the full fit kept"]
+    if held_out is not None or (split == "photos" and folds is not None):
+        plan = plan_folds(kl, "photos", need, folds=folds, held_out=held_out)
+    elif split == "auto":
+        plan, note = auto_plan(kl, need)
+        if note:
+            notes.append(note)
+    else:
+        plan = plan_folds(kl, split, need, folds=folds)
+    if plan.weak and split != "auto":
+        notes.append(f"WARNING: training folds with fewer than {need} line orientations "
+                     f"(fold, orientations) {list(plan.weak)}: their held-out figures mostly "
+                     "measure the unconstrained model")
+    if plan.level == "lines":
+        notes.append("alternate lines held out within photos: neighbouring lines carry nearly "
+                     "the same information, so this underestimates the error on a new photo")
+    fit_opts = opts if isinstance(opts.degree, int) or not opts.is_poly else replace(
+        opts, degree=full.model.degree)
+    scores = score_folds(kl, plan, [fit_opts], image_size)[0]
+    return CrossValidation(
+        rows=rows_from_scores(kl, idx, full, scores),
+        held_out_rms_px=scores.rms_px,
+        held_out_mean_line_rms_px=scores.mean_line_rms_px,
+        split=plan.level, n_folds=plan.n_folds if held_out is None else 1, in_sample=full,
+        notes=tuple(notes), n_fits=scores.n_fits)

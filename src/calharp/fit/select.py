@@ -1,0 +1,303 @@
+"""Choosing the model by prediction: each candidate is scored on lines it was not fitted to.
+
+Candidates: the polynomial degrees, the OpenCV family (radial k1..k3, tangential p1, p2, thin
+prism s1..s4; and with the rational k4..k6), Brown's radial model with tangential terms, and the
+division model. Each is scored by the held-out mean line RMS on the strongest split the set
+affords it (`calharp.fit.crossval`): whole orientations, else photos, else lines. The choice
+ranks a candidate scored on held-out orientations above one that could only be scored on a
+weaker split (a polynomial needs 4 orientations in every training fold, so a set of exactly 4
+cannot tell how it predicts an orientation it has not seen: a polynomial fitted without one
+orientation does not predict it), then by the score. A candidate that the whole set cannot
+constrain (a polynomial with fewer than 4 orientations) is reported but not chosen, unless it
+is the only family asked for.
+"""
+
+from __future__ import annotations
+
+import warnings as _warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from .core import FitResult, fit_model
+from .crossval import (
+    LEVELS,
+    CrossValidation,
+    FoldPlan,
+    auto_plan,
+    rows_from_scores,
+    score_folds,
+)
+from .lines import as_lines, group_index, orientation_groups, orientations_deg
+from .options import FitOptions, needed_orientations
+
+__all__ = ["Candidate", "CandidateScore", "ModelChoice", "choose_model", "default_candidates"]
+
+DEGREES = (3, 5, 7, 9, 11)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A model family (and its terms) competing in `choose_model`."""
+
+    name: str
+    options: FitOptions
+
+
+def default_candidates(base: FitOptions | None = None, *, model: str = "auto",
+                       degree: int | str = "auto") -> list[Candidate]:
+    """The candidates for ``calharp calibrate --model MODEL --degree DEGREE``.
+
+    "auto": poly of degrees 3..11, ``opencv prism`` (k1..k3, p1, p2, s1..s4), ``opencv full``
+    (with k4..k6), ``radial`` (k1..k3, p1, p2) and ``division`` (k1, k2). A family: that family
+    (poly: the degrees 3..11 when `degree` is "auto", else that degree).
+    """
+    b = base or FitOptions()
+    out: list[Candidate] = []
+    if model in ("auto", "poly"):
+        degs = DEGREES if degree == "auto" else (int(degree),)
+        out += [Candidate(f"poly {d}", replace(b, model="poly", degree=d)) for d in degs]
+    if model == "auto":
+        out += [Candidate("opencv prism", replace(b, model="opencv", opencv_terms="prism")),
+                Candidate("opencv full", replace(b, model="opencv", opencv_terms="full")),
+                Candidate("radial", replace(b, model="radial", tangential=True)),
+                Candidate("division", replace(b, model="division"))]
+    elif model == "radial":
+        out.append(Candidate("radial", replace(b, model="radial")))
+    elif model == "division":
+        out.append(Candidate("division", replace(b, model="division")))
+    elif model == "opencv":
+        terms = b.opencv_terms if isinstance(b.opencv_terms, str) else "custom"
+        out.append(Candidate(f"opencv {terms}", replace(b, model="opencv")))
+    elif model != "poly":
+        raise ValueError(f"unknown model {model!r}; use auto, poly, radial, division or opencv")
+    return out
+
+
+@dataclass(frozen=True)
+class CandidateScore:
+    """A candidate's predicted error on a new photo.
+
+    Attributes
+    ----------
+    name : str
+    split : {"orientations", "photos", "lines"} or None
+        How its lines were held out (None: not scored).
+    n_folds : int
+    held_out_mean_line_rms_px, held_out_rms_px : float
+        Mean line RMS and pooled RMS of all held-out lines (NaN: not scored or a fold failed).
+    fold_mean_line_rms_px : tuple of float
+        Per fold, the mean line RMS of its held-out lines.
+    constrained : bool
+        The whole set holds the orientations the family needs (4 for poly, 2 for the others).
+    chosen : bool
+    note : str or None
+        Why it was not scored, or why its split is weaker than by orientations.
+    """
+
+    name: str
+    split: str | None
+    n_folds: int
+    held_out_mean_line_rms_px: float
+    held_out_rms_px: float
+    fold_mean_line_rms_px: tuple[float, ...]
+    constrained: bool
+    chosen: bool = False
+    note: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "split": self.split, "n_folds": self.n_folds,
+                "held_out_mean_line_rms_px": self.held_out_mean_line_rms_px,
+                "held_out_rms_px": self.held_out_rms_px,
+                "fold_mean_line_rms_px": list(self.fold_mean_line_rms_px),
+                "constrained": self.constrained, "chosen": self.chosen, "note": self.note}
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """What `choose_model` found.
+
+    Attributes
+    ----------
+    name : str
+        The chosen candidate.
+    options : FitOptions
+        Its options.
+    fit : FitResult
+        Its fit on all lines (with outlier rejection and diagnostics).
+    scores : tuple of CandidateScore
+        Every candidate, in the order given.
+    cross_validation : CrossValidation or None
+        The chosen candidate's held-out figures per photo (None without validation).
+    reason : str
+        Why it was chosen.
+    notes : tuple of str
+    n_fits : int
+        Fits run in all: the reference fit, the folds (one polynomial ladder per fold scores
+        every degree) and the final fit when it is not the reference.
+    """
+
+    name: str
+    options: FitOptions
+    fit: FitResult
+    scores: tuple[CandidateScore, ...]
+    cross_validation: CrossValidation | None
+    reason: str
+    notes: tuple[str, ...]
+    n_fits: int
+
+
+def _n_groups(lines) -> int:
+    ang = orientations_deg(lines)
+    gidx = group_index(ang, orientation_groups(ang))
+    _, cnt = np.unique(gidx, return_counts=True)
+    return int((cnt >= min(3, cnt.max())).sum())
+
+
+def choose_model(
+    lines: Iterable[Any],
+    candidates: Sequence[Candidate],
+    *,
+    image_size: Sequence[int],
+    validate: bool = True,
+    reference: FitResult | None = None,
+) -> ModelChoice:
+    """Fit every candidate without held-out lines; keep the one that predicts them best.
+
+    Parameters
+    ----------
+    lines : sequence of LineObs or (points, image_index)
+    candidates : sequence of Candidate
+        See `default_candidates`.
+    image_size : (W, H)
+    validate : bool
+        Score the candidates (with one candidate, its held-out figures). Without validation the
+        first constrained candidate is kept.
+    reference : FitResult, optional
+        A robust fit of the first candidate (or the most flexible polynomial) already made.
+
+    Returns
+    -------
+    ModelChoice
+
+    Notes
+    -----
+    One robust fit (the most flexible polynomial among the candidates, else the first
+    candidate) decides which lines and points are outliers; every fold fit reuses its decisions
+    instead of repeating the rejection. The chosen candidate is then fitted to all lines with
+    outlier rejection and diagnostics (unless it is the reference itself).
+    """
+    obs = as_lines(lines)
+    if not candidates:
+        raise ValueError("no candidate models given")
+    polys = [c for c in candidates if c.options.is_poly and isinstance(c.options.degree, int)]
+    ref_cand = max(polys, key=lambda c: c.options.degree) if polys else candidates[0]
+    n_fits = 0
+    if reference is None:
+        if len(candidates) > 1:
+            with _warnings.catch_warnings():
+                _warnings.simplefilter("ignore", UserWarning)  # told by the final fit
+                reference = fit_model(obs, ref_cand.options, image_size=image_size)
+        else:
+            reference = fit_model(obs, ref_cand.options, image_size=image_size)
+        n_fits += 1
+    kept = reference.kept_lines(obs)
+    idx = [i for i, _ in kept]
+    kl = [o for _, o in kept]
+    n_groups = _n_groups(kl)
+    constrained = [n_groups >= needed_orientations(c.options) for c in candidates]
+    score_all = not any(constrained)
+    notes: list[str] = []
+
+    plans: dict[int, tuple[FoldPlan, str | None]] = {}
+    scores_of: dict[int, Any] = {}
+    if validate and (len({o.image for o in kl}) >= 2 or len(kl) >= 4):
+        by_level: dict[tuple, list[int]] = {}
+        for k, c in enumerate(candidates):
+            if not (constrained[k] or score_all):
+                continue
+            need = needed_orientations(c.options)
+            plans[k] = auto_plan(kl, need)
+            key = (plans[k][0].level, tuple(plans[k][0].fold_of.tolist()))
+            by_level.setdefault(key, []).append(k)
+        for ks in by_level.values():
+            plan = plans[ks[0]][0]
+            res = score_folds(kl, plan, [candidates[k].options for k in ks], image_size)
+            for k, s in zip(ks, res, strict=True):
+                scores_of[k] = s
+            n_poly = sum(1 for k in ks if candidates[k].options.is_poly)
+            n_fits += plan.n_folds * ((1 if n_poly else 0) + len(ks) - n_poly)
+
+    def rank(k: int) -> tuple[int, float]:
+        s = scores_of[k]
+        v = s.mean_line_rms_px
+        return (LEVELS.index(plans[k][0].level), v if np.isfinite(v) else np.inf)
+
+    eligible = [k for k in scores_of if (constrained[k] or score_all)
+                and np.isfinite(scores_of[k].mean_line_rms_px)]
+    if eligible:
+        best = min(eligible, key=rank)
+        s = scores_of[best]
+        reason = (f"{candidates[best].name}: predicts held-out lines (by {plans[best][0].level}) "
+                  f"to {s.mean_line_rms_px:.4f} px mean line RMS, the best of "
+                  f"{len(eligible)} candidates scored")
+        weaker = [k for k in eligible if rank(k)[0] > rank(best)[0]
+                  and scores_of[k].mean_line_rms_px < s.mean_line_rms_px]
+        if weaker:
+            w = min(weaker, key=lambda k: scores_of[k].mean_line_rms_px)
+            notes.append(f"{candidates[w].name} predicts held-out {plans[w][0].level} better "
+                         f"({scores_of[w].mean_line_rms_px:.4f} px), but the set cannot tell how "
+                         f"it predicts an orientation it has not seen ({plans[w][1]}); "
+                         f"photograph more orientations to let it compete, or ask for it")
+    else:
+        best = next((k for k in range(len(candidates)) if constrained[k]), 0)
+        reason = (f"{candidates[best].name}: " + ("no validation" if not scores_of else
+                                                  "no candidate could be scored"))
+    if score_all:
+        notes.append(f"no candidate is constrained by the {n_groups} line orientation(s) of "
+                     "this set")
+    chosen = candidates[best]
+    if chosen is ref_cand:
+        fit = reference
+    else:
+        fit = fit_model(obs, chosen.options, image_size=image_size)
+        n_fits += 1
+    if chosen is ref_cand and len(candidates) > 1:
+        for w in fit.warnings:
+            if w.startswith(("FEW ORIENTATIONS", "SINGLE ORIENTATION")):
+                _warnings.warn(w, UserWarning, stacklevel=2)
+
+    out_scores = []
+    for k, c in enumerate(candidates):
+        s = scores_of.get(k)
+        note = None
+        if s is None:
+            note = (f"not scored: the set has {n_groups} line orientation(s), the family needs "
+                    f"{needed_orientations(c.options)}") if not constrained[k] else None
+            out_scores.append(CandidateScore(c.name, None, 0, float("nan"), float("nan"), (),
+                                             constrained[k], k == best, note))
+            continue
+        plan, pnote = plans[k]
+        out_scores.append(CandidateScore(
+            c.name, plan.level, plan.n_folds, s.mean_line_rms_px, s.rms_px,
+            s.fold_mean_line_rms_px, constrained[k], k == best, pnote))
+    cv = None
+    if best in scores_of:
+        plan, pnote = plans[best]
+        s = scores_of[best]
+        cv_notes = ["held-out figures use the lines and points the reference fit kept"]
+        if pnote:
+            cv_notes.append(pnote)
+        if plan.level == "lines":
+            cv_notes.append("alternate lines held out within photos: neighbouring lines carry "
+                            "nearly the same information, so this underestimates the error on a "
+                            "new photo")
+        cv = CrossValidation(rows=rows_from_scores(kl, idx, fit, s), held_out_rms_px=s.rms_px,
+                             held_out_mean_line_rms_px=s.mean_line_rms_px, split=plan.level,
+                             n_folds=plan.n_folds, in_sample=fit, notes=tuple(cv_notes),
+                             n_fits=s.n_fits)
+    return ModelChoice(name=chosen.name, options=chosen.options, fit=fit,
+                       scores=tuple(out_scores), cross_validation=cv, reason=reason,
+                       notes=tuple(notes), n_fits=n_fits)

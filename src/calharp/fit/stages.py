@@ -1,0 +1,241 @@
+"""The stages of a fit: initial model, Levenberg-Marquardt over degrees, linear refinement.
+
+Each stage takes the packed lines (`Packed`) and a model, and returns a better model and what it
+did (one ``history`` entry per stage: ``{"stage", "degree", "n_params", "rms_px", "nfev"}``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..models import DistortionModel, DivisionModel, OpenCVModel, PolyModel, RadialModel
+from ._lsq import Packed, lm, residual_jac, solve_normal, tls
+from .options import FitOptions
+
+__all__ = ["Stage", "initial_model", "linear_refine", "poly_ladder", "run_stages"]
+
+_BROWN = ("k1", "k2", "k3", "p1", "p2")
+
+
+def initial_model(options: FitOptions, image_size: Sequence[int]) -> DistortionModel:
+    """The model a fit starts from: the identity of the family (or the given model)."""
+    model = options.model
+    if isinstance(model, DistortionModel):
+        return model
+    kind = str(model).lower()
+    if kind == "poly":
+        return PolyModel(image_size, 3, centre=options.centre, scale=options.scale)
+    if kind == "radial":
+        tang = (0.0, 0.0) if options.tangential else None
+        return RadialModel(image_size, [0.0] * int(options.n_radial), centre=options.centre,
+                           tangential=tang, scale=options.scale)
+    if kind == "division":
+        return DivisionModel(image_size, [0.0] * int(options.n_division), centre=options.centre,
+                             scale=options.scale)
+    return OpenCVModel(image_size, centre=options.centre, focal=options.focal)
+
+
+def residuals(model: DistortionModel, pk: Packed) -> np.ndarray:
+    """Signed distances of the corrected points to their lines' TLS lines."""
+    _, _, r, _, _ = tls(model.undistort(pk.points), pk)
+    return r
+
+
+def _rms(r: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(r * r)))
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One degree of the polynomial ladder: the model after LM, its BIC and its Jacobian."""
+
+    degree: int
+    model: PolyModel
+    dq: tuple[np.ndarray, np.ndarray]
+    bic: float
+
+
+def _poly_dq(model: PolyModel, pk: Packed) -> tuple[np.ndarray, np.ndarray]:
+    _, dq3 = model.dundistort_dparams(pk.points)
+    return np.ascontiguousarray(dq3[:, 0, :]), np.ascontiguousarray(dq3[:, 1, :])
+
+
+def _fit_poly_degree(model: PolyModel, pk: Packed, max_nfev: int | None):
+    dq = _poly_dq(model, pk)
+    p0 = pk.points
+
+    def fun_jac(theta, want_jac):
+        q = p0 + np.column_stack([dq[0] @ theta, dq[1] @ theta])
+        return residual_jac(q, dq, pk, want_jac)
+
+    theta, nfev = lm(fun_jac, model.params, max_nfev)
+    return model.with_params(theta), dq, nfev
+
+
+def poly_ladder(start: PolyModel, pk: Packed, degrees: Sequence[int], options: FitOptions,
+                history: list[dict[str, Any]]) -> list[Stage]:
+    """Levenberg-Marquardt at each degree of `degrees`, each started from the previous."""
+    m = start
+    out = []
+    for d in degrees:
+        m = m.with_degree(d) if d != m.degree else m
+        m, dq, nfev = _fit_poly_degree(m, pk, options.max_nfev)
+        r = residuals(m, pk)
+        rss = float(r @ r)
+        # Bayesian information criterion (the 2 nuisance parameters per line are the same at
+        # every degree and cancel).
+        bic = r.size * np.log(max(rss, 1e-300) / r.size) + m.n_params * np.log(r.size)
+        out.append(Stage(d, m, dq, float(bic)))
+        history.append({"stage": "lm", "degree": d, "n_params": m.n_params, "rms_px": _rms(r),
+                        "nfev": nfev, "bic": float(bic)})
+    return out
+
+
+def linear_refine(model: PolyModel, dq: tuple[np.ndarray, np.ndarray], pk: Packed,
+                  tol_px: float = 1e-3, max_rounds: int = 20) -> tuple[PolyModel, int]:
+    """Fix normals, solve for coefficients (offsets eliminated), re-estimate normals; repeat.
+
+    Stops when the RMS changes by less than `tol_px`, or when a round makes it worse (the
+    previous solution is kept).
+    """
+    dqx, dqy = dq
+    theta = model.params
+    p0 = pk.points
+
+    def corrected(th):
+        return p0 + np.column_stack([dqx @ th, dqy @ th])
+
+    n, _, r, _, _ = tls(corrected(theta), pk)
+    rms = _rms(r)
+    rounds = 0
+    cnt = pk.counts[:, None]
+    for rounds in range(1, max_rounds + 1):  # noqa: B007
+        nl = n[pk.lid]
+        # Offsets per line eliminated: centre the rows of each line.
+        a = dqx * nl[:, 0, None]
+        a += dqy * nl[:, 1, None]
+        a -= (np.add.reduceat(a, pk.starts, axis=0) / cnt)[pk.lid]
+        b = nl[:, 0] * p0[:, 0] + nl[:, 1] * p0[:, 1]
+        b -= (np.bincount(pk.lid, b, pk.n_lines) / pk.counts)[pk.lid]
+        if not pk.unit_weights:
+            a *= pk.sqrt_w[:, None]
+            b *= pk.sqrt_w
+        new_theta = solve_normal(a, -b)
+        n_new, _, r_new, _, _ = tls(corrected(new_theta), pk)
+        new_rms = _rms(r_new)
+        if new_rms > rms + 1e-9:
+            break  # keep the better (LM) solution
+        change = rms - new_rms
+        theta, n, rms = new_theta, n_new, new_rms
+        if change < tol_px:
+            break
+    return model.with_params(theta), rounds
+
+
+def _spread_ratio(q: np.ndarray, spread_p: float) -> float:
+    qc = q - q.mean(axis=0)
+    return float(np.sqrt(np.sum(qc * qc) / spread_p))
+
+
+def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
+             max_nfev: int | None, scale_invariant: bool = False) -> tuple[DistortionModel, int]:
+    """Levenberg-Marquardt on the parameters `free_names` of a model (analytic derivatives).
+
+    With `scale_invariant`, the residuals are divided by rho = (spread of corrected points /
+    spread of photo points), so that shrinking the corrected image gains nothing.
+    """
+    names = model.param_names
+    free = np.array([names.index(f) for f in free_names])
+    base = model.params
+
+    def full(theta):
+        t = base.copy()
+        t[free] = theta
+        return t
+
+    pc = pk.points - pk.points.mean(axis=0)
+    spread_p = float(np.sum(pc * pc))
+
+    def fun_jac(theta, want_jac):
+        m = model.with_params(full(theta))
+        if not want_jac:
+            q = m.undistort(pk.points)
+            res, _ = residual_jac(q, None, pk, False)
+            return (res / _spread_ratio(q, spread_p) if scale_invariant else res), None
+        q, dq = m.dundistort_dparams(pk.points, free)
+        dqx, dqy = dq[:, 0, :].copy(), dq[:, 1, :].copy()
+        res, jac = residual_jac(q, (dqx, dqy), pk)
+        if scale_invariant:
+            rho = _spread_ratio(q, spread_p)
+            qc = q - q.mean(axis=0)
+            drho = (qc[:, 0] @ dqx + qc[:, 1] @ dqy) / (spread_p * rho)
+            jac = jac / rho - np.outer(res / rho**2, drho)
+            res = res / rho
+        return res, jac
+
+    theta, nfev = lm(fun_jac, base[free], max_nfev)
+    return model.with_params(full(theta)), nfev
+
+
+def poly_degrees(start: PolyModel, options: FitOptions) -> list[int]:
+    """The ladder 3, 5, ..., degree (from the start model's degree on)."""
+    top = int(options.max_degree if options.degree == "auto" else options.degree)
+    degrees = list(range(3, top + 1, 2))
+    if not degrees or degrees[-1] != top:
+        degrees.append(top)
+    if start.degree > degrees[0]:
+        degrees = [d for d in degrees if d >= start.degree] or [start.degree]
+    return degrees
+
+
+def opencv_stages(options: FitOptions, full_ladder: bool) -> list[tuple[str, ...]]:
+    """Brown terms first, then all the terms asked for (rational ones are degenerate at 0)."""
+    terms = options.terms
+    first = tuple(t for t in terms if t in _BROWN)
+    if not full_ladder or not first or not set(terms) - set(first):
+        return [terms]
+    return [first, terms]
+
+
+def run_stages(start: DistortionModel, pk: Packed, options: FitOptions, full_ladder: bool,
+               history: list[dict[str, Any]]) -> tuple[DistortionModel, list[str] | None,
+                                                       list[Stage]]:
+    """Fit `start` to the packed lines.
+
+    Returns the fitted model, the names of the parameters fitted last (None: all), and for the
+    polynomial the ladder (one `Stage` per degree, before the linear refinement).
+    """
+    if isinstance(start, PolyModel):
+        degrees = poly_degrees(start, options) if full_ladder else [start.degree]
+        ladder = poly_ladder(start, pk, degrees, options, history)
+        best = ladder[-1]
+        if options.degree == "auto" and full_ladder:
+            best = min(ladder, key=lambda s: s.bic)
+            history.append({"stage": "auto", "degree": best.degree,
+                            "n_params": best.model.n_params,
+                            "rms_px": _rms(residuals(best.model, pk)), "nfev": 0})
+        m = best.model
+        if options.refine:
+            m, rounds = linear_refine(m, best.dq, pk)
+            history.append({"stage": "linear", "degree": m.degree, "n_params": m.n_params,
+                            "rms_px": _rms(residuals(m, pk)), "nfev": rounds})
+        return m, None, ladder
+    if isinstance(start, OpenCVModel):
+        m = start
+        stages = opencv_stages(options, full_ladder)
+        for st in stages:
+            rational = bool(set(st) - set(_BROWN) - {"s1", "s2", "s3", "s4"})
+            m, nfev = fit_free(m, pk, ("cx", "cy", *st), options.max_nfev,
+                               scale_invariant=rational)
+            history.append({"stage": "lm", "degree": None, "terms": list(st),
+                            "n_params": 2 + len(st), "rms_px": _rms(residuals(m, pk)),
+                            "nfev": nfev})
+        return m, ["cx", "cy", *stages[-1]], []
+    m, nfev = fit_free(start, pk, start.param_names, options.max_nfev)
+    history.append({"stage": "lm", "degree": None, "n_params": m.n_params,
+                    "rms_px": _rms(residuals(m, pk)), "nfev": nfev})
+    return m, None, []
