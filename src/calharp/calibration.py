@@ -67,6 +67,7 @@ class Calibration:
     fit : FitResult
         The fit's statistics, warnings, coverage and dropped lines.
     cross_validation : CrossValidation or None
+        The chosen model's held-out figures per photo.
     photos : list of PhotoReport
         One per photo that could be measured, in the order given.
     results : list of ImageResult or None
@@ -76,10 +77,15 @@ class Calibration:
     labels : list of str
         The fitted lines, as "path string 3" / "path line 7", in the fit's order.
     degree_chosen_by : str
-        How the poly degree was chosen: "given", "bic" (4 or more line orientations), or the
-        held-out mean line RMS of each degree tried (fewer orientations).
+        How the poly degree was chosen: "given", "bic" (without validation), or the held-out
+        mean line RMS of each degree tried.
     model_chosen_by : str
         With ``model="auto"``, which family was kept and why.
+    candidates : tuple of CandidateScore
+        Every candidate's predicted error on a new photo (held-out mean line RMS) and how it
+        was measured (empty without validation).
+    n_fits : int
+        Model fits run (reference, folds, final).
     """
 
     model: Any
@@ -91,22 +97,31 @@ class Calibration:
     labels: list[str] = field(default_factory=list)
     degree_chosen_by: str = "given"
     model_chosen_by: str = "given"
+    candidates: tuple[Any, ...] = ()
+    n_fits: int = 0
+    notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
-        notes = list(f.notes) + (list(self.cross_validation.notes) if self.cross_validation
-                                 else [])
+        cv = self.cross_validation
+        notes = list(f.notes) + list(self.notes) + (list(cv.notes) if cv else [])
+        chosen = next((c for c in self.candidates if c.chosen), None)
         return {
             "schema": "calharp.calibrate/1", "model_type": self.model.type_name,
             "degree": getattr(self.model, "degree", None),
             "degree_chosen_by": self.degree_chosen_by,
             "model_chosen_by": self.model_chosen_by,
+            "predicted_error_px": None if chosen is None else chosen.held_out_mean_line_rms_px,
+            "validation_split": None if cv is None else cv.split,
+            "candidates": [c.to_dict() for c in self.candidates],
+            "n_fits": self.n_fits,
             "photos": [p.to_dict() for p in self.photos], "errors": self.errors,
             "fit": {"n_lines": f.n_lines, "n_points": f.n_points,
                     "rms_before_px": f.rms_before_px, "rms_after_px": f.rms_after_px,
                     "mean_line_rms_after_px": f.mean_line_rms_after_px,
                     "dropped_lines": [self.labels[j] for j in f.dropped_lines],
                     "dropped_points": int(sum(f.dropped_points.values())),
+                    "field_sigma_max_px": f.field_sigma_max_px,
                     "warnings": list(f.warnings), "notes": notes,
                     "coverage": np.asarray(f.coverage).tolist()},
         }
@@ -162,10 +177,10 @@ def calibrate(
     fit_t: float = 10.0,
     validate: str | int = "loo",
     params: MeasureParams | None = None,
-    command: str | None = None,
+    options: Any = None,
     **fit_kwargs: Any,
 ) -> Calibration:
-    """Fit a distortion model to harp photos and validate it on held-out photos.
+    """Fit a distortion model to harp photos, chosen by how well it predicts held-out photos.
 
     Parameters
     ----------
@@ -173,30 +188,30 @@ def calibrate(
         Harp photos of one camera and image size, ideally in several orientations (0, 45, 90,
         135 degrees). Already measured photos (ImageResult) are used as they are.
     model : {"auto", "poly", "radial", "division", "opencv"}
-        "auto" (default): the polynomial when the lines constrain it (its predicted 1-sigma
-        uncertainty stays below ``max_field_sigma_px``, 0.2 px, over the whole frame, which
-        takes about 4 line orientations covering the frame), else the radial model with
-        tangential terms and a free centre, whose structure the lines can pin down; the
-        reason is in ``model_chosen_by``.
+        "auto" (default): every candidate of :func:`calharp.fit.default_candidates` (poly of
+        degree 3..11, the OpenCV family with thin prism, with and without the rational terms,
+        radial with tangential terms, division) is fitted without held-out lines and the one
+        that predicts them best is kept (:func:`calharp.fit.choose_model`): lines are held out
+        by whole orientations (the photos grouped by string direction), else by photos, else by
+        alternate lines, the strongest split the set affords. The reason is in
+        ``model_chosen_by``; every candidate's figure in ``candidates``.
     degree : int or "auto"
-        Degree of the poly model. "auto": with 4 or more line orientations, the degree of lowest
-        BIC up to 11; with fewer (a line grid, two harp orientations), where the polynomial is
-        poorly constrained away from the lines and BIC overfits, the degree whose fit best
-        predicts held-out lines (half of the lines, alternately), when validation is on.
+        Degree of the poly model. "auto": the degree that best predicts held-out lines (by BIC
+        without validation).
     lines : {"centres", "edges"}
         What is fitted (see :func:`fit_lines`).
     fit_t : float
         Smoothing of the fitted points.
     validate : "loo", int or 0
-        Cross-validation: leave one photo out, K folds, or none. With a single photo its lines
-        are split in two halves.
+        "loo" (default): held out as above; K: the chosen model is also cross-validated on K
+        folds of photos; 0: no validation (``model="auto"`` then keeps the polynomial of BIC
+        degree where its predicted uncertainty stays below ``max_field_sigma_px``, else the
+        radial model with tangential terms).
     params : MeasureParams, optional
         Measurement parameters.
-    command : str, optional
-        Recorded in the model's provenance.
-    **fit_kwargs
-        Passed to :func:`calharp.fit.fit_model` (``tangential``, ``opencv_terms``,
-        ``allow_single_orientation``, ...).
+    options : calharp.fit.FitOptions, optional
+        Fit options shared by the candidates (``**fit_kwargs`` change its fields: ``tangential``,
+        ``opencv_terms``, ``allow_single_orientation``, ...).
 
     Returns
     -------
@@ -208,7 +223,7 @@ def calibrate(
         No photo could be measured, the photos differ in size, the lines cannot constrain the
         model (one orientation), or the fit did not converge.
     """
-    from .fit import cross_validate, fit_model
+    from .fit import FitOptions, choose_model, cross_validate, default_candidates
 
     p = params or MeasureParams()
     results: list[ImageResult | None] = []
@@ -234,75 +249,40 @@ def calibrate(
     obs, labels, used = fit_lines(ok, lines=lines, fit_t=fit_t, t=p.t)
     if model not in ("auto", "poly", "radial", "division", "opencv"):
         raise ValueError(f"unknown model {model!r}; use auto, poly, radial, division or opencv")
-    family = "poly" if model == "auto" else model
-    kw: dict[str, Any] = dict(model=family, image_size=size, **fit_kwargs)
-    if family == "poly":
-        kw["degree"] = degree
-    import warnings
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            fit = fit_model(obs, command=command, **kw)
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
+    base = FitOptions.from_kwargs(options, **fit_kwargs)
+    do_cv = validate not in (0, "0", None, False) and (len(ok) >= 2 or len(obs) >= 4)
     model_chosen_by = "given"
-    limit = float(fit_kwargs.get("max_field_sigma_px", 0.2))
-    sigma = float(getattr(fit, "field_sigma_max_px", 0.0))
-    if model == "auto":
-        model_chosen_by = (f"poly: predicted uncertainty of the correction <= {sigma:.3g} px "
-                           "over the frame")
-        if not sigma <= limit:
-            # the lines cannot pin a polynomial down away from them (fewer than 4 line
-            # orientations, or uncovered parts of the frame): a radial model's structure can
-            rkw = {**{k: v for k, v in kw.items() if k != "degree"}, "model": "radial",
-                   "tangential": True}
-            try:
-                rfit = fit_model(obs, command=command, **rkw)
-            except ValueError:
-                rfit = None
-            rsig = float(getattr(rfit, "field_sigma_max_px", np.inf)) if rfit else np.inf
-            if rfit is not None and rsig < sigma:
-                model_chosen_by = (
-                    f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a "
-                    f"polynomial (its predicted uncertainty reaches {sigma:.3g} px away from the "
-                    f"lines, with {len(fit.orientations_deg)} line orientations); the radial "
-                    f"model's is {rsig:.3g} px. Photograph the harp at 0/45/90/135 degrees for "
-                    "a polynomial, or pass --model poly to force one")
-                fit, kw, family = rfit, rkw, "radial"
-                caught = []  # the polynomial's warnings are answered by the fall-back
-    for w in caught:
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    chosen_by = "bic" if family == "poly" and degree == "auto" else "given"
-    if (chosen_by == "bic" and len(fit.orientations_deg) < 4
-            and validate not in (0, "0", None) and len(obs) >= 8):
-        # with fewer than 4 line orientations the polynomial is poorly constrained away from
-        # the lines and BIC, which only sees the fitted lines, climbs to degree 11; hold out
-        # half of the lines instead and keep the degree that predicts them best
-        scores = {}
-        for d in (3, 5, 7, 9, 11):
-            try:
-                cvd = cross_validate(obs, split="lines", **{**kw, "degree": d})
-            except ValueError:
-                continue
-            scores[d] = cvd.held_out_mean_line_rms_px
-        finite = {d: v for d, v in scores.items() if np.isfinite(v)}
-        if finite:
-            best = min(finite, key=finite.get)
-            kw["degree"] = best
-            fit = fit_model(obs, command=command, **kw)
-            chosen_by = "held-out lines: " + ", ".join(f"{d}: {v:.4f} px"
-                                                       for d, v in finite.items())
+    degree_chosen_by = "given"
+    scores: tuple[Any, ...] = ()
+    notes: tuple[str, ...] = ()
+    cv = None
+    try:
+        if do_cv:
+            choice = choose_model(obs, default_candidates(base, model=model, degree=degree),
+                                  image_size=size)
+            fit, cv, scores, notes, n_fits = (choice.fit, choice.cross_validation, choice.scores,
+                                              choice.notes, choice.n_fits)
+            if model == "auto":
+                model_chosen_by = choice.reason
+            if model in ("auto", "poly") and degree == "auto" and choice.options.is_poly:
+                polys = [s for s in scores if s.name.startswith("poly") and s.split]
+                degree_chosen_by = (f"held-out {polys[0].split}: " + ", ".join(
+                    f"{s.name.split()[1]}: {s.held_out_mean_line_rms_px:.4f} px"
+                    for s in polys)) if polys else "given"
+            if validate != "loo":
+                cv = cross_validate(obs, choice.options, image_size=size, folds=int(validate),
+                                    split="photos", full=fit)
+                n_fits += cv.n_fits
+        else:
+            fit, model_chosen_by, n_fits = _fit_without_validation(obs, size, base, model,
+                                                                   degree)
+            if model in ("auto", "poly") and degree == "auto" and fit.model.type_name == "poly":
+                degree_chosen_by = "bic"
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
     if not np.all(np.isfinite(np.asarray(fit.model.params, dtype=np.float64))):
         raise InputError(f"the {model} fit did not converge (non-finite parameters); try "
                          "another model, fewer terms or photos in more orientations")
-    cv = None
-    if validate not in (0, "0", None) and (len(ok) >= 2 or len(obs) >= 4):
-        folds = None if validate == "loo" else int(validate)
-        try:
-            cv = cross_validate(obs, folds=folds, **kw)
-        except ValueError:
-            cv = None
     held = {row.image: row for row in cv.rows} if cv is not None else {}
     dropped = set(fit.dropped_lines)
     photos, start = [], 0
@@ -319,5 +299,45 @@ def calibrate(
             held_out_rms_px=None if h is None else h.held_out_rms_px,
             held_out_mean_line_rms_px=None if h is None else h.held_out_mean_line_rms_px))
     return Calibration(model=fit.model, fit=fit, cross_validation=cv, photos=photos,
-                       results=results, errors=errors, labels=labels, degree_chosen_by=chosen_by,
-                       model_chosen_by=model_chosen_by)
+                       results=results, errors=errors, labels=labels,
+                       degree_chosen_by=degree_chosen_by, model_chosen_by=model_chosen_by,
+                       candidates=tuple(scores), n_fits=n_fits, notes=tuple(notes))
+
+
+def _fit_without_validation(obs: list[Any], size: tuple[int, int], base: Any, model: str,
+                            degree: int | str) -> tuple[Any, str, int]:
+    """Without validation: the family asked for; for "auto", the polynomial of BIC degree where
+    its predicted uncertainty stays below ``max_field_sigma_px``, else the radial model with
+    tangential terms (whose structure the lines can pin down)."""
+    import warnings
+
+    from .fit import fit_model
+
+    family = "poly" if model == "auto" else model
+    opts = replace(base, model=family, degree=degree if family == "poly" else base.degree)
+    if model != "auto":
+        return fit_model(obs, opts, image_size=size), "given", 1
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = fit_model(obs, opts, image_size=size)
+    sigma = float(fit.field_sigma_max_px)
+    reason = (f"poly: predicted uncertainty of the correction <= {sigma:.3g} px over the frame "
+              "(no validation: the model was not chosen by prediction)")
+    n_fits = 1
+    if not sigma <= base.max_field_sigma_px:
+        ropts = replace(base, model="radial", tangential=True)
+        try:
+            rfit = fit_model(obs, ropts, image_size=size)
+        except ValueError:
+            rfit = None
+        n_fits += 1
+        if rfit is not None and rfit.field_sigma_max_px < sigma:
+            reason = (f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a "
+                      f"polynomial (its predicted uncertainty reaches {sigma:.3g} px away from "
+                      f"the lines, with {len(fit.orientations_deg)} line orientations); the "
+                      f"radial model's is {rfit.field_sigma_max_px:.3g} px (no validation: "
+                      "the model was not chosen by prediction)")
+            return rfit, reason, n_fits
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return fit, reason, n_fits

@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import scipy.sparse
 
 __all__ = ["Packed", "blas_limits", "lm", "residual_jac", "solve_normal", "tls"]
 
@@ -73,26 +72,20 @@ def residual_jac(q: np.ndarray, dq: tuple[np.ndarray, np.ndarray] | None, pk: Pa
     if not want_jac or dq is None:
         return res, None
     dqx, dqy = dq
-    lid, nl, npts = pk.lid, pk.n_lines, q.shape[0]
-    inv_cnt = (1.0 / pk.counts)[lid]
+    lid = pk.lid
     nx, ny = n[lid, 0], n[lid, 1]
-    tx, ty = t[lid, 0], t[lid, 1]
-    hgap = (1.0 / np.maximum(gap, 1e-12))[lid]
-    rows = np.concatenate([lid, lid + nl])
-    cols = np.concatenate([np.arange(npts)] * 2)
-    # Rows 0..L-1: per-line means of n . dq; rows L..2L-1: (t^T dC n) / gap.
-    sx = scipy.sparse.csr_matrix(
-        (np.concatenate([nx * inv_cnt, (r * tx + s * nx) * inv_cnt * hgap]), (rows, cols)),
-        shape=(2 * nl, npts))
-    sy = scipy.sparse.csr_matrix(
-        (np.concatenate([ny * inv_cnt, (r * ty + s * ny) * inv_cnt * hgap]), (rows, cols)),
-        shape=(2 * nl, npts))
-    g = sx @ dqx + sy @ dqy
-    expand = scipy.sparse.csr_matrix(
-        (np.concatenate([np.ones(npts), s]), (cols, rows)), shape=(npts, 2 * nl))
+    # Lines are contiguous: per-line sums are np.add.reduceat over their rows.
     jac = dqx * nx[:, None]
     jac += dqy * ny[:, None]
-    jac -= expand @ g
+    wx = (r * t[lid, 0] + s * nx)[:, None]
+    wy = (r * t[lid, 1] + s * ny)[:, None]
+    b = dqx * wx
+    b += dqy * wy
+    inv_cnt = (1.0 / pk.counts)[:, None]
+    mean_n = np.add.reduceat(jac, pk.starts, axis=0) * inv_cnt
+    dc = np.add.reduceat(b, pk.starts, axis=0) * (inv_cnt / np.maximum(gap, 1e-12)[:, None])
+    jac -= mean_n[lid]
+    jac -= s[:, None] * dc[lid]
     if not pk.unit_weights:
         jac *= pk.sqrt_w[:, None]
     return res, jac

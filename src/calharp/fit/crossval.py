@@ -210,6 +210,7 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
     poly = [k for k, c in enumerate(candidates)
             if c.is_poly and isinstance(c.degree, int) and c.degree % 2 == 1 and c.refine]
     top = max((candidates[k].degree for k in poly), default=0)
+    warm: dict[int, Any] = {}
     with _warnings.catch_warnings(), blas_limits():
         _warnings.simplefilter("ignore")  # fold fits may hold few orientations: scored, not told
         for f in ids:
@@ -219,6 +220,7 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
                 continue
             pk_test = pack_all([lines[i] for i in test])
             models: dict[int, Any] = {}
+            same_type: dict[Any, Any] = {}
             if poly:
                 base = fold_options(replace(candidates[poly[0]], degree=top))
                 try:
@@ -238,10 +240,19 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
                 if k in poly:
                     continue
                 n_fits[k] += 1
+                opts = fold_options(c)
+                start = warm.get(k, same_type.get(c.model))
+                if not c.is_poly and start is not None:
+                    # a physical model is well posed with 2 orientations: start from the
+                    # previous fold's solution (or this fold's solution with fewer terms),
+                    # which converges in a few iterations
+                    opts = replace(opts, model=start)
                 try:
-                    models[k] = fit_model(train, fold_options(c), image_size=image_size).model
+                    models[k] = fit_model(train, opts, image_size=image_size).model
                 except (ValueError, np.linalg.LinAlgError):
                     continue
+                if np.all(np.isfinite(models[k].params)):
+                    warm[k] = same_type[c.model] = models[k]
             for k in range(len(candidates)):
                 m = models.get(k)
                 if m is None:

@@ -176,7 +176,8 @@ def choose_model(
         Score the candidates (with one candidate, its held-out figures). Without validation the
         first constrained candidate is kept.
     reference : FitResult, optional
-        A robust fit of the first candidate (or the most flexible polynomial) already made.
+        A robust fit already made, whose outlier decisions the folds reuse (with one
+        candidate, its fit: it is not repeated).
 
     Returns
     -------
@@ -184,7 +185,7 @@ def choose_model(
 
     Notes
     -----
-    One robust fit (the most flexible polynomial among the candidates, else the first
+    One robust fit (a polynomial of degree 7 when several candidates compete, else the one
     candidate) decides which lines and points are outliers; every fold fit reuses its decisions
     instead of repeating the rejection. The chosen candidate is then fitted to all lines with
     outlier rejection and diagnostics (unless it is the reference itself).
@@ -193,13 +194,19 @@ def choose_model(
     if not candidates:
         raise ValueError("no candidate models given")
     polys = [c for c in candidates if c.options.is_poly and isinstance(c.options.degree, int)]
-    ref_cand = max(polys, key=lambda c: c.options.degree) if polys else candidates[0]
+    ref_cand = candidates[0]
     n_fits = 0
     if reference is None:
         if len(candidates) > 1:
+            # outliers are judged by a flexible model (so that a family's misfit is not taken
+            # for outliers): the polynomial of degree 7, or the highest degree asked for below
+            ref_deg = min(max((c.options.degree for c in polys), default=7), 7)
+            ref_opts = replace(candidates[0].options, model="poly", degree=ref_deg,
+                               diagnostics=False)
             with _warnings.catch_warnings():
                 _warnings.simplefilter("ignore", UserWarning)  # told by the final fit
-                reference = fit_model(obs, ref_cand.options, image_size=image_size)
+                reference = fit_model(obs, ref_opts, image_size=image_size)
+            ref_cand = None
         else:
             reference = fit_model(obs, ref_cand.options, image_size=image_size)
         n_fits += 1
@@ -264,10 +271,6 @@ def choose_model(
     else:
         fit = fit_model(obs, chosen.options, image_size=image_size)
         n_fits += 1
-    if chosen is ref_cand and len(candidates) > 1:
-        for w in fit.warnings:
-            if w.startswith(("FEW ORIENTATIONS", "SINGLE ORIENTATION")):
-                _warnings.warn(w, UserWarning, stacklevel=2)
 
     out_scores = []
     for k, c in enumerate(candidates):

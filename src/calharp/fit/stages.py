@@ -159,14 +159,26 @@ def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
 
     pc = pk.points - pk.points.mean(axis=0)
     spread_p = float(np.sum(pc * pc))
+    # OpenCV's undistort is implicit (Newton): start each solve from the last accepted one
+    warm = {"q": None} if isinstance(model, OpenCVModel) else None
+
+    def undistort(m, jac_too):
+        kw = {} if warm is None or warm["q"] is None else {"start": warm["q"]}
+        if jac_too:
+            q, dq = m.dundistort_dparams(pk.points, free, **kw)
+        else:
+            q, dq = m.undistort(pk.points, **kw), None
+        if warm is not None and np.all(np.isfinite(q)):
+            warm["q"] = q
+        return q, dq
 
     def fun_jac(theta, want_jac):
         m = model.with_params(full(theta))
         if not want_jac:
-            q = m.undistort(pk.points)
+            q, _ = undistort(m, False)
             res, _ = residual_jac(q, None, pk, False)
             return (res / _spread_ratio(q, spread_p) if scale_invariant else res), None
-        q, dq = m.dundistort_dparams(pk.points, free)
+        q, dq = undistort(m, True)
         dqx, dqy = dq[:, 0, :].copy(), dq[:, 1, :].copy()
         res, jac = residual_jac(q, (dqx, dqy), pk)
         if scale_invariant:
