@@ -134,6 +134,9 @@ class RadialLens:
         Radial coefficients of ``r2, r2**2, r2**3`` with ``r = |ideal - centre| / r_norm``.
     p1, p2 : float
         Tangential (decentring) coefficients, OpenCV convention.
+    s1, s2, s3, s4 : float
+        Thin-prism coefficients, OpenCV convention (``x += s1 r2 + s2 r2**2``,
+        ``y += s3 r2 + s4 r2**2``); with them the lens is OpenCV's model with ``f = r_norm``.
     r_norm : float, keyword-only
         Normalising radius in pixels (:meth:`for_image` uses half the image diagonal).
 
@@ -150,12 +153,16 @@ class RadialLens:
     k3: float = 0.0
     p1: float = 0.0
     p2: float = 0.0
+    s1: float = 0.0
+    s2: float = 0.0
+    s3: float = 0.0
+    s4: float = 0.0
     r_norm: float = field(kw_only=True)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.r_norm) and self.r_norm > 0):
             raise ValueError(f"r_norm should be a positive number, got {self.r_norm}")
-        for name in ("cx", "cy", "k1", "k2", "k3", "p1", "p2"):
+        for name in ("cx", "cy", "k1", "k2", "k3", "p1", "p2", "s1", "s2", "s3", "s4"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} should be finite")
 
@@ -174,6 +181,10 @@ class RadialLens:
         cx: float | None = None,
         cy: float | None = None,
         r_norm: float | None = None,
+        s1: float = 0.0,
+        s2: float = 0.0,
+        s3: float = 0.0,
+        s4: float = 0.0,
     ) -> RadialLens:
         """Lens centred on the image, ``r_norm`` = half the image diagonal.
 
@@ -181,7 +192,7 @@ class RadialLens:
         ----------
         width, height : int
             Image size in pixels.
-        k1, k2, k3, p1, p2 : float
+        k1, k2, k3, p1, p2, s1, s2, s3, s4 : float
             Distortion coefficients.
         cx, cy : float, optional
             Centre; default the image centre ``((width - 1) / 2, (height - 1) / 2)``.
@@ -196,6 +207,7 @@ class RadialLens:
             (width - 1) / 2.0 if cx is None else float(cx),
             (height - 1) / 2.0 if cy is None else float(cy),
             float(k1), float(k2), float(k3), float(p1), float(p2),
+            float(s1), float(s2), float(s3), float(s4),
             r_norm=math.hypot(width, height) / 2.0 if r_norm is None else float(r_norm),
         )
 
@@ -252,7 +264,17 @@ class RadialLens:
         j_xx = radial + 2.0 * x * x * dradial + 2.0 * self.p1 * y + 6.0 * self.p2 * x
         j_xy = 2.0 * xy * dradial + 2.0 * self.p1 * x + 2.0 * self.p2 * y
         j_yy = radial + 2.0 * y * y * dradial + 6.0 * self.p1 * y + 2.0 * self.p2 * x
-        return xd, yd, j_xx, j_xy, j_yy
+        j_yx = j_xy
+        if self.s1 or self.s2 or self.s3 or self.s4:  # thin prism: the Jacobian is not symmetric
+            sx = self.s1 + 2.0 * self.s2 * r2  # d(s1 r2 + s2 r2^2) / d(r2)
+            sy = self.s3 + 2.0 * self.s4 * r2
+            xd = xd + r2 * (self.s1 + self.s2 * r2)
+            yd = yd + r2 * (self.s3 + self.s4 * r2)
+            j_xx = j_xx + 2.0 * x * sx
+            j_yx = j_xy + 2.0 * x * sy
+            j_xy = j_xy + 2.0 * y * sx
+            j_yy = j_yy + 2.0 * y * sy
+        return xd, yd, j_xx, j_xy, j_yx, j_yy
 
     def distort(self, xy_ideal: np.ndarray) -> np.ndarray:
         """Map ideal (pinhole) pixel coordinates to photo pixel coordinates.
@@ -276,6 +298,9 @@ class RadialLens:
         xy = x * y
         dx = x * extra + 2.0 * self.p1 * xy + self.p2 * (r2 + 2.0 * x * x)
         dy = y * extra + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * xy
+        if self.s1 or self.s2 or self.s3 or self.s4:
+            dx = dx + r2 * (self.s1 + self.s2 * r2)
+            dy = dy + r2 * (self.s3 + self.s4 * r2)
         return np.stack([p[..., 0] + self.r_norm * dx, p[..., 1] + self.r_norm * dy], axis=-1)
 
     def jacobian(self, xy_ideal: np.ndarray) -> np.ndarray:
@@ -293,8 +318,8 @@ class RadialLens:
         p = np.asarray(xy_ideal, dtype=np.float64)
         x = (p[..., 0] - self.cx) / self.r_norm
         y = (p[..., 1] - self.cy) / self.r_norm
-        _, _, j_xx, j_xy, j_yy = self._forward(x, y)
-        return np.stack([np.stack([j_xx, j_xy], -1), np.stack([j_xy, j_yy], -1)], -2)
+        _, _, j_xx, j_xy, j_yx, j_yy = self._forward(x, y)
+        return np.stack([np.stack([j_xx, j_xy], -1), np.stack([j_yx, j_yy], -1)], -2)
 
     def undistort(
         self, xy_photo: np.ndarray, *, max_iter: int = 50, strict: bool = True
@@ -337,13 +362,13 @@ class RadialLens:
         todo = np.arange(x.size)
         for _ in range(max_iter):
             xs, ys = x[todo], y[todo]
-            xd, yd, j_xx, j_xy, j_yy = self._forward(xs, ys)
+            xd, yd, j_xx, j_xy, j_yx, j_yy = self._forward(xs, ys)
             fx = xd - tx[todo]
             fy = yd - ty[todo]
-            det = j_xx * j_yy - j_xy * j_xy
+            det = j_xx * j_yy - j_xy * j_yx
             with np.errstate(divide="ignore", invalid="ignore"):
                 dx = (j_yy * fx - j_xy * fy) / det
-                dy = (j_xx * fy - j_xy * fx) / det
+                dy = (j_xx * fy - j_yx * fx) / det
             x[todo] = xs - dx
             y[todo] = ys - dy
             step = np.hypot(dx, dy)
@@ -354,10 +379,10 @@ class RadialLens:
         bad = np.zeros(x.size, dtype=bool)
         bad[todo] = True
         # reject roots beyond the fold (radial factor or Jacobian not positive)
-        xd, yd, j_xx, j_xy, j_yy = self._forward(x, y)
+        xd, yd, j_xx, j_xy, j_yx, j_yy = self._forward(x, y)
         r2 = x * x + y * y
         radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-        bad |= ~((radial > 0) & (j_xx * j_yy - j_xy * j_xy > 0))
+        bad |= ~((radial > 0) & (j_xx * j_yy - j_xy * j_yx > 0))
         if bad.any():
             if strict:
                 raise ValueError(
@@ -371,11 +396,15 @@ class RadialLens:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable parameters (model name, coefficients, centre, ``r_norm``)."""
-        return {
+        d = {
             "model": "radial-tangential",
             "cx_px": self.cx, "cy_px": self.cy, "r_norm_px": self.r_norm,
             "k1": self.k1, "k2": self.k2, "k3": self.k3, "p1": self.p1, "p2": self.p2,
         }
+        if self.s1 or self.s2 or self.s3 or self.s4:
+            d.update(model="radial-tangential-prism", s1=self.s1, s2=self.s2, s3=self.s3,
+                     s4=self.s4)
+        return d
 
 
 def ideal_map(
