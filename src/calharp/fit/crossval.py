@@ -188,10 +188,18 @@ class FoldScores:
                              / self.line_n[sel].sum()))
 
 
+FOLD_MAX_NFEV = 60
+"""Cap on the evaluations of each LM stage in a fold: a family that cannot follow the lens
+(an implicit OpenCV map folding over the frame) would otherwise spend hundreds of evaluations
+failing, while a family that can converges in 5 to 30."""
+
+
 def fold_options(options: FitOptions) -> FitOptions:
     """Options of a fold fit: no outlier rejection (the full fit's decisions are reused), no
-    diagnostics, and the fold may hold fewer orientations than the full set."""
-    return replace(options, robust=False, diagnostics=False, allow_single_orientation=True)
+    diagnostics, the fold may hold fewer orientations than the full set, and LM is capped at
+    `FOLD_MAX_NFEV` evaluations per stage."""
+    return replace(options, robust=False, diagnostics=False, allow_single_orientation=True,
+                   max_nfev=options.max_nfev or FOLD_MAX_NFEV)
 
 
 def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[FitOptions],

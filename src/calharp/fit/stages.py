@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..models import DistortionModel, DivisionModel, OpenCVModel, PolyModel, RadialModel
+from ..models.base import newton_solve
 from ._lsq import Packed, lm, residual_jac, solve_normal, tls
 from .options import FitOptions
 
@@ -163,12 +164,16 @@ def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
     warm = {"q": None} if isinstance(model, OpenCVModel) else None
 
     def undistort(m, jac_too):
-        kw = {} if warm is None or warm["q"] is None else {"start": warm["q"]}
-        if jac_too:
-            q, dq = m.dundistort_dparams(pk.points, free, **kw)
-        else:
-            q, dq = m.undistort(pk.points, **kw), None
-        if warm is not None and np.all(np.isfinite(q)):
+        if warm is None:
+            return m.dundistort_dparams(pk.points, free) if jac_too else (
+                m.undistort(pk.points), None)
+        # from the last solution, Newton converges in 2 or 3 steps where the map is invertible;
+        # 15 steps are plenty, and a trial step that folds the map fails fast
+        start = pk.points if warm["q"] is None else warm["q"]
+        q, _ = newton_solve(m._forward, pk.points, start, tol=1e-9, max_iter=15,
+                            max_step=0.1 * m.focal)
+        dq = m.dundistort_dparams(pk.points, free, start=q)[1] if jac_too else None
+        if np.all(np.isfinite(q)):
             warm["q"] = q
         return q, dq
 

@@ -129,12 +129,10 @@ class OpenCVModel(DistortionModel):
     def distort(self, xy: Any) -> np.ndarray:
         return self._forward(as_points(xy))[0]
 
-    def undistort(self, xy: Any, *, start: np.ndarray | None = None) -> np.ndarray:
-        """Solve ``distort(q) = xy`` by Newton's method, from `start` (default: `xy` itself;
-        a fit passes its previous solution)."""
+    def undistort(self, xy: Any) -> np.ndarray:
         p = as_points(xy)
-        q, _ = newton_solve(self._forward, p, p.copy() if start is None else start, tol=1e-9,
-                            max_iter=50, max_step=0.1 * self.focal)
+        q, _ = newton_solve(self._forward, p, p.copy(), tol=1e-9, max_iter=50,
+                            max_step=0.1 * self.focal)
         return q
 
     def jacobian(self, xy: Any) -> np.ndarray:
@@ -158,7 +156,11 @@ class OpenCVModel(DistortionModel):
         # Implicit function theorem: distort(q(theta), theta) = p, so
         # dq/dtheta = -(dD/dq)^-1 dD/dtheta.
         p = as_points(xy)
-        q = self.undistort(p, start=start)
+        if start is None:  # a fit passes the undistorted points it already has
+            q = self.undistort(p)
+        else:
+            q, _ = newton_solve(self._forward, p, start, tol=1e-9, max_iter=50,
+                                max_step=0.1 * self.focal)
         x, y, r2, r4, r6, a, b = self._terms(q)
         _, jac = self._forward(q)
         f = self.focal

@@ -1,0 +1,193 @@
+"""Model choice by prediction, and exact fits of every family (synthetic ground truth)."""
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from calharp import calibrate, measure_image
+from calharp.fit import (
+    FitOptions,
+    choose_model,
+    default_candidates,
+    field_difference,
+    fit_model,
+    plan_folds,
+)
+from calharp.fit.lines import LineObs
+from calharp.measure import MeasureParams, remeasure
+from calharp.models import DivisionModel, OpenCVModel, PolyModel, RadialModel
+from calharp.models.testing import synthetic_lines
+from calharp.synth import RadialLens, render_harp
+
+W, H = 800, 600
+ANGLES = (0, 45, 90, 135, 0, 90)  # 45 and 135 appear once
+
+
+def _lens():
+    return RadialLens.for_image(W, H, k1=-0.05, k2=0.01, p1=3e-4, p2=-2e-4, s1=2e-4,
+                                cx=(W - 1) / 2 + 7.2, cy=(H - 1) / 2 - 5.4)  # 9 px off
+
+
+@pytest.fixture(scope="module")
+def six_photos():
+    lens = _lens()
+    return [measure_image(render_harp(W, H, n_strings=8, angle_deg=a, lens=lens, noise=1.0,
+                                      seed=k).image) for k, a in enumerate(ANGLES)]
+
+
+def _held_out(result, model):
+    """Mean line RMS of the photo's string centre lines corrected by `model` (as calibrate)."""
+    return remeasure(replace(result, lines=result.centres, centres=[]), model,
+                     MeasureParams()).summary.mean_line_rms_px
+
+
+def test_synth_lens_is_the_opencv_model():
+    lens = _lens()
+    m = OpenCVModel((W, H), {"k1": -0.05, "k2": 0.01, "p1": 3e-4, "p2": -2e-4, "s1": 2e-4},
+                    centre=(lens.cx, lens.cy), focal=lens.r_norm)
+    g = np.random.default_rng(0).uniform(0, [W, H], (500, 2))
+    assert np.abs(lens.distort(g) - m.distort(g)).max() < 1e-9
+    assert np.abs(lens.undistort(g) - m.undistort(g)).max() < 1e-6
+    assert np.hypot(lens.cx - (W - 1) / 2, lens.cy - (H - 1) / 2) == pytest.approx(9.0)
+
+
+def test_leave_one_photo_out_every_fold(six_photos, capsys):
+    """The fit never sees 45 (or 135) degrees in their folds: the choice still predicts them."""
+    rows = []
+    for k in range(len(six_photos)):
+        train = [r for j, r in enumerate(six_photos) if j != k]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cal = calibrate(train)
+        scores = {s.name: s.held_out_mean_line_rms_px for s in cal.candidates}
+        chosen = next(s for s in cal.candidates if s.chosen)
+        rows.append((k, chosen.name, chosen.split, _held_out(six_photos[k], cal.model),
+                     _held_out(six_photos[k], cal.model) if False else scores))
+    with capsys.disabled():
+        names = list(rows[0][4])
+        print("\nfold (held out)  " + " ".join(f"{n:>12}" for n in names)
+              + "   chosen (held out by)  held-out photo [px]")
+        for k, name, split, ho, scores in rows:
+            print(f"{k} ({ANGLES[k]:>3} deg)     " + " ".join(
+                f"{scores[n]:>12.4f}" for n in names) + f"   {name} ({split})  {ho:.4f}")
+    for k, name, split, ho, _ in rows:
+        assert ho <= 0.01, f"fold {k} ({ANGLES[k]} deg, {name}): {ho:.4f} px"
+        assert not name.startswith("poly") or ANGLES.count(ANGLES[k]) > 1
+        assert split == "orientations"
+    # where 45 or 135 is held out, the training set has 3 orientations: the polynomial is not
+    # even scored, and says why
+    unique = [rows[k] for k in (1, 3)]
+    for row in unique:
+        assert np.isnan(row[4]["poly 7"])
+
+
+def test_orientation_folds_group_photos(six_photos):
+    from calharp.calibration import fit_lines
+
+    obs, _, _ = fit_lines(six_photos)
+    plan = plan_folds(obs, "orientations", 2)
+    images = np.array([o.image for o in obs])
+    fold_of_photo = {int(i): int(plan.fold_of[images == i][0]) for i in np.unique(images)}
+    assert plan.n_folds == 4 and plan.affordable
+    assert fold_of_photo[0] == fold_of_photo[4] and fold_of_photo[2] == fold_of_photo[5]
+    assert len({fold_of_photo[i] for i in (0, 1, 2, 3)}) == 4
+    # a polynomial needs 4 orientations in every training fold: leaving 45 out leaves 3
+    poly = plan_folds(obs, "orientations", 4)
+    assert not poly.affordable and {f for f, _ in poly.weak} == {fold_of_photo[i]
+                                                                   for i in (0, 1, 2, 3)}
+
+
+def test_choice_counts_fits_and_reuses_the_full_fit():
+    true = RadialModel((1200, 900), [0.02, 0.004], centre=(605.0, 445.0))
+    lines = synthetic_lines(true, (0, 45, 90, 135), spacing=60.0, step=20.0, noise_px=0.003,
+                            rng=np.random.default_rng(1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        one = choose_model(lines, default_candidates(model="poly", degree=5),
+                           image_size=(1200, 900))
+    # the full fit, then 2 folds of alternate lines (4 orientations leave 3 when one is out)
+    assert one.n_fits == 3 and one.cross_validation.split == "lines"
+    assert one.cross_validation.n_fits == 2
+    auto = choose_model(lines, default_candidates(), image_size=(1200, 900))
+    assert auto.name in ("radial", "opencv prism", "opencv full")
+    assert auto.scores[[s.name for s in auto.scores].index(auto.name)].split == "orientations"
+
+
+# ----------------------------------------------------------------------------------------------
+# Exact fits: every family fitted to data it contains reaches the noise and its coefficients
+NOISE = 0.0025  # px: the smoothed centre-line points of a harp at SNR 100
+SIZE = (1600, 1200)
+
+
+def _exact_lines(true, seed):
+    return synthetic_lines(true, (0, 45, 90, 135), spacing=50.0, step=6.0, noise_px=NOISE,
+                           rng=np.random.default_rng(seed))
+
+
+def _poly_truth():
+    m = PolyModel(SIZE, 5)
+    rng = np.random.default_rng(11)
+    theta = 2e-3 * rng.normal(size=m.n_params)
+    names = m.param_names
+    for k, n in enumerate(names):  # a lens-like field: strong degree 3, weaker above
+        deg = sum(int(v) for v in n.split("_")[1:])
+        theta[k] *= {2: 0.3, 3: 10.0, 4: 0.5, 5: 2.0}[deg]
+    return m.with_params(theta)
+
+
+FAMILIES = [
+    ("poly", _poly_truth(), {"degree": 5}, None),
+    ("radial", RadialModel(SIZE, [-0.04, 0.008, -0.002], centre=(806.0, 593.0),
+                           tangential=(3e-4, -2e-4)), {"tangential": True}, None),
+    ("division", DivisionModel(SIZE, [0.035, 0.004], centre=(795.0, 607.0)), {}, None),
+    ("opencv", OpenCVModel(SIZE, {"k1": -0.05, "k2": 0.01, "k3": -0.002, "p1": 3e-4,
+                                  "p2": -2e-4, "s1": 2e-4, "s2": -1e-4, "s3": 1.5e-4,
+                                  "s4": 5e-5}, centre=(806.7, 594.1)),
+     {"opencv_terms": "prism"}, ("k1", "k2", "k3", "p1", "p2", "s1", "s2", "s3", "s4")),
+]
+
+
+@pytest.mark.parametrize(("kind", "true", "kw", "names"), FAMILIES,
+                         ids=[f[0] for f in FAMILIES])
+def test_exact_family_fit(kind, true, kw, names):
+    lines = _exact_lines(true, seed=len(kind))
+    res = fit_model(lines, FitOptions(model=kind, **kw), image_size=SIZE)
+    assert res.model.type_name == kind
+    assert res.rms_before_px > 0.5
+    # at the noise floor: NOISE * sqrt(1 - (P + 2 L) / N)
+    assert res.rms_after_px <= 0.003 and res.rms_after_px > 0.95 * NOISE
+    fd = field_difference(res.model, true, SIZE)
+    assert fd.max_px < 0.01
+    got = dict(zip(res.model.param_names, res.model.params, strict=True))
+    want = dict(zip(true.param_names, true.params, strict=True))
+    names = names or [n for n in want if n not in ("cx", "cy")]
+    big = max(abs(want[n]) for n in names)
+    for n in names:  # within 1e-3 of the largest coefficient of the family
+        assert abs(got[n] - want[n]) <= 1e-3 * big, (n, got[n], want[n])
+    if kind != "poly":
+        assert np.hypot(*np.subtract(res.model.centre, true.centre)) < 0.5
+
+
+def test_exact_poly_is_chosen_by_prediction_on_five_orientations():
+    true = _poly_truth()
+    lines = synthetic_lines(true, (0, 36, 72, 108, 144), spacing=160.0, step=20.0,
+                            noise_px=NOISE, rng=np.random.default_rng(5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ch = choose_model(lines, default_candidates(), image_size=SIZE)
+    poly = {s.name: s for s in ch.scores if s.name.startswith("poly")}
+    # with 5 orientations a polynomial can be scored on held-out orientations
+    assert poly["poly 5"].split == "orientations"
+    assert ch.name in ("poly 5", "poly 7")
+    assert ch.fit.rms_after_px <= 0.003
+
+
+def test_lineobs_in_choice_keeps_labels():
+    lines = [LineObs(p, i, label=f"l{k}") for k, (p, i) in enumerate(
+        synthetic_lines(DivisionModel(SIZE, [0.02]), (0, 60, 120), spacing=150.0, step=20.0,
+                        noise_px=0.01, rng=np.random.default_rng(2)))]
+    ch = choose_model(lines, default_candidates(model="division"), image_size=SIZE)
+    assert ch.name == "division" and ch.cross_validation.split == "orientations"
+    assert len(ch.cross_validation.rows) == 3
