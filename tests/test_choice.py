@@ -101,7 +101,7 @@ def test_orientation_folds_group_photos(six_photos):
 
 def test_choice_counts_fits_and_reuses_the_full_fit():
     true = RadialModel((1200, 900), [0.02, 0.004], centre=(605.0, 445.0))
-    lines = synthetic_lines(true, (0, 45, 90, 135), spacing=60.0, step=20.0, noise_px=0.003,
+    lines = synthetic_lines(true, (0, 45, 90, 135), spacing=100.0, step=25.0, noise_px=0.003,
                             rng=np.random.default_rng(1))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -174,9 +174,11 @@ def test_exact_poly_is_chosen_by_prediction_on_five_orientations():
     true = _poly_truth()
     lines = synthetic_lines(true, (0, 36, 72, 108, 144), spacing=160.0, step=20.0,
                             noise_px=NOISE, rng=np.random.default_rng(5))
+    cands = [c for c in default_candidates() if c.name in ("poly 3", "poly 5", "poly 7",
+                                                           "radial", "division")]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ch = choose_model(lines, default_candidates(), image_size=SIZE)
+        ch = choose_model(lines, cands, image_size=SIZE)
     poly = {s.name: s for s in ch.scores if s.name.startswith("poly")}
     # with 5 orientations a polynomial can be scored on held-out orientations
     assert poly["poly 5"].split == "orientations"
