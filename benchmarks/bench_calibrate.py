@@ -1,8 +1,8 @@
-"""Time of ``calharp calibrate`` on 4 photos of 8 Mpx, as a ratio to ``measure`` on the same photos.
+"""Time of ``calharp calibrate`` as a ratio to ``measure`` on the same photos (one run).
 
 Usage::
 
-    python benchmarks/bench_calibrate.py [--repeat 3]
+    python benchmarks/bench_calibrate.py [--repeat 3] [--data ../shared/data]
 
 Renders four 3504 x 2336 synthetic harps (20 strings, 0/45/90/135 degrees, a barrel lens moving
 the corners by 40 px, SNR 100) as PNG files, then times in this one process (median of
@@ -11,10 +11,14 @@ the corners by 40 px, SNR 100) as PNG files, then times in this one process (med
 - measuring the 4 photos (``calharp measure``, the baseline);
 - ``calharp calibrate`` on them with cross-validation off (``--validate 0``): measurement, fit
   (poly, degree chosen by BIC up to 11), model file and report;
-- the same with the default leave-one-out cross-validation (4 more fits).
+- the same with the default validation, which chooses the model by prediction (every
+  candidate fitted without each orientation, or each alternate half of the lines).
 
-It prints the times, the ratios to the baseline (target <= 1.3 for the calibration itself; the
-reference program's fit takes 4.5 times one measurement), and the fit's figures.
+Then the same three on the discorpy line grid (``discorpy/line_pattern_01.jpg`` of the shared
+data, one photo with lines of two directions; skipped when absent).
+
+It prints the times, the ratios to the baseline (targets: <= 1.3 on the harps and <= 1.5 on the
+line grid; the reference program's fit takes 4.5 times one measurement), and the reports.
 """
 
 from __future__ import annotations
@@ -40,14 +44,46 @@ def _median(fn, repeat: int) -> float:
     return statistics.median(out)
 
 
+def _run_cli(args: list[str]) -> str:
+    from calharp.cli import main as cli
+
+    with contextlib.redirect_stdout(io.StringIO()) as out, \
+            contextlib.redirect_stderr(io.StringIO()):
+        rc = cli(args)
+    assert rc == 0, rc
+    return out.getvalue()
+
+
+def _table(title: str, paths: list[str], model: str, repeat: int) -> tuple[list[str], str]:
+    from calharp import measure_image
+
+    def run_measure():
+        for p in paths:
+            measure_image(p)
+
+    run_measure()  # warm-up
+    t_meas = _median(run_measure, repeat)
+    t_cal = _median(lambda: _run_cli(["calibrate", *paths, "-o", model, "--validate", "0"]),
+                    repeat)
+    t_loo = _median(lambda: _run_cli(["calibrate", *paths, "-o", model]), repeat)
+    report = _run_cli(["calibrate", *paths, "-o", model])
+    rows = [f"{title}, median of {repeat}",
+            "| what | time (s) | ratio to measure |", "|---|---|---|",
+            f"| measure (baseline) | {t_meas:.2f} | 1.00 |",
+            f"| calibrate --validate 0 (measure + fit) | {t_cal:.2f} | {t_cal / t_meas:.2f} |",
+            f"| calibrate, default (model chosen by prediction) | {t_loo:.2f} | "
+            f"{t_loo / t_meas:.2f} |"]
+    return rows, report
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3, help="runs per timing (default: 3)")
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared"
+                                          / "data"), help="the shared data folder")
     a = ap.parse_args(argv)
 
-    from calharp import measure_image
-    from calharp.cli import main as cli
     from calharp.synth import RadialLens, render_harp
 
     w, h = 3504, 2336
@@ -60,31 +96,23 @@ def main(argv: list[str] | None = None) -> int:
                                             noise=1.0, seed=k).image)
             paths.append(str(p))
         model = str(Path(d) / "model.json")
-
-        def run_measure():
-            for p in paths:
-                measure_image(p)
-
-        def run_calibrate(*extra):
-            with contextlib.redirect_stdout(io.StringIO()) as out, \
-                    contextlib.redirect_stderr(io.StringIO()):
-                assert cli(["calibrate", *paths, "-o", model, *extra]) == 0
-            return out.getvalue()
-
-        run_measure()  # warm-up
-        t_meas = _median(run_measure, a.repeat)
-        t_cal = _median(lambda: run_calibrate("--validate", "0"), a.repeat)
-        t_loo = _median(run_calibrate, a.repeat)
-        report = run_calibrate()
-    print("4 synthetic harps of 3504x2336 (8 Mpx), 0/45/90/135 degrees, median of "
-          f"{a.repeat}")
-    print("| what | time (s) | ratio to measure |")
-    print("|---|---|---|")
-    print(f"| measure the 4 photos (baseline) | {t_meas:.2f} | 1.00 |")
-    print(f"| calibrate --validate 0 (measure + fit) | {t_cal:.2f} | {t_cal / t_meas:.2f} |")
-    print(f"| calibrate, default leave-one-out validation | {t_loo:.2f} | {t_loo / t_meas:.2f} |")
-    print()
-    print(report.strip())
+        rows, report = _table("4 synthetic harps of 3504x2336 (8 Mpx), 0/45/90/135 degrees",
+                              paths, model, a.repeat)
+        print("\n".join(rows))
+        print()
+        print(report.strip())
+        grid = Path(a.data) / "discorpy" / "line_pattern_01.jpg"
+        if not grid.exists():
+            grid = Path("/work/shared/data/discorpy/line_pattern_01.jpg")
+        if grid.exists():
+            rows, report = _table(f"discorpy line grid {grid.name} (one photo)", [str(grid)],
+                                  model, a.repeat)
+            print()
+            print("\n".join(rows))
+            print()
+            print(report.strip())
+        else:
+            print(f"\n{grid}: absent, line-grid timing skipped")
     return 0
 
 
