@@ -30,12 +30,18 @@ constrained everywhere: with a single orientation the fit is refused (--allow-si
 overrides), and a coverage map of the frame shows what the lines leave unseen. Straightness
 cannot see a homography of the corrected image: compare models modulo a homography.
 
-With several photos, each is held out in turn (--validate, default: leave-one-out; K groups the
-photos into K folds; 0 turns it off): the report shows per photo its straightness before the fit,
-in-sample after the fit, and held out (fitted without it). With one photo its lines are split in
-two halves instead.
+The model is chosen by prediction (--model auto, default): every candidate (poly of degree 3 to
+11, the OpenCV family with thin prism, with and without its rational terms, radial with
+tangential terms, division) is fitted without some of the lines and scored on them. Lines are
+held out by whole orientations (the photos grouped by string direction, one group left out at a
+time), which is what a new photo asks of a model; where the set cannot afford that (a
+polynomial needs 4 orientations in every training fold), by photos, then by alternate lines,
+and the table says so. The table gives every candidate's predicted error on a new photo (mean
+line RMS of its held-out lines); the per-photo table, each photo's straightness before the fit,
+in-sample after it, and held out (corrected by a model fitted without it). --validate 0 skips
+the validation (auto then keeps the polynomial of BIC degree where its predicted uncertainty
+stays below 0.2 px, else radial with tangential terms).
 """
-
 
 
 def fmt8(v: float | None) -> str:
@@ -49,19 +55,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="model file to write (calharp.model/1)")
     p.add_argument("--model", choices=("auto", "poly", "radial", "division", "opencv"),
                    default="auto",
-                   help="model family (default: auto = poly where the lines constrain it, i.e. "
-                        "its predicted uncertainty stays below 0.2 px over the frame, else "
-                        "radial with tangential terms, and say why)")
+                   help="model family (default: auto = the candidate that best predicts "
+                        "held-out orientations, else photos, else lines; see above)")
     p.add_argument("--degree", default="auto",
                    help="total degree of the poly model, odd 3..11, or 'auto' (default): the "
-                        "degree of lowest BIC up to 11 with 4 or more line orientations, else "
-                        "the degree that best predicts held-out lines")
+                        "degree that best predicts held-out lines (BIC with --validate 0)")
     p.add_argument("--tangential", action="store_true",
                    help="radial model: also fit p1, p2 (default: off)")
-    p.add_argument("--terms", default="brown", choices=("radial", "brown", "rational", "full"),
-                   help="opencv model: coefficients fitted (default: brown = k1..k3, p1, p2)")
+    p.add_argument("--terms", default="brown",
+                   choices=("radial", "brown", "prism", "rational", "full"),
+                   help="opencv model: coefficients fitted (default: brown = k1..k3, p1, p2; "
+                        "prism adds s1..s4; rational adds k4..k6; full is all twelve)")
     p.add_argument("--validate", default="loo", metavar="K",
-                   help="cross-validation: 'loo' (leave one photo out, default), K folds, or 0")
+                   help="validation: 'loo' (default: held-out orientations, else photos, else "
+                        "lines), K folds of photos for the chosen model, or 0 (none)")
     p.add_argument("--lines", choices=("centres", "edges"), default="centres",
                    help="fit the strings' centre lines (default: the two edges of a thin string "
                         "push each other apart by an amount that varies with its image width; "
@@ -79,6 +86,65 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="DIR",
                    help="write a picture of the fitted correction field (DIR/<model>_field.png)")
     add_measurement_group(p)
+
+
+def coverage_text(counts: Any) -> str:
+    """A coverage map (`calharp.fit.coverage_map`) as a small table, ``.`` for empty cells."""
+    ny, nx = counts.shape
+    width = max(4, len(str(int(counts.max()))) + 1)
+    rows = [f"coverage: line points per cell ({nx} x {ny} cells of the frame, top row first)"]
+    for row in counts:
+        rows.append("".join(f"{c:>{width}d}" if c else f"{'.':>{width}}" for c in row))
+    return "\n".join(rows)
+
+
+def candidates_table(scores: Any) -> str:
+    """The candidates of a model choice and their predicted error on a new photo."""
+    out = [f"{'candidate':<14} {'held out by':<13} {'folds':>5} {'predicted':>10}   "
+           "(mean line RMS of held-out lines, px)"]
+    for s in scores:
+        mark = "  <- chosen" if s.chosen else ""
+        out.append(f"{s.name:<14} {s.split or '-':<13} {s.n_folds:>5} "
+                   f"{fmt(s.held_out_mean_line_rms_px, 4, 10)}{mark}")
+        if s.note and s.split is None:
+            out.append(f"{'':<14} {s.note}")
+    return "\n".join(out)
+
+
+def print_report(cal: Any, what: str, output: str) -> None:
+    """The calibrate report: tables on stdout; warnings, notes, coverage on stderr."""
+    fit = cal.fit
+    for w in fit.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    cv = cal.cross_validation
+    for n in list(fit.notes) + list(cal.notes) + (list(cv.notes) if cv else []):
+        print(f"note: {n}", file=sys.stderr)
+    print(coverage_text(fit.coverage), file=sys.stderr)
+    if cal.candidates:
+        print(candidates_table(cal.candidates))
+    print(f"{'photo':<28} {'lines':>5} {'dropped':>7} {'before':>9} {'fit':>9} {'held-out':>9}"
+          f"   pooled RMS before / fit: {'':>4} [px]")
+    for ph in cal.photos:
+        name = Path(ph.path or "?").name
+        print(f"{name[:28]:<28} {ph.n_lines:>5} {ph.n_dropped:>7} "
+              f"{fmt8(ph.before.mean_line_rms_px):>9} {fmt8(ph.in_sample.mean_line_rms_px):>9} "
+              f"{fmt8(ph.held_out_mean_line_rms_px):>9}   {fmt8(ph.before.rms_px)} / "
+              f"{fmt8(ph.in_sample.rms_px)}")
+    how = {"orientations": "without the photos of its orientation",
+           "photos": "without this photo",
+           "lines": "without alternate lines of every photo"}.get(cv.split if cv else "", "")
+    print("(mean line RMS of the fitted lines, px" + (f"; held-out: corrected by a model fitted "
+                                                      f"{how})" if how else ")"))
+    degree = (f" degree {cal.model.degree} ({cal.degree_chosen_by})"
+              if hasattr(cal.model, "degree") else "")
+    if cal.model_chosen_by != "given":
+        print(f"model: {cal.model_chosen_by}", file=sys.stderr)
+    print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {what}, {fit.n_points} points, "
+          f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
+          f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
+          f"{cal.n_fits} fits; model written to {output}")
+    for j in fit.dropped_lines:
+        print(f"  dropped: {cal.labels[j]}", file=sys.stderr)
 
 
 def run(a: argparse.Namespace) -> int:
@@ -105,52 +171,24 @@ def run(a: argparse.Namespace) -> int:
         extra["tangential"] = a.tangential
     elif a.model == "opencv":
         extra["opencv_terms"] = a.terms
-    command = "calharp calibrate " + shlex.join(a.argv)
+    validate: str | int = a.validate if a.validate == "loo" else int(a.validate)
     try:
-        cal = calibrate(inputs, model=a.model, degree=a.degree,
-                        lines=a.lines, fit_t=a.fit_t, validate=a.validate, params=params,
-                        command=command, **extra)
+        cal = calibrate(inputs, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
+                        validate=validate, params=params, **extra)
     except InputError as exc:
         raise InputError(str(exc).replace("allow_single_orientation=True",
                                           "--allow-single-orientation")) from None
     for e in cal.errors:
         print(f"calharp calibrate: {e}", file=sys.stderr)
-    fit = cal.fit
-    save_model(cal.model, a.output, command=command)
-    for w in fit.warnings:
-        print(f"warning: {w}", file=sys.stderr)
-    for n in fit.notes + (cal.cross_validation.notes if cal.cross_validation else ()):
-        print(f"note: {n}", file=sys.stderr)
-    print(fit.coverage_text, file=sys.stderr)
-    print(f"{'photo':<28} {'lines':>5} {'dropped':>7} {'before':>9} {'fit':>9} {'held-out':>9}"
-          f"   pooled RMS before / fit: {'':>4} [px]")
-    for ph in cal.photos:
-        name = Path(ph.path or "?").name
-        print(f"{name[:28]:<28} {ph.n_lines:>5} {ph.n_dropped:>7} "
-              f"{fmt8(ph.before.mean_line_rms_px):>9} {fmt8(ph.in_sample.mean_line_rms_px):>9} "
-              f"{fmt8(ph.held_out_mean_line_rms_px):>9}   {fmt8(ph.before.rms_px)} / "
-              f"{fmt8(ph.in_sample.rms_px)}")
-    print("(mean line RMS of the fitted lines, px; held-out: corrected by a model fitted "
-          "without this photo)")
-    degree = (f" degree {cal.model.degree} ({cal.degree_chosen_by})"
-              if hasattr(cal.model, "degree") else "")
-    if cal.model_chosen_by != "given":
-        print(f"model: {cal.model_chosen_by}", file=sys.stderr)
-    print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {a.lines}, {fit.n_points} points, "
-          f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
-          f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
-          f"model written to {a.output}")
-    for j in fit.dropped_lines:
-        print(f"  dropped: {cal.labels[j]}", file=sys.stderr)
+    # the provenance is the caller's: the command line that made the model file
+    save_model(cal.model, a.output, command="calharp calibrate " + shlex.join(a.argv))
+    print_report(cal, a.lines, a.output)
     if a.json:
         write_json_atomic(a.json, {**cal.to_dict(), "model": str(a.output)})
     if a.plot:
         from ..plot import plot_field
 
-        out = field_png
-        plot_field(cal.model, cal.model.image_size, out,
+        plot_field(cal.model, cal.model.image_size, field_png,
                    title=f"{cal.model.type_name} correction (modulo a homography)")
-        print(f"field picture: {out}", file=sys.stderr)
+        print(f"field picture: {field_png}", file=sys.stderr)
     return EXIT_FAILED if cal.errors else EXIT_OK
-
-
