@@ -76,10 +76,9 @@ def test_leave_one_photo_out_every_fold(six_photos, capsys):
         assert ho <= 0.01, f"fold {k} ({ANGLES[k]} deg, {name}): {ho:.4f} px"
         assert not name.startswith("poly") or ANGLES.count(ANGLES[k]) > 1
         assert split == "orientations"
-    # where 45 or 135 is held out, the training set has 3 orientations: the polynomial is not
-    # even scored, and says why
-    unique = [rows[k] for k in (1, 3)]
-    for row in unique:
+    # the training sets hold 3 or 4 orientations: the polynomial cannot be scored on held-out
+    # orientations, so it is not fitted in the folds, and says why
+    for row in rows:
         assert np.isnan(row[4]["poly 7"])
 
 
@@ -111,7 +110,7 @@ def test_choice_counts_fits_and_reuses_the_full_fit():
     assert one.n_fits == 3 and one.cross_validation.split == "lines"
     assert one.cross_validation.n_fits == 2
     auto = choose_model(lines, default_candidates(), image_size=(1200, 900))
-    assert auto.name in ("radial", "opencv prism", "opencv full")
+    assert auto.name in ("radial", "opencv prism")
     assert auto.scores[[s.name for s in auto.scores].index(auto.name)].split == "orientations"
 
 

@@ -90,7 +90,8 @@ def _n_orientations(gidx: np.ndarray) -> int:
 
 
 def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | None = None,
-               held_out: Sequence[int] | None = None) -> FoldPlan:
+               held_out: Sequence[int] | None = None,
+               positions: Sequence[int] | None = None) -> FoldPlan:
     """Hold out lines by orientation group, photo or alternate line (see the module notes).
 
     Parameters
@@ -103,6 +104,9 @@ def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | 
         With "photos": group the photos into this many folds (default one per photo).
     held_out : sequence of int, optional
         With "photos": hold out these photos only (one fold).
+    positions : sequence of int, optional
+        With "lines": each line's rank among the lines of its photo as measured (default: its
+        rank in `lines`), so that the alternation does not depend on the lines a fit dropped.
 
     Returns
     -------
@@ -128,6 +132,8 @@ def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | 
             nf = len(uniq) if folds is None else max(1, min(int(folds), len(uniq)))
             assign = {u: k % nf for k, u in enumerate(uniq)}
             fold_of = np.array([assign[int(i)] for i in images])
+    elif positions is not None:
+        fold_of = np.asarray(positions, dtype=int) % 2
     else:
         fold_of = np.empty(len(lines), dtype=int)
         for u in uniq:
@@ -139,11 +145,22 @@ def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | 
     return FoldPlan(level, fold_of, weak, n_folds)
 
 
-def auto_plan(lines: Sequence[LineObs], need: int) -> tuple[FoldPlan, str | None]:
+def positions_in_photos(lines: Sequence[LineObs], idx: Sequence[int]) -> np.ndarray:
+    """Rank of each line ``lines[idx[k]]`` among the lines of its photo in `lines`."""
+    images = np.array([o.image for o in lines])
+    rank = np.empty(len(lines), dtype=int)
+    for u in np.unique(images):
+        sel = np.flatnonzero(images == u)
+        rank[sel] = np.arange(sel.size)
+    return rank[np.asarray(idx, dtype=int)]
+
+
+def auto_plan(lines: Sequence[LineObs], need: int,
+              positions: Sequence[int] | None = None) -> tuple[FoldPlan, str | None]:
     """The strongest affordable split, and a note when it is not by orientations."""
     tried = []
     for level in LEVELS:
-        plan = plan_folds(lines, level, need)
+        plan = plan_folds(lines, level, need, positions=positions)
         if plan.affordable:
             break
         if plan.n_folds < 2:
@@ -189,17 +206,19 @@ class FoldScores:
 
 
 FOLD_MAX_NFEV = 60
-"""Cap on the evaluations of each LM stage in a fold: a family that cannot follow the lens
-(an implicit OpenCV map folding over the frame) would otherwise spend hundreds of evaluations
-failing, while a family that can converges in 5 to 30."""
+"""Cap on the evaluations of each LM stage of a physical model in a fold: a family that cannot
+follow the lens (an implicit OpenCV map folding over the frame) would otherwise spend hundreds
+of evaluations failing, while a family that can converges in 5 to 30. The polynomial is not
+capped (a strong lens takes it more)."""
 
 
 def fold_options(options: FitOptions) -> FitOptions:
     """Options of a fold fit: no outlier rejection (the full fit's decisions are reused), no
-    diagnostics, the fold may hold fewer orientations than the full set, and LM is capped at
-    `FOLD_MAX_NFEV` evaluations per stage."""
+    diagnostics, the fold may hold fewer orientations than the full set, and the physical
+    models' LM is capped at `FOLD_MAX_NFEV` evaluations per stage."""
+    cap = options.max_nfev or (None if options.is_poly else FOLD_MAX_NFEV)
     return replace(options, robust=False, diagnostics=False, allow_single_orientation=True,
-                   max_nfev=options.max_nfev or FOLD_MAX_NFEV)
+                   max_nfev=cap)
 
 
 def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[FitOptions],
@@ -395,14 +414,15 @@ def cross_validate(
     kl = [o for _, o in kept]
     need = needed_orientations(opts)
     notes = ["held-out figures use the lines and points the full fit kept"]
+    pos = positions_in_photos(obs, idx)
     if held_out is not None or (split == "photos" and folds is not None):
         plan = plan_folds(kl, "photos", need, folds=folds, held_out=held_out)
     elif split == "auto":
-        plan, note = auto_plan(kl, need)
+        plan, note = auto_plan(kl, need, pos)
         if note:
             notes.append(note)
     else:
-        plan = plan_folds(kl, split, need, folds=folds)
+        plan = plan_folds(kl, split, need, folds=folds, positions=pos)
     if plan.weak and split != "auto":
         notes.append(f"WARNING: training folds with fewer than {need} line orientations "
                      f"(fold, orientations) {list(plan.weak)}: their held-out figures mostly "

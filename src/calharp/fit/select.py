@@ -1,15 +1,16 @@
 """Choosing the model by prediction: each candidate is scored on lines it was not fitted to.
 
 Candidates: the polynomial degrees, the OpenCV family (radial k1..k3, tangential p1, p2, thin
-prism s1..s4; and with the rational k4..k6), Brown's radial model with tangential terms, and the
-division model. Each is scored by the held-out mean line RMS on the strongest split the set
-affords it (`calharp.fit.crossval`): whole orientations, else photos, else lines. The choice
-ranks a candidate scored on held-out orientations above one that could only be scored on a
-weaker split (a polynomial needs 4 orientations in every training fold, so a set of exactly 4
-cannot tell how it predicts an orientation it has not seen: a polynomial fitted without one
-orientation does not predict it), then by the score. A candidate that the whole set cannot
-constrain (a polynomial with fewer than 4 orientations) is reported but not chosen, unless it
-is the only family asked for.
+prism s1..s4), Brown's radial model with tangential terms, and the division model. Each is
+scored by the held-out mean line RMS on the strongest split the set affords it
+(`calharp.fit.crossval`): whole orientations, else photos, else lines. The choice ranks a
+candidate scored on held-out orientations above one that could only be scored on a weaker split
+(a polynomial needs 4 orientations in every training fold, so a set of exactly 4 cannot tell how
+it predicts an orientation it has not seen, and a polynomial fitted without one orientation
+does not predict it), then by the score; a candidate that could only be scored on a weaker
+split is therefore not fitted at all. A candidate that the whole set cannot constrain (a
+polynomial with fewer than 4 orientations) is reported but not chosen, unless no candidate is
+constrained.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from .crossval import (
     CrossValidation,
     FoldPlan,
     auto_plan,
+    positions_in_photos,
     rows_from_scores,
     score_folds,
 )
@@ -50,9 +52,11 @@ def default_candidates(base: FitOptions | None = None, *, model: str = "auto",
                        degree: int | str = "auto") -> list[Candidate]:
     """The candidates for ``calharp calibrate --model MODEL --degree DEGREE``.
 
-    "auto": poly of degrees 3..11, ``opencv prism`` (k1..k3, p1, p2, s1..s4), ``opencv full``
-    (with k4..k6), ``radial`` (k1..k3, p1, p2) and ``division`` (k1, k2). A family: that family
-    (poly: the degrees 3..11 when `degree` is "auto", else that degree).
+    "auto": poly of degrees 3..11, ``opencv prism`` (k1..k3, p1, p2, s1..s4), ``radial``
+    (k1..k3, p1, p2) and ``division`` (k1, k2). The rational k4..k6 are left to
+    ``model="opencv", opencv_terms="full"``: at zero they are degenerate with k1..k3, so they
+    need a second stage, which doubled the cost of the choice and never won on harp sets.
+    A family: that family (poly: the degrees 3..11 when `degree` is "auto", else that degree).
     """
     b = base or FitOptions()
     out: list[Candidate] = []
@@ -61,7 +65,6 @@ def default_candidates(base: FitOptions | None = None, *, model: str = "auto",
         out += [Candidate(f"poly {d}", replace(b, model="poly", degree=d)) for d in degs]
     if model == "auto":
         out += [Candidate("opencv prism", replace(b, model="opencv", opencv_terms="prism")),
-                Candidate("opencv full", replace(b, model="opencv", opencv_terms="full")),
                 Candidate("radial", replace(b, model="radial", tangential=True)),
                 Candidate("division", replace(b, model="division"))]
     elif model == "radial":
@@ -213,6 +216,7 @@ def choose_model(
     kept = reference.kept_lines(obs)
     idx = [i for i, _ in kept]
     kl = [o for _, o in kept]
+    pos = positions_in_photos(obs, idx)
     n_groups = _n_groups(kl)
     constrained = [n_groups >= needed_orientations(c.options) for c in candidates]
     score_all = not any(constrained)
@@ -220,13 +224,23 @@ def choose_model(
 
     plans: dict[int, tuple[FoldPlan, str | None]] = {}
     scores_of: dict[int, Any] = {}
+    skipped: dict[int, str] = {}
     if validate and (len({o.image for o in kl}) >= 2 or len(kl) >= 4):
         by_level: dict[tuple, list[int]] = {}
         for k, c in enumerate(candidates):
-            if not (constrained[k] or score_all):
+            if constrained[k] or score_all:
+                plans[k] = auto_plan(kl, needed_orientations(c.options), pos)
+        strongest = min((LEVELS.index(p.level) for p, _ in plans.values()), default=0)
+        for k in list(plans):
+            level = LEVELS.index(plans[k][0].level)
+            if level > strongest:
+                # ranked below every candidate scored on the stronger split: it cannot be
+                # chosen, so it is not fitted
+                skipped[k] = (f"not scored: the set affords it held-out {plans[k][0].level} "
+                              f"only, a weaker split than the {LEVELS[strongest]} the others "
+                              f"are scored on ({plans[k][1]})")
+                del plans[k]
                 continue
-            need = needed_orientations(c.options)
-            plans[k] = auto_plan(kl, need)
             key = (plans[k][0].level, tuple(plans[k][0].fold_of.tolist()))
             by_level.setdefault(key, []).append(k)
         for ks in by_level.values():
@@ -250,14 +264,10 @@ def choose_model(
         reason = (f"{candidates[best].name}: predicts held-out lines (by {plans[best][0].level}) "
                   f"to {s.mean_line_rms_px:.4f} px mean line RMS, the best of "
                   f"{len(eligible)} candidates scored")
-        weaker = [k for k in eligible if rank(k)[0] > rank(best)[0]
-                  and scores_of[k].mean_line_rms_px < s.mean_line_rms_px]
-        if weaker:
-            w = min(weaker, key=lambda k: scores_of[k].mean_line_rms_px)
-            notes.append(f"{candidates[w].name} predicts held-out {plans[w][0].level} better "
-                         f"({scores_of[w].mean_line_rms_px:.4f} px), but the set cannot tell how "
-                         f"it predicts an orientation it has not seen ({plans[w][1]}); "
-                         f"photograph more orientations to let it compete, or ask for it")
+        if skipped:
+            notes.append(f"{', '.join(candidates[k].name for k in skipped)}: not scored, the "
+                         f"set cannot tell how they predict held-out {plans[best][0].level}; "
+                         "photograph more orientations to let them compete, or ask for one")
     else:
         best = next((k for k in range(len(candidates)) if constrained[k]), 0)
         reason = (f"{candidates[best].name}: " + ("no validation" if not scores_of else
@@ -277,8 +287,9 @@ def choose_model(
         s = scores_of.get(k)
         note = None
         if s is None:
-            note = (f"not scored: the set has {n_groups} line orientation(s), the family needs "
-                    f"{needed_orientations(c.options)}") if not constrained[k] else None
+            note = skipped.get(k) or ((
+                f"not scored: the set has {n_groups} line orientation(s), the family needs "
+                f"{needed_orientations(c.options)}") if not constrained[k] else None)
             out_scores.append(CandidateScore(c.name, None, 0, float("nan"), float("nan"), (),
                                              constrained[k], k == best, note))
             continue
