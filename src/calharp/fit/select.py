@@ -236,9 +236,10 @@ def choose_model(
             if level > strongest:
                 # ranked below every candidate scored on the stronger split: it cannot be
                 # chosen, so it is not fitted
-                skipped[k] = (f"not scored: the set affords it held-out {plans[k][0].level} "
-                              f"only, a weaker split than the {LEVELS[strongest]} the others "
-                              f"are scored on ({plans[k][1]})")
+                need = needed_orientations(candidates[k].options)
+                skipped[k] = (f"not scored: with {need} orientations needed in every training "
+                              f"fold it can only be held out by {plans[k][0].level}, a weaker "
+                              f"split than by {LEVELS[strongest]}")
                 del plans[k]
                 continue
             key = (plans[k][0].level, tuple(plans[k][0].fold_of.tolist()))
