@@ -188,9 +188,10 @@ def choose_model(
 
     Notes
     -----
-    One robust fit (a polynomial of degree 7 when several candidates compete, else the one
-    candidate) decides which lines and points are outliers; every fold fit reuses its decisions
-    instead of repeating the rejection. The chosen candidate is then fitted to all lines with
+    One robust fit (a polynomial of degree 7 when several candidates compete on 4 or more
+    orientations, else the first physical candidate, or the one candidate) decides which lines
+    and points are outliers; every fold fit reuses its decisions instead of repeating the
+    rejection. The chosen candidate is then fitted to all lines with
     outlier rejection and diagnostics (unless it is the reference itself).
     """
     obs = as_lines(lines)
@@ -200,7 +201,8 @@ def choose_model(
     ref_cand = candidates[0]
     n_fits = 0
     if reference is None:
-        if len(candidates) > 1:
+        physical = [c for c in candidates if not c.options.is_poly]
+        if len(candidates) > 1 and (_n_groups(obs) >= 4 or not physical):
             # outliers are judged by a flexible model (so that a family's misfit is not taken
             # for outliers): the polynomial of degree 7, or the highest degree asked for below
             ref_deg = min(max((c.options.degree for c in polys), default=7), 7)
@@ -211,6 +213,9 @@ def choose_model(
                 reference = fit_model(obs, ref_opts, image_size=image_size)
             ref_cand = None
         else:
+            # one candidate; or fewer than 4 orientations, where a polynomial is unconstrained
+            # (and its LM wanders): the first physical model judges the outliers
+            ref_cand = physical[0] if len(candidates) > 1 else candidates[0]
             reference = fit_model(obs, ref_cand.options, image_size=image_size)
         n_fits += 1
     kept = reference.kept_lines(obs)
