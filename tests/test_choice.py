@@ -192,3 +192,35 @@ def test_lineobs_in_choice_keeps_labels():
     ch = choose_model(lines, default_candidates(model="division"), image_size=SIZE)
     assert ch.name == "division" and ch.cross_validation.split == "orientations"
     assert len(ch.cross_validation.rows) == 3
+
+
+def test_calibrate_command_reports_every_candidate(tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from calharp.cli import main
+
+    lens = _lens()
+    paths = []
+    for k, a in enumerate((0, 60, 120)):
+        p = tmp_path / f"h{a:03d}.png"
+        cv2.imwrite(str(p), render_harp(W, H, n_strings=8, angle_deg=a, lens=lens, noise=1.0,
+                                        seed=10 + k).image)
+        paths.append(str(p))
+    model, report = tmp_path / "m.json", tmp_path / "r.json"
+    assert main(["calibrate", *paths, "-o", str(model), "--json", str(report)]) == 0
+    out = capsys.readouterr()
+    assert "held out by" in out.out and "<- chosen" in out.out
+    assert "coverage:" in out.err
+    rep = json.loads(report.read_text())
+    names = [c["name"] for c in rep["candidates"]]
+    assert names[:5] == ["poly 3", "poly 5", "poly 7", "poly 9", "poly 11"]
+    chosen = [c for c in rep["candidates"] if c["chosen"]]
+    assert len(chosen) == 1 and chosen[0]["split"] == "orientations"
+    assert rep["predicted_error_px"] == chosen[0]["held_out_mean_line_rms_px"] < 0.01
+    assert rep["validation_split"] == "orientations" and rep["n_fits"] >= 4
+    # 3 orientations: the polynomial is not constrained, and the table says why
+    assert all(c["split"] is None and "needs 4" in c["note"] for c in rep["candidates"][:5])
+    saved = json.loads(model.read_text())
+    assert saved["provenance"]["command"].startswith("calharp calibrate")
