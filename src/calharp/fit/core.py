@@ -203,16 +203,15 @@ def fit_model(lines: Iterable[Any], options: FitOptions | None = None, *,
     rej = Rejection(active=active, masks=masks, dropped_lines=dropped, warnings=warns)
     free_final: list[str] | None = None
 
-    def refit(model: DistortionModel, pk: Packed) -> DistortionModel:
-        nonlocal ladder
-        ladder = []
-        return run_stages(model, pk, opts, False, history)[0]
-
     with _warnings.catch_warnings(), blas_limits():
         _warnings.simplefilter("ignore", RuntimeWarning)
         current, free_final, ladder = run_stages(current, Packed(obs, active, masks), opts, True,
                                                  history)
-        current, pk = reject_outliers(current, obs, rej, opts, refit)
+        n_stages = len(history)
+        current, pk = reject_outliers(
+            current, obs, rej, opts, lambda m, p: run_stages(m, p, opts, False, history)[0])
+        if len(history) > n_stages:  # refitted on fewer points: the ladder is not theirs
+            ladder = []
         return _result(current, obs, pk, rej, groups, free_final, ladder, history, notes, opts,
                        size, t_start)
 
