@@ -17,7 +17,8 @@ the corners by 40 px, SNR 100) as PNG files, then times in this one process (med
 Then the same three on the discorpy line grid (``discorpy/line_pattern_01.jpg`` of the shared
 data, one photo with lines of two directions; skipped when absent).
 
-It prints the times, the ratios to the baseline (targets: <= 1.3 on the harps and <= 1.5 on the
+It prints the wall and CPU times (the CPU time of this process is the steadier figure on a
+loaded machine), the ratios to the baseline (targets: <= 1.3 on the harps and <= 1.5 on the
 line grid; the reference program's fit takes 4.5 times one measurement), and the reports.
 """
 
@@ -35,13 +36,19 @@ from pathlib import Path
 import cv2
 
 
-def _median(fn, repeat: int) -> float:
-    out = []
+def _median(fn, repeat: int) -> tuple[float, float]:
+    """Median wall time and median CPU time of this process (all its threads) over `repeat`.
+
+    On a shared, loaded machine the CPU time is the steadier figure: the wall time also counts
+    the time the process waited for a core.
+    """
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def _run_cli(args: list[str]) -> str:
@@ -62,17 +69,19 @@ def _table(title: str, paths: list[str], model: str, repeat: int) -> tuple[list[
             measure_image(p)
 
     run_measure()  # warm-up
-    t_meas = _median(run_measure, repeat)
-    t_cal = _median(lambda: _run_cli(["calibrate", *paths, "-o", model, "--validate", "0"]),
-                    repeat)
-    t_loo = _median(lambda: _run_cli(["calibrate", *paths, "-o", model]), repeat)
+    m_wall, m_cpu = _median(run_measure, repeat)
+    c_wall, c_cpu = _median(lambda: _run_cli(["calibrate", *paths, "-o", model, "--validate",
+                                              "0"]), repeat)
+    d_wall, d_cpu = _median(lambda: _run_cli(["calibrate", *paths, "-o", model]), repeat)
     report = _run_cli(["calibrate", *paths, "-o", model])
     rows = [f"{title}, median of {repeat}",
-            "| what | time (s) | ratio to measure |", "|---|---|---|",
-            f"| measure (baseline) | {t_meas:.2f} | 1.00 |",
-            f"| calibrate --validate 0 (measure + fit) | {t_cal:.2f} | {t_cal / t_meas:.2f} |",
-            f"| calibrate, default (model chosen by prediction) | {t_loo:.2f} | "
-            f"{t_loo / t_meas:.2f} |"]
+            "| what | wall (s) | ratio to measure | CPU (s) | CPU ratio to measure |",
+            "|---|---|---|---|---|",
+            f"| measure (baseline) | {m_wall:.2f} | 1.00 | {m_cpu:.2f} | 1.00 |",
+            f"| calibrate --validate 0 (measure + fit) | {c_wall:.2f} | {c_wall / m_wall:.2f} | "
+            f"{c_cpu:.2f} | {c_cpu / m_cpu:.2f} |",
+            f"| calibrate, default (model chosen by prediction) | {d_wall:.2f} | "
+            f"{d_wall / m_wall:.2f} | {d_cpu:.2f} | {d_cpu / m_cpu:.2f} |"]
     return rows, report
 
 
