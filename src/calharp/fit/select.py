@@ -198,7 +198,7 @@ def choose_model(
     if not candidates:
         raise ValueError("no candidate models given")
     polys = [c for c in candidates if c.options.is_poly and isinstance(c.options.degree, int)]
-    ref_cand = candidates[0]
+    ref_cand = candidates[0] if len(candidates) == 1 else None  # whose fit the reference is
     n_fits = 0
     if reference is None:
         physical = [c for c in candidates if not c.options.is_poly]
