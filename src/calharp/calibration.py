@@ -307,16 +307,26 @@ def calibrate(
 def _fit_without_validation(obs: list[Any], size: tuple[int, int], base: Any, model: str,
                             degree: int | str) -> tuple[Any, str, int]:
     """Without validation: the family asked for; for "auto", the polynomial of BIC degree where
-    its predicted uncertainty stays below ``max_field_sigma_px``, else the radial model with
-    tangential terms (whose structure the lines can pin down)."""
+    the lines hold 4 orientations and its predicted uncertainty stays below
+    ``max_field_sigma_px``, else the radial model with tangential terms (whose structure the
+    lines can pin down)."""
     import warnings
 
     from .fit import fit_model
+    from .fit.lines import orientation_groups, orientations_deg
 
     family = "poly" if model == "auto" else model
     opts = replace(base, model=family, degree=degree if family == "poly" else base.degree)
     if model != "auto":
         return fit_model(obs, opts, image_size=size), "given", 1
+    n_groups = len(orientation_groups(orientations_deg(obs)))
+    if n_groups < 4:
+        # fewer than 4 orientations cannot constrain a polynomial: not even tried
+        ropts = replace(base, model="radial", tangential=True)
+        return fit_model(obs, ropts, image_size=size), (
+            f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a polynomial "
+            f"({n_groups} line orientations, 4 needed; no validation: the model was not chosen "
+            "by prediction)"), 1
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fit = fit_model(obs, opts, image_size=size)
