@@ -34,10 +34,33 @@ __all__ = [
     "lines_png_size",
     "residual_page_paths",
     "CMAP",
+    "FIELD_CMAP",
+    "field_samples",
+    "draw_field",
+    "line_profile",
+    "magnified",
+    "label_anchor",
+    "line_label",
+    "rms_norm",
+    "colormap",
+    "hex_colour",
+    "dimmed",
+    "fmt_px",
 ]
 
+# -- the shared style (the figures here and the HTML report of calharp.report) --------------
 #: Perceptual colour map of the line RMS, shared by all figures.
 CMAP = "viridis"
+#: Colour map of a displacement magnitude (correction fields, uncertainty).
+FIELD_CMAP = "magma"
+#: Arrows drawn over a field map.
+ARROW_COLOUR = "cyan"
+#: Raw edge points and reference lines.
+GREY = "0.55"
+#: Width of a detected line, its black outline each side (output pixels), and the dash of a line
+#: paired with no other (in line widths): the two edges of a thin string stay apart and the
+#: string shows between them.
+LINE_PX, OUTLINE_PX, UNPAIRED_DASH = 1.8, 0.6, (4, 2.5)
 DPI = 100
 # Margins of the lines figure around the photo, in output pixels.
 _ML, _MR, _MT, _MB = 8, 118, 64, 8
@@ -45,7 +68,7 @@ _PER_PAGE = 48
 
 
 # -- helpers ------------------------------------------------------------------------------------
-def _new_figure(width_px: float, height_px: float) -> Figure:
+def new_figure(width_px: float, height_px: float) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -64,7 +87,8 @@ def _name(image_result: ImageResult) -> str:
     return Path(image_result.path).name if image_result.path else "<array>"
 
 
-def _fmt(v: float | None, unit: str = " px") -> str:
+def fmt_px(v: float | None, unit: str = " px") -> str:
+    """A length for a caption: 3 significant digits below 1, fewer above; ``n/a`` if missing."""
     if v is None or not np.isfinite(v):
         return "n/a"
     a = abs(v)
@@ -79,25 +103,29 @@ def _fmt(v: float | None, unit: str = " px") -> str:
     return s + unit
 
 
-def _rms_norm(lines: Sequence[LineResult]) -> Normalize:
+def rms_norm(lines: Sequence[LineResult] | Sequence[float]) -> Normalize:
+    """The colour scale of the line RMS: 0 to the largest RMS of `lines` (or of the values)."""
     from matplotlib.colors import Normalize
 
-    vals = [ln.rms_px for ln in lines if np.isfinite(ln.rms_px)]
+    vals = [float(getattr(ln, "rms_px", ln)) for ln in lines]
+    vals = [v for v in vals if np.isfinite(v)]
     vmax = max(vals) if vals else 1.0
     return Normalize(vmin=0.0, vmax=vmax if vmax > 0 else 1e-3)
 
 
-def _cmap() -> Colormap:
+def colormap(name: str = CMAP) -> Colormap:
+    """A matplotlib colour map by name (the line-RMS map by default)."""
     import matplotlib
 
-    return matplotlib.colormaps[CMAP]
+    return matplotlib.colormaps[name]
 
 
-def _label(ln: LineResult) -> str:
+def line_label(ln: LineResult) -> str:
+    """``id`` of an unpaired line, ``id·s<string>`` of a string's edge."""
     return f"{ln.id}" if ln.string is None else f"{ln.id}\u00b7s{ln.string}"
 
 
-def _break_gaps(xy: np.ndarray, factor: float = 6.0) -> np.ndarray:
+def break_gaps(xy: np.ndarray, factor: float = 6.0) -> np.ndarray:
     """Insert NaN rows where consecutive points are much further apart than usual."""
     if len(xy) < 3:
         return xy
@@ -107,6 +135,34 @@ def _break_gaps(xy: np.ndarray, factor: float = 6.0) -> np.ndarray:
     if cut.size == 0:
         return xy
     return np.insert(xy, cut + 1, np.nan, axis=0)
+
+
+def label_anchor(xy: np.ndarray, polarity: int, width: float, height: float,
+                 px: float = 1.0) -> np.ndarray:
+    """Where the label of a line goes: a little beyond one of its ends, inside the frame.
+
+    The end of larger y (x for near-horizontal lines) for polarity -1, the other end for +1, so
+    the two edges of a string do not overprint. `px` is the size of one output pixel in photo
+    pixels (the label is pushed about 14 output pixels beyond the end).
+    """
+    ok = xy[np.all(np.isfinite(xy), axis=1)]
+    fit_axis = 1 if np.ptp(ok[:, 1]) >= np.ptp(ok[:, 0]) else 0
+    order = np.argsort(ok[:, fit_axis])
+    k = min(len(ok), 40)
+    end = ok[order[-1]] if polarity < 0 else ok[order[0]]
+    inner = ok[order[-k]] if polarity < 0 else ok[order[k - 1]]
+    d = end - inner
+    d = d / (np.hypot(*d) or 1.0)
+    pos = end + d * 14.0 * px
+    pos[0] = np.clip(pos[0], 18.0 * px, width - 18.0 * px)
+    pos[1] = np.clip(pos[1], 10.0 * px, height - 10.0 * px)
+    return pos
+
+
+def hex_colour(rgba: Sequence[float]) -> str:
+    """``#rrggbb`` of a matplotlib RGBA tuple."""
+    r, g, b = (min(255, max(0, round(255 * float(c)))) for c in rgba[:3])
+    return f"#{r:02x}{g:02x}{b:02x}"
 
 
 def _frame_size(image_result: ImageResult, gray: np.ndarray | None) -> tuple[int, int]:
@@ -122,7 +178,7 @@ def _frame_size(image_result: ImageResult, gray: np.ndarray | None) -> tuple[int
     return 640, 480
 
 
-def _display_scale(width: int, height: int, max_size: int, min_size: int) -> float:
+def display_scale(width: int, height: int, max_size: int, min_size: int) -> float:
     long_side = max(width, height)
     if long_side > max_size:
         return max_size / long_side
@@ -140,12 +196,12 @@ def lines_png_size(
     `max_size` (or up to `min_size` for small photos), with fixed margins for the title and the
     colour bar.
     """
-    s = _display_scale(width, height, max_size, min_size)
+    s = display_scale(width, height, max_size, min_size)
     dw, dh = max(1, round(width * s)), max(1, round(height * s))
     return dw + _ML + _MR, dh + _MT + _MB
 
 
-def _dimmed(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
+def dimmed(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
     """The photo as a light, low-contrast float image of dh x dw pixels in [0, 1]."""
     import cv2
 
@@ -205,13 +261,13 @@ def plot_lines(
     from matplotlib.patheffects import withStroke
 
     width, height = _frame_size(image_result, gray_image)
-    s = _display_scale(width, height, max_size, min_size)
+    s = display_scale(width, height, max_size, min_size)
     dw, dh = max(1, round(width * s)), max(1, round(height * s))
     fw, fh = lines_png_size(width, height, max_size=max_size, min_size=min_size)
-    fig = _new_figure(fw, fh)
+    fig = new_figure(fw, fh)
     ax = fig.add_axes((_ML / fw, _MB / fh, dw / fw, dh / fh))
     extent = (-0.5, width - 0.5, height - 0.5, -0.5)
-    bg = (_dimmed(gray_image, dw, dh) if gray_image is not None
+    bg = (dimmed(gray_image, dw, dh) if gray_image is not None
           else np.full((dh, dw), 0.85, dtype=np.float32))
     ax.imshow(bg, cmap="gray", vmin=0.0, vmax=1.0, extent=extent, interpolation="nearest",
               aspect="auto", resample=False)
@@ -220,36 +276,24 @@ def plot_lines(
     ax.set_axis_off()
 
     lines = image_result.lines
-    norm = _rms_norm(lines)
-    cmap = _cmap()
+    norm = rms_norm(lines)
+    cmap = colormap()
     # About 1.8 output pixels of colour inside a 0.6 px black outline each side: the two edges
     # of a thin string stay apart and the string shows between them.
-    lw = 1.8 * 72.0 / DPI
-    outline = [withStroke(linewidth=lw + 1.2 * 72.0 / DPI, foreground="black")]
+    lw = LINE_PX * 72.0 / DPI
+    outline = [withStroke(linewidth=lw + 2 * OUTLINE_PX * 72.0 / DPI, foreground="black")]
     fontsize = 8.5 if max(dw, dh) < 1000 else 10
     for ln in lines:
         xy = ln.raw_points if len(ln.raw_points) >= 2 else ln.points
         if len(xy) < 2:
             continue
-        xy = _break_gaps(np.asarray(xy, dtype=np.float64))
+        xy = break_gaps(np.asarray(xy, dtype=np.float64))
         color = cmap(norm(ln.rms_px))
         ax.plot(xy[:, 0], xy[:, 1], color=color, lw=lw,
-                ls=(0, (4, 2.5)) if ln.string is None else "-",
+                ls=(0, UNPAIRED_DASH) if ln.string is None else "-",
                 path_effects=outline, solid_capstyle="butt", zorder=3)
-        ok = xy[np.all(np.isfinite(xy), axis=1)]
-        # Label at the end of larger y (x for near-horizontal lines) for polarity -1, the other
-        # end for +1, so the two edges of a string do not overprint.
-        fit_axis = 1 if np.ptp(ok[:, 1]) >= np.ptp(ok[:, 0]) else 0
-        order = np.argsort(ok[:, fit_axis])
-        end = ok[order[-1]] if ln.polarity < 0 else ok[order[0]]
-        inner = ok[order[-min(len(ok), 40)]] if ln.polarity < 0 else ok[order[min(len(ok), 40) - 1]]
-        # Push the label a little beyond the end, along the line, kept inside the frame.
-        d = end - inner
-        d = d / (np.hypot(*d) or 1.0)
-        pos = end + d * 14.0 / s
-        pos[0] = np.clip(pos[0], 18.0 / s, width - 18.0 / s)
-        pos[1] = np.clip(pos[1], 10.0 / s, height - 10.0 / s)
-        ax.text(pos[0], pos[1], _label(ln), fontsize=fontsize, ha="center", va="center",
+        pos = label_anchor(xy, ln.polarity, width, height, 1.0 / s)
+        ax.text(pos[0], pos[1], line_label(ln), fontsize=fontsize, ha="center", va="center",
                 zorder=5, color="black",
                 bbox={"boxstyle": "round,pad=0.18", "fc": "white", "ec": color, "lw": 1.2,
                       "alpha": 0.85})
@@ -259,9 +303,9 @@ def plot_lines(
     if image_result.error:
         sub = f"measurement failed: {image_result.error}"
     else:
-        sub = (f"{summ.n_lines} lines, pooled RMS {_fmt(summ.rms_px)}, "
-               f"mean line RMS {_fmt(summ.mean_line_rms_px)}, d_max {_fmt(summ.d_max_px)}, "
-               f"max {_fmt(summ.max_px)}")
+        sub = (f"{summ.n_lines} lines, pooled RMS {fmt_px(summ.rms_px)}, "
+               f"mean line RMS {fmt_px(summ.mean_line_rms_px)}, d_max {fmt_px(summ.d_max_px)}, "
+               f"max {fmt_px(summ.max_px)}")
     fig.text(_ML / fw, 1 - 6 / fh, title, ha="left", va="top", fontsize=12, weight="bold")
     fig.text(_ML / fw, 1 - 26 / fh, sub, ha="left", va="top", fontsize=10, wrap=True)
     fig.text(_ML / fw, 1 - 44 / fh,
@@ -275,7 +319,7 @@ def plot_lines(
 
 
 # -- residuals along each line ------------------------------------------------------------------
-def _line_profile(ln: LineResult) -> dict[str, Any] | None:
+def line_profile(ln: LineResult) -> dict[str, Any] | None:
     """Positions and residuals of the raw and smoothed points to the line of the smoothed ones."""
     sm = np.asarray(ln.points, dtype=np.float64).reshape(-1, 2)
     raw = np.asarray(ln.raw_points, dtype=np.float64).reshape(-1, 2)
@@ -296,6 +340,17 @@ def _line_profile(ln: LineResult) -> dict[str, Any] | None:
         extent.append(float(np.percentile(np.abs(out["raw_r"]), 99.5)))
     out["extent"] = float(max(extent))
     return out
+
+
+def magnified(profile: dict[str, Any], k: float) -> tuple[np.ndarray, np.ndarray]:
+    """A line's TLS segment (2 x 2) and its smoothed points with residuals magnified by `k`.
+
+    `profile` is a :func:`line_profile`; the points are moved to ``k`` times their distance from
+    the TLS line, along its normal (the bow of a line made visible).
+    """
+    fit, s, r = profile["fit"], profile["sm_s"], profile["sm_r"]
+    ends = fit.centroid + np.outer([s.min(), s.max()], fit.direction)
+    return ends, fit.centroid + np.outer(s, fit.direction) + np.outer(k * r, fit.normal)
 
 
 def residual_page_paths(
@@ -357,20 +412,20 @@ def plot_residuals(
     pages = residual_page_paths(path, len(lines), per_page)
     name = _name(image_result)
     if not lines:
-        fig = _new_figure(640, 240)
+        fig = new_figure(640, 240)
         msg = (f"measurement failed: {image_result.error}" if image_result.error
                else "no line detected")
         fig.text(0.5, 0.6, f"{name}: residuals", ha="center", fontsize=12, weight="bold")
         fig.text(0.5, 0.4, msg, ha="center", fontsize=10, wrap=True)
         return [_save(fig, pages[0])]
 
-    profiles = [_line_profile(ln) for ln in lines]
+    profiles = [line_profile(ln) for ln in lines]
     extents = np.array([p["extent"] for p in profiles if p is not None and p["extent"] > 0])
     common = None
     if extents.size and float(np.max(extents)) <= 5.0 * float(np.median(extents)):
         common = 1.08 * float(np.max(extents))
-    norm = _rms_norm(lines)
-    cmap = _cmap()
+    norm = rms_norm(lines)
+    cmap = colormap()
     summ = image_result.summary
     written = []
     for k, page in enumerate(pages):
@@ -383,7 +438,7 @@ def plot_residuals(
             map_h = int(min(560, max(300, ncols * pw * 0.5 * fh0 / fw0)))
         head = 86
         fw, fh = ncols * pw + 80, nrows * ph + head + 50 + map_h
-        fig = _new_figure(fw, fh)
+        fig = new_figure(fw, fh)
         gs = fig.add_gridspec(nrows, ncols, left=70 / fw, right=1 - 10 / fw,
                               bottom=50 / fh, top=1 - (head + map_h) / fh,
                               hspace=0.55, wspace=0.28)
@@ -397,8 +452,8 @@ def plot_residuals(
                 ax.tick_params(labelleft=False)
             ax.axhline(0.0, color="0.6", lw=0.6, zorder=1)
             # A plain text rather than set_title: title placement costs a layout pass per axes.
-            ax.text(0.5, 1.03, f"{_label(ln)}  rms {_fmt(ln.rms_px, '')}  p2p "
-                    f"{_fmt(ln.peak_to_peak_px, '')}", fontsize=7.5, ha="center",
+            ax.text(0.5, 1.03, f"{line_label(ln)}  rms {fmt_px(ln.rms_px, '')}  p2p "
+                    f"{fmt_px(ln.peak_to_peak_px, '')}", fontsize=7.5, ha="center",
                     va="bottom", transform=ax.transAxes)
             if prof is None:
                 ax.text(0.5, 0.5, "too few points", ha="center", va="center",
@@ -407,7 +462,7 @@ def plot_residuals(
             color = cmap(norm(ln.rms_px))
             if len(prof["raw_s"]):
                 o = np.argsort(prof["raw_s"], kind="stable")
-                xy = _break_gaps(np.column_stack([prof["raw_s"][o] - prof["s0"],
+                xy = break_gaps(np.column_stack([prof["raw_s"][o] - prof["s0"],
                                                   prof["raw_r"][o]]), factor=8.0)
                 ax.plot(xy[:, 0], xy[:, 1], color="0.55", lw=0.5, zorder=2)
             if len(prof["sm_s"]):
@@ -421,13 +476,13 @@ def plot_residuals(
         first, last = chunk[0], chunk[-1]
         page_note = (f"page {k + 1}/{len(pages)}: lines {lines[first].id}-{lines[last].id} "
                      f"of {len(lines)}; " if len(pages) > 1 else "")
-        yr = (f"common y range \u00b1{_fmt(common)}" if common is not None
+        yr = (f"common y range \u00b1{fmt_px(common)}" if common is not None
               else "y range per panel (lines differ a lot)")
         fig.text(10 / fw, 1 - 6 / fh, f"{name}: residuals to each line's TLS line", ha="left",
                  va="top", fontsize=12, weight="bold")
         fig.text(10 / fw, 1 - 26 / fh,
-                 f"{summ.n_lines} lines, pooled RMS {_fmt(summ.rms_px)}, d_max "
-                 f"{_fmt(summ.d_max_px)}; grey: raw edge points, colour (line RMS): smoothed "
+                 f"{summ.n_lines} lines, pooled RMS {fmt_px(summ.rms_px)}, d_max "
+                 f"{fmt_px(summ.d_max_px)}; grey: raw edge points, colour (line RMS): smoothed "
                  "points", ha="left", va="top", fontsize=9)
         fig.text(10 / fw, 1 - 44 / fh, page_note + yr + "; title: id\u00b7s<string>, rms and "
                  "peak-to-peak of the smoothed points (px)", ha="left", va="top", fontsize=8.5,
@@ -445,15 +500,12 @@ def _residual_map(fig: Figure, image_result: ImageResult, lines: Sequence[LineRe
                   rect: tuple[float, float, float, float]) -> None:
     width, height = _frame_size(image_result, None)
     ax = fig.add_axes(rect)
-    cmap = _cmap()
+    cmap = colormap()
     for ln, prof in zip(lines, profiles, strict=True):
         if prof is None or not len(prof["sm_s"]):
             continue
-        fit = prof["fit"]
-        s, r = prof["sm_s"], prof["sm_r"]
-        ends = fit.centroid + np.outer([s.min(), s.max()], fit.direction)
+        ends, q = magnified(prof, k)
         ax.plot(ends[:, 0], ends[:, 1], color="0.7", lw=0.6, zorder=1)
-        q = fit.centroid + np.outer(s, fit.direction) + np.outer(k * r, fit.normal)
         ax.plot(q[:, 0], q[:, 1], color=cmap(norm(ln.rms_px)), lw=1.3, zorder=2)
     ax.set_xlim(-0.5, width - 0.5)
     ax.set_ylim(height - 0.5, -0.5)
@@ -502,6 +554,80 @@ def plot_image(
 
 
 # -- a distortion field -------------------------------------------------------------------------
+def field_samples(
+    model: Any, image_size: Sequence[int], *, step: float | None = None, n: int = 160
+) -> dict[str, Any]:
+    """The displacement ``undistort(p) - p`` of a model sampled for a field picture.
+
+    Parameters
+    ----------
+    model : object with ``undistort(xy)``, or a callable mapping (N, 2) to (N, 2)
+    image_size : (width, height)
+    step : float, optional
+        Arrow spacing in pixels (about 1/16 of the long side by default).
+    n : int
+        Magnitude samples along the long side.
+
+    Returns
+    -------
+    dict
+        ``x``, ``y`` (the magnitude grid's axes), ``mag`` (ndarray of shape (len(y), len(x)),
+        px), ``arrows_at`` and ``arrows`` (ndarrays of shape (K, 2): arrow bases and
+        displacements, px), ``gain`` (the arrows' magnification so the longest is about 0.9
+        step), ``step``, ``max_px`` (largest finite magnitude, 0 when none).
+    """
+    undistort = model.undistort if hasattr(model, "undistort") else model
+    width, height = int(image_size[0]), int(image_size[1])
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image_size should be (width, height) > 0, got {image_size!r}")
+    long_side = max(width, height)
+    gx = np.linspace(-0.5, width - 0.5, max(2, round(n * width / long_side)))
+    gy = np.linspace(-0.5, height - 0.5, max(2, round(n * height / long_side)))
+    xx, yy = np.meshgrid(gx, gy)
+    p = np.column_stack([xx.ravel(), yy.ravel()])
+    dq = np.asarray(undistort(p), dtype=np.float64).reshape(-1, 2) - p
+    mag = np.hypot(dq[:, 0], dq[:, 1]).reshape(xx.shape)
+    step = float(step) if step else long_side / 16.0
+    qx, qy = np.meshgrid(np.arange(step / 2, width, step), np.arange(step / 2, height, step))
+    qp = np.column_stack([qx.ravel(), qy.ravel()])
+    qd = np.asarray(undistort(qp), dtype=np.float64).reshape(-1, 2) - qp
+    qn = np.hypot(qd[:, 0], qd[:, 1])
+    qmax = float(np.nanmax(qn)) if len(qd) and np.isfinite(qn).any() else 0.0
+    fin = mag[np.isfinite(mag)]
+    return {"x": gx, "y": gy, "mag": mag, "arrows_at": qp, "arrows": qd,
+            "gain": 0.9 * step / qmax if qmax > 0 else 1.0, "step": step,
+            "max_px": float(fin.max()) if fin.size else 0.0}
+
+
+def draw_field(ax: Any, samples: dict[str, Any], width: int, height: int, *,
+               norm: Normalize | None = None, cmap: str = FIELD_CMAP, arrows: bool = True,
+               contours: bool = True) -> Normalize:
+    """Draw a sampled field (:func:`field_samples`) on an axes: magnitude, contours, arrows.
+
+    Returns the normalisation of the magnitude (for a colour bar).
+    """
+    from matplotlib.colors import Normalize
+
+    mag = samples["mag"]
+    fin = mag[np.isfinite(mag)]
+    if norm is None:
+        vmax = float(fin.max()) if fin.size and fin.max() > 0 else 1.0
+        norm = Normalize(0.0, vmax)
+    ax.imshow(mag, cmap=cmap, norm=norm, extent=(-0.5, width - 0.5, height - 0.5, -0.5),
+              interpolation="bilinear", aspect="auto")
+    if contours and fin.size and np.ptp(fin) > 0:
+        xx, yy = np.meshgrid(samples["x"], samples["y"])
+        cs = ax.contour(xx, yy, mag, levels=8, colors="white", linewidths=0.5, alpha=0.6)
+        ax.clabel(cs, fontsize=7, fmt=lambda v: f"{v:.3g}")
+    if arrows:
+        qp, qd, gain = samples["arrows_at"], samples["arrows"], samples["gain"]
+        ax.quiver(qp[:, 0], qp[:, 1], qd[:, 0] * gain, qd[:, 1] * gain, angles="xy",
+                  scale_units="xy", scale=1.0, color=ARROW_COLOUR, width=0.0025)
+    ax.set_xlim(-0.5, width - 0.5)
+    ax.set_ylim(height - 0.5, -0.5)
+    return norm
+
+
 def plot_field(
     model: Any,
     image_size: Sequence[int],
@@ -529,54 +655,23 @@ def plot_field(
     Path
     """
     from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
 
-    undistort = model.undistort if hasattr(model, "undistort") else model
+    samples = field_samples(model, image_size, step=step)
     width, height = int(image_size[0]), int(image_size[1])
-    if width <= 0 or height <= 0:
-        raise ValueError(f"image_size should be (width, height) > 0, got {image_size!r}")
-    # Magnitude on a grid of about 160 samples along the long side.
-    n = 160
-    gx = np.linspace(-0.5, width - 0.5, max(2, round(n * width / max(width, height))))
-    gy = np.linspace(-0.5, height - 0.5, max(2, round(n * height / max(width, height))))
-    xx, yy = np.meshgrid(gx, gy)
-    p = np.column_stack([xx.ravel(), yy.ravel()])
-    dq = np.asarray(undistort(p), dtype=np.float64).reshape(-1, 2) - p
-    mag = np.hypot(dq[:, 0], dq[:, 1]).reshape(xx.shape)
-
-    step = float(step) if step else max(width, height) / 16.0
-    ax_ = np.arange(step / 2, width, step)
-    ay_ = np.arange(step / 2, height, step)
-    qx, qy = np.meshgrid(ax_, ay_)
-    qp = np.column_stack([qx.ravel(), qy.ravel()])
-    qd = np.asarray(undistort(qp), dtype=np.float64).reshape(-1, 2) - qp
-    qmax = float(np.nanmax(np.hypot(qd[:, 0], qd[:, 1]))) if len(qd) else 0.0
-    gain = 0.9 * step / qmax if qmax > 0 else 1.0
-
     disp_w = 900
     disp_h = round(disp_w * height / width)
     fw, fh = disp_w + 150, disp_h + 90
-    fig = _new_figure(fw, fh)
+    fig = new_figure(fw, fh)
     ax = fig.add_axes((50 / fw, 40 / fh, disp_w / fw, disp_h / fh))
-    fin = mag[np.isfinite(mag)]
-    vmax = float(fin.max()) if fin.size and fin.max() > 0 else 1.0
-    norm = Normalize(0.0, vmax)
-    ax.imshow(mag, cmap="magma", norm=norm, extent=(-0.5, width - 0.5, height - 0.5, -0.5),
-              interpolation="bilinear", aspect="auto")
-    if fin.size and np.ptp(fin) > 0:
-        cs = ax.contour(xx, yy, mag, levels=8, colors="white", linewidths=0.5, alpha=0.6)
-        ax.clabel(cs, fontsize=7, fmt=lambda v: f"{v:.3g}")
-    ax.quiver(qp[:, 0], qp[:, 1], qd[:, 0] * gain, qd[:, 1] * gain, angles="xy",
-              scale_units="xy", scale=1.0, color="cyan", width=0.0025)
-    ax.set_xlim(-0.5, width - 0.5)
-    ax.set_ylim(height - 0.5, -0.5)
+    norm = draw_field(ax, samples, width, height)
     ax.tick_params(labelsize=8)
     name = title or getattr(model, "type_name", "") or type(model).__name__
     fig.text(50 / fw, 1 - 8 / fh, f"{name}: undistort(p) - p over {width}x{height} px",
              ha="left", va="top", fontsize=12, weight="bold")
-    fig.text(50 / fw, 1 - 30 / fh, f"max {_fmt(vmax)}; arrows magnified \u00d7{gain:.3g}",
-             ha="left", va="top", fontsize=9)
+    fig.text(50 / fw, 1 - 30 / fh, f"max {fmt_px(float(norm.vmax))}; arrows magnified "
+             f"\u00d7{samples['gain']:.3g}", ha="left", va="top", fontsize=9)
     cax = fig.add_axes(((60 + disp_w) / fw, (40 + 0.1 * disp_h) / fh, 16 / fw,
                         0.8 * disp_h / fh))
-    fig.colorbar(ScalarMappable(norm=norm, cmap="magma"), cax=cax).set_label("displacement (px)")
+    fig.colorbar(ScalarMappable(norm=norm, cmap=FIELD_CMAP), cax=cax).set_label(
+        "displacement (px)")
     return _save(fig, path)
