@@ -19,6 +19,8 @@ calharp export --model MODEL.json --to opencv|colmap|mrcal|ros -o FILE
     The closest camera of another tool's lens model, with the fit's residual.
 calharp chessboard IMAGES... --pattern 9x6 -o opencv.yml
     OpenCV's calibration from chessboard photos (a baseline to judge with the harp).
+calharp report IMAGES...|RESULTS.json -o REPORT.html [--model MODEL.json]
+    One self-contained HTML page: photos, strings, residuals, coverage, the model's field.
 
 Run ``calharp COMMAND --help`` for the options of each command. Exit status: 0 when every photo
 was processed, 1 when some failed (the others are still processed), 2 for usage errors.
@@ -47,6 +49,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("calharp.cli.compare", "straightness of several models on the same photos"),
     "export": ("calharp.cli.export", "the closest OpenCV/COLMAP/mrcal/ROS camera to a model"),
     "chessboard": ("calharp.cli.chessboard", "OpenCV calibration from chessboard photos"),
+    "report": ("calharp.cli.report", "one self-contained HTML page of photos, strings, model"),
 }
 
 

@@ -1,0 +1,149 @@
+"""``calharp report``: one self-contained HTML page of harp photos, their strings and a model."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .options import (
+    EXIT_FAILED,
+    EXIT_OK,
+    UsageError,
+    add_measurement_group,
+    check_outputs,
+    load_model_arg,
+    params_from_args,
+)
+
+HELP = """Write one self-contained HTML page to look at: photos, strings, residuals, coverage.
+
+    calharp report IMAGES... -o report.html [--model MODEL] [--calibration CAL.json]
+    calharp report RESULTS.json -o report.html [--model MODEL]
+
+The photos are measured as by `calharp measure` (same options), or a saved `calharp measure
+--json` file is rendered without measuring again (the photos it names are read for the pictures,
+relative to the JSON file's folder first; the page is the same as measuring again). The page
+needs no network: every picture is embedded (the photos downscaled to 1100 px, as JPEG, the
+lines and charts as SVG); it reads on a phone and prints.
+
+On the page: a summary (photos, strings, pooled and mean line RMS, d_max, the verdict of the
+diagnostics); per photo, the photo with every line coloured by its RMS and labelled by string,
+the residual profile of each line on one shared scale, and its diagnostics; over the set,
+straightness against distance from the image centre, the bow of every line over the frame, a
+coverage map naming the zones no string crosses, the orientations photographed.
+
+With --model the lines are also corrected by the model (as `calharp measure --model`): the
+figures before and after, the correction field, its predicted uncertainty over the frame, and the
+residual bow of the corrected lines. A saved JSON must then hold the raw edge points (`calharp
+measure --raw-points`) and have been measured without a model. --calibration adds the per-photo
+in-sample and held-out figures of `calharp calibrate --json`, whose model is used when --model
+is not given.
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``calharp report``."""
+    p.add_argument("inputs", nargs="+", metavar="IMAGES|RESULTS.json",
+                   help="harp photos or folders of them, or one calharp measure --json file")
+    p.add_argument("-o", "--output", required=True, metavar="REPORT.html",
+                   help="the page to write")
+    p.add_argument("--model", metavar="MODEL",
+                   help="a correction to show: a calharp.model/1 JSON or a third-party "
+                        "calibration (as calharp measure --model; default: none)")
+    p.add_argument("--calibration", metavar="CAL.json",
+                   help="the calharp calibrate --json report of the model: per-photo in-sample "
+                        "and held-out figures; its model is used without --model")
+    p.add_argument("--camera-id", type=int,
+                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
+    p.add_argument("--scale-model", action="store_true",
+                   help="rescale a model made for another image size (plain resizes; default: "
+                        "refuse)")
+    p.add_argument("--title", help="title of the page (default: calharp report)")
+    add_measurement_group(p)
+
+
+def _calibration(path: str | None) -> dict | None:
+    import json
+
+    from ..io import InputError
+
+    if path is None:
+        return None
+    try:
+        d = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such calibration report") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a JSON file ({exc})") from None
+    if not isinstance(d, dict) or d.get("schema") != "calharp.calibrate/1":
+        raise InputError(f"{path}: not a calharp calibrate --json report (schema "
+                         "calharp.calibrate/1)")
+    return d
+
+
+def run(a: argparse.Namespace) -> int:
+    """Run ``calharp report``; return the exit status."""
+    from ..io import InputError, expand_inputs
+
+    from_json = len(a.inputs) == 1 and a.inputs[0].lower().endswith(".json")
+    if not from_json and any(x.lower().endswith(".json") for x in a.inputs):
+        raise UsageError("give either photos or one calharp measure --json file, not both")
+    params = params_from_args(a)
+    inputs = [a.inputs[0]] if from_json else expand_inputs(a.inputs)
+    check_outputs([a.output], inputs + [x for x in (a.model, a.calibration) if x])
+    cal = _calibration(a.calibration)
+    model_path = a.model
+    if model_path is None and cal is not None and cal.get("model"):
+        model_path = str(Path(a.calibration).parent / cal["model"])
+        if not Path(model_path).is_file():
+            model_path = str(cal["model"])
+    model = load_model_arg(model_path, a.camera_id) if model_path else None
+
+    from .. import report as rep
+
+    photos = {}
+    base = None
+    if from_json:
+        try:
+            data = rep.load_results(inputs[0])
+        except FileNotFoundError:
+            raise InputError(f"{inputs[0]}: no such file") from None
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        base = Path(inputs[0]).parent
+    else:
+        from ..io import read_image
+        from ..measure import measure_image
+        from ..results import ImageResult, MeasureResult
+
+        results = []
+        for path in inputs:
+            try:
+                img = read_image(path, channel=params.channel, max_pixels=params.max_pixels)
+                results.append(measure_image(img, params))
+                photos[str(img.path)] = rep.photo_for_report(img.gray, img.width, img.height)
+            except InputError as exc:
+                print(f"calharp report: {exc}", file=sys.stderr)
+                results.append(ImageResult(path=str(path), width=None, height=None, lines=[],
+                                           error=str(exc)))
+            except MemoryError:
+                msg = f"{path}: out of memory; lower --max-pixels or use a smaller photo"
+                print(f"calharp report: {msg}", file=sys.stderr)
+                results.append(ImageResult(path=str(path), width=None, height=None, lines=[],
+                                           error=msg))
+        data = rep.report_data(MeasureResult(images=results, parameters=params.to_dict()),
+                               raw=model is not None)
+    try:
+        text = rep.build_report(data, model=model,
+                                model_label=Path(model_path).name if model_path else None,
+                                calibration=cal, photos=photos, base_dir=base,
+                                scale_model=a.scale_model, title=a.title)
+    except ValueError as exc:
+        raise InputError(f"{inputs[0] if from_json else 'report'}: {exc}") from None
+    rep.write_report(a.output, text)
+    n_failed = sum(bool(im.get("error")) for im in data.get("images") or [])
+    n = len(data.get("images") or [])
+    print(f"report of {n - n_failed} photo(s) written to {a.output} "
+          f"({len(text.encode('utf-8')) / 1e6:.2f} MB)", file=sys.stderr)
+    return EXIT_FAILED if n_failed else EXIT_OK

@@ -1,0 +1,555 @@
+"""One page to look at: a self-contained HTML report of a harp measurement.
+
+The page is built from a ``calharp.measure/1`` dictionary (a saved ``calharp measure --json``
+file, or :func:`report_data` of a fresh measurement), so a saved file and measuring again give the
+same page. It holds, with no network access and every picture embedded:
+
+- a summary: photos, strings, pooled and mean line RMS, d_max; with a model the figures before and
+  after the correction (and, from a calibration, in-sample and held out); the verdict of the
+  diagnostics (photo quality where the results carry it, coverage, orientations);
+- per photo: the photo with every line coloured by its RMS and labelled by string, each line's
+  residual profile on one shared scale, the diagnostics;
+- over the set: straightness against distance from the image centre, the bow of every line over
+  the frame, a coverage map naming the zones no string crosses, the orientations photographed;
+- with a model: its correction field, its predicted uncertainty over the frame, and the residual
+  bow of the corrected lines.
+
+Example
+-------
+>>> import calharp, calharp.report as rep                          # doctest: +SKIP
+>>> res = calharp.measure(["h000.jpg", "h045.jpg"])                 # doctest: +SKIP
+>>> html = rep.build_report(rep.report_data(res))                   # doctest: +SKIP
+>>> rep.write_report("report.html", html)                           # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..results import SCHEMA_MEASURE, ImageResult, Summary, summarize
+from . import analysis as an
+from . import figures as fg
+from .figures import esc
+from .page import CSS, card, diag_table, figures_table
+
+__all__ = ["build_report", "report_data", "write_report", "load_results", "photo_for_report"]
+
+
+def report_data(result: Any, *, raw: bool = True) -> dict[str, Any]:
+    """The ``calharp.measure/1`` dictionary of a :class:`~calharp.results.MeasureResult`, exactly
+    as a ``calharp measure --json`` file reads back (NaN as null, floats through JSON).
+
+    `raw` keeps each line's raw edge points (needed to correct the lines by a model)."""
+    from ..io import _finite
+
+    return json.loads(json.dumps(_finite(result.to_dict(raw=raw)), allow_nan=False))
+
+
+def load_results(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a ``calharp measure --json`` file.
+
+    Raises
+    ------
+    ValueError
+        Not JSON, or not of the schema ``calharp.measure/1``.
+    """
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{p}: not a JSON file ({exc})") from None
+    if not isinstance(d, dict) or d.get("schema") != SCHEMA_MEASURE:
+        got = d.get("schema") if isinstance(d, dict) else type(d).__name__
+        raise ValueError(f"{p}: not a calharp measure --json file (schema {got!r}, expected "
+                         f"{SCHEMA_MEASURE!r})")
+    return d
+
+
+def write_report(path: str | os.PathLike, text: str) -> Path:
+    """Write the page atomically."""
+    from ..io import write_atomic
+
+    dest = Path(path)
+    write_atomic(dest, lambda p: p.write_text(text, encoding="utf-8"))
+    return dest
+
+
+def photo_for_report(gray: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The photo as the report shows it (uint8, dimmed, long side <= 1100 px).
+
+    Give these to :func:`build_report` (``photos=``) to avoid reading the photos again."""
+    return fg.display_photo(gray, width, height)
+
+
+def _default_reader(base: Path | None, channel: str | None) -> Callable[[str], np.ndarray | None]:
+    def read(path: str) -> np.ndarray | None:
+        from ..io import InputError, read_image
+
+        cands = [Path(path)]
+        if base is not None and not Path(path).is_absolute():
+            cands.insert(0, base / path)
+        for c in cands:
+            if c.is_file():
+                try:
+                    img = read_image(c, channel=channel)
+                except (InputError, OSError, MemoryError):
+                    return None
+                return photo_for_report(img.gray, img.width, img.height)
+        return None
+
+    return read
+
+
+def _fit_model(model: Any, im: dict[str, Any], scale: bool) -> tuple[Any, str | None]:
+    size = getattr(model, "image_size", None)
+    w, h = int(im["width"]), int(im["height"])
+    if size is None or (int(size[0]), int(size[1])) == (w, h):
+        return model, None
+    if scale and hasattr(model, "scaled_to"):
+        return model.scaled_to(w, h), None
+    return None, f"the model is for {size[0]}x{size[1]} images, the photo is {w}x{h}"
+
+
+def _summary_row(s: Summary) -> list[float | None]:
+    return [s.rms_px, s.mean_line_rms_px, s.d_max_px, s.max_px]
+
+
+def _calib_rows(calibration: Any) -> tuple[dict[str, dict[str, Any]], dict[str, Any] | None]:
+    if calibration is None:
+        return {}, None
+    d = calibration.to_dict() if hasattr(calibration, "to_dict") else dict(calibration)
+    rows = {}
+    for ph in d.get("photos") or []:
+        if ph.get("path"):
+            rows[str(ph["path"])] = ph
+            rows.setdefault(Path(str(ph["path"])).name, ph)
+    return rows, d
+
+
+def build_report(
+    data: dict[str, Any],
+    *,
+    model: Any = None,
+    model_label: str | None = None,
+    calibration: Any = None,
+    photos: Mapping[str, np.ndarray] | None = None,
+    read_photo: Callable[[str], np.ndarray | None] | None = None,
+    base_dir: str | os.PathLike | None = None,
+    scale_model: bool = False,
+    title: str | None = None,
+    generated: _dt.datetime | None = None,
+) -> str:
+    """The HTML page of a measurement.
+
+    Parameters
+    ----------
+    data : dict
+        A ``calharp.measure/1`` dictionary (:func:`load_results`, :func:`report_data`).
+    model : object with ``undistort(xy)``, optional
+        A correction: the lines are corrected by it (from their raw points, which `data` must
+        hold) and the page shows before and after, the correction field and its uncertainty.
+    model_label : str, optional
+        How the page names the model (its file name).
+    calibration : Calibration or dict, optional
+        The :class:`calharp.Calibration` (or its ``calibrate --json`` dictionary) the model
+        came from: per-photo in-sample and held-out figures, and the fit's own uncertainty map.
+    photos : mapping of path to ndarray, optional
+        The photos as :func:`photo_for_report` gives them; the others are read from disk
+        (`read_photo`, default: the path, relative to `base_dir` first). A photo that cannot
+        be read is drawn as a grey frame.
+    scale_model : bool
+        Rescale a model made for another image size (plain resizes) instead of refusing.
+    title : str, optional
+    generated : datetime, optional
+        The time stamp (default: now, UTC).
+
+    Returns
+    -------
+    str
+        The page.
+
+    Raises
+    ------
+    ValueError
+        `data` is not a measurement, or a model is given and `data` lacks the raw points or was
+        already corrected.
+    """
+    if data.get("schema") != SCHEMA_MEASURE:
+        raise ValueError(f"not a {SCHEMA_MEASURE} measurement (schema {data.get('schema')!r})")
+    images_d: list[dict[str, Any]] = list(data.get("images") or [])
+    params = data.get("parameters") or {}
+    corrected_by = params.get("model")
+    if model is not None:
+        if corrected_by:
+            raise ValueError(f"these results were measured through a model already "
+                             f"({corrected_by}); report the photos measured without one")
+        if not an.has_raw_points(images_d):
+            raise ValueError("these results hold no raw edge points, which correcting the lines "
+                             "by a model needs: measure with --raw-points, or report the photos")
+    reader = read_photo or _default_reader(Path(base_dir) if base_dir else None,
+                                           params.get("channel"))
+    photos = dict(photos or {})
+    before = [an.image_from_dict(im) for im in images_d]
+    ok_idx = [k for k, im in enumerate(images_d) if not im.get("error")]
+
+    # -- the correction ------------------------------------------------------------------------
+    after: dict[int, ImageResult] = {}
+    after_err: dict[int, str] = {}
+    if model is not None:
+        from ..measure import MeasureParams, remeasure
+
+        mp = MeasureParams(t=float(params.get("t", 30.0)), m=int(params.get("m", 1)))
+        for k in ok_idx:
+            m, err = _fit_model(model, images_d[k], scale_model)
+            if m is None:
+                after_err[k] = str(err)
+                continue
+            after[k] = remeasure(before[k], m, mp)
+
+    size = an.main_size(images_d)
+    set_idx = [k for k in ok_idx if size and (images_d[k]["width"], images_d[k]["height"]) == size]
+    all_lines = [ln for k in ok_idx for ln in before[k].lines]
+    groups = an.orientation_groups([ln.angle_deg for ln in all_lines])
+    cov = an.coverage([before[k] for k in set_idx], size, groups) if size else None
+    cal_rows, cal_d = _calib_rows(calibration)
+    counter = iter(range(10**9))
+
+    # -- per photo -----------------------------------------------------------------------------
+    photo_sections, table_rows, verdicts = [], [], []
+    any_external = False
+    for k, im in enumerate(images_d):
+        name = Path(str(im.get("path") or f"photo {k + 1}")).name
+        anchor = f"photo-{k + 1}"
+        res = before[k]
+        if im.get("error"):
+            verdicts.append((name, anchor, f"not measured: {im['error']}"))
+            table_rows.append(f'<tr><td><a href="#{anchor}">{esc(name)}</a></td>'
+                              f'<td colspan="7" class="bad">{esc(im["error"])}</td></tr>')
+            photo_sections.append(f'<section class="photo" id="{anchor}"><h3>{esc(name)}</h3>'
+                                  f'<p class="bad">Not measured: {esc(im["error"])}</p></section>')
+            continue
+        w, h = int(im["width"]), int(im["height"])
+        shown = res.lines
+        aft = after.get(k)
+        if aft is not None:
+            by_id = {ln.id: ln for ln in aft.lines}
+            shown = [replace(ln, rms_px=by_id[ln.id].rms_px,
+                             peak_to_peak_px=by_id[ln.id].peak_to_peak_px)
+                     if ln.id in by_id else ln for ln in res.lines]
+        prof_lines = aft.lines if aft is not None else res.lines
+        pal = fg.Palette([ln.rms_px for ln in shown])
+        gray = photos.get(str(im.get("path"))) if im.get("path") else None
+        if gray is None and im.get("path"):
+            gray = reader(str(im["path"]))
+        uri = fg.jpeg_data_uri(gray) if gray is not None else None
+        diags = an.builtin_diagnostics(im, res.lines)
+        ext = an.external_diagnostics(im)
+        any_external |= bool(ext)
+        diags = ext + diags
+        if aft is None and k in after_err:
+            diags.append(an.Diagnostic("model", None, None, False, after_err[k]))
+        bad = [d for d in diags if d.ok is False]
+        for d in bad:
+            verdicts.append((name, anchor, f"{d.name}: {d.message or d.value}"))
+        s = res.summary
+        nstr = an.n_strings(res.lines)
+        cells = [s.rms_px, s.mean_line_rms_px, s.d_max_px]
+        after_cell = ""
+        if model is not None:
+            a = aft.summary if aft is not None else None
+            after_cell = (f"<td>{_f(a.mean_line_rms_px) if a else 'n/a'}</td>")
+        status = ("OK" if not bad else f"{len(bad)} warning{'s' * (len(bad) > 1)}")
+        table_rows.append(
+            f'<tr><td><a href="#{anchor}">{esc(name)}</a></td><td>{w}x{h}</td><td>{nstr}</td>'
+            f'<td>{len(res.lines)}</td>' + "".join(f"<td>{_f(v)}</td>" for v in cells)
+            + after_cell + f'<td class="{"ok" if not bad else "bad"}">{status}</td></tr>')
+        cap = (f"{name}: {len(res.lines)} lines of {nstr} strings, coloured by their RMS"
+               + (" after the correction" if aft is not None else "") + "; labels id\u00b7s<string>"
+               "; dashed: an edge paired with no other")
+        prof_html, prof_cap = fg.profiles_html(prof_lines, pal)
+        photo_note = "" if uri else ('<p class="note">The photo could not be read (not found '
+                                     'next to the results); the lines are drawn on grey.</p>')
+        cal_html = ""
+        row = cal_rows.get(str(im.get("path"))) or cal_rows.get(name)
+        fig_rows = [("this photo as measured", _summary_row(s))]
+        if aft is not None:
+            fig_rows.append(("corrected by the model", _summary_row(aft.summary)))
+        if res.centres:
+            fig_rows.append(("string centre lines", _summary_row(summarize(res.centres))))
+        if row:
+            cal_html = (f'<p class="note">Calibration (its fitted lines): mean line RMS before '
+                        f'{_f(row["before"]["mean_line_rms_px"])}, in-sample '
+                        f'{_f(row["in_sample"]["mean_line_rms_px"])}, held out '
+                        f'{_f((row.get("held_out") or {}).get("mean_line_rms_px"))} px.</p>')
+        photo_sections.append(
+            f'<section class="photo" id="{anchor}"><h3>{esc(name)} <small>{w}x{h} px</small>'
+            f'</h3><figure>{fg.photo_svg(shown, w, h, uri, pal, caption=cap)}'
+            f'<figcaption>{esc(cap)}. Colour: line RMS (px) {pal.bar(f"cb{next(counter)}")}'
+            f'</figcaption></figure>{photo_note}'
+            f'<div class="two"><div>{figures_table(fig_rows)}{cal_html}</div>'
+            f'<div><h4>Diagnostics</h4>{diag_table(diags)}</div></div>'
+            f'<h4>Residual profile of each line'
+            f'{" after the correction" if aft is not None else ""}</h4>'
+            f'<p class="note">{esc(prof_cap)}</p><div class="profiles">{prof_html}</div>'
+            '</section>')
+
+    # -- over the set --------------------------------------------------------------------------
+    set_html = []
+    n_ok = len(ok_idx)
+    if size and set_idx:
+        series = []
+        for j, k in enumerate(set_idx):
+            name = Path(str(images_d[k].get("path") or f"photo {k + 1}")).name
+            col = fg.categorical(j)
+            xs = [an.centre_distance(ln, size) for ln in before[k].lines]
+            series.append({"x": xs, "y": [ln.rms_px for ln in before[k].lines],
+                           "colour": col, "label": name, "hollow": k in after})
+            if k in after:
+                series.append({"x": [an.centre_distance(ln, size) for ln in after[k].lines],
+                               "y": [ln.rms_px for ln in after[k].lines], "colour": col,
+                               "label": f"{name}, corrected"})
+        log_y = bool(after)
+        set_html.append(
+            '<h3>Straightness against distance from the image centre</h3>'
+            f'{fg.scatter_svg(series, "distance of the line from the image centre (px)", "line RMS (px)", log_y=log_y)}'  # noqa: E501
+            f'{fg.legend_html(series)}<p class="note">Each point is one line: its RMS against '
+            'the distance from the image centre to its TLS line. Radial distortion bends lines '
+            'more the further they pass from the centre'
+            + ('; hollow: before the correction, filled: after (log scale)' if after else '')
+            + '.</p>')
+        bow_lines = []
+        for k in set_idx:
+            pal = fg.Palette([ln.rms_px for ln in all_lines])
+            bow_lines += [(ln, pal(ln.rms_px)) for ln in before[k].lines]
+        kb = fg.magnification([ln for ln, _ in bow_lines], size)
+        set_html.append(
+            f'<h3>The bow of every line over the frame</h3><div class="narrow">'
+            f'{fg.bow_map_svg(bow_lines, size, kb)}</div><p class="note">The smoothed points of '
+            f'every line of the {len(set_idx)} photos of {size[0]}x{size[1]} px, their residual '
+            f'magnified \u00d7{kb:g} about the line\'s TLS line (grey); colour: line RMS.</p>')
+        cov_text = _coverage_text(cov)
+        set_html.append(
+            '<div class="two"><div><h3>Coverage of the frame</h3>'
+            f'{fg.coverage_svg(cov.strings, cov.orientations, size, cov.n_orientations)}'
+            f'<p class="note">Strings crossing each of {cov.strings.shape[1]} x '
+            f'{cov.strings.shape[0]} cells of the frame over all photos'
+            + (' / their orientations' if cov.n_orientations > 1 else '')
+            + f'; hatched: no string.</p><p>{esc(cov_text)}</p></div>'
+            '<div><h3>Orientations photographed</h3>'
+            f'{fg.orientations_svg(_group_photos(groups, before, ok_idx))}'
+            f'<p>{esc(_orientation_text(groups))}</p></div></div>')
+
+    # -- the model -----------------------------------------------------------------------------
+    model_html = ""
+    if model is not None and size:
+        model_html = _model_section(model, model_label, calibration, cal_d, before, after,
+                                    set_idx, size, params, scale_model)
+
+    # -- summary -------------------------------------------------------------------------------
+    s_all = summarize(all_lines)
+    js = data.get("summary") or {}
+    pooled = js.get("rms_px", s_all.rms_px)
+    cards = [card("photos", f"{n_ok}" + (f" (+{len(images_d) - n_ok} failed)"
+                                         if n_ok < len(images_d) else "")),
+             card("strings", str(sum(an.n_strings(before[k].lines) for k in ok_idx))),
+             card("lines", str(len(all_lines))),
+             card("pooled RMS", _f(pooled, " px")),
+             card("mean line RMS", _f(js.get("mean_line_rms_px", s_all.mean_line_rms_px), " px")),
+             card("d_max", _f(js.get("d_max_px", s_all.d_max_px), " px"))]
+    rows = [("as measured" + (f" (through {corrected_by})" if corrected_by else ""),
+             [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px")])]
+    if after:
+        sa = summarize([ln for r in after.values() for ln in r.lines])
+        cards.append(card("after correction", _f(sa.mean_line_rms_px, " px"), "mean line RMS"))
+        rows.append(("corrected by the model", _summary_row(sa)))
+        if cal_d and cal_d.get("photos"):
+            ph = cal_d["photos"]
+            mean = lambda key, sub: _mean([(p.get(key) or {}).get(sub) for p in ph])  # noqa: E731
+            for lab, key in (("calibration, fitted lines: before", "before"),
+                             ("calibration: in-sample", "in_sample"),
+                             ("calibration: held out", "held_out")):
+                rows.append((lab + " (mean over photos)",
+                             [mean(key, "rms_px"), mean(key, "mean_line_rms_px"),
+                              mean(key, "d_max_px"), mean(key, "max_px")]))
+    cen = [ln for k in ok_idx for ln in before[k].centres]
+    if cen:
+        rows.append(("string centre lines", _summary_row(summarize(cen))))
+    verdict = _verdict_html(verdicts, cov, groups, any_external, n_ok)
+    after_head = "<th>after</th>" if model is not None else ""
+    title = title or "calharp report"
+    stamp = (generated or _dt.datetime.now(_dt.UTC)).isoformat(timespec="seconds")
+    nav = ('<nav><a href="#summary">Summary</a><a href="#photos">Photos</a>'
+           + ('<a href="#set">Over the set</a>' if set_html else '')
+           + ('<a href="#model">Model</a>' if model_html else '') + '</nav>')
+    body = [
+        f'<header><h1>{esc(title)}</h1>{nav}</header><main>',
+        f'<section id="summary"><h2>Summary</h2><div class="cards">{"".join(cards)}</div>',
+        verdict, figures_table(rows, "all photos"),
+        '<div class="scroll"><table class="photos"><thead><tr><th>photo</th><th>size</th>'
+        '<th>strings</th><th>lines</th><th>pooled RMS</th><th>mean line RMS</th><th>d_max</th>'
+        f'{after_head}<th>diagnostics</th></tr></thead><tbody>{"".join(table_rows)}</tbody>'
+        '</table></div><p class="note">Figures in px. Line RMS: RMS distance of a line\'s '
+        'smoothed edge points to their total-least-squares line (the seed\'s S); d_max: RMS over '
+        'lines of their peak-to-peak residual; pooled: over all points of all lines.'
+        + (' After: mean line RMS of the lines corrected by the model.' if model is not None
+           else '') + '</p></section>',
+        f'<section id="photos"><h2>Photos</h2>{"".join(photo_sections)}</section>',
+        f'<section id="set"><h2>Over the set</h2>{"".join(set_html)}</section>' if set_html
+        else "",
+        model_html,
+        f'<details><summary>Measurement parameters</summary><pre>'
+        f'{esc(json.dumps(params, indent=1, sort_keys=True))}</pre></details>',
+        f'<footer>calharp {esc(__version__)}, <time datetime="{stamp}">{stamp}</time>. '
+        'Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.'
+        '</footer></main>',
+    ]
+    return ('<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+            '<meta name="viewport" content="width=device-width, initial-scale=1">'
+            f'<title>{esc(title)}</title><style>{CSS}</style></head><body>'
+            + "".join(body) + "</body></html>\n")
+
+
+# -- pieces --------------------------------------------------------------------------------------
+def _f(v: float | None, unit: str = "") -> str:
+    if v is None or not np.isfinite(v):
+        return "n/a"
+    return f"{v:.4f}{unit}" if abs(v) < 10 else f"{v:.2f}{unit}"
+
+
+def _mean(vals: Sequence[float | None]) -> float | None:
+    v = [x for x in vals if x is not None and np.isfinite(x)]
+    return float(np.mean(v)) if v else None
+
+
+def _group_photos(groups: Sequence[tuple[float, int]], before: Sequence[ImageResult],
+                  ok_idx: Sequence[int]) -> list[tuple[float, int, int]]:
+    photos = [set() for _ in groups]
+    for k in ok_idx:
+        for ln in before[k].lines:
+            photos[an.group_of(ln.angle_deg, groups)].add(k)
+    return [(g, n, len(p)) for (g, n), p in zip(groups, photos, strict=True)]
+
+
+def _orientation_text(groups: Sequence[tuple[float, int]]) -> str:
+    n = len(groups)
+    angles = ", ".join(fg.angle_text(g) for g, _ in groups)
+    if n == 0:
+        return "No string found."
+    if n == 1:
+        return (f"One orientation ({angles}): the lines cannot constrain a distortion model "
+                "across the strings (calharp calibrate refuses). Turn the camera (or the harp) "
+                "and photograph it at 0, 45, 90 and 135 degrees.")
+    if n < 4:
+        return (f"{n} orientations ({angles}): enough for a radial model; a polynomial model "
+                "is poorly constrained away from the lines. Four orientations (0, 45, 90, 135 "
+                "degrees) pin it down.")
+    return f"{n} orientations ({angles}): enough to constrain a polynomial model."
+
+
+def _coverage_text(cov: an.Coverage) -> str:
+    parts = [f"Strings cross {100 * cov.covered_fraction:.0f}% of the frame's cells."]
+    if cov.uncovered:
+        parts.append("No string crosses the " + ", ".join(cov.uncovered) + ": a correction "
+                     "fitted to these photos is extrapolated there; move the harp (or the "
+                     "camera) so that strings reach it.")
+    else:
+        parts.append("Every zone of the frame (corners, edges, centre) is crossed by strings.")
+    if cov.one_orientation:
+        parts.append("Seen in one orientation only: the " + ", ".join(cov.one_orientation)
+                     + ".")
+    return " ".join(parts)
+
+
+def _verdict_html(verdicts: list[tuple[str, str, str]], cov: an.Coverage | None,
+                  groups: Sequence[tuple[float, int]], any_external: bool, n_ok: int) -> str:
+    items = [f'<li><a href="#{a}">{esc(n)}</a>: {esc(m)}</li>' for n, a, m in verdicts]
+    if cov is not None and cov.uncovered:
+        items.append(f"<li>coverage: no string crosses the {esc(', '.join(cov.uncovered))}</li>")
+    if len(groups) < 4 and n_ok:
+        items.append(f"<li>orientations: {esc(_orientation_text(groups))}</li>")
+    note = ("" if any_external else
+            '<p class="note">These results carry no photo-quality figures (SNR, blur, JPEG '
+            'blocking, clipping): the diagnostics below are those of the measurement itself '
+            '(strings found and paired, how far they cross the frame, coverage, '
+            'orientations).</p>')
+    if not items:
+        return (f'<div class="verdict ok"><b>Verdict:</b> no diagnostic warns.</div>{note}')
+    return (f'<div class="verdict bad"><b>Verdict:</b> {len(items)} thing'
+            f'{"s" * (len(items) > 1)} to look at<ul>{"".join(items)}</ul></div>{note}')
+
+
+def _model_section(model: Any, label: str | None, calibration: Any, cal_d: dict | None,
+                   before: Sequence[ImageResult], after: dict[int, ImageResult],
+                   set_idx: Sequence[int], size: tuple[int, int], params: dict[str, Any],
+                   scale: bool) -> str:
+    from ..plot import field_samples
+
+    name = label or getattr(model, "type_name", "") or type(model).__name__
+    m, err = _fit_model(model, {"width": size[0], "height": size[1]}, scale)
+    parts = [f'<section id="model"><h2>The model: {esc(name)}</h2>']
+    desc = getattr(model, "type_name", type(model).__name__)
+    if hasattr(model, "degree"):
+        desc += f", degree {model.degree}"
+    fit = (getattr(model, "meta", None) or {}).get("fit") or {}
+    if fit:
+        desc += (f"; fitted on {fit.get('n_lines', '?')} lines, RMS "
+                 f"{_f(fit.get('rms_before_px'))} \u2192 {_f(fit.get('rms_after_px'))} px")
+    parts.append(f"<p>{esc(desc)}.</p>")
+    if m is None:
+        parts.append(f'<p class="bad">{esc(err)}</p></section>')
+        return "".join(parts)
+    samp = field_samples(m, size)
+    parts.append(
+        '<div class="two"><div><h3>Correction field</h3>'
+        f'<img alt="correction field" src="{fg.png_data_uri(fg.field_png(samp, size, "displacement (px)"))}">'  # noqa: E501
+        f'<p class="note">undistort(p) \u2212 p: magnitude (px, contours) and direction (arrows '
+        f'magnified \u00d7{samp["gain"]:.3g}); largest {_f(samp["max_px"])} px. Straightness '
+        'cannot see a homography of the corrected image: the field is known modulo one.</p>'
+        '</div>')
+    sigma, note = None, ""
+    if calibration is not None and hasattr(calibration, "fit"):
+        fs = np.asarray(getattr(calibration.fit, "field_sigma_px", np.zeros((0, 0))))
+        if fs.ndim == 2 and fs.size:
+            sigma, note = fs, "the calibration's own (first-order, from its fit)"
+    if sigma is None:
+        sigma, note = an.uncertainty(m, [before[k] for k in set_idx], size,
+                                     float(params.get("t", 30.0)))
+    if sigma is not None:
+        png = fg.field_png(fg.grid_samples(sigma, size), size, "1-sigma (px)", arrows=False,
+                           cmap="viridis")
+        parts.append(
+            f'<div><h3>Predicted uncertainty</h3><img alt="uncertainty" '
+            f'src="{fg.png_data_uri(png)}"><p class="note">1-sigma uncertainty of the corrected '
+            f'position over the frame, up to {_f(float(np.nanmax(sigma)))} px: {esc(note)}. '
+            'Where it is large the lines do not pin the model down.</p></div></div>')
+    else:
+        parts.append(f'<div><h3>Predicted uncertainty</h3><p class="note">{esc(note)}</p>'
+                     '</div></div>')
+    lines_b = [ln for k in set_idx for ln in before[k].lines]
+    lines_a = [ln for k in set_idx if k in after for ln in after[k].lines]
+    if lines_a:
+        pal = fg.Palette([ln.rms_px for ln in lines_a])
+        ka = fg.magnification(lines_a, size)
+        kb = fg.magnification(lines_b, size)
+        palb = fg.Palette([ln.rms_px for ln in lines_b])
+        parts.append(
+            '<h3>What the corrected lines still show</h3><div class="two"><div>'
+            f'{fg.bow_map_svg([(ln, palb(ln.rms_px)) for ln in lines_b], size, kb)}'
+            f'<p class="note">Before: residuals magnified \u00d7{kb:g}.</p></div><div>'
+            f'{fg.bow_map_svg([(ln, pal(ln.rms_px)) for ln in lines_a], size, ka)}'
+            f'<p class="note">After the correction: residuals magnified \u00d7{ka:g}; '
+            f'mean line RMS {_f(summarize(lines_a).mean_line_rms_px)} px (colour: line RMS, 0 '
+            f'to {_f(pal.vmax)} px). A pattern shared by neighbouring lines is distortion the '
+            'model leaves; independent wiggles are the strings and the noise.</p></div></div>')
+    parts.append("</section>")
+    return "".join(parts)
+

@@ -1,0 +1,375 @@
+"""What the report computes from a measurement: lines back from JSON, coverage, orientations,
+distance from the centre, diagnostics, and the uncertainty of a correction.
+
+Everything here works on the ``calharp.measure/1`` dictionaries (``MeasureResult.to_dict()`` or a
+saved ``calharp measure --json`` file), so that a saved file and a fresh measurement give the same
+numbers. Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..results import ImageResult, LineResult
+from ..straightness import tls_fit
+
+#: Keys of the measurement schema the report knows; any other key of an image or a line is a
+#: diagnostic (photo-quality figures) and is rendered generically.
+IMAGE_KEYS = frozenset({"path", "width", "height", "error", "lines", "summary", "centres",
+                        "centre_summary"})
+LINE_KEYS = frozenset({"id", "string", "polarity", "n_points", "length_px", "angle_deg", "rms_px",
+                       "rms_raw_px", "max_px", "peak_to_peak_px", "points", "raw_points"})
+
+ZONE_NAMES = (("top-left corner", "top edge", "top-right corner"),
+              ("left edge", "centre", "right edge"),
+              ("bottom-left corner", "bottom edge", "bottom-right corner"))
+
+
+def _num(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def line_from_dict(d: dict[str, Any]) -> LineResult:
+    """A :class:`LineResult` from its JSON form; the residuals are those of ``points`` to their
+    TLS line (the JSON does not store them)."""
+    pts = np.asarray(d.get("points") or np.zeros((0, 2)), dtype=np.float64).reshape(-1, 2)
+    raw = np.asarray(d.get("raw_points") or np.zeros((0, 2)), dtype=np.float64).reshape(-1, 2)
+    res = tls_fit(pts).residuals_px if len(pts) >= 2 else np.zeros(0)
+    return LineResult(
+        id=int(d["id"]), string=None if d.get("string") is None else int(d["string"]),
+        polarity=int(d.get("polarity", 0)), n_points=int(d.get("n_points", len(raw))),
+        length_px=_num(d.get("length_px")), angle_deg=_num(d.get("angle_deg")),
+        rms_px=_num(d.get("rms_px")), rms_raw_px=_num(d.get("rms_raw_px")),
+        max_px=_num(d.get("max_px")), peak_to_peak_px=_num(d.get("peak_to_peak_px")),
+        points=pts, raw_points=raw, residuals_px=res)
+
+
+def image_from_dict(d: dict[str, Any]) -> ImageResult:
+    """An :class:`ImageResult` from its JSON form (see :func:`line_from_dict`)."""
+    return ImageResult(path=d.get("path"), width=d.get("width"), height=d.get("height"),
+                       lines=[line_from_dict(x) for x in d.get("lines") or []],
+                       error=d.get("error"),
+                       centres=[line_from_dict(x) for x in d.get("centres") or []])
+
+
+def has_raw_points(images: Iterable[dict[str, Any]]) -> bool:
+    """Whether every line of every measured photo carries its raw edge points."""
+    return all("raw_points" in ln for im in images if not im.get("error")
+               for ln in (im.get("lines") or []) + (im.get("centres") or []))
+
+
+# -- strings, their orientations and where they are ----------------------------------------
+def string_key(ln: LineResult) -> tuple[str, int]:
+    """The two edges of a string share a key; an unpaired line has its own."""
+    return ("s", ln.string) if ln.string is not None else ("l", ln.id)
+
+
+def n_strings(lines: Sequence[LineResult]) -> int:
+    """Number of strings (paired edges count once, unpaired lines once each)."""
+    return len({string_key(ln) for ln in lines})
+
+
+def orientation_groups(angles_deg: Sequence[float], gap_deg: float = 10.0
+                       ) -> list[tuple[float, int]]:
+    """Cluster orientations modulo 180 degrees: (mean orientation, count) of each group.
+
+    Two orientations belong to one group when a chain of orientations less than `gap_deg` apart
+    joins them (the strings of one photo differ by a few degrees under distortion).
+    """
+    a = np.sort(np.asarray([x for x in angles_deg if np.isfinite(x)], dtype=float) % 180.0)
+    if a.size == 0:
+        return []
+    gaps = np.diff(np.concatenate([a, [a[0] + 180.0]]))
+    start = (int(np.argmax(gaps)) + 1) % a.size
+    rolled = np.roll(a, -start)
+    cut = np.flatnonzero(np.diff(rolled) % 180.0 > gap_deg) + 1
+    out = []
+    for grp in np.split(rolled, cut):
+        mean = math.degrees(0.5 * np.angle(np.exp(2j * np.radians(grp)).mean())) % 180.0
+        out.append((round(mean, 6) % 180.0, int(grp.size)))
+    return sorted(out)
+
+
+def group_of(angle: float, groups: Sequence[tuple[float, int]]) -> int:
+    """Index of the orientation group nearest to `angle` (modulo 180 degrees)."""
+    d = [abs((angle - g + 90.0) % 180.0 - 90.0) for g, _ in groups]
+    return int(np.argmin(d))
+
+
+def densify(xy: np.ndarray, step: float) -> np.ndarray:
+    """Points along a polyline at most `step` apart (gaps of more than 8 spacings left open)."""
+    xy = xy[np.all(np.isfinite(xy), axis=1)]
+    if len(xy) < 2:
+        return xy
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    med = float(np.median(seg)) or 1.0
+    out = [xy[:1]]
+    for a, b, ln in zip(xy[:-1], xy[1:], seg, strict=True):
+        if ln > 8 * med and ln > 4 * step:
+            out.append(b[None])
+            continue
+        n = max(1, math.ceil(ln / step))
+        t = np.arange(1, n + 1)[:, None] / n
+        out.append(a + t * (b - a))
+    return np.vstack(out)
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """Strings over a grid of the frame, from all photos of one size.
+
+    Attributes
+    ----------
+    strings : ndarray of int, shape (ny, nx)
+        Distinct strings crossing each cell (row 0 at the top).
+    orientations : ndarray of int, shape (ny, nx)
+        Distinct orientation groups among them.
+    uncovered : list of str
+        Zones of the frame (corners, edges, centre) where at least half the cells see no
+        string.
+    one_orientation : list of str
+        Covered zones where at least half the cells see strings of a single orientation (only
+        when the set has several orientations).
+    n_orientations : int
+    """
+
+    strings: np.ndarray
+    orientations: np.ndarray
+    uncovered: list[str]
+    one_orientation: list[str]
+    n_orientations: int
+
+    @property
+    def covered_fraction(self) -> float:
+        return float(np.mean(self.strings > 0))
+
+
+def coverage(images: Sequence[ImageResult], size: tuple[int, int],
+             groups: Sequence[tuple[float, int]], cells: tuple[int, int] = (12, 8)) -> Coverage:
+    """Which cells of the frame the strings of all photos cross, and the zones they leave out."""
+    w, h = size
+    nx, ny = cells
+    step = 0.3 * min(w / nx, h / ny)
+    sets = [[set() for _ in range(nx)] for _ in range(ny)]
+    ors = [[set() for _ in range(nx)] for _ in range(ny)]
+    for k, im in enumerate(images):
+        for ln in im.lines:
+            if len(ln.points) < 2:
+                continue
+            q = densify(ln.points, step)
+            ix = np.clip(np.floor((q[:, 0] + 0.5) / w * nx).astype(int), 0, nx - 1)
+            iy = np.clip(np.floor((q[:, 1] + 0.5) / h * ny).astype(int), 0, ny - 1)
+            key = (k, *string_key(ln))
+            g = group_of(ln.angle_deg, groups) if groups else 0
+            for cx, cy in set(zip(ix.tolist(), iy.tolist(), strict=True)):
+                sets[cy][cx].add(key)
+                ors[cy][cx].add(g)
+    strings = np.array([[len(c) for c in row] for row in sets], dtype=int)
+    orient = np.array([[len(c) for c in row] for row in ors], dtype=int)
+    zone_cells: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    for cy in range(ny):
+        for cx in range(nx):
+            zr = min(2, int(3 * (cy + 0.5) / ny))
+            zc = min(2, int(3 * (cx + 0.5) / nx))
+            zone_cells.setdefault((zr, zc), []).append((cy, cx))
+    uncovered, single = [], []
+    for (zr, zc), cl in sorted(zone_cells.items()):
+        empty = sum(strings[c] == 0 for c in cl)
+        if empty >= 0.5 * len(cl):
+            uncovered.append(ZONE_NAMES[zr][zc])
+        elif len(groups) > 1 and sum(orient[c] == 1 for c in cl) >= 0.5 * len(cl):
+            single.append(ZONE_NAMES[zr][zc])
+    return Coverage(strings, orient, uncovered, single, len(groups))
+
+
+def centre_distance(ln: LineResult, size: tuple[int, int]) -> float:
+    """Distance (px) from the image centre to the TLS line of a line's smoothed points."""
+    if len(ln.points) < 2:
+        return float("nan")
+    fit = tls_fit(ln.points)
+    c = np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0])
+    return float(abs((c - fit.centroid) @ fit.normal))
+
+
+def chord_fraction(ln: LineResult, size: tuple[int, int]) -> float:
+    """The line's length over the length of its TLS line inside the frame (1 = border to
+    border)."""
+    if len(ln.points) < 2 or not np.isfinite(ln.length_px):
+        return float("nan")
+    fit = tls_fit(ln.points)
+    w, h = size
+    p, d = fit.centroid, fit.direction
+    lo, hi = -np.inf, np.inf
+    for k, (a, b) in enumerate(((-0.5, w - 0.5), (-0.5, h - 0.5))):
+        if abs(d[k]) < 1e-12:
+            continue
+        t1, t2 = (a - p[k]) / d[k], (b - p[k]) / d[k]
+        lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
+    chord = hi - lo
+    return float(ln.length_px / chord) if chord > 0 else float("nan")
+
+
+def main_size(images: Sequence[dict[str, Any]]) -> tuple[int, int] | None:
+    """The most common photo size of the measured photos."""
+    sizes = Counter((int(im["width"]), int(im["height"])) for im in images
+                    if not im.get("error") and im.get("width") and im.get("height"))
+    return sizes.most_common(1)[0][0] if sizes else None
+
+
+# -- diagnostics -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Diagnostic:
+    """One figure of a photo's quality, with its threshold and verdict.
+
+    ``ok`` is None when the figure has no verdict; ``message`` is the plain-language warning
+    (or note) that goes with it.
+    """
+
+    name: str
+    value: Any
+    threshold: Any = None
+    ok: bool | None = None
+    message: str = ""
+
+
+def _fmt_value(v: Any) -> Any:
+    if isinstance(v, float):
+        return float(f"{v:.4g}")
+    return v
+
+
+def _diag_from(name: str, v: Any) -> list[Diagnostic]:
+    """Diagnostics from any JSON value: a {value, threshold, ok, warning} record, a dict of them,
+    a list of records with a name, a list of warnings, or a plain number."""
+    if isinstance(v, dict):
+        if any(k in v for k in ("value", "ok", "warning", "threshold")):
+            thr = v.get("threshold", v.get("limit", v.get("min", v.get("max"))))
+            ok = v.get("ok")
+            msg = v.get("warning") or v.get("message") or ""
+            return [Diagnostic(name, _fmt_value(v.get("value")), _fmt_value(thr),
+                               None if ok is None else bool(ok), str(msg or ""))]
+        out = []
+        for k, x in v.items():
+            out += _diag_from(f"{name}.{k}" if name else str(k), x)
+        return out
+    if isinstance(v, list):
+        if all(isinstance(x, str) for x in v):
+            return [Diagnostic(name, None, None, False, x) for x in v]
+        out = []
+        for x in v:
+            if isinstance(x, dict):
+                sub = x.get("name", name)
+                out += _diag_from(f"{name}.{sub}" if name and sub != name else str(sub),
+                                  {k: y for k, y in x.items() if k != "name"})
+        return out
+    if isinstance(v, bool):
+        return [Diagnostic(name, v, None, v, "")]
+    if isinstance(v, (int, float, str)) or v is None:
+        return [Diagnostic(name, _fmt_value(v))]
+    return []
+
+
+def external_diagnostics(image: dict[str, Any]) -> list[Diagnostic]:
+    """The diagnostics a photo's JSON carries beyond the measurement schema (photo-quality
+    figures per photo, and per line aggregated: how many lines fail each)."""
+    out: list[Diagnostic] = []
+    for key, v in image.items():
+        if key not in IMAGE_KEYS:
+            out += _diag_from(key, v)
+    per_name: dict[str, list[Diagnostic]] = {}
+    lines = image.get("lines") or []
+    for ln in lines:
+        for key, v in ln.items():
+            if key in LINE_KEYS:
+                continue
+            for d in _diag_from(key, v):
+                per_name.setdefault(d.name, []).append(d)
+    for name, ds in per_name.items():
+        bad = [d for d in ds if d.ok is False]
+        vals = [d.value for d in ds if isinstance(d.value, (int, float))
+                and not isinstance(d.value, bool)]
+        value = f"median {_fmt_value(float(np.median(vals)))}" if vals else None
+        judged = [d for d in ds if d.ok is not None]
+        ok = (not bad) if judged else None
+        msg = ""
+        if bad:
+            msg = f"{len(bad)} of {len(lines)} lines: {bad[0].message or 'outside the threshold'}"
+        out.append(Diagnostic(f"lines: {name}", value, ds[0].threshold, ok, msg))
+    return out
+
+
+def builtin_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> list[Diagnostic]:
+    """What the measurement itself tells of a photo: strings found, paired, whole."""
+    if image.get("error"):
+        return [Diagnostic("measured", False, None, False, str(image["error"]))]
+    size = (int(image["width"]), int(image["height"]))
+    ns = n_strings(lines)
+    paired = len({ln.string for ln in lines if ln.string is not None})
+    unpaired = sum(ln.string is None for ln in lines)
+    out = [Diagnostic("strings", ns, ">= 2", ns >= 2,
+                      "" if ns >= 2 else "fewer than 2 strings: is the harp in the frame, "
+                      "in focus and back-lit?")]
+    if unpaired:
+        out.append(Diagnostic("unpaired edges", unpaired, 0, False,
+                              f"{unpaired} edges have no partner (of {paired} paired strings): "
+                              "a string may be too thin, out of focus, or a border is not a "
+                              "string"))
+    fr = [chord_fraction(ln, size) for ln in lines]
+    fr = [f for f in fr if np.isfinite(f)]
+    if fr:
+        short = sum(f < 0.5 for f in fr)
+        out.append(Diagnostic("line length / frame crossing", f"median {np.median(fr):.2f}",
+                              ">= 0.5", short == 0,
+                              "" if short == 0 else f"{short} lines cover less than half of "
+                              "their way across the frame: strings in pieces, the harp frame "
+                              "in view, or strings too short for the field of view"))
+    groups = orientation_groups([ln.angle_deg for ln in lines])
+    out.append(Diagnostic("orientations in the photo",
+                          ", ".join(f"{g % 180:.1f}\u00b0" for g, _ in groups), None, None, ""))
+    return out
+
+
+# -- the uncertainty of a correction -----------------------------------------------------------
+def uncertainty(model: Any, images: Sequence[ImageResult], size: tuple[int, int],
+                t: float) -> tuple[np.ndarray | None, str]:
+    """First-order 1-sigma uncertainty of the correction over the frame, from these lines.
+
+    The same propagation as ``calharp calibrate`` (the fit's Jacobian at the model, the point
+    noise from the residuals), on the strings' centre lines of the given photos, with all the
+    model's parameters free (for an OpenCV model: the centre and its non-zero coefficients).
+
+    Returns
+    -------
+    sigma : ndarray of shape (ny, nx) or None
+        On a grid over the frame, corners included; None when it cannot be computed.
+    note : str
+        How it was computed, or why it was not.
+    """
+    try:
+        from ..calibration import fit_lines
+        from ..fit import predicted_field_sigma
+    except ImportError as exc:  # pragma: no cover - the fit package moved
+        return None, f"not available ({exc})"
+    if not hasattr(model, "dundistort_dparams") or not hasattr(model, "param_names"):
+        return None, "not available for this model (no parameter Jacobian)"
+    if getattr(model, "image_size", None) is not None and tuple(model.image_size) != size:
+        return None, "not computed: the model is for another image size"
+    try:
+        obs, _, _ = fit_lines([im for im in images if im.error is None], t=t)
+        if len(obs) < 2:
+            return None, "not computed: fewer than 2 lines"
+        free = None
+        if getattr(model, "type_name", "") == "opencv":
+            free = [n for n, v in zip(model.param_names, model.params, strict=True)
+                    if n in ("cx", "cy") or v != 0]
+        sigma, noise = predicted_field_sigma(model, obs, size, free_names=free)
+    except Exception as exc:  # noqa: BLE001 - a figure of the report, not a result
+        return None, f"not computed ({type(exc).__name__}: {exc})"
+    return sigma, (f"first-order, from the point noise of these photos' lines ({noise:.3g} px) "
+                   f"through the model's Jacobian, {len(obs)} lines")
