@@ -331,7 +331,7 @@ def builtin_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> l
                               "in view, or strings too short for the field of view"))
     groups = orientation_groups([ln.angle_deg for ln in lines])
     out.append(Diagnostic("orientations in the photo",
-                          ", ".join(f"{g % 180:.1f}\u00b0" for g, _ in groups), None, None, ""))
+                          ", ".join(f"{round(g, 1) % 180:.1f}\u00b0" for g, _ in groups), None, None, ""))
     return out
 
 

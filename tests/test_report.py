@@ -1,0 +1,339 @@
+"""calharp report: a self-contained, well-formed page showing every photo and every string; the
+same page from a saved JSON as from measuring again; the figures it computes."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import tempfile
+from html.parser import HTMLParser
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calharp.cli import main
+from calharp.report import analysis as an
+from calharp.report import build_report, load_results
+from calharp.results import LineResult
+from calharp.synth import RadialLens, render_harp
+from calharp.straightness import tls_fit
+
+W, H = 560, 420
+ANGLES = (0, 45, 90, 135)
+VOID = {"area", "base", "br", "col", "embed", "hr", "img", "input", "link", "meta", "source",
+        "track", "wbr"}
+# elements whose end tag HTML lets one omit; the page closes them all anyway
+SVG_SELF = {"polyline", "line", "rect", "circle", "stop", "image", "path"}
+
+
+class PageChecker(HTMLParser):
+    """Checks nesting (every element closed, in order) and collects what the page refers to."""
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=True)
+        self.stack: list[str] = []
+        self.errors: list[str] = []
+        self.refs: list[tuple[str, str, str]] = []
+        self.tags: list[tuple[str, dict[str, str | None]]] = []
+        self.text: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        d = dict(attrs)
+        self.tags.append((tag, d))
+        for k, v in attrs:
+            if k in ("src", "href", "xlink:href", "action", "poster", "data") and v is not None:
+                self.refs.append((tag, k, v))
+        if tag not in VOID:
+            self.stack.append(tag)
+
+    def handle_startendtag(self, tag, attrs):
+        self.handle_starttag(tag, attrs)
+        if tag not in VOID:
+            self.stack.pop()
+
+    def handle_endtag(self, tag):
+        if tag in VOID:
+            return
+        if not self.stack or self.stack[-1] != tag:
+            self.errors.append(f"</{tag}> closes <{self.stack[-1] if self.stack else None}>")
+            return
+        self.stack.pop()
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+
+def check_page(text: str) -> PageChecker:
+    """Well-formed, and no network: every src/href is an embedded data: URI or an in-page
+    anchor, and no http(s) URL anywhere in a reference, a style or a url()."""
+    assert text.startswith("<!DOCTYPE html>")
+    p = PageChecker()
+    p.feed(text)
+    p.close()
+    assert not p.errors, p.errors[:5]
+    assert p.stack == [], p.stack
+    for tag, attr, v in p.refs:
+        assert v.startswith("data:") or v.startswith("#"), (tag, attr, v[:80])
+    assert not re.search(r"url\(\s*['\"]?(?!#|data:)", text), "external url() in a style"
+    assert not re.search(r"(src|href)\s*=\s*['\"]?\s*(https?:)?//", text)
+    assert "<script" not in text and "<link" not in text and "@import" not in text
+    return p
+
+
+def strip_stamp(text: str) -> str:
+    return re.sub(r"<time[^>]*>.*?</time>", "<time></time>", text)
+
+
+@pytest.fixture(scope="module")
+def harp_set(tmp_path_factory):
+    """Four small photos of a harp through a barrel lens, at 0/45/90/135 degrees."""
+    d = tmp_path_factory.mktemp("report_set")
+    lens = RadialLens.for_corner_shift(W, H, -6.0)
+    paths = []
+    for a in ANGLES:
+        harp = render_harp(W, H, n_strings=6, angle_deg=a, lens=lens, noise=1.0, seed=a + 3)
+        p = d / f"h{a:03d}.png"
+        cv2.imwrite(str(p), np.clip(np.round(harp.image), 0, 255).astype(np.uint8))
+        paths.append(str(p))
+    return d, paths
+
+
+@pytest.fixture(scope="module")
+def model_file(harp_set):
+    d, paths = harp_set
+    model, cal = d / "model.json", d / "cal.json"
+    assert main(["calibrate", *paths, "-o", str(model), "--json", str(cal),
+                 "--validate", "0"]) == 0
+    return model, cal
+
+
+def run_report(args) -> str:
+    out = Path(args[args.index("-o") + 1])
+    assert main(["report", *args]) == 0
+    return out.read_text(encoding="utf-8")
+
+
+def test_page_self_contained_well_formed_every_photo_and_string(harp_set, tmp_path):
+    d, paths = harp_set
+    js = tmp_path / "m.json"
+    assert main(["measure", *paths, "--json", str(js), "-q"]) == 0
+    data = json.loads(js.read_text())
+    text = run_report([*paths, "-o", str(tmp_path / "r.html")])
+    p = check_page(text)
+    photos = [(t, a) for t, a in p.tags if t == "svg" and "photo" in (a.get("class") or "")]
+    assert len(photos) == len(paths)
+    images = [a["href"] for t, a in p.tags if t == "image"]
+    assert len(images) == len(paths) and all(h.startswith("data:image/jpeg;base64,")
+                                             for h in images)
+    # every photo has its section, every line its polyline group, label and profile panel
+    for k, im in enumerate(data["images"]):
+        assert Path(im["path"]).name in text
+        sec = text.split(f'id="photo-{k + 1}"')[1].split('<section class="photo"')[0]
+        strings = {ln["string"] for ln in im["lines"] if ln["string"] is not None}
+        assert strings and strings <= {int(s) for s in re.findall(r'data-string="(\d+)"', sec)}
+        for ln in im["lines"]:
+            assert f'<g class="line" data-line="{ln["id"]}"' in sec
+            label = f'{ln["id"]}\u00b7s{ln["string"]}' if ln["string"] is not None else str(
+                ln["id"])
+            assert f">{label}</text>" in sec
+            assert f'<svg class="prof" viewBox="0 0 200 92" role="img" data-line="{ln["id"]}"' \
+                in sec
+    # the summary counts what the measurement found
+    n_str = sum(len({ln["string"] for ln in im["lines"]}) for im in data["images"])
+    assert f"<span>strings</span><b>{n_str}</b>" in text
+    assert f"<span>lines</span><b>{data['summary']['n_lines']}</b>" in text
+    assert "4 orientations" in text
+
+
+def test_same_page_from_json_as_measuring_again(harp_set, tmp_path):
+    _, paths = harp_set
+    js = tmp_path / "m.json"
+    assert main(["measure", *paths, "--json", str(js), "-q"]) == 0
+    a = run_report([*paths, "-o", str(tmp_path / "a.html")])
+    b = run_report([str(js), "-o", str(tmp_path / "b.html")])
+    assert "<time" in a and strip_stamp(a) == strip_stamp(b)
+    assert a != strip_stamp(a)
+
+
+def test_same_page_with_a_model(harp_set, model_file, tmp_path):
+    _, paths = harp_set
+    model, cal = model_file
+    js = tmp_path / "raw.json"
+    assert main(["measure", *paths, "--json", str(js), "--raw-points", "-q"]) == 0
+    a = run_report([*paths, "--model", str(model), "-o", str(tmp_path / "a.html")])
+    b = run_report([str(js), "--model", str(model), "-o", str(tmp_path / "b.html")])
+    assert strip_stamp(a) == strip_stamp(b)
+    p = check_page(a)
+    pngs = [a_["src"] for t, a_ in p.tags if t == "img"]
+    assert len(pngs) == 2 and all(s.startswith("data:image/png;base64,") for s in pngs)
+    assert "Correction field" in a and "Predicted uncertainty" in a
+    # the corrected lines are straighter than the measured ones, as calibrate found
+    after = float(re.search(r"<span>after correction</span><b>([0-9.]+) px", a).group(1))
+    before = float(re.search(r"<span>mean line RMS</span><b>([0-9.]+) px", a).group(1))
+    assert after < 0.2 * before
+    # with the calibration's report: in-sample and held-out rows, its model used
+    c = run_report([*paths, "--calibration", str(cal), "-o", str(tmp_path / "c.html")])
+    assert "calibration: in-sample" in c and "Correction field" in c
+
+
+def test_model_on_json_without_raw_points_is_refused(harp_set, model_file, tmp_path, capsys):
+    _, paths = harp_set
+    model, _ = model_file
+    js = tmp_path / "m.json"
+    assert main(["measure", paths[0], "--json", str(js), "-q"]) == 0
+    capsys.readouterr()
+    assert main(["report", str(js), "--model", str(model), "-o", str(tmp_path / "r.html")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--raw-points" in err
+    assert not (tmp_path / "r.html").exists()
+    bad = tmp_path / "x.json"
+    bad.write_text('{"schema": "calharp.model/1"}')
+    assert main(["report", str(bad), "-o", str(tmp_path / "r.html")]) == 1
+    assert "not a calharp measure --json file" in capsys.readouterr().err
+    assert main(["report", paths[0], "-o", paths[0]]) == 2  # an output that is an input
+
+
+def test_bad_photo_does_not_stop_the_others(harp_set, tmp_path, capsys):
+    _, paths = harp_set
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((200, 300), 128, np.uint8))
+    out = tmp_path / "r.html"
+    assert main(["report", paths[0], str(blank), "-o", str(out)]) == 1
+    text = out.read_text()
+    check_page(text)
+    assert "blank.png" in text and "Not measured" in text
+    assert text.count('<svg class="photo"') == 1
+
+
+def test_photo_missing_next_to_json_is_drawn_on_grey(harp_set, tmp_path):
+    _, paths = harp_set
+    src = tmp_path / "copy.png"
+    shutil.copy(paths[0], src)
+    js = tmp_path / "m.json"
+    assert main(["measure", str(src), "--json", str(js), "-q"]) == 0
+    src.unlink()
+    text = run_report([str(js), "-o", str(tmp_path / "r.html")])
+    check_page(text)
+    assert "<image " not in text and "could not be read" in text
+
+
+# -- what the page computes ----------------------------------------------------------------------
+def make_line(k, p0, p1, string=None, n=400, bow=0.0) -> LineResult:
+    u = np.linspace(0, 1, n)
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    d = (p1 - p0) / np.hypot(*(p1 - p0))
+    raw = p0 + np.outer(u, p1 - p0) + np.outer(bow * 4 * u * (1 - u), [-d[1], d[0]])
+    pts = raw[::20]
+    f = tls_fit(pts)
+    return LineResult(id=k, string=string, polarity=1, n_points=n,
+                      length_px=float(np.hypot(*(p1 - p0))), angle_deg=f.angle_deg,
+                      rms_px=f.rms_px, rms_raw_px=f.rms_px, max_px=f.max_px,
+                      peak_to_peak_px=f.peak_to_peak_px, points=pts, raw_points=raw,
+                      residuals_px=f.residuals_px)
+
+
+def test_coverage_names_the_uncovered_zones():
+    from calharp.results import ImageResult
+
+    # 1200 x 600, 12 x 8 cells of 100 x 75 px: vertical strings over the left two thirds,
+    # horizontal ones over the top-left zone only
+    left = [make_line(k, (20 + 40 * k, 0), (20 + 40 * k, 599), string=k) for k in range(20)]
+    top = [make_line(20 + k, (0, 10 + 30 * k), (399, 10 + 30 * k), string=20 + k)
+           for k in range(6)]
+    im = ImageResult(path="a.png", width=1200, height=600, lines=left + top)
+    groups = an.orientation_groups([ln.angle_deg for ln in im.lines])
+    assert [round(g) % 180 for g, _ in groups] == [0, 90] and [n for _, n in groups] == [6, 20]
+    cov = an.coverage([im], (1200, 600), groups)
+    assert cov.uncovered == ["top-right corner", "right edge", "bottom-right corner"]
+    assert cov.one_orientation == ["top edge", "left edge", "centre", "bottom-left corner",
+                                   "bottom edge"]
+    assert cov.strings[0, 0] == 2 + 3  # verticals at x = 20, 60; horizontals at y = 10, 40, 70
+    assert cov.orientations[0, 0] == 2 and cov.orientations[-1, 0] == 1
+    assert cov.strings[0, 8:].sum() == 0 and cov.covered_fraction == pytest.approx(8 / 12)
+
+
+def test_orientation_groups_wrap_around_180():
+    g = an.orientation_groups([179.0, 1.0, 0.5, 178.5, 45.0, 46.0, 90.0])
+    assert [n for _, n in g] == [2, 1, 4]  # sorted by angle; the group across 0 is at 179.75
+    assert abs(g[0][0] - 45.5) < 1e-6 and abs(g[1][0] - 90) < 1e-6
+    assert abs(g[2][0] - 179.75) < 1e-6
+
+
+def test_distance_from_centre_and_frame_crossing():
+    ln = make_line(0, (100, 0), (100, 299))
+    assert an.centre_distance(ln, (400, 300)) == pytest.approx(99.5, abs=1e-6)
+    assert an.chord_fraction(ln, (400, 300)) == pytest.approx(299 / 300, abs=1e-6)
+    half = make_line(1, (100, 0), (100, 149))
+    assert an.chord_fraction(half, (400, 300)) == pytest.approx(149 / 300, abs=1e-3)
+
+
+def test_quality_diagnostics_rendered_generically(harp_set, tmp_path):
+    """Diagnostics the results carry beyond the schema (per photo and per line) are shown with
+    their value, threshold, verdict and warning, and the verdict on top lists the failures."""
+    _, paths = harp_set
+    js = tmp_path / "m.json"
+    assert main(["measure", paths[0], "--json", str(js), "-q"]) == 0
+    data = load_results(js)
+    im = data["images"][0]
+    im["quality"] = {"snr": {"value": 41.5, "threshold": 100, "ok": False,
+                             "warning": "SNR 41 < 100: edges lose precision; light the sheet "
+                                        "more evenly"},
+                     "clipped_fraction": {"value": 0.0, "threshold": 0.001, "ok": True}}
+    im["warnings"] = ["JPEG blocking visible"]
+    for k, ln in enumerate(im["lines"]):
+        ln["quality"] = {"blur_sigma_px": {"value": 1.0 + k, "threshold": 2.5,
+                                           "ok": 1.0 + k <= 2.5, "warning": "blurred string"}}
+    text = build_report(data, base_dir=tmp_path)
+    check_page(text)
+    assert "quality.snr" in text and "41.5" in text and "light the sheet" in text
+    assert "quality.clipped_fraction" in text
+    assert "JPEG blocking visible" in text
+    n_bad = sum(1.0 + k > 2.5 for k in range(len(im["lines"])))
+    assert f"{n_bad} of {len(im['lines'])} lines: blurred string" in text
+    top = text.split('id="photos"')[0]
+    assert "quality.snr: SNR 41" in top and "carry no photo-quality figures" not in top
+    plain = build_report(load_results(js), base_dir=tmp_path)
+    assert "carry no photo-quality figures" in plain
+
+
+def test_real_harp_photo(harp_photo, tmp_path):
+    text = run_report([str(harp_photo), "-o", str(tmp_path / "r.html")])
+    check_page(text)
+    assert "<span>strings</span><b>11</b>" in text and "<span>lines</span><b>22</b>" in text
+    assert len(set(re.findall(r'<g class="line" data-line="(\d+)"', text))) == 22
+    assert len(text.encode()) < 600_000
+
+
+def test_real_line_grid(shared_photo, tmp_path):
+    p = shared_photo("discorpy/line_pattern_01.jpg")
+    js = tmp_path / "m.json"
+    assert main(["measure", str(p), "--json", str(js), "-q"]) == 0
+    data = json.loads(js.read_text())
+    text = run_report([str(js), "-o", str(tmp_path / "r.html")])
+    check_page(text)
+    ids = set(re.findall(r'<g class="line" data-line="(\d+)"', text))
+    assert ids == {str(ln["id"]) for ln in data["images"][0]["lines"]}
+    assert "2 orientations" in text
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium not installed")
+def test_chromium_renders_the_lines(harp_set, tmp_path):
+    """Headless Chromium draws the page: the photo region holds the coloured lines."""
+    _, paths = harp_set
+    page = tmp_path / "r.html"
+    run_report([paths[0], "-o", str(page)])
+    shot = tmp_path / "s.png"
+    with tempfile.TemporaryDirectory() as prof:
+        subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu",
+                        "--disable-background-networking", "--disable-component-update",
+                        "--disable-sync", "--no-first-run", f"--user-data-dir={prof}",
+                        f"--screenshot={shot}", "--window-size=900,1400", page.as_uri()],
+                       capture_output=True, timeout=120, check=False)
+    img = cv2.imread(str(shot), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape[:2] == (1400, 900)
+    sat = img.max(axis=2).astype(int) - img.min(axis=2)
+    assert (sat > 60).sum() > 2000  # the coloured lines and the cards' colours
