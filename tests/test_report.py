@@ -320,6 +320,24 @@ def test_real_line_grid(shared_photo, tmp_path):
     assert "2 orientations" in text
 
 
+def test_cli_reference_is_generated_from_the_parsers():
+    """docs/cli.md is what ``python -m calharp.cli.docgen`` prints: regenerate it with
+    ``python -m calharp.cli.docgen > docs/cli.md`` after changing a command."""
+    import sys
+
+    from calharp.cli import COMMANDS
+    from calharp.cli.docgen import REFERENCE_PYTHON, generate
+
+    text = generate()
+    for name in COMMANDS:
+        assert f"## calharp {name}\n" in text and f"usage: calharp {name}" in text
+    assert "--calibration CAL.json" in text
+    if sys.version_info[:2] != REFERENCE_PYTHON:
+        pytest.skip(f"docs/cli.md is generated with Python {REFERENCE_PYTHON}")
+    committed = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    assert committed == text, "docs/cli.md is stale: python -m calharp.cli.docgen > docs/cli.md"
+
+
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium not installed")
 def test_chromium_renders_the_lines(harp_set, tmp_path):
     """Headless Chromium draws the page: the photo region holds the coloured lines."""

@@ -107,17 +107,27 @@ def densify(xy: np.ndarray, step: float) -> np.ndarray:
     xy = xy[np.all(np.isfinite(xy), axis=1)]
     if len(xy) < 2:
         return xy
-    seg = np.hypot(*np.diff(xy, axis=0).T)
+    d = np.diff(xy, axis=0)
+    seg = np.hypot(d[:, 0], d[:, 1])
     med = float(np.median(seg)) or 1.0
-    out = [xy[:1]]
-    for a, b, ln in zip(xy[:-1], xy[1:], seg, strict=True):
-        if ln > 8 * med and ln > 4 * step:
-            out.append(b[None])
-            continue
-        n = max(1, math.ceil(ln / step))
-        t = np.arange(1, n + 1)[:, None] / n
-        out.append(a + t * (b - a))
-    return np.vstack(out)
+    n = np.maximum(1, np.ceil(seg / step)).astype(int)
+    n[(seg > 8 * med) & (seg > 4 * step)] = 1  # a gap: its end point only
+    start = np.repeat(np.arange(len(seg)), n)
+    t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + 1) / np.repeat(n, n)
+    gap = np.repeat((seg > 8 * med) & (seg > 4 * step), n)
+    t[gap] = 1.0
+    return np.vstack([xy[:1], xy[start] + t[:, None] * d[start]])
+
+
+def _line_fit(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroid, direction and normal of the total-least-squares line of `pts` (closed form,
+    the principal axis of their scatter)."""
+    c = pts.mean(axis=0)
+    q = pts - c
+    sxx, syy, sxy = float(q[:, 0] @ q[:, 0]), float(q[:, 1] @ q[:, 1]), float(q[:, 0] @ q[:, 1])
+    a = 0.5 * math.atan2(2 * sxy, sxx - syy)
+    d = np.array([math.cos(a), math.sin(a)])
+    return c, d, np.array([-d[1], d[0]])
 
 
 @dataclass(frozen=True)
@@ -192,9 +202,9 @@ def centre_distance(ln: LineResult, size: tuple[int, int]) -> float:
     """Distance (px) from the image centre to the TLS line of a line's smoothed points."""
     if len(ln.points) < 2:
         return float("nan")
-    fit = tls_fit(ln.points)
+    centroid, _, normal = _line_fit(ln.points)
     c = np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0])
-    return float(abs((c - fit.centroid) @ fit.normal))
+    return float(abs((c - centroid) @ normal))
 
 
 def chord_fraction(ln: LineResult, size: tuple[int, int]) -> float:
@@ -202,9 +212,8 @@ def chord_fraction(ln: LineResult, size: tuple[int, int]) -> float:
     border)."""
     if len(ln.points) < 2 or not np.isfinite(ln.length_px):
         return float("nan")
-    fit = tls_fit(ln.points)
+    p, d, _ = _line_fit(ln.points)
     w, h = size
-    p, d = fit.centroid, fit.direction
     lo, hi = -np.inf, np.inf
     for k, (a, b) in enumerate(((-0.5, w - 0.5), (-0.5, h - 0.5))):
         if abs(d[k]) < 1e-12:
@@ -330,8 +339,8 @@ def builtin_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> l
                               "their way across the frame: strings in pieces, the harp frame "
                               "in view, or strings too short for the field of view"))
     groups = orientation_groups([ln.angle_deg for ln in lines])
-    out.append(Diagnostic("orientations in the photo",
-                          ", ".join(f"{round(g, 1) % 180:.1f}\u00b0" for g, _ in groups), None, None, ""))
+    angles = ", ".join(f"{round(g, 1) % 180:.1f}\u00b0" for g, _ in groups)
+    out.append(Diagnostic("orientations in the photo", angles))
     return out
 
 

@@ -36,18 +36,19 @@ def _n(v: float) -> str:
     return "0" if s in ("-0", "") else s
 
 
-def _pts(xy: np.ndarray) -> list[str]:
-    """SVG polyline point lists of `xy`, split where it holds NaN rows (gaps)."""
-    out, cur = [], []
-    for x, y in xy:
-        if np.isfinite(x) and np.isfinite(y):
-            cur.append(f"{_n(x)},{_n(y)}")
-        elif cur:
-            out.append(" ".join(cur))
-            cur = []
-    if cur:
-        out.append(" ".join(cur))
-    return [p for p in out if " " in p]
+def _pts(xy: np.ndarray, nd: int = 1) -> list[str]:
+    """SVG polyline point lists of `xy` (`nd` decimals), split at NaN rows (gaps)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    ok = np.all(np.isfinite(xy), axis=1)
+    out = []
+    fmt = f"%.{nd}f,%.{nd}f"
+    # runs of finite points
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if b - a >= 2:
+            r = np.round(xy[a:b], nd) + 0.0  # no "-0.0"
+            out.append(" ".join([fmt % (x, y) for x, y in r.tolist()]))
+    return out
 
 
 class Palette:
@@ -56,6 +57,8 @@ class Palette:
     def __init__(self, values: Sequence[float], name: str = plot.CMAP) -> None:
         self.norm = plot.rms_norm(list(values))
         self.cmap = plot.colormap(name)
+        # the colour map's own 256 entries (what it returns for a value in each bin)
+        self._lut = [plot.hex_colour(c) for c in self.cmap(np.arange(self.cmap.N))]
 
     @property
     def vmax(self) -> float:
@@ -64,7 +67,9 @@ class Palette:
     def __call__(self, v: float) -> str:
         if not np.isfinite(v):
             return "#888888"
-        return plot.hex_colour(self.cmap(self.norm(v)))
+        lo, hi = float(self.norm.vmin), float(self.norm.vmax)
+        x = (float(v) - lo) / (hi - lo)  # Normalize's arithmetic, without masked arrays
+        return self._lut[min(self.cmap.N - 1, max(0, int(x * self.cmap.N)))]
 
     def bar(self, gid: str, width: int = 260) -> str:
         """A horizontal colour bar as SVG; `gid` is a unique id in the page."""
@@ -181,7 +186,7 @@ def profiles_html(lines: Sequence[LineResult], palette: Palette) -> tuple[str, s
             x = ml + s / xmax * iw
             y = mt + ih / 2 - r / ymax * (ih / 2)
             o = np.argsort(x, kind="stable")
-            pts = " ".join(f"{_n(a)},{_n(b)}" for a, b in zip(x[o], y[o], strict=True))
+            pts = " ".join(_pts(np.column_stack([x[o], y[o]])))
             body = (f'<polyline points="{pts}" stroke="{palette(ln.rms_px)}" class="pr"/>')
         else:
             body = (f'<text x="{pw / 2}" y="{mt + ih / 2}" text-anchor="middle" class="ax">'
