@@ -19,8 +19,8 @@ from calharp.cli import main
 from calharp.report import analysis as an
 from calharp.report import build_report, load_results
 from calharp.results import LineResult
-from calharp.synth import RadialLens, render_harp
 from calharp.straightness import tls_fit
+from calharp.synth import RadialLens, render_harp
 
 W, H = 560, 420
 ANGLES = (0, 45, 90, 135)
