@@ -218,7 +218,8 @@ def build_report(
     size = an.main_size(images_d)
     set_idx = [k for k in ok_idx if size and (images_d[k]["width"], images_d[k]["height"]) == size]
     all_lines = [ln for k in ok_idx for ln in before[k].lines]
-    groups = an.orientation_groups([ln.angle_deg for ln in all_lines])
+    # orientations and coverage over the photos of one camera frame (the most common size)
+    groups = an.orientation_groups([ln.angle_deg for k in set_idx for ln in before[k].lines])
     cov = an.coverage([before[k] for k in set_idx], size, groups) if size else None
     cal_rows, cal_d = _calib_rows(calibration)
     counter = iter(range(10**9))

@@ -208,11 +208,13 @@ def centre_distance(ln: LineResult, size: tuple[int, int]) -> float:
 
 
 def chord_fraction(ln: LineResult, size: tuple[int, int]) -> float:
-    """The line's length over the length of its TLS line inside the frame (1 = border to
-    border)."""
-    if len(ln.points) < 2 or not np.isfinite(ln.length_px):
+    """How far a line crosses the frame: the extent of its points along its TLS line over the
+    length of that line inside the frame (1 = border to border; gaps in the line, such as the
+    crossings of a line grid, are bridged)."""
+    if len(ln.points) < 2:
         return float("nan")
     p, d, _ = _line_fit(ln.points)
+    extent = float(np.ptp((ln.points - p) @ d))
     w, h = size
     lo, hi = -np.inf, np.inf
     for k, (a, b) in enumerate(((-0.5, w - 0.5), (-0.5, h - 0.5))):
@@ -221,7 +223,7 @@ def chord_fraction(ln: LineResult, size: tuple[int, int]) -> float:
         t1, t2 = (a - p[k]) / d[k], (b - p[k]) / d[k]
         lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
     chord = hi - lo
-    return float(ln.length_px / chord) if chord > 0 else float("nan")
+    return extent / chord if chord > 0 else float("nan")
 
 
 def main_size(images: Sequence[dict[str, Any]]) -> tuple[int, int] | None:

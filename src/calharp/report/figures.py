@@ -101,9 +101,20 @@ def png_data_uri(data: bytes) -> str:
 
 def display_photo(gray: np.ndarray, width: int, height: int) -> np.ndarray:
     """The photo as shown in the report: dimmed like ``--plot``, long side <= PHOTO_MAX_PX."""
+    import cv2
+
     s = min(1.0, PHOTO_MAX_PX / max(width, height))
     dw, dh = max(1, round(width * s)), max(1, round(height * s))
-    return np.clip(np.round(plot.dimmed(gray, dw, dh) * 255.0), 0, 255).astype(np.uint8)
+    g = np.asarray(gray)
+    if g.ndim == 3:
+        g = g[..., :3].mean(axis=2, dtype=np.float32)
+    if g.shape != (dh, dw):
+        # averaged down first (in its own dtype: fast), then dimmed as --plot dims
+        if g.dtype not in (np.uint8, np.uint16, np.float32):
+            g = g.astype(np.float32)
+        interp = cv2.INTER_AREA if dw < g.shape[1] else cv2.INTER_LINEAR
+        g = cv2.resize(np.ascontiguousarray(g), (dw, dh), interpolation=interp)
+    return np.clip(np.round(plot.dimmed(g, dw, dh) * 255.0), 0, 255).astype(np.uint8)
 
 
 # -- the photo with its lines -------------------------------------------------------------------
@@ -124,12 +135,23 @@ def photo_svg(lines: Sequence[LineResult], width: int, height: int, photo_uri: s
         parts.append(f'<rect x="-0.5" y="-0.5" width="{width}" height="{height}" '
                      'fill="#d9d9d9"/>')
     dash = " ".join(f"{d * plot.LINE_PX:g}" for d in plot.UNPAIRED_DASH)
-    labels = []
+    drawn = []
     for ln in sorted(lines, key=lambda x: x.id):
         xy = ln.points if len(ln.points) >= 2 else ln.raw_points
-        if len(xy) < 2:
-            continue
-        xy = plot.break_gaps(np.asarray(xy, dtype=np.float64))
+        if len(xy) >= 2:
+            xy = plot.break_gaps(np.asarray(xy, dtype=np.float64))
+            pos = plot.label_anchor(xy, ln.polarity, width, height, long_side / 1000.0)
+            drawn.append((ln, xy, pos))
+    if len(drawn) >= 2:
+        # dense strings (a line grid): smaller labels, so that neighbours do not overprint
+        pos = np.array([p for _, _, p in drawn])
+        dist = np.hypot(*(pos[:, None, :] - pos[None, :, :]).transpose(2, 0, 1))
+        np.fill_diagonal(dist, np.inf)
+        nn = float(np.median(dist.min(axis=1)))
+        chars = max(len(plot.line_label(ln)) for ln, _, _ in drawn)
+        fs = max(long_side / 200.0, min(fs, nn / (0.62 * chars)))
+    labels = []
+    for ln, xy, pos in drawn:
         colour = palette(ln.rms_px)
         extra = f' stroke-dasharray="{dash}"' if ln.string is None else ""
         s = "" if ln.string is None else f' data-string="{ln.string}"'
@@ -141,7 +163,6 @@ def photo_svg(lines: Sequence[LineResult], width: int, height: int, photo_uri: s
             f'{extra}/>' for p in _pts(xy))
         parts.append(f'<g class="line" data-line="{ln.id}"{s}><title>{esc(tip)}</title>'
                      f'{polys}</g>')
-        pos = plot.label_anchor(xy, ln.polarity, width, height, long_side / 1000.0)
         half = 0.32 * fs * len(plot.line_label(ln)) + 0.2 * fs  # keep the whole label inside
         pos[0] = np.clip(pos[0], half, width - half)
         pos[1] = np.clip(pos[1], 0.7 * fs, height - 0.7 * fs)
