@@ -167,9 +167,11 @@ def test_same_page_with_a_model(harp_set, model_file, tmp_path):
     a = run_report([*paths, "--model", str(model), "-o", str(tmp_path / "a.html")])
     b = run_report([str(js), "--model", str(model), "-o", str(tmp_path / "b.html")])
     assert strip_stamp(a) == strip_stamp(b)
-    p = check_page(a)
-    pngs = [a_["src"] for t, a_ in p.tags if t == "img"]
-    assert len(pngs) == 2 and all(s.startswith("data:image/png;base64,") for s in pngs)
+    check_page(a)
+    fields = a.split('<svg class="field"')[1:]
+    assert len(fields) == 2  # the correction field and its uncertainty
+    assert all('<image href="data:image/png;base64,' in f.split("</svg>")[0] for f in fields)
+    assert a.split('<svg class="field"')[1].count('class="arrow"') > 20
     assert "Correction field" in a and "Predicted uncertainty" in a
     # the corrected lines are straighter than the measured ones, as calibrate found
     after = float(re.search(r"<span>after correction</span><b>([0-9.]+) px", a).group(1))
@@ -266,9 +268,15 @@ def test_orientation_groups_wrap_around_180():
 def test_distance_from_centre_and_frame_crossing():
     ln = make_line(0, (100, 0), (100, 299))
     assert an.centre_distance(ln, (400, 300)) == pytest.approx(99.5, abs=1e-6)
-    assert an.chord_fraction(ln, (400, 300)) == pytest.approx(299 / 300, abs=1e-6)
+    # the extent of the points along the line over the frame's height (the line is vertical)
+    ext = np.ptp(ln.points[:, 1])
+    assert an.chord_fraction(ln, (400, 300)) == pytest.approx(ext / 300, abs=1e-9)
     half = make_line(1, (100, 0), (100, 149))
-    assert an.chord_fraction(half, (400, 300)) == pytest.approx(149 / 300, abs=1e-3)
+    assert an.chord_fraction(half, (400, 300)) == pytest.approx(np.ptp(half.points[:, 1]) / 300)
+    # a diagonal across a square frame, corner to corner
+    diag = make_line(2, (-0.5, -0.5), (299.5, 299.5), n=301)
+    assert an.chord_fraction(diag, (300, 300)) == pytest.approx(
+        np.ptp(diag.points[:, 0]) / 300, abs=1e-9)
 
 
 def test_quality_diagnostics_rendered_generically(harp_set, tmp_path):

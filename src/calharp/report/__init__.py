@@ -49,9 +49,9 @@ def report_data(result: Any, *, raw: bool = True) -> dict[str, Any]:
     as a ``calharp measure --json`` file reads back (NaN as null, floats through JSON).
 
     `raw` keeps each line's raw edge points (needed to correct the lines by a model)."""
-    from ..io import _finite
-
-    return json.loads(json.dumps(_finite(result.to_dict(raw=raw)), allow_nan=False))
+    # as write_json_atomic writes it (non-finite numbers as null) and json reads it back
+    text = json.dumps(result.to_dict(raw=raw))
+    return json.loads(text, parse_constant=lambda _: None)
 
 
 def load_results(path: str | os.PathLike) -> dict[str, Any]:
@@ -442,7 +442,8 @@ def _group_photos(groups: Sequence[tuple[float, int]], before: Sequence[ImageRes
 
 def _orientation_text(groups: Sequence[tuple[float, int]]) -> str:
     n = len(groups)
-    angles = ", ".join(fg.angle_text(g) for g, _ in groups)
+    angles = ", ".join(fg.angle_text(g) for g, _ in sorted(groups,
+                                                            key=lambda g: round(g[0]) % 180))
     if n == 0:
         return "No string found."
     if n == 1:
@@ -492,7 +493,7 @@ def _model_section(model: Any, label: str | None, calibration: Any, cal_d: dict 
                    before: Sequence[ImageResult], after: dict[int, ImageResult],
                    set_idx: Sequence[int], size: tuple[int, int], params: dict[str, Any],
                    scale: bool) -> str:
-    from ..plot import field_samples
+    from ..plot import CMAP, FIELD_CMAP, field_samples
 
     name = label or getattr(model, "type_name", "") or type(model).__name__
     m, err = _fit_model(model, {"width": size[0], "height": size[1]}, scale)
@@ -511,7 +512,8 @@ def _model_section(model: Any, label: str | None, calibration: Any, cal_d: dict 
     samp = field_samples(m, size)
     parts.append(
         '<div class="two"><div><h3>Correction field</h3>'
-        f'<img alt="correction field" src="{fg.png_data_uri(fg.field_png(samp, size, "displacement (px)"))}">'  # noqa: E501
+        f'{fg.field_svg(samp, size)}'
+        f'{fg.colour_bar(samp["max_px"], FIELD_CMAP, "cbf", "displacement (px)")}'
         f'<p class="note">undistort(p) \u2212 p: magnitude (px, contours) and direction (arrows '
         f'magnified \u00d7{samp["gain"]:.3g}); largest {_f(samp["max_px"])} px. Straightness '
         'cannot see a homography of the corrected image: the field is known modulo one.</p>'
@@ -525,11 +527,11 @@ def _model_section(model: Any, label: str | None, calibration: Any, cal_d: dict 
         sigma, note = an.uncertainty(m, [before[k] for k in set_idx], size,
                                      float(params.get("t", 30.0)))
     if sigma is not None:
-        png = fg.field_png(fg.grid_samples(sigma, size), size, "1-sigma (px)", arrows=False,
-                           cmap="viridis")
+        gs = fg.grid_samples(sigma, size)
         parts.append(
-            f'<div><h3>Predicted uncertainty</h3><img alt="uncertainty" '
-            f'src="{fg.png_data_uri(png)}"><p class="note">1-sigma uncertainty of the corrected '
+            f'<div><h3>Predicted uncertainty</h3>{fg.field_svg(gs, size, cmap=CMAP)}'
+            f'{fg.colour_bar(gs["max_px"], CMAP, "cbu", "1-sigma (px)")}<p class="note">'
+            '1-sigma uncertainty of the corrected '
             f'position over the frame, up to {_f(float(np.nanmax(sigma)))} px: {esc(note)}. '
             'Where it is large the lines do not pin the model down.</p></div></div>')
     else:

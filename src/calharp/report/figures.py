@@ -1,18 +1,19 @@
 """The report's pictures: inline SVG, and PNG / JPEG embedded as base64.
 
-Per-photo pictures (the photo with its lines, each line's residual profile) are inline SVG over a
-downscaled JPEG of the photo: they cost milliseconds where a matplotlib figure costs about twice
-the measurement, stay sharp when zoomed on a phone and print as vectors. The field maps of a
-model are drawn by the matplotlib code of :mod:`calharp.plot` (the pictures of
-``calibrate --plot``). Both use the style of :mod:`calharp.plot`: the line-RMS colour map, the
-labels ``id·s<string>`` and their placement, the field colour map and arrows.
+The pictures are inline SVG (over a downscaled JPEG of the photo, or a small PNG of a field's
+magnitude): they cost milliseconds where a matplotlib figure of the same costs about twice the
+measurement of the photo (3.3 s for the residuals and 2.5 s for the lines of a 2 Mpx photo measured
+in 1.4 s), stay sharp when zoomed on a phone, and print as vectors. They are drawn with the style
+and the helpers of :mod:`calharp.plot` (the pictures of ``measure --plot`` and
+``calibrate --plot``): its colour maps (matplotlib's, imported lazily), line width, outline and
+dash, the labels ``id·s<string>`` and their placement, the dimmed photo, the line profiles, the
+magnified residuals, the sampled correction field and its arrows.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import io
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -385,34 +386,91 @@ def magnification(lines: Sequence[LineResult], size: tuple[int, int]) -> float:
     return float(m * 10**e)
 
 
-# -- matplotlib maps (the code of calharp.plot) ---------------------------------------------
-def figure_png(fig: Any) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=plot.DPI, metadata={"Software": None})
-    return buf.getvalue()
+# -- field maps ----------------------------------------------------------------------------------
+def colour_bar(vmax: float, cmap: str, gid: str, label: str, width: int = 300) -> str:
+    """A horizontal colour bar 0..vmax of a named colour map, as SVG."""
+    cm = plot.colormap(cmap)
+    stops = "".join(f'<stop offset="{k / 10:.1f}" stop-color="{plot.hex_colour(cm(k / 10))}"/>'
+                    for k in range(11))
+    m = 24
+    ticks = "".join(
+        f'<text x="{m + k * (width - 2 * m) / 4:.1f}" y="34" text-anchor="middle">'
+        f'{esc(plot.fmt_px(vmax * k / 4, ""))}</text>' for k in range(5))
+    return (f'<svg class="cbar" viewBox="0 0 {width} 52" width="{width}" height="52" role="img">'
+            f'<defs><linearGradient id="{gid}">{stops}</linearGradient></defs>'
+            f'<rect x="{m}" y="4" width="{width - 2 * m}" height="12" fill="url(#{gid})" '
+            f'stroke="#333" stroke-width="0.5"/>{ticks}<text x="{width / 2:.0f}" y="49" '
+            f'text-anchor="middle">{esc(label)}</text></svg>')
 
 
-def field_png(samples: dict[str, Any], size: tuple[int, int], label: str, *,
-              arrows: bool = True, contours: bool = True, cmap: str = plot.FIELD_CMAP) -> bytes:
-    """A field map (magnitude, contours, arrows) as ``calibrate --plot`` draws it, as PNG."""
-    from matplotlib.cm import ScalarMappable
+def field_svg(samples: dict[str, Any], size: tuple[int, int], *, cmap: str = plot.FIELD_CMAP,
+              arrows: bool = True, levels: int = 8) -> str:
+    """A field map as ``calibrate --plot`` draws it (magnitude in a colour map, white contours,
+    arrows in the arrow colour, magnified by the samples' gain), as SVG over a small PNG."""
+    import cv2
 
     w, h = size
-    disp_w = 720
-    disp_h = round(disp_w * h / w)
-    fw, fh = disp_w + 120, disp_h + 40
-    fig = plot.new_figure(fw, fh)
-    ax = fig.add_axes((46 / fw, 28 / fh, disp_w / fw, disp_h / fh))
-    norm = plot.draw_field(ax, samples, w, h, arrows=arrows, contours=contours, cmap=cmap)
-    ax.tick_params(labelsize=8)
-    cax = fig.add_axes(((56 + disp_w) / fw, (28 + 0.1 * disp_h) / fh, 14 / fw,
-                        0.8 * disp_h / fh))
-    fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax).set_label(label)
-    return figure_png(fig)
+    mag = np.asarray(samples["mag"], dtype=np.float64)
+    fin = mag[np.isfinite(mag)]
+    vmax = float(fin.max()) if fin.size and fin.max() > 0 else 1.0
+    cm = plot.colormap(cmap)
+    rgba = cm(np.clip(np.nan_to_num(mag / vmax, nan=0.0), 0.0, 1.0))
+    bgr = np.round(rgba[..., 2::-1] * 255).astype(np.uint8)
+    uri = png_data_uri(cv2.imencode(".png", bgr)[1].tobytes())
+    ny, nx = mag.shape
+    # the samples are at the grid nodes from edge to edge: one image pixel per sample, centred
+    px, py = w / max(nx - 1, 1), h / max(ny - 1, 1)
+    p = [f'<svg class="field" viewBox="-0.5 -0.5 {w} {h}" role="img">',
+         f'<image href="{uri}" x="{_n(-0.5 - px / 2)}" y="{_n(-0.5 - py / 2)}" '
+         f'width="{_n(w + px)}" height="{_n(h + py)}" preserveAspectRatio="none"/>']
+    if fin.size and np.ptp(fin) > 0:
+        up = 4
+        big = cv2.resize(np.nan_to_num(mag, nan=0.0).astype(np.float32),
+                         ((nx - 1) * up + 1, (ny - 1) * up + 1), interpolation=cv2.INTER_LINEAR)
+        sx, sy = w / ((nx - 1) * up), h / ((ny - 1) * up)
+        step = plot_levels(float(fin.min()), vmax, levels)
+        for lv in step:
+            mask = (big >= lv).astype(np.uint8)
+            cs, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
+            for c in cs:
+                if len(c) < 3:
+                    continue
+                q = c[:, 0, :].astype(np.float64) * [sx, sy] - 0.5
+                p.append(f'<polygon points="{" ".join(_pts(q))}" class="iso"/>')
+            if cs:
+                c = max(cs, key=len)[:, 0, :]
+                x, y = c[len(c) // 2] * [sx, sy] - 0.5
+                p.append(f'<text x="{_n(x)}" y="{_n(y)}" class="isol" font-size="'
+                         f'{_n(max(w, h) / 60)}">{lv:.3g}</text>')
+    if arrows and len(samples["arrows"]):
+        g = samples["gain"]
+        sw = max(w, h) / 400
+        for (x, y), (dx, dy) in zip(samples["arrows_at"], samples["arrows"], strict=True):
+            if not (np.isfinite(dx) and np.isfinite(dy)):
+                continue
+            x2, y2 = x + g * dx, y + g * dy
+            ln = math.hypot(x2 - x, y2 - y)
+            if ln < 1e-9:
+                continue
+            ux, uy = (x2 - x) / ln, (y2 - y) / ln
+            hl = min(0.35 * ln, 4 * sw)
+            hx, hy = x2 - ux * hl, y2 - uy * hl
+            p.append(f'<path d="M{_n(x)} {_n(y)}L{_n(x2)} {_n(y2)}M{_n(hx - uy * hl * 0.5)} '
+                     f'{_n(hy + ux * hl * 0.5)}L{_n(x2)} {_n(y2)}L{_n(hx + uy * hl * 0.5)} '
+                     f'{_n(hy - ux * hl * 0.5)}" class="arrow" stroke="{plot.ARROW_COLOUR}" '
+                     f'stroke-width="{_n(sw)}"/>')
+    p.append("</svg>")
+    return "".join(p)
+
+
+def plot_levels(lo: float, hi: float, n: int) -> list[float]:
+    """About `n` round contour levels strictly inside (lo, hi)."""
+    t = _ticks(lo, hi, n)
+    return [v for v in t if lo < v < hi]
 
 
 def grid_samples(values: np.ndarray, size: tuple[int, int]) -> dict[str, Any]:
-    """A map given on a grid over the frame (corners included), as :func:`field_png` takes."""
+    """A map given on a grid over the frame (corners included), as :func:`field_svg` takes."""
     w, h = size
     ny, nx = values.shape
     fin = values[np.isfinite(values)]

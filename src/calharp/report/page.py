@@ -64,6 +64,11 @@ svg.bow{width:100%;height:auto;display:block;background:#fafafa}
 svg.bow .tls{stroke:#bbb;stroke-width:.8;vector-effect:non-scaling-stroke}
 svg.bow .bw{fill:none;stroke-width:1.4;vector-effect:non-scaling-stroke}
 .narrow{max-width:760px}
+svg.field{width:100%;height:auto;display:block}
+svg.field .iso{fill:none;stroke:#fff;stroke-opacity:.6;stroke-width:.6;
+ vector-effect:non-scaling-stroke}
+svg.field .isol{fill:#fff;fill-opacity:.85;text-anchor:middle;font-family:sans-serif}
+svg.field .arrow{fill:none;stroke-linecap:round}
 .two{display:grid;grid-template-columns:repeat(auto-fit,minmax(300px,1fr));gap:8px 22px}
 section.photo{border-top:1px solid var(--line);padding-top:4px;margin-top:14px}
 details{margin-top:2em} pre{font-size:.8em;overflow-x:auto}
