@@ -363,3 +363,23 @@ def test_chromium_renders_the_lines(harp_set, tmp_path):
     assert img is not None and img.shape[:2] == (1400, 900)
     sat = img.max(axis=2).astype(int) - img.min(axis=2)
     assert (sat > 60).sum() > 2000  # the coloured lines and the cards' colours
+
+
+def test_api_with_a_calibration_object(harp_set):
+    """From Python: the Calibration's own uncertainty map and per-photo held-out figures."""
+    import calharp
+    from calharp.report import report_data
+
+    _, paths = harp_set
+    res = calharp.measure(paths)
+    cal = calharp.calibrate(res.images, validate="loo")
+    text = build_report(report_data(res), model=cal.model, calibration=cal,
+                        model_label="fitted")
+    check_page(text)
+    assert "The model: fitted" in text and "the calibration&#x27;s own" in text
+    peak = float(re.search(r"1-sigma uncertainty of the corrected position over the frame, up "
+                           r"to ([0-9.]+) px", text).group(1))
+    assert peak == pytest.approx(float(np.max(cal.fit.field_sigma_px)), rel=1e-3, abs=1e-4)
+    held = [ph.held_out_mean_line_rms_px for ph in cal.photos]
+    assert all(h is not None for h in held)
+    assert f"held out {held[0]:.4f} px" in text
