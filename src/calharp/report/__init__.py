@@ -307,6 +307,12 @@ def build_report(
     set_html = []
     n_ok = len(ok_idx)
     if size and set_idx:
+        others = [Path(str(images_d[k].get("path"))).name for k in ok_idx if k not in set_idx]
+        if others:
+            set_html.append(
+                f'<p class="note">Over the {len(set_idx)} photos of {size[0]}x{size[1]} px (the '
+                f'most common size: one camera frame); not in these charts: '
+                f'{esc(", ".join(others))}.</p>')
         series = []
         for j, k in enumerate(set_idx):
             name = Path(str(images_d[k].get("path") or f"photo {k + 1}")).name
@@ -327,10 +333,9 @@ def build_report(
             'more the further they pass from the centre'
             + ('; hollow: before the correction, filled: after (log scale)' if after else '')
             + '.</p>')
-        bow_lines = []
-        for k in set_idx:
-            pal = fg.Palette([ln.rms_px for ln in all_lines])
-            bow_lines += [(ln, pal(ln.rms_px)) for ln in before[k].lines]
+        set_lines = [ln for k in set_idx for ln in before[k].lines]
+        pal = fg.Palette([ln.rms_px for ln in set_lines])
+        bow_lines = [(ln, pal(ln.rms_px)) for ln in set_lines]
         kb = fg.magnification([ln for ln, _ in bow_lines], size)
         set_html.append(
             f'<h3>The bow of every line over the frame</h3><div class="narrow">'
