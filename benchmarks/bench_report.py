@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_report.py [--repeat 2] [--photos 10] [--size 1600x1200]
+    python benchmarks/bench_report.py [--repeat 3] [--photos 10] [--size 1600x1200]
 
 Sets of photos:
 
@@ -69,7 +69,7 @@ def _bench(name: str, paths: list[str], out: Path, repeat: int, model: str | Non
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=2, help="runs per timing (default: 2)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (default: 3)")
     ap.add_argument("--photos", type=int, default=10, help="synthetic photos (default: 10)")
     ap.add_argument("--size", default="1600x1200", help="synthetic photo size (default: "
                     "1600x1200)")

@@ -13,6 +13,7 @@ magnified residuals, the sampled correction field and its arrows.
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import math
 from collections.abc import Sequence
@@ -52,14 +53,20 @@ def _pts(xy: np.ndarray, nd: int = 1) -> list[str]:
     return out
 
 
+@functools.cache
+def _lut(name: str) -> list[str]:
+    """A colour map's own entries (what it returns for a value in each of its bins), as hex."""
+    cm = plot.colormap(name)
+    return [plot.hex_colour(c) for c in cm(np.arange(cm.N))]
+
+
 class Palette:
     """The line-RMS colours of :mod:`calharp.plot` as hex strings, for a scale 0..vmax."""
 
     def __init__(self, values: Sequence[float], name: str = plot.CMAP) -> None:
         self.norm = plot.rms_norm(list(values))
         self.cmap = plot.colormap(name)
-        # the colour map's own 256 entries (what it returns for a value in each bin)
-        self._lut = [plot.hex_colour(c) for c in self.cmap(np.arange(self.cmap.N))]
+        self._lut = _lut(name)
 
     @property
     def vmax(self) -> float:
