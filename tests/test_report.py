@@ -372,7 +372,7 @@ def test_api_with_a_calibration_object(harp_set):
 
     _, paths = harp_set
     res = calharp.measure(paths)
-    cal = calharp.calibrate(res.images, validate="loo")
+    cal = calharp.calibrate(res.images, validate=2)
     text = build_report(report_data(res), model=cal.model, calibration=cal,
                         model_label="fitted")
     check_page(text)
