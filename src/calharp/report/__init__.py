@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from ..plot import line_profile as plot_line_profile
 from ..results import SCHEMA_MEASURE, ImageResult, Summary, summarize
 from . import analysis as an
 from . import figures as fg
@@ -50,8 +51,15 @@ def report_data(result: Any, *, raw: bool = True) -> dict[str, Any]:
 
     `raw` keeps each line's raw edge points (needed to correct the lines by a model)."""
     # as write_json_atomic writes it (non-finite numbers as null) and json reads it back
-    text = json.dumps(result.to_dict(raw=raw))
-    return json.loads(text, parse_constant=lambda _: None)
+    d = json.loads(json.dumps(result.to_dict(raw=False)), parse_constant=lambda _: None)
+    if raw:
+        # the raw points as the JSON holds them (4 decimals: the same floats as reading a
+        # --raw-points file back), kept as arrays rather than sent through the JSON text
+        for im_d, im in zip(d["images"], result.images, strict=True):
+            for key in ("lines", "centres"):
+                for ln_d, ln in zip(im_d.get(key) or [], getattr(im, key), strict=True):
+                    ln_d["raw_points"] = np.round(np.asarray(ln.raw_points, np.float64), 4)
+    return d
 
 
 def load_results(path: str | os.PathLike) -> dict[str, Any]:
@@ -223,6 +231,14 @@ def build_report(
     cov = an.coverage([before[k] for k in set_idx], size, groups) if size else None
     cal_rows, cal_d = _calib_rows(calibration)
     counter = iter(range(10**9))
+    profiles: dict[int, Any] = {}
+
+    def profile(ln: Any) -> Any:
+        """plot.line_profile, once per line of this page (the lines live as long as it)."""
+        if id(ln) not in profiles:
+            profiles[id(ln)] = (ln, plot_line_profile(ln))
+        return profiles[id(ln)][1]
+
 
     # -- per photo -----------------------------------------------------------------------------
     photo_sections, table_rows, verdicts = [], [], []
@@ -276,7 +292,7 @@ def build_report(
         cap = (f"{name}: {len(res.lines)} lines of {nstr} strings, coloured by their RMS"
                + (" after the correction" if aft is not None else "") + "; labels id\u00b7s<string>"
                "; dashed: an edge paired with no other")
-        prof_html, prof_cap = fg.profiles_html(prof_lines, pal)
+        prof_html, prof_cap = fg.profiles_html(prof_lines, pal, profile=profile)
         photo_note = "" if uri else ('<p class="note">The photo could not be read (not found '
                                      'next to the results); the lines are drawn on grey.</p>')
         cal_html = ""
@@ -305,6 +321,7 @@ def build_report(
 
     # -- over the set --------------------------------------------------------------------------
     set_html = []
+    bow_svg = ""
     n_ok = len(ok_idx)
     if size and set_idx:
         others = [Path(str(images_d[k].get("path"))).name for k in ok_idx if k not in set_idx]
@@ -337,9 +354,11 @@ def build_report(
         pal = fg.Palette([ln.rms_px for ln in set_lines])
         bow_lines = [(ln, pal(ln.rms_px)) for ln in set_lines]
         kb = fg.magnification([ln for ln, _ in bow_lines], size)
+        bow_svg = fg.bow_map_svg(bow_lines, size, kb, profile=profile)
         set_html.append(
             f'<h3>The bow of every line over the frame</h3><div class="narrow">'
-            f'{fg.bow_map_svg(bow_lines, size, kb)}</div><p class="note">The smoothed points of '
+            f'{bow_svg}</div><p class="note">The '
+            f'smoothed points of '
             f'every line of the {len(set_idx)} photos of {size[0]}x{size[1]} px, their residual '
             f'magnified \u00d7{kb:g} about the line\'s TLS line (grey); colour: line RMS.</p>')
         cov_text = _coverage_text(cov)
@@ -357,8 +376,8 @@ def build_report(
     # -- the model -----------------------------------------------------------------------------
     model_html = ""
     if model is not None and size:
-        model_html = _model_section(model, model_label, calibration, cal_d, before, after,
-                                    set_idx, size, params, scale_model)
+        model_html = _model_section(model, model_label, calibration, before, after, set_idx,
+                                    size, params, scale_model, profile, bow_svg)
 
     # -- summary -------------------------------------------------------------------------------
     s_all = summarize(all_lines)
@@ -494,10 +513,10 @@ def _verdict_html(verdicts: list[tuple[str, str, str]], cov: an.Coverage | None,
             f'{"s" * (len(items) > 1)} to look at<ul>{"".join(items)}</ul></div>{note}')
 
 
-def _model_section(model: Any, label: str | None, calibration: Any, cal_d: dict | None,
+def _model_section(model: Any, label: str | None, calibration: Any,
                    before: Sequence[ImageResult], after: dict[int, ImageResult],
                    set_idx: Sequence[int], size: tuple[int, int], params: dict[str, Any],
-                   scale: bool) -> str:
+                   scale: bool, profile: Callable[[Any], Any], bow_before: str) -> str:
     from ..plot import CMAP, FIELD_CMAP, field_samples
 
     name = label or getattr(model, "type_name", "") or type(model).__name__
@@ -548,12 +567,11 @@ def _model_section(model: Any, label: str | None, calibration: Any, cal_d: dict 
         pal = fg.Palette([ln.rms_px for ln in lines_a])
         ka = fg.magnification(lines_a, size)
         kb = fg.magnification(lines_b, size)
-        palb = fg.Palette([ln.rms_px for ln in lines_b])
         parts.append(
             '<h3>What the corrected lines still show</h3><div class="two"><div>'
-            f'{fg.bow_map_svg([(ln, palb(ln.rms_px)) for ln in lines_b], size, kb)}'
+            f'{bow_before}'  # the same lines, scale and colours as over the set
             f'<p class="note">Before: residuals magnified \u00d7{kb:g}.</p></div><div>'
-            f'{fg.bow_map_svg([(ln, pal(ln.rms_px)) for ln in lines_a], size, ka)}'
+            f'{fg.bow_map_svg([(ln, pal(ln.rms_px)) for ln in lines_a], size, ka, profile=profile)}'
             f'<p class="note">After the correction: residuals magnified \u00d7{ka:g}; '
             f'mean line RMS {_f(summarize(lines_a).mean_line_rms_px)} px (colour: line RMS, 0 '
             f'to {_f(pal.vmax)} px). A pattern shared by neighbouring lines is distortion the '

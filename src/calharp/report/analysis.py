@@ -38,8 +38,11 @@ def _num(v: Any) -> float:
 def line_from_dict(d: dict[str, Any]) -> LineResult:
     """A :class:`LineResult` from its JSON form; the residuals are those of ``points`` to their
     TLS line (the JSON does not store them)."""
-    pts = np.asarray(d.get("points") or np.zeros((0, 2)), dtype=np.float64).reshape(-1, 2)
-    raw = np.asarray(d.get("raw_points") or np.zeros((0, 2)), dtype=np.float64).reshape(-1, 2)
+    def arr(key: str) -> np.ndarray:
+        v = d.get(key)
+        return np.asarray(v if v is not None else [], dtype=np.float64).reshape(-1, 2)
+
+    pts, raw = arr("points"), arr("raw_points")
     res = tls_fit(pts).residuals_px if len(pts) >= 2 else np.zeros(0)
     return LineResult(
         id=int(d["id"]), string=None if d.get("string") is None else int(d["string"]),

@@ -16,7 +16,7 @@ import base64
 import functools
 import html
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -194,10 +194,12 @@ def _nice(v: float) -> float:
     return 10.0 ** (e + 1)  # pragma: no cover
 
 
-def profiles_html(lines: Sequence[LineResult], palette: Palette) -> tuple[str, str]:
+def profiles_html(lines: Sequence[LineResult], palette: Palette, *,
+                  profile: Callable[[LineResult], Any] = plot.line_profile) -> tuple[str, str]:
     """One small panel per line: residual of the smoothed points against the position along
-    the line, every panel on one scale. Returns the panels' HTML and the scale's caption."""
-    profs = [(ln, plot.line_profile(ln)) for ln in sorted(lines, key=lambda x: x.id)]
+    the line, every panel on one scale. Returns the panels' HTML and the scale's caption.
+    `profile` gives a line's :func:`calharp.plot.line_profile` (a cache of it)."""
+    profs = [(ln, profile(ln)) for ln in sorted(lines, key=lambda x: x.id)]
     ext = [float(np.max(np.abs(p["sm_r"]))) for _, p in profs if p is not None and len(p["sm_r"])]
     lens = [float(np.ptp(p["sm_s"])) for _, p in profs if p is not None and len(p["sm_s"])]
     ymax = _nice(1.05 * max(ext)) if ext else 1.0
@@ -362,14 +364,15 @@ def angle_text(a: float) -> str:
     return f"{round(a) % 180}\u00b0"
 
 
-def bow_map_svg(lines: Sequence[tuple[LineResult, str]], size: tuple[int, int], k: float) -> str:
+def bow_map_svg(lines: Sequence[tuple[LineResult, str]], size: tuple[int, int], k: float, *,
+                profile: Callable[[LineResult], Any] = plot.line_profile) -> str:
     """Lines drawn as their smoothed points with the residuals magnified k times about their
     TLS line (grey): the bow the lines show, where they are in the frame."""
     w, h = size
     p = [f'<svg class="bow" viewBox="-0.5 -0.5 {w} {h}" role="img">'
          f'<rect x="-0.5" y="-0.5" width="{w}" height="{h}" class="frame"/>']
     for ln, colour in lines:
-        prof = plot.line_profile(ln)
+        prof = profile(ln)
         if prof is None or len(prof["sm_s"]) < 2:
             continue
         ends, q = plot.magnified(prof, k)
