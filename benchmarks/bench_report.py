@@ -73,7 +73,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--photos", type=int, default=10, help="synthetic photos (default: 10)")
     ap.add_argument("--size", default="1600x1200", help="synthetic photo size (default: "
                     "1600x1200)")
+    ap.add_argument("--sets", default="synthetic,model,real",
+                    help="which sets to run (default: synthetic,model,real)")
     a = ap.parse_args(argv)
+    sets = set(a.sets.split(","))
     w, h = (int(v) for v in a.size.lower().split("x"))
 
     sys.path.insert(0, str(ROOT / "src"))
@@ -92,17 +95,20 @@ def main(argv: list[str] | None = None) -> int:
             cv2.imwrite(str(p), np.clip(np.round(img), 0, 255).astype(np.uint8))
             paths.append(str(p))
         out = Path(d) / "report.html"
-        _bench("synthetic", paths, out, a.repeat, None)
-        model = Path(d) / "model.json"
-        _run(["calibrate", *paths, "-o", str(model), "--validate", "0"])
-        _bench("synthetic + model", paths, out, a.repeat, str(model))
+        if "synthetic" in sets:
+            _bench("synthetic", paths, out, a.repeat, None)
+        if "model" in sets:
+            model = Path(d) / "model.json"
+            _run(["calibrate", *paths, "-o", str(model), "--validate", "0"])
+            _bench("synthetic + model", paths, out, a.repeat, str(model))
         real = [str(ROOT / "src" / "calharp" / "data" / "harp_test.png")]
         sh = _shared()
         if sh is not None:
             real += [str(sh / "discorpy" / n) for n in ("line_pattern_01.jpg",
                                                         "GoPro8_line_pattern_2000x1500_fig1.jpg")
                      if (sh / "discorpy" / n).is_file()]
-        _bench("real", real, out, a.repeat, None)
+        if "real" in sets:
+            _bench("real", real, out, a.repeat, None)
     return 0
 
 

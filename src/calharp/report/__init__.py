@@ -221,7 +221,8 @@ def build_report(
             if m is None:
                 after_err[k] = str(err)
                 continue
-            after[k] = remeasure(before[k], m, mp)
+            # the edges only: the page shows no corrected centre line
+            after[k] = remeasure(replace(before[k], centres=[]), m, mp)
 
     size = an.main_size(images_d)
     set_idx = [k for k in ok_idx if size and (images_d[k]["width"], images_d[k]["height"]) == size]
