@@ -383,3 +383,30 @@ def test_api_with_a_calibration_object(harp_set):
     held = [ph.held_out_mean_line_rms_px for ph in cal.photos]
     assert all(h is not None for h in held)
     assert f"held out {held[0]:.4f} px" in text
+
+
+def test_quality_block_with_thresholds_and_per_string_records(harp_set, tmp_path):
+    """The shape of the photo-quality block of issue 6 (figures, a thresholds dict, warnings,
+    one record per string): one row per figure with its threshold, the strings summarised, each
+    warning in the verdict."""
+    _, paths = harp_set
+    js = tmp_path / "m.json"
+    assert main(["measure", paths[0], "--json", str(js), "-q"]) == 0
+    data = load_results(js)
+    im = data["images"][0]
+    im["quality"] = {
+        "snr": 62.0, "noise": 1.1, "edge_blur_px": 0.9, "blockiness": None,
+        "clipped_frac": 0.0, "thresholds": {"snr": 100.0, "edge_blur_px": 1.5},
+        "warnings": ["SNR 62 < 100: noisy for sub-pixel work"],
+        "strings": [{"string": k, "snr": 50.0 + 10 * k, "edge_blur_px": 1.0, "warnings": []}
+                    for k in range(3)]}
+    text = build_report(data, base_dir=tmp_path)
+    check_page(text)
+    assert "<td>quality.snr</td><td>62.0</td><td>100.0</td>" in text
+    assert "quality.strings: snr</td><td>median 60.0 (50.0 to 70.0, 3)</td><td>100.0" in text
+    top = text.split('id="photos"')[0]
+    assert "quality: SNR 62 &lt; 100: noisy for sub-pixel work" in top
+    im["quality"]["warnings"] = []
+    ok = build_report(data, base_dir=tmp_path)
+    assert "every figure within its threshold" in ok
+    assert "SNR 62" not in ok.split('id="photos"')[0]

@@ -258,9 +258,42 @@ def _fmt_value(v: Any) -> Any:
     return v
 
 
+def _records(name: str, rows: list[dict[str, Any]], thresholds: dict[str, Any]
+             ) -> list[Diagnostic]:
+    """One row per figure of a list of records (one per string, say): median and range."""
+    out = []
+    keys = [k for k in rows[0] if k not in ("string", "id", "name", "warnings", "line")]
+    for k in keys:
+        vals = [r.get(k) for r in rows]
+        nums = [float(x) for x in vals if isinstance(x, (int, float)) and not isinstance(x, bool)]
+        if not nums:
+            continue
+        value = (f"median {_fmt_value(float(np.median(nums)))} "
+                 f"({_fmt_value(min(nums))} to {_fmt_value(max(nums))}, {len(nums)})")
+        out.append(Diagnostic(f"{name}: {k}", value, _fmt_value(thresholds.get(k))))
+    return out
+
+
 def _diag_from(name: str, v: Any) -> list[Diagnostic]:
     """Diagnostics from any JSON value: a {value, threshold, ok, warning} record, a dict of them,
-    a list of records with a name, a list of warnings, or a plain number."""
+    a dict of figures with a ``thresholds`` dict and a ``warnings`` list beside them, a list of
+    records (per string: summarised), a list of warnings, or a plain number."""
+    if isinstance(v, dict) and isinstance(v.get("thresholds"), dict):
+        thr = v["thresholds"]
+        out = []
+        for k, x in v.items():
+            if k in ("thresholds", "warnings"):
+                continue
+            if isinstance(x, list) and x and all(isinstance(r, dict) for r in x):
+                out += _records(f"{name}.{k}", x, thr)
+            elif isinstance(x, (int, float)) and not isinstance(x, bool) or x is None:
+                out.append(Diagnostic(f"{name}.{k}", _fmt_value(x), _fmt_value(thr.get(k))))
+        warns = [str(w) for w in v.get("warnings") or []]
+        for w in warns:
+            out.append(Diagnostic(f"{name}", None, None, False, w))
+        if not warns and thr:
+            out.append(Diagnostic(f"{name}", "every figure within its threshold", None, True))
+        return out
     if isinstance(v, dict):
         if any(k in v for k in ("value", "ok", "warning", "threshold")):
             thr = v.get("threshold", v.get("limit", v.get("min", v.get("max"))))
