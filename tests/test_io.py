@@ -29,12 +29,12 @@ def test_lossless_8_and_16_bit(tmp_path, gray8, ext):
 
 
 def test_16_bit_keeps_precision(tmp_path):
-    ramp = np.tile(np.arange(1000, 1100, dtype=np.uint16), (20, 1))
+    ramp = np.tile(np.arange(60000, 60100, dtype=np.uint16), (20, 1))
     p = tmp_path / "ramp.png"
     cv2.imwrite(str(p), ramp)
     g = read_image(p).gray
     # steps of one 16-bit level survive (they would vanish in 8 bits)
-    assert np.allclose(np.diff(g[0]), 255 / 65535, rtol=1e-3)
+    assert np.allclose(np.diff(g[0]), 255 / 65535, atol=2e-5)  # float32 ulp at 233
 
 
 def test_colour_luminance_and_channels(tmp_path):

@@ -86,9 +86,6 @@ def load_model(path, *, camera_id=None):
     object with ``undistort(xy)`` and ``distort(xy)`` on (N, 2) arrays, and ``image_size``
         Pixel convention: (0, 0) is the centre of the top-left pixel.
     """
-    from .models import load_model as _load
-    from .models.formats import is_third_party, load_calibration
+    from .models.io import load_any_model
 
-    if is_third_party(path):
-        return load_calibration(path, camera_id=camera_id)
-    return _load(path)
+    return load_any_model(path, camera_id=camera_id)

@@ -12,10 +12,19 @@ Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import errno
 import json
 import os
+import re
+import shutil
+import stat
+import sys
 import tempfile
-from collections.abc import Callable
+import time
+import warnings
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,9 +35,15 @@ __all__ = [
     "ImageData",
     "InputError",
     "read_image",
+    "read_pixels",
     "as_image_data",
+    "OutputError",
+    "protect_inputs",
+    "protected_inputs",
     "write_atomic",
+    "write_text_atomic",
     "write_json_atomic",
+    "clean_stale_temps",
     "DEFAULT_MAX_PIXELS",
     "expand_inputs",
 ]
@@ -51,7 +66,8 @@ class ImageData:
     Attributes
     ----------
     gray : ndarray of shape (M, N), float32
-        Intensity in units 0..255 (16-bit data scaled by 255/65535, not rounded).
+        Intensity in units 0..255, normalised by the data's range (see :func:`read_image`):
+        16-bit data scaled by 255 / (2^b - 1) for the b bits its values use, not rounded.
     width, height : int
         Size of the photo in its own pixels (for RAW, the sensor's visible area).
     bit_depth : int
@@ -73,12 +89,15 @@ class ImageData:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
+_PNG_IEND = b"IEND\xaeB`\x82"  # the IEND chunk type and its (constant) CRC
+
+
 def _check_truncated(path: Path, data: bytes) -> None:
     ext = path.suffix.lower()
     if ext == ".png":
         if not data.startswith(b"\x89PNG\r\n\x1a\n"):
             raise InputError(f"{path}: not a PNG file (bad signature)")
-        if data.rstrip(b"\x00")[-8:-4] != b"IEND":
+        if _PNG_IEND not in data:  # bytes after IEND (some tools append data) are fine
             raise InputError(f"{path}: truncated PNG file (no IEND chunk); copy the photo again")
     elif ext in (".jpg", ".jpeg"):
         if not data.startswith(b"\xff\xd8"):
@@ -91,19 +110,103 @@ def _jpeg_decodes(data: bytes) -> bool:
     """Whether a JPEG without an end marker near its end still decodes whole (trailing data)."""
     import io as _io
 
-    from PIL import Image, ImageFile
+    from PIL import Image
 
-    ImageFile.LOAD_TRUNCATED_IMAGES = False
     try:
-        with Image.open(_io.BytesIO(data)) as im:
-            im.load()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with Image.open(_io.BytesIO(data)) as im:
+                # Pillow pads a truncated stream only when LOAD_TRUNCATED_IMAGES is set; it is
+                # not (calharp never sets it), so a truncated file raises here
+                im.load()
         return True
     except Exception:
         return False
 
 
+def _stderr_of(fn: Callable[[], Any]) -> tuple[Any, str]:
+    """Run ``fn`` while capturing what C libraries print on file descriptor 2 (libjpeg's
+    "Corrupt JPEG data" warnings are only printed there)."""
+    try:
+        fd2 = sys.__stderr__.fileno() if sys.__stderr__ is not None else 2
+        saved = os.dup(fd2)
+    except (OSError, ValueError, AttributeError):
+        return fn(), ""
+    with tempfile.TemporaryFile() as tf:
+        os.dup2(tf.fileno(), fd2)
+        try:
+            out = fn()
+        finally:
+            os.dup2(saved, fd2)
+            os.close(saved)
+        tf.seek(0)
+        return out, tf.read().decode("utf-8", "replace")
+
+
+def _decode(path: Path, data: bytes) -> np.ndarray | None:
+    import cv2
+
+    buf = np.frombuffer(data, dtype=np.uint8)
+    flags = cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION
+    try:
+        if path.suffix.lower() in (".jpg", ".jpeg") or data[:2] == b"\xff\xd8":
+            arr, said = _stderr_of(lambda: cv2.imdecode(buf, flags))
+            if "corrupt" in said.lower() or "premature" in said.lower():
+                msg = " ".join(said.split())[:120]
+                raise InputError(f"{path}: corrupt JPEG data (libjpeg: {msg}); its pixels "
+                                 "cannot be trusted: copy the photo again")
+            return arr
+        return cv2.imdecode(buf, flags)
+    except cv2.error as exc:
+        what = str(exc).strip().splitlines()[-1][:160] if str(exc).strip() else "decoder error"
+        raise InputError(f"{path}: the image decoder failed ({what}); is the file complete and "
+                         "an image?") from None
+
+
+def read_pixels(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS
+                ) -> tuple[np.ndarray, int]:
+    """Decode a photo with its own bit depth and channels (RGB order), no normalisation.
+
+    Parameters
+    ----------
+    path : path-like
+    max_pixels : int
+        Larger photos are refused before being decoded where the header tells their size.
+
+    Returns
+    -------
+    array : ndarray of shape (H, W) or (H, W, 3)
+    bit_depth : int
+
+    Raises
+    ------
+    InputError
+        Missing, not a regular file, unreadable, truncated, corrupt or oversized.
+    """
+    p = Path(path)
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{p}: is a folder, not a photo")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p}: not a regular file (a device, FIFO or socket); give a photo "
+                         "file")
+    try:
+        return _read_pixels(p, max_pixels)
+    except PermissionError:
+        raise InputError(f"{p}: permission denied") from None
+    except MemoryError:
+        raise InputError(f"{p}: not enough memory to decode it; lower --max-pixels or use a "
+                         "smaller photo") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+
+
 def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
-    """Decode a photo with its own bit depth; return (array, bit_depth)."""
     import cv2
 
     # our own one-line errors replace OpenCV's decoder chatter on stderr
@@ -125,25 +228,29 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
                 arr = page.asarray()
         except InputError:
             raise
+        except MemoryError:
+            raise InputError(f"{path}: not enough memory to decode this TIFF") from None
         except Exception as exc:  # tifffile raises many types on corrupt files
             raise InputError(f"{path}: cannot read TIFF ({exc}); is the file complete?") from None
         if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[-1] not in (3, 4):
             arr = np.moveaxis(arr, 0, -1)
         if arr.ndim == 3:
             arr = arr[..., :3]
-        return arr, _bit_depth(arr)
+        return arr, _bit_depth(arr, path)
     data = path.read_bytes()
+    if not data:
+        raise InputError(f"{path}: empty file (0 bytes); copy the photo again")
     _check_truncated(path, data)
-    size = _header_size(path)
+    size = _header_size(path, data)
     if size is not None and size[0] * size[1] > max_pixels:
         raise InputError(_too_big(path, size[0], size[1], max_pixels))
-    buf = np.frombuffer(data, dtype=np.uint8)
-    arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION)
+    arr = _decode(path, data)
     if arr is None and ext in (".pgm", ".ppm", ".pnm", ".pbm"):
         raise InputError(f"{path}: truncated or corrupt PNM file; copy the photo again")
     if arr is None:
         raise InputError(
-            f"{path}: not a readable image (PNG, JPEG, TIFF, PGM; RAW with calharp[raw])"
+            f"{path}: not a readable image (PNG, JPEG, TIFF, PGM/PPM, BMP, WebP; RAW with "
+            "calharp[raw])"
         )
     if arr.ndim == 3:
         if arr.shape[2] == 4:
@@ -153,7 +260,7 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
         raise InputError(_too_big(path, arr.shape[1], arr.shape[0], max_pixels))
     if ext in (".pgm", ".ppm", ".pnm"):
         _check_pnm_complete(path, data, arr)
-    return arr, _bit_depth(arr)
+    return arr, _bit_depth(arr, path)
 
 
 def _check_pnm_complete(path: Path, data: bytes, arr: np.ndarray) -> None:
@@ -165,13 +272,28 @@ def _check_pnm_complete(path: Path, data: bytes, arr: np.ndarray) -> None:
         raise InputError(f"{path}: truncated PNM file; copy the photo again")
 
 
-def _header_size(path: Path) -> tuple[int, int] | None:
+_HDR_SIZE = re.compile(rb"\n[-+]Y\s+(\d+)\s+[-+]X\s+(\d+)")
+
+
+def _header_size(path: Path, data: bytes | None = None) -> tuple[int, int] | None:
+    """(width, height) from the file's header without decoding it, or None when unknown.
+
+    Pillow's own decompression-bomb limit is left as it is (no global change): above it the
+    header is read by hand for PNG and Radiance HDR, else the size is checked after decoding.
+    """
+    if data is not None:
+        if data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) >= 24:
+            return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        if data.startswith((b"#?RADIANCE", b"#?RGBE")):
+            m = _HDR_SIZE.search(data[:4096])
+            return (int(m.group(2)), int(m.group(1))) if m else None
     try:
         from PIL import Image
 
-        Image.MAX_IMAGE_PIXELS = None
-        with Image.open(path) as im:
-            return im.size
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # DecompressionBombWarning: we check the size
+            with Image.open(path) as im:
+                return im.size
     except Exception:
         return None
 
@@ -183,40 +305,64 @@ def _too_big(path: Path, w: int, h: int, max_pixels: int) -> str:
     )
 
 
-def _bit_depth(arr: np.ndarray) -> int:
+def _bit_depth(arr: np.ndarray, what: object = "image") -> int:
     if arr.dtype == np.uint8:
         return 8
     if arr.dtype == np.uint16:
         return 16
     if arr.dtype.kind == "f":
         return 32
-    raise InputError(f"unsupported pixel type {arr.dtype}; use 8 or 16-bit images")
+    if arr.dtype == np.bool_:
+        return 1
+    raise InputError(f"{what}: unsupported pixel type {arr.dtype}; use 8 or 16-bit images")
 
 
 def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
+    """One float32 plane in units 0..255, normalised by the data's range.
+
+    8-bit data is kept as it is. Integer data wider than 8 bits is scaled by its bit depth as
+    the data shows it (the smallest ``2^b - 1``, b >= 8, holding the largest value): 10-, 12- and
+    14-bit sensor data stored in 16-bit files gets the full 0..255 range. Float data in 0..1 is
+    scaled by 255, in 0..255 kept, in any other range (0..65535, 0..4, offset by -1000) mapped
+    linearly from its min..max. The arithmetic is done in float64 before the one rounding to
+    float32, so relative precision is kept. Non-finite pixels are refused.
+    """
+    if arr.dtype == np.bool_:
+        arr = arr.astype(np.uint8) * np.uint8(255)
+    work = np.float64 if arr.dtype.kind == "f" else np.float32
     if arr.ndim == 2:
         if channel not in (None, "gray", "luminance"):
             raise InputError(f"{what}: --channel {channel} asked for but the image is gray")
-        plane = arr.astype(np.float32)
+        plane = arr.astype(work)
     elif arr.ndim == 3 and arr.shape[2] >= 3:
         rgb = arr[..., :3]
         if channel in (None, "luminance", "gray"):
-            plane = np.tensordot(rgb.astype(np.float32), _LUMA.astype(np.float32), axes=([2], [0]))
+            plane = np.tensordot(rgb.astype(work), _LUMA.astype(work), axes=([2], [0]))
         else:
             idx = {"r": 0, "g": 1, "b": 2}.get(channel)
             if idx is None:
                 raise InputError(f"unknown channel {channel!r}; use r, g, b or luminance")
-            plane = rgb[..., idx].astype(np.float32)
+            plane = rgb[..., idx].astype(work)
     else:
         raise InputError(
             f"{what}: unsupported image shape {arr.shape}; give a 2-D gray or RGB image"
         )
-    if arr.dtype == np.uint16:
-        plane *= np.float32(255.0 / 65535.0)
-    elif arr.dtype.kind == "f":
-        hi = float(np.nanmax(plane)) if plane.size else 0.0
-        if 0 < hi <= 1.0 + 1e-6:
-            plane *= np.float32(255.0)
+    if plane.size == 0:
+        return np.ascontiguousarray(plane, dtype=np.float32)
+    if arr.dtype.kind == "f":
+        bad = ~np.isfinite(plane)
+        if bad.any():
+            raise InputError(f"{what}: {int(bad.sum())} pixels are NaN or infinite; calharp needs "
+                             "finite pixel values (fill or crop them first)")
+        lo, hi = float(plane.min()), float(plane.max())
+        if lo >= 0 and hi <= 1.0 + 1e-6:
+            plane = plane * 255.0
+        elif not (lo >= 0 and hi <= 255.0):
+            plane = (plane - lo) * (255.0 / (hi - lo))
+    elif arr.dtype.itemsize > 1 and arr.dtype.kind in "ui":
+        hi = max(int(arr.max()), 1)
+        bits = max(8, int(hi).bit_length())
+        plane *= work(255.0 / (2**bits - 1))
     return np.ascontiguousarray(plane, dtype=np.float32)
 
 
@@ -287,16 +433,20 @@ def read_image(
         Missing, unreadable, truncated or oversized file.
     """
     p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: no such file")
-    if p.is_dir():
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
         raise InputError(f"{p}: a folder with no photo in it (PNG, JPEG, TIFF, PGM or RAW)")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p}: not a regular file (a device, FIFO or socket); give a photo "
+                         "file")
     if p.suffix.lower() in RAW_EXTENSIONS:
         return _read_raw(p, max_pixels)
-    try:
-        arr, depth = _read_pixels(p, max_pixels)
-    except PermissionError:
-        raise InputError(f"{p}: permission denied") from None
+    arr, depth = read_pixels(p, max_pixels)
     plane = _to_plane(arr, channel, str(p))
     return ImageData(
         gray=plane,
@@ -329,7 +479,8 @@ def as_image_data(
     )
 
 
-IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pgm", ".ppm", ".pnm"}
+IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".bmp",
+                    ".webp"}
 
 
 def expand_inputs(paths: list[str]) -> list[str]:
@@ -353,25 +504,173 @@ def expand_inputs(paths: list[str]) -> list[str]:
     return out
 
 
-def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> None:
-    """Write a file atomically: ``writer(tmp)`` fills a temporary file then it replaces ``path``.
+#: Temporary files of the writer are named ``.calharp-tmp-<pid>-<random>-<name>``: recognisable,
+#: so that those a killed run (SIGKILL) left behind can be cleaned (see :func:`clean_stale_temps`).
+TEMP_PREFIX = ".calharp-tmp-"
+#: Age after which a temporary file of ours in a destination folder is stale, seconds.
+STALE_TEMP_S = 3600.0
 
-    The temporary file lives in the destination folder (same file system), keeps the
-    destination's extension (so image writers pick the right format), and is removed on failure.
+_PROTECTED: contextvars.ContextVar[frozenset[str]] = contextvars.ContextVar(
+    "calharp_protected_inputs", default=frozenset())
+
+
+class OutputError(InputError):
+    """An output cannot be written (an input, a folder, no space left...); the message says why."""
+
+
+def _key(path: str | os.PathLike) -> str:
+    return os.path.normcase(os.path.realpath(path))
+
+
+def protect_inputs(paths: Iterable[str | os.PathLike]) -> None:
+    """From now on, in the current context, the writer refuses to write to any of ``paths``.
+
+    The command line runs each command in a context of its own; in a library use
+    :func:`protected_inputs`, which undoes it on exit.
     """
-    dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.stem}.", suffix=dest.suffix, dir=dest.parent)
-    os.close(fd)
+    _PROTECTED.set(_PROTECTED.get() | {_key(p) for p in paths})
+
+
+@contextlib.contextmanager
+def protected_inputs(paths: Iterable[str | os.PathLike]) -> Iterator[None]:
+    """Within this context the writer refuses to write to any of ``paths`` (links followed)."""
+    token = _PROTECTED.set(_PROTECTED.get() | {_key(p) for p in paths})
     try:
-        writer(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
-        os.replace(tmp, dest)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        yield
+    finally:
+        _PROTECTED.reset(token)
+
+
+def _umask() -> int:
+    try:  # Linux: read it without changing it (os.umask is process-wide and racy)
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def clean_stale_temps(folder: str | os.PathLike, max_age_s: float = STALE_TEMP_S) -> int:
+    """Remove this writer's temporary files older than ``max_age_s`` from ``folder``.
+
+    A run killed by SIGKILL cannot clean up after itself; its temporary files carry
+    :data:`TEMP_PREFIX` and are removed by the next write into the same folder once they are an
+    hour old (younger ones may belong to a run in progress). Returns how many were removed.
+    """
+    n, now = 0, time.time()
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return 0
+    for e in entries:
+        if not e.name.startswith(TEMP_PREFIX):
+            continue
+        try:
+            if e.is_file(follow_symlinks=False) and now - e.stat().st_mtime > max_age_s:
+                os.unlink(e.path)
+                n += 1
+        except OSError:
+            pass
+    return n
+
+
+def _os_error(dest: object, exc: OSError) -> OutputError:
+    if exc.errno == errno.ENOSPC:
+        return OutputError(f"{dest}: no space left on the device; free some space or write "
+                           "the output elsewhere")
+    if exc.errno == errno.EDQUOT:
+        return OutputError(f"{dest}: disk quota exceeded; free some space or write elsewhere")
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return OutputError(f"{dest}: cannot write here ({exc.strerror}); choose another path")
+    return OutputError(f"{dest}: cannot write ({exc.strerror or exc})")
+
+
+def _stream_to(dest: str, tmp: Path) -> None:
+    """Copy a finished temporary file into a non-regular destination (stdout, FIFO, device)."""
+    if dest == "-":
+        out = sys.stdout.buffer
+        sys.stdout.flush()
+        with open(tmp, "rb") as fh:
+            shutil.copyfileobj(fh, out)
+        out.flush()
+        return
+    with open(tmp, "rb") as fh, open(dest, "ab") as out:  # "ab": never truncate a device
+        shutil.copyfileobj(fh, out)
+
+
+def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> None:
+    """The one output writer: ``writer(tmp)`` fills a temporary file, which then replaces
+    ``path`` atomically.
+
+    - ``path`` may not be an input of the running command (see :func:`protected_inputs`) nor
+      a folder: :class:`OutputError`.
+    - A symbolic link is written through: the file it points to is replaced (atomically, in
+      its own folder) and the link is kept.
+    - ``-`` is standard output; a FIFO or a character device (``/dev/stdout``) is written to
+      directly, without renaming anything over it.
+    - The folder is created when missing; the file gets the permissions the umask gives a new
+      file (those of the file it replaces when there is one).
+    - The temporary file lives in the destination folder (same file system), keeps the
+      destination's extension (so image writers pick the right format), is named
+      ``.calharp-tmp-...`` and is removed on every exit path that runs Python code (errors,
+      Ctrl-C, SIGTERM through the command line's handler); stale ones are cleaned.
+    - ``OSError`` while writing (no space left, read-only...) becomes one-line
+      :class:`OutputError`.
+    """
+    dest = str(path)
+    if dest != "-" and _key(dest) in _PROTECTED.get():
+        raise OutputError(f"{dest}: this output is one of the inputs; it would be overwritten: "
+                          "choose another output path")
+    special = dest == "-"
+    target = Path(dest)
+    if not special:
+        target = Path(os.path.realpath(dest))  # through links, to the file they point to
+        try:
+            st = os.stat(target)
+        except FileNotFoundError:
+            st = None
+        except OSError as exc:
+            raise _os_error(dest, exc) from None
+        if st is not None and stat.S_ISDIR(st.st_mode):
+            raise OutputError(f"{dest}: is a folder; give a file name")
+        special = st is not None and not stat.S_ISREG(st.st_mode)
+    folder = Path(tempfile.gettempdir()) if special else target.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if not special:
+            clean_stale_temps(folder)
+        fd, tmp_name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-",
+                                        suffix=f"-{target.name}" if target.suffix
+                                        else f"-{target.name}.tmp", dir=folder)
+    except OSError as exc:
+        raise _os_error(dest, exc) from None
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        writer(tmp)
+        if special:
+            _stream_to(dest, tmp)
+            return
+        try:
+            mode = stat.S_IMODE(os.stat(target).st_mode)
+        except FileNotFoundError:
+            mode = 0o666 & ~_umask()  # mkstemp makes 0600 files; give the usual permissions
+        os.chmod(tmp, mode)
+        os.replace(tmp, target)
+    except OSError as exc:
+        if isinstance(exc, BrokenPipeError):
+            raise
+        raise _os_error(dest, exc) from None
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) with :func:`write_atomic`."""
+    write_atomic(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
 def _finite(obj: Any) -> Any:
@@ -389,9 +688,4 @@ def _finite(obj: Any) -> Any:
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented JSON, atomically; NaN and infinities are written as null."""
-    text = json.dumps(_finite(obj), indent=1, allow_nan=False)
-
-    def _w(p: Path) -> None:
-        p.write_text(text + "\n", encoding="utf-8")
-
-    write_atomic(path, _w)
+    write_text_atomic(path, json.dumps(_finite(obj), indent=1, allow_nan=False) + "\n")

@@ -23,18 +23,20 @@ calharp report IMAGES...|RESULTS.json -o REPORT.html [--model MODEL.json]
     One self-contained HTML page: photos, strings, residuals, coverage, the model's field.
 
 Run ``calharp COMMAND --help`` for the options of each command. Exit status: 0 when every photo
-was processed, 1 when some failed (the others are still processed), 2 for usage errors.
+was processed, 1 when some failed (the others are still processed) or a result was refused,
+2 for usage errors, 130 on Ctrl-C, 143 on SIGTERM, 141 when standard output was closed.
 Coordinates everywhere: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextvars
 import importlib
 import sys
 from collections.abc import Callable, Sequence
 
-from .options import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Parser, UsageError
+from .options import EXIT_FAILED, EXIT_OK, EXIT_PIPE, EXIT_USAGE, Parser, UsageError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -103,13 +105,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     a.argv = argv[1:]  # the command's own words, for the provenance of what it writes
     mod = importlib.import_module(COMMANDS[a.command][0])
-    return run_guarded(lambda: mod.run(a), a.command, debug)
+    # a fresh context: the inputs a command protects from its writer do not leak to the next
+    return contextvars.copy_context().run(
+        run_guarded, lambda: mod.run(a), a.command, debug)
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived: unwinds like Ctrl-C, so that temporary files are removed."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
 
 
 def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
-    """Run a command: one line on stderr for every error, and its exit status."""
+    """Run a command: one line on stderr for every error, and its exit status.
+
+    SIGTERM is turned into an exception while the command runs (in the main thread), so the
+    output writer's clean-up runs; a closed standard output (``calharp measure | head``) ends
+    the command quietly; an ``OSError`` (disk full...) is one line.
+    """
+    import signal
+    import threading
+
     from ..io import InputError
 
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return fn()
     except SystemExit as exc:
@@ -117,17 +140,44 @@ def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
     except UsageError as exc:
         print(f"calharp {name}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (InputError, FileNotFoundError, PermissionError, IsADirectoryError) as exc:
+    except BrokenPipeError:
+        _silence_stdout()
+        return EXIT_PIPE
+    except (InputError, IsADirectoryError) as exc:
         if debug:
             raise
         print(f"calharp {name}: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    except OSError as exc:  # disk full, permissions... (the writer's own are InputErrors)
+        if debug:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"calharp {name}: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"calharp {name}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"calharp {name}: terminated", file=sys.stderr)
+        return 143
     except Exception as exc:
         if debug:
             raise
         print(f"calharp {name}: internal error: {type(exc).__name__}: {exc} "
               "(run with --debug for the traceback, and please report it)", file=sys.stderr)
         return EXIT_FAILED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _silence_stdout() -> None:
+    """After a broken pipe, point stdout at /dev/null so that Python's exit flush is quiet."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_PIPE = 141  # 128 + SIGPIPE: standard output closed by the reader (measure | head)
 
 
 class UsageError(Exception):
@@ -104,36 +105,69 @@ def params_from_args(a: argparse.Namespace):
 
 def load_model_arg(path: str, camera_id: int | None = None) -> Any:
     """A calharp model file, or a third-party calibration (OpenCV, ROS, COLMAP, mrcal,
-    discorpy), told apart by content."""
+    discorpy): :func:`calharp.models.io.load_any_model`.
+
+    Every failure of any reader is one line (:class:`calharp.io.InputError`) naming the file.
+    """
     from ..io import InputError
-    from ..models.formats import is_third_party, load_calibration
+    from ..models.io import load_any_model
 
     try:
-        if is_third_party(path):
-            return load_calibration(path, camera_id=camera_id)
-        from ..models import load_model
-
-        return load_model(path)
+        return load_any_model(path, camera_id=camera_id)
     except FileNotFoundError:
         raise InputError(f"{path}: no such model file") from None
-    except (ValueError, KeyError, TypeError) as exc:
-        raise InputError(f"{path}: not a usable model file ({exc})") from None
+    except PermissionError:
+        raise InputError(f"{path}: permission denied") from None
+    except InputError:
+        raise
+    except RecursionError:
+        raise InputError(f"{path}: not a usable model file (nested too deeply)") from None
+    except MemoryError:
+        raise InputError(f"{path}: not a usable model file (it asks for too much memory)"
+                         ) from None
+    except Exception as exc:  # any reader, any malformed file: one line, never "internal"
+        msg = " ".join(str(exc).split())[:200] or type(exc).__name__
+        msg = msg.replace(f"model file {path}: ", "")
+        raise InputError(f"{path}: not a usable model file ({msg})") from None
 
 
 def model_for_image(model: Any, path: str, width: int, height: int, scale: bool,
                     name: str) -> Any:
-    """The model fitted to a photo's size: refuse a mismatch unless asked to rescale."""
+    """The model fitted to a photo's size, checked to be a correction of its frame.
+
+    A size mismatch is refused unless asked to rescale (and a rescale must keep the aspect
+    ratio); a degenerate model (:func:`calharp.models.check_correction`) is refused.
+    """
     from ..io import InputError
 
     size = getattr(model, "image_size", None)
-    if size is None or (int(size[0]), int(size[1])) == (width, height):
-        return model
-    if scale and hasattr(model, "scaled_to"):
-        return model.scaled_to(width, height)
-    hint = (" pass --scale-model if the photo is a resize of the calibrated frame"
-            if hasattr(model, "scaled_to") else "")
-    raise InputError(f"{name}: the model {path} is for {size[0]}x{size[1]} images, the photo is "
-                     f"{width}x{height};{hint or ' use a model made for this image size'}")
+    if size is not None and (int(size[0]), int(size[1])) != (width, height):
+        if scale and hasattr(model, "scaled_to"):
+            sw, sh = int(size[0]), int(size[1])
+            if abs(width * sh - height * sw) > max(sw, sh):  # one pixel of rounding allowed
+                raise InputError(f"{name}: --scale-model: the model {path} is for {sw}x{sh} "
+                                 f"images, the photo is {width}x{height}, another aspect ratio; "
+                                 "a crop is not a resize: use a model made for this frame")
+            model = model.scaled_to(width, height)
+        else:
+            hint = (" pass --scale-model if the photo is a resize of the calibrated frame"
+                    if hasattr(model, "scaled_to") else " use a model made for this image size")
+            raise InputError(f"{name}: the model {path} is for {size[0]}x{size[1]} images, the "
+                             f"photo is {width}x{height};{hint}")
+    checked = _CHECKED.setdefault(id(model), (model, set()))[1]
+    if (width, height) not in checked:
+        from ..models.base import check_correction
+
+        try:
+            check_correction(model, width, height)
+        except ValueError as exc:
+            raise InputError(f"{path}: refused: {exc}") from None
+        checked.add((width, height))
+    return model
+
+
+#: models already checked, by identity (the model is kept alive with its entry)
+_CHECKED: dict[int, tuple[Any, set[tuple[int, int]]]] = {}
 
 
 def path_key(p: Path) -> str:
@@ -145,28 +179,40 @@ def check_outputs(outputs: Iterable[str | os.PathLike | None],
     """Check the output files of a command before any work starts.
 
     Refuses an output that is one of the inputs (whatever the path that names it, links
-    followed) and two outputs with one path, then creates the outputs' folders.
+    followed), an output that is a folder, and two outputs with one path (``-``, standard
+    output, at most once); then creates the outputs' folders, and tells the output writer
+    (:func:`calharp.io.write_atomic`) to refuse the inputs for the rest of the command.
 
     Raises
     ------
     UsageError
         Naming the output and what to do.
     """
+    from ..io import protect_inputs
+
+    inputs = list(inputs)
     ins = {path_key(Path(p)) for p in inputs}
     seen: dict[str, str] = {}
     for out in outputs:
-        if out is None or str(out) == "-":
+        if out is None:
             continue
-        k = path_key(Path(out))
+        k = "-" if str(out) == "-" else path_key(Path(out))
         if k in ins:
             raise UsageError(f"the output {out} is one of the inputs; it would be overwritten: "
                              "choose another output path")
         if k in seen:
             raise UsageError(f"two outputs are both written to {out} ({seen[k]}); give them "
                              "distinct paths")
+        if k != "-" and Path(out).is_dir():
+            raise UsageError(f"the output {out} is a folder; give a file name")
         seen[k] = str(out)
-    for out in seen.values():
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
+    for k, out in seen.items():
+        if k != "-":
+            try:
+                Path(out).resolve().parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UsageError(f"cannot create the folder of {out}: {exc.strerror}") from None
+    protect_inputs(inputs)
 
 
 def warn(name: str, message: str) -> None:

@@ -5,24 +5,27 @@ pixel, x to the right, y down. Model files follow the ``calharp.model/1`` schema
 (docs/model-format.md).
 """
 
-from .base import DistortionModel
+from .base import DegenerateModelError, DistortionModel, check_correction
 from .compare import FieldDifference, field_difference, fit_homography
 from .division import DivisionModel
-from .io import SCHEMA, load_model, model_from_dict, save_model
+from .io import SCHEMA, load_any_model, load_model, model_from_dict, save_model
 from .opencv import OpenCVModel
 from .poly import PolyModel
 from .radial import RadialModel
 
 __all__ = [
     "SCHEMA",
+    "DegenerateModelError",
     "DistortionModel",
     "DivisionModel",
     "FieldDifference",
     "OpenCVModel",
     "PolyModel",
     "RadialModel",
+    "check_correction",
     "field_difference",
     "fit_homography",
+    "load_any_model",
     "load_model",
     "model_from_dict",
     "save_model",

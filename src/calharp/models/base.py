@@ -14,7 +14,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["DistortionModel", "as_points", "newton_solve"]
+__all__ = ["DistortionModel", "DegenerateModelError", "as_points", "check_correction",
+           "newton_solve"]
 
 
 def as_points(xy: Any, name: str = "xy") -> np.ndarray:
@@ -316,3 +317,94 @@ class ExplicitUndistort(DistortionModel):
         p, _ = newton_solve(self._forward, q, q.copy(), tol=1e-9, max_iter=50,
                             max_step=0.1 * self.scale)
         return p
+
+
+#: Sanity bounds of a correction over its frame (see :func:`check_correction`).
+MIN_AREA_RATIO, MAX_AREA_RATIO = 1.0 / 3.0, 10.0
+MIN_LOCAL_SCALE, MAX_LOCAL_SCALE = 0.02, 50.0
+MAX_ROUND_TRIP_PX = 0.1
+
+
+class DegenerateModelError(ValueError):
+    """A model whose map over the frame is not a correction (collapses, folds, shrinks...)."""
+
+
+def check_correction(model: Any, width: int, height: int, *, n: int = 17) -> None:
+    """Refuse a model whose correction of a ``width`` x ``height`` frame is not a correction.
+
+    A distortion correction moves pixels by a fraction of the frame and keeps it one piece: it
+    does not collapse it to a point, shrink or blow it up wholesale, fold it over itself, or
+    give non-finite points. Over an ``n`` x ``n`` grid of the frame (edges and corners
+    included) this checks that
+
+    - every corrected point is finite;
+    - the Jacobian determinant of the correction (central differences, 1 px) is positive,
+      between 0.02 and 50 (a local area change), at every node: no fold, no collapse;
+    - the area of the corrected frame (its border polygon) is 1/3 to 10 times the frame's;
+    - where the model has ``distort``, ``distort(undistort(p))`` returns within 0.1 px.
+
+    Degenerate files (OpenCV coefficients of 1e300 that map every point to the principal
+    point, an all-zero polynomial, a polynomial scaled by 1e-3) would otherwise make every
+    line "straight" and score as perfect.
+
+    Parameters
+    ----------
+    model : object with ``undistort(xy)`` (and optionally ``distort(xy)``)
+    width, height : int
+        The frame, pixels.
+    n : int
+        Grid nodes per side.
+
+    Raises
+    ------
+    DegenerateModelError
+        One line saying what is wrong.
+    """
+    xs = np.linspace(0.0, width - 1.0, n)
+    ys = np.linspace(0.0, height - 1.0, n)
+    gx, gy = np.meshgrid(xs, ys)
+    p = np.column_stack([gx.ravel(), gy.ravel()])
+    h = 1.0
+    stack = np.concatenate([p, p + (h, 0), p - (h, 0), p + (0, h), p - (0, h)])
+    with np.errstate(all="ignore"):
+        try:
+            q = np.asarray(model.undistort(stack), dtype=np.float64).reshape(-1, 2)
+        except Exception as exc:  # third-party readers may raise anything on absurd numbers
+            raise DegenerateModelError(f"the model cannot correct points of the frame "
+                                       f"({type(exc).__name__}: {exc})") from None
+        if q.shape != stack.shape or not np.all(np.isfinite(q)):
+            bad = int((~np.all(np.isfinite(q), axis=1)).sum()) if q.shape == stack.shape else -1
+            raise DegenerateModelError(
+                f"the model's correction is not finite over the frame ({bad} of {len(stack)} "
+                "check points are NaN or infinite): a broken model file")
+        q0, qxp, qxm, qyp, qym = np.split(q, 5)
+        dx, dy = (qxp - qxm) / (2 * h), (qyp - qym) / (2 * h)
+        det = dx[:, 0] * dy[:, 1] - dx[:, 1] * dy[:, 0]
+        if not np.all(det > MIN_LOCAL_SCALE) or not np.all(det < MAX_LOCAL_SCALE):
+            worst = float(det[np.argmin(det)] if np.any(det <= MIN_LOCAL_SCALE)
+                          else det[np.argmax(det)])
+            raise DegenerateModelError(
+                f"the model's correction is degenerate over the {width}x{height} frame: a local "
+                f"area change of {worst:.3g} (a correction keeps it between {MIN_LOCAL_SCALE} "
+                f"and {MAX_LOCAL_SCALE}; it collapses, folds or explodes the frame)")
+        grid = q0.reshape(n, n, 2)
+        border = np.concatenate([grid[0, :], grid[1:, -1], grid[-1, -2::-1], grid[-2:0:-1, 0]])
+        x, y = border[:, 0], border[:, 1]
+        area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+        ratio = area / max((width - 1.0) * (height - 1.0), 1.0)
+        if not MIN_AREA_RATIO <= ratio <= MAX_AREA_RATIO:
+            raise DegenerateModelError(
+                f"the model's correction changes the area of the {width}x{height} frame by "
+                f"{ratio:.3g} times (a correction keeps it within {MIN_AREA_RATIO:.2g} to "
+                f"{MAX_AREA_RATIO:g}): it shrinks or blows up the frame")
+        if hasattr(model, "distort"):
+            try:
+                back = np.asarray(model.distort(q0), dtype=np.float64).reshape(-1, 2)
+            except Exception:
+                back = np.full_like(q0, np.nan)
+            err = np.hypot(*(back - p).T)
+            if not np.all(err <= MAX_ROUND_TRIP_PX):
+                worst = float(np.nanmax(err)) if np.isfinite(err).any() else float("nan")
+                raise DegenerateModelError(
+                    f"the model's distort does not invert its undistort over the frame (off by "
+                    f"{worst:.3g} px): a broken or inconsistent model")
