@@ -8,7 +8,9 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Executor
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,7 +23,8 @@ from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .support import assign_points, detect_segments
 
-__all__ = ["MeasureParams", "measure", "measure_image", "remeasure", "NoLinesError"]
+__all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasure", "NoLinesError",
+           "read_journal", "photo_key"]
 
 
 class NoLinesError(InputError):
@@ -265,13 +268,135 @@ def measure_image(
                        timings_s=tm, n_edge_points=len(edges), n_segments=len(segs))
 
 
+def _error_result(item: Any, message: str) -> ImageResult:
+    path = str(item) if isinstance(item, (str, os.PathLike)) else getattr(item, "path", None)
+    return ImageResult(path=path, width=None, height=None, lines=[], error=message)
+
+
+def measure_one(item: Any, params: MeasureParams, model: Any = None,
+                scale_model: bool = False) -> ImageResult:
+    """Measure one photo of a batch, never raising for a bad photo.
+
+    The task every executor runs (:mod:`calharp.parallel`): the photo is read, the model
+    fitted to its frame and checked (:func:`calharp.models.base.model_for_frame`), the photo
+    measured. Any failure is the photo's ``error``: an :class:`InputError` with its message,
+    anything else as ``internal error: ...``, so one bad file never ends a batch.
+    """
+    from .models.base import model_for_frame
+
+    try:
+        img = as_image_data(item, channel=params.channel, max_pixels=params.max_pixels)
+        m = None
+        if model is not None:
+            m = model_for_frame(model, img.width, img.height, scale=scale_model,
+                                name=img.path or "<array>")
+        return measure_image(img, params, model=m)
+    except InputError as exc:
+        return _error_result(item, str(exc))
+    except MemoryError:
+        return _error_result(item, f"{_name(item)}: out of memory; lower --max-pixels or use "
+                             "a smaller photo")
+    except Exception as exc:
+        return _error_result(item, f"{_name(item)}: internal error: {type(exc).__name__}: "
+                             f"{exc} (please report it)")
+
+
+def photo_key(item: Any) -> str | None:
+    """The journal key of a photo on disk: its absolute path, size and modification time (a
+    photo replaced since is measured again); None for arrays."""
+    if not isinstance(item, (str, os.PathLike)):
+        return None
+    try:
+        st = os.stat(item)
+    except OSError:
+        return None
+    return f"{os.path.abspath(item)}|{st.st_size}|{st.st_mtime_ns}"
+
+
+def read_journal(path: str | os.PathLike, parameters: dict[str, Any]) -> dict[str, ImageResult]:
+    """The photos a journal records as done (key -> result), for ``resume``.
+
+    Lines that do not parse (the last one of a run killed while writing it) are skipped; a
+    journal made with other parameters is refused (ValueError), since its figures would not
+    be comparable.
+    """
+    import json
+
+    from .results import SCHEMA_JOURNAL, image_from_record
+
+    done: dict[str, ImageResult] = {}
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        return done
+    want = json.loads(json.dumps(parameters, default=str))
+    for line in lines:
+        try:
+            rec = json.loads(line)
+            if rec.get("schema") != SCHEMA_JOURNAL:
+                continue
+            if "parameters" in rec:
+                if rec["parameters"] != want:
+                    raise JournalMismatchError(
+                        f"{path}: this journal was made with other measurement parameters; "
+                        "remove it, or measure without --resume")
+                continue
+            done[rec["key"]] = image_from_record(rec["result"])  # the last record wins
+        except JournalMismatchError:
+            raise
+        except (KeyError, TypeError, AttributeError, ValueError):
+            continue
+    return done
+
+
+class JournalMismatchError(InputError):
+    """A journal made with other measurement parameters than those of the resumed run."""
+
+
+class _Journal:
+    """Append-only JSON lines, one per finished photo, flushed and synced as they come."""
+
+    def __init__(self, path: str | os.PathLike, parameters: dict[str, Any], fresh: bool):
+        import json
+
+        from .results import SCHEMA_JOURNAL
+
+        self._json = json
+        self.schema = SCHEMA_JOURNAL
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        self.fh = open(p, "w" if fresh or not p.exists() else "a", encoding="utf-8")
+        if self.fh.tell() == 0:
+            self._write({"schema": SCHEMA_JOURNAL, "parameters": parameters})
+
+    def _write(self, rec: dict[str, Any]) -> None:
+        self.fh.write(self._json.dumps(rec, default=str) + "\n")
+        self.fh.flush()
+        try:
+            os.fsync(self.fh.fileno())
+        except OSError:
+            pass
+
+    def add(self, key: str, result: ImageResult) -> None:
+        from .results import image_to_record
+
+        self._write({"schema": self.schema, "key": key, "result": image_to_record(result)})
+
+    def close(self) -> None:
+        self.fh.close()
+
+
 def measure(
     images: np.ndarray | str | os.PathLike | ImageData | Sequence[Any] | Iterable[Any],
     params: MeasureParams | None = None,
     *,
     model: Any = None,
+    scale_model: bool = False,
     on_error: str = "record",
     progress: Callable[[ImageResult], None] | None = None,
+    executor: Executor | None = None,
+    journal: str | os.PathLike | None = None,
+    resume: bool = False,
     **overrides: Any,
 ) -> MeasureResult:
     """Measure the straightness of the string edges in one or several harp photos.
@@ -283,15 +408,30 @@ def measure(
     params : MeasureParams, optional
         Parameters; keyword ``overrides`` (``t=60``, ``sigma=1.5``...) replace single fields.
     model : object with ``undistort(xy)`` or a callable, optional
-        A distortion correction applied to the edge points before smoothing.
+        A distortion correction applied to the edge points before smoothing. A model is fitted
+        to each photo's frame and checked to be a correction of it
+        (:func:`calharp.models.check_correction`); a degenerate one fails every photo.
+    scale_model : bool
+        Rescale a third-party calibration made for another image size of the same aspect ratio.
     on_error : {'record', 'raise'}
-        Whether a bad photo is recorded (``error`` set, the others measured) or raises.
+        Whether a bad photo is recorded (``error`` set, the others measured) or raises
+        :class:`InputError` once the batch is done.
     progress : callable, optional
-        Called with each :class:`ImageResult` as it is done.
+        Called with each :class:`ImageResult` as it is done (in the order they finish).
+    executor : concurrent.futures.Executor, optional
+        Where the photos are measured (:func:`calharp.parallel.executor`: processes, a Dask
+        cluster); in this process by default. The results do not depend on it.
+    journal : path, optional
+        A JSON-lines file (schema ``calharp.journal/1``) to which each photo's result is
+        appended as soon as it is done, so an interrupted batch keeps what it measured.
+    resume : bool
+        With ``journal``: photos the journal records (same path, size and modification time,
+        same parameters) are not measured again; their recorded results are used.
 
     Returns
     -------
     MeasureResult
+        The photos in the order given.
 
     Examples
     --------
@@ -301,6 +441,10 @@ def measure(
     >>> res.summary.n_lines
     8
     """
+    from concurrent.futures import as_completed
+
+    from .parallel import SerialExecutor
+
     p = params or MeasureParams()
     if overrides:
         line_fields = {f for f in LineParams.__dataclass_fields__}
@@ -311,23 +455,56 @@ def measure(
             p = replace(p, lines=replace(p.lines, **lp))
     if on_error not in ("record", "raise"):
         raise ValueError(f"on_error should be 'record' or 'raise', got {on_error!r}")
+    if resume and journal is None:
+        raise ValueError("resume needs a journal")
     if isinstance(images, (str, os.PathLike, ImageData)) or (
         isinstance(images, np.ndarray) and images.ndim in (2, 3) and images.dtype != object
     ):
         items = [images]
     else:
         items = list(images)
-    results = []
-    for item in items:
-        try:
-            r = measure_image(item, p, model=model)
-        except InputError as exc:
-            if on_error == "raise":
-                raise
-            path = str(item) if isinstance(item, (str, os.PathLike)) else getattr(item, "path",
-                                                                                  None)
-            r = ImageResult(path=path, width=None, height=None, lines=[], error=str(exc))
-        results.append(r)
-        if progress is not None:
-            progress(r)
-    return MeasureResult(images=results, parameters=p.to_dict())
+    if model is not None and getattr(model, "image_size", None) is not None \
+            and not scale_model:
+        from .models.base import check_correction
+
+        check_correction(model, *model.image_size)  # a degenerate model: one ValueError
+    pdict = p.to_dict()
+    done = read_journal(journal, pdict) if resume and journal is not None else {}
+    keys = [photo_key(it) for it in items]
+    results: list[ImageResult | None] = [None] * len(items)
+    log = _Journal(journal, pdict, fresh=not resume) if journal is not None else None
+    ex = executor or SerialExecutor()
+    try:
+        futures = {}
+        for i, (item, key) in enumerate(zip(items, keys, strict=True)):
+            if key is not None and key in done:
+                results[i] = done[key]
+                if progress is not None:
+                    progress(done[key])
+                continue
+            futures[ex.submit(measure_one, item, p, model, scale_model)] = i
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                r = fut.result()
+            except Exception as exc:  # the worker itself died (killed, out of memory)
+                r = _error_result(items[i], f"{_name(items[i])}: the worker measuring it "
+                                  f"failed ({type(exc).__name__}: {exc})")
+            results[i] = r
+            if log is not None and keys[i] is not None and r.error is None:
+                log.add(keys[i], r)
+            if progress is not None:
+                progress(r)
+    finally:
+        if log is not None:
+            log.close()
+    out = [r for r in results if r is not None]
+    if on_error == "raise":
+        bad = [r.error for r in out if r.error is not None]
+        if bad:
+            raise InputError(bad[0])
+    return MeasureResult(images=out, parameters=pdict)
+
+
+def _name(item: Any) -> str:
+    return str(item) if isinstance(item, (str, os.PathLike)) else "<array>"

@@ -16,8 +16,11 @@ import numpy as np
 from . import __version__
 
 SCHEMA_MEASURE = "calharp.measure/1"
+#: one line of a measurement journal (``calharp measure --journal``): docs/schema-measure.md
+SCHEMA_JOURNAL = "calharp.journal/1"
 
-__all__ = ["LineResult", "ImageResult", "Summary", "MeasureResult", "summarize", "SCHEMA_MEASURE"]
+__all__ = ["LineResult", "ImageResult", "Summary", "MeasureResult", "summarize", "SCHEMA_MEASURE",
+           "SCHEMA_JOURNAL", "image_to_record", "image_from_record"]
 
 
 @dataclass(frozen=True)
@@ -220,3 +223,45 @@ class MeasureResult:
                             f"{ln.angle_deg:.3f}", f"{ln.rms_px:.6f}", f"{ln.rms_raw_px:.6f}",
                             f"{ln.max_px:.6f}", f"{ln.peak_to_peak_px:.6f}", ""])
         return buf.getvalue()
+
+
+def _arr(a: Any, cols: int) -> np.ndarray:
+    out = np.asarray(a, dtype=np.float64)
+    return out.reshape(-1, cols) if cols else out.reshape(-1)
+
+
+def _line_record(ln: LineResult) -> dict[str, Any]:
+    d = {k: getattr(ln, k) for k in ("id", "string", "polarity", "n_points", "length_px",
+                                     "angle_deg", "rms_px", "rms_raw_px", "max_px",
+                                     "peak_to_peak_px")}
+    d.update(points=ln.points.tolist(), raw_points=ln.raw_points.tolist(),
+             residuals_px=ln.residuals_px.tolist())
+    return d
+
+
+def _line_from(d: dict[str, Any]) -> LineResult:
+    return LineResult(
+        id=int(d["id"]), string=None if d["string"] is None else int(d["string"]),
+        polarity=int(d["polarity"]), n_points=int(d["n_points"]),
+        length_px=float(d["length_px"]), angle_deg=float(d["angle_deg"]),
+        rms_px=float(d["rms_px"]), rms_raw_px=float(d["rms_raw_px"]), max_px=float(d["max_px"]),
+        peak_to_peak_px=float(d["peak_to_peak_px"]), points=_arr(d["points"], 2),
+        raw_points=_arr(d["raw_points"], 2), residuals_px=_arr(d["residuals_px"], 0))
+
+
+def image_to_record(im: ImageResult) -> dict[str, Any]:
+    """An :class:`ImageResult` at full precision (every array, every float as ``repr``), for
+    the measurement journal: :func:`image_from_record` gives back an equal result."""
+    return {"path": im.path, "width": im.width, "height": im.height, "error": im.error,
+            "n_edge_points": im.n_edge_points, "n_segments": im.n_segments,
+            "lines": [_line_record(ln) for ln in im.lines],
+            "centres": [_line_record(ln) for ln in im.centres]}
+
+
+def image_from_record(d: dict[str, Any]) -> ImageResult:
+    """The inverse of :func:`image_to_record`; raises KeyError/TypeError/ValueError on a
+    malformed record."""
+    return ImageResult(path=d["path"], width=d["width"], height=d["height"],
+                       lines=[_line_from(x) for x in d["lines"]], error=d["error"],
+                       n_edge_points=int(d["n_edge_points"]), n_segments=int(d["n_segments"]),
+                       centres=[_line_from(x) for x in d["centres"]])

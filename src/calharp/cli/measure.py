@@ -9,10 +9,13 @@ from pathlib import Path
 from .options import (
     EXIT_FAILED,
     EXIT_OK,
+    UsageError,
+    add_batch_options,
     add_measurement_options,
     check_outputs,
     fmt,
     load_model_arg,
+    measure_batch,
     model_for_image,
     params_from_args,
 )
@@ -41,13 +44,22 @@ ycenter, factor0..): one absolute yardstick for every calibration tool.
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``calharp measure``."""
     p.add_argument("images", nargs="+",
-                   help="harp photos (PNG, JPEG, TIFF, PGM; RAW with rawpy), or folders of them")
-    p.add_argument("--json", metavar="FILE", help="write the results as JSON (calharp.measure/1)")
+                   help="harp photos (PNG, JPEG, TIFF, PGM/PPM, BMP, WebP; RAW with rawpy), or "
+                        "folders of them")
+    p.add_argument("--json", metavar="FILE",
+                   help="write the results as JSON (calharp.measure/1); - = standard output")
     p.add_argument("--raw-points", action="store_true",
                    help="also write each line's raw edge points into the JSON (default: off)")
-    p.add_argument("--csv", metavar="FILE", help="write one row per line as CSV")
+    p.add_argument("--csv", metavar="FILE", help="write one row per line as CSV; - = stdout")
     p.add_argument("--plot", metavar="DIR",
                    help="write for each photo a picture of its lines and of their residuals")
+    p.add_argument("--journal", metavar="FILE",
+                   help="append each photo's result to this JSON-lines file as soon as it is "
+                        "done (default: JSON.journal.jsonl next to --json, removed once the "
+                        "JSON is written; kept when given)")
+    p.add_argument("--resume", action="store_true",
+                   help="skip the photos the journal already holds (same file, same "
+                        "parameters): continue an interrupted batch")
     p.add_argument("--model", metavar="MODEL",
                    help="correct the edge points with this distortion model before measuring: "
                         "a calharp.model/1 JSON, or a third-party calibration (OpenCV YAML/XML/"
@@ -55,11 +67,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-id", type=int,
                    help="camera of a COLMAP cameras.txt holding several (default: the only one)")
     p.add_argument("--scale-model", action="store_true",
-                   help="rescale a third-party calibration made for another image size (for "
-                        "photos that are plain resizes of the calibrated frame; default: refuse)")
+                   help="rescale a third-party calibration made for another image size of the "
+                        "same aspect ratio (photos that are plain resizes of the calibrated "
+                        "frame; default: refuse)")
     add_measurement_options(p)
-    p.add_argument("-q", "--quiet", action="store_true", help="no table on stdout")
-
+    add_batch_options(p)
 
 
 def print_table(result, file=None) -> None:
@@ -86,65 +98,90 @@ def print_table(result, file=None) -> None:
                   f"mean line RMS {fmt(c.mean_line_rms_px)} px, d_max {fmt(c.d_max_px)} px",
                   file=file)
     s = result.summary
-    n_ok = len(result.images) - result.n_failed
-    print(f"\nall: {n_ok} image(s), {s.n_lines} lines, pooled RMS {fmt(s.rms_px)} px, "
+    n, n_ok = len(result.images), len(result.images) - result.n_failed
+    failed = f" ({result.n_failed} failed)" if result.n_failed else ""
+    print(f"\nall: {n_ok} of {n} photo{'s' if n != 1 else ''} measured{failed}, "
+          f"{s.n_lines} lines, pooled RMS {fmt(s.rms_px)} px, "
           f"max {fmt(s.max_px)} px, mean line RMS {fmt(s.mean_line_rms_px)} px, "
           f"d_max {fmt(s.d_max_px)} px", file=file)
 
 
 
+def journal_path(a: argparse.Namespace) -> tuple[str | None, bool]:
+    """The journal of a run, and whether it is kept once the results are written."""
+    if a.journal:
+        return a.journal, True
+    for out in (a.json, a.csv):
+        if out and out != "-":
+            return f"{out}.journal.jsonl", False
+    return None, False
+
+
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp measure``; return the exit status."""
-    from ..io import InputError, expand_inputs, read_image, write_atomic, write_json_atomic
-    from ..measure import measure_image
-    from ..results import ImageResult, MeasureResult
+    from ..io import expand_inputs, write_json_atomic, write_text_atomic
+    from ..results import MeasureResult
 
     params = params_from_args(a)
     model = load_model_arg(a.model, a.camera_id) if a.model else None
     paths = expand_inputs(a.images)
+    journal, keep = journal_path(a)
+    if a.resume and journal is None:
+        raise UsageError("--resume needs a journal: give --journal FILE (or the --json of "
+                         "the interrupted run)")
     plots = []
     if a.plot:
         for path in paths:
             stem = Path(path).stem
             plots += [Path(a.plot) / f"{stem}_lines.png", Path(a.plot) / f"{stem}_residuals.png"]
-    check_outputs([a.json, a.csv, *plots], paths)
-    results = []
-    for path in paths:
-        try:
-            img = read_image(path, channel=params.channel, max_pixels=params.max_pixels)
-            m = None if model is None else model_for_image(model, a.model, img.width, img.height,
-                                                      a.scale_model, str(path))
-            r = measure_image(img, params, model=m)
-            if a.plot:
-                from dataclasses import replace
-
-                from ..plot import plot_lines, plot_residuals
-
-                out, stem = Path(a.plot), Path(path).stem
-                shown = r
-                if m is not None:
-                    # the figures are of the corrected lines; draw them where they are seen
-                    shown = replace(r, lines=[replace(ln, raw_points=m.distort(ln.raw_points))
-                                              for ln in r.lines])
-                plot_lines(shown, img.gray, out / f"{stem}_lines.png")
-                plot_residuals(r, out / f"{stem}_residuals.png")
-        except InputError as exc:
-            print(f"calharp measure: {exc}", file=sys.stderr)
-            r = ImageResult(path=str(path), width=None, height=None, lines=[], error=str(exc))
-        except MemoryError:
-            msg = f"{path}: out of memory; lower --max-pixels or use a smaller photo"
-            print(f"calharp measure: {msg}", file=sys.stderr)
-            r = ImageResult(path=str(path), width=None, height=None, lines=[], error=msg)
-        results.append(r)
-    res = MeasureResult(images=results, parameters=params.to_dict())
-    if not a.quiet:
-        print_table(res)
+    check_outputs([a.json, a.csv, journal, *plots], paths)
+    plot_one = _plotter(a, model) if a.plot else None
+    res = measure_batch(a, paths, params, name="measure", model=model, model_path=a.model,
+                        scale_model=a.scale_model, journal=journal, resume=a.resume)
+    failed = 0
+    if plot_one is not None:
+        for r in res.images:
+            if r.error is None:
+                failed += plot_one(r)
+    res = MeasureResult(images=res.images, parameters=params.to_dict())
     if a.json:
         d = res.to_dict(raw=a.raw_points)
         if a.model:
             d["parameters"]["model"] = str(a.model)
         write_json_atomic(a.json, d)
     if a.csv:
-        text = res.to_csv()
-        write_atomic(a.csv, lambda p: p.write_text(text, encoding="utf-8"))
-    return EXIT_FAILED if res.n_failed else EXIT_OK
+        write_text_atomic(a.csv, res.to_csv())
+    if journal and not keep:
+        Path(journal).unlink(missing_ok=True)
+    if not a.quiet and "-" not in (a.json, a.csv):
+        print_table(res)
+    return EXIT_FAILED if res.n_failed or failed else EXIT_OK
+
+
+def _plotter(a: argparse.Namespace, model):
+    """Draw one photo's pictures (the photo is read again; errors are one line)."""
+    from dataclasses import replace
+
+    from ..io import InputError, read_image
+
+    def plot_one(r) -> int:
+        from ..plot import plot_lines, plot_residuals
+
+        try:
+            img = read_image(r.path, channel=a.channel, max_pixels=int(a.max_pixels))
+            out, stem = Path(a.plot), Path(r.path).stem
+            shown = r
+            if model is not None:
+                m = model_for_image(model, a.model, img.width, img.height, a.scale_model,
+                                    str(r.path))
+                # the figures are of the corrected lines; draw them where they are seen
+                shown = replace(r, lines=[replace(ln, raw_points=m.distort(ln.raw_points))
+                                          for ln in r.lines])
+            plot_lines(shown, img.gray, out / f"{stem}_lines.png")
+            plot_residuals(r, out / f"{stem}_residuals.png")
+        except InputError as exc:
+            print(f"calharp measure: {exc}", file=sys.stderr)
+            return 1
+        return 0
+
+    return plot_one

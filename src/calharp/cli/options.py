@@ -80,6 +80,95 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
                    help="refuse photos above N pixels (default: 120e6, about 7 GB of memory)")
 
 
+def jobs_arg(s: str) -> int:
+    v = int(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"should be >= 0, got {s}")
+    return v
+
+
+def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """Where and how loudly a batch of photos is measured: --jobs, --scheduler, -q."""
+    p.add_argument("-j", "--jobs", type=jobs_arg, default=1, metavar="N",
+                   help="measure N photos at a time in worker processes (0 = one per CPU; "
+                        "default: 1, in this process); the results do not depend on N")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="measure on a Dask cluster (tcp://host:8786; needs calharp[dask]) "
+                        "instead of this machine (default: none)")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no table on stdout and no progress on stderr (errors still shown)")
+
+
+class Progress:
+    """Progress of a batch on stderr: a tqdm bar on a terminal, plain lines otherwise, and
+    nothing during the first 2 s (short runs stay quiet) or with ``quiet``."""
+
+    DELAY_S = 2.0
+
+    def __init__(self, total: int, name: str, quiet: bool = False) -> None:
+        import time
+
+        self.total, self.name, self.quiet = total, name, quiet
+        self.n, self.t0, self.bar = 0, time.monotonic(), None
+        self.tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
+        if not quiet and self.tty and total > 1:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="photo", file=sys.stderr, delay=self.DELAY_S,
+                            dynamic_ncols=True, leave=False)
+
+    def __call__(self, result: Any) -> None:
+        import time
+
+        self.n += 1
+        if self.quiet:
+            return
+        if self.bar is not None:
+            self.bar.update(1)
+            return
+        elapsed = time.monotonic() - self.t0
+        if elapsed >= self.DELAY_S and self.total > 1:
+            state = "failed" if getattr(result, "error", None) else "done"
+            print(f"calharp {self.name}: {self.n}/{self.total} {state} {result.path} "
+                  f"({elapsed:.0f} s)", file=sys.stderr)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name: str,
+                  model: Any = None, model_path: str | None = None, scale_model: bool = False,
+                  journal: str | None = None, resume: bool = False) -> Any:
+    """Measure photos as the batch options say (--jobs, --scheduler, -q); errors of single
+    photos are printed as they come, once each, and recorded in the result."""
+    from ..io import InputError
+    from ..measure import measure
+    from ..models.base import DegenerateModelError
+    from ..parallel import executor
+
+    bar = Progress(len(paths), name, getattr(a, "quiet", False))
+
+    def on_done(r: Any) -> None:
+        if r.error is not None:
+            if bar.bar is not None:
+                bar.bar.write(f"calharp {name}: {r.error}", file=sys.stderr)
+            else:
+                print(f"calharp {name}: {r.error}", file=sys.stderr)
+        bar(r)
+
+    try:
+        with executor(getattr(a, "jobs", 1), getattr(a, "scheduler", None)) as ex:
+            return measure(paths, params, model=model, scale_model=scale_model,
+                           progress=on_done, executor=ex, journal=journal, resume=resume)
+    except ImportError as exc:
+        raise UsageError(str(exc)) from None
+    except DegenerateModelError as exc:
+        raise InputError(f"{model_path or 'the model'}: refused: {exc}") from None
+    finally:
+        bar.close()
+
+
 def add_measurement_group(p: argparse.ArgumentParser) -> None:
     """The measurement options as a group of their own (commands that measure as a step)."""
     add_measurement_options(p.add_argument_group("measurement (as calharp measure)"))
@@ -133,41 +222,12 @@ def load_model_arg(path: str, camera_id: int | None = None) -> Any:
 
 def model_for_image(model: Any, path: str, width: int, height: int, scale: bool,
                     name: str) -> Any:
-    """The model fitted to a photo's size, checked to be a correction of its frame.
+    """The model fitted to a photo's size, checked to be a correction of its frame
+    (:func:`calharp.models.base.model_for_frame`)."""
+    from ..models.base import model_for_frame
 
-    A size mismatch is refused unless asked to rescale (and a rescale must keep the aspect
-    ratio); a degenerate model (:func:`calharp.models.check_correction`) is refused.
-    """
-    from ..io import InputError
-
-    size = getattr(model, "image_size", None)
-    if size is not None and (int(size[0]), int(size[1])) != (width, height):
-        if scale and hasattr(model, "scaled_to"):
-            sw, sh = int(size[0]), int(size[1])
-            if abs(width * sh - height * sw) > max(sw, sh):  # one pixel of rounding allowed
-                raise InputError(f"{name}: --scale-model: the model {path} is for {sw}x{sh} "
-                                 f"images, the photo is {width}x{height}, another aspect ratio; "
-                                 "a crop is not a resize: use a model made for this frame")
-            model = model.scaled_to(width, height)
-        else:
-            hint = (" pass --scale-model if the photo is a resize of the calibrated frame"
-                    if hasattr(model, "scaled_to") else " use a model made for this image size")
-            raise InputError(f"{name}: the model {path} is for {size[0]}x{size[1]} images, the "
-                             f"photo is {width}x{height};{hint}")
-    checked = _CHECKED.setdefault(id(model), (model, set()))[1]
-    if (width, height) not in checked:
-        from ..models.base import check_correction
-
-        try:
-            check_correction(model, width, height)
-        except ValueError as exc:
-            raise InputError(f"{path}: refused: {exc}") from None
-        checked.add((width, height))
-    return model
-
-
-#: models already checked, by identity (the model is kept alive with its entry)
-_CHECKED: dict[int, tuple[Any, set[tuple[int, int]]]] = {}
+    return model_for_frame(model, width, height, scale=scale, name=name,
+                           source=f"the model {path}")
 
 
 def path_key(p: Path) -> str:

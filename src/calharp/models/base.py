@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 __all__ = ["DistortionModel", "DegenerateModelError", "as_points", "check_correction",
-           "newton_solve"]
+           "model_for_frame", "newton_solve"]
 
 
 def as_points(xy: Any, name: str = "xy") -> np.ndarray:
@@ -408,3 +408,39 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17) -> Non
                 raise DegenerateModelError(
                     f"the model's distort does not invert its undistort over the frame (off by "
                     f"{worst:.3g} px): a broken or inconsistent model")
+
+
+def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
+                    name: str = "photo", source: str = "the model") -> Any:
+    """The model fitted to a ``width`` x ``height`` photo, checked to be a correction of it.
+
+    A model made for another size is refused unless ``scale`` (third-party calibrations,
+    which have ``scaled_to``), and a rescale must keep the aspect ratio (a crop is not a
+    resize). A model that records no size is used as it is. Then :func:`check_correction`.
+
+    Raises
+    ------
+    calharp.io.InputError
+        One line naming the photo and the model.
+    """
+    from ..io import InputError
+
+    size = getattr(model, "image_size", None)
+    if size is not None and (int(size[0]), int(size[1])) != (width, height):
+        sw, sh = int(size[0]), int(size[1])
+        if scale and hasattr(model, "scaled_to"):
+            if abs(width * sh - height * sw) > max(sw, sh):  # one pixel of rounding allowed
+                raise InputError(f"{name}: --scale-model: {source} is for {sw}x{sh} images, the "
+                                 f"photo is {width}x{height}, another aspect ratio; a crop is "
+                                 "not a resize: use a model made for this frame")
+            model = model.scaled_to(width, height)
+        else:
+            hint = (" pass --scale-model if the photo is a resize of the calibrated frame"
+                    if hasattr(model, "scaled_to") else " use a model made for this image size")
+            raise InputError(f"{name}: {source} is for {sw}x{sh} images, the photo is "
+                             f"{width}x{height};{hint}")
+    try:
+        check_correction(model, width, height)
+    except DegenerateModelError as exc:
+        raise InputError(f"{name}: {source} is refused: {exc}") from None
+    return model
