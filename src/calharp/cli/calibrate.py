@@ -13,9 +13,12 @@ from .options import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
+    add_batch_options,
     add_measurement_group,
     check_outputs,
     fmt,
+    harp_doubts,
+    measure_batch,
     params_from_args,
 )
 
@@ -82,9 +85,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the fitted field by several hundredths of a pixel in the corners")
     p.add_argument("--allow-single-orientation", action="store_true",
                    help="fit even when all strings have one orientation (warned)")
-    p.add_argument("--json", metavar="FILE", help="write the report as JSON")
+    p.add_argument("--json", metavar="FILE",
+                   help="write the report as JSON (calharp.calibrate/1, docs/schemas.md)")
+    p.add_argument("--max-uncertainty", type=float, default=5.0, metavar="PX",
+                   help="refuse (exit 1, no model written) a fit whose own predicted 1-sigma "
+                        "uncertainty of the correction exceeds PX anywhere in the frame "
+                        "(default: 5; the lines cannot constrain such a model)")
     p.add_argument("--plot", metavar="DIR",
                    help="write a picture of the fitted correction field (DIR/<model>_field.png)")
+    add_batch_options(p, quiet_help="no progress on stderr while the photos are measured")
     add_measurement_group(p)
 
 
@@ -111,11 +120,17 @@ def candidates_table(scores: Any) -> str:
     return "\n".join(out)
 
 
-def print_report(cal: Any, what: str, output: str) -> None:
-    """The calibrate report: tables on stdout; warnings, notes, coverage on stderr."""
+def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> None:
+    """The calibrate report: tables on stdout; warnings, notes, coverage on stderr.
+
+    Each warning once, as one plain line: the fit's own list and the Python warnings the
+    library issued (``more_warnings``) overlap."""
     fit = cal.fit
-    for w in fit.warnings:
-        print(f"warning: {w}", file=sys.stderr)
+    said: list[str] = []
+    for w in [*fit.warnings, *(str(m) for m in more_warnings)]:
+        if not any(w in x or x in w for x in said):
+            said.append(w)
+            print(f"calharp calibrate: warning: {w}", file=sys.stderr)
     cv = cal.cross_validation
     for n in list(fit.notes) + list(cal.notes) + (list(cv.notes) if cv else []):
         print(f"note: {n}", file=sys.stderr)
@@ -150,9 +165,8 @@ def print_report(cal: Any, what: str, output: str) -> None:
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp calibrate``; return the exit status."""
     if a.degree != "auto":
-        if not a.degree.isdigit() or int(a.degree) % 2 == 0 or not 3 <= int(a.degree) <= 15:
-            raise UsageError("--degree should be 'auto' or odd, 3 to 11 (up to 15), "
-                             f"got {a.degree}")
+        if not a.degree.isdigit() or int(a.degree) % 2 == 0 or not 3 <= int(a.degree) <= 11:
+            raise UsageError(f"--degree should be 'auto' or odd, 3 to 11, got {a.degree}")
         a.degree = int(a.degree)
     if a.validate not in ("loo", "0") and not a.validate.isdigit():
         raise UsageError(f"--validate should be 'loo', 0 or a number of folds, got {a.validate!r}")
@@ -172,23 +186,48 @@ def run(a: argparse.Namespace) -> int:
     elif a.model == "opencv":
         extra["opencv_terms"] = a.terms
     validate: str | int = a.validate if a.validate == "loo" else int(a.validate)
-    try:
-        cal = calibrate(inputs, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
-                        validate=validate, params=params, **extra)
-    except InputError as exc:
-        raise InputError(str(exc).replace("allow_single_orientation=True",
-                                          "--allow-single-orientation")) from None
-    for e in cal.errors:
-        print(f"calharp calibrate: {e}", file=sys.stderr)
+    # the photos are measured as a batch (--jobs, --scheduler, progress, each bad photo one
+    # line), then fitted
+    measured = measure_batch(a, inputs, params, name="calibrate")
+    ok = [r for r in measured.images if r.error is None]
+    errors = [r.error for r in measured.images if r.error is not None]
+    for r in ok:
+        for d in harp_doubts(r):
+            print(f"calharp calibrate: warning: {d}", file=sys.stderr)
+    if not ok:
+        raise InputError(f"no photo could be measured; nothing to fit ({errors[0]})"
+                         if errors else "no photo given")
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            cal = calibrate(ok, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
+                            validate=validate, params=params, **extra)
+        except InputError as exc:
+            raise InputError(str(exc).replace("allow_single_orientation=True",
+                                              "--allow-single-orientation")) from None
+    sigma = float(getattr(cal.fit, "field_sigma_max_px", 0.0) or 0.0)
+    if not sigma <= a.max_uncertainty:
+        print_report(cal, a.lines, "(not written)", [c.message for c in caught])
+        raise InputError(
+            f"refused: the fitted {cal.model.type_name} model's own predicted uncertainty "
+            f"reaches {sigma:.3g} px in the frame (limit --max-uncertainty "
+            f"{a.max_uncertainty:g}); the lines cannot constrain it: photograph the harp in "
+            "more orientations (0/45/90/135 degrees) covering the frame; no model written")
     # the provenance is the caller's: the command line that made the model file
     save_model(cal.model, a.output, command="calharp calibrate " + shlex.join(a.argv))
-    print_report(cal, a.lines, a.output)
+    print_report(cal, a.lines, a.output, [c.message for c in caught])
     if a.json:
-        write_json_atomic(a.json, {**cal.to_dict(), "model": str(a.output)})
+        from .. import __version__
+
+        write_json_atomic(a.json, {**cal.to_dict(), "calharp_version": __version__,
+                                   "model": str(a.output), "n_images": len(measured.images),
+                                   "n_failed": len(errors), "errors": errors})
     if a.plot:
         from ..plot import plot_field
 
         plot_field(cal.model, cal.model.image_size, field_png,
                    title=f"{cal.model.type_name} correction (modulo a homography)")
         print(f"field picture: {field_png}", file=sys.stderr)
-    return EXIT_FAILED if cal.errors else EXIT_OK
+    return EXIT_FAILED if errors else EXIT_OK

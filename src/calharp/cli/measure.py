@@ -14,6 +14,7 @@ from .options import (
     add_measurement_options,
     check_outputs,
     fmt,
+    harp_doubts,
     load_model_arg,
     measure_batch,
     model_for_image,
@@ -138,6 +139,9 @@ def run(a: argparse.Namespace) -> int:
     plot_one = _plotter(a, model) if a.plot else None
     res = measure_batch(a, paths, params, name="measure", model=model, model_path=a.model,
                         scale_model=a.scale_model, journal=journal, resume=a.resume)
+    for r in res.images:
+        for d in harp_doubts(r):
+            print(f"calharp measure: warning: {d}", file=sys.stderr)
     failed = 0
     if plot_one is not None:
         for r in res.images:

@@ -275,6 +275,33 @@ def check_outputs(outputs: Iterable[str | os.PathLike | None],
     protect_inputs(inputs)
 
 
+def harp_doubts(result: Any) -> list[str]:
+    """Why a measured photo may not be a harp photo (empty when it looks like one).
+
+    A harp photo shows several strings, each a pair of opposite edges, crossing most of the
+    frame. Two signs that the lines are something else (a portrait's stray edges, a door
+    frame): fewer than 2 strings whose two edges were paired, and lines much shorter than the
+    frame (the longest below half of the frame's smaller side). Either gets a warning: the
+    figures describe those lines, not a lens.
+    """
+    if result.error is not None or not result.lines:
+        return []
+    out = []
+    strings = {ln.string for ln in result.lines if ln.string is not None}
+    paired = [s for s in strings
+              if {ln.polarity for ln in result.lines if ln.string == s} >= {-1, 1}]
+    if len(paired) < 2:
+        out.append(f"{result.path}: only {len(paired)} string(s) with both edges found among "
+                   f"{len(result.lines)} lines; is this a harp photo? the figures describe "
+                   "these lines, not the lens")
+    longest = max(ln.length_px for ln in result.lines)
+    side = min(result.width or 0, result.height or 0)
+    if side and longest < 0.5 * side:
+        out.append(f"{result.path}: the longest line is {longest:.0f} px, under half the "
+                   f"frame's {side} px; harp strings cross most of the frame")
+    return out
+
+
 def warn(name: str, message: str) -> None:
     """A one-line diagnostic on stderr."""
     print(f"calharp {name}: {message}", file=sys.stderr)

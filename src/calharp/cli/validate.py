@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import sys
 from pathlib import Path
 
-from ..io import InputError
 from .options import (
     EXIT_FAILED,
     EXIT_OK,
+    add_batch_options,
     add_measurement_group,
     check_outputs,
     fmt,
+    harp_doubts,
     load_model_arg,
-    model_for_image,
+    measure_batch,
     params_from_args,
 )
 
@@ -22,71 +25,98 @@ HELP = """Straightness of photos corrected by a model, before and after.
 
 The photos should be ones the model was not fitted on. The edge points are corrected by the
 model (no image resampling) and measured as by `calharp measure --model`; the table shows each
-photo's figures before and after.
+photo's figures before and after, over the string edges (as `calharp measure`; calibrate fits
+and reports the strings' centre lines). The model is checked to be a correction of each photo's
+frame first (a degenerate model, which would make every line "straight", is refused).
+JSON: schema calharp.validate/1 (docs/schemas.md).
 """
 
+SCHEMA_VALIDATE = "calharp.validate/1"
 
 
 def fmt8(v: float | None) -> str:
     return fmt(v, 4, 8)
 
 
-def _measure_all(paths: list[str], params) -> tuple[list, list[str]]:
-    """Measure every photo; return the results (None for failures) and the error lines."""
-    from ..measure import measure_image
-
-    out, errors = [], []
-    for path in paths:
-        try:
-            out.append(measure_image(path, params))
-        except InputError as exc:
-            errors.append(str(exc))
-            print(f"calharp: {exc}", file=sys.stderr)
-            out.append(None)
-    return out, errors
-
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``calharp validate``."""
-    p.add_argument("images", nargs="+", help="harp photos the model was not fitted on")
+    p.add_argument("images", nargs="+", help="harp photos the model was not fitted on, or "
+                   "folders of them")
     p.add_argument("--model", required=True, metavar="MODEL",
                    help="calharp.model/1 JSON or a third-party calibration")
-    p.add_argument("--json", metavar="FILE", help="write before/after figures as JSON")
+    p.add_argument("--camera-id", type=int,
+                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
+    p.add_argument("--scale-model", action="store_true",
+                   help="rescale a third-party calibration made for another image size of the "
+                        "same aspect ratio (default: refuse)")
+    p.add_argument("--json", metavar="FILE",
+                   help="write before/after figures as JSON (calharp.validate/1); - = stdout")
+    p.add_argument("--csv", metavar="FILE", help="write one row per photo as CSV; - = stdout")
+    p.add_argument("--plot", metavar="DIR",
+                   help="write for each photo a picture of its corrected lines' residuals "
+                        "(DIR/<photo>_residuals.png)")
+    add_batch_options(p)
     add_measurement_group(p)
 
 
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp validate``; return the exit status."""
-    params = params_from_args(a)
-    from ..io import expand_inputs, write_json_atomic
+    from .. import __version__
+    from ..io import InputError, expand_inputs, write_json_atomic, write_text_atomic
     from ..measure import remeasure
 
-    a.images = expand_inputs(a.images)
-    check_outputs([a.json], a.images)
-    model = load_model_arg(a.model)
-    results, errors = _measure_all(a.images, params)
+    params = params_from_args(a)
+    paths = expand_inputs(a.images)
+    plots = [Path(a.plot) / f"{Path(p).stem}_residuals.png" for p in paths] if a.plot else []
+    check_outputs([a.json, a.csv, *plots], paths)
+    model = load_model_arg(a.model, a.camera_id)
+    res = measure_batch(a, paths, params, name="validate")
+    errors = [r.error for r in res.images if r.error is not None]
     rows = []
-    print(f"{'photo':<32} {'lines':>5} {'RMS before':>10} {'after':>9} {'mean line before':>17} "
-          f"{'after':>9} {'d_max after':>11}   [px]")
-    for path, r in zip(a.images, results, strict=True):
-        if r is None:
+    for r in res.images:
+        if r.error is not None:
             continue
         try:
-            m = model_for_image(model, a.model, r.width, r.height, False, str(path))
+            from .options import model_for_image
+
+            m = model_for_image(model, a.model, r.width, r.height, a.scale_model, str(r.path))
         except InputError as exc:
             print(f"calharp validate: {exc}", file=sys.stderr)
             errors.append(str(exc))
             continue
+        for d in harp_doubts(r):
+            print(f"calharp validate: warning: {d}", file=sys.stderr)
         after = remeasure(r, m, params)
-        b, f = r.summary, after.summary
-        print(f"{Path(path).name:<32} {len(r.lines):>5} {fmt8(b.rms_px):>10} {fmt8(f.rms_px):>9} "
-              f"{fmt8(b.mean_line_rms_px):>17} {fmt8(f.mean_line_rms_px):>9} "
-              f"{fmt8(f.d_max_px):>11}")
-        rows.append({"path": str(path), "before": b.to_dict(), "after": f.to_dict()})
+        rows.append((r, after))
+        if a.plot:
+            from ..plot import plot_residuals
+
+            plot_residuals(after, Path(a.plot) / f"{Path(r.path).stem}_residuals.png")
+    doc = {"schema": SCHEMA_VALIDATE, "calharp_version": __version__, "model": a.model,
+           "lines": "edges",
+           "photos": [{"path": str(r.path), "before": r.summary.to_dict(),
+                       "after": f.summary.to_dict()} for r, f in rows],
+           "n_images": len(res.images), "n_failed": len(errors), "errors": errors}
     if a.json:
-        write_json_atomic(a.json, {"schema": "calharp.validate/1", "model": a.model,
-                                   "photos": rows, "errors": errors})
+        write_json_atomic(a.json, doc)
+    if a.csv:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["path", "n_lines", "rms_before_px", "rms_after_px",
+                    "mean_line_rms_before_px", "mean_line_rms_after_px", "d_max_after_px"])
+        for r, f in rows:
+            b, s = r.summary, f.summary
+            w.writerow([r.path, b.n_lines, b.rms_px, s.rms_px, b.mean_line_rms_px,
+                        s.mean_line_rms_px, s.d_max_px])
+        write_text_atomic(a.csv, buf.getvalue())
+    if not a.quiet and "-" not in (a.json, a.csv):
+        print(f"{'photo':<32} {'edges':>5} {'RMS before':>10} {'after':>9} "
+              f"{'mean line before':>17} {'after':>9} {'d_max after':>11}   [px]")
+        for r, f in rows:
+            b, s = r.summary, f.summary
+            print(f"{Path(r.path).name:<32} {len(r.lines):>5} {fmt8(b.rms_px):>10} "
+                  f"{fmt8(s.rms_px):>9} {fmt8(b.mean_line_rms_px):>17} "
+                  f"{fmt8(s.mean_line_rms_px):>9} {fmt8(s.d_max_px):>11}")
+        print(f"({len(rows)} of {len(res.images)} photos validated; figures over the string "
+              "edges)")
     return EXIT_FAILED if errors else EXIT_OK
-
-
