@@ -152,3 +152,270 @@ def test_write_atomic_leaves_nothing_on_failure(tmp_path):
         write_atomic(dest, boom)
     assert '"a": 1' in dest.read_text()  # the old file is untouched
     assert sorted(x.name for x in tmp_path.iterdir()) == ["out.json"]
+
+
+# --- the one output writer ------------------------------------------------------------------
+
+from calharp.io import (  # noqa: E402
+    TEMP_PREFIX,
+    OutputError,
+    clean_stale_temps,
+    protected_inputs,
+    read_pixels,
+    write_text_atomic,
+)
+
+
+def test_writer_refuses_inputs_and_folders(tmp_path):
+    photo = tmp_path / "a.png"
+    photo.write_bytes(b"photo")
+    link = tmp_path / "link.png"
+    link.symlink_to(photo)
+    with protected_inputs([photo]):
+        for dest in (photo, link):  # the input by any name
+            with pytest.raises(OutputError, match="one of the inputs"):
+                write_text_atomic(dest, "x")
+    assert photo.read_bytes() == b"photo"
+    write_text_atomic(photo.with_suffix(".json"), "ok")  # outside the context: allowed
+    with pytest.raises(OutputError, match="is a folder"):
+        write_text_atomic(tmp_path, "x")
+
+
+def test_writer_writes_through_links(tmp_path):
+    real = tmp_path / "data" / "r.json"
+    real.parent.mkdir()
+    real.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(real)
+    write_text_atomic(link, "new")
+    assert link.is_symlink() and real.read_text() == "new"
+    dangling = tmp_path / "dangling.json"
+    dangling.symlink_to(tmp_path / "data" / "later.json")
+    write_text_atomic(dangling, "created")
+    assert dangling.is_symlink() and (tmp_path / "data" / "later.json").read_text() == "created"
+
+
+def test_writer_fifo_is_written_not_replaced(tmp_path):
+    import os
+    import threading
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()))
+    reader.start()
+    write_text_atomic(fifo, "through the pipe\n")
+    reader.join(10)
+    assert got == [b"through the pipe\n"]
+    assert fifo.is_fifo()  # not replaced by a plain file
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(TEMP_PREFIX)]
+
+
+def test_writer_dash_is_stdout(capfdbinary):
+    write_text_atomic("-", "to stdout\n")
+    assert capfdbinary.readouterr().out == b"to stdout\n"
+
+
+def test_writer_follows_umask_and_keeps_modes(tmp_path):
+    import os
+
+    old = os.umask(0o027)
+    try:
+        write_text_atomic(tmp_path / "new.json", "x")
+        assert (tmp_path / "new.json").stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(old)
+    existing = tmp_path / "kept.json"
+    existing.write_text("x")
+    existing.chmod(0o604)
+    write_text_atomic(existing, "y")
+    assert existing.stat().st_mode & 0o777 == 0o604
+
+
+def test_writer_model_files_follow_the_umask(tmp_path):
+    """Model files were written 0600 (mkstemp); now as every other output."""
+    import os
+
+    from calharp.models import RadialModel, save_model
+
+    old = os.umask(0o022)
+    try:
+        save_model(RadialModel((64, 48), k=[0.01]), tmp_path / "m.json")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "m.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_writer_creates_folders_and_disk_full_is_one_line(tmp_path, monkeypatch):
+    write_text_atomic(tmp_path / "new" / "dir" / "r.json", "x")
+    assert (tmp_path / "new" / "dir" / "r.json").read_text() == "x"
+
+    import errno
+
+    def full(p):
+        p.write_text("partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(OutputError, match="no space left on the device") as exc:
+        write_atomic(tmp_path / "full.json", full)
+    assert "\n" not in str(exc.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new"]  # no temporary file left
+
+
+def test_stale_temporaries_are_cleaned(tmp_path):
+    import os
+    import time
+
+    old = tmp_path / f"{TEMP_PREFIX}123-abc-r.json"
+    young = tmp_path / f"{TEMP_PREFIX}124-def-r.json"
+    other = tmp_path / ".someone-elses.tmp"
+    for p in (old, young, other):
+        p.write_text("partial")
+    t = time.time() - 7200
+    os.utime(old, (t, t))
+    os.utime(other, (t, t))
+    write_text_atomic(tmp_path / "r.json", "x")  # a write in the folder cleans stale ones
+    assert not old.exists() and young.exists() and other.exists()
+    assert clean_stale_temps(tmp_path, max_age_s=0) == 1 and not young.exists()
+
+
+def test_sigterm_leaves_no_temporary(tmp_path):
+    """A SIGTERM during a write (the command line turns it into an exception) cleans up."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import os, signal, time
+        from calharp.cli import run_guarded
+        from calharp.io import write_atomic
+
+        def slow(p):
+            p.write_text("partial")
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+
+        raise SystemExit(run_guarded(lambda: write_atomic({str(tmp_path / 'o.json')!r}, slow),
+                                     "test", False))
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 143 and "terminated" in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- reading: bad files are one-line InputErrors ---------------------------------------------
+
+
+@pytest.mark.parametrize("ext", [".pgm", ".ppm", ".bmp", ".webp", ".png", ".jpg", ".tif"])
+def test_zero_byte_files(tmp_path, ext):
+    p = tmp_path / f"empty{ext}"
+    p.write_bytes(b"")
+    with pytest.raises(InputError, match="empty|cannot read|not a"):
+        read_image(p)
+
+
+def test_device_and_fifo_inputs_are_refused(tmp_path):
+    import os
+
+    for dev in ("/dev/null", "/dev/zero"):  # read, never written: refused before any read
+        with pytest.raises(InputError, match="not a regular file"):
+            read_image(dev)
+    fifo = tmp_path / "f.png"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match="not a regular file"):
+        read_pixels(fifo)
+
+
+def test_decoder_errors_are_input_errors(tmp_path):
+    hdr = tmp_path / "huge.hdr"  # a Radiance header declaring 50000 x 50000
+    hdr.write_bytes(b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 50000 +X 50000\n" + b"\0" * 64)
+    with pytest.raises(InputError, match="above the limit"):
+        read_image(hdr)
+    junk = tmp_path / "junk.webp"
+    junk.write_bytes(b"RIFF\x10\x00\x00\x00WEBPVP8 " + bytes(range(200)))
+    with pytest.raises(InputError):
+        read_image(junk)
+
+
+def test_corrupt_jpeg_is_flagged(tmp_path):
+    from calharp.synth import render_harp
+
+    ok, buf = cv2.imencode(".jpg", render_harp(400, 300, n_strings=3, seed=1).image)
+    data = bytearray(buf.tobytes())
+    good = tmp_path / "good.jpg"
+    good.write_bytes(bytes(data))
+    assert read_image(good).width == 400
+    rng = np.random.default_rng(0)
+    n = len(data)
+    data[n // 2:n // 2 + 200] = rng.integers(0, 256, 200, dtype=np.uint8).tobytes()
+    bad = tmp_path / "bad.jpg"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="corrupt JPEG"):
+        read_image(bad)
+
+
+def test_png_with_bytes_after_iend_is_fine(tmp_path, gray8):
+    p = tmp_path / "trailing.png"
+    cv2.imwrite(str(p), gray8)
+    p.write_bytes(p.read_bytes() + b"appended by some tool" * 10)
+    assert np.array_equal(read_image(p).gray, gray8.astype(np.float32))
+
+
+def test_nan_float_tiff_is_an_input_error(tmp_path):
+    arr = np.full((40, 50), 100.0, np.float32)
+    arr[5:10, 5:10] = np.nan
+    p = tmp_path / "nan.tif"
+    tifffile.imwrite(p, arr)
+    with pytest.raises(InputError, match="NaN or infinite"):
+        read_image(p)
+
+
+@pytest.mark.parametrize("bits", [10, 12, 14])
+def test_10_12_14_bit_data_in_16_bit_files_gets_the_full_range(tmp_path, bits):
+    ramp = np.tile(np.linspace(0, 2**bits - 1, 64).astype(np.uint16), (8, 1))
+    p = tmp_path / f"b{bits}.png"
+    cv2.imwrite(str(p), ramp)
+    g = read_image(p).gray
+    assert g.max() == pytest.approx(255.0) and g.min() == 0.0
+    # precision kept: one sensor level is 255 / (2^bits - 1) units
+    assert np.allclose(g[0], ramp[0] * (255.0 / (2**bits - 1)), atol=1e-4)
+
+
+@pytest.mark.parametrize("lo,hi", [(0.0, 65535.0), (0.0, 4.0), (-1000.0, -900.0),
+                                   (0.0, 1.0), (0.0, 255.0)])
+def test_float_images_are_normalised_by_their_range(lo, hi):
+    x = np.linspace(lo, hi, 100).reshape(10, 10)
+    g = as_image_data(x).gray
+    assert g.dtype == np.float32
+    if (lo, hi) == (0.0, 255.0):
+        assert np.allclose(g, x)
+    else:
+        assert g.min() == pytest.approx(0.0, abs=1e-4) and g.max() == pytest.approx(255.0)
+        assert np.allclose(np.diff(g.ravel()), 255.0 / 99, rtol=1e-4)  # linear, uniform
+
+
+def test_no_pillow_global_side_effects(tmp_path, gray8):
+    """Reading photos leaves Pillow's decompression-bomb check and truncation flag alone."""
+    from PIL import Image, ImageFile
+
+    bomb, trunc = Image.MAX_IMAGE_PIXELS, ImageFile.LOAD_TRUNCATED_IMAGES
+    p = tmp_path / "a.jpg"
+    cv2.imwrite(str(p), gray8)
+    q = tmp_path / "b.tif"
+    tifffile.imwrite(q, gray8)
+    read_image(p)
+    read_image(q)
+    read_image(tmp_path / "a.jpg", max_pixels=10**9)
+    assert (Image.MAX_IMAGE_PIXELS, ImageFile.LOAD_TRUNCATED_IMAGES) == (bomb, trunc)
+    assert bomb is not None
+
+
+def test_folders_include_bmp_and_webp(tmp_path, gray8):
+    from calharp.io import expand_inputs
+
+    for ext in (".bmp", ".webp", ".png"):
+        cv2.imwrite(str(tmp_path / f"a{ext}"), gray8)
+    (tmp_path / f"{TEMP_PREFIX}1-x-a.png").write_bytes(b"partial")
+    found = [p.rsplit("/", 1)[-1] for p in expand_inputs([str(tmp_path)])]
+    assert found == ["a.bmp", "a.png", "a.webp"]

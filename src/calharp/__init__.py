@@ -22,6 +22,8 @@ _LAZY = {
     "MeasureParams": ".measure", "measure": ".measure", "measure_image": ".measure",
     "ImageResult": ".results", "LineResult": ".results", "MeasureResult": ".results",
     "Summary": ".results",
+    "validate": ".validation", "Validation": ".validation",
+    "undistort_file": ".undistort", "check_correction": ".models.base",
 }
 
 
@@ -66,6 +68,10 @@ __all__ = [
     "InputError",
     "read_image",
     "load_model",
+    "validate",
+    "Validation",
+    "undistort_file",
+    "check_correction",
 ]
 
 

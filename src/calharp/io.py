@@ -43,6 +43,7 @@ __all__ = [
     "write_atomic",
     "write_text_atomic",
     "write_json_atomic",
+    "write_image",
     "clean_stale_temps",
     "DEFAULT_MAX_PIXELS",
     "expand_inputs",
@@ -323,8 +324,8 @@ def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
     8-bit data is kept as it is. Integer data wider than 8 bits is scaled by its bit depth as
     the data shows it (the smallest ``2^b - 1``, b >= 8, holding the largest value): 10-, 12- and
     14-bit sensor data stored in 16-bit files gets the full 0..255 range. Float data in 0..1 is
-    scaled by 255, in 0..255 kept, in any other range (0..65535, 0..4, offset by -1000) mapped
-    linearly from its min..max. The arithmetic is done in float64 before the one rounding to
+    scaled by 255, in 0..255 kept when it spans at least a tenth of it (8-bit units), in any
+    other range (0..65535, 0..4, offset by -1000) mapped linearly from its min..max. The arithmetic is done in float64 before the one rounding to
     float32, so relative precision is kept. Non-finite pixels are refused.
     """
     if arr.dtype == np.bool_:
@@ -357,7 +358,7 @@ def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
         lo, hi = float(plane.min()), float(plane.max())
         if lo >= 0 and hi <= 1.0 + 1e-6:
             plane = plane * 255.0
-        elif not (lo >= 0 and hi <= 255.0):
+        elif not (lo >= 0 and hi <= 255.0 and hi - lo >= 25.5) and hi > lo:
             plane = (plane - lo) * (255.0 / (hi - lo))
     elif arr.dtype.itemsize > 1 and arr.dtype.kind in "ui":
         hi = max(int(arr.max()), 1)
@@ -689,3 +690,48 @@ def _finite(obj: Any) -> Any:
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented JSON, atomically; NaN and infinities are written as null."""
     write_text_atomic(path, json.dumps(_finite(obj), indent=1, allow_nan=False) + "\n")
+
+
+def write_image(dest: str | os.PathLike, image: np.ndarray, *,
+                exif_from: str | os.PathLike | None = None) -> None:
+    """Write an image in the format of ``dest``'s extension, keeping its depth, with the one
+    output writer. TIFF through tifffile (any dtype), JPEG through Pillow (8 bit, quality 95,
+    no chroma subsampling; the EXIF of ``exif_from`` kept), others through OpenCV."""
+    dest = Path(dest)
+    ext = dest.suffix.lower()
+
+    def writer(tmp: Path) -> None:
+        if ext in (".tif", ".tiff"):
+            import tifffile
+
+            tifffile.imwrite(tmp, image)
+        elif ext in (".jpg", ".jpeg"):
+            from PIL import Image
+
+            exif = None
+            if exif_from is not None:
+                try:
+                    with Image.open(exif_from) as im:
+                        exif = im.info.get("exif")
+                except Exception:
+                    exif = None
+            arr = image if image.dtype == np.uint8 else np.clip(
+                np.nan_to_num(image) / (257.0 if image.dtype == np.uint16 else 1.0), 0, 255
+            ).astype(np.uint8)
+            kw: dict[str, Any] = {"quality": 95, "subsampling": 0}
+            if exif:
+                kw["exif"] = exif
+            Image.fromarray(arr).save(tmp, format="JPEG", **kw)
+        else:
+            import cv2
+
+            arr = image[..., ::-1] if image.ndim == 3 else image
+            try:
+                ok = cv2.imwrite(str(tmp), np.ascontiguousarray(arr))
+            except cv2.error:
+                ok = False
+            if not ok:
+                raise OutputError(f"{dest}: cannot write this image format ({image.dtype}, "
+                                  f"{ext or 'no extension'}); use .tif")
+
+    write_atomic(dest, writer)

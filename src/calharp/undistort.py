@@ -12,7 +12,9 @@ the size of the precision the harp measures; it is there for comparison only.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -21,7 +23,14 @@ from scipy.interpolate import RectBivariateSpline
 
 from .models.base import DistortionModel
 
-__all__ = ["UndistortedImage", "output_frame", "undistort_image", "undistort_maps"]
+__all__ = ["UndistortedImage", "output_frame", "undistort_file", "undistort_image",
+           "undistort_maps", "MAX_MAP_ERROR_PX", "MAX_FRAME_FACTOR"]
+
+#: Largest accepted interpolation error of the coarse map against the exact ``distort`` (px):
+#: the map is typically good to 1e-4 px; beyond this the model varies too fast for it.
+MAX_MAP_ERROR_PX = 0.05
+#: Largest output frame (``fit="all"``/``"valid"``) as a multiple of the photo's area.
+MAX_FRAME_FACTOR = 4.0
 
 
 @dataclass(frozen=True)
@@ -66,12 +75,17 @@ def output_frame(
     w, h = model.image_size
     if fit == "same":
         return (w, h), (0.0, 0.0)
+    if fit not in ("all", "valid"):
+        raise ValueError(f"fit should be 'same', 'all' or 'valid', got {fit!r}")
     xs = np.linspace(0, w - 1, samples)
     ys = np.linspace(0, h - 1, samples)
     left = model.undistort(np.column_stack([np.zeros_like(ys), ys]))
     right = model.undistort(np.column_stack([np.full_like(ys, w - 1), ys]))
     top = model.undistort(np.column_stack([xs, np.zeros_like(xs)]))
     bottom = model.undistort(np.column_stack([xs, np.full_like(xs, h - 1)]))
+    if not all(np.all(np.isfinite(b)) for b in (left, right, top, bottom)):
+        raise ValueError("the model's correction of the photo's border is not finite; cannot "
+                         f"frame the corrected image with fit={fit!r} (use fit='same')")
     if fit == "all":
         allp = np.concatenate([left, right, top, bottom])
         x0, y0 = np.floor(allp.min(axis=0))
@@ -83,10 +97,14 @@ def output_frame(
         y0 = np.ceil(top[:, 1].max() - eps)
         y1 = np.floor(bottom[:, 1].min() + eps)
         if x1 < x0 or y1 < y0:
-            raise ValueError("no valid region: the corrected photo holds no frame-aligned box")
-    else:
-        raise ValueError(f"fit should be 'same', 'all' or 'valid', got {fit!r}")
-    return (int(x1 - x0) + 1, int(y1 - y0) + 1), (float(x0), float(y0))
+            raise ValueError("no valid region: the corrected photo holds no frame-aligned box "
+                             "(use fit='same' or 'all')")
+    ow, oh = float(x1 - x0) + 1, float(y1 - y0) + 1
+    if ow * oh > MAX_FRAME_FACTOR * w * h:
+        raise ValueError(f"the corrected frame with fit={fit!r} would be {ow:.3g} x {oh:.3g} px, "
+                         f"more than {MAX_FRAME_FACTOR:g} times the photo: the model stretches "
+                         "the border without bound; use fit='same' or 'valid'")
+    return (int(ow), int(oh)), (float(x0), float(y0))
 
 
 def undistort_maps(
@@ -167,6 +185,7 @@ def undistort_image(
     method: Literal["spline", "lanczos4"] = "spline",
     grid_step: int = 16,
     cval: float = 0.0,
+    max_map_error_px: float = MAX_MAP_ERROR_PX,
 ) -> UndistortedImage:
     """Resample a photo into the corrected image of `model`.
 
@@ -188,6 +207,8 @@ def undistort_image(
         Node spacing of the coarse map (see `undistort_maps`).
     cval : float
         Value of output pixels whose photo position falls outside the photo.
+    max_map_error_px : float
+        Refuse (ValueError) when the interpolated map is further than this from the exact one.
 
     Returns
     -------
@@ -202,6 +223,10 @@ def undistort_image(
                          f"{model.image_size[1]}")
     size, offset = output_frame(model, fit)
     map_x, map_y, err = undistort_maps(model, size, offset, grid_step=grid_step)
+    if not err <= max_map_error_px:
+        raise ValueError(f"the interpolated map is off by {err:.3g} px from the model's exact "
+                         f"distort (limit {max_map_error_px:g} px): the model varies too fast "
+                         "or is not invertible over this frame")
     valid = (map_x >= -0.5) & (map_x <= w - 0.5) & (map_y >= -0.5) & (map_y <= h - 0.5)
     if fit == "valid":
         valid_inner = (map_x >= 0) & (map_x <= w - 1) & (map_y >= 0) & (map_y <= h - 1)
@@ -209,22 +234,103 @@ def undistort_image(
     chans = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
     outs = []
     for ch in chans:
+        data = ch.astype(np.float64)
+        nan = ~np.isfinite(data)
+        if nan.any():
+            # non-finite pixels must not spread through the spline filter to the whole image:
+            # fill them for the interpolation, and mark every output pixel whose sample
+            # reaches them (within the kernel's support) as NaN
+            data[nan] = np.mean(data[~nan]) if (~nan).any() else 0.0
+            reach = ndimage.binary_dilation(nan, iterations=max(order, 4) // 2 + 1)
+            hit = ndimage.map_coordinates(reach.astype(np.float32), [map_y, map_x], order=0,
+                                          mode="nearest") > 0
         if method == "spline":
-            data = ch.astype(np.float64)
             coef = ndimage.spline_filter(data, order=order, mode="mirror") if order > 1 else data
             res = ndimage.map_coordinates(coef, [map_y, map_x], order=order, prefilter=False,
                                           mode="mirror")
         elif method == "lanczos4":
             import cv2
 
-            data = ch.astype(np.float32)
-            res = cv2.remap(data, map_x.astype(np.float32), map_y.astype(np.float32),
-                            interpolation=cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REFLECT_101)
+            res = cv2.remap(data.astype(np.float32), map_x.astype(np.float32),
+                            map_y.astype(np.float32), interpolation=cv2.INTER_LANCZOS4,
+                            borderMode=cv2.BORDER_REFLECT_101)
             res = res.astype(np.float64)
         else:
             raise ValueError(f"method should be 'spline' or 'lanczos4', got {method!r}")
         res[~valid] = cval
+        if nan.any():
+            res[hit & valid] = np.nan
         outs.append(res)
     out = outs[0] if img.ndim == 2 else np.stack(outs, axis=-1)
     return UndistortedImage(image=_to_dtype(out, img.dtype), offset=offset, valid=valid,
                             map_error_px=err)
+
+
+def undistort_file(
+    src: str | os.PathLike,
+    dest: str | os.PathLike,
+    model: object,
+    *,
+    fit: Literal["same", "all", "valid"] = "same",
+    order: int = 5,
+    method: Literal["spline", "lanczos4"] = "spline",
+    max_pixels: int | None = None,
+    scale_model: bool = False,
+    max_map_error_px: float = MAX_MAP_ERROR_PX,
+) -> UndistortedImage:
+    """Correct a photo file into ``dest``, same format and depth (JPEG keeps its EXIF).
+
+    The model is fitted to the photo's frame and checked to be a correction of it
+    (:func:`calharp.models.base.model_for_frame`); the output is written with the one output
+    writer (:func:`calharp.io.write_atomic`: atomic, never over an input of the command).
+
+    Parameters
+    ----------
+    src, dest : path-like
+        Photo and output; ``dest`` may not be ``src``.
+    model : DistortionModel or a third-party calibration
+    fit, order, method, max_map_error_px
+        As :func:`undistort_image`.
+    max_pixels : int, optional
+        Refuse bigger photos (default :data:`calharp.io.DEFAULT_MAX_PIXELS`).
+    scale_model : bool
+        Rescale a third-party calibration made for another size of the same aspect ratio.
+
+    Returns
+    -------
+    UndistortedImage
+
+    Raises
+    ------
+    calharp.io.InputError
+        The photo cannot be read, the model is refused, the frame or map is refused.
+    """
+    from dataclasses import replace
+
+    from .io import DEFAULT_MAX_PIXELS, RAW_EXTENSIONS, InputError, read_pixels, write_image
+    from .models.base import model_for_frame
+
+    src_p, dest_p = Path(src), Path(dest)
+    if src_p.suffix.lower() in RAW_EXTENSIONS:
+        raise InputError(f"{src_p}: RAW photos cannot be resampled; convert them first")
+    if os.path.realpath(src_p) == os.path.realpath(dest_p):
+        raise InputError(f"{src_p}: the output is the photo itself; choose another path")
+    arr, _depth = read_pixels(src_p, int(max_pixels or DEFAULT_MAX_PIXELS))
+    h, w = arr.shape[:2]
+    m = model
+    if getattr(m, "image_size", "x") is None:
+        try:
+            m = replace(m, image_size=(w, h))
+        except TypeError:
+            pass
+    m = model_for_frame(m, w, h, scale=scale_model, name=str(src_p))
+    try:
+        res = undistort_image(arr, m, fit=fit, order=order, method=method,
+                              max_map_error_px=max_map_error_px)
+    except MemoryError:
+        raise InputError(f"{src_p}: out of memory resampling it (fit={fit!r}); use fit='same'"
+                         ) from None
+    except ValueError as exc:
+        raise InputError(f"{src_p}: {exc}") from None
+    write_image(dest_p, res.image, exif_from=src_p)
+    return res

@@ -13,7 +13,11 @@ import numpy as np
 
 from ..io import write_atomic
 from ..synth import render_harp
-from .options import UsageError
+from .options import UsageError, check_outputs
+
+#: Largest side and largest number of rendered pixels (side^2 x supersample^2) of synth.
+MAX_SIDE = 50_000
+MAX_RENDER_PIXELS = 200_000_000
 
 HELP = """Render a synthetic harp photo through a known lens, with its true edge curves.
 
@@ -114,9 +118,17 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".png", ".tif", ".tiff"):
         raise UsageError(f"unsupported image extension '{out.suffix}' (use .png, .tif or .tiff)")
-    for p in [out] + ([Path(args.truth)] if args.truth else []):
-        if not (p.parent if str(p.parent) else Path(".")).is_dir():
-            raise UsageError(f"folder '{p.parent}' does not exist")
+    for name, v in (("--width", args.width), ("--height", args.height)):
+        if not 16 <= v <= MAX_SIDE:
+            raise UsageError(f"{name} should be 16 to {MAX_SIDE} px, got {v}")
+    if args.supersample < 1:
+        raise UsageError(f"--supersample should be >= 1, got {args.supersample}")
+    work = args.width * args.height * args.supersample**2
+    if work > MAX_RENDER_PIXELS:
+        raise UsageError(f"{args.width}x{args.height} with --supersample {args.supersample} is "
+                         f"{work / 1e6:.0f} Mpx to render, above {MAX_RENDER_PIXELS / 1e6:.0f} "
+                         "Mpx (about 40 bytes per pixel of memory); render a smaller image")
+    check_outputs([out, args.truth], [])
     try:
         harp = render_harp(
             args.width, args.height, n_strings=args.strings, angle_deg=args.angle,
@@ -132,6 +144,9 @@ def run(args: argparse.Namespace) -> int:
         _write_image(out, harp.image)
         if args.truth:
             truth = harp.truth_dict()
+            from .. import __version__
+
+            truth["calharp_version"] = __version__
             truth["provenance"] = {
                 "command": "calharp synth " + shlex.join(args.argv)
             }
@@ -140,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
             def write(tmp: Path) -> None:
                 tmp.write_text(text + "\n", encoding="utf-8")
             write_atomic(Path(args.truth), write)
-    except OSError as exc:
+    except OSError as exc:  # the writer's own errors are InputErrors, printed by the caller
         print(f"calharp synth: error: {exc}", file=sys.stderr)
         return 1
     max_rms = max((e.rms_px for e in harp.edges), default=0.0)

@@ -11,13 +11,14 @@ from pathlib import Path
 from .options import (
     EXIT_FAILED,
     EXIT_OK,
+    Progress,
+    UsageError,
     add_batch_options,
     add_measurement_group,
     check_outputs,
     fmt,
     harp_doubts,
     load_model_arg,
-    measure_batch,
     params_from_args,
 )
 
@@ -61,62 +62,61 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp validate``; return the exit status."""
-    from .. import __version__
-    from ..io import InputError, expand_inputs, write_json_atomic, write_text_atomic
-    from ..measure import remeasure
+    from ..io import expand_inputs, write_json_atomic, write_text_atomic
+    from ..parallel import executor
+    from ..validation import validate
 
     params = params_from_args(a)
     paths = expand_inputs(a.images)
     plots = [Path(a.plot) / f"{Path(p).stem}_residuals.png" for p in paths] if a.plot else []
     check_outputs([a.json, a.csv, *plots], paths)
     model = load_model_arg(a.model, a.camera_id)
-    res = measure_batch(a, paths, params, name="validate")
-    errors = [r.error for r in res.images if r.error is not None]
-    rows = []
-    for r in res.images:
-        if r.error is not None:
-            continue
-        try:
-            from .options import model_for_image
+    bar = Progress(len(paths), "validate", a.quiet)
+    failed_measures = [0]
 
-            m = model_for_image(model, a.model, r.width, r.height, a.scale_model, str(r.path))
-        except InputError as exc:
-            print(f"calharp validate: {exc}", file=sys.stderr)
-            errors.append(str(exc))
-            continue
-        for d in harp_doubts(r):
+    def on_done(r) -> None:
+        bar(r)
+        if r.error is not None:
+            failed_measures[0] += 1
+            print(f"calharp validate: {r.error}", file=sys.stderr)
+
+    try:
+        with executor(a.jobs, a.scheduler) as ex:
+            val = validate(paths, model, params, scale_model=a.scale_model, executor=ex,
+                           progress=on_done, model_name=a.model)
+    except ImportError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        bar.close()
+    for e in val.errors[failed_measures[0]:]:  # refused models (measure errors are shown)
+        print(f"calharp validate: {e}", file=sys.stderr)
+    for row in val.rows:
+        for d in harp_doubts(row.before):
             print(f"calharp validate: warning: {d}", file=sys.stderr)
-        after = remeasure(r, m, params)
-        rows.append((r, after))
         if a.plot:
             from ..plot import plot_residuals
 
-            plot_residuals(after, Path(a.plot) / f"{Path(r.path).stem}_residuals.png")
-    doc = {"schema": SCHEMA_VALIDATE, "calharp_version": __version__, "model": a.model,
-           "lines": "edges",
-           "photos": [{"path": str(r.path), "before": r.summary.to_dict(),
-                       "after": f.summary.to_dict()} for r, f in rows],
-           "n_images": len(res.images), "n_failed": len(errors), "errors": errors}
+            plot_residuals(row.after, Path(a.plot) / f"{Path(row.path).stem}_residuals.png")
     if a.json:
-        write_json_atomic(a.json, doc)
+        write_json_atomic(a.json, val.to_dict())
     if a.csv:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["path", "n_lines", "rms_before_px", "rms_after_px",
                     "mean_line_rms_before_px", "mean_line_rms_after_px", "d_max_after_px"])
-        for r, f in rows:
-            b, s = r.summary, f.summary
-            w.writerow([r.path, b.n_lines, b.rms_px, s.rms_px, b.mean_line_rms_px,
+        for row in val.rows:
+            b, s = row.before.summary, row.after.summary
+            w.writerow([row.path, b.n_lines, b.rms_px, s.rms_px, b.mean_line_rms_px,
                         s.mean_line_rms_px, s.d_max_px])
         write_text_atomic(a.csv, buf.getvalue())
     if not a.quiet and "-" not in (a.json, a.csv):
         print(f"{'photo':<32} {'edges':>5} {'RMS before':>10} {'after':>9} "
               f"{'mean line before':>17} {'after':>9} {'d_max after':>11}   [px]")
-        for r, f in rows:
-            b, s = r.summary, f.summary
-            print(f"{Path(r.path).name:<32} {len(r.lines):>5} {fmt8(b.rms_px):>10} "
+        for row in val.rows:
+            b, s = row.before.summary, row.after.summary
+            print(f"{Path(row.path).name:<32} {b.n_lines:>5} {fmt8(b.rms_px):>10} "
                   f"{fmt8(s.rms_px):>9} {fmt8(b.mean_line_rms_px):>17} "
                   f"{fmt8(s.mean_line_rms_px):>9} {fmt8(s.d_max_px):>11}")
-        print(f"({len(rows)} of {len(res.images)} photos validated; figures over the string "
+        print(f"({len(val.rows)} of {val.n_images} photos validated; figures over the string "
               "edges)")
-    return EXIT_FAILED if errors else EXIT_OK
+    return EXIT_FAILED if val.errors else EXIT_OK

@@ -1,0 +1,111 @@
+"""Validation of a correction model on harp photos it was not fitted on.
+
+Each photo is measured (:func:`calharp.measure.measure`, on any executor), the model is fitted
+to its frame and checked (:func:`calharp.models.base.model_for_frame`), and the same raw edge
+points are measured again corrected by the model (:func:`calharp.measure.remeasure`): the
+figures before and after, over the string edges.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass
+from typing import Any
+
+from .io import InputError
+from .measure import MeasureParams, measure, remeasure
+from .results import ImageResult, Summary
+
+__all__ = ["SCHEMA_VALIDATE", "Validation", "ValidationRow", "validate"]
+
+SCHEMA_VALIDATE = "calharp.validate/1"
+
+
+@dataclass(frozen=True)
+class ValidationRow:
+    """One photo: its measurement before and after correction."""
+
+    path: str | None
+    before: ImageResult
+    after: ImageResult
+
+
+@dataclass(frozen=True)
+class Validation:
+    """Result of :func:`validate`: the photos validated, and the errors of the others."""
+
+    rows: list[ValidationRow]
+    errors: list[str]
+    n_images: int
+    model: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``calharp.validate/1`` document (docs/schemas.md)."""
+        from . import __version__
+
+        return {"schema": SCHEMA_VALIDATE, "calharp_version": __version__, "model": self.model,
+                "lines": "edges",
+                "photos": [{"path": r.path, "before": r.before.summary.to_dict(),
+                            "after": r.after.summary.to_dict()} for r in self.rows],
+                "n_images": self.n_images, "n_failed": len(self.errors),
+                "errors": list(self.errors)}
+
+    @property
+    def after(self) -> Summary:
+        """The corrected figures pooled over every validated photo."""
+        from .results import summarize
+
+        return summarize([ln for r in self.rows for ln in r.after.lines])
+
+
+def validate(
+    images: Sequence[str | os.PathLike | Any],
+    model: Any,
+    params: MeasureParams | None = None,
+    *,
+    scale_model: bool = False,
+    executor: Executor | None = None,
+    progress: Callable[[ImageResult], None] | None = None,
+    model_name: str = "model",
+) -> Validation:
+    """Straightness of photos before and after correction by ``model``.
+
+    Parameters
+    ----------
+    images : sequence of paths or arrays
+        Harp photos the model was not fitted on.
+    model : DistortionModel or third-party calibration
+        Fitted to each photo's frame and checked to be a correction of it; a photo for which
+        it is refused (another size, a degenerate map) is an error, the others go on.
+    params : MeasureParams, optional
+    scale_model : bool
+        Rescale a third-party calibration made for another size of the same aspect ratio.
+    executor : concurrent.futures.Executor, optional
+        Where the photos are measured (:mod:`calharp.parallel`).
+    progress : callable, optional
+        Called with each photo's measurement as it is done.
+    model_name : str
+        Recorded in the JSON (the model file's path).
+
+    Returns
+    -------
+    Validation
+    """
+    from .models.base import model_for_frame
+
+    p = params or MeasureParams()
+    res = measure(list(images), p, executor=executor, progress=progress)
+    rows, errors = [], [r.error for r in res.images if r.error is not None]
+    for r in res.images:
+        if r.error is not None:
+            continue
+        try:
+            m = model_for_frame(model, r.width, r.height, scale=scale_model, name=str(r.path),
+                                source=f"the model {model_name}")
+        except InputError as exc:
+            errors.append(str(exc))
+            continue
+        rows.append(ValidationRow(path=r.path, before=r, after=remeasure(r, m, p)))
+    return Validation(rows=rows, errors=errors, n_images=len(res.images), model=model_name)
