@@ -419,3 +419,65 @@ def test_folders_include_bmp_and_webp(tmp_path, gray8):
     (tmp_path / f"{TEMP_PREFIX}1-x-a.png").write_bytes(b"partial")
     found = [p.rsplit("/", 1)[-1] for p in expand_inputs([str(tmp_path)])]
     assert found == ["a.bmp", "a.png", "a.webp"]
+
+
+# --- property-based: random and mutated image files never give an internal error -------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+def _seed_files():
+    rng = np.random.default_rng(3)
+    g = (rng.random((24, 32)) * 255).astype(np.uint8)
+    out = {}
+    for ext in (".png", ".jpg", ".pgm", ".bmp", ".webp"):
+        out[ext] = cv2.imencode(ext, g)[1].tobytes()
+    out[".png16"] = cv2.imencode(".png", g.astype(np.uint16) * 64)[1].tobytes()
+    import io as _io
+
+    buf = _io.BytesIO()
+    tifffile.imwrite(buf, g)
+    out[".tif"] = buf.getvalue()
+    return out
+
+
+SEEDS = _seed_files()
+FIXTURE = [HealthCheck.function_scoped_fixture]
+
+
+def _read_or_input_error(path):
+    try:
+        im = read_image(path, max_pixels=10**6)
+    except InputError as exc:
+        assert "\n" not in str(exc).strip()
+        return
+    assert im.gray.dtype == np.float32 and np.all(np.isfinite(im.gray))
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=FIXTURE)
+@given(kind=st.sampled_from(sorted(SEEDS)),
+       ops=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 2), st.integers(0, 255)),
+                    min_size=1, max_size=6))
+def test_mutated_image_headers_never_internal_error(tmp_path, kind, ops):
+    b = bytearray(SEEDS[kind])
+    for pos, op, val in ops:
+        i = pos % min(len(b), 64 if pos % 2 else len(b))  # half of the edits in the header
+        if op == 0:
+            b[i] = val
+        elif op == 1:
+            del b[i:i + 1 + val % 16]
+        else:
+            b[i:i] = bytes([val]) * (1 + val % 4)
+    p = tmp_path / f"m{'.png' if kind == '.png16' else kind}"
+    p.write_bytes(bytes(b))
+    _read_or_input_error(p)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=FIXTURE)
+@given(data=st.binary(max_size=300),
+       ext=st.sampled_from([".png", ".jpg", ".tif", ".pgm", ".bmp", ".webp", ".hdr", ".dng"]))
+def test_random_bytes_never_internal_error(tmp_path, data, ext):
+    p = tmp_path / f"r{ext}"
+    p.write_bytes(data)
+    _read_or_input_error(p)

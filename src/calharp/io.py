@@ -325,8 +325,9 @@ def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
     the data shows it (the smallest ``2^b - 1``, b >= 8, holding the largest value): 10-, 12- and
     14-bit sensor data stored in 16-bit files gets the full 0..255 range. Float data in 0..1 is
     scaled by 255, in 0..255 kept when it spans at least a tenth of it (8-bit units), in any
-    other range (0..65535, 0..4, offset by -1000) mapped linearly from its min..max. The arithmetic is done in float64 before the one rounding to
-    float32, so relative precision is kept. Non-finite pixels are refused.
+    other range (0..65535, 0..4, offset by -1000) mapped linearly from its min..max. The
+    arithmetic is done in float64 before the one rounding to float32, so relative precision is
+    kept. Non-finite pixels are refused.
     """
     if arr.dtype == np.bool_:
         arr = arr.astype(np.uint8) * np.uint8(255)
