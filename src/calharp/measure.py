@@ -474,27 +474,33 @@ def measure(
     results: list[ImageResult | None] = [None] * len(items)
     log = _Journal(journal, pdict, fresh=not resume) if journal is not None else None
     ex = executor or SerialExecutor()
+    def finish(fut: Any, i: int) -> None:
+        try:
+            r = fut.result()
+        except Exception as exc:  # the worker itself died (killed, out of memory)
+            r = _error_result(items[i], f"{_name(items[i])}: the worker measuring it failed "
+                              f"({type(exc).__name__}: {exc})")
+        results[i] = r
+        if log is not None and keys[i] is not None and r.error is None:
+            log.add(keys[i], r)
+        if progress is not None:
+            progress(r)
+
     try:
-        futures = {}
+        pending = {}
         for i, (item, key) in enumerate(zip(items, keys, strict=True)):
             if key is not None and key in done:
                 results[i] = done[key]
                 if progress is not None:
                     progress(done[key])
                 continue
-            futures[ex.submit(measure_one, item, p, model, scale_model)] = i
-        for fut in as_completed(futures):
-            i = futures[fut]
-            try:
-                r = fut.result()
-            except Exception as exc:  # the worker itself died (killed, out of memory)
-                r = _error_result(items[i], f"{_name(items[i])}: the worker measuring it "
-                                  f"failed ({type(exc).__name__}: {exc})")
-            results[i] = r
-            if log is not None and keys[i] is not None and r.error is None:
-                log.add(keys[i], r)
-            if progress is not None:
-                progress(r)
+            fut = ex.submit(measure_one, item, p, model, scale_model)
+            if fut.done():  # this process (SerialExecutor): journal it before the next photo
+                finish(fut, i)
+            else:
+                pending[fut] = i
+        for fut in as_completed(pending):
+            finish(fut, pending[fut])
     finally:
         if log is not None:
             log.close()
