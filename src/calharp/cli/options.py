@@ -112,8 +112,10 @@ class Progress:
         self.n, self.t0, self.bar = 0, time.monotonic(), None
         self.tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
         if not quiet and self.tty and total > 1:
-            from tqdm import tqdm
-
+            try:
+                from tqdm import tqdm
+            except ImportError:  # plain lines then
+                return
             self.bar = tqdm(total=total, unit="photo", file=sys.stderr, delay=self.DELAY_S,
                             dynamic_ncols=True, leave=False)
 
