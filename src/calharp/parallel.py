@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future
 from typing import Any
@@ -33,8 +34,15 @@ class SerialExecutor(Executor):
         return fut
 
 
+_ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+               "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+
+
 def worker_init() -> None:
-    """In each worker process: one OpenCV thread (the processes are the parallelism)."""
+    """In each worker process: one thread for OpenCV and the BLAS (the processes are the
+    parallelism; N processes of N threads each would fight over the cores)."""
+    for var in _ONE_THREAD:  # read by the BLAS when numpy is first imported, just below
+        os.environ.setdefault(var, "1")
     try:
         import cv2
 
@@ -81,9 +89,11 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[Executor]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    # forkserver: workers start from a clean process, not a fork of one holding OpenCV's
-    # threads; they import calharp once each
-    ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
+    # Linux: fork, so that workers start with calharp, numpy and OpenCV already imported (a
+    # fresh interpreter per worker costs seconds of imports, more than small batches take);
+    # the pool forks before any of its own threads exist. Elsewhere: spawn (macOS, Windows).
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    ctx = multiprocessing.get_context(method)
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_init)
     try:
         yield pool

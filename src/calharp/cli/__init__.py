@@ -127,14 +127,27 @@ def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
     """
     import signal
     import threading
+    import warnings
 
     from ..io import InputError
 
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    said: set[str] = set()
+
+    def plain(message, category, filename, lineno, file=None, line=None) -> None:
+        # library warnings: one plain line each, once, never Python's source-line format
+        text = " ".join(str(message).split())
+        if text not in said:
+            said.add(text)
+            print(f"calharp {name}: warning: {text}", file=sys.stderr)
+
     try:
-        return fn()
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            warnings.showwarning = plain
+            return fn()
     except SystemExit as exc:
         return EXIT_USAGE if exc.code not in (0, None) else EXIT_OK
     except UsageError as exc:

@@ -30,6 +30,12 @@ sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS dist
 points to their total-least-squares line. Results: a table on stdout, and on request JSON
 (schema calharp.measure/1, docs/schema-measure.md), CSV and pictures.
 
+Batches: photos may be folders; one bad photo is reported in one line and recorded, the others
+go on; --jobs N measures N photos at a time (--scheduler: on a Dask cluster), with identical
+results. With --json each photo's result is appended to a journal as soon as it is done
+(JSON.journal.jsonl, removed once the JSON is written), so an interrupted batch keeps its work
+and --resume continues it. Progress is shown on stderr for runs longer than 2 s (not with -q).
+
 With --model, the edge points are corrected by a distortion model before smoothing: the figures
 are then the residual straightness of the correction, with no image resampling. The model is a
 calharp.model/1 JSON (calharp calibrate), or any tool's calibration, recognised by its content:
@@ -38,6 +44,9 @@ camera_info YAML (plumb_bob, rational_polynomial, equidistant), COLMAP cameras.t
 FULL_OPENCV, RADIAL, SIMPLE_RADIAL, OPENCV_FISHEYE, FOV, ...; its half-pixel offset is
 removed), mrcal .cameramodel (LENSMODEL_OPENCV4..12) or discorpy coefficients (xcenter,
 ycenter, factor0..): one absolute yardstick for every calibration tool.
+The model is first checked to be a correction of the photo's frame (finite, no fold or
+collapse, a sane change of area): a degenerate one would make every line "straight" and is
+refused.
 """
 
 
