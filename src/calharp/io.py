@@ -629,9 +629,8 @@ def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Non
     special = dest == "-"
     target = Path(dest)
     if not special:
-        target = Path(os.path.realpath(dest))  # through links, to the file they point to
         try:
-            st = os.stat(target)
+            st = os.stat(dest)  # links followed (/dev/stdout is a link to /proc/self/fd/1)
         except FileNotFoundError:
             st = None
         except OSError as exc:
@@ -639,6 +638,8 @@ def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Non
         if st is not None and stat.S_ISDIR(st.st_mode):
             raise OutputError(f"{dest}: is a folder; give a file name")
         special = st is not None and not stat.S_ISREG(st.st_mode)
+        if not special:
+            target = Path(os.path.realpath(dest))  # through links, to the file they point to
     folder = Path(tempfile.gettempdir()) if special else target.parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
