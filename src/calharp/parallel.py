@@ -40,9 +40,16 @@ _ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 
 def worker_init() -> None:
     """In each worker process: one thread for OpenCV and the BLAS (the processes are the
-    parallelism; N processes of N threads each would fight over the cores)."""
+    parallelism; N processes of N threads each would fight over the cores), and the parent's
+    signal handling undone."""
+    import signal
+
     for var in _ONE_THREAD:  # read by the BLAS when numpy is first imported, just below
         os.environ.setdefault(var, "1")
+    # Ctrl-C reaches the whole process group: the parent answers it (one line, the journal
+    # kept); workers would each print a traceback. SIGTERM kills a worker plainly.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         import cv2
 

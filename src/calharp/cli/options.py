@@ -87,7 +87,9 @@ def jobs_arg(s: str) -> int:
     return v
 
 
-def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup,
+                      quiet_help: str = "no table on stdout and no progress on stderr "
+                                        "(errors still shown)") -> None:
     """Where and how loudly a batch of photos is measured: --jobs, --scheduler, -q."""
     p.add_argument("-j", "--jobs", type=jobs_arg, default=1, metavar="N",
                    help="measure N photos at a time in worker processes (0 = one per CPU; "
@@ -95,8 +97,7 @@ def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> N
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="measure on a Dask cluster (tcp://host:8786; needs calharp[dask]) "
                         "instead of this machine (default: none)")
-    p.add_argument("-q", "--quiet", action="store_true",
-                   help="no table on stdout and no progress on stderr (errors still shown)")
+    p.add_argument("-q", "--quiet", action="store_true", help=quiet_help)
 
 
 class Progress:
