@@ -474,6 +474,7 @@ def measure(
     results: list[ImageResult | None] = [None] * len(items)
     log = _Journal(journal, pdict, fresh=not resume) if journal is not None else None
     ex = executor or SerialExecutor()
+
     def finish(fut: Any, i: int) -> None:
         try:
             r = fut.result()
