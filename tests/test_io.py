@@ -481,3 +481,20 @@ def test_random_bytes_never_internal_error(tmp_path, data, ext):
     p = tmp_path / f"r{ext}"
     p.write_bytes(data)
     _read_or_input_error(p)
+
+
+def test_12_bit_and_float_harps_are_measured_like_8_bit():
+    """12-bit data in 16-bit files and floats in 0..4 or offset by -1000 gave "0 LSD segments"."""
+    from calharp import measure_image
+    from calharp.synth import render_harp
+
+    harp = render_harp(480, 360, n_strings=4, noise=0.5, seed=2, bit_depth=16)
+    ref = measure_image(harp.image)
+    assert len(ref.lines) == 8
+    twelve = (harp.image >> 4).astype(np.uint16)  # a 12-bit sensor's values in a 16-bit file
+    as_float = harp.image.astype(np.float64) / 65535.0
+    for img in (twelve, as_float * 4.0, as_float * 100.0 - 1000.0, as_float * 65535.0):
+        r = measure_image(img)
+        assert len(r.lines) == 8
+        assert r.summary.mean_line_rms_px == pytest.approx(ref.summary.mean_line_rms_px,
+                                                           abs=0.01)

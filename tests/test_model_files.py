@@ -290,3 +290,31 @@ def test_degenerate_model_file_is_refused_by_undistort(harp, tmp_path, capsys):
     assert main(["undistort", "--model", str(p), str(harp), "-o", str(out)]) == 1
     assert "refused" in capsys.readouterr().err
     assert not (out / harp.name).exists()
+
+
+@pytest.mark.parametrize("name,text", [
+    ("empty.yml", ""),
+    ("binary.yml", "\x00\x01\x02\xff" * 20),
+    ("syntax.yml", "%YAML:1.0\ncamera_matrix: [1, 2\n"),
+    ("kstring.yml", "%YAML:1.0\ncamera_matrix: \"not a matrix\"\n"),
+    ("empty.xml", ""),
+    ("broken.xml", "<?xml version=\"1.0\"?><opencv_storage><camera_matrix>"),
+    ("cameras.txt", "1\n"),
+    ("notes.txt", "just some notes about the lens\n"),
+    ("m.cameramodel", "{'lensmodel': 'LENSMODEL_OPENCV4', 'intrinsics': [1, 1, 1, 1, 0, 0, 0, 0],"
+                      " 'imagersize': [800]}"),
+    ("zero_focal.txt", "1 PINHOLE 640 480 0 0 320 240\n"),
+    ("nan_focal.txt", "1 PINHOLE 640 480 nan nan 320 240\n"),
+])
+def test_malformed_third_party_files_are_one_line(tmp_path, name, text):
+    """About 30 malformed files gave "internal error ... please report it"."""
+    p = tmp_path / name
+    p.write_text(text, encoding="latin-1")
+    try:
+        m = load_model_arg(str(p))
+    except InputError as exc:
+        assert "\n" not in str(exc) and str(p) in str(exc)
+        return
+    size = getattr(m, "image_size", None) or (640, 480)
+    with pytest.raises(DegenerateModelError):  # loaded, but never used as a correction
+        check_correction(m, *size)

@@ -426,8 +426,13 @@ def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
     from ..io import InputError
 
     size = getattr(model, "image_size", None)
-    if size is not None and (int(size[0]), int(size[1])) != (width, height):
-        sw, sh = int(size[0]), int(size[1])
+    if size is not None:
+        try:
+            sw, sh = (int(v) for v in size)
+        except (TypeError, ValueError, OverflowError):
+            raise InputError(f"{name}: {source} records an unusable image size {size!r}"
+                             ) from None
+    if size is not None and (sw, sh) != (width, height):
         if scale and hasattr(model, "scaled_to"):
             if abs(width * sh - height * sw) > max(sw, sh):  # one pixel of rounding allowed
                 raise InputError(f"{name}: --scale-model: {source} is for {sw}x{sh} images, the "

@@ -236,7 +236,18 @@ def load_any_model(path: str | os.PathLike[str], *, camera_id: int | None = None
         return load_model(p)
     from .formats import load_calibration
 
-    return load_calibration(p, camera_id=camera_id)
+    cal = load_calibration(p, camera_id=camera_id)
+    size = getattr(cal, "image_size", None)
+    if size is not None:
+        try:
+            ok = len(size) == 2 and all(1 <= int(v) <= MAX_IMAGE_SIDE and int(v) == v
+                                        for v in size)
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
+            raise ValueError(f"the image size {list(size)!r} is not two whole numbers (width, "
+                             "height)")
+    return cal
 
 
 def provenance(command: str | None = None) -> dict[str, Any]:
