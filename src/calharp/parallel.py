@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import sys
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future
 from typing import Any
@@ -96,11 +95,15 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[Executor]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    # Linux: fork, so that workers start with calharp, numpy and OpenCV already imported (a
-    # fresh interpreter per worker costs seconds of imports, more than small batches take);
-    # the pool forks before any of its own threads exist. Elsewhere: spawn (macOS, Windows).
-    method = "fork" if sys.platform.startswith("linux") else "spawn"
-    ctx = multiprocessing.get_context(method)
+    # Not fork: a fork of a process whose OpenCV / BLAS threads hold a lock deadlocks the child
+    # (seen under pytest). A fork server started once, with calharp's measurement imported
+    # into it, forks clean workers that need no imports of their own; spawn where there is
+    # no fork server (macOS, Windows: each worker imports calharp).
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["calharp.parallel", "calharp.measure"])
+    else:
+        ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_init)
     try:
         yield pool
