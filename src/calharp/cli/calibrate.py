@@ -157,7 +157,8 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
     print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {what}, {fit.n_points} points, "
           f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
           f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
-          f"{cal.n_fits} fits; model written to {output}")
+          f"{cal.n_fits} fits; " + (f"model written to {output}" if output else
+                                     "no model written"))
     for j in fit.dropped_lines:
         print(f"  dropped: {cal.labels[j]}", file=sys.stderr)
 
@@ -209,7 +210,7 @@ def run(a: argparse.Namespace) -> int:
                                               "--allow-single-orientation")) from None
     sigma = float(getattr(cal.fit, "field_sigma_max_px", 0.0) or 0.0)
     if not sigma <= a.max_uncertainty:
-        print_report(cal, a.lines, "(not written)", [c.message for c in caught])
+        print_report(cal, a.lines, "", [c.message for c in caught])
         raise InputError(
             f"refused: the fitted {cal.model.type_name} model's own predicted uncertainty "
             f"reaches {sigma:.3g} px in the frame (limit --max-uncertainty "
