@@ -417,7 +417,7 @@ def test_calibrate_prints_each_warning_once_as_a_plain_line(tmp_path, capsys):
     assert "UserWarning" not in err and "warnings.warn" not in err
     warned = [x for x in err.splitlines() if "warning:" in x]
     assert len(warned) == len(set(warned)) and warned
-    assert "held out:" in captured.out  # the legend says what was held out
+    assert "held-out: corrected by a model fitted without" in captured.out  # what was held out
 
 
 def test_progress_lines_when_not_a_terminal(monkeypatch, capsys):
