@@ -10,7 +10,8 @@ folder, then runs ``calharp measure FOLDER --json ... -q`` in fresh subprocesses
 that the two JSON files are identical, and prints both wall times and their ratio (target
 <= 0.6 with 2 jobs on 2 cores). It also prints the machine's load average before and after
 (on a shared machine the wall ratio only means something when the cores were free) and the CPU
-time each run used: what the parallel run costs in total, whatever the load.
+time each run used (children of the command only: workers started by a fork server are not
+counted, so the ``--jobs N`` figure is a lower bound).
 """
 
 from __future__ import annotations
