@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 
 from ..models import DistortionModel, DivisionModel, OpenCVModel, PolyModel, RadialModel
-from ..models.base import newton_solve
 from ._lsq import Packed, lm, residual_jac, solve_normal, tls
 from .options import FitOptions
 
@@ -161,30 +160,34 @@ def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
     pc = pk.points - pk.points.mean(axis=0)
     spread_p = float(np.sum(pc * pc))
     # OpenCV's undistort is implicit (Newton): start each solve from the last accepted one
-    warm = {"q": None} if isinstance(model, OpenCVModel) else None
+    implicit = isinstance(model, OpenCVModel)
+    warm: dict[str, Any] = {"q": None, "theta": None, "q_theta": None}
 
-    def undistort(m, jac_too):
-        if warm is None:
-            return m.dundistort_dparams(pk.points, free) if jac_too else (
-                m.undistort(pk.points), None)
-        # from the last solution, Newton converges in 2 or 3 steps where the map is invertible;
-        # 15 steps are plenty, and a trial step that folds the map fails fast
-        start = pk.points if warm["q"] is None else warm["q"]
-        q, _ = newton_solve(m._forward, pk.points, start, tol=1e-9, max_iter=15,
-                            max_step=0.1 * m.focal)
-        dq = m.dundistort_dparams(pk.points, free, start=q)[1] if jac_too else None
-        if np.all(np.isfinite(q)):
-            warm["q"] = q
-        return q, dq
+    def undistort(m, theta, jac_too):
+        if not implicit:
+            if jac_too:
+                q, dq = m.dundistort_dparams(pk.points, free)
+                return q, (dq[:, 0, :].copy(), dq[:, 1, :].copy())
+            return m.undistort(pk.points), None
+        if warm["theta"] is not None and np.array_equal(theta, warm["theta"]):
+            q = warm["q_theta"]  # LM asks for the Jacobian where it has just evaluated
+        else:
+            # from the last solution, Newton converges in 2 or 3 steps where the map is
+            # invertible; 15 steps are plenty, and a trial step that folds the map fails fast
+            start = pk.points if warm["q"] is None else warm["q"]
+            q = m.undistort(pk.points, start=start, max_iter=15)
+            warm["theta"], warm["q_theta"] = theta.copy(), q
+            if np.all(np.isfinite(q)):
+                warm["q"] = q
+        return q, (m.undistort_jac(q, free) if jac_too else None)
 
     def fun_jac(theta, want_jac):
         m = model.with_params(full(theta))
         if not want_jac:
-            q, _ = undistort(m, False)
+            q, _ = undistort(m, theta, False)
             res, _ = residual_jac(q, None, pk, False)
             return (res / _spread_ratio(q, spread_p) if scale_invariant else res), None
-        q, dq = undistort(m, True)
-        dqx, dqy = dq[:, 0, :].copy(), dq[:, 1, :].copy()
+        q, (dqx, dqy) = undistort(m, theta, True)
         res, jac = residual_jac(q, (dqx, dqy), pk)
         if scale_invariant:
             rho = _spread_ratio(q, spread_p)

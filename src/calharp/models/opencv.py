@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import DistortionModel, as_points, default_centre, default_scale, newton_solve
+from .base import DistortionModel, as_points, default_centre, default_scale
 
 __all__ = ["OpenCVModel", "OPENCV_COEFFS"]
 
@@ -126,18 +126,158 @@ class OpenCVModel(DistortionModel):
         p = np.column_stack([self._centre[0] + self.focal * xd, self._centre[1] + self.focal * yd])
         return p, jac
 
+    def _forward_n(self, x: np.ndarray, y: np.ndarray):
+        """The map in normalised coordinates: (xd, yd) and the Jacobian entries j00, j01, j10,
+        j11 (d xd / d x, ...; the same as d p / d q in pixels), with the terms the parameter
+        derivatives need."""
+        c = self.coeffs
+        r2 = x * x + y * y
+        r4 = r2 * r2
+        r6 = r4 * r2
+        a = 1 + c["k1"] * r2 + c["k2"] * r4 + c["k3"] * r6
+        b = 1 + c["k4"] * r2 + c["k5"] * r4 + c["k6"] * r6
+        rad = a / b
+        da = c["k1"] + 2 * c["k2"] * r2 + 3 * c["k3"] * r4
+        db = c["k4"] + 2 * c["k5"] * r2 + 3 * c["k6"] * r4
+        drad = (da * b - a * db) / (b * b)
+        p1, p2 = c["p1"], c["p2"]
+        sx = c["s1"] + 2 * c["s2"] * r2
+        sy = c["s3"] + 2 * c["s4"] * r2
+        xy = x * y
+        xd = x * rad + 2 * p1 * xy + p2 * (r2 + 2 * x * x) + c["s1"] * r2 + c["s2"] * r4
+        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * xy + c["s3"] * r2 + c["s4"] * r4
+        off = 2 * xy * drad + 2 * p1 * x + 2 * p2 * y
+        j00 = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x + 2 * x * sx
+        j01 = off + 2 * y * sx
+        j10 = off + 2 * x * sy
+        j11 = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x + 2 * y * sy
+        return xd, yd, j00, j01, j10, j11, (r2, r4, r6, a, b)
+
+    def _solve(self, p: np.ndarray, start: np.ndarray, *, tol: float = 1e-9,
+               max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
+        """Newton's method for ``distort(q) = p`` from `start` (as `newton_solve`, in normalised
+        coordinates: each point stops when its residual is below `tol` px, steps are clipped to
+        0.1 f, points that do not converge are NaN).
+
+        Returns the normalised solution (x, y), shape (N,) each.
+        """
+        f = self.focal
+        cx, cy = self._centre
+        tx = (p[:, 0] - cx) / f
+        ty = (p[:, 1] - cy) / f
+        x = (start[:, 0] - cx) / f
+        y = (start[:, 1] - cy) / f
+        tol_n = tol / f
+        max_step = 0.1
+        n = x.size
+        conv = np.zeros(n, dtype=bool)
+        active = None  # None: all points, in place
+        xa, ya, txa, tya = x.copy(), y.copy(), tx, ty
+        for _ in range(max_iter):
+            if xa.size == 0:
+                break
+            xd, yd, j00, j01, j10, j11, _ = self._forward_n(xa, ya)
+            rx = xd - txa
+            ry = yd - tya
+            err = np.hypot(rx, ry)
+            done = err < tol_n
+            keep = ~done & np.isfinite(err)
+            idx = np.arange(n) if active is None else active
+            if done.any():
+                conv[idx[done]] = True
+                x[idx[done]] = xa[done]
+                y[idx[done]] = ya[done]
+            if not keep.all():
+                active = idx[keep]
+                xa, ya, txa, tya = xa[keep], ya[keep], txa[keep], tya[keep]
+                rx, ry, j00, j01, j10, j11 = rx[keep], ry[keep], j00[keep], j01[keep], \
+                    j10[keep], j11[keep]
+                if xa.size == 0:
+                    break
+            det = j00 * j11 - j01 * j10
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dx = (j11 * rx - j01 * ry) / det
+                dy = (-j10 * rx + j00 * ry) / det
+                length = np.hypot(dx, dy)
+                factor = np.minimum(1.0, max_step / np.maximum(length, 1e-300))
+            xa -= dx * factor
+            ya -= dy * factor
+        if xa.size:
+            idx = np.arange(n) if active is None else active
+            xd, yd, *_ = self._forward_n(xa, ya)
+            ok = np.hypot(xd - txa, yd - tya) < tol_n
+            conv[idx[ok]] = True
+            x[idx] = xa
+            y[idx] = ya
+        x[~conv] = np.nan
+        y[~conv] = np.nan
+        return x, y
+
+    def _to_px(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.column_stack([self._centre[0] + self.focal * x, self._centre[1] + self.focal * y])
+
     def distort(self, xy: Any) -> np.ndarray:
         return self._forward(as_points(xy))[0]
 
-    def undistort(self, xy: Any) -> np.ndarray:
+    def undistort(self, xy: Any, *, start: Any = None, max_iter: int = 50) -> np.ndarray:
         p = as_points(xy)
-        q, _ = newton_solve(self._forward, p, p.copy(), tol=1e-9, max_iter=50,
-                            max_step=0.1 * self.focal)
-        return q
+        x, y = self._solve(p, p if start is None else as_points(start), max_iter=max_iter)
+        return self._to_px(x, y)
 
     def jacobian(self, xy: Any) -> np.ndarray:
         q = self.undistort(xy)
         return np.linalg.inv(self._forward(q)[1])
+
+    def undistort_jac(self, q: np.ndarray, free: Sequence[int] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Derivatives of the corrected points `q` (already solved: ``distort(q) = p``) with
+        respect to the parameters ``free`` (indices into `param_names`; default all), by the
+        implicit function theorem ``dq/dtheta = -(dD/dq)^-1 dD/dtheta``.
+
+        Returns (dqx, dqy), C-contiguous arrays of shape (N, len(free)).
+        """
+        f = self.focal
+        x = (q[:, 0] - self._centre[0]) / f
+        y = (q[:, 1] - self._centre[1]) / f
+        _, _, j00, j01, j10, j11, (r2, r4, r6, a, b) = self._forward_n(x, y)
+        names = self.param_names
+        cols = range(len(names)) if free is None else [int(k) for k in free]
+        ddx = np.zeros((x.size, len(cols)))
+        ddy = np.zeros((x.size, len(cols)))
+        rn = {"2": r2, "4": r4, "6": r6}
+        fb = f / b
+        for j, k in enumerate(cols):
+            name = names[k]
+            if name == "cx":
+                ddx[:, j] = 1 - j00
+                ddy[:, j] = -j10
+            elif name == "cy":
+                ddx[:, j] = -j01
+                ddy[:, j] = 1 - j11
+            elif name in ("k1", "k2", "k3"):
+                g = fb * rn[str(2 * int(name[1]))]
+                ddx[:, j] = x * g
+                ddy[:, j] = y * g
+            elif name in ("k4", "k5", "k6"):
+                g = -f * a * rn[str(2 * (int(name[1]) - 3))] / (b * b)
+                ddx[:, j] = x * g
+                ddy[:, j] = y * g
+            elif name == "p1":
+                ddx[:, j] = f * 2 * x * y
+                ddy[:, j] = f * (r2 + 2 * y * y)
+            elif name == "p2":
+                ddx[:, j] = f * (r2 + 2 * x * x)
+                ddy[:, j] = f * 2 * x * y
+            elif name in ("s1", "s2"):
+                ddx[:, j] = f * (r2 if name == "s1" else r4)
+            else:  # s3, s4
+                ddy[:, j] = f * (r2 if name == "s3" else r4)
+        inv_det = -1.0 / (j00 * j11 - j01 * j10)
+        dqx = ddx * (j11 * inv_det)[:, None]
+        dqx -= ddy * (j01 * inv_det)[:, None]
+        dqy = ddy * (j00 * inv_det)[:, None]
+        dqy -= ddx * (j10 * inv_det)[:, None]
+        return dqx, dqy
 
     @property
     def param_names(self) -> list[str]:
@@ -154,37 +294,11 @@ class OpenCVModel(DistortionModel):
 
     def dundistort_dparams(self, xy, free=None, *, start=None):
         # Implicit function theorem: distort(q(theta), theta) = p, so
-        # dq/dtheta = -(dD/dq)^-1 dD/dtheta.
+        # dq/dtheta = -(dD/dq)^-1 dD/dtheta (see `undistort_jac`).
         p = as_points(xy)
-        if start is None:  # a fit passes the undistorted points it already has
-            q = self.undistort(p)
-        else:
-            q, _ = newton_solve(self._forward, p, start, tol=1e-9, max_iter=50,
-                                max_step=0.1 * self.focal)
-        x, y, r2, r4, r6, a, b = self._terms(q)
-        _, jac = self._forward(q)
-        f = self.focal
-        cols = [
-            np.stack([1 - jac[:, 0, 0], -jac[:, 1, 0]], axis=1),
-            np.stack([-jac[:, 0, 1], 1 - jac[:, 1, 1]], axis=1),
-        ]
-        for rn in (r2, r4, r6):
-            cols.append(np.stack([f * x * rn / b, f * y * rn / b], axis=1))
-        for rn in (r2, r4, r6):
-            g = -a * rn / (b * b)
-            cols.append(np.stack([f * x * g, f * y * g], axis=1))
-        zero = np.zeros_like(x)
-        cols.append(np.stack([f * 2 * x * y, f * (r2 + 2 * y * y)], axis=1))  # p1
-        cols.append(np.stack([f * (r2 + 2 * x * x), f * 2 * x * y], axis=1))  # p2
-        cols.append(np.stack([f * r2, zero], axis=1))  # s1
-        cols.append(np.stack([f * r4, zero], axis=1))  # s2
-        cols.append(np.stack([zero, f * r2], axis=1))  # s3
-        cols.append(np.stack([zero, f * r4], axis=1))  # s4
-        dd = np.stack(cols, axis=2)
-        if free is not None:
-            dd = dd[:, :, np.asarray(free)]
-        inv = np.linalg.inv(jac)
-        return q, -np.einsum("nij,njk->nik", inv, dd)
+        q = self.undistort(p, start=start)
+        dqx, dqy = self.undistort_jac(q, free)
+        return q, np.stack([dqx, dqy], axis=1)
 
     def _parameters_dict(self) -> dict[str, Any]:
         return {
