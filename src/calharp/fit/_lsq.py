@@ -100,12 +100,21 @@ _OPENBLAS_SETTERS = (
 )
 
 
-@contextlib.contextmanager
-def openblas_one_thread():
-    """Set every loaded OpenBLAS to one thread (Linux, via /proc/self/maps), then restore."""
-    import ctypes
+_BLAS_FOUND: dict[str, Any] = {"n_modules": -1, "pairs": []}
 
-    restore = []
+
+def _openblas_pairs() -> list[tuple[Any, Any]]:
+    """(getter, setter) of every loaded OpenBLAS, found via /proc/self/maps.
+
+    The scan (a long file in a process that loaded numpy, scipy and OpenCV) is repeated only
+    when modules were imported since the last one (an import may load another OpenBLAS).
+    """
+    import ctypes
+    import sys
+
+    if _BLAS_FOUND["n_modules"] == len(sys.modules):
+        return _BLAS_FOUND["pairs"]
+    pairs = []
     try:
         with open("/proc/self/maps", encoding="utf-8") as fh:
             paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()})
@@ -113,13 +122,22 @@ def openblas_one_thread():
             lib = ctypes.CDLL(path)
             for get_name, set_name in _OPENBLAS_SETTERS:
                 if hasattr(lib, get_name) and hasattr(lib, set_name):
-                    getter, setter = getattr(lib, get_name), getattr(lib, set_name)
-                    before = int(getter())
-                    setter(1)
-                    restore.append((setter, before))
+                    pairs.append((getattr(lib, get_name), getattr(lib, set_name)))
                     break
     except OSError:
         pass
+    _BLAS_FOUND["n_modules"], _BLAS_FOUND["pairs"] = len(sys.modules), pairs
+    return pairs
+
+
+@contextlib.contextmanager
+def openblas_one_thread():
+    """Set every loaded OpenBLAS to one thread (Linux, via /proc/self/maps), then restore."""
+    restore = []
+    for getter, setter in _openblas_pairs():
+        before = int(getter())
+        setter(1)
+        restore.append((setter, before))
     try:
         yield
     finally:

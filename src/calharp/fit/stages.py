@@ -161,7 +161,7 @@ def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
     spread_p = float(np.sum(pc * pc))
     # OpenCV's undistort is implicit (Newton): start each solve from the last accepted one
     implicit = isinstance(model, OpenCVModel)
-    warm: dict[str, Any] = {"q": None, "theta": None, "q_theta": None}
+    warm: dict[str, Any] = {"q": None, "theta": None, "q_theta": None, "lin": None}
 
     def undistort(m, theta, jac_too):
         if not implicit:
@@ -172,14 +172,25 @@ def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
         if warm["theta"] is not None and np.array_equal(theta, warm["theta"]):
             q = warm["q_theta"]  # LM asks for the Jacobian where it has just evaluated
         else:
-            # from the last solution, Newton converges in 2 or 3 steps where the map is
-            # invertible; 15 steps are plenty, and a trial step that folds the map fails fast
+            # Newton from the first-order prediction q + dq/dtheta (theta - theta0) at the last
+            # point whose Jacobian is known (else from the last solution): it converges in one
+            # or two steps where the map is invertible; 15 steps are plenty, and a trial step
+            # that folds the map fails fast
             start = pk.points if warm["q"] is None else warm["q"]
+            if warm["lin"] is not None:
+                q0, th0, dqx0, dqy0 = warm["lin"]
+                d = theta - th0
+                start = q0 + np.column_stack([dqx0 @ d, dqy0 @ d])
             q = m.undistort(pk.points, start=start, max_iter=15)
             warm["theta"], warm["q_theta"] = theta.copy(), q
             if np.all(np.isfinite(q)):
                 warm["q"] = q
-        return q, (m.undistort_jac(q, free) if jac_too else None)
+        if not jac_too:
+            return q, None
+        dq = m.undistort_jac(q, free)
+        if np.all(np.isfinite(q)):
+            warm["lin"] = (q, theta.copy(), *dq)
+        return q, dq
 
     def fun_jac(theta, want_jac):
         m = model.with_params(full(theta))
