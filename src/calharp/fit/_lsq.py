@@ -18,25 +18,27 @@ __all__ = ["Packed", "blas_limits", "lm", "residual_jac", "solve_normal", "tls"]
 class Packed:
     """All points of the active lines, contiguous per line.
 
-    `lines` holds objects with ``points`` (N, 2) and ``weight``; `masks` the kept points per line.
+    `lines` holds objects with ``points`` (N, 2) and ``weight``; `masks` the kept points per line
+    (None: all points).
     """
 
     def __init__(self, lines: Sequence[Any], line_idx: Sequence[int],
-                 masks: dict[int, np.ndarray]) -> None:
-        pts, ids, w = [], [], []
-        for k, li in enumerate(line_idx):
-            p = lines[li].points[masks[li]]
-            pts.append(p)
-            ids.append(np.full(p.shape[0], k))
-            w.append(lines[li].weight)
-        self.line_idx = np.asarray(line_idx, dtype=int)
+                 masks: dict[int, np.ndarray] | None) -> None:
+        idx = [int(li) for li in line_idx]
+        if masks is None:  # every point
+            pts = [lines[li].points for li in idx]
+        else:
+            pts = [lines[li].points[masks[li]] for li in idx]
+        n_pts = np.array([p.shape[0] for p in pts], dtype=int)
+        w = np.array([lines[li].weight for li in idx], dtype=np.float64)
+        self.line_idx = np.asarray(idx, dtype=int)
         self.points = np.concatenate(pts)
-        self.lid = np.concatenate(ids)
-        self.n_lines = len(line_idx)
-        self.counts = np.bincount(self.lid, minlength=self.n_lines).astype(np.float64)
-        self.starts = np.concatenate([[0], np.cumsum(self.counts[:-1])]).astype(int)
-        self.sqrt_w = np.sqrt(np.asarray(w))[self.lid]
-        self.unit_weights = bool(np.all(np.asarray(w) == 1.0))
+        self.n_lines = len(idx)
+        self.lid = np.repeat(np.arange(self.n_lines), n_pts)
+        self.counts = n_pts.astype(np.float64)
+        self.starts = np.concatenate([[0], np.cumsum(n_pts[:-1])]).astype(int)
+        self.sqrt_w = np.sqrt(w)[self.lid]
+        self.unit_weights = bool(np.all(w == 1.0))
 
 
 def tls(q: np.ndarray, pk: Packed):

@@ -91,7 +91,8 @@ def _n_orientations(gidx: np.ndarray) -> int:
 
 def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | None = None,
                held_out: Sequence[int] | None = None,
-               positions: Sequence[int] | None = None) -> FoldPlan:
+               positions: Sequence[int] | None = None,
+               groups_of: np.ndarray | None = None) -> FoldPlan:
     """Hold out lines by orientation group, photo or alternate line (see the module notes).
 
     Parameters
@@ -107,6 +108,8 @@ def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | 
     positions : sequence of int, optional
         With "lines": each line's rank among the lines of its photo as measured (default: its
         rank in `lines`), so that the alternation does not depend on the lines a fit dropped.
+    groups_of : ndarray of int, optional
+        Each line's orientation group (`line_groups`), when already known.
 
     Returns
     -------
@@ -116,7 +119,7 @@ def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | 
         raise ValueError(f"split should be one of {', '.join(LEVELS)}, got {level!r}")
     images = np.array([o.image for o in lines])
     uniq = [int(u) for u in np.unique(images)]
-    gidx = group_index(orientations_deg(lines), orientation_groups(orientations_deg(lines)))
+    gidx = line_groups(lines) if groups_of is None else np.asarray(groups_of)
     if level == "orientations":
         keys = _orientation_keys(lines, gidx)
         distinct = sorted(set(keys.values()), key=lambda k: sorted(k))
@@ -145,6 +148,12 @@ def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | 
     return FoldPlan(level, fold_of, weak, n_folds)
 
 
+def line_groups(lines: Sequence[LineObs]) -> np.ndarray:
+    """Index of each line's orientation group (`orientation_groups` of the raw lines)."""
+    angles = orientations_deg(lines)
+    return group_index(angles, orientation_groups(angles))
+
+
 def positions_in_photos(lines: Sequence[LineObs], idx: Sequence[int]) -> np.ndarray:
     """Rank of each line ``lines[idx[k]]`` among the lines of its photo in `lines`."""
     images = np.array([o.image for o in lines])
@@ -156,11 +165,13 @@ def positions_in_photos(lines: Sequence[LineObs], idx: Sequence[int]) -> np.ndar
 
 
 def auto_plan(lines: Sequence[LineObs], need: int,
-              positions: Sequence[int] | None = None) -> tuple[FoldPlan, str | None]:
+              positions: Sequence[int] | None = None,
+              groups_of: np.ndarray | None = None) -> tuple[FoldPlan, str | None]:
     """The strongest affordable split, and a note when it is not by orientations."""
     tried = []
+    gidx = line_groups(lines) if groups_of is None else groups_of
     for level in LEVELS:
-        plan = plan_folds(lines, level, need, positions=positions)
+        plan = plan_folds(lines, level, need, positions=positions, groups_of=gidx)
         if plan.affordable:
             break
         if plan.n_folds < 2:

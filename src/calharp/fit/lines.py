@@ -61,8 +61,7 @@ def as_lines(lines: Iterable[Any]) -> list[LineObs]:
 
 def pack_all(lines: Sequence[LineObs]) -> Packed:
     """All points of all `lines`."""
-    return Packed(lines, range(len(lines)),
-                  {i: np.ones(len(o.points), bool) for i, o in enumerate(lines)})
+    return Packed(lines, range(len(lines)), None)
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from .crossval import (
     CrossValidation,
     FoldPlan,
     auto_plan,
+    line_groups,
     positions_in_photos,
     rows_from_scores,
     score_folds,
@@ -232,9 +233,14 @@ def choose_model(
     skipped: dict[int, str] = {}
     if validate and (len({o.image for o in kl}) >= 2 or len(kl) >= 4):
         by_level: dict[tuple, list[int]] = {}
+        gidx = line_groups(kl)
+        by_need: dict[int, tuple[FoldPlan, str | None]] = {}
         for k, c in enumerate(candidates):
             if constrained[k] or score_all:
-                plans[k] = auto_plan(kl, needed_orientations(c.options), pos)
+                need = needed_orientations(c.options)
+                if need not in by_need:
+                    by_need[need] = auto_plan(kl, need, pos, gidx)
+                plans[k] = by_need[need]
         strongest = min((LEVELS.index(p.level) for p, _ in plans.values()), default=0)
         for k in list(plans):
             level = LEVELS.index(plans[k][0].level)
