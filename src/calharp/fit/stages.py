@@ -257,7 +257,10 @@ def run_stages(start: DistortionModel, pk: Packed, options: FitOptions, full_lad
         return m, None, ladder
     if isinstance(start, OpenCVModel):
         m = start
-        stages = opencv_stages(options, full_ladder)
+        # the Brown stage starts the other terms from zero; a start that holds them already
+        # (a warm start from a fit with the same terms) goes to the last stage directly
+        warm = all(start.coeffs.get(t, 0.0) != 0.0 for t in options.terms if t not in _BROWN)
+        stages = opencv_stages(options, full_ladder and not warm)
         for st in stages:
             rational = bool(set(st) - set(_BROWN) - {"s1", "s2", "s3", "s4"})
             m, nfev = fit_free(m, pk, ("cx", "cy", *st), options.max_nfev,
