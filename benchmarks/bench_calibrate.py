@@ -5,8 +5,7 @@ Usage::
     python benchmarks/bench_calibrate.py [--repeat 3] [--data ../shared/data]
 
 Renders four 3504 x 2336 synthetic harps (20 strings, 0/45/90/135 degrees, a barrel lens moving
-the corners by 40 px, SNR 100) as PNG files, then times in this one process (median of
-``--repeat``):
+the corners by 40 px, SNR 100) as PNG files, then times in this one process:
 
 - measuring the 4 photos (``calharp measure``, the baseline);
 - ``calharp calibrate`` on them with cross-validation off (``--validate 0``): measurement, fit
@@ -16,6 +15,9 @@ the corners by 40 px, SNR 100) as PNG files, then times in this one process (med
 
 Then the same three on the discorpy line grid (``discorpy/line_pattern_01.jpg`` of the shared
 data, one photo with lines of two directions; skipped when absent).
+
+Every figure is the best (smallest) of ``--repeat`` runs, wall and CPU separately: on a machine
+shared with other jobs the smallest is the one least disturbed by them.
 
 It prints the wall and CPU times (the CPU time of this process is the steadier figure on a
 loaded machine), the ratios to the baseline (targets: <= 1.3 on the harps and <= 1.5 on the
@@ -27,7 +29,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import statistics
 import sys
 import tempfile
 import time
@@ -36,8 +37,8 @@ from pathlib import Path
 import cv2
 
 
-def _median(fn, repeat: int) -> tuple[float, float]:
-    """Median wall time and median CPU time of this process (all its threads) over `repeat`.
+def _best(fn, repeat: int) -> tuple[float, float]:
+    """Smallest wall time and smallest CPU time of this process (all its threads) over `repeat`.
 
     On a shared, loaded machine the CPU time is the steadier figure: the wall time also counts
     the time the process waited for a core.
@@ -48,7 +49,7 @@ def _median(fn, repeat: int) -> tuple[float, float]:
         fn()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-    return statistics.median(wall), statistics.median(cpu)
+    return min(wall), min(cpu)
 
 
 def _run_cli(args: list[str]) -> str:
@@ -69,12 +70,12 @@ def _table(title: str, paths: list[str], model: str, repeat: int) -> tuple[list[
             measure_image(p)
 
     run_measure()  # warm-up
-    m_wall, m_cpu = _median(run_measure, repeat)
-    c_wall, c_cpu = _median(lambda: _run_cli(["calibrate", *paths, "-o", model, "--validate",
+    m_wall, m_cpu = _best(run_measure, repeat)
+    c_wall, c_cpu = _best(lambda: _run_cli(["calibrate", *paths, "-o", model, "--validate",
                                               "0"]), repeat)
-    d_wall, d_cpu = _median(lambda: _run_cli(["calibrate", *paths, "-o", model]), repeat)
+    d_wall, d_cpu = _best(lambda: _run_cli(["calibrate", *paths, "-o", model]), repeat)
     report = _run_cli(["calibrate", *paths, "-o", model])
-    rows = [f"{title}, median of {repeat}",
+    rows = [f"{title}, best of {repeat}",
             "| what | wall (s) | ratio to measure | CPU (s) | CPU ratio to measure |",
             "|---|---|---|---|---|",
             f"| measure (baseline) | {m_wall:.2f} | 1.00 | {m_cpu:.2f} | 1.00 |",

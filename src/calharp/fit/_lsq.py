@@ -35,6 +35,7 @@ class Packed:
         self.points = np.concatenate(pts)
         self.n_lines = len(idx)
         self.lid = np.repeat(np.arange(self.n_lines), n_pts)
+        self.n_points = n_pts
         self.counts = n_pts.astype(np.float64)
         self.starts = np.concatenate([[0], np.cumsum(n_pts[:-1])]).astype(int)
         self.sqrt_w = np.sqrt(w)[self.lid]
@@ -86,8 +87,11 @@ def residual_jac(q: np.ndarray, dq: tuple[np.ndarray, np.ndarray] | None, pk: Pa
     inv_cnt = (1.0 / pk.counts)[:, None]
     mean_n = np.add.reduceat(jac, pk.starts, axis=0) * inv_cnt
     dc = np.add.reduceat(b, pk.starts, axis=0) * (inv_cnt / np.maximum(gap, 1e-12)[:, None])
-    jac -= mean_n[lid]
-    jac -= s[:, None] * dc[lid]
+    # (lines are contiguous: np.repeat spreads per-line rows faster than fancy indexing)
+    jac -= np.repeat(mean_n, pk.n_points, axis=0)
+    dc = np.repeat(dc, pk.n_points, axis=0)
+    dc *= s[:, None]
+    jac -= dc
     if not pk.unit_weights:
         jac *= pk.sqrt_w[:, None]
     return res, jac
