@@ -4,10 +4,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# ../shared/data beside the checkout; $CALHARP_SHARED or /work/shared from a worktree elsewhere
-SHARED_DATA = next((p for p in (Path(os.environ.get("CALHARP_SHARED", ROOT.parent / "shared"))
-                                / "data", Path("/work/shared/data")) if p.exists()),
-                   ROOT.parent / "shared" / "data")
+# ../shared/data beside the checkout (or /work/shared/data, for a worktree elsewhere on the
+# developers' machine); $CALHARP_SHARED alone when set (a missing folder then skips those tests)
+_CANDIDATES = ([Path(os.environ["CALHARP_SHARED"]) / "data"] if "CALHARP_SHARED" in os.environ
+               else [ROOT.parent / "shared" / "data", Path("/work/shared/data")])
+SHARED_DATA = next((p for p in _CANDIDATES if p.exists()), _CANDIDATES[0])
 BUNDLED = ROOT / "src" / "calharp" / "data"
 
 
