@@ -33,7 +33,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["EdgePoints", "chains", "devernay", "noise_gradient_sigma"]
+__all__ = ["BandPoints", "EdgePoints", "band_points", "chains", "devernay", "noise_gradient_sigma"]
 
 VARIANTS = ("ipol", "seed")
 VERTICES = ("gaussian", "parabola")
@@ -236,6 +236,134 @@ def devernay(
         next=nxt,
         prev=prv,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class BandPoints:
+    """Sub-pixel edge points found inside a mask, without chains.
+
+    Attributes
+    ----------
+    xy : ndarray of shape (N, 2), float64
+        Sub-pixel positions (x, y), pixel-centre convention, in the photo.
+    grad : ndarray of shape (N, 2), float64
+        Gradient (gx, gy) of the blurred photo at the point's pixel (see :class:`EdgePoints`).
+    strength : ndarray of shape (N,), float64
+        Gradient norm at that pixel.
+    noise : float
+        Standard deviation of a gradient component due to noise, estimated on the tiles that
+        were processed (:func:`noise_gradient_sigma`'s method).
+    low : float
+        The threshold on the gradient norm that was applied.
+    n_pixels : int
+        Number of photo pixels that went through the blur and gradient (tiles with margins).
+    """
+
+    xy: np.ndarray
+    grad: np.ndarray
+    strength: np.ndarray
+    noise: float
+    low: float
+    n_pixels: int
+
+    def __len__(self) -> int:
+        return int(self.strength.shape[0])
+
+
+def band_points(
+    image: np.ndarray,
+    mask: np.ndarray,
+    *,
+    sigma: float = 1.0,
+    low: float | None = None,
+    variant: str = "ipol",
+    vertex: str = "gaussian",
+    tile: int = 32,
+) -> BandPoints:
+    """Devernay's sub-pixel edge points, computed only in the tiles that a mask touches.
+
+    Parameters
+    ----------
+    image : ndarray of shape (M, N)
+        Grey photo in intensity units 0..255.
+    mask : ndarray of bool or uint8 of shape (M, N)
+        Where points may be produced (the bands around the strings).
+    sigma, variant, vertex
+        As in :func:`devernay`.
+    low : float, optional
+        Threshold on the gradient norm; ``LOW_NOISE_FACTOR`` (3) times the noise estimated on
+        the processed tiles when None.
+    tile : int, optional
+        Side of the tiles, px.
+
+    Returns
+    -------
+    BandPoints
+
+    Notes
+    -----
+    The tiles of side `tile` that hold a mask pixel are cut from the photo with a margin of
+    ``ceil(4 sigma) + 3`` px (mirrored at the photo's border) and stacked into one tall
+    mosaic; blur, gradient, non-maximum suppression and the sub-pixel step of :func:`devernay`
+    run once on the mosaic, with its mask restricted to the tiles' cores. The margin holds the
+    whole support of the blur, the gradient, the 3x3 comparison and the vertex of every core
+    pixel, so each point is the one :func:`devernay` would give on the whole photo, at a cost
+    that grows with the area of the bands instead of the photo's. No chaining, no hysteresis:
+    the points are traced along their string by :mod:`calharp.trace`.
+    """
+    img = _check_image(image)
+    sigma = _check_sigma(sigma)
+    variant = _check_variant(variant)
+    if vertex not in VERTICES:
+        raise ValueError(f"vertex should be one of {VERTICES}, got {vertex!r}")
+    m8 = np.asarray(mask)
+    if m8.shape != img.shape:
+        raise ValueError(f"mask should have the image's shape {img.shape}, got {m8.shape}")
+    m8 = m8.astype(np.uint8, copy=False)
+    h, w = img.shape
+    nty, ntx = -(-h // tile), -(-w // tile)
+    pad_mask = np.zeros((nty * tile, ntx * tile), dtype=np.uint8)
+    pad_mask[:h, :w] = m8
+    used = pad_mask.reshape(nty, tile, ntx, tile).max(axis=(1, 3)) > 0
+    ty, tx = np.nonzero(used)
+    empty = np.zeros((0, 2))
+    if len(ty) == 0:
+        return BandPoints(empty, empty.copy(), np.zeros(0), MIN_NOISE_GRADIENT, 0.0, 0)
+    mg = int(np.ceil(4.0 * sigma)) + _BORDER + 1
+    side = tile + 2 * mg
+    padded = cv2.copyMakeBorder(img, mg, nty * tile - h + mg, mg, ntx * tile - w + mg,
+                                cv2.BORDER_REFLECT_101)
+    st = padded.strides
+    view = np.lib.stride_tricks.as_strided(
+        padded, shape=(nty, ntx, side, side), strides=(st[0] * tile, st[1] * tile, *st),
+        writeable=False)
+    mosaic = np.ascontiguousarray(view[ty, tx]).reshape(len(ty) * side, side)
+    del padded, view
+    core = np.zeros((len(ty), side, side), dtype=np.uint8)
+    mview = np.lib.stride_tricks.as_strided(
+        pad_mask, shape=(nty, ntx, tile, tile),
+        strides=(pad_mask.strides[0] * tile, pad_mask.strides[1] * tile, *pad_mask.strides),
+        writeable=False)
+    core[:, mg:mg + tile, mg:mg + tile] = mview[ty, tx]
+    core = core.reshape(len(ty) * side, side)
+    blurred = _blur(mosaic, sigma)
+    gx, gy, mag = _gradient(blurred)
+    noise = _noise_from_blurred(blurred, sigma)
+    low = LOW_NOISE_FACTOR * noise if low is None else float(low)
+    if variant == "ipol":
+        lin, (px, py) = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, core > 0), gx, gy, mag,
+                                       vertex)
+    else:
+        cand = _candidates(mag, low, core > 0)
+        lin, (px, py) = _subpixel_seed(cand, gx, gy, mag, vertex)
+    grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
+    strength = mag.ravel()[lin].astype(np.float64)
+    k, local_y = np.divmod(py, side)
+    k = k.astype(np.int64)
+    x = px + (tx[k] * tile - mg)
+    y = local_y + (ty[k] * tile - mg)
+    return BandPoints(np.stack([x, y], axis=1), grad, strength, float(noise), float(low),
+                      int(mosaic.size))
 
 
 def chains(edges: EdgePoints, *, min_points: int = 2) -> list[np.ndarray]:

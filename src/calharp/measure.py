@@ -1,4 +1,5 @@
-"""The measurement pipeline: photo -> edges -> line support -> lines -> smoothed points -> figures.
+"""The measurement pipeline: photo -> strings -> sub-pixel edges in their bands -> traced lines ->
+smoothed points -> figures.
 
 Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 """
@@ -15,13 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from .edges import chains as edge_chains
-from .edges import devernay
+from .edges import HIGH_NOISE_FACTOR, band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
-from .lines import LineParams, build_lines
+from .lines import LineParams, RawLine, build_lines
 from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
-from .support import assign_points, detect_segments
+from .strings import group_segments
+from .support import detect_segments
+from .trace import TraceParams, band_half_width, band_mask, trace_all
 
 __all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasure", "NoLinesError",
            "read_journal", "photo_key"]
@@ -49,14 +51,17 @@ class MeasureParams:
         Offset from the three gradient norms: 'gaussian' (default, parabola through their
         logarithms, free of pixel-locking bias) or 'parabola' (Devernay's).
     low, high : float or None
-        Hysteresis thresholds on the gradient norm (units 0..255 per pixel); automatic from the
-        noise level when None.
+        Thresholds on the gradient norm (units 0..255 per pixel): edge points need ``low``, a
+        traced edge a median norm of ``high``; automatic from the noise level when None (3 and
+        6 times the noise of a gradient component).
     lsd_scale : float or None
-        LSD's working scale (automatic when None, see :func:`calharp.support.auto_lsd_scale`).
+        LSD's working scale relative to the photo, where strings are first found (automatic when
+        None: LSD's 0.8 on the photo reduced 4 times from 1.5 Mpx, see
+        :func:`calharp.support.detect_segments`).
     lsd_density : float
         LSD's density threshold.
     lines : LineParams
-        Splitting, joining, rejection and pairing of lines.
+        Tracing, rejection and pairing of lines.
     channel : str or None
         Colour channel ('r', 'g', 'b'), luminance when None.
     max_pixels : int
@@ -220,6 +225,14 @@ def measure_image(
     ------
     InputError
         The photo cannot be read, is blank, or holds no string edge (:class:`NoLinesError`).
+
+    Notes
+    -----
+    Strings first (``docs/method.md``): LSD on the photo reduced 4 times proposes segments,
+    which :func:`calharp.strings.group_segments` chains into whole edge curves; Devernay's
+    sub-pixel points are computed only in a band around each (:func:`calharp.edges.band_points`),
+    traced along the whole string (:func:`calharp.trace.trace_all`), then paired into strings
+    and numbered (:func:`calharp.lines.build_lines`).
     """
     p = params or MeasureParams()
     tm: dict[str, float] = {}
@@ -234,38 +247,44 @@ def measure_image(
         raise InputError(f"{name}: the image is uniform (all pixels near {lo:.0f}); no strings")
     tm["read"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    edges = devernay(gray, sigma=p.sigma, low=p.low, high=p.high, variant=p.variant,
-                     vertex=p.vertex)
-    chain_list = edge_chains(edges, min_points=p.lines.min_piece_points)
+    segs, factor = detect_segments(gray, scale=p.lsd_scale, density_th=p.lsd_density)
+    curves = group_segments(segs, gray.shape, work_px=float(factor))
+    tm["strings"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    tp = TraceParams(max_gap_px=p.lines.max_gap_px, min_length_px=p.lines.min_length_px,
+                     border_px=p.lines.border_px)
+    mask = band_mask(curves, gray.shape, band_half_width(factor, tp))
+    pts = band_points(gray, mask, sigma=p.sigma, low=p.low, variant=p.variant, vertex=p.vertex)
+    del mask
     tm["edges"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    segs = detect_segments(gray, scale=p.lsd_scale, density_th=p.lsd_density)
-    tm["lsd"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    seg_of = assign_points(segs, edges.xy, edges.grad, gray.shape)
-    raw_lines = build_lines(edges.xy, edges.grad, chain_list, seg_of,
-                            gray.shape, p.lines)
+    traced = trace_all(pts, curves, gray.shape, float(factor), tp)
+    high = HIGH_NOISE_FACTOR * pts.noise if p.high is None else p.high
+    raw = [RawLine(points=e.points, grad=e.grad, direction=-e.sense * e.curve.axis,
+                   length_px=e.length_px, gaps_px=e.gaps_px)
+           for e in traced if np.median(pts.strength[e.index]) >= high]
+    raw_lines, polarity = build_lines(raw, gray.shape, p.lines)
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:
         raise NoLinesError(
-            f"{name}: no string edge found ({len(edges)} edge points, {len(segs)} LSD segments);"
-            " is this a harp photo? strings should cross most of the frame"
+            f"{name}: no string edge found ({len(segs)} LSD segments, {len(curves)} edge "
+            "curves); is this a harp photo? strings should cross most of the frame"
         )
     t1 = time.perf_counter()
     correct = _corrector(model)
     out, photo = [], []
     for k, rl in enumerate(raw_lines):
-        pts = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
-        photo.append((rl.string, rl.polarity, pts))
-        out.append(_line_result(k, rl.string, rl.polarity, pts, rl.length_px * img.scale,
+        pts_k = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
+        photo.append((rl.string, rl.polarity, pts_k))
+        out.append(_line_result(k, rl.string, rl.polarity, pts_k, rl.length_px * img.scale,
                                 p, correct))
     # centre lines from the photo's points (uncorrected), corrected like the edges
     centres = _centres(photo, p, correct)
     tm["straightness"] = time.perf_counter() - t1
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,
-                       centres=centres,
-                       timings_s=tm, n_edge_points=len(edges), n_segments=len(segs))
+                       centres=centres, timings_s=tm, n_edge_points=len(pts),
+                       n_segments=len(segs), string_polarity=polarity)
 
 
 def _error_result(item: Any, message: str) -> ImageResult:

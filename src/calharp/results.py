@@ -160,6 +160,7 @@ class ImageResult:
     n_edge_points: int = 0
     n_segments: int = 0
     centres: list[LineResult] = field(default_factory=list)
+    string_polarity: str | None = None
 
     @property
     def centre_summary(self) -> Summary:
@@ -179,6 +180,7 @@ class ImageResult:
             "summary": self.summary.to_dict(),
             "centres": [ln.to_dict(raw=raw) for ln in self.centres],
             "centre_summary": self.centre_summary.to_dict(),
+            "string_polarity": self.string_polarity,
         }
 
 

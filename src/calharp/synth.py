@@ -105,6 +105,7 @@ __all__ = [
     "RadialLens",
     "StringTruth",
     "SynthHarp",
+    "degrade_photo",
     "edge_truth_distance",
     "ideal_map",
     "render_harp",
@@ -972,6 +973,86 @@ def render_harp(
         "min_edge_length_px": min_edge_length_px, "seed": seed,
     }
     return SynthHarp(image=image, lens=lens, strings=strings, edges=edges, params=params)
+
+
+def degrade_photo(
+    image: np.ndarray,
+    *,
+    gradient: float = 0.0,
+    gradient_deg: float = 0.0,
+    n_dust: int = 0,
+    dust_radius_px: tuple[float, float] = (1.0, 3.5),
+    dust_depth: float = 0.35,
+    jpeg_quality: int | None = None,
+    resave_quality: int | None = None,
+    seed: int = 0,
+) -> np.ndarray:
+    """Give a clean synthetic photo the faults of real ones, without moving any edge.
+
+    Parameters
+    ----------
+    image : ndarray of shape (M, N), uint8
+        A grey photo, e.g. ``render_harp(...).image``.
+    gradient : float
+        Back-light falling linearly by this fraction from one side of the frame to the other
+        (default 0).
+    gradient_deg : float
+        Direction of the fall, degrees from +x towards +y (default 0: bright on the left).
+    n_dust : int
+        Number of dust specks: dark Gaussian blobs at random places (default 0).
+    dust_radius_px : (float, float)
+        Range of the blobs' radius (their Gaussian sigma), px (default 1 to 3.5).
+    dust_depth : float
+        Fraction of the light a blob takes away at its centre (default 0.35).
+    jpeg_quality : int, optional
+        Save as JPEG at this quality (blocking 8x8) and decode (default: no JPEG).
+    resave_quality : int, optional
+        Then save and decode once more at this quality, as photos edited after the camera are.
+    seed : int
+        Seed of the dust places and sizes (default 0).
+
+    Returns
+    -------
+    ndarray of shape (M, N), uint8
+
+    Notes
+    -----
+    Gradient and dust multiply the light, as a sheet's uneven back-light and specks on it do;
+    the geometric truth of :func:`render_harp` is unchanged (a speck changes the edge only where
+    it lies on it). JPEG goes through Pillow (libjpeg, 4:2:0 is irrelevant for grey images).
+    """
+    _check(image.ndim == 2 and image.dtype == np.uint8, "degrade_photo needs a grey uint8 image")
+    h, w = image.shape
+    out = image.astype(np.float64)
+    if gradient:
+        th = math.radians(gradient_deg)
+        u = (np.arange(w)[None, :] * math.cos(th) + np.arange(h)[:, None] * math.sin(th))
+        u = (u - u.min()) / max(float(np.ptp(u)), 1.0)
+        out *= 1.0 - gradient * u
+    if n_dust:
+        rng = np.random.default_rng(seed)
+        xs, ys = rng.uniform(0, w - 1, n_dust), rng.uniform(0, h - 1, n_dust)
+        rs = rng.uniform(dust_radius_px[0], dust_radius_px[1], n_dust)
+        for x, y, r in zip(xs, ys, rs, strict=True):
+            k = int(math.ceil(4 * r))
+            x0, x1 = max(0, int(x) - k), min(w, int(x) + k + 2)
+            y0, y1 = max(0, int(y) - k), min(h, int(y) + k + 2)
+            gx = np.arange(x0, x1)[None, :] - x
+            gy = np.arange(y0, y1)[:, None] - y
+            out[y0:y1, x0:x1] *= 1.0 - dust_depth * np.exp(-0.5 * (gx**2 + gy**2) / r**2)
+    img = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    for q in (jpeg_quality, resave_quality):
+        if q is None:
+            continue
+        import io as _io
+
+        from PIL import Image
+
+        buf = _io.BytesIO()
+        Image.fromarray(img).save(buf, format="JPEG", quality=int(q))
+        buf.seek(0)
+        img = np.asarray(Image.open(buf).convert("L")).copy()
+    return img
 
 
 def _border_points(width: int, height: int, step: float = 4.0) -> np.ndarray:

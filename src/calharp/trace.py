@@ -1,0 +1,319 @@
+"""Sub-pixel edges inside each string's band, traced along the whole string.
+
+Steps 2 and 3 of the detector (``docs/method.md``):
+
+2. **Bands.** Each edge hypothesis of :mod:`calharp.strings` is continued to the photo's border
+   and drawn as a band ``band_px`` wide on either side (:func:`band_mask`); Devernay's sub-pixel
+   edge points are computed only there (:func:`calharp.edges.band_points`), a few per cent of
+   the pixels of a harp photo.
+3. **Tracing.** Along each hypothesis, the points whose gradient crosses the band in the
+   hypothesis' sense (its edge), and separately those of the opposite sense (the other edge of
+   a thin string, which LSD may not have seen apart), are followed by a robust running median
+   of their offset from the curve in bins along it (:func:`trace_edge`): dust specks, JPEG
+   stair-steps and noise points off the median are left out, weak or blocked stretches are
+   bridged, and the edge stops where its points stop: the photo's border, the harp's frame,
+   an occluder (a gap longer than ``max_gap_px`` cuts the edge). Points go to the first edge
+   that takes them, longest hypotheses first, so an edge seen by two hypotheses is traced once.
+
+Coordinates: (0, 0) is the centre of the top-left pixel, x right, y down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.ndimage import median_filter
+
+from .edges import BandPoints
+from .strings import EdgeCurve
+
+__all__ = ["TraceParams", "TracedEdge", "band_mask", "trace_edge", "trace_all"]
+
+
+@dataclass(frozen=True)
+class TraceParams:
+    """Parameters of edge tracing (photo pixels).
+
+    Attributes
+    ----------
+    band_px : float or None
+        Half-width of the band searched around a hypothesis; None: ``3 * work_px + 6``.
+    bin_px : float
+        Length of the bins of the running median along the curve.
+    median_bins : int
+        Width of the running median, in bins.
+    tol_px : float
+        Smallest distance to the running median at which a point is left out.
+    max_gap_px : float
+        Longest stretch without points bridged inside one edge.
+    min_length_px : float
+        Shortest edge kept (sum of the point spacings).
+    border_px : float
+        Points closer to the photo's border are left out (the blur reaches past it).
+    min_strength_frac : float
+        Points weaker than this fraction of the strong points of their band (the 90th
+        percentile of their gradient norm) are left out.
+    """
+
+    band_px: float | None = None
+    bin_px: float = 16.0
+    median_bins: int = 7
+    tol_px: float = 1.0
+    max_gap_px: float = 250.0
+    min_length_px: float = 200.0
+    border_px: float = 5.0
+    min_strength_frac: float = 0.2
+
+
+@dataclass
+class TracedEdge:
+    """One traced edge: its points in order along the string.
+
+    Attributes
+    ----------
+    index : ndarray of int64
+        Indices of its points in the :class:`~calharp.edges.BandPoints`.
+    points, grad : ndarray of shape (N, 2)
+        Their positions and gradients.
+    curve : EdgeCurve
+        The hypothesis it was traced along.
+    sense : int
+        +1 if its gradient points along the curve's ``normal``, -1 against.
+    length_px : float
+        Sum of the spacings of its points, gaps excluded.
+    gaps_px : float
+        Sum of the gaps bridged (stretches of more than ``bin_px`` without a point).
+    """
+
+    index: np.ndarray
+    points: np.ndarray
+    grad: np.ndarray
+    curve: EdgeCurve
+    sense: int
+    length_px: float
+    gaps_px: float
+
+
+def band_half_width(work_px: float, params: TraceParams) -> float:
+    """Half-width of the searched band: the hypothesis' uncertainty plus a thin string."""
+    return params.band_px if params.band_px is not None else 3.0 * work_px + 6.0
+
+
+def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
+              ) -> np.ndarray:
+    """A uint8 mask (1 inside) of the bands around the curves continued to the border."""
+    mask = np.zeros(shape, dtype=np.uint8)
+    thick = max(1, int(np.ceil(2 * half_width + 1)))
+    for c in curves:
+        lo, hi = c.extent_in(shape)
+        s = np.arange(lo - half_width, hi + half_width + 8.0, 8.0)
+        p = c.points(s)
+        pts = np.rint(p * 16).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(mask, [pts], False, 1, thickness=thick, lineType=cv2.LINE_8, shift=4)
+    return mask
+
+
+def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
+               ) -> list[np.ndarray]:
+    """Follow one edge through candidate points given in a curve's frame.
+
+    Parameters
+    ----------
+    s, d : ndarray of shape (N,)
+        Abscissa along the curve and signed offset from it of the candidate points (all of one
+        gradient sense).
+    params : TraceParams
+
+    Returns
+    -------
+    list of ndarray of int64
+        For each stretch of the edge (cut at gaps longer than ``max_gap_px``), the indices of
+        its points ordered by ``s``; stretches shorter than ``min_length_px`` are left out.
+
+    Notes
+    -----
+    The offsets' median in bins of ``bin_px`` along the curve, smoothed by a running median
+    over ``median_bins`` occupied bins and interpolated, is the edge's trend; points farther
+    from it than ``max(tol_px, 5 x`` the robust spread of the distances) are dropped, and the
+    trend is computed again from the kept points (twice). A bin counts when it holds at least
+    a quarter of a bin's worth of points, so isolated noise points do not make a trend.
+
+    Examples
+    --------
+    A straight edge at offset 2 with a dust speck pulling 20 points 4 px aside:
+
+    >>> import numpy as np
+    >>> s = np.arange(600.0)
+    >>> d = np.full(600, 2.0)
+    >>> d[300:320] += 4.0
+    >>> run, = trace_edge(s, d, TraceParams())
+    >>> len(run), bool(np.all((run < 300) | (run >= 320)))
+    (580, True)
+    """
+    n = len(s)
+    if n < 2:
+        return []
+    order = np.argsort(s, kind="stable")
+    s, d = s[order], d[order]
+    b = params.bin_px
+    keep = np.ones(n, dtype=bool)
+    for _ in range(3):
+        ss, dd = s[keep], d[keep]
+        if len(ss) < 4:
+            return []
+        bins = np.floor((ss - ss[0]) / b).astype(np.int64)
+        nb = int(bins[-1]) + 1
+        cnt = np.bincount(bins, minlength=nb)
+        occupied = np.flatnonzero(cnt >= max(2, 0.25 * b))
+        if len(occupied) == 0:
+            return []
+        med = _bin_medians(bins, dd, occupied, cnt)
+        cen = ss[0] + (occupied + 0.5) * b
+        k = min(params.median_bins, len(med) | 1)
+        trend_b = median_filter(med, size=k, mode="mirror") if k > 1 else med
+        trend = np.interp(s, cen, trend_b)
+        r = d - trend
+        inside = (s >= cen[0] - b) & (s <= cen[-1] + b)
+        spread = 1.4826 * float(np.median(np.abs(r[keep & inside]))) if np.any(
+            keep & inside) else 0.0
+        new = inside & (np.abs(r) <= max(params.tol_px, 5.0 * spread))
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    idx = np.flatnonzero(keep)
+    if len(idx) < 2:
+        return []
+    cut = np.flatnonzero(np.diff(s[idx]) > params.max_gap_px) + 1
+    out = []
+    for run in np.split(idx, cut):
+        # an edge ends where its points stop being dense: trim isolated points at both ends
+        sr = s[run]
+        dense = (np.searchsorted(sr, sr + 0.5 * b, side="right")
+                 - np.searchsorted(sr, sr - 0.5 * b)) >= 0.3 * b
+        if not dense.any():
+            continue
+        first = int(np.argmax(dense))
+        last = len(run) - int(np.argmax(dense[::-1]))
+        run = run[first:last]
+        if len(run) < 2:
+            continue
+        p = np.column_stack([s[run], d[run]])
+        length = float(np.hypot(*np.diff(p, axis=0).T).sum())
+        if length >= params.min_length_px:
+            out.append(order[run])
+    return out
+
+
+def _bin_medians(bins: np.ndarray, values: np.ndarray, occupied: np.ndarray,
+                 cnt: np.ndarray) -> np.ndarray:
+    """Median (the lower one for even counts) of ``values`` in each of the ``occupied`` bins."""
+    order = np.lexsort((values, bins))
+    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    return values[order[first[occupied] + (cnt[occupied] - 1) // 2]]
+
+
+def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
+              work_px: float, params: TraceParams | None = None) -> list[TracedEdge]:
+    """Trace the edges of all hypotheses through the band points.
+
+    Parameters
+    ----------
+    pts : BandPoints
+        Sub-pixel points of the bands.
+    curves : list of EdgeCurve
+        Edge hypotheses, longest first.
+    shape : (height, width)
+        Size of the photo.
+    work_px : float
+        Photo pixels per pixel of the hypotheses' working scale.
+    params : TraceParams, optional
+
+    Returns
+    -------
+    list of TracedEdge
+        In the order found (longest hypotheses first, their own edge before the opposite one).
+    """
+    params = params or TraceParams()
+    h, w = shape
+    xy, grad, strength = pts.xy, pts.grad, pts.strength
+    bd = params.border_px
+    free = ((xy[:, 0] >= bd) & (xy[:, 1] >= bd) & (xy[:, 0] <= w - 1 - bd)
+            & (xy[:, 1] <= h - 1 - bd))
+    half = band_half_width(work_px, params)
+    gnorm = np.maximum(np.hypot(grad[:, 0], grad[:, 1]), 1e-12)
+    cells = _Cells(xy, shape)
+    out: list[TracedEdge] = []
+    for curve in curves:
+        lo, hi = curve.extent_in(shape)
+        cand = cells.near(curve, lo - half, hi + half, half)
+        if len(cand) == 0:
+            continue
+        s, d = curve.frame(xy[cand])
+        near = (np.abs(d) <= half) & (s >= lo - half) & (s <= hi + half)
+        cand, s, d = cand[near], s[near], d[near]
+        cos = (grad[cand] @ curve.normal) / gnorm[cand]
+        # LSD orients a segment with the gradient on its left as seen on screen (y down):
+        # along -normal. The hypothesis' own edge first, then the opposite one
+        for sense in (-1, 1):
+            sel = cos * sense >= np.cos(np.radians(45.0))
+            if np.count_nonzero(sel) < 2:
+                continue
+            # relative threshold: a fraction of the strength of this band's edge (uneven
+            # light, JPEG's smoothed noise), taken before any point of it was claimed
+            strong = float(np.percentile(strength[cand[sel]], 90))
+            sel &= free[cand] & (strength[cand] >= params.min_strength_frac * strong)
+            if np.count_nonzero(sel) < 2:
+                continue
+            if np.count_nonzero(sel) < 2:
+                continue
+            for run in trace_edge(s[sel], d[sel], params):
+                idx = cand[sel][run]
+                free[idx] = False
+                p = xy[idx]
+                steps = np.hypot(*np.diff(p, axis=0).T)
+                gaps = steps > params.bin_px
+                out.append(TracedEdge(index=idx, points=p, grad=grad[idx], curve=curve,
+                                      sense=sense, length_px=float(steps[~gaps].sum()),
+                                      gaps_px=float(steps[gaps].sum())))
+    return out
+
+
+class _Cells:
+    """Points bucketed in square cells, to find those near a curve without scanning all."""
+
+    def __init__(self, xy: np.ndarray, shape: tuple[int, int], cell: int = 32) -> None:
+        self.cell = cell
+        self.nx = -(-shape[1] // cell) + 2
+        self.ny = -(-shape[0] // cell) + 2
+        cx = np.clip((xy[:, 0] // cell).astype(np.int64) + 1, 0, self.nx - 1)
+        cy = np.clip((xy[:, 1] // cell).astype(np.int64) + 1, 0, self.ny - 1)
+        key = cy * self.nx + cx
+        self.order = np.argsort(key, kind="stable")
+        self.starts = np.searchsorted(key[self.order], np.arange(self.nx * self.ny + 1))
+
+    def near(self, curve: EdgeCurve, lo: float, hi: float, half: float) -> np.ndarray:
+        """Indices of the points in the cells within ``half`` of the curve over [lo, hi]."""
+        c = self.cell
+        s = np.arange(lo, hi + c / 2, c / 2)
+        base = curve.points(s)
+        offs = np.arange(-half, half + c / 2, c / 2)
+        p = (base[:, None, :] + offs[None, :, None] * curve.normal).reshape(-1, 2)
+        cx = np.clip((p[:, 0] // c).astype(np.int64) + 1, 0, self.nx - 1)
+        cy = np.clip((p[:, 1] // c).astype(np.int64) + 1, 0, self.ny - 1)
+        keys = np.unique(cy * self.nx + cx)
+        # the 3x3 cells around each, for the points between the samples
+        ky, kx = np.divmod(keys, self.nx)
+        ky = np.clip(ky[:, None] + np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1]), 0, self.ny - 1)
+        kx = np.clip(kx[:, None] + np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1]), 0, self.nx - 1)
+        keys = np.unique(ky * self.nx + kx)
+        a, b = self.starts[keys], self.starts[keys + 1]
+        if len(a) == 0:
+            return np.zeros(0, dtype=np.int64)
+        lens = b - a
+        tot = int(lens.sum())
+        if tot == 0:
+            return np.zeros(0, dtype=np.int64)
+        rep = np.repeat(a - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
+        return np.sort(self.order[np.arange(tot) + rep])
