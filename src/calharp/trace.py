@@ -55,6 +55,8 @@ class TraceParams:
     min_strength_frac : float
         Points weaker than this fraction of the strong points of their band (the 90th
         percentile of their gradient norm) are left out.
+    slot_px : float
+        Of the points in one slot of this length along the edge, only the strongest is kept.
     """
 
     band_px: float | None = None
@@ -65,6 +67,7 @@ class TraceParams:
     min_length_px: float = 200.0
     border_px: float = 5.0
     min_strength_frac: float = 0.2
+    slot_px: float = 0.5
 
 
 @dataclass
@@ -206,6 +209,20 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
     return out
 
 
+def _strongest_per_slot(idx: np.ndarray, s: np.ndarray, strength: np.ndarray,
+                        slot: float) -> np.ndarray:
+    """Of the points ``idx`` at abscissae ``s``, the strongest in each slot of ``slot`` px.
+
+    On a broad (blurred) edge, noise makes several local maxima across the edge at one place
+    along it; the edge is where the gradient is strongest.
+    """
+    key = np.floor(s / slot).astype(np.int64)
+    order = np.lexsort((-strength[idx], key))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    return np.sort(idx[order[first]])
+
+
 def _bin_medians(bins: np.ndarray, values: np.ndarray, occupied: np.ndarray,
                  cnt: np.ndarray) -> np.ndarray:
     """Median (the lower one for even counts) of ``values`` in each of the ``occupied`` bins."""
@@ -268,8 +285,10 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 continue
             if np.count_nonzero(sel) < 2:
                 continue
-            for run in trace_edge(s[sel], d[sel], params):
-                idx = cand[sel][run]
+            ci = _strongest_per_slot(cand[sel], s[sel], strength, params.slot_px)
+            ss, dd = curve.frame(xy[ci])
+            for run in trace_edge(ss, dd, params):
+                idx = ci[run]
                 free[idx] = False
                 p = xy[idx]
                 steps = np.hypot(*np.diff(p, axis=0).T)
