@@ -250,6 +250,9 @@ class BandPoints:
         Gradient (gx, gy) of the blurred photo at the point's pixel (see :class:`EdgePoints`).
     strength : ndarray of shape (N,), float64
         Gradient norm at that pixel.
+    sigma_px : ndarray of shape (N,), float64
+        Gaussian sigma of the gradient-norm profile across the edge (photo blur and
+        pre-filter together), from the three norms around the peak; NaN where undefined.
     noise : float
         Standard deviation of a gradient component due to noise, estimated on the tiles that
         were processed (:func:`noise_gradient_sigma`'s method).
@@ -262,6 +265,7 @@ class BandPoints:
     xy: np.ndarray
     grad: np.ndarray
     strength: np.ndarray
+    sigma_px: np.ndarray
     noise: float
     low: float
     n_pixels: int
@@ -328,7 +332,8 @@ def band_points(
     ty, tx = np.nonzero(used)
     empty = np.zeros((0, 2))
     if len(ty) == 0:
-        return BandPoints(empty, empty.copy(), np.zeros(0), MIN_NOISE_GRADIENT, 0.0, 0)
+        return BandPoints(empty, empty.copy(), np.zeros(0), np.zeros(0), MIN_NOISE_GRADIENT,
+                          0.0, 0)
     mg = int(np.ceil(4.0 * sigma)) + _BORDER + 1
     side = tile + 2 * mg
     padded = cv2.copyMakeBorder(img, mg, nty * tile - h + mg, mg, ntx * tile - w + mg,
@@ -358,12 +363,34 @@ def band_points(
         lin, (px, py) = _subpixel_seed(cand, gx, gy, mag, vertex)
     grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
     strength = mag.ravel()[lin].astype(np.float64)
+    width = _profile_sigma(lin, grad, mag)
     k, local_y = np.divmod(py, side)
     k = k.astype(np.int64)
     x = px + (tx[k] * tile - mg)
     y = local_y + (ty[k] * tile - mg)
-    return BandPoints(np.stack([x, y], axis=1), grad, strength, float(noise), float(low),
-                      int(mosaic.size))
+    return BandPoints(np.stack([x, y], axis=1), grad, strength, width, float(noise),
+                      float(low), int(mosaic.size))
+
+
+def _profile_sigma(lin: np.ndarray, grad: np.ndarray, mag: np.ndarray) -> np.ndarray:
+    """Gaussian sigma of the gradient-norm profile across the edge at each point, px.
+
+    The norm of a blurred step falls as a Gaussian across the edge; along x (or y, whichever
+    is closer to the gradient) the second difference of its logarithm at the peak is
+    ``-cos(phi)**2 / sigma**2``, phi being the gradient's angle to that axis. NaN where the
+    three norms are not log-concave (noise).
+    """
+    width = mag.shape[1]
+    m = mag.ravel()
+    horiz = np.abs(grad[:, 0]) >= np.abs(grad[:, 1])
+    step = np.where(horiz, 1, width)
+    a, b, c = (np.log(np.maximum(m[lin + k].astype(np.float64), 1e-12)) for k in (-step, 0,
+                                                                                   step))
+    curv = a - 2.0 * b + c
+    cos2 = np.where(horiz, grad[:, 0], grad[:, 1]) ** 2 / np.maximum(
+        (grad**2).sum(axis=1), 1e-24)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(curv < 0, np.sqrt(cos2 / -curv), np.nan)
 
 
 def chains(edges: EdgePoints, *, min_points: int = 2) -> list[np.ndarray]:

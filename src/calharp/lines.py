@@ -3,8 +3,8 @@
 The edges come whole from :mod:`calharp.trace` (step 3 of the detector). Here:
 
 1. **Rejection.** Edges shorter than ``min_length_px``, bending more than ``max_sagitta_ratio``
-   of their length (rings, circles) or rough (RMS residual to a degree-5 polynomial above
-   ``max_roughness_px``: texture, text) are dropped.
+   of their length (rings, circles) or rough (RMS residual of the means of runs of 10 points
+   to a degree-5 polynomial above ``max_roughness_px``: texture, text) are dropped.
 2. **Pairing.** The two edges of a string run side by side with opposite gradients: for a dark
    string the gradients point away from each other, for a bright one towards each other. Each
    edge takes as partner the nearest such edge, within ``max_string_width_px`` (default 3% of
@@ -50,7 +50,8 @@ class LineParams:
     max_sagitta_ratio : float
         Lines bending more than this fraction of their length are dropped.
     max_roughness_px : float
-        Lines whose RMS residual to a degree-5 polynomial exceeds this are dropped.
+        Lines whose RMS residual (means of runs of 10 points) to a degree-5 polynomial
+        exceeds this are dropped.
     pairs : {'auto', 'require', 'keep'}
         What becomes of edges paired with no other.
     string_polarity : {'auto', 'dark', 'bright'}
@@ -63,7 +64,7 @@ class LineParams:
     max_gap_px: float = 250.0
     min_length_px: float = 200.0
     max_sagitta_ratio: float = 0.15
-    max_roughness_px: float = 0.6
+    max_roughness_px: float = 1.0
     pairs: str = "auto"
     string_polarity: str = "auto"
     max_string_width_px: float | None = None
@@ -122,10 +123,15 @@ def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:
     span = float(np.ptp(s))
     if fit.peak_to_peak_px > params.max_sagitta_ratio * span:
         return False
-    # roughness: residual to a smooth curve of the line's own axis (on at most 400 points)
-    k = max(1, len(pts) // 400)
-    sn = (s[::k] - s.mean()) / max(span / 2, 1e-9)
-    r = fit.residuals_px[::k]
+    # roughness: residual to a smooth curve of the line's own axis, on the means of runs of
+    # 10 points (the detection noise of a low-SNR photo averages out there; dust, text and
+    # texture do not), at most 400 of them
+    k = max(10, len(pts) // 400)
+    m = len(pts) // k
+    if m < 12:
+        return True
+    sn = ((s[: m * k].reshape(m, k).mean(1)) - s.mean()) / max(span / 2, 1e-9)
+    r = fit.residuals_px[: m * k].reshape(m, k).mean(1)
     deg = min(5, len(sn) // 10)
     coef = np.polynomial.chebyshev.chebfit(sn, r, deg)
     rough = r - np.polynomial.chebyshev.chebval(sn, coef)

@@ -29,6 +29,10 @@ __all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasur
            "read_journal", "photo_key"]
 
 
+#: Edge blur (Gaussian sigma, px) above which the automatic pre-filter follows the blur.
+BLURRED_EDGE_PX = 1.5
+
+
 class NoLinesError(InputError):
     """The photo holds no usable string edge."""
 
@@ -43,8 +47,11 @@ class MeasureParams:
         Smoothing and sub-sampling factor (Gaussian sigma 0.8 sqrt(t^2 - 1)); 30 as DistCorr.
     m : int
         Over-sampling of the uniform re-sampling step.
-    sigma : float
-        Gaussian pre-filter of the edge detector, pixels.
+    sigma : float or None
+        Gaussian pre-filter of the edge detector, pixels. None (default): 1 px, or, on photos
+        whose edges are blurred more than ``BLURRED_EDGE_PX`` (the edge blur measured on the
+        traced edges at 1 px), that blur, up to 3 px: a pre-filter matched to a broad edge
+        keeps the noise from moving its maximum (measured in ``docs/method.md``).
     variant : str
         Devernay sub-pixel variant: 'ipol' (default, more accurate) or 'seed'.
     vertex : str
@@ -70,7 +77,7 @@ class MeasureParams:
 
     t: float = 30.0
     m: int = 1
-    sigma: float = 1.0
+    sigma: float | None = None
     variant: str = "ipol"
     vertex: str = "gaussian"
     low: float | None = None
@@ -200,6 +207,22 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
                        n_segments=result.n_segments, centres=centres)
 
 
+def edge_blur(pts: Any, traced: list, sigma: float) -> float | None:
+    """The photo's edge blur (Gaussian sigma, px, pre-filter removed) on its traced edges.
+
+    The median over the points of the strongest edges of the profile sigma measured by
+    :func:`calharp.edges.band_points`, less the pre-filter in quadrature; None without edges.
+    """
+    strong = [e for e in traced if e.length_px >= 100]
+    if not strong:
+        return None
+    st = np.concatenate([pts.sigma_px[e.index] for e in strong])
+    st = st[np.isfinite(st)]
+    if len(st) < 20:
+        return None
+    return float(np.sqrt(max(float(np.median(st)) ** 2 - sigma**2, 0.0)))
+
+
 def measure_image(
     image: np.ndarray | str | os.PathLike | ImageData,
     params: MeasureParams | None = None,
@@ -254,11 +277,18 @@ def measure_image(
     tp = TraceParams(max_gap_px=p.lines.max_gap_px, min_length_px=p.lines.min_length_px,
                      border_px=p.lines.border_px)
     mask = band_mask(curves, gray.shape, band_half_width(factor, tp))
-    pts = band_points(gray, mask, sigma=p.sigma, low=p.low, variant=p.variant, vertex=p.vertex)
+    sigma = 1.0 if p.sigma is None else p.sigma
+    pts = band_points(gray, mask, sigma=sigma, low=p.low, variant=p.variant, vertex=p.vertex)
+    traced = trace_all(pts, curves, gray.shape, float(factor), tp)
+    blur = edge_blur(pts, traced, sigma)
+    if p.sigma is None and blur is not None and blur > BLURRED_EDGE_PX:
+        sigma = float(min(3.0, round(4 * blur) / 4))
+        pts = band_points(gray, mask, sigma=sigma, low=p.low, variant=p.variant,
+                          vertex=p.vertex)
+        traced = trace_all(pts, curves, gray.shape, float(factor), tp)
     del mask
     tm["edges"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    traced = trace_all(pts, curves, gray.shape, float(factor), tp)
     high = HIGH_NOISE_FACTOR * pts.noise if p.high is None else p.high
     raw = [RawLine(points=e.points, grad=e.grad, direction=-e.sense * e.curve.axis,
                    length_px=e.length_px, gaps_px=e.gaps_px)

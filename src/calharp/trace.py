@@ -8,9 +8,9 @@ Steps 2 and 3 of the detector (``docs/method.md``):
    the pixels of a harp photo.
 3. **Tracing.** Along each hypothesis, the points whose gradient crosses the band in the
    hypothesis' sense (its edge), and separately those of the opposite sense (the other edge of
-   a thin string, which LSD may not have seen apart), are followed by a robust running median
-   of their offset from the curve in bins along it (:func:`trace_edge`): dust specks, JPEG
-   stair-steps and noise points off the median are left out, weak or blocked stretches are
+   a thin string, which LSD may not have seen apart), are followed by a robust polynomial
+   trend of their offset from the curve (:func:`trace_edge`): dust specks, JPEG
+   stair-steps and noise points off the trend are left out, weak or blocked stretches are
    bridged, and the edge stops where its points stop: the photo's border, the harp's frame,
    an occluder (a gap longer than ``max_gap_px`` cuts the edge). Points go to the first edge
    that takes them, longest hypotheses first, so an edge seen by two hypotheses is traced once.
@@ -24,12 +24,13 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from scipy.ndimage import median_filter
 
 from .edges import BandPoints
 from .strings import EdgeCurve
 
-__all__ = ["TraceParams", "TracedEdge", "band_mask", "trace_edge", "trace_all"]
+__all__ = ["TraceParams", "TracedEdge", "band_mask", "kinks", "trace_edge", "trace_all"]
 
 
 @dataclass(frozen=True)
@@ -41,33 +42,35 @@ class TraceParams:
     band_px : float or None
         Half-width of the band searched around a hypothesis; None: ``3 * work_px + 6``.
     bin_px : float
-        Length of the bins of the running median along the curve.
-    median_bins : int
-        Width of the running median, in bins.
+        Length of the bins along the curve in which the offsets' median is taken.
+    trend_degree : int
+        Degree of the polynomial fitted to the bins' medians: the edge's offset from its
+        hypothesis.
     tol_px : float
-        Smallest distance to the running median at which a point is left out.
+        Smallest distance to the trend at which a point is left out.
     max_gap_px : float
         Longest stretch without points bridged inside one edge.
     min_length_px : float
         Shortest edge kept (sum of the point spacings).
     border_px : float
         Points closer to the photo's border are left out (the blur reaches past it).
+    max_kink_deg : float
+        A direction step of more than this (or 6 robust standard deviations of the line's own
+        jitter) cuts the edge (:func:`kinks`).
     min_strength_frac : float
         Points weaker than this fraction of the strong points of their band (the 90th
         percentile of their gradient norm) are left out.
-    slot_px : float
-        Of the points in one slot of this length along the edge, only the strongest is kept.
     """
 
     band_px: float | None = None
     bin_px: float = 16.0
-    median_bins: int = 7
+    trend_degree: int = 3
     tol_px: float = 1.0
     max_gap_px: float = 250.0
     min_length_px: float = 200.0
     border_px: float = 5.0
     min_strength_frac: float = 0.2
-    slot_px: float = 0.5
+    max_kink_deg: float = 2.0
 
 
 @dataclass
@@ -137,10 +140,10 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
 
     Notes
     -----
-    The offsets' median in bins of ``bin_px`` along the curve, smoothed by a running median
-    over ``median_bins`` occupied bins and interpolated, is the edge's trend; points farther
-    from it than ``max(tol_px, 5 x`` the robust spread of the distances) are dropped, and the
-    trend is computed again from the kept points (twice). A bin counts when it holds at least
+    The offsets' median in bins of ``bin_px`` along the curve, fitted by a polynomial of
+    degree ``trend_degree`` (weighted by the bins' counts), is the edge's trend; points farther
+    from it than ``max(tol_px, 3 x`` the robust spread of the distances) are dropped, and the
+    trend is computed again from the kept points (up to four times). A bin counts when it holds at least
     a quarter of a bin's worth of points, so isolated noise points do not make a trend.
 
     Examples
@@ -162,7 +165,7 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
     s, d = s[order], d[order]
     b = params.bin_px
     keep = np.ones(n, dtype=bool)
-    for _ in range(3):
+    for _ in range(5):
         ss, dd = s[keep], d[keep]
         if len(ss) < 4:
             return []
@@ -174,14 +177,19 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
             return []
         med = _bin_medians(bins, dd, occupied, cnt)
         cen = ss[0] + (occupied + 0.5) * b
-        k = min(params.median_bins, len(med) | 1)
-        trend_b = median_filter(med, size=k, mode="mirror") if k > 1 else med
-        trend = np.interp(s, cen, trend_b)
+        # a string edge is a smooth curve close to its hypothesis: its offset from it is a
+        # low-degree polynomial, which a kink (the edge running into the harp's frame or the
+        # dark ring of vignetting) does not follow
+        deg = int(min(params.trend_degree, max(0, len(med) // 4)))
+        half_span = max(0.5 * (cen[-1] - cen[0]), 1.0)
+        mid = 0.5 * (cen[-1] + cen[0])
+        coef = np.polyfit((cen - mid) / half_span, med, deg, w=np.sqrt(cnt[occupied]))
+        trend = np.polyval(coef, (np.clip(s, cen[0], cen[-1]) - mid) / half_span)
         r = d - trend
         inside = (s >= cen[0] - b) & (s <= cen[-1] + b)
         spread = 1.4826 * float(np.median(np.abs(r[keep & inside]))) if np.any(
             keep & inside) else 0.0
-        new = inside & (np.abs(r) <= max(params.tol_px, 5.0 * spread))
+        new = inside & (np.abs(r) <= max(params.tol_px, 3.0 * spread))
         if np.array_equal(new, keep):
             break
         keep = new
@@ -202,21 +210,93 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
         run = run[first:last]
         if len(run) < 2:
             continue
-        p = np.column_stack([s[run], d[run]])
-        length = float(np.hypot(*np.diff(p, axis=0).T).sum())
-        if length >= params.min_length_px:
-            out.append(order[run])
+        cuts = np.searchsorted(s[run], kinks(s[run], d[run], bin_px=b,
+                                             max_kink_deg=params.max_kink_deg))
+        for piece in np.split(run, cuts):
+            q = np.column_stack([s[piece], d[piece]])
+            if len(q) > 1 and float(np.hypot(*np.diff(q, axis=0).T).sum()) >= params.min_length_px:
+                out.append(order[piece])
     return out
 
 
-def _strongest_per_slot(idx: np.ndarray, s: np.ndarray, strength: np.ndarray,
-                        slot: float) -> np.ndarray:
-    """Of the points ``idx`` at abscissae ``s``, the strongest in each slot of ``slot`` px.
+def kinks(s: np.ndarray, d: np.ndarray, *, bin_px: float = 16.0, window_bins: int = 5,
+          max_kink_deg: float = 2.0) -> np.ndarray:
+    """Abscissae where an edge's direction steps by more than ``max_kink_deg``.
 
-    On a broad (blurred) edge, noise makes several local maxima across the edge at one place
-    along it; the edge is where the gradient is strongest.
+    Parameters
+    ----------
+    s, d : ndarray of shape (N,)
+        Abscissa (increasing) and offset of the edge's points in a curve's frame.
+    bin_px : float, optional
+        The offsets' median is taken in bins of this length.
+    window_bins : int, optional
+        The slopes compared on either side of a bin are taken over this many bins.
+    max_kink_deg : float, optional
+        Smallest step cut.
+
+    Returns
+    -------
+    ndarray
+        The abscissae at which to cut, at most one per run of over-threshold steps.
+
+    Notes
+    -----
+    The slope of the bins' medians over ``window_bins`` bins after each bin is compared with
+    the slope over as many bins before it; the smooth part of this turn (the curvature left by
+    the hypothesis) is removed by a running median over 8 windows, so only steps remain: where
+    a string edge runs into the harp's frame or into another edge at a shallow angle. The
+    medians of 16 px bins do not see JPEG's stair-steps of 8 px, and the threshold is at least
+    6 robust standard deviations of the turn itself, so that noisy edges are not cut.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> s = np.arange(800.0)
+    >>> d = np.where(s < 400, 0.0, 0.1 * (s - 400))
+    >>> [round(float(c)) for c in kinks(s, d)]
+    [408]
     """
-    key = np.floor(s / slot).astype(np.int64)
+    w = int(window_bins)
+    bins = np.floor((s - s[0]) / bin_px).astype(np.int64)
+    nb = int(bins[-1]) + 1 if len(bins) else 0
+    if nb < 4 * w:
+        return np.zeros(0)
+    cnt = np.bincount(bins, minlength=nb)
+    occ = np.flatnonzero(cnt >= 2)
+    if len(occ) < 4 * w:
+        return np.zeros(0)
+    med = _bin_medians(bins, d, occ, cnt)
+    cen = s[0] + (occ + 0.5) * bin_px
+    i = np.arange(w, len(occ) - w)
+    before = np.arctan2(med[i] - med[i - w], cen[i] - cen[i - w])
+    after = np.arctan2(med[i + w] - med[i], cen[i + w] - cen[i])
+    turn = after - before
+    trend = median_filter(turn, size=min(len(turn), 8 * w + 1), mode="nearest")
+    step = np.abs(turn - trend)
+    noise = 1.4826 * float(np.median(step))
+    bad = step > max(np.radians(max_kink_deg), 6.0 * noise)
+    if not np.any(bad):
+        return np.zeros(0)
+    m = np.concatenate([[False], bad, [False]]).astype(np.int8)
+    dm = np.diff(m)
+    starts, ends = np.flatnonzero(dm == 1), np.flatnonzero(dm == -1)
+    return np.array([cen[i[a + int(np.argmax(step[a:b]))]] for a, b in zip(starts, ends,
+                                                                              strict=True)])
+
+
+def _strongest_per_scanline(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray,
+                            strength: np.ndarray) -> np.ndarray:
+    """Of the points ``idx``, the strongest on each scan line (pixel row or column) of the band.
+
+    Devernay's non-maximum suppression compares along x where ``|gx| >= |gy|`` and along y
+    elsewhere; such a row (column) crosses an edge within 45 degrees of the vertical
+    (horizontal) once in the band. On a broad, noisy edge several maxima share a scan line:
+    the edge is the strongest one.
+    """
+    g = grad[idx]
+    horiz = np.abs(g[:, 0]) >= np.abs(g[:, 1])
+    line = np.where(horiz, np.rint(xy[idx, 1]), np.rint(xy[idx, 0])).astype(np.int64)
+    key = line * 2 + horiz
     order = np.lexsort((-strength[idx], key))
     first = np.ones(len(order), dtype=bool)
     first[1:] = key[order][1:] != key[order][:-1]
@@ -285,7 +365,7 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 continue
             if np.count_nonzero(sel) < 2:
                 continue
-            ci = _strongest_per_slot(cand[sel], s[sel], strength, params.slot_px)
+            ci = _strongest_per_scanline(cand[sel], xy, grad, strength)
             ss, dd = curve.frame(xy[ci])
             for run in trace_edge(ss, dd, params):
                 idx = ci[run]
