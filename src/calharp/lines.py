@@ -9,9 +9,9 @@ The edges come whole from :mod:`calharp.trace` (step 3 of the detector). Here:
    string the gradients point away from each other, for a bright one towards each other. Each
    edge takes as partner the nearest such edge, within ``max_string_width_px`` (default 3% of
    the diagonal, at least 20 px), near-parallel over at least half of its samples. With
-   ``string_polarity='auto'`` (default) both readings are tried and the one with the narrower
-   pairs wins: strings are narrower than the gaps between them, dark on a bright sheet or bright
-   on a dark one alike. With ``pairs='auto'`` (default), once two or more strings are found the
+   ``string_polarity='auto'`` (default) both readings are tried: the one that makes clearly
+   more pairs (twice as many) wins, else the one with the narrower pairs: strings are narrower
+   than the gaps between them, dark on a bright sheet or bright on a dark one alike. With ``pairs='auto'`` (default), once two or more strings are found the
    unpaired edges are dropped as clutter (frame, vignetting ring, shadows); ``'require'``
    always drops them, ``'keep'`` never does.
 3. **Numbering** across the frame (left to right for near-vertical strings, top to bottom for
@@ -198,12 +198,14 @@ def pair_lines(lines: list[RawLine], params: LineParams, diag: float) -> str:
         def score(kind: str) -> tuple[int, float]:
             b, w = cand[kind]
             mutual = [i for i in range(n) if b[i] >= 0 and b[b[i]] == i]
-            return len(mutual), float(np.median(w[mutual])) if mutual else np.inf
+            return len(mutual) // 2, float(np.median(w[mutual])) if mutual else np.inf
         nd, wd = score("dark")
         nb, wb = score("bright")
-        # the narrower reading wins when both pair; else the one that pairs more
-        kind = ("dark" if wd <= wb else "bright") if nd >= 2 and nb >= 2 else (
-            "dark" if nd >= nb else "bright")
+        # the reading that pairs clearly more wins; between similar ones, the narrower
+        if nd >= 2 * nb or nb >= 2 * nd:
+            kind = "dark" if nd >= nb else "bright"
+        else:
+            kind = "dark" if wd <= wb else "bright"
     else:
         kind = params.string_polarity
     best = cand[kind][0]

@@ -60,6 +60,9 @@ class TraceParams:
     min_strength_frac : float
         Points weaker than this fraction of the strong points of their band (the 90th
         percentile of their gradient norm) are left out.
+    min_edge_strength_frac : float
+        Edges whose median gradient norm is below this fraction of the band's strongest points
+        (95th percentile, either sense) are left out.
     """
 
     band_px: float | None = None
@@ -70,6 +73,7 @@ class TraceParams:
     min_length_px: float = 200.0
     border_px: float = 5.0
     min_strength_frac: float = 0.2
+    min_edge_strength_frac: float = 0.4
     max_kink_deg: float = 2.0
 
 
@@ -351,6 +355,9 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
         near = (np.abs(d) <= half) & (s >= lo - half) & (s <= hi + half)
         cand, s, d = cand[near], s[near], d[near]
         cos = (grad[cand] @ curve.normal) / gnorm[cand]
+        # the band's strong edges, either sense: a weak structure beside them (inside a broad
+        # string, a shadow) is no edge of its own
+        band_strong = float(np.percentile(strength[cand], 95)) if len(cand) else 0.0
         # LSD orients a segment with the gradient on its left as seen on screen (y down):
         # along -normal. The hypothesis' own edge first, then the opposite one
         for sense in (-1, 1):
@@ -367,9 +374,19 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 continue
             ci = _strongest_per_scanline(cand[sel], xy, grad, strength)
             ss, dd = curve.frame(xy[ci])
+            same = cand[cos * sense >= np.cos(np.radians(45.0))]
+            s_same, d_same = curve.frame(xy[same])
             for run in trace_edge(ss, dd, params):
                 idx = ci[run]
+                if np.median(strength[idx]) < params.min_edge_strength_frac * band_strong:
+                    continue
                 free[idx] = False
+                # the edge also owns the weaker maxima beside it (noise, double maxima of a
+                # broad edge): no other hypothesis may trace them as a second edge
+                sr, dr = ss[run], dd[run]
+                within = (s_same >= sr[0]) & (s_same <= sr[-1])
+                beside = np.abs(d_same - np.interp(s_same, sr, dr)) <= 2.0 * params.tol_px + 1
+                free[same[within & beside]] = False
                 p = xy[idx]
                 steps = np.hypot(*np.diff(p, axis=0).T)
                 gaps = steps > params.bin_px
