@@ -176,77 +176,104 @@ def _find(root: np.ndarray, a: int) -> int:
     return a
 
 
-def _chain(seg: Segments, keep: np.ndarray, params: GroupParams, diag: float,
-           work_px: float) -> list[list[int]]:
-    """Chains of segment indices, in order along their common direction."""
-    idx = np.flatnonzero(keep)
-    k = len(idx)
+def _links(p0: np.ndarray, p1: np.ndarray, d0: np.ndarray, d1: np.ndarray,
+           max_gap: float, params: GroupParams, work_px: float) -> list[list[int]]:
+    """Chains of pieces (start p0, end p1, directions d0 at the start, d1 at the end).
+
+    A piece's end links to another's start when the tests of :func:`group_segments` pass;
+    the cheapest links first, each end once, no cycles. Returns chains of piece indices in
+    order.
+    """
+    k = len(p0)
     if k == 0:
         return []
-    p0, p1 = seg.p0[idx], seg.p1[idx]
-    d = seg.direction[idx]
-    n = np.column_stack([-d[:, 1], d[:, 0]])
-    length = seg.length[idx]
-    cos_tol = np.cos(np.radians(params.max_join_angle_deg))
-    max_gap = params.max_gap_frac * diag
-    ii_l, jj_l, cost_l = [], [], []
-    for a in range(0, k, 256):  # blocks of rows keep the pair arrays small on busy photos
-        r = slice(a, min(k, a + 256))
-        v = p0[None, :, :] - p1[r, None, :]  # from the end of i to the start of j
-        along = np.einsum("ijk,ik->ij", v, d[r])
-        gap = np.hypot(v[..., 0], v[..., 1])
-        lat_i = np.abs(np.einsum("ijk,ik->ij", v, n[r]))
-        lat_j = np.abs(np.einsum("ijk,jk->ij", v, n))
-        tol = work_px + params.join_offset_px + params.join_offset_slope * np.maximum(along, 0)
-        # an overlap is allowed up to half the shorter segment (LSD's pieces of one edge
-        # overlap)
-        overlap = 0.5 * np.minimum(length[r, None], length[None, :])
-        ok = ((d[r] @ d.T >= cos_tol) & (along >= -overlap) & (gap <= max_gap)
-              & (lat_i <= tol) & (lat_j <= tol))
-        # j must start beyond the start of i and end beyond its end
-        ok &= np.einsum("ijk,ik->ij", p1[None, :, :] - p1[r, None, :], d[r]) > 0
-        ok &= np.einsum("ijk,ik->ij", p0[None, :, :] - p0[r, None, :], d[r]) > 0
-        bi, bj = np.nonzero(ok)
-        ok_self = bi + a != bj
-        bi, bj = bi[ok_self], bj[ok_self]
-        ii_l.append(bi + a)
-        jj_l.append(bj)
-        cost_l.append(np.maximum(along[bi, bj], 0.0)
-                      + 10.0 * np.maximum(lat_i[bi, bj], lat_j[bi, bj]))
-    ii, jj, cost = np.concatenate(ii_l), np.concatenate(jj_l), np.concatenate(cost_l)
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(p1).sparse_distance_matrix(cKDTree(p0), max_gap, output_type="ndarray")
+    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    sel = i != j
+    i, j = i[sel], j[sel]
+    n1 = np.column_stack([-d1[:, 1], d1[:, 0]])
+    n0 = np.column_stack([-d0[:, 1], d0[:, 0]])
+    v = p0[j] - p1[i]
+    along = np.einsum("ij,ij->i", v, d1[i])
+    lat_i = np.abs(np.einsum("ij,ij->i", v, n1[i]))
+    lat_j = np.abs(np.einsum("ij,ij->i", v, n0[j]))
+    length = np.hypot(*(p1 - p0).T)
+    tol = work_px + params.join_offset_px + params.join_offset_slope * np.maximum(along, 0.0)
+    overlap = 0.5 * np.minimum(length[i], length[j])
+    ok = ((np.einsum("ij,ij->i", d1[i], d0[j]) >= np.cos(np.radians(params.max_join_angle_deg)))
+          & (along >= -overlap) & (lat_i <= tol) & (lat_j <= tol)
+          & (np.einsum("ij,ij->i", p1[j] - p1[i], d1[i]) > 0)
+          & (np.einsum("ij,ij->i", p0[j] - p0[i], d1[i]) > 0))
+    i, j = i[ok], j[ok]
+    cost = np.maximum(along[ok], 0.0) + 10.0 * np.maximum(lat_i[ok], lat_j[ok])
     order = np.argsort(cost, kind="stable")
     nxt = np.full(k, -1)
     prv = np.full(k, -1)
     root = np.arange(k)
     for q in order:
-        i, j = int(ii[q]), int(jj[q])
-        if nxt[i] >= 0 or prv[j] >= 0:
+        a, b = int(i[q]), int(j[q])
+        if nxt[a] >= 0 or prv[b] >= 0:
             continue
-        ri, rj = _find(root, i), _find(root, j)
-        if ri == rj:
+        ra, rb = _find(root, a), _find(root, b)
+        if ra == rb:
             continue
-        nxt[i], prv[j] = j, i
-        root[ri] = rj
+        nxt[a], prv[b] = b, a
+        root[ra] = rb
     chains = []
-    for i in range(k):
-        if prv[i] >= 0:
+    for a in range(k):
+        if prv[a] >= 0:
             continue
-        c = [i]
+        c = [a]
         while nxt[c[-1]] >= 0:
             c.append(int(nxt[c[-1]]))
-        chains.append([int(idx[x]) for x in c])
+        chains.append(c)
     return chains
 
 
-def _segment_samples(seg: Segments, members: list[int], step: float) -> tuple[np.ndarray, ...]:
-    pts, wts, owner = [], [], []
-    for m in members:
-        n = max(2, int(np.ceil(seg.length[m] / step)) + 1)
-        t = np.linspace(0.0, 1.0, n)[:, None]
-        pts.append(seg.p0[m] + t * (seg.p1[m] - seg.p0[m]))
-        wts.append(np.full(n, seg.length[m] / n))
-        owner.append(np.full(n, m))
-    return np.concatenate(pts), np.concatenate(wts), np.concatenate(owner)
+def _chain(seg: Segments, keep: np.ndarray, params: GroupParams, diag: float,
+           work_px: float) -> list[list[int]]:
+    """Chains of segment indices, in order along their common direction.
+
+    Two passes: segments across short gaps (a crossing, a speck, a JPEG block: up to
+    ``8 work_px + 40`` px), then the resulting chains across long ones (a blocked stretch, up
+    to ``max_gap_frac`` of the diagonal), each chain's end directions taken over its last
+    150 px, so that the number of candidate pairs stays small on busy photos (line grids).
+    """
+    idx = np.flatnonzero(keep)
+    if len(idx) == 0:
+        return []
+    p0, p1 = seg.p0[idx], seg.p1[idx]
+    d = seg.direction[idx]
+    short = _links(p0, p1, d, d, 8.0 * work_px + 40.0, params, work_px)
+    # chain ends and their directions
+    c0, c1, e0, e1 = [], [], [], []
+    for c in short:
+        a, b = c[0], c[-1]
+        c0.append(p0[a])
+        c1.append(p1[b])
+        q0 = next((p1[m] for m in c if np.hypot(*(p1[m] - p0[a])) >= 150.0), p1[b])
+        q1 = next((p0[m] for m in reversed(c) if np.hypot(*(p1[b] - p0[m])) >= 150.0),
+                  p0[a])
+        t0, t1 = q0 - p0[a], p1[b] - q1
+        e0.append(t0 / max(np.hypot(*t0), 1e-12))
+        e1.append(t1 / max(np.hypot(*t1), 1e-12))
+    long = _links(np.array(c0), np.array(c1), np.array(e0), np.array(e1),
+                  params.max_gap_frac * diag, params, work_px)
+    return [[int(idx[m]) for q in chain for m in short[q]] for chain in long]
+
+
+def _segment_samples(seg: Segments, seg_len: np.ndarray, members: list[int], step: float
+                     ) -> tuple[np.ndarray, ...]:
+    """Points every ``step`` px along the member segments, their weights and segments."""
+    m = np.asarray(members)
+    counts = np.maximum(2, np.ceil(seg_len[m] / step).astype(np.int64) + 1)
+    owner = np.repeat(m, counts)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    t = (np.arange(counts.sum()) - np.repeat(first, counts)) / np.repeat(counts - 1, counts)
+    pts = seg.p0[owner] + t[:, None] * (seg.p1[owner] - seg.p0[owner])
+    return pts, np.repeat(seg_len[m] / counts, counts), owner
 
 
 def group_segments(seg: Segments, shape: tuple[int, int], *, work_px: float = 1.0,
@@ -284,15 +311,16 @@ def group_segments(seg: Segments, shape: tuple[int, int], *, work_px: float = 1.
     """
     params = params or GroupParams()
     diag = float(np.hypot(*shape))
-    keep = seg.length >= params.min_segment_px
+    seg_len = seg.length
+    keep = seg_len >= params.min_segment_px
     out = []
     for members in _chain(seg, keep, params, diag, work_px):
         members = list(members)
         for _ in range(3):
-            support = float(seg.length[members].sum())
+            support = float(seg_len[members].sum())
             if support < params.min_curve_px:
                 break
-            pts, wts, owner = _segment_samples(seg, members, max(4.0, work_px))
+            pts, wts, owner = _segment_samples(seg, seg_len, members, max(4.0, work_px))
             curve = fit_curve(pts, weights=wts, support_px=support)
             _s, r = curve.frame(pts)
             tol = 1.5 * work_px + params.join_offset_px
