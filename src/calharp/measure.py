@@ -23,7 +23,7 @@ from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .strings import group_segments
 from .support import detect_segments
-from .trace import TraceParams, band_half_width, band_mask, trace_all
+from .trace import TraceParams, band_half_width, band_mask, edge_mask, trace_all
 
 __all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasure", "NoLinesError",
            "read_journal", "photo_key"]
@@ -282,9 +282,12 @@ def measure_image(
     traced = trace_all(pts, curves, gray.shape, float(factor), tp)
     blur = edge_blur(pts, traced, sigma)
     if p.sigma is None and blur is not None and blur > BLURRED_EDGE_PX:
+        # again with the pre-filter matched to the blur, in thin bands along the edges found
         sigma = float(min(3.0, round(4 * blur) / 4))
-        pts = band_points(gray, mask, sigma=sigma, low=p.low, variant=p.variant,
+        fine = edge_mask(traced, gray.shape, 2.0 * sigma + 4.0)
+        pts = band_points(gray, fine, sigma=sigma, low=p.low, variant=p.variant,
                           vertex=p.vertex)
+        del fine
         traced = trace_all(pts, curves, gray.shape, float(factor), tp)
     del mask
     tm["edges"] = time.perf_counter() - t1

@@ -30,7 +30,8 @@ from scipy.ndimage import median_filter
 from .edges import BandPoints
 from .strings import EdgeCurve
 
-__all__ = ["TraceParams", "TracedEdge", "band_mask", "kinks", "trace_edge", "trace_all"]
+__all__ = ["TraceParams", "TracedEdge", "band_mask", "edge_mask", "kinks", "trace_edge",
+           "trace_all"]
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class TraceParams:
     Attributes
     ----------
     band_px : float or None
-        Half-width of the band searched around a hypothesis; None: ``3 * work_px + 6``.
+        Half-width of the band searched around a hypothesis; None: ``2 * work_px + 4``.
     bin_px : float
         Length of the bins along the curve in which the offsets' median is taken.
     trend_degree : int
@@ -108,7 +109,7 @@ class TracedEdge:
 
 def band_half_width(work_px: float, params: TraceParams) -> float:
     """Half-width of the searched band: the hypothesis' uncertainty plus a thin string."""
-    return params.band_px if params.band_px is not None else 3.0 * work_px + 6.0
+    return params.band_px if params.band_px is not None else 2.0 * work_px + 4.0
 
 
 def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
@@ -120,6 +121,18 @@ def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
         lo, hi = c.extent_in(shape)
         s = np.arange(lo - half_width, hi + half_width + 8.0, 8.0)
         p = c.points(s)
+        pts = np.rint(p * 16).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(mask, [pts], False, 1, thickness=thick, lineType=cv2.LINE_8, shift=4)
+    return mask
+
+
+def edge_mask(edges: list[TracedEdge], shape: tuple[int, int], half_width: float
+              ) -> np.ndarray:
+    """A uint8 mask (1 inside) of thin bands along traced edges (for a second, finer pass)."""
+    mask = np.zeros(shape, dtype=np.uint8)
+    thick = max(1, int(np.ceil(2 * half_width + 1)))
+    for e in edges:
+        p = e.points[:: max(1, len(e.points) // 400)]
         pts = np.rint(p * 16).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(mask, [pts], False, 1, thickness=thick, lineType=cv2.LINE_8, shift=4)
     return mask
@@ -387,13 +400,46 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 within = (s_same >= sr[0]) & (s_same <= sr[-1])
                 beside = np.abs(d_same - np.interp(s_same, sr, dr)) <= 2.0 * params.tol_px + 1
                 free[same[within & beside]] = False
-                p = xy[idx]
-                steps = np.hypot(*np.diff(p, axis=0).T)
-                gaps = steps > params.bin_px
-                out.append(TracedEdge(index=idx, points=p, grad=grad[idx], curve=curve,
-                                      sense=sense, length_px=float(steps[~gaps].sum()),
-                                      gaps_px=float(steps[gaps].sum())))
+                new = _edge(idx, xy, grad, curve, sense, params)
+                host = _same_edge(out, new)
+                if host is None:
+                    out.append(new)
+                else:
+                    # another stretch of an edge already traced (from another hypothesis)
+                    old = out[host]
+                    both = np.concatenate([old.index, idx])
+                    sb, _ = old.curve.frame(xy[both])
+                    out[host] = _edge(both[np.argsort(sb, kind="stable")], xy, grad, old.curve,
+                                      old.sense, params)
     return out
+
+
+def _edge(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray, curve: EdgeCurve, sense: int,
+          params: TraceParams) -> TracedEdge:
+    p = xy[idx]
+    steps = np.hypot(*np.diff(p, axis=0).T)
+    gaps = steps > params.bin_px
+    return TracedEdge(index=idx, points=p, grad=grad[idx], curve=curve, sense=sense,
+                      length_px=float(steps[~gaps].sum()), gaps_px=float(steps[gaps].sum()))
+
+
+def _same_edge(edges: list[TracedEdge], new: TracedEdge, tol_px: float = 1.5) -> int | None:
+    """Index of an already traced edge that ``new`` continues (same edge, another stretch)."""
+    dn = -new.sense * new.curve.axis
+    for k, e in enumerate(edges):
+        if np.dot(-e.sense * e.curve.axis, dn) < 0.95:
+            continue
+        se, de = e.curve.frame(e.points[:: max(1, len(e.points) // 200)])
+        sn, dnn = e.curve.frame(new.points[:: max(1, len(new.points) // 200)])
+        if len(se) < 2 or np.ptp(se) <= 0:
+            continue
+        # the edge's own trend (its hypothesis may be another edge's, off by a px or two)
+        mid, half = 0.5 * (se.max() + se.min()), max(0.5 * np.ptp(se), 1.0)
+        trend = np.polyfit((se - mid) / half, de, min(3, len(se) // 20))
+        sc = (np.clip(sn, se.min(), se.max()) - mid) / half
+        if np.median(np.abs(dnn - np.polyval(trend, sc))) <= tol_px:
+            return k
+    return None
 
 
 class _Cells:
