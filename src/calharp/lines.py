@@ -99,6 +99,8 @@ class RawLine:
         +1 / -1 once numbered.
     gaps_px : float
         Sum of the gaps bridged.
+    blur_px : float or None
+        Edge blur (Gaussian sigma, px) measured on its points.
     """
 
     points: np.ndarray
@@ -108,6 +110,7 @@ class RawLine:
     string: int | None = None
     polarity: int = 0
     gaps_px: float = 0.0
+    blur_px: float | None = None
 
 
 def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:

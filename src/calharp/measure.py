@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from .edges import HIGH_NOISE_FACTOR, band_points
+from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
+from .quality import assess
 from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .strings import group_segments
@@ -58,9 +59,9 @@ class MeasureParams:
         Offset from the three gradient norms: 'gaussian' (default, parabola through their
         logarithms, free of pixel-locking bias) or 'parabola' (Devernay's).
     low, high : float or None
-        Thresholds on the gradient norm (units 0..255 per pixel): edge points need ``low``, a
-        traced edge a median norm of ``high``; automatic from the noise level when None (3 and
-        6 times the noise of a gradient component).
+        Thresholds on the gradient norm (units 0..255 per pixel): edge points need ``low``
+        (automatic when None: 3 times the noise of a gradient component), a traced edge a
+        median norm of ``high`` (none when None: LSD validated the string).
     lsd_scale : float or None
         LSD's working scale relative to the photo, where strings are first found (automatic when
         None: LSD's 0.8 on the photo reduced 4 times from 1.5 Mpx, see
@@ -207,6 +208,13 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
                        n_segments=result.n_segments, centres=centres)
 
 
+def _blur_of(profile: np.ndarray, sigma: float) -> float | None:
+    st = profile[np.isfinite(profile)]
+    if len(st) < 20:
+        return None
+    return float(np.sqrt(max(float(np.median(st)) ** 2 - sigma**2, 0.0)))
+
+
 def edge_blur(pts: Any, traced: list, sigma: float) -> float | None:
     """The photo's edge blur (Gaussian sigma, px, pre-filter removed) on its traced edges.
 
@@ -292,11 +300,20 @@ def measure_image(
     del mask
     tm["edges"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    high = HIGH_NOISE_FACTOR * pts.noise if p.high is None else p.high
+    # LSD validated the strings a contrario and the tracing keeps an edge's strong points:
+    # a floor on the edges' strength only when asked for
+    high = 0.0 if p.high is None else p.high
     raw = [RawLine(points=e.points, grad=e.grad, direction=-e.sense * e.curve.axis,
-                   length_px=e.length_px, gaps_px=e.gaps_px)
+                   length_px=e.length_px, gaps_px=e.gaps_px,
+                   blur_px=_blur_of(pts.sigma_px[e.index], sigma))
            for e in traced if np.median(pts.strength[e.index]) >= high]
     raw_lines, polarity = build_lines(raw, gray.shape, p.lines)
+    blur_of: dict[int, list[float]] = {}
+    for rl in raw_lines:
+        if rl.string is not None and rl.blur_px is not None:
+            blur_of.setdefault(rl.string, []).append(rl.blur_px)
+    quality = assess(gray, raw_lines, blur=blur,
+                     blur_of={k: float(np.mean(v)) for k, v in blur_of.items()})
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:
         raise NoLinesError(
@@ -317,7 +334,8 @@ def measure_image(
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,
                        centres=centres, timings_s=tm, n_edge_points=len(pts),
-                       n_segments=len(segs), string_polarity=polarity)
+                       n_segments=len(segs), string_polarity=polarity, quality=quality,
+                       sigma_px=sigma)
 
 
 def _error_result(item: Any, message: str) -> ImageResult:

@@ -161,6 +161,8 @@ class ImageResult:
     n_segments: int = 0
     centres: list[LineResult] = field(default_factory=list)
     string_polarity: str | None = None
+    quality: Any = None
+    sigma_px: float | None = None
 
     @property
     def centre_summary(self) -> Summary:
@@ -181,6 +183,8 @@ class ImageResult:
             "centres": [ln.to_dict(raw=raw) for ln in self.centres],
             "centre_summary": self.centre_summary.to_dict(),
             "string_polarity": self.string_polarity,
+            "sigma_px": self.sigma_px,
+            "quality": None if self.quality is None else self.quality.to_dict(),
         }
 
 

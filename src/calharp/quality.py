@@ -1,0 +1,305 @@
+"""Photo-quality diagnostics: can the figures of this photo be trusted?
+
+Per photo and per string, each figure with a threshold and a one-line plain-language warning
+when it is crossed (``docs/method.md`` has the measurements behind the thresholds):
+
+``snr``
+    String contrast over the background noise (grey levels). The harp's 0.02 px needs about
+    100 (the 2011 note); below it the edges' noise grows as 1 / SNR.
+``edge_blur_px``
+    Gaussian sigma of the edges' blur in the photo (pre-filter removed), from the three
+    gradient norms around each edge point (:func:`calharp.edges.band_points`).
+``blockiness``
+    JPEG blocking: mean absolute step between neighbouring pixels across 8x8 block borders
+    over the same inside blocks (1 for a photo without blocks).
+``clipped_frac``
+    Fraction of pixels at the darkest or brightest level (saturated): edges there are cut.
+``background_nonuniformity``
+    (brightest - darkest) / brightest of the sheet's brightness over the frame (vignetting,
+    uneven back-light, a shadow).
+``width_variation_px`` (per string)
+    RMS variation of the string's width along it, once its linear trend (the harp's tilt, the
+    lens's magnification) is removed: a twisted or fuzzy string, a speck on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["THRESHOLDS", "Quality", "StringQuality", "assess", "blockiness"]
+
+#: figure -> (threshold, 'min' or 'max': the figure should be at least / at most the threshold)
+THRESHOLDS: dict[str, tuple[float, str]] = {
+    "snr": (100.0, "min"),
+    "edge_blur_px": (1.5, "max"),
+    "blockiness": (1.3, "max"),
+    "clipped_frac": (0.005, "max"),
+    "background_nonuniformity": (0.5, "max"),
+    "width_variation_px": (0.15, "max"),
+}
+
+_WARN = {
+    "snr": "SNR {v:.0f} < {t:.0f}: noisy for sub-pixel work (the harp needs about 100); more "
+           "light on the sheet, lower ISO, or average several frames",
+    "edge_blur_px": "edges blurred (sigma {v:.1f} px > {t:.1f}): check focus, stop down a "
+                    "little, use a tripod and a timer",
+    "blockiness": "JPEG blocking ({v:.2f}x steps at 8x8 borders > {t:.2f}): save at high "
+                  "quality, or use PNG/TIFF/RAW",
+    "clipped_frac": "{p:.1f}% of pixels clipped (> {tp:.1f}%): lower the exposure; edges in "
+                    "saturated areas are cut",
+    "background_nonuniformity": "sheet brightness varies by {p:.0f}% (> {tp:.0f}%): uneven "
+                                "back-light, vignetting or a shadow; light the sheet evenly",
+    "width_variation_px": "width varies by {v:.2f} px along the string (> {t:.2f}): a twisted "
+                          "or fuzzy string, or dust on it",
+}
+
+
+def _check(name: str, value: float | None) -> str | None:
+    if value is None or not np.isfinite(value):
+        return None
+    t, kind = THRESHOLDS[name]
+    bad = value < t if kind == "min" else value > t
+    if not bad:
+        return None
+    return _WARN[name].format(v=value, t=t, p=100 * value, tp=100 * t)
+
+
+@dataclass(frozen=True)
+class StringQuality:
+    """Diagnostics of one string (both edges)."""
+
+    string: int
+    snr: float | None
+    contrast: float | None
+    edge_blur_px: float | None
+    width_px: float | None
+    width_variation_px: float | None
+    clipped_frac: float | None
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"string": self.string, "snr": _r(self.snr), "contrast": _r(self.contrast),
+                "edge_blur_px": _r(self.edge_blur_px), "width_px": _r(self.width_px),
+                "width_variation_px": _r(self.width_variation_px, 4),
+                "clipped_frac": _r(self.clipped_frac, 5), "warnings": list(self.warnings)}
+
+
+@dataclass(frozen=True)
+class Quality:
+    """Diagnostics of one photo; ``warnings`` holds one line per figure that crosses its
+    threshold (photo-wide first, then the strings')."""
+
+    snr: float | None
+    noise: float | None
+    edge_blur_px: float | None
+    blockiness: float | None
+    clipped_frac: float
+    background_nonuniformity: float | None
+    strings: list[StringQuality] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"snr": _r(self.snr), "noise": _r(self.noise, 3),
+                "edge_blur_px": _r(self.edge_blur_px), "blockiness": _r(self.blockiness),
+                "clipped_frac": _r(self.clipped_frac, 5),
+                "background_nonuniformity": _r(self.background_nonuniformity),
+                "thresholds": {k: v[0] for k, v in THRESHOLDS.items()},
+                "warnings": list(self.warnings),
+                "strings": [s.to_dict() for s in self.strings]}
+
+
+def _r(v: float | None, nd: int = 3) -> float | None:
+    return None if v is None or not np.isfinite(v) else round(float(v), nd)
+
+
+def blockiness(gray: np.ndarray, *, step: int = 4) -> float | None:
+    """JPEG blocking: mean |step| across 8x8 block borders over the mean inside blocks.
+
+    Parameters
+    ----------
+    gray : ndarray of shape (M, N)
+    step : int, optional
+        Every ``step``-th row (column) is used.
+
+    Returns
+    -------
+    float or None
+        About 1 without blocks, larger with them (the larger of the horizontal and vertical
+        figures); None on photos smaller than 32 px.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> flat = np.random.default_rng(0).normal(100, 2, (64, 64))
+    >>> blocks = flat + np.kron(np.random.default_rng(1).normal(0, 3, (8, 8)), np.ones((8, 8)))
+    >>> bool(blockiness(flat) < 1.1), bool(blockiness(blocks) > 1.5)
+    (True, True)
+    """
+    g = np.asarray(gray, dtype=np.float32)
+    if min(g.shape) < 32:
+        return None
+    out = []
+    for a in (g[::step], g[:, ::step].T):
+        d = np.abs(np.diff(a, axis=1))
+        phase = np.arange(d.shape[1]) % 8
+        border = d[:, phase == 7].mean()
+        inside = d[:, phase != 7].mean()
+        out.append(float(border / max(inside, 1e-6)))
+    return max(out)
+
+
+def _nonuniformity(gray: np.ndarray) -> float | None:
+    """(brightest - darkest) / brightest of the sheet over blocks of about 1/8 of the frame."""
+    h, w = gray.shape
+    if min(h, w) < 64:
+        return None
+    small = gray[:: max(1, h // 256), :: max(1, w // 256)]
+    by = np.array_split(np.arange(small.shape[0]), 8)
+    bx = np.array_split(np.arange(small.shape[1]), 8)
+    # the sheet is the bright side: a high percentile of each block
+    lev = np.array([[np.percentile(small[np.ix_(r, c)], 90) for c in bx] for r in by])
+    top = float(lev.max())
+    return float((top - lev.min()) / top) if top > 0 else None
+
+
+def _noise(gray: np.ndarray) -> float | None:
+    """Robust pixel noise (grey levels): Immerkaer's mask on every 4th row and column.
+
+    The mixed fourth difference vanishes on flat areas, smooth shading and straight vertical
+    or horizontal edges; exactly flat (clipped, blank) places are left out. Its response to
+    white noise of deviation sigma has deviation 6 sigma.
+    """
+    g = np.asarray(gray, dtype=np.float32)
+    if min(g.shape) < 8:
+        return None
+    rows = g[1:-3:4] - 2.0 * g[2:-2:4] + g[3:-1:4]
+    probe = np.abs(rows[:, 1:-3:4] - 2.0 * rows[:, 2:-2:4] + rows[:, 3:-1:4])
+    probe = probe[probe > 1e-3]
+    return float(1.4826 * np.median(probe) / 6.0) if probe.size else None
+
+
+def _sample(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    h, w = gray.shape
+    c = np.clip(np.rint(pts[:, 0]).astype(np.int64), 0, w - 1)
+    r = np.clip(np.rint(pts[:, 1]).astype(np.int64), 0, h - 1)
+    return gray[r, c].astype(np.float64)
+
+
+def _binned(s: np.ndarray, v: np.ndarray, starts: np.ndarray, size: float = 64.0
+            ) -> np.ndarray:
+    """Median of ``v`` in the bins [start, start + size) of ``s`` (NaN when empty)."""
+    out = np.full(len(starts), np.nan)
+    k = np.floor((s - starts[0]) / size).astype(np.int64)
+    for i in range(len(starts)):
+        sel = v[k == i]
+        if len(sel):
+            out[i] = np.median(sel)
+    return out
+
+
+def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise: float | None,
+            clipped: np.ndarray | None) -> StringQuality:
+    """Diagnostics of string ``k`` from its two edges ``a`` and ``b`` (RawLine-like)."""
+    from .straightness import tls_fit
+
+    fa = tls_fit(a.points[:: max(1, len(a.points) // 500)])
+    sa, pa = (a.points - fa.centroid) @ fa.direction, (a.points - fa.centroid) @ fa.normal
+    sb, pb = (b.points - fa.centroid) @ fa.direction, (b.points - fa.centroid) @ fa.normal
+    lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
+    width = wvar = snr = contrast = clip = None
+    if hi - lo > 64:
+        edges_s = np.arange(lo, hi, 64.0)
+        oa, ob = np.argsort(sa), np.argsort(sb)
+        # the width in bins of 64 px: medians of each edge's offsets, so that detection noise
+        # does not pass for a width that varies
+        ya = _binned(sa, pa, edges_s)
+        yb = _binned(sb, pb, edges_s)
+        wid = np.abs(yb - ya)
+        wid = wid[np.isfinite(wid)]
+        edges_s = edges_s[np.isfinite(np.abs(yb - ya))]
+        width = float(np.median(wid))
+        if len(wid) >= 6:
+            u = (edges_s - edges_s.mean()) / max(np.ptp(edges_s), 1.0)
+            res = wid - np.polyval(np.polyfit(u, wid, 1), u)
+            wvar = float(np.sqrt(np.mean(res**2)))
+        s = np.arange(lo, hi, 2.0)
+        ya = np.interp(s, sa[oa], pa[oa])
+        yb = np.interp(s, sb[ob], pb[ob])
+        mid = 0.5 * (ya + yb)
+        half = 0.5 * np.abs(yb - ya)
+        reach = half + 3.0 * (blur or 1.0) + 3.0
+        sgn = np.sign(np.median(yb - ya))
+
+        def at(off: np.ndarray) -> np.ndarray:
+            return fa.centroid + s[:, None] * fa.direction + off[:, None] * fa.normal
+
+        inside = _sample(gray, at(mid))
+        outside = np.concatenate([_sample(gray, at(mid - sgn * reach)),
+                                  _sample(gray, at(mid + sgn * reach))])
+        contrast = float(abs(np.median(outside) - np.median(inside)))
+        if noise:
+            snr = contrast / noise
+        if clipped is not None:
+            clip = float(np.mean(np.concatenate([_sample(clipped, at(mid)),
+                                                 _sample(clipped, at(mid + sgn * reach)),
+                                                 _sample(clipped, at(mid - sgn * reach))])))
+    sq = dict(snr=snr, edge_blur_px=blur, width_variation_px=wvar, clipped_frac=clip)
+    warnings = [w for n, v in sq.items() if (w := _check(n, v)) is not None]
+    return StringQuality(string=k, snr=snr, contrast=contrast, edge_blur_px=blur,
+                         width_px=width, width_variation_px=wvar, clipped_frac=clip,
+                         warnings=warnings)
+
+
+def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | None = None,
+           blur: float | None = None) -> Quality:
+    """Diagnostics of a photo and of its strings.
+
+    Parameters
+    ----------
+    gray : ndarray of shape (M, N)
+        The photo, grey levels 0..255.
+    lines : list of RawLine
+        Its measured edges, with ``string`` and ``polarity`` set.
+    blur_of : dict, optional
+        Edge blur (px) of each string.
+    blur : float, optional
+        Edge blur of the photo.
+
+    Returns
+    -------
+    Quality
+    """
+    noise = _noise(gray)
+    lo, hi = float(gray.min()), float(gray.max())
+    clipped_map = None
+    clipped = 0.0
+    if hi >= 254.5 or lo <= 0.5:
+        clipped_map = ((gray >= 254.5) | (gray <= 0.5)).astype(np.uint8)
+        clipped = float(clipped_map[::2, ::2].mean())
+    block = blockiness(gray)
+    nonu = _nonuniformity(gray)
+    strings = []
+    by: dict[int, dict[int, Any]] = {}
+    for ln in lines:
+        if ln.string is not None:
+            cur = by.setdefault(ln.string, {})
+            if ln.polarity not in cur or ln.length_px > cur[ln.polarity].length_px:
+                cur[ln.polarity] = ln
+    for k in sorted(by):
+        if set(by[k]) == {-1, 1}:
+            strings.append(_string(gray, k, by[k][1], by[k][-1],
+                                   (blur_of or {}).get(k, blur), noise, clipped_map))
+    snrs = [s.snr for s in strings if s.snr is not None]
+    snr = float(np.median(snrs)) if snrs else None
+    figs = dict(snr=snr, edge_blur_px=blur, blockiness=block, clipped_frac=clipped,
+                background_nonuniformity=nonu)
+    warnings = [w for n, v in figs.items() if (w := _check(n, v)) is not None]
+    for s in strings:
+        warnings += [f"string {s.string}: {w}" for w in s.warnings
+                     if w.split(" ")[0] not in {"SNR", "edges"}]
+    return Quality(snr=snr, noise=noise, edge_blur_px=blur, blockiness=block,
+                   clipped_frac=clipped, background_nonuniformity=nonu, strings=strings,
+                   warnings=warnings)
