@@ -243,9 +243,10 @@ def number_strings(lines: list[RawLine]) -> None:
         return
     cen = {s: np.mean([ln.points.mean(axis=0) for ln in lines if ln.string == s], axis=0)
            for s in ids}
-    dirs = np.array([ln.direction if ln.direction[1] >= 0 else -ln.direction for ln in lines])
-    d = dirs.mean(axis=0)
-    normal = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-12)
+    # the mean axis of the lines, modulo 180 degrees (doubled angles)
+    ang = np.array([np.arctan2(ln.direction[1], ln.direction[0]) for ln in lines])
+    mean = 0.5 * np.arctan2(np.sin(2 * ang).sum(), np.cos(2 * ang).sum())
+    normal = np.array([-np.sin(mean), np.cos(mean)])
     if normal[int(np.argmax(np.abs(normal)))] < 0:
         normal = -normal
     order = sorted(ids, key=lambda s: float(cen[s] @ normal))

@@ -107,6 +107,15 @@ def print_table(result, file=None) -> None:
             print(f"  {c.n_lines} string centre lines: pooled RMS {fmt(c.rms_px)} px, "
                   f"mean line RMS {fmt(c.mean_line_rms_px)} px, d_max {fmt(c.d_max_px)} px",
                   file=file)
+        q = getattr(im, "quality", None)
+        if q is not None:
+            print(f"  photo: SNR {fmt(q.snr, 0)}, edge blur {fmt(q.edge_blur_px, 2)} px, "
+                  f"JPEG blocking {fmt(q.blockiness, 2)}, clipped {100 * q.clipped_frac:.2f}%, "
+                  f"sheet non-uniformity {fmt(q.background_nonuniformity, 2)}"
+                  + (f"; {im.string_polarity} strings" if im.string_polarity else ""),
+                  file=file)
+            for w in q.warnings:
+                print(f"  WARNING: {w}", file=file)
     s = result.summary
     n, n_ok = len(result.images), len(result.images) - result.n_failed
     failed = f" ({result.n_failed} failed)" if result.n_failed else ""

@@ -51,8 +51,9 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
                         "(default: 30; 1 = no smoothing)")
     p.add_argument("-m", "--oversample", type=int, default=1, metavar="M",
                    help="re-sampling step = mean point spacing / M (default: 1)")
-    p.add_argument("--sigma", type=float, default=1.0,
-                   help="Gaussian pre-filter of the edge detector, px (default: 1.0)")
+    p.add_argument("--sigma", type=positive_float, default=None,
+                   help="Gaussian pre-filter of the edge detector, px (default: automatic, "
+                        "1.0, or the photo's edge blur when it exceeds 1.5 px)")
     p.add_argument("--variant", choices=("ipol", "seed"), default="ipol",
                    help="Devernay sub-pixel variant (default: ipol, the more accurate; "
                         "docs/devernay.md)")
@@ -60,20 +61,24 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
                    help="sub-pixel offset from the three gradient norms: parabola through their "
                         "logarithms (gaussian, default: no pixel-locking bias) or through the "
                         "norms (parabola, Devernay's)")
-    p.add_argument("--low", type=float, help="low hysteresis threshold on the gradient norm, "
+    p.add_argument("--low", type=float, help="threshold on the gradient norm of edge points, "
                    "0..255 units per px (default: automatic from the noise)")
-    p.add_argument("--high", type=float, help="high hysteresis threshold (default: automatic)")
+    p.add_argument("--high", type=float, help="least median gradient norm of a traced edge "
+                   "(default: none; LSD validates the strings)")
     p.add_argument("--min-length", type=positive_float, default=200.0, metavar="PX",
                    help="shortest line kept, px of edge chain (default: 200)")
-    p.add_argument("--max-gap", type=float, default=60.0, metavar="PX",
-                   help="largest gap bridged when joining pieces of one line (default: 60)")
+    p.add_argument("--max-gap", type=float, default=250.0, metavar="PX",
+                   help="longest stretch without edge points bridged inside one line "
+                        "(default: 250); a longer one ends the line")
     p.add_argument("--pairs", choices=("auto", "require", "keep"), default="auto",
                    help="lines not paired into a string: dropped once 2 strings are found "
                         "(auto, default), always dropped (require), or kept (keep)")
-    p.add_argument("--strings", choices=("dark", "bright"), default="dark",
-                   help="strings darker (default) or brighter than the background")
+    p.add_argument("--strings", choices=("auto", "dark", "bright"), default="auto",
+                   help="strings darker or brighter than the sheet (default: auto, read from "
+                        "the photo: the reading with the narrower pairs)")
     p.add_argument("--lsd-scale", type=positive_float,
-                   help="LSD working scale (default: automatic, 0.5 down to 0.35 on big photos)")
+                   help="LSD working scale, where strings are first found (default: "
+                        "automatic, 0.8 on the photo reduced 4 times from 1.5 Mpx)")
     p.add_argument("--channel", choices=("luminance", "r", "g", "b"),
                    help="colour channel to measure (default: luminance)")
     p.add_argument("--max-pixels", type=float, default=120e6, metavar="N",

@@ -1,0 +1,71 @@
+"""Photo-quality diagnostics: each flags its fault and passes a clean photo."""
+
+import numpy as np
+import pytest
+
+from calharp import measure_image
+from calharp.quality import THRESHOLDS, blockiness
+from calharp.synth import degrade_photo, render_harp
+
+BASE = dict(width=1600, height=1200, n_strings=10, angle_deg=10, contrast=100, seed=1)
+
+
+def _clean(**kw):
+    return render_harp(**{**BASE, "noise": 0.5, **kw}).image
+
+
+PHOTOS = {
+    "clean": lambda: _clean(),
+    "snr7": lambda: _clean(contrast=40, noise=6, blur=3, string_width_px=8),
+    "blurred": lambda: _clean(blur=2.5, string_width_px=8),
+    "blocky": lambda: degrade_photo(_clean(), jpeg_quality=25, resave_quality=90),
+    "clipped": lambda: np.clip(_clean().astype(float) * 1.4, 0, 255).astype(np.uint8),
+    "shadowed": lambda: degrade_photo(_clean(), gradient=0.6),
+}
+FLAG = {"snr7": ("snr", "SNR"), "blurred": ("edge_blur_px", "blurred"),
+        "blocky": ("blockiness", "JPEG"), "clipped": ("clipped_frac", "clipped"),
+        "shadowed": ("background_nonuniformity", "brightness")}
+
+
+@pytest.fixture(scope="module")
+def results():
+    return {k: measure_image(f()) for k, f in PHOTOS.items()}
+
+
+def test_clean_photo_passes(results):
+    q = results["clean"].quality
+    assert q.warnings == []
+    assert q.snr > THRESHOLDS["snr"][0]
+    assert q.edge_blur_px < THRESHOLDS["edge_blur_px"][0]
+    assert q.blockiness < 1.1 and q.clipped_frac == 0
+    assert len(q.strings) == 10 and all(s.warnings == [] for s in q.strings)
+    d = results["clean"].to_dict()["quality"]
+    assert d["warnings"] == [] and len(d["strings"]) == 10
+
+
+@pytest.mark.parametrize("case", sorted(FLAG))
+def test_each_fault_is_flagged(results, case):
+    figure, word = FLAG[case]
+    q = results[case].quality
+    value = getattr(q, figure)
+    t, kind = THRESHOLDS[figure]
+    assert (value < t) if kind == "min" else (value > t)
+    assert any(word in w for w in q.warnings), q.warnings
+    # only what is wrong is flagged (the blurred photo is not noisy, etc.)
+    others = [w for w in q.warnings if word not in w and not w.startswith("string")]
+    assert others == [] or case in ("snr7",), others
+
+
+def test_snr_of_a_clean_photo_is_about_right(results):
+    # contrast about 94 (a 4 px string does not reach full depth), noise 0.5 + quantisation
+    q = results["clean"].quality
+    assert 100 < q.snr < 250
+    assert 0.4 < q.noise < 0.9
+
+
+def test_blockiness_reads_blocks():
+    rng = np.random.default_rng(0)
+    flat = rng.normal(100, 2, (64, 64))
+    blocks = flat + np.kron(rng.normal(0, 3, (8, 8)), np.ones((8, 8)))
+    assert blockiness(flat) < 1.1 < 1.5 < blockiness(blocks)
+    assert blockiness(np.zeros((10, 10))) is None
