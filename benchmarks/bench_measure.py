@@ -1,20 +1,22 @@
-"""Speed and memory of ``calharp measure``, as ratios to OpenCV's LSD alone in the same run.
+"""Speed and memory of ``calharp measure``, as ratios to OpenCV's LSD in the same run.
 
 Usage::
 
-    python benchmarks/bench_measure.py [--repeat 5] [--memory]
+    python benchmarks/bench_measure.py [--repeat 3] [--memory] [--scaling] [--hard]
 
-Renders an 8 Mpx synthetic harp (3504 x 2336, 40 px barrel, SNR 100), then times, median of
-``--repeat`` runs each, in this one process:
+Baseline: OpenCV's LSD (``cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)``, its defaults) on
+the full-resolution 8-bit photo, decoding excluded; ``calharp.measure_image`` runs on the JPEG
+file, decoding included, median of ``--repeat`` runs each, in this one process:
 
-- OpenCV's LSD alone (``cv2.createLineSegmentDetector()`` with its defaults) on the 8-bit image;
-- ``calharp.measure_image`` on the same array (edges, LSD support, lines, smoothing, figures);
-- the same from the PNG file on disk (decoding included), as ``calharp measure`` runs it.
+- a clean 10 Mpx harp (3888 x 2592, 16 strings 7 px wide, 40 px barrel, SNR 100, JPEG q95);
+- a hard 10 Mpx harp (blur 2, noise 3, vignetting 0.4, 20% back-light gradient, 400 dust
+  specks, JPEG q25 re-saved at q90).
 
-It prints each time and the ratio to LSD (target <= 1.5). With ``--memory`` it also measures
-the peak resident memory of one ``measure_image`` of a 24 Mpx harp PNG (6000 x 4000) in a fresh
-subprocess (rendered by another one), and how much of it the measurement added to the process
-after its imports (target <= 1.5 GB).
+Target: ratio <= 1.0 on both. ``--memory``: peak resident memory of one measurement of a
+10 Mpx and a 24 Mpx JPEG, each in a fresh process (targets 500 MB and 1.2 GB).
+``--scaling``: time against pixel count (2, 8, 24 Mpx) and against the number of strings.
+``--hard``: the hard synthetic photos of the tests at all four angles (3, 38, 97, 141) and the
+three cases, with edges found whole and the straightness error.
 """
 
 from __future__ import annotations
@@ -40,66 +42,131 @@ def _median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-_RENDER_CHILD = r"""
-import sys, cv2
-from calharp.synth import render_harp
-harp = render_harp(6000, 4000, n_strings=24, corner_shift_px=-60, noise=1.0, seed=1)
-cv2.imwrite(sys.argv[1], harp.image)
-"""
+def _photo(width: int, height: int, n_strings: int, hard: bool, seed: int = 1):
+    from calharp.synth import degrade_photo, render_harp
+
+    width_px = 7.0 * width / 3888
+    if hard:
+        harp = render_harp(width, height, n_strings=n_strings, string_width_px=width_px,
+                           corner_shift_px=-40, blur=2.0, noise=3.0, contrast=100,
+                           vignetting=0.4, angle_deg=5, seed=seed)
+        img = degrade_photo(harp.image, gradient=0.2, n_dust=int(400 * width * height / 1e7),
+                            jpeg_quality=25, resave_quality=90, seed=seed)
+        return img, 90
+    harp = render_harp(width, height, n_strings=n_strings, string_width_px=width_px,
+                       corner_shift_px=-40, noise=1.0, contrast=100, angle_deg=5, seed=seed)
+    return harp.image, 95
+
+
+def _write_jpeg(path: Path, img, quality: int) -> None:
+    cv2.imwrite(str(path), img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+
 
 _MEM_CHILD = r"""
-import json, resource, sys
-import calharp, cv2, numpy, scipy, matplotlib  # imports before the baseline
+import json, sys
+import calharp, cv2, numpy, scipy  # imports before the baseline
 from calharp import measure_image
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+def hwm():  # peak resident memory of this process (VmHWM; ru_maxrss counts the fork's)
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+
+base = hwm()
 res = measure_image(sys.argv[1])
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"base_mb": base / 1024, "peak_mb": peak / 1024, "lines": len(res.lines)}))
+print(json.dumps({"base_mb": base, "peak_mb": hwm(), "lines": len(res.lines)}))
 """
+
+
+def speed(repeat: int) -> None:
+    from calharp import measure_image
+
+    print("| photo (3888 x 2592 JPEG) | lines | OpenCV LSD (s) | calharp measure, decoding "
+          "included (s) | ratio | calharp stages (s) |")
+    print("|---|---|---|---|---|---|")
+    for hard in (False, True):
+        img, q = _photo(3888, 2592, 16, hard)
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "harp.jpg"
+            _write_jpeg(path, img, q)
+            gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+            lsd.detect(gray)
+            measure_image(path)
+            t_lsd = _median_time(lambda: lsd.detect(gray), repeat)
+            t_cal = _median_time(lambda: measure_image(path), repeat)
+            res = measure_image(path)
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in res.timings_s.items() if k != "total")
+        print(f"| {'hard' if hard else 'clean'} | {len(res.lines)} | {t_lsd:.3f} | {t_cal:.3f} "
+              f"| {t_cal / t_lsd:.2f} | {stages} |")
+
+
+def memory() -> None:
+    for w, h in ((3888, 2592), (6000, 4000)):
+        img, q = _photo(w, h, 16, True)
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "harp.jpg"
+            _write_jpeg(path, img, q)
+            del img
+            out = subprocess.run([sys.executable, "-c", _MEM_CHILD, str(path)],
+                                 capture_output=True, text=True, check=True).stdout
+        m = json.loads(out.strip().splitlines()[-1])
+        print(f"{w}x{h} ({w * h / 1e6:.0f} Mpx) hard JPEG, {m['lines']} lines: peak RSS "
+              f"{m['peak_mb']:.0f} MB ({m['peak_mb'] - m['base_mb']:.0f} MB above the "
+              "process after its imports)")
+
+
+def scaling(repeat: int) -> None:
+    from calharp import measure_image
+
+    print("| photo | strings | Mpx | OpenCV LSD (s) | calharp (s) | ratio |")
+    print("|---|---|---|---|---|---|")
+    rows = [(1732, 1155, 16), (3464, 2309, 16), (6000, 4000, 16), (3464, 2309, 8),
+            (3464, 2309, 32)]
+    for w, h, n in rows:
+        img, q = _photo(w, h, n, True)
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "harp.jpg"
+            _write_jpeg(path, img, q)
+            gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+            t_lsd = _median_time(lambda: lsd.detect(gray), repeat)
+            t_cal = _median_time(lambda: measure_image(path), repeat)
+        print(f"| hard JPEG {w}x{h} | {n} | {w * h / 1e6:.1f} | {t_lsd:.3f} | {t_cal:.3f} | "
+              f"{t_cal / t_lsd:.2f} |")
+
+
+def hard_cases() -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_hard import CASES, hard_photo, score
+
+    from calharp import measure_image
+
+    print("| case | angle | edges >= half the frame | found whole (one line, >= 90%) | "
+          "long lines off-string | mean abs(measured - true) px |")
+    print("|---|---|---|---|---|---|")
+    for case in CASES:
+        for angle in (3, 38, 97, 141):
+            harp, image = hard_photo(case, angle, seed=angle)
+            need, whole, off, err = score(harp, measure_image(image))
+            print(f"| {case} | {angle} | {need} | {whole} | {off} | {err:.4f} |")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=5, help="runs per timing (default: 5)")
-    ap.add_argument("--memory", action="store_true", help="also measure peak memory on 24 Mpx")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (default: 3)")
+    ap.add_argument("--memory", action="store_true", help="peak memory at 10 and 24 Mpx")
+    ap.add_argument("--scaling", action="store_true", help="time vs pixels and strings")
+    ap.add_argument("--hard", action="store_true", help="the hard synthetic photos, all angles")
     a = ap.parse_args(argv)
-
-    from calharp import measure_image
-    from calharp.synth import render_harp
-
-    harp = render_harp(3504, 2336, n_strings=20, corner_shift_px=-40, contrast=100, noise=1.0,
-                       seed=1)
-    img = harp.image
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "harp8mpx.png"
-        cv2.imwrite(str(path), img)
-        lsd = cv2.createLineSegmentDetector()
-        lsd.detect(img)  # warm-up
-        measure_image(img)
-        t_lsd = _median_time(lambda: lsd.detect(img), a.repeat)
-        t_arr = _median_time(lambda: measure_image(img), a.repeat)
-        t_file = _median_time(lambda: measure_image(path), a.repeat)
-        res = measure_image(img)
-    print(f"8 Mpx synthetic harp 3504x2336, {len(res.lines)} lines, median of {a.repeat}")
-    print("| what | time (s) | ratio to OpenCV LSD |")
-    print("|---|---|---|")
-    print(f"| OpenCV LSD alone (defaults) | {t_lsd:.3f} | 1.00 |")
-    print(f"| calharp measure_image (array) | {t_arr:.3f} | {t_arr / t_lsd:.2f} |")
-    print(f"| calharp measure_image (PNG file, decoding included) | {t_file:.3f} | "
-          f"{t_file / t_lsd:.2f} |")
-    stages = res.timings_s
-    print("stages (s): " + ", ".join(f"{k} {v:.3f}" for k, v in stages.items()))
+    speed(a.repeat)
     if a.memory:
-        with tempfile.TemporaryDirectory() as d:
-            big = str(Path(d) / "harp24mpx.png")
-            subprocess.run([sys.executable, "-c", _RENDER_CHILD, big], check=True)
-            out = subprocess.run([sys.executable, "-c", _MEM_CHILD, big], capture_output=True,
-                                 text=True, check=True).stdout
-        m = json.loads(out.strip().splitlines()[-1])
-        print(f"24 Mpx PNG (6000x4000, {m['lines']} lines) measured in a fresh process: peak "
-              f"RSS {m['peak_mb']:.0f} MB, {m['peak_mb'] - m['base_mb']:.0f} MB above the "
-              "process after its imports (target 1500 MB)")
+        memory()
+    if a.scaling:
+        scaling(a.repeat)
+    if a.hard:
+        hard_cases()
     return 0
 
 

@@ -24,7 +24,14 @@ from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .strings import group_segments
 from .support import detect_segments
-from .trace import TraceParams, band_half_width, band_mask, edge_mask, trace_all
+from .trace import (
+    TraceParams,
+    band_half_width,
+    band_mask,
+    sample_tiles,
+    strong_blur,
+    trace_all,
+)
 
 __all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasure", "NoLinesError",
            "read_journal", "photo_key"]
@@ -286,17 +293,19 @@ def measure_image(
                      border_px=p.lines.border_px)
     mask = band_mask(curves, gray.shape, band_half_width(factor, tp))
     sigma = 1.0 if p.sigma is None else p.sigma
+    blur = None
+    if p.sigma is None:
+        # the edges' blur, from a sample of the bands' tiles: a pre-filter matched to a broad
+        # edge keeps the noise from moving its maximum
+        probe = band_points(gray, sample_tiles(mask), sigma=sigma, low=p.low,
+                            variant=p.variant, vertex=p.vertex)
+        blur = strong_blur(probe.sigma_px, probe.strength, sigma)
+        if blur is not None and blur > BLURRED_EDGE_PX:
+            sigma = float(min(3.0, round(4 * blur) / 4))
     pts = band_points(gray, mask, sigma=sigma, low=p.low, variant=p.variant, vertex=p.vertex)
     traced = trace_all(pts, curves, gray.shape, float(factor), tp)
-    blur = edge_blur(pts, traced, sigma)
-    if p.sigma is None and blur is not None and blur > BLURRED_EDGE_PX:
-        # again with the pre-filter matched to the blur, in thin bands along the edges found
-        sigma = float(min(3.0, round(4 * blur) / 4))
-        fine = edge_mask(traced, gray.shape, 2.0 * sigma + 4.0)
-        pts = band_points(gray, fine, sigma=sigma, low=p.low, variant=p.variant,
-                          vertex=p.vertex)
-        del fine
-        traced = trace_all(pts, curves, gray.shape, float(factor), tp)
+    measured_blur = edge_blur(pts, traced, sigma)
+    blur = measured_blur if measured_blur is not None else blur
     del mask
     tm["edges"] = time.perf_counter() - t1
     t1 = time.perf_counter()

@@ -30,8 +30,8 @@ from scipy.ndimage import median_filter
 from .edges import BandPoints
 from .strings import EdgeCurve
 
-__all__ = ["TraceParams", "TracedEdge", "band_mask", "edge_mask", "kinks", "trace_edge",
-           "trace_all"]
+__all__ = ["TraceParams", "TracedEdge", "band_mask", "edge_mask", "kinks", "sample_tiles",
+           "strong_blur", "trace_edge", "trace_all"]
 
 
 @dataclass(frozen=True)
@@ -124,6 +124,35 @@ def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
         pts = np.rint(p * 16).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(mask, [pts], False, 1, thickness=thick, lineType=cv2.LINE_8, shift=4)
     return mask
+
+
+def sample_tiles(mask: np.ndarray, *, tile: int = 32, every: int = 8) -> np.ndarray:
+    """The mask kept in one tile of ``tile`` px out of ``every``, spread over the frame.
+
+    A tile (ty, tx) is kept when ``(7 ty + 3 tx) % every == 0``: every string, whatever its
+    angle, crosses kept tiles all along its length.
+    """
+    h, w = mask.shape
+    ty = (np.arange(h) // tile)[:, None]
+    tx = (np.arange(w) // tile)[None, :]
+    keep = ((7 * ty + 3 * tx) % every == 0)
+    return (mask * keep).astype(np.uint8)
+
+
+def strong_blur(profile_sigma: np.ndarray, strength: np.ndarray, sigma: float
+                ) -> float | None:
+    """Edge blur (pre-filter removed) from the profile sigma of the strongest points.
+
+    The points above half of the 95th percentile of the strength are edge points (noise maxima
+    are weak); None with fewer than 50 of them.
+    """
+    if len(strength) == 0:
+        return None
+    strong = strength >= 0.5 * np.percentile(strength, 95)
+    st = profile_sigma[strong & np.isfinite(profile_sigma)]
+    if len(st) < 50:
+        return None
+    return float(np.sqrt(max(float(np.median(st)) ** 2 - sigma**2, 0.0)))
 
 
 def edge_mask(edges: list[TracedEdge], shape: tuple[int, int], half_width: float
@@ -426,8 +455,13 @@ def _edge(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray, curve: EdgeCurve, s
 def _same_edge(edges: list[TracedEdge], new: TracedEdge, tol_px: float = 1.5) -> int | None:
     """Index of an already traced edge that ``new`` continues (same edge, another stretch)."""
     dn = -new.sense * new.curve.axis
+    probe = new.points[np.linspace(0, len(new.points) - 1, 5).astype(np.int64)]
     for k, e in enumerate(edges):
         if np.dot(-e.sense * e.curve.axis, dn) < 0.95:
+            continue
+        # cheap first look: is the new edge anywhere near this one's hypothesis?
+        if np.min(np.abs(e.curve.frame(probe)[1] - np.median(e.curve.frame(
+                e.points[:: max(1, len(e.points) // 20)])[1]))) > 20.0:
             continue
         se, de = e.curve.frame(e.points[:: max(1, len(e.points) // 200)])
         sn, dnn = e.curve.frame(new.points[:: max(1, len(new.points) // 200)])
