@@ -93,8 +93,8 @@ def speed(repeat: int) -> None:
             lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
             lsd.detect(gray)
             measure_image(path)
-            t_lsd = _median_time(lambda: lsd.detect(gray), repeat)
-            t_cal = _median_time(lambda: measure_image(path), repeat)
+            t_lsd = _median_time(lambda lsd=lsd, gray=gray: lsd.detect(gray), repeat)
+            t_cal = _median_time(lambda path=path: measure_image(path), repeat)
             res = measure_image(path)
         stages = ", ".join(f"{k} {v:.2f}" for k, v in res.timings_s.items() if k != "total")
         print(f"| {'hard' if hard else 'clean'} | {len(res.lines)} | {t_lsd:.3f} | {t_cal:.3f} "
@@ -130,8 +130,8 @@ def scaling(repeat: int) -> None:
             _write_jpeg(path, img, q)
             gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
-            t_lsd = _median_time(lambda: lsd.detect(gray), repeat)
-            t_cal = _median_time(lambda: measure_image(path), repeat)
+            t_lsd = _median_time(lambda lsd=lsd, gray=gray: lsd.detect(gray), repeat)
+            t_cal = _median_time(lambda path=path: measure_image(path), repeat)
         print(f"| hard JPEG {w}x{h} | {n} | {w * h / 1e6:.1f} | {t_lsd:.3f} | {t_cal:.3f} | "
               f"{t_cal / t_lsd:.2f} |")
 

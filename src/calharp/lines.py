@@ -11,9 +11,10 @@ The edges come whole from :mod:`calharp.trace` (step 3 of the detector). Here:
    the diagonal, at least 20 px), near-parallel over at least half of its samples. With
    ``string_polarity='auto'`` (default) both readings are tried: the one that makes clearly
    more pairs (twice as many) wins, else the one with the narrower pairs: strings are narrower
-   than the gaps between them, dark on a bright sheet or bright on a dark one alike. With ``pairs='auto'`` (default), once two or more strings are found the
-   unpaired edges are dropped as clutter (frame, vignetting ring, shadows); ``'require'``
-   always drops them, ``'keep'`` never does.
+   than the gaps between them, dark on a bright sheet or bright on a dark one alike. With
+   ``pairs='auto'`` (default), once two or more strings are found the unpaired edges are
+   dropped as clutter (frame, vignetting ring, shadows); ``'require'`` always drops them,
+   ``'keep'`` never does.
 3. **Numbering** across the frame (left to right for near-vertical strings, top to bottom for
    near-horizontal ones) and **polarity**: the sign of cross(direction, gradient) against the
    direction of the string's longest edge, so the two edges of a string have opposite signs.

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from scipy.ndimage import median_filter
 
 from .edges import BandPoints
@@ -189,8 +188,9 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
     The offsets' median in bins of ``bin_px`` along the curve, fitted by a polynomial of
     degree ``trend_degree`` (weighted by the bins' counts), is the edge's trend; points farther
     from it than ``max(tol_px, 3 x`` the robust spread of the distances) are dropped, and the
-    trend is computed again from the kept points (up to four times). A bin counts when it holds at least
-    a quarter of a bin's worth of points, so isolated noise points do not make a trend.
+    trend is computed again from the kept points (up to four times). A bin counts when it
+    holds at least a quarter of a bin's worth of points, so isolated noise points do not make
+    a trend.
 
     Examples
     --------
