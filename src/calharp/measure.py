@@ -19,7 +19,7 @@ import numpy as np
 from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
-from .quality import assess
+from .quality import assess, blockiness
 from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .strings import group_segments
@@ -294,6 +294,7 @@ def measure_image(
     mask = band_mask(curves, gray.shape, band_half_width(factor, tp))
     sigma = 1.0 if p.sigma is None else p.sigma
     blur = None
+    block = blockiness(gray)
     if p.sigma is None:
         # the edges' blur, from a sample of the bands' tiles: a pre-filter matched to a broad
         # edge keeps the noise from moving its maximum
@@ -321,7 +322,7 @@ def measure_image(
     for rl in raw_lines:
         if rl.string is not None and rl.blur_px is not None:
             blur_of.setdefault(rl.string, []).append(rl.blur_px)
-    quality = assess(gray, raw_lines, blur=blur,
+    quality = assess(gray, raw_lines, blur=blur, block=block,
                      blur_of={k: float(np.mean(v)) for k, v in blur_of.items()})
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:

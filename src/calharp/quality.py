@@ -254,7 +254,7 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
 
 
 def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | None = None,
-           blur: float | None = None) -> Quality:
+           blur: float | None = None, block: float | None = None) -> Quality:
     """Diagnostics of a photo and of its strings.
 
     Parameters
@@ -267,6 +267,8 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
         Edge blur (px) of each string.
     blur : float, optional
         Edge blur of the photo.
+    block : float, optional
+        Its :func:`blockiness`, when already known.
 
     Returns
     -------
@@ -279,7 +281,7 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
     if hi >= 254.5 or lo <= 0.5:
         clipped_map = ((gray >= 254.5) | (gray <= 0.5)).astype(np.uint8)
         clipped = float(clipped_map[::2, ::2].mean())
-    block = blockiness(gray)
+    block = blockiness(gray) if block is None else block
     nonu = _nonuniformity(gray)
     strings = []
     by: dict[int, dict[int, Any]] = {}

@@ -471,7 +471,9 @@ def _same_edge(edges: list[TracedEdge], new: TracedEdge, tol_px: float = 1.5) ->
         mid, half = 0.5 * (se.max() + se.min()), max(0.5 * np.ptp(se), 1.0)
         trend = np.polyfit((se - mid) / half, de, min(3, len(se) // 20))
         sc = (np.clip(sn, se.min(), se.max()) - mid) / half
-        if np.median(np.abs(dnn - np.polyval(trend, sc))) <= tol_px:
+        # all along (90%): a piece cut off at a kink, which meets the edge at a shallow
+        # angle, is not merged back
+        if np.percentile(np.abs(dnn - np.polyval(trend, sc)), 90) <= tol_px:
             return k
     return None
 
