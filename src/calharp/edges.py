@@ -336,14 +336,12 @@ def band_points(
                           0.0, 0)
     mg = int(np.ceil(4.0 * sigma)) + _BORDER + 1
     side = tile + 2 * mg
-    padded = cv2.copyMakeBorder(img, mg, nty * tile - h + mg, mg, ntx * tile - w + mg,
-                                cv2.BORDER_REFLECT_101)
-    st = padded.strides
-    view = np.lib.stride_tricks.as_strided(
-        padded, shape=(nty, ntx, side, side), strides=(st[0] * tile, st[1] * tile, *st),
-        writeable=False)
-    mosaic = np.ascontiguousarray(view[ty, tx]).reshape(len(ty) * side, side)
-    del padded, view
+    # the tiles with their margins, mirrored at the photo's border (as BORDER_REFLECT_101),
+    # gathered in one indexing: no padded copy of the whole photo
+    off = np.arange(side) - mg
+    rows = _reflect101(ty[:, None] * tile + off[None, :], h)
+    cols = _reflect101(tx[:, None] * tile + off[None, :], w)
+    mosaic = img[rows[:, :, None], cols[:, None, :]].reshape(len(ty) * side, side)
     core = np.zeros((len(ty), side, side), dtype=np.uint8)
     mview = np.lib.stride_tricks.as_strided(
         pad_mask, shape=(nty, ntx, tile, tile),
@@ -370,6 +368,15 @@ def band_points(
     y = local_y + (ty[k] * tile - mg)
     return BandPoints(np.stack([x, y], axis=1), grad, strength, width, float(noise),
                       float(low), int(mosaic.size))
+
+
+def _reflect101(i: np.ndarray, n: int) -> np.ndarray:
+    """Indices mirrored into [0, n) without repeating the border (OpenCV's REFLECT_101)."""
+    if n == 1:
+        return np.zeros_like(i)
+    period = 2 * (n - 1)
+    i = np.mod(i, period)
+    return np.where(i >= n, period - i, i)
 
 
 def _profile_sigma(lin: np.ndarray, grad: np.ndarray, mag: np.ndarray) -> np.ndarray:

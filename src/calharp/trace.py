@@ -132,10 +132,11 @@ def sample_tiles(mask: np.ndarray, *, tile: int = 32, every: int = 8) -> np.ndar
     angle, crosses kept tiles all along its length.
     """
     h, w = mask.shape
-    ty = (np.arange(h) // tile)[:, None]
-    tx = (np.arange(w) // tile)[None, :]
-    keep = ((7 * ty + 3 * tx) % every == 0)
-    return (mask * keep).astype(np.uint8)
+    ty = np.arange(-(-h // tile))[:, None]
+    tx = np.arange(-(-w // tile))[None, :]
+    keep = ((7 * ty + 3 * tx) % every == 0).astype(np.uint8)
+    keep = np.repeat(np.repeat(keep, tile, axis=0), tile, axis=1)[:h, :w]
+    return cv2.bitwise_and(np.ascontiguousarray(mask, dtype=np.uint8), keep)
 
 
 def strong_blur(profile_sigma: np.ndarray, strength: np.ndarray, sigma: float
