@@ -40,7 +40,7 @@ class TraceParams:
     Attributes
     ----------
     band_px : float or None
-        Half-width of the band searched around a hypothesis; None: ``2 * work_px + 4``.
+        Half-width of the band searched around a hypothesis; None: ``3 * work_px + 6``.
     bin_px : float
         Length of the bins along the curve in which the offsets' median is taken.
     trend_degree : int
@@ -108,7 +108,7 @@ class TracedEdge:
 
 def band_half_width(work_px: float, params: TraceParams) -> float:
     """Half-width of the searched band: the hypothesis' uncertainty plus a thin string."""
-    return params.band_px if params.band_px is not None else 2.0 * work_px + 4.0
+    return params.band_px if params.band_px is not None else 3.0 * work_px + 6.0
 
 
 def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
