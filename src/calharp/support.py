@@ -8,6 +8,11 @@ photos of 1.5 Mpx or more. There, JPEG's 8x8 blocks and dust specks of a few pix
 averaged out while a string, even 3 px wide, stays a clear pair of edges, and LSD's cost falls
 with the number of pixels. LSD orients each segment so that ``cross(direction, gradient) < 0``
 (y down), so the two edges of a dark string are segments of opposite direction.
+
+A reduction can also lose what it should show: thin lines packed closer than a few reduced
+pixels (a dense line grid) merge into one blur LSD hardly sees. :func:`detect_segments` checks
+this on the photo itself: LSD at half the reduction on a central crop; when it finds much more
+long edge there than the reduction did (:data:`LOST_EDGE_RATIO`), the reduction is halved.
 """
 
 from __future__ import annotations
@@ -20,6 +25,11 @@ import numpy as np
 __all__ = ["Segments", "auto_factor", "detect_segments", "reduce"]
 
 ANGLE_TOL_DEG = 22.5
+# more long edge (segments of 10 reduced px or more) seen at half the reduction than this many
+# times what the reduction saw, on the same crop: the reduction loses structure. A resolved
+# edge gives the same length at both scales (ratio ~1 however noisy or blurred the photo); a
+# grid of lines merged at the coarse scale gives several times more at the finer one
+LOST_EDGE_RATIO = 1.5
 
 
 @dataclass(frozen=True)
@@ -80,6 +90,39 @@ def reduce(gray: np.ndarray, factor: int) -> np.ndarray:
     return small
 
 
+def _lsd(small: np.ndarray, inner: float, density_th: float
+         ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    lsd = cv2.createLineSegmentDetector(
+        cv2.LSD_REFINE_STD, inner, 0.6, 2.0, ANGLE_TOL_DEG, 0.0, density_th, 1024
+    )
+    lines, widths, _prec, nfa = lsd.detect(small)
+    return lines, widths, nfa
+
+
+def _long_edge(lines: np.ndarray | None, min_len: float) -> float:
+    if lines is None or len(lines) == 0:
+        return 0.0
+    seg = lines.reshape(-1, 4)
+    length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+    return float(length[length >= min_len].sum())
+
+
+def _loses_edges(gray: np.ndarray, factor: int, density_th: float) -> bool:
+    """Whether the reduction by ``factor`` loses edges that half of it shows.
+
+    LSD on the central crop (half the width and height) reduced ``factor`` and ``factor // 2``
+    times: the total length of the segments of 10 reduced pixels (at ``factor``) or more, in
+    photo pixels, compared (:data:`LOST_EDGE_RATIO`). The crop costs about one LSD of the
+    whole photo at ``factor``.
+    """
+    h, w = gray.shape
+    crop = gray[h // 4: h // 4 + h // 2, w // 4: w // 4 + w // 2]
+    half = factor // 2
+    coarse = _long_edge(_lsd(reduce(crop, factor), 0.8, density_th)[0], 10.0) * factor
+    fine = _long_edge(_lsd(reduce(crop, half), 0.8, density_th)[0], 10.0 * factor / half) * half
+    return fine > LOST_EDGE_RATIO * max(coarse, 1.0)
+
+
 def detect_segments(
     gray: np.ndarray, *, scale: float | None = None, density_th: float = 0.7
 ) -> tuple[Segments, int]:
@@ -91,7 +134,8 @@ def detect_segments(
         Intensity in units 0..255 (float or uint8).
     scale : float, optional
         LSD's overall working scale relative to the photo; when None, LSD's own 0.8 on the
-        photo reduced by :func:`auto_factor`.
+        photo reduced by :func:`auto_factor`, halved while that reduction loses edges (see
+        the module's notes).
     density_th : float, optional
         LSD's minimal density of aligned region points in the rectangle.
 
@@ -105,16 +149,14 @@ def detect_segments(
     h, w = gray.shape
     if scale is None:
         factor, inner = auto_factor(w, h), 0.8
+        while factor > 1 and _loses_edges(gray, factor, density_th):
+            factor //= 2
     else:
         if not 0 < scale <= 1:
             raise ValueError(f"the LSD scale should be in (0, 1], got {scale}")
         factor = max(1, int(np.floor(0.8 / scale)))
         inner = min(1.0, scale * factor)
-    small = reduce(gray, factor)
-    lsd = cv2.createLineSegmentDetector(
-        cv2.LSD_REFINE_STD, inner, 0.6, 2.0, ANGLE_TOL_DEG, 0.0, density_th, 1024
-    )
-    lines, widths, _prec, nfa = lsd.detect(small)
+    lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
     if lines is None or len(lines) == 0:
         z = np.zeros((0, 2))
         return Segments(z, z.copy(), np.zeros(0), np.zeros(0)), factor
