@@ -59,6 +59,12 @@ class LineParams:
         Strings darker or brighter than the sheet; 'auto' reads it from the photo.
     max_string_width_px : float or None
         Widest string; None: 3% of the diagonal, at least 20 px.
+    max_width_variation : float
+        A string whose width (the distance between its two edges, in bins of 64 px, less its
+        linear trend) varies by more than this many edge blurs (RMS) is left out
+        (:func:`width_variation`): the two sides of a straight string stay a fixed distance
+        apart, so one of the two edges follows something else over much of its length (the
+        string's shadow, the vignetting's fall-off), or the string itself is not straight.
     """
 
     border_px: float = 5.0
@@ -69,6 +75,7 @@ class LineParams:
     pairs: str = "auto"
     string_polarity: str = "auto"
     max_string_width_px: float | None = None
+    max_width_variation: float = 1.5
 
     def __post_init__(self) -> None:
         if self.pairs not in PAIRS:
@@ -234,6 +241,71 @@ def pair_lines(lines: list[RawLine], params: LineParams, diag: float) -> str:
     return kind
 
 
+def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0
+                    ) -> tuple[float | None, float | None]:
+    """The width of a string and its variation along it, from its two edges' points.
+
+    Parameters
+    ----------
+    a, b : ndarray of shape (N, 2)
+        The points of the two edges.
+    bin_px : float
+        Length of the bins along the string in which each edge's offset is a median (so that
+        detection noise does not pass for a width that varies).
+
+    Returns
+    -------
+    width : float or None
+        Median distance between the edges (None when they overlap by less than a bin).
+    variation : float or None
+        RMS of the binned width less its linear trend (perspective, the harp's tilt); None
+        with fewer than 6 bins.
+    """
+    fa = tls_fit(a[:: max(1, len(a) // 500)])
+    sa, pa = (a - fa.centroid) @ fa.direction, (a - fa.centroid) @ fa.normal
+    sb, pb = (b - fa.centroid) @ fa.direction, (b - fa.centroid) @ fa.normal
+    lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
+    if hi - lo <= bin_px:
+        return None, None
+    starts = np.arange(lo, hi, bin_px)
+
+    def binned(s: np.ndarray, v: np.ndarray) -> np.ndarray:
+        k = np.floor((s - lo) / bin_px).astype(np.int64)
+        ok = (k >= 0) & (k < len(starts))
+        out = np.full(len(starts), np.nan)
+        for i in np.unique(k[ok]):
+            out[i] = np.median(v[k == i])
+        return out
+
+    wid = np.abs(binned(sb, pb) - binned(sa, pa))
+    good = np.isfinite(wid)
+    wid, starts = wid[good], starts[good]
+    if len(wid) == 0:
+        return None, None
+    width = float(np.median(wid))
+    if len(wid) < 6:
+        return width, None
+    u = (starts - starts.mean()) / max(float(np.ptp(starts)), 1.0)
+    res = wid - np.polyval(np.polyfit(u, wid, 1), u)
+    return width, float(np.sqrt(np.mean(res**2)))
+
+
+def _unparallel(lines: list[RawLine], params: LineParams) -> None:
+    """Unpair the strings whose two edges are not parallel (``max_width_variation``)."""
+    by_string: dict[int, list[RawLine]] = {}
+    for ln in lines:
+        if ln.string is not None:
+            by_string.setdefault(ln.string, []).append(ln)
+    for members in by_string.values():
+        blur = [ln.blur_px for ln in members if ln.blur_px is not None]
+        if len(members) != 2 or not blur:
+            continue
+        _w, var = width_variation(members[0].points, members[1].points)
+        if var is not None and var > params.max_width_variation * float(np.mean(blur)):
+            for ln in members:
+                ln.string = None
+
+
 def number_strings(lines: list[RawLine]) -> None:
     """Renumber the strings across the frame: along the mean normal of the lines.
 
@@ -280,6 +352,7 @@ def build_lines(lines: list[RawLine], shape: tuple[int, int],
     h, w = shape
     lines = [ln for ln in lines if accept_line(ln.points, ln.length_px, params)]
     kind = pair_lines(lines, params, float(np.hypot(h, w)))
+    _unparallel(lines, params)
     n_str = len({ln.string for ln in lines if ln.string is not None})
     if params.pairs == "require" or (params.pairs == "auto" and n_str >= 2):
         lines = [ln for ln in lines if ln.string is not None]

@@ -9,8 +9,9 @@ averaged out while a string, even 3 px wide, stays a clear pair of edges, and LS
 with the number of pixels. LSD orients each segment so that ``cross(direction, gradient) < 0``
 (y down), so the two edges of a dark string are segments of opposite direction.
 
-A reduction can also lose what it should show: thin lines packed closer than a few reduced
-pixels (a dense line grid) merge into one blur LSD hardly sees. :func:`detect_segments` checks
+A reduction can also lose what it should show: in a grid of thin lines, the crossings cut each
+line into pieces of a dozen reduced pixels whose two edges, a reduced pixel apart, LSD hardly
+sees. :func:`detect_segments` checks
 this on the photo itself: LSD at half the reduction on a central crop; when it finds much more
 long edge there than the reduction did (:data:`LOST_EDGE_RATIO`), the reduction is halved.
 """
