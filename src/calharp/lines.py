@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from .straightness import tls_fit
 
 __all__ = ["LineParams", "RawLine", "accept_line", "build_lines", "number_strings",
-           "pair_lines"]
+           "pair_lines", "width_variation"]
 
 POLARITIES = ("auto", "dark", "bright")
 PAIRS = ("auto", "require", "keep")
