@@ -304,15 +304,24 @@ def test_quality_diagnostics_rendered_generically(harp_set, tmp_path):
     assert f"{n_bad} of {len(im['lines'])} lines: blurred string" in text
     top = text.split('id="photos"')[0]
     assert "quality.snr: SNR 41" in top and "carry no photo-quality figures" not in top
-    plain = build_report(load_results(js), base_dir=tmp_path)
-    assert "carry no photo-quality figures" in plain
+    # measure's own results carry the photo-quality figures; without them, the report says so
+    plain = load_results(js)
+    assert "carry no photo-quality figures" not in build_report(plain, base_dir=tmp_path)
+    from calharp.report.analysis import IMAGE_KEYS
+
+    for im in plain["images"]:
+        for key in [k for k in im if k not in IMAGE_KEYS]:
+            im.pop(key)
+    assert "carry no photo-quality figures" in build_report(plain, base_dir=tmp_path)
 
 
 def test_real_harp_photo(harp_photo, tmp_path):
     text = run_report([str(harp_photo), "-o", str(tmp_path / "r.html")])
     check_page(text)
-    assert "<span>strings</span><b>11</b>" in text and "<span>lines</span><b>22</b>" in text
-    assert len(set(re.findall(r'<g class="line" data-line="(\d+)"', text))) == 22
+    # 11 strings cross the photo; the one inside the vignetting on the left has edges that are
+    # not parallel (one bent by the fall-off) and is left out
+    assert "<span>strings</span><b>10</b>" in text and "<span>lines</span><b>20</b>" in text
+    assert len(set(re.findall(r'<g class="line" data-line="(\d+)"', text))) == 20
     assert len(text.encode()) < 600_000
 
 

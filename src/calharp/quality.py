@@ -86,6 +86,14 @@ class StringQuality:
                 "width_variation_px": _r(self.width_variation_px, 4),
                 "clipped_frac": _r(self.clipped_frac, 5), "warnings": list(self.warnings)}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> StringQuality:
+        """The inverse of :meth:`to_dict` (figures as rounded there)."""
+        return cls(string=int(d["string"]), snr=d["snr"], contrast=d["contrast"],
+                   edge_blur_px=d["edge_blur_px"], width_px=d["width_px"],
+                   width_variation_px=d["width_variation_px"], clipped_frac=d["clipped_frac"],
+                   warnings=list(d.get("warnings", [])))
+
 
 @dataclass(frozen=True)
 class Quality:
@@ -109,6 +117,16 @@ class Quality:
                 "thresholds": {k: v[0] for k, v in THRESHOLDS.items()},
                 "warnings": list(self.warnings),
                 "strings": [s.to_dict() for s in self.strings]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Quality:
+        """The inverse of :meth:`to_dict` (figures as rounded there; the thresholds are the
+        module's)."""
+        return cls(snr=d["snr"], noise=d["noise"], edge_blur_px=d["edge_blur_px"],
+                   blockiness=d["blockiness"], clipped_frac=d["clipped_frac"],
+                   background_nonuniformity=d["background_nonuniformity"],
+                   strings=[StringQuality.from_dict(x) for x in d.get("strings", [])],
+                   warnings=list(d.get("warnings", [])))
 
 
 def _r(v: float | None, nd: int = 3) -> float | None:

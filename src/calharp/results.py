@@ -261,13 +261,20 @@ def image_to_record(im: ImageResult) -> dict[str, Any]:
     return {"path": im.path, "width": im.width, "height": im.height, "error": im.error,
             "n_edge_points": im.n_edge_points, "n_segments": im.n_segments,
             "lines": [_line_record(ln) for ln in im.lines],
-            "centres": [_line_record(ln) for ln in im.centres]}
+            "centres": [_line_record(ln) for ln in im.centres],
+            "string_polarity": im.string_polarity, "sigma_px": im.sigma_px,
+            "quality": None if im.quality is None else im.quality.to_dict()}
 
 
 def image_from_record(d: dict[str, Any]) -> ImageResult:
     """The inverse of :func:`image_to_record`; raises KeyError/TypeError/ValueError on a
     malformed record."""
+    from .quality import Quality
+
+    q = d.get("quality")
     return ImageResult(path=d["path"], width=d["width"], height=d["height"],
                        lines=[_line_from(x) for x in d["lines"]], error=d["error"],
                        n_edge_points=int(d["n_edge_points"]), n_segments=int(d["n_segments"]),
-                       centres=[_line_from(x) for x in d["centres"]])
+                       centres=[_line_from(x) for x in d["centres"]],
+                       string_polarity=d.get("string_polarity"), sigma_px=d.get("sigma_px"),
+                       quality=None if q is None else Quality.from_dict(q))
