@@ -164,6 +164,21 @@ def _decode(path: Path, data: bytes) -> np.ndarray | None:
                          "an image?") from None
 
 
+def _check_photo_file(p: Path, folder_message: str) -> None:
+    """Refuse, before any read, a photo path that is missing, a folder or not a regular file."""
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{p}: {folder_message}")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p}: not a regular file (a device, FIFO or socket); give a photo "
+                         "file")
+
+
 def read_pixels(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS
                 ) -> tuple[np.ndarray, int]:
     """Decode a photo with its own bit depth and channels (RGB order), no normalisation.
@@ -185,17 +200,7 @@ def read_pixels(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS
         Missing, not a regular file, unreadable, truncated, corrupt or oversized.
     """
     p = Path(path)
-    try:
-        st = os.stat(p)
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{p}: is a folder, not a photo")
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{p}: not a regular file (a device, FIFO or socket); give a photo "
-                         "file")
+    _check_photo_file(p, "is a folder, not a photo")
     try:
         return _read_pixels(p, max_pixels)
     except PermissionError:
@@ -435,17 +440,7 @@ def read_image(
         Missing, unreadable, truncated or oversized file.
     """
     p = Path(path)
-    try:
-        st = os.stat(p)
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{p}: a folder with no photo in it (PNG, JPEG, TIFF, PGM or RAW)")
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{p}: not a regular file (a device, FIFO or socket); give a photo "
-                         "file")
+    _check_photo_file(p, "a folder with no photo in it (PNG, JPEG, TIFF, PGM or RAW)")
     if p.suffix.lower() in RAW_EXTENSIONS:
         return _read_raw(p, max_pixels)
     arr, depth = read_pixels(p, max_pixels)

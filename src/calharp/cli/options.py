@@ -182,6 +182,16 @@ def add_measurement_group(p: argparse.ArgumentParser) -> None:
     add_measurement_options(p.add_argument_group("measurement (as calharp measure)"))
 
 
+def add_camera_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--camera-id`` and ``--scale-model``: which camera of a model file, and whether a
+    calibration made for another image size of the same aspect ratio may be rescaled."""
+    p.add_argument("--camera-id", type=int,
+                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
+    p.add_argument("--scale-model", action="store_true",
+                   help="rescale a third-party calibration made for another image size of the "
+                        "same aspect ratio (default: refuse)")
+
+
 def params_from_args(a: argparse.Namespace):
     """:class:`calharp.measure.MeasureParams` from the options of
     :func:`add_measurement_options`."""

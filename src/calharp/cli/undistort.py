@@ -11,6 +11,7 @@ from .options import (
     EXIT_OK,
     Progress,
     UsageError,
+    add_camera_options,
     check_outputs,
     load_model_arg,
     path_key,
@@ -37,11 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="photos to correct (PNG, JPEG, TIFF, PGM/PPM, BMP, WebP), or folders")
     p.add_argument("--model", required=True, metavar="MODEL",
                    help="calharp.model/1 JSON or a third-party calibration")
-    p.add_argument("--camera-id", type=int,
-                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
-    p.add_argument("--scale-model", action="store_true",
-                   help="rescale a third-party calibration made for another image size of the "
-                        "same aspect ratio (default: refuse)")
+    add_camera_options(p)
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     p.add_argument("--fit", choices=("same", "all", "valid"), default="same",
                    help="output frame: same size as the photo (default), all of the photo, or "

@@ -14,6 +14,7 @@ from .options import (
     Progress,
     UsageError,
     add_batch_options,
+    add_camera_options,
     add_measurement_group,
     check_outputs,
     fmt,
@@ -45,11 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "folders of them")
     p.add_argument("--model", required=True, metavar="MODEL",
                    help="calharp.model/1 JSON or a third-party calibration")
-    p.add_argument("--camera-id", type=int,
-                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
-    p.add_argument("--scale-model", action="store_true",
-                   help="rescale a third-party calibration made for another image size of the "
-                        "same aspect ratio (default: refuse)")
+    add_camera_options(p)
     p.add_argument("--json", metavar="FILE",
                    help="write before/after figures as JSON (calharp.validate/1); - = stdout")
     p.add_argument("--csv", metavar="FILE", help="write one row per photo as CSV; - = stdout")
