@@ -81,16 +81,7 @@ class Palette:
 
     def bar(self, gid: str, width: int = 260) -> str:
         """A horizontal colour bar as SVG; `gid` is a unique id in the page."""
-        stops = "".join(f'<stop offset="{k / 10:.1f}" stop-color="'
-                        f'{plot.hex_colour(self.cmap(k / 10))}"/>' for k in range(11))
-        m = 24
-        ticks = "".join(
-            f'<text x="{m + k * (width - 2 * m) / 4:.1f}" y="34" text-anchor="middle">'
-            f'{esc(plot.fmt_px(self.vmax * k / 4, ""))}</text>' for k in range(5))
-        return (f'<svg class="cbar" viewBox="0 0 {width} 40" width="{width}" height="40" '
-                f'role="img"><defs><linearGradient id="{gid}">{stops}</linearGradient></defs>'
-                f'<rect x="{m}" y="4" width="{width - 2 * m}" height="12" fill="url(#{gid})" '
-                f'stroke="#333" stroke-width="0.5"/>{ticks}</svg>')
+        return _bar_svg(self.cmap, self.vmax, gid, width)
 
 
 def jpeg_data_uri(gray8: np.ndarray) -> str:
@@ -397,20 +388,26 @@ def magnification(lines: Sequence[LineResult], size: tuple[int, int]) -> float:
 
 
 # -- field maps ----------------------------------------------------------------------------------
-def colour_bar(vmax: float, cmap: str, gid: str, label: str, width: int = 300) -> str:
-    """A horizontal colour bar 0..vmax of a named colour map, as SVG."""
-    cm = plot.colormap(cmap)
+def _bar_svg(cm: Any, vmax: float, gid: str, width: int, label: str | None = None) -> str:
+    """A horizontal colour bar 0..vmax of colour map `cm` as SVG, with a caption if `label`."""
     stops = "".join(f'<stop offset="{k / 10:.1f}" stop-color="{plot.hex_colour(cm(k / 10))}"/>'
                     for k in range(11))
-    m = 24
+    m, height = 24, (52 if label else 40)
     ticks = "".join(
         f'<text x="{m + k * (width - 2 * m) / 4:.1f}" y="34" text-anchor="middle">'
         f'{esc(plot.fmt_px(vmax * k / 4, ""))}</text>' for k in range(5))
-    return (f'<svg class="cbar" viewBox="0 0 {width} 52" width="{width}" height="52" role="img">'
+    caption = (f'<text x="{width / 2:.0f}" y="49" text-anchor="middle">{esc(label)}</text>'
+               if label else "")
+    return (f'<svg class="cbar" viewBox="0 0 {width} {height}" width="{width}" '
+            f'height="{height}" role="img">'
             f'<defs><linearGradient id="{gid}">{stops}</linearGradient></defs>'
             f'<rect x="{m}" y="4" width="{width - 2 * m}" height="12" fill="url(#{gid})" '
-            f'stroke="#333" stroke-width="0.5"/>{ticks}<text x="{width / 2:.0f}" y="49" '
-            f'text-anchor="middle">{esc(label)}</text></svg>')
+            f'stroke="#333" stroke-width="0.5"/>{ticks}{caption}</svg>')
+
+
+def colour_bar(vmax: float, cmap: str, gid: str, label: str, width: int = 300) -> str:
+    """A horizontal colour bar 0..vmax of a named colour map, as SVG."""
+    return _bar_svg(plot.colormap(cmap), vmax, gid, width, label)
 
 
 def field_svg(samples: dict[str, Any], size: tuple[int, int], *, cmap: str = plot.FIELD_CMAP,
