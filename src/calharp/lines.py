@@ -16,8 +16,10 @@ The edges come whole from :mod:`calharp.trace` (step 3 of the detector). Here:
    dropped as clutter (frame, vignetting ring, shadows); ``'require'`` always drops them,
    ``'keep'`` never does.
 3. **Numbering** across the frame (left to right for near-vertical strings, top to bottom for
-   near-horizontal ones) and **polarity**: the sign of cross(direction, gradient) against the
-   direction of the string's longest edge, so the two edges of a string have opposite signs.
+   near-horizontal ones: along the strings' common normal :func:`string_normal`) and
+   **polarity**: which side of its string an edge lies on, +1 on the side that normal points
+   to (the right edge of a string closer to vertical, the lower edge of one closer to
+   horizontal), -1 on the other, for dark and bright strings alike (``docs/schema-measure.md``).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from scipy.spatial import cKDTree
 from .straightness import tls_fit
 
 __all__ = ["LineParams", "RawLine", "accept_line", "build_lines", "number_strings",
-           "pair_lines", "width_variation"]
+           "pair_lines", "string_normal", "width_variation"]
 
 POLARITIES = ("auto", "dark", "bright")
 PAIRS = ("auto", "require", "keep")
@@ -104,7 +106,7 @@ class RawLine:
     string : int or None
         String index once paired.
     polarity : int
-        +1 / -1 once numbered.
+        +1 / -1 once numbered: the side of its string the edge lies on (:func:`build_lines`).
     gaps_px : float
         Sum of the gaps bridged.
     blur_px : float or None
@@ -290,8 +292,14 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0
     return width, float(np.sqrt(np.mean(res**2)))
 
 
-def _unparallel(lines: list[RawLine], params: LineParams) -> None:
-    """Unpair the strings whose two edges are not parallel (``max_width_variation``)."""
+def _unparallel(lines: list[RawLine], params: LineParams
+                ) -> list[tuple[list[RawLine], float, float]]:
+    """Unpair the strings whose two edges are not parallel (``max_width_variation``).
+
+    Returns each string so unpaired: its two edges, their width variation and the limit
+    it crossed (px).
+    """
+    dropped = []
     by_string: dict[int, list[RawLine]] = {}
     for ln in lines:
         if ln.string is not None:
@@ -301,36 +309,82 @@ def _unparallel(lines: list[RawLine], params: LineParams) -> None:
         if len(members) != 2 or not blur:
             continue
         _w, var = width_variation(members[0].points, members[1].points)
-        if var is not None and var > params.max_width_variation * float(np.mean(blur)):
+        limit = params.max_width_variation * float(np.mean(blur))
+        if var is not None and var > limit:
             for ln in members:
                 ln.string = None
+            dropped.append((members, var, limit))
+    return dropped
 
 
-def number_strings(lines: list[RawLine]) -> None:
-    """Renumber the strings across the frame: along the mean normal of the lines.
+def string_normal(direction: np.ndarray) -> np.ndarray:
+    """The normal of a line of the given direction (either sense) along which strings are
+    numbered and edge polarity is counted.
 
-    Left to right for near-vertical strings, top to bottom for near-horizontal ones.
+    It points to the right (+x) for a line closer to vertical, down (+y) for one closer to
+    horizontal (y down); on an exact diagonal, down. It thus changes sense only where a line
+    crosses the diagonal from top left to bottom right (angle 45 degrees, y down), never for
+    near-vertical or near-horizontal strings.
+
+    Parameters
+    ----------
+    direction : ndarray of shape (2,)
+        Direction of the line (any length, either sense).
+
+    Returns
+    -------
+    ndarray of shape (2,)
+        Unit normal.
+
+    Examples
+    --------
+    >>> string_normal(np.array([0.0, -1.0])).tolist(), string_normal(np.array([-1.0, 0.0])).tolist()
+    ([1.0, 0.0], [0.0, 1.0])
     """
-    ids = sorted({ln.string for ln in lines if ln.string is not None})
-    if not ids:
-        return
-    cen = {s: np.mean([ln.points.mean(axis=0) for ln in lines if ln.string == s], axis=0)
-           for s in ids}
-    # the mean axis of the lines, modulo 180 degrees (doubled angles)
+    d = np.asarray(direction, dtype=np.float64)
+    n = np.array([-d[1], d[0]]) / max(float(np.hypot(d[0], d[1])), 1e-300)
+    k = 0 if abs(n[0]) > abs(n[1]) else 1
+    return n if n[k] > 0 else -n
+
+
+def _common_normal(lines: list[RawLine]) -> np.ndarray:
+    """:func:`string_normal` of the lines' mean axis, modulo 180 degrees (doubled angles)."""
     ang = np.array([np.arctan2(ln.direction[1], ln.direction[0]) for ln in lines])
     mean = 0.5 * np.arctan2(np.sin(2 * ang).sum(), np.cos(2 * ang).sum())
-    normal = np.array([-np.sin(mean), np.cos(mean)])
-    if normal[int(np.argmax(np.abs(normal)))] < 0:
-        normal = -normal
+    return string_normal(np.array([np.cos(mean), np.sin(mean)]))
+
+
+def number_strings(lines: list[RawLine]) -> np.ndarray | None:
+    """Renumber the strings across the frame: along the strings' common normal.
+
+    Left to right for near-vertical strings, top to bottom for near-horizontal ones
+    (:func:`string_normal` of the lines' mean axis).
+
+    Returns
+    -------
+    ndarray of shape (2,) or None
+        That normal; None without lines.
+    """
+    if not lines:
+        return None
+    normal = _common_normal(lines)
+    ids = sorted({ln.string for ln in lines if ln.string is not None})
+    if not ids:
+        return normal
+    cen = {s: np.mean([ln.points.mean(axis=0) for ln in lines if ln.string == s], axis=0)
+           for s in ids}
     order = sorted(ids, key=lambda s: float(cen[s] @ normal))
     new = {s: k for k, s in enumerate(order)}
     for ln in lines:
         if ln.string is not None:
             ln.string = new[ln.string]
+    return normal
 
 
 def build_lines(lines: list[RawLine], shape: tuple[int, int],
-                params: LineParams | None = None) -> tuple[list[RawLine], str]:
+                params: LineParams | None = None, *,
+                unparallel: list[tuple[list[RawLine], float, float]] | None = None,
+                ) -> tuple[list[RawLine], str]:
     """Reject, pair, number and orient traced edges.
 
     Parameters
@@ -340,33 +394,51 @@ def build_lines(lines: list[RawLine], shape: tuple[int, int],
     shape : (height, width)
         Size of the photo.
     params : LineParams, optional
+    unparallel : list, optional
+        When given, each string left unpaired because its two edges are not parallel
+        (``max_width_variation``) is appended to it: ``(edges, variation_px, limit_px)``.
 
     Returns
     -------
     lines : list of RawLine
-        Ordered by string, then polarity; ``string`` is None for unpaired lines.
+        Ordered by string, then polarity (+1 first); ``string`` is None for unpaired lines.
     polarity : str
         'dark' or 'bright': how the strings were read.
+
+    Notes
+    -----
+    Polarity is the side of its string an edge lies on: +1 on the side the strings' common
+    normal :func:`string_normal` points to (right of a string closer to vertical, below one
+    closer to horizontal), -1 on the other. It is read from the gradient: across the +1 edge
+    of a dark string the intensity rises along that normal, across that of a bright string it
+    falls. Each string's normal is that of its longest edge, in the sense of the common one
+    (its own sense for a string more than 60 degrees off the common axis); an unpaired line is
+    given the polarity it would have as an edge of a string of the photo's kind.
     """
     params = params or LineParams()
     h, w = shape
     lines = [ln for ln in lines if accept_line(ln.points, ln.length_px, params)]
     kind = pair_lines(lines, params, float(np.hypot(h, w)))
-    _unparallel(lines, params)
+    dropped = _unparallel(lines, params)
+    if unparallel is not None:
+        unparallel.extend(dropped)
     n_str = len({ln.string for ln in lines if ln.string is not None})
     if params.pairs == "require" or (params.pairs == "auto" and n_str >= 2):
         lines = [ln for ln in lines if ln.string is not None]
-    number_strings(lines)
-    # polarity against one direction per string (that of its longest edge, angle in [0, 180)),
-    # so that the two edges of a near-horizontal string, whose own angles may read 0.1 and
-    # 179.9 degrees, still come out opposite
+    common = number_strings(lines)
+    # one normal per string (that of its longest edge), so that the two edges of a string,
+    # whichever their own angles, come out opposite
     ref: dict[int, np.ndarray] = {}
+    rising = 1 if kind == "dark" else -1
     for ln in sorted(lines, key=lambda x: -x.length_px):
-        d = tls_fit(ln.points[:: max(1, len(ln.points) // 500)]).direction
         key = ln.string if ln.string is not None else -1 - id(ln)
-        fit_dir = ref.setdefault(key, d)
-        cross = fit_dir[0] * ln.grad[:, 1] - fit_dir[1] * ln.grad[:, 0]
-        ln.polarity = 1 if cross.mean() > 0 else -1
+        if key not in ref:
+            n = string_normal(tls_fit(ln.points[:: max(1, len(ln.points) // 500)]).direction)
+            if common is not None and abs(float(n @ common)) >= 0.5 and n @ common < 0:
+                n = -n
+            ref[key] = n
+        along = ln.grad @ ref[key]
+        ln.polarity = rising if along.mean() > 0 else -rising
     lines.sort(key=lambda ln: (ln.string if ln.string is not None else 10**9,
                                -ln.polarity, float(ln.points[:, 0].mean())))
     return lines, kind

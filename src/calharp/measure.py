@@ -126,6 +126,50 @@ def _line_result(k: int, string: int | None, polarity: int, pts: np.ndarray, len
     )
 
 
+#: an angle this close below 180 degrees reads 180.0 once rounded (JSON keeps 4 decimals)
+_ANGLE_TOP_DEG = 180.0 - 5e-5
+#: how far below 0 a string's edge may fall and still read 0 (a string lying across the horizontal)
+_ANGLE_FOLD_DEG = 0.1
+
+
+def string_angles(lines: list[LineResult]) -> list[LineResult]:
+    """The lines with the angles of each string's edges and centre line wrapped together.
+
+    Each line's ``angle_deg`` is its own modulo 180; here those of one string (same
+    ``string``) are taken within 90 degrees of its longest line's, then shifted together into
+    [0, 180), so that the two edges of a near-horizontal string read 0.002 and 0.004 rather
+    than 0.002 and 179.998. Where a string lies across the horizontal (one edge just above it,
+    the other just below: the angles cannot all be in [0, 180) then), those less than
+    ``_ANGLE_FOLD_DEG`` below 0 read 0; an angle that would round to 180 reads 0 too.
+
+    Parameters
+    ----------
+    lines : list of LineResult
+
+    Returns
+    -------
+    list of LineResult
+        The same lines in the same order (new objects where an angle changed).
+    """
+    groups: dict[Any, list[int]] = {}
+    for i, ln in enumerate(lines):
+        groups.setdefault(ln.string if ln.string is not None else ("line", i), []).append(i)
+    out = list(lines)
+    for idx in groups.values():
+        a = np.array([lines[i].angle_deg for i in idx], dtype=np.float64) % 180.0
+        ref = a[int(np.argmax([lines[i].length_px for i in idx]))]
+        a = ref + (a - ref + 90.0) % 180.0 - 90.0
+        if a.max() >= _ANGLE_TOP_DEG:
+            a -= 180.0
+        if a.min() < 0.0:
+            a = np.where(a > -_ANGLE_FOLD_DEG, np.maximum(a, 0.0), a % 180.0)
+        a = np.where(a >= _ANGLE_TOP_DEG, 0.0, a)
+        for i, v in zip(idx, a, strict=True):
+            if v != lines[i].angle_deg:
+                out[i] = replace(lines[i], angle_deg=float(v))
+    return out
+
+
 def string_centres(lines: list[tuple[int | None, int, np.ndarray]]
                    ) -> list[tuple[int, np.ndarray]]:
     """Centre lines of the strings: the mid-line of each string's two edges.
@@ -210,6 +254,8 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
              for ln in result.lines]
     centres = [_line_result(ln.id, ln.string, 0, ln.raw_points, ln.length_px, p, correct)
                for ln in result.centres]
+    both = string_angles(lines + centres)
+    lines, centres = both[: len(lines)], both[len(lines):]
     return ImageResult(path=result.path, width=result.width, height=result.height, lines=lines,
                        error=result.error, n_edge_points=result.n_edge_points,
                        n_segments=result.n_segments, centres=centres)
@@ -340,6 +386,8 @@ def measure_image(
                                 p, correct))
     # centre lines from the photo's points (uncorrected), corrected like the edges
     centres = _centres(photo, p, correct)
+    both = string_angles(out + centres)
+    out, centres = both[: len(out)], both[len(out):]
     tm["straightness"] = time.perf_counter() - t1
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,

@@ -35,15 +35,20 @@ class LineResult:
         Index of the string whose edge this is (the two edges of a string share it), counted
         across the strings' common normal; None for a line that is not paired with another.
     polarity : int
-        +1 or -1: the sign of cross(direction, gradient), the direction being that of the
-        string's longest edge with its angle in [0, 180) degrees (the line's own for an
-        unpaired line); the two edges of a string have opposite polarity. 0 for centre lines.
+        Which side of its string the edge lies on: +1 on the side the strings' common normal
+        points to (:func:`calharp.lines.string_normal`: the right edge of a string closer to
+        vertical, the lower edge of one closer to horizontal, y down), -1 on the other; the
+        same for dark and bright strings, and the side strings are numbered towards (string
+        k's +1 edge faces string k + 1). For an unpaired line, the side it would be on as an
+        edge of a string of the photo's kind (``string_polarity``). 0 for centre lines.
     n_points : int
         Number of raw edge points.
     length_px : float
         Length of the raw edge chain (the sum of its point spacings, gaps excluded).
     angle_deg : float
-        Angle of the TLS line from the x axis, in [0, 180) degrees (y down).
+        Angle of the TLS line from the x axis, in [0, 180) degrees (y down); the edges and
+        centre line of one string are wrapped together (:func:`calharp.measure.string_angles`),
+        so a near-horizontal string's edges read 0.002 and 0.004, not 0.002 and 179.998.
     rms_px : float
         Straightness: RMS distance of the smoothed points to their TLS line (the seed's S).
     rms_raw_px : float

@@ -52,10 +52,13 @@ strings and edges share the normal ``n = (a, b) = (cos, sin)`` and the direction
 ``t = (-b, a)`` (pointing down, +y, for vertical strings; towards -x for horizontal ones).
 Edge polylines are ordered along ``t``.
 
-Polarity: ``+1`` if the intensity increases along ``+n`` across the edge (the edge on the
-``+n`` side of the string, ``c = c_i + w/2``: dark to bright along ``+n``), ``-1`` for the
-other edge (``c = c_i - w/2``).  Equivalently ``polarity = sign(n . grad I)
-= -sign(t x grad I)`` with ``t x g = t_x g_y - t_y g_x``.
+Polarity is measure's (``LineResult.polarity``): which side of its string an edge lies on,
+``+1`` for the edge on the side of ``N = calharp.lines.string_normal(t)`` (``N = +n`` or
+``-n``, pointing to the right for strings closer to vertical, down for strings closer to
+horizontal), ``-1`` for the other; the same for dark and bright (negative ``contrast``)
+strings.  With ``N = +n`` (``angle_deg`` in [-45, 135)) the ``+1`` edge is ``c = c_i + w/2``,
+otherwise ``c = c_i - w/2``.  String indices count along ``+n``, so for ``angle_deg`` in
+[135, 180) they run the other way from measure's numbering (which counts along ``N``).
 
 Lens: with ``(x, y) = (ideal - centre) / r_norm`` and ``r2 = x**2 + y**2``::
 
@@ -98,6 +101,7 @@ from typing import Any
 
 import numpy as np
 
+from .lines import string_normal
 from .straightness import tls_fit
 
 __all__ = [
@@ -508,8 +512,9 @@ class EdgeTruth:
     string : int
         Index of the string.
     polarity : int
-        ``+1`` if the intensity increases along the line normal ``(a, b)`` across this edge,
-        ``-1`` otherwise (see the module docstring).
+        ``+1`` for the edge on the side of its string that
+        :func:`calharp.lines.string_normal` points to (right of a near-vertical string, below
+        a near-horizontal one), ``-1`` for the other (see the module docstring).
     line : (float, float, float)
         Ideal edge line ``(a, b, c)``: ``a x + b y = c``, ``a**2 + b**2 = 1``.
     points : ndarray of shape (N, 2)
@@ -612,7 +617,7 @@ def edge_truth_distance(
     -------
     distance : ndarray of shape (N,)
         Signed distance in pixels, positive on the side the ideal normal ``(a, b)`` points to
-        (the bright side for ``polarity = +1``).
+        (the outer side of the edge whose string lies on the ``-(a, b)`` side).
     foot : ndarray of shape (N, 2)
         The nearest points of the curve, in photo coordinates.
 
@@ -693,7 +698,9 @@ class SynthHarp:
             "colour": bool(self.image.ndim == 3),
             "conventions": (
                 "(0,0) = centre of top-left pixel, x right, y down; lines a x + b y = c with "
-                "(a,b) the common string normal; polarity +1 = intensity increases along +(a,b); "
+                "(a,b) the common string normal; polarity +1 = the edge on the side of its string "
+                "that N points to, N = +-(a,b) pointing right (+x) for strings closer to "
+                "vertical, down (+y) for strings closer to horizontal; "
                 "polylines ordered along (-b,a); truth = distorted ideal edge line"
             ),
             "params": _jsonable(self.params),
@@ -955,8 +962,10 @@ def render_harp(
     # ---- truth ---------------------------------------------------------------------------
     edges = []
     t_extent = float(np.max(np.abs((ideal_border - centre) @ tdir))) + 10.0
+    # polarity: +1 for the edge on the side of string_normal (+n or -n), as measure reads it
+    plus = 1 if float(string_normal(tdir) @ ndir) > 0 else -1
     for st in strings:
-        for pol, cc in ((-1, st.c_px - w2), (+1, st.c_px + w2)):
+        for pol, cc in ((-plus, st.c_px - w2), (plus, st.c_px + w2)):
             e = _edge_truth(lens, st.index, pol, (a, b, float(cc)), t_extent, width, height,
                             margin_px, inner, 4.0 * s + 1.0, centre, ring_r)
             if e is not None and e.length_px >= min_edge_length_px:
