@@ -69,3 +69,47 @@ def test_blockiness_reads_blocks():
     blocks = flat + np.kron(rng.normal(0, 3, (8, 8)), np.ones((8, 8)))
     assert blockiness(flat) < 1.1 < 1.5 < blockiness(blocks)
     assert blockiness(np.zeros((10, 10))) is None
+
+
+def _bent(amp: float, n: int = 10, width: float = 6.0, w: int = 1600, h: int = 1200):
+    """Vertical dark strings 6 px wide; the right edge of string 4 (x = 720) S-bent by
+    ``amp`` px (1.5 periods of a sine along the string): its two edges are not parallel."""
+    from scipy.special import ndtr
+
+    x = np.arange(w, dtype=float)[None, :]
+    y = np.arange(h, dtype=float)[:, None]
+    s = np.hypot(1.0, np.sqrt(1 / 12))
+    cover = np.zeros((h, w))
+    for i, c in enumerate((np.arange(n) + 0.5) * w / n):
+        right = c + width / 2 + (amp * np.sin(3 * np.pi * (y - h / 2) / h) if i == 4 else 0 * y)
+        cover += ndtr((x - (c - width / 2)) / s) - ndtr((x - right) / s)
+    img = 200 - 100 * cover + np.random.default_rng(0).normal(0, 1.0, (h, w))
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("angle", [0.0, 90.0, 135.0])
+def test_clean_distorted_harp_has_no_width_warning(angle):
+    # a 40 px barrel changes the strings' width along them (the lens's magnification):
+    # that is no fault of the string (figures measured: <= 0.05 px)
+    res = measure_image(render_harp(1600, 1200, angle_deg=angle, corner_shift_px=-40.0,
+                                    seed=1).image)
+    q = res.quality
+    assert len(q.strings) >= 10
+    assert all(s.width_variation_px < 0.1 for s in q.strings)
+    assert not any("width" in w or "parallel" in w for w in q.warnings), q.warnings
+
+
+def test_strings_whose_edges_are_not_parallel_are_flagged():
+    # S-bent by 1 px: still paired, flagged (about 0.67 px)
+    q = measure_image(_bent(1.0)).quality
+    bad = [s for s in q.strings if s.width_variation_px > THRESHOLDS["width_variation_px"][0]]
+    assert [s.string for s in bad] == [4]
+    assert any(w.startswith("string 4: width varies") for w in q.warnings), q.warnings
+    # S-bent by 4 px: unpaired (more than 1.5 edge blurs), left out, and said so
+    res = measure_image(_bent(4.0))
+    assert len({ln.string for ln in res.lines}) == 9
+    warn = [w for w in res.quality.warnings if "not parallel" in w]
+    assert len(warn) == 1 and warn[0].startswith("string near x="), warn
+    assert abs(int(warn[0].split("=")[1].split(":")[0]) - 720) <= 5
+    assert "left unpaired" in warn[0]
+    assert warn == [w for w in res.to_dict()["quality"]["warnings"] if "not parallel" in w]

@@ -243,8 +243,8 @@ def pair_lines(lines: list[RawLine], params: LineParams, diag: float) -> str:
     return kind
 
 
-def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0
-                    ) -> tuple[float | None, float | None]:
+def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
+                    detrend_deg: int = 1) -> tuple[float | None, float | None]:
     """The width of a string and its variation along it, from its two edges' points.
 
     Parameters
@@ -254,14 +254,17 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0
     bin_px : float
         Length of the bins along the string in which each edge's offset is a median (so that
         detection noise does not pass for a width that varies).
+    detrend_deg : int
+        Degree of the trend removed (1: perspective, the harp's tilt; 2 also the lens's
+        change of magnification along the string, :data:`calharp.quality.WIDTH_DETREND_DEG`).
 
     Returns
     -------
     width : float or None
         Median distance between the edges (None when they overlap by less than a bin).
     variation : float or None
-        RMS of the binned width less its linear trend (perspective, the harp's tilt); None
-        with fewer than 6 bins.
+        RMS of the binned width less its trend (``detrend_deg``); None with fewer than 6
+        bins.
     """
     fa = tls_fit(a[:: max(1, len(a) // 500)])
     sa, pa = (a - fa.centroid) @ fa.direction, (a - fa.centroid) @ fa.normal
@@ -288,7 +291,7 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0
     if len(wid) < 6:
         return width, None
     u = (starts - starts.mean()) / max(float(np.ptp(starts)), 1.0)
-    res = wid - np.polyval(np.polyfit(u, wid, 1), u)
+    res = wid - np.polyval(np.polyfit(u, wid, detrend_deg), u)
     return width, float(np.sqrt(np.mean(res**2)))
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
-from .quality import assess, blockiness
+from .quality import assess, blockiness, unparallel_warning
 from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .strings import group_segments
@@ -363,13 +363,19 @@ def measure_image(
                    length_px=e.length_px, gaps_px=e.gaps_px,
                    blur_px=_blur_of(pts.sigma_px[e.index], sigma))
            for e in traced if np.median(pts.strength[e.index]) >= high]
-    raw_lines, polarity = build_lines(raw, gray.shape, p.lines)
+    unparallel: list[tuple[list[RawLine], float, float]] = []
+    raw_lines, polarity = build_lines(raw, gray.shape, p.lines, unparallel=unparallel)
     blur_of: dict[int, list[float]] = {}
     for rl in raw_lines:
         if rl.string is not None and rl.blur_px is not None:
             blur_of.setdefault(rl.string, []).append(rl.blur_px)
+    dropped = [unparallel_warning(np.concatenate([ln.points for ln in edges]) * img.scale
+                                  + img.offset, var * img.scale, limit * img.scale,
+                                  p.lines.max_width_variation)
+               for edges, var, limit in unparallel]
     quality = assess(gray, raw_lines, blur=blur, block=block,
-                     blur_of={k: float(np.mean(v)) for k, v in blur_of.items()})
+                     blur_of={k: float(np.mean(v)) for k, v in blur_of.items()},
+                     unparallel=dropped)
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:
         raise NoLinesError(

@@ -18,8 +18,10 @@ when it is crossed (``docs/method.md`` has the measurements behind the threshold
     (brightest - darkest) / brightest of the sheet's brightness over the frame (vignetting,
     uneven back-light, a shadow).
 ``width_variation_px`` (per string)
-    RMS variation of the string's width along it, once its linear trend (the harp's tilt, the
-    lens's magnification) is removed: a twisted or fuzzy string, a speck on it.
+    RMS variation of the string's width along it (medians in 64 px bins), once its quadratic
+    trend (the harp's tilt; the lens's magnification, which changes along a string as the
+    square of the distance) is removed: a twisted or fuzzy string, a speck on it, an edge
+    that follows a shadow or the vignetting over part of its length.
 """
 
 from __future__ import annotations
@@ -29,17 +31,33 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["THRESHOLDS", "Quality", "StringQuality", "assess", "blockiness"]
+__all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "Quality", "StringQuality", "assess",
+           "blockiness", "unparallel_warning"]
 
 #: figure -> (threshold, 'min' or 'max': the figure should be at least / at most the threshold)
+#:
+#: ``width_variation_px`` (measured, 64 px bins, trend of degree WIDTH_DETREND_DEG removed;
+#: before, with a linear trend and 0.15, it fired on most strings of the bundled photo and of
+#: any strongly distorted one): clean synthetic harps <= 0.006 px without distortion, <= 0.049
+#: under a 40 px barrel (3 seeds, angles 0, 10, 90, 135; 8 px strings at blur 2, noise 3),
+#: <= 0.035 under 100-130 px barrels with 12 px strings (0.23-0.28 with a linear trend: the
+#: lens's change of magnification); real photos: discorpy's line grid <= 0.041, the bundled
+#: harp (SNR 61: the detection noise of the binned medians) 0.074-0.134 on 9 strings. Flagged:
+#: the bundled harp's string at the right border (0.45: its width falls from 12 to 5 px,
+#: an edge in the dark ring), one edge of a synthetic string bulging by 1 px over a sixth of
+#: its length (0.26; 0.6 px: 0.16) or S-bent by 0.5 px (0.34; 0.25 px: 0.17). 0.2 px passes
+#: the clean ones with 1.5x margin over the noisiest and flags those. Below SNR 100 the noise
+#: of the binned medians grows as 1 / SNR (the SNR warning says so first).
 THRESHOLDS: dict[str, tuple[float, str]] = {
     "snr": (100.0, "min"),
     "edge_blur_px": (1.5, "max"),
     "blockiness": (1.3, "max"),
     "clipped_frac": (0.005, "max"),
     "background_nonuniformity": (0.5, "max"),
-    "width_variation_px": (0.15, "max"),
+    "width_variation_px": (0.2, "max"),
 }
+#: degree of the trend taken off a string's binned width before its variation is measured
+WIDTH_DETREND_DEG = 2
 
 _WARN = {
     "snr": "SNR {v:.0f} < {t:.0f}: noisy for sub-pixel work (the harp needs about 100); more "
@@ -53,8 +71,11 @@ _WARN = {
     "background_nonuniformity": "sheet brightness varies by {p:.0f}% (> {tp:.0f}%): uneven "
                                 "back-light, vignetting or a shadow; light the sheet evenly",
     "width_variation_px": "width varies by {v:.2f} px along the string (> {t:.2f}): a twisted "
-                          "or fuzzy string, or dust on it",
+                          "or fuzzy string, dust on it, or an edge in a shadow",
 }
+_UNPARALLEL = ("string near {axis}={pos:.0f}: its two edges are not parallel (width varies by "
+               "{v:.2f} px > {t:.2f}, {k:g} edge blurs); left unpaired, not measured as a "
+               "string: a shadow or the vignetting along one edge, or a bent string")
 
 
 def _check(name: str, value: float | None) -> str | None:
@@ -241,7 +262,7 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
         width = float(np.median(wid))
         if len(wid) >= 6:
             u = (edges_s - edges_s.mean()) / max(np.ptp(edges_s), 1.0)
-            res = wid - np.polyval(np.polyfit(u, wid, 1), u)
+            res = wid - np.polyval(np.polyfit(u, wid, WIDTH_DETREND_DEG), u)
             wvar = float(np.sqrt(np.mean(res**2)))
         s = np.arange(lo, hi, 2.0)
         ya = np.interp(s, sa[oa], pa[oa])
@@ -271,8 +292,32 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
                          warnings=warnings)
 
 
+def unparallel_warning(points: np.ndarray, variation: float, limit: float,
+                       ratio: float) -> str:
+    """The warning for a string left unpaired because its edges are not parallel.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        Points of its two edges, photo pixels: the string is named by its place (x for a
+        string closer to vertical, y for one closer to horizontal).
+    variation, limit : float
+        Its width variation and the limit it crossed, px.
+    ratio : float
+        That limit in edge blurs (``LineParams.max_width_variation``).
+    """
+    from .straightness import tls_fit
+
+    pts = np.asarray(points, dtype=np.float64)
+    d = tls_fit(pts[:: max(1, len(pts) // 500)]).direction
+    k = 0 if abs(d[1]) >= abs(d[0]) else 1
+    return _UNPARALLEL.format(axis="xy"[k], pos=float(np.median(pts[:, k])), v=variation,
+                              t=limit, k=ratio)
+
+
 def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | None = None,
-           blur: float | None = None, block: float | None = None) -> Quality:
+           blur: float | None = None, block: float | None = None,
+           unparallel: list[str] | None = None) -> Quality:
     """Diagnostics of a photo and of its strings.
 
     Parameters
@@ -287,6 +332,9 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
         Edge blur of the photo.
     block : float, optional
         Its :func:`blockiness`, when already known.
+    unparallel : list of str, optional
+        One warning per string left unpaired because its edges are not parallel
+        (:func:`unparallel_warning`), added after the strings' own.
 
     Returns
     -------
@@ -320,6 +368,7 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
     for s in strings:
         warnings += [f"string {s.string}: {w}" for w in s.warnings
                      if w.split(" ")[0] not in {"SNR", "edges"}]
+    warnings += list(unparallel or [])
     return Quality(snr=snr, noise=noise, edge_blur_px=blur, blockiness=block,
                    clipped_frac=clipped, background_nonuniformity=nonu, strings=strings,
                    warnings=warnings)
