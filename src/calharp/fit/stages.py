@@ -245,7 +245,10 @@ def run_stages(start: DistortionModel, pk: Packed, options: FitOptions, full_lad
         ladder = poly_ladder(start, pk, degrees, options, history)
         best = ladder[-1]
         if options.degree == "auto" and full_ladder:
-            best = min(ladder, key=lambda s: s.bic)
+            # a degree with as many unknowns (its parameters, 2 per line) as residuals fits
+            # them exactly: its BIC is -inf, not a choice
+            dof = [s for s in ladder if s.model.n_params + 2 * pk.n_lines < len(pk.lid)]
+            best = min(dof or ladder[:1], key=lambda s: s.bic)
             history.append({"stage": "auto", "degree": best.degree,
                             "n_params": best.model.n_params,
                             "rms_px": _rms(residuals(best.model, pk)), "nfev": 0})
