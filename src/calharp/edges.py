@@ -282,9 +282,9 @@ def band_points(
     low: float | None = None,
     variant: str = "ipol",
     vertex: str = "gaussian",
-    tile: int = 32,
+    block: int = 64,
 ) -> BandPoints:
-    """Devernay's sub-pixel edge points, computed only in the tiles that a mask touches.
+    """Devernay's sub-pixel edge points, computed only around the pixels of a mask.
 
     Parameters
     ----------
@@ -296,9 +296,9 @@ def band_points(
         As in :func:`devernay`.
     low : float, optional
         Threshold on the gradient norm; ``LOW_NOISE_FACTOR`` (3) times the noise estimated on
-        the processed tiles when None.
-    tile : int, optional
-        Side of the tiles, px.
+        the processed pixels when None.
+    block : int, optional
+        Height (width) of the blocks of rows (columns) in which the mask is cut into runs, px.
 
     Returns
     -------
@@ -306,16 +306,25 @@ def band_points(
 
     Notes
     -----
-    The tiles of side `tile` that hold a mask pixel are cut from the photo with a margin of
-    ``ceil(4 sigma) + 3`` px (mirrored at the photo's border) and stacked into one tall
-    mosaic; blur, gradient, non-maximum suppression and the sub-pixel step of :func:`devernay`
-    run once on the mosaic, with its mask restricted to the tiles' cores. The margin holds the
-    whole support of the blur, the gradient, the 3x3 comparison and the vertex of every core
-    pixel, so each point is the one :func:`devernay` would give on the whole photo, at a cost
-    that grows with the area of the bands instead of the photo's. No chaining, no hysteresis:
-    the points are traced along their string by :mod:`calharp.trace`.
+    The mask is cut into blocks of `block` rows; in each, the columns that hold a mask pixel
+    form runs, and each run, widened by a margin of ``ceil(4 sigma) + 3`` px on every side
+    (mirrored at the photo's border; runs closer than two margins merged), is one rectangle cut
+    from the photo. A run wider than four blocks (a near-horizontal band) is left to the same
+    cut by blocks of columns. The rectangles of each kind are put side by side into one
+    mosaic (one wide, one tall) and blur, gradient, non-maximum suppression and the sub-pixel
+    step of :func:`devernay` run once on each, with its mask restricted to the rectangles'
+    cores, which do not overlap. The margin holds the whole support of the blur, the
+    gradient, the 3x3 comparison and the vertex of every core pixel, so each point is the one
+    :func:`devernay` would give on the whole photo, at a cost that grows with the area of the
+    bands (about twice it for a band 40 px wide) instead of the photo's. No chaining, no
+    hysteresis: the points are traced along their string by :mod:`calharp.trace`.
     """
-    img = _check_image(image)
+    # the rectangles are cut from the photo as it is (8-bit photos stay 8-bit until then)
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        img = _check_image(img)
+    elif img.ndim != 2 or min(img.shape) < 2 * _BORDER + 2:
+        _check_image(img)
     sigma = _check_sigma(sigma)
     variant = _check_variant(variant)
     if vertex not in VERTICES:
@@ -323,51 +332,136 @@ def band_points(
     m8 = np.asarray(mask)
     if m8.shape != img.shape:
         raise ValueError(f"mask should have the image's shape {img.shape}, got {m8.shape}")
-    m8 = m8.astype(np.uint8, copy=False)
-    h, w = img.shape
-    nty, ntx = -(-h // tile), -(-w // tile)
-    pad_mask = np.zeros((nty * tile, ntx * tile), dtype=np.uint8)
-    pad_mask[:h, :w] = m8
-    used = pad_mask.reshape(nty, tile, ntx, tile).max(axis=(1, 3)) > 0
-    ty, tx = np.nonzero(used)
+    block = int(block)
+    if block < 1:
+        raise ValueError(f"block should be a positive number of pixels, got {block}")
+    m8 = (m8 != 0).view(np.uint8)
+    mg = int(np.ceil(4.0 * sigma)) + _BORDER + 1
+    h, w = m8.shape
+    rb, ra, rz = _block_runs(m8, block, mg)
+    is_wide = (rz - ra) - 2 * mg > 4 * block
+    cb = ca = cz = np.zeros(0, dtype=np.int64)
+    left = None
+    if is_wide.any():
+        lw = np.zeros((-(-h // block), w + 2 * mg), dtype=np.uint8)
+        for r, s, t in zip(rb[is_wide], ra[is_wide], rz[is_wide], strict=True):
+            lw[r, s:t] = 1
+        lw = np.repeat(lw[:, mg:mg + w], block, axis=0)[:h]
+        left = cv2.bitwise_and(lw, m8)
+        cb, ca, cz = _block_runs(np.ascontiguousarray(left.T), block, mg)
+        rb, ra, rz = rb[~is_wide], ra[~is_wide], rz[~is_wide]
+    parts = []
+    for m, runs, tall in ((m8, (rb, ra, rz), False), (left, (cb, ca, cz), True)):
+        if m is not None and len(runs[0]):
+            parts.append(_cut(img, m, *runs, block, mg, tall=tall))
     empty = np.zeros((0, 2))
-    if len(ty) == 0:
+    if not parts:
         return BandPoints(empty, empty.copy(), np.zeros(0), np.zeros(0), MIN_NOISE_GRADIENT,
                           0.0, 0)
-    mg = int(np.ceil(4.0 * sigma)) + _BORDER + 1
-    side = tile + 2 * mg
-    # the tiles with their margins, mirrored at the photo's border (as BORDER_REFLECT_101),
-    # gathered in one indexing: no padded copy of the whole photo
-    off = np.arange(side) - mg
-    rows = _reflect101(ty[:, None] * tile + off[None, :], h)
-    cols = _reflect101(tx[:, None] * tile + off[None, :], w)
-    mosaic = img[rows[:, :, None], cols[:, None, :]].reshape(len(ty) * side, side)
-    core = np.zeros((len(ty), side, side), dtype=np.uint8)
-    mview = np.lib.stride_tricks.as_strided(
-        pad_mask, shape=(nty, ntx, tile, tile),
-        strides=(pad_mask.strides[0] * tile, pad_mask.strides[1] * tile, *pad_mask.strides),
-        writeable=False)
-    core[:, mg:mg + tile, mg:mg + tile] = mview[ty, tx]
-    core = core.reshape(len(ty) * side, side)
-    blurred = _blur(mosaic, sigma)
-    gx, gy, mag = _gradient(blurred)
-    noise = _noise_from_blurred(blurred, sigma)
+    blurred = [_blur(p.mosaic, sigma) for p in parts]
+    noise = _noise_from_samples(np.concatenate([_noise_sample(b) for b in blurred]), sigma)
     low = LOW_NOISE_FACTOR * noise if low is None else float(low)
-    if variant == "ipol":
-        lin, (px, py) = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, core > 0), gx, gy, mag,
-                                       vertex)
+    xs, gs, ss, ws = [], [], [], []
+    for p, bl in zip(parts, blurred, strict=True):
+        gx, gy, mag = _gradient(bl)
+        if variant == "ipol":
+            lin, (px, py) = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, p.core > 0), gx, gy,
+                                           mag, vertex)
+        else:
+            lin, (px, py) = _subpixel_seed(_candidates(mag, low, p.core > 0), gx, gy, mag,
+                                           vertex)
+        grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
+        gs.append(grad)
+        ss.append(mag.ravel()[lin].astype(np.float64))
+        ws.append(_profile_sigma(lin, grad, mag))
+        row, col = np.divmod(lin, mag.shape[1])
+        xs.append(np.stack([p.x_of(row, col) + (px - col), p.y_of(row, col) + (py - row)],
+                           axis=1))
+    return BandPoints(np.concatenate(xs), np.concatenate(gs), np.concatenate(ss),
+                      np.concatenate(ws), float(noise), float(low),
+                      int(sum(p.mosaic.size for p in parts)))
+
+
+@dataclass(frozen=True, eq=False)
+class _Mosaic:
+    """Rectangles of a photo side by side (``tall``: one above the other), with their offsets.
+
+    The pixel (row, col) of the mosaic is the photo's (``row + oy[k]``, ``col + ox[k]``), k
+    being ``rect[col]`` (``rect[row]`` when ``tall``).
+    """
+
+    mosaic: np.ndarray
+    core: np.ndarray
+    rect: np.ndarray
+    ox: np.ndarray
+    oy: np.ndarray
+    tall: bool
+
+    def x_of(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        return col + self.ox[self.rect[row if self.tall else col]]
+
+    def y_of(self, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+        return row + self.oy[self.rect[row if self.tall else col]]
+
+
+def _block_runs(m8: np.ndarray, block: int, mg: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of the mask's columns in blocks of ``block`` rows, each widened by ``mg``.
+
+    Returns (block, start, stop), start and stop in columns of the mask padded by ``mg`` on
+    each side; runs closer than ``2 mg`` are merged.
+    """
+    h, w = m8.shape
+    nb, full = -(-h // block), h // block
+    occ = np.zeros((nb, w + 2 * mg), dtype=np.uint8)
+    occ[:full, mg:mg + w] = m8[:full * block].reshape(full, block, w).max(axis=1)
+    if nb > full:
+        occ[full, mg:mg + w] = m8[full * block:].max(axis=0)
+    occ = cv2.dilate(occ, np.ones((1, 2 * mg + 1), np.uint8))
+    pad = np.zeros((nb, w + 2 * mg + 2), dtype=np.int8)
+    pad[:, 1:-1] = occ != 0
+    d = np.diff(pad, axis=1)
+    row, start = np.nonzero(d == 1)
+    _, stop = np.nonzero(d == -1)
+    return row.astype(np.int64), start.astype(np.int64), stop.astype(np.int64)
+
+
+def _cut(img: np.ndarray, m8: np.ndarray, blk: np.ndarray, a: np.ndarray, z: np.ndarray,
+         block: int, mg: int, *, tall: bool) -> _Mosaic:
+    """The mosaic of the runs (``blk``, [a, z)) of :func:`_block_runs` of the mask ``m8``
+    (of its transpose when ``tall``), cut from the photo, mirrored past its border."""
+    h, w = img.shape
+    side = block + 2 * mg
+    length = z - a
+    start = np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64)
+    total = int(length.sum())
+    shape = (total, side) if tall else (side, total)
+    mosaic = np.empty(shape, dtype=np.float32)
+    core = np.zeros(shape, dtype=np.uint8)
+    for k in range(len(blk)):
+        o, n, s = int(blk[k]) * block - mg, int(length[k]), int(start[k])
+        # photo rows and columns of the rectangle
+        r0, c0, hh, ww = (int(a[k]) - mg, o, n, side) if tall else (o, int(a[k]) - mg, side, n)
+        dst = np.s_[s:s + n, :] if tall else np.s_[:, s:s + n]
+        if r0 >= 0 and c0 >= 0 and r0 + hh <= h and c0 + ww <= w:
+            mosaic[dst] = img[r0:r0 + hh, c0:c0 + ww]
+            core[dst] = m8[r0:r0 + hh, c0:c0 + ww]
+        else:
+            rr, cc = np.arange(r0, r0 + hh), np.arange(c0, c0 + ww)
+            mosaic[dst] = img[np.ix_(_reflect101(rr, h), _reflect101(cc, w))]
+            inside = ((rr >= 0) & (rr < h))[:, None] & ((cc >= 0) & (cc < w))[None, :]
+            core[dst] = m8[np.ix_(np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1))] * inside
+    # only the block's own rows (columns) produce points: the rectangles' cores are disjoint
+    if tall:
+        core[:, :mg] = 0
+        core[:, mg + block:] = 0
+        ox, oy = blk * block - mg, a - start - mg
     else:
-        cand = _candidates(mag, low, core > 0)
-        lin, (px, py) = _subpixel_seed(cand, gx, gy, mag, vertex)
-    grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
-    strength = mag.ravel()[lin].astype(np.float64)
-    width = _profile_sigma(lin, grad, mag)
-    k, local_y = np.divmod(py, side)
-    k = k.astype(np.int64)
-    x = px + (tx[k] * tile - mg)
-    y = local_y + (ty[k] * tile - mg)
-    return BandPoints(np.stack([x, y], axis=1), grad, strength, width, float(noise),
-                      float(low), int(mosaic.size))
+        core[:mg] = 0
+        core[mg + block:] = 0
+        ox, oy = a - start - mg, blk * block - mg
+    rect = np.repeat(np.arange(len(blk)), length)
+    return _Mosaic(mosaic, core, rect, ox, oy, tall)
 
 
 def _reflect101(i: np.ndarray, n: int) -> np.ndarray:
@@ -477,10 +571,17 @@ def noise_gradient_sigma(image: np.ndarray, sigma: float = 1.0) -> float:
 
 
 def _noise_from_blurred(blurred: np.ndarray, sigma: float) -> float:
-    probe_gain, grad_gain = _noise_gains(sigma)
-    # The probe on every 4th row and column only: separable, second differences along y then x.
+    return _noise_from_samples(_noise_sample(blurred), sigma)
+
+
+def _noise_sample(blurred: np.ndarray) -> np.ndarray:
+    """The noise probe on every 4th row and column: separable second differences, y then x."""
     rows = blurred[1:-3:4] - 2.0 * blurred[2:-2:4] + blurred[3:-1:4]
-    sample = np.abs(rows[:, 1:-3:4] - 2.0 * rows[:, 2:-2:4] + rows[:, 3:-1:4])
+    return np.abs(rows[:, 1:-3:4] - 2.0 * rows[:, 2:-2:4] + rows[:, 3:-1:4]).ravel()
+
+
+def _noise_from_samples(sample: np.ndarray, sigma: float) -> float:
+    probe_gain, grad_gain = _noise_gains(sigma)
     sample = sample[sample > 0.01 * MIN_NOISE_GRADIENT * probe_gain / grad_gain]
     if sample.size == 0:
         return MIN_NOISE_GRADIENT

@@ -157,20 +157,26 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
     n = len(lines)
     best = {"dark": np.full(n, -1), "bright": np.full(n, -1)}
     width = {"dark": np.full(n, np.inf), "bright": np.full(n, np.inf)}
-    samples, trees = [], []
+    samples = []
     for ln in lines:
         step = max(1, len(ln.points) // 40)
         samples.append((ln.points[::step], ln.grad[::step]))
-        trees.append(cKDTree(ln.points[:: max(1, len(ln.points) // 2000)]))
-    mids = np.array([ln.points[len(ln.points) // 2] for ln in lines])
-    mtree = cKDTree(mids)
-    half_longest = 0.5 * max(x.length_px + x.gaps_px for x in lines)
+    # the lines that come within reach of each other, from one tree of all the samples
+    label = np.repeat(np.arange(n), [len(s[0]) for s in samples])
+    everyone = cKDTree(np.concatenate([s[0] for s in samples]))
+    spacing = max(float(np.max(np.hypot(*np.diff(s[0], axis=0).T), initial=0.0))
+                  for s in samples)
+    trees: dict[int, cKDTree] = {}
     for i, ln in enumerate(lines):
-        reach = wmax + 0.5 * (ln.length_px + ln.gaps_px) + half_longest
         sp, sg = samples[i]
-        for j in mtree.query_ball_point(mids[i], reach):
+        hits = everyone.query_ball_point(sp, wmax + spacing)
+        near = np.unique(label[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])])
+        for j in near.tolist():
             if j == i or np.dot(ln.direction, lines[j].direction) > -0.8:
                 continue
+            if j not in trees:
+                pj = lines[j].points
+                trees[j] = cKDTree(pj[:: max(1, len(pj) // 2000)])
             dist, nn = trees[j].query(sp, distance_upper_bound=wmax)
             ok = np.isfinite(dist)
             if np.mean(ok) < 0.5:
@@ -275,12 +281,7 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
     starts = np.arange(lo, hi, bin_px)
 
     def binned(s: np.ndarray, v: np.ndarray) -> np.ndarray:
-        k = np.floor((s - lo) / bin_px).astype(np.int64)
-        ok = (k >= 0) & (k < len(starts))
-        out = np.full(len(starts), np.nan)
-        for i in np.unique(k[ok]):
-            out[i] = np.median(v[k == i])
-        return out
+        return bin_medians(np.floor((s - lo) / bin_px).astype(np.int64), v, len(starts))
 
     wid = np.abs(binned(sb, pb) - binned(sa, pa))
     good = np.isfinite(wid)
@@ -293,6 +294,38 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
     u = (starts - starts.mean()) / max(float(np.ptp(starts)), 1.0)
     res = wid - np.polyval(np.polyfit(u, wid, detrend_deg), u)
     return width, float(np.sqrt(np.mean(res**2)))
+
+
+def bin_medians(k: np.ndarray, v: np.ndarray, n_bins: int) -> np.ndarray:
+    """Median of the values ``v`` in each bin ``k`` in [0, n_bins) (NaN for an empty bin).
+
+    Values whose bin is out of range are left out. One sort for all bins (of the bin plus the
+    value scaled into [0, 0.5)), so the medians come back to about 1e-13 of the values' span.
+
+    Examples
+    --------
+    >>> bin_medians(np.array([0, 0, 0, 2, 2, 5]), np.array([3.0, 1.0, 2.0, 4.0, 6.0, 9.0]), 3)
+    array([ 2., nan,  5.])
+    """
+    k = np.asarray(k, dtype=np.int64)
+    v = np.asarray(v, dtype=np.float64)
+    ok = (k >= 0) & (k < n_bins)
+    k, v = k[ok], v[ok]
+    out = np.full(n_bins, np.nan)
+    if len(v) == 0:
+        return out
+    lo, span = float(v.min()), float(np.ptp(v))
+    cnt = np.bincount(k, minlength=n_bins)
+    used = np.flatnonzero(cnt)
+    if span == 0.0:
+        out[used] = lo
+        return out
+    key = np.sort(k + 0.5 * (v - lo) / span)
+    val = (key - np.floor(key)) * (2.0 * span) + lo
+    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])[used]
+    c = cnt[used]
+    out[used] = 0.5 * (val[first + (c - 1) // 2] + val[first + c // 2])
+    return out
 
 
 def _unparallel(lines: list[RawLine], params: LineParams

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from .lines import width_variation
+
 __all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "Quality", "StringQuality", "assess",
            "blockiness", "unparallel_warning"]
 
@@ -227,18 +229,6 @@ def _sample(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return gray[r, c].astype(np.float64)
 
 
-def _binned(s: np.ndarray, v: np.ndarray, starts: np.ndarray, size: float = 64.0
-            ) -> np.ndarray:
-    """Median of ``v`` in the bins [start, start + size) of ``s`` (NaN when empty)."""
-    out = np.full(len(starts), np.nan)
-    k = np.floor((s - starts[0]) / size).astype(np.int64)
-    for i in range(len(starts)):
-        sel = v[k == i]
-        if len(sel):
-            out[i] = np.median(sel)
-    return out
-
-
 def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise: float | None,
             clipped: np.ndarray | None) -> StringQuality:
     """Diagnostics of string ``k`` from its two edges ``a`` and ``b`` (RawLine-like)."""
@@ -250,20 +240,9 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
     lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
     width = wvar = snr = contrast = clip = None
     if hi - lo > 64:
-        edges_s = np.arange(lo, hi, 64.0)
         oa, ob = np.argsort(sa), np.argsort(sb)
-        # the width in bins of 64 px: medians of each edge's offsets, so that detection noise
-        # does not pass for a width that varies
-        ya = _binned(sa, pa, edges_s)
-        yb = _binned(sb, pb, edges_s)
-        wid = np.abs(yb - ya)
-        wid = wid[np.isfinite(wid)]
-        edges_s = edges_s[np.isfinite(np.abs(yb - ya))]
-        width = float(np.median(wid))
-        if len(wid) >= 6:
-            u = (edges_s - edges_s.mean()) / max(np.ptp(edges_s), 1.0)
-            res = wid - np.polyval(np.polyfit(u, wid, WIDTH_DETREND_DEG), u)
-            wvar = float(np.sqrt(np.mean(res**2)))
+        # the width in bins of 64 px, and its variation along the string
+        width, wvar = width_variation(a.points, b.points, detrend_deg=WIDTH_DETREND_DEG)
         s = np.arange(lo, hi, 2.0)
         ya = np.interp(s, sa[oa], pa[oa])
         yb = np.interp(s, sb[ob], pb[ob])

@@ -25,6 +25,7 @@ Coordinates: (0, 0) is the centre of the top-left pixel of the photo, x right, y
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,16 +94,19 @@ class EdgeCurve:
     s_range: tuple[float, float]
     support_px: float
 
+    @functools.cached_property
+    def _dcoef(self) -> np.ndarray:
+        return np.polyder(self.coef) if len(self.coef) > 1 else np.zeros(1)
+
     def offset(self, s: np.ndarray) -> np.ndarray:
         """The curve's offset f(s) from its axis (linear continuation outside ``s_range``)."""
         s = np.asarray(s, dtype=np.float64)
         lo, hi = self.s_range
         sc = np.clip(s, lo, hi)
-        f = np.polyval(self.coef, sc / self.scale)
+        u = sc / self.scale
+        f = _horner(self.coef, u)
         if len(self.coef) > 1:
-            dcoef = np.polyder(self.coef)
-            slope = np.polyval(dcoef, sc / self.scale) / self.scale
-            f = f + slope * (s - sc)
+            f += _horner(self._dcoef, u) / self.scale * (s - sc)
         return f
 
     def frame(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -127,6 +131,15 @@ class EdgeCurve:
             return self.s_range
         lo, hi = self.s_range
         return float(min(lo, s[inside].min())), float(max(hi, s[inside].max()))
+
+
+def _horner(coef: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``np.polyval(coef, u)`` for an array ``u``, without its checks."""
+    out = np.full(u.shape, float(coef[0]))
+    for c in coef[1:]:
+        out *= u
+        out += c
+    return out
 
 
 def fit_curve(points: np.ndarray, *, weights: np.ndarray | None = None, degree: int = 3,

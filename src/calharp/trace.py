@@ -125,7 +125,7 @@ def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
     return mask
 
 
-def sample_tiles(mask: np.ndarray, *, tile: int = 32, every: int = 8) -> np.ndarray:
+def sample_tiles(mask: np.ndarray, *, tile: int = 64, every: int = 8) -> np.ndarray:
     """The mask kept in one tile of ``tile`` px out of ``every``, spread over the frame.
 
     A tile (ty, tx) is kept when ``(7 ty + 3 tx) % every == 0``: every string, whatever its
@@ -340,9 +340,9 @@ def _strongest_per_scanline(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray,
     (horizontal) once in the band. On a broad, noisy edge several maxima share a scan line:
     the edge is the strongest one.
     """
-    g = grad[idx]
+    g = grad.take(idx, axis=0)
     horiz = np.abs(g[:, 0]) >= np.abs(g[:, 1])
-    line = np.where(horiz, np.rint(xy[idx, 1]), np.rint(xy[idx, 0])).astype(np.int64)
+    line = np.rint(np.where(horiz, xy[:, 1].take(idx), xy[:, 0].take(idx))).astype(np.int64)
     key = line * 2 + horiz
     order = np.lexsort((-strength[idx], key))
     first = np.ones(len(order), dtype=bool)
@@ -350,12 +350,32 @@ def _strongest_per_scanline(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray,
     return np.sort(idx[order[first]])
 
 
+def _percentile(values: np.ndarray, q: float) -> float:
+    """``np.percentile(values, q)`` (linear interpolation), by partial sorting."""
+    n = len(values)
+    if n == 0:
+        return 0.0
+    pos = q / 100.0 * (n - 1)
+    k = int(np.floor(pos))
+    if k + 1 >= n:
+        return float(np.max(values))
+    part = np.partition(values, [k, k + 1])
+    return float(part[k] + (pos - k) * (part[k + 1] - part[k]))
+
+
 def _bin_medians(bins: np.ndarray, values: np.ndarray, occupied: np.ndarray,
                  cnt: np.ndarray) -> np.ndarray:
     """Median (the lower one for even counts) of ``values`` in each of the ``occupied`` bins."""
-    order = np.lexsort((values, bins))
     first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-    return values[order[first[occupied] + (cnt[occupied] - 1) // 2]]
+    pick = first[occupied] + (cnt[occupied] - 1) // 2
+    lo, span = float(values.min()), float(np.ptp(values))
+    if span == 0.0:
+        return np.full(len(occupied), lo)
+    # one sort of bin + value scaled into [0, 0.5): bin-major, by value within a bin (the
+    # values come back to ~1e-13 of their span, plenty for a trend)
+    key = np.sort(bins + 0.5 * (values - lo) / span)
+    frac = key[pick] - np.floor(key[pick])
+    return frac * (2.0 * span) + lo
 
 
 def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
@@ -389,38 +409,43 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
     gnorm = np.maximum(np.hypot(grad[:, 0], grad[:, 1]), 1e-12)
     cells = _Cells(xy, shape)
     out: list[TracedEdge] = []
+    meds: list[float] = []       # each traced edge's median offset from its own hypothesis
+    cos45 = float(np.cos(np.radians(45.0)))
     for curve in curves:
         lo, hi = curve.extent_in(shape)
         cand = cells.near(curve, lo - half, hi + half, half)
         if len(cand) == 0:
             continue
-        s, d = curve.frame(xy[cand])
+        # (2-D arrays gathered with take: numpy's fancy indexing of rows is several times
+        # slower)
+        s, d = curve.frame(xy.take(cand, axis=0))
         near = (np.abs(d) <= half) & (s >= lo - half) & (s <= hi + half)
         cand, s, d = cand[near], s[near], d[near]
-        cos = (grad[cand] @ curve.normal) / gnorm[cand]
+        if len(cand) == 0:
+            continue
+        xc, gc = xy.take(cand, axis=0), grad.take(cand, axis=0)
+        cos = (gc @ curve.normal) / gnorm[cand]
+        st = strength[cand]
         # the band's strong edges, either sense: a weak structure beside them (inside a broad
         # string, a shadow) is no edge of its own
-        band_strong = float(np.percentile(strength[cand], 95)) if len(cand) else 0.0
+        band_strong = _percentile(st, 95)
         # LSD orients a segment with the gradient on its left as seen on screen (y down):
         # along -normal. The hypothesis' own edge first, then the opposite one
         for sense in (-1, 1):
-            sel = cos * sense >= np.cos(np.radians(45.0))
-            if np.count_nonzero(sel) < 2:
+            same = np.flatnonzero(cos * sense >= cos45)
+            if len(same) < 2:
                 continue
             # relative threshold: a fraction of the strength of this band's edge (uneven
             # light, JPEG's smoothed noise), taken before any point of it was claimed
-            strong = float(np.percentile(strength[cand[sel]], 90))
-            sel &= free[cand] & (strength[cand] >= params.min_strength_frac * strong)
-            if np.count_nonzero(sel) < 2:
+            strong = _percentile(st[same], 90)
+            sel = same[free[cand[same]] & (st[same] >= params.min_strength_frac * strong)]
+            if len(sel) < 2:
                 continue
-            if np.count_nonzero(sel) < 2:
-                continue
-            ci = _strongest_per_scanline(cand[sel], xy, grad, strength)
-            ss, dd = curve.frame(xy[ci])
-            same = cand[cos * sense >= np.cos(np.radians(45.0))]
-            s_same, d_same = curve.frame(xy[same])
+            ci = _strongest_per_scanline(sel, xc, gc, st)
+            ss, dd = s[ci], d[ci]
+            s_same, d_same = s[same], d[same]
             for run in trace_edge(ss, dd, params):
-                idx = ci[run]
+                idx = cand[ci[run]]
                 if np.median(strength[idx]) < params.min_edge_strength_frac * band_strong:
                     continue
                 free[idx] = False
@@ -429,40 +454,45 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 sr, dr = ss[run], dd[run]
                 within = (s_same >= sr[0]) & (s_same <= sr[-1])
                 beside = np.abs(d_same - np.interp(s_same, sr, dr)) <= 2.0 * params.tol_px + 1
-                free[same[within & beside]] = False
+                free[cand[same[within & beside]]] = False
                 new = _edge(idx, xy, grad, curve, sense, params)
-                host = _same_edge(out, new)
+                host = _same_edge(out, meds, new)
                 if host is None:
                     out.append(new)
+                    meds.append(float(np.median(dr)))
                 else:
                     # another stretch of an edge already traced (from another hypothesis)
                     old = out[host]
                     both = np.concatenate([old.index, idx])
-                    sb, _ = old.curve.frame(xy[both])
-                    out[host] = _edge(both[np.argsort(sb, kind="stable")], xy, grad, old.curve,
-                                      old.sense, params)
+                    sb, db = old.curve.frame(xy.take(both, axis=0))
+                    order = np.argsort(sb, kind="stable")
+                    out[host] = _edge(both[order], xy, grad, old.curve, old.sense, params)
+                    meds[host] = float(np.median(db))
     return out
 
 
 def _edge(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray, curve: EdgeCurve, sense: int,
           params: TraceParams) -> TracedEdge:
-    p = xy[idx]
+    p = xy.take(idx, axis=0)
     steps = np.hypot(*np.diff(p, axis=0).T)
     gaps = steps > params.bin_px
-    return TracedEdge(index=idx, points=p, grad=grad[idx], curve=curve, sense=sense,
+    return TracedEdge(index=idx, points=p, grad=grad.take(idx, axis=0), curve=curve, sense=sense,
                       length_px=float(steps[~gaps].sum()), gaps_px=float(steps[gaps].sum()))
 
 
-def _same_edge(edges: list[TracedEdge], new: TracedEdge, tol_px: float = 1.5) -> int | None:
-    """Index of an already traced edge that ``new`` continues (same edge, another stretch)."""
+def _same_edge(edges: list[TracedEdge], meds: list[float], new: TracedEdge,
+               tol_px: float = 1.5) -> int | None:
+    """Index of an already traced edge that ``new`` continues (same edge, another stretch).
+
+    ``meds`` holds each edge's median offset from its own hypothesis.
+    """
     dn = -new.sense * new.curve.axis
     probe = new.points[np.linspace(0, len(new.points) - 1, 5).astype(np.int64)]
     for k, e in enumerate(edges):
         if np.dot(-e.sense * e.curve.axis, dn) < 0.95:
             continue
         # cheap first look: is the new edge anywhere near this one's hypothesis?
-        if np.min(np.abs(e.curve.frame(probe)[1] - np.median(e.curve.frame(
-                e.points[:: max(1, len(e.points) // 20)])[1]))) > 20.0:
+        if np.min(np.abs(e.curve.frame(probe)[1] - meds[k])) > 20.0:
             continue
         se, de = e.curve.frame(e.points[:: max(1, len(e.points) // 200)])
         sn, dnn = e.curve.frame(new.points[:: max(1, len(new.points) // 200)])
