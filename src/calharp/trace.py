@@ -27,7 +27,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 
 from .edges import BandPoints
-from .strings import EdgeCurve
+from .strings import EdgeCurve, _horner
 
 __all__ = ["TraceParams", "TracedEdge", "band_mask", "edge_mask", "kinks", "sample_tiles",
            "strong_blur", "trace_edge", "trace_all"]
@@ -230,12 +230,12 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
         deg = int(min(params.trend_degree, max(0, len(med) // 4)))
         half_span = max(0.5 * (cen[-1] - cen[0]), 1.0)
         mid = 0.5 * (cen[-1] + cen[0])
-        coef = np.polyfit((cen - mid) / half_span, med, deg, w=np.sqrt(cnt[occupied]))
-        trend = np.polyval(coef, (np.clip(s, cen[0], cen[-1]) - mid) / half_span)
+        coef = _wpolyfit((cen - mid) / half_span, med, deg, cnt[occupied].astype(np.float64))
+        trend = _horner(coef, (np.clip(s, cen[0], cen[-1]) - mid) / half_span)
         r = d - trend
         inside = (s >= cen[0] - b) & (s <= cen[-1] + b)
-        spread = 1.4826 * float(np.median(np.abs(r[keep & inside]))) if np.any(
-            keep & inside) else 0.0
+        ki = keep & inside
+        spread = 1.4826 * _percentile(np.abs(r[ki]), 50) if ki.any() else 0.0
         new = inside & (np.abs(r) <= max(params.tol_px, 3.0 * spread))
         if np.array_equal(new, keep):
             break
@@ -348,6 +348,17 @@ def _strongest_per_scanline(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray,
     first = np.ones(len(order), dtype=bool)
     first[1:] = key[order][1:] != key[order][:-1]
     return np.sort(idx[order[first]])
+
+
+def _wpolyfit(x: np.ndarray, y: np.ndarray, deg: int, w2: np.ndarray) -> np.ndarray:
+    """Polynomial (``np.polyval`` order) of degree ``deg`` fitted to (x, y) with weights ``w2``
+    on the squared residuals, x in [-1, 1]: normal equations, a (deg+1)-square solve."""
+    v = np.vander(x, deg + 1)
+    vw = v * w2[:, None]
+    try:
+        return np.linalg.solve(vw.T @ v, vw.T @ y)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(v * np.sqrt(w2)[:, None], y * np.sqrt(w2), rcond=None)[0]
 
 
 def _percentile(values: np.ndarray, q: float) -> float:
@@ -526,17 +537,14 @@ class _Cells:
         """Indices of the points in the cells within ``half`` of the curve over [lo, hi]."""
         c = self.cell
         s = np.arange(lo, hi + c / 2, c / 2)
-        base = curve.points(s)
-        offs = np.arange(-half, half + c / 2, c / 2)
-        p = (base[:, None, :] + offs[None, :, None] * curve.normal).reshape(-1, 2)
-        cx = np.clip((p[:, 0] // c).astype(np.int64) + 1, 0, self.nx - 1)
-        cy = np.clip((p[:, 1] // c).astype(np.int64) + 1, 0, self.ny - 1)
-        keys = np.unique(cy * self.nx + cx)
-        # the 3x3 cells around each, for the points between the samples
-        ky, kx = np.divmod(keys, self.nx)
-        ky = np.clip(ky[:, None] + np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1]), 0, self.ny - 1)
-        kx = np.clip(kx[:, None] + np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1]), 0, self.nx - 1)
-        keys = np.unique(ky * self.nx + kx)
+        # the curve drawn on the grid of cells (cell (0, 0) covers photo px [-c, 0)), thick
+        # enough to hold every cell that a point within ``half`` of it may lie in
+        p = curve.points(s) / c + 1.0
+        grid = np.zeros((self.ny, self.nx), dtype=np.uint8)
+        thick = int(np.ceil(2.0 * half / c)) + 3
+        cv2.polylines(grid, [np.rint((p - 0.5) * 16).astype(np.int32).reshape(-1, 1, 2)],
+                      False, 1, thickness=thick, lineType=cv2.LINE_8, shift=4)
+        keys = np.flatnonzero(grid)
         a, b = self.starts[keys], self.starts[keys + 1]
         if len(a) == 0:
             return np.zeros(0, dtype=np.int64)
