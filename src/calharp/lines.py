@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from .straightness import tls_fit
 
 __all__ = ["LineParams", "RawLine", "accept_line", "build_lines", "number_strings",
-           "pair_lines", "string_normal", "width_variation"]
+           "pair_lines", "string_normal", "width_profile", "width_variation"]
 
 POLARITIES = ("auto", "dark", "bright")
 PAIRS = ("auto", "require", "keep")
@@ -111,6 +111,8 @@ class RawLine:
         Sum of the gaps bridged.
     blur_px : float or None
         Edge blur (Gaussian sigma, px) measured on its points.
+    width : tuple of two ndarrays or None
+        The string's binned :func:`width_profile`, once paired and checked.
     """
 
     points: np.ndarray
@@ -121,6 +123,7 @@ class RawLine:
     polarity: int = 0
     gaps_px: float = 0.0
     blur_px: float | None = None
+    width: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:
@@ -249,9 +252,9 @@ def pair_lines(lines: list[RawLine], params: LineParams, diag: float) -> str:
     return kind
 
 
-def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
-                    detrend_deg: int = 1) -> tuple[float | None, float | None]:
-    """The width of a string and its variation along it, from its two edges' points.
+def width_profile(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """A string's width in bins along it, from its two edges' points.
 
     Parameters
     ----------
@@ -260,9 +263,47 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
     bin_px : float
         Length of the bins along the string in which each edge's offset is a median (so that
         detection noise does not pass for a width that varies).
+
+    Returns
+    -------
+    (starts, width) or None
+        The abscissae of the bins' starts along the first edge's TLS line and the distance
+        between the edges' medians there, for the bins where both edges have points; None
+        when the edges overlap by no more than a bin.
+    """
+    fa = tls_fit(a[:: max(1, len(a) // 500)])
+    sa, pa = (a - fa.centroid) @ fa.direction, (a - fa.centroid) @ fa.normal
+    sb, pb = (b - fa.centroid) @ fa.direction, (b - fa.centroid) @ fa.normal
+    lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
+    if hi - lo <= bin_px:
+        return None
+    starts = np.arange(lo, hi, bin_px)
+
+    def binned(s: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return bin_medians(np.floor((s - lo) / bin_px).astype(np.int64), v, len(starts))
+
+    wid = np.abs(binned(sb, pb) - binned(sa, pa))
+    good = np.isfinite(wid)
+    return starts[good], wid[good]
+
+
+def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
+                    detrend_deg: int = 1,
+                    profile: tuple[np.ndarray, np.ndarray] | None = None
+                    ) -> tuple[float | None, float | None]:
+    """The width of a string and its variation along it, from its two edges' points.
+
+    Parameters
+    ----------
+    a, b : ndarray of shape (N, 2)
+        The points of the two edges.
+    bin_px : float
+        Length of the bins (:func:`width_profile`).
     detrend_deg : int
         Degree of the trend removed (1: perspective, the harp's tilt; 2 also the lens's
         change of magnification along the string, :data:`calharp.quality.WIDTH_DETREND_DEG`).
+    profile : tuple, optional
+        The edges' :func:`width_profile`, when already computed.
 
     Returns
     -------
@@ -272,22 +313,10 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
         RMS of the binned width less its trend (``detrend_deg``); None with fewer than 6
         bins.
     """
-    fa = tls_fit(a[:: max(1, len(a) // 500)])
-    sa, pa = (a - fa.centroid) @ fa.direction, (a - fa.centroid) @ fa.normal
-    sb, pb = (b - fa.centroid) @ fa.direction, (b - fa.centroid) @ fa.normal
-    lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
-    if hi - lo <= bin_px:
+    prof = profile if profile is not None else width_profile(a, b, bin_px)
+    if prof is None or len(prof[1]) == 0:
         return None, None
-    starts = np.arange(lo, hi, bin_px)
-
-    def binned(s: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return bin_medians(np.floor((s - lo) / bin_px).astype(np.int64), v, len(starts))
-
-    wid = np.abs(binned(sb, pb) - binned(sa, pa))
-    good = np.isfinite(wid)
-    wid, starts = wid[good], starts[good]
-    if len(wid) == 0:
-        return None, None
+    starts, wid = prof
     width = float(np.median(wid))
     if len(wid) < 6:
         return width, None
@@ -344,7 +373,10 @@ def _unparallel(lines: list[RawLine], params: LineParams
         blur = [ln.blur_px for ln in members if ln.blur_px is not None]
         if len(members) != 2 or not blur:
             continue
-        _w, var = width_variation(members[0].points, members[1].points)
+        prof = width_profile(members[0].points, members[1].points)
+        for ln in members:
+            ln.width = prof
+        _w, var = width_variation(members[0].points, members[1].points, profile=prof)
         limit = params.max_width_variation * float(np.mean(blur))
         if var is not None and var > limit:
             for ln in members:

@@ -242,7 +242,11 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
     if hi - lo > 64:
         oa, ob = np.argsort(sa), np.argsort(sb)
         # the width in bins of 64 px, and its variation along the string
-        width, wvar = width_variation(a.points, b.points, detrend_deg=WIDTH_DETREND_DEG)
+        # (the binned widths are those the pairing computed when it checked the string)
+        known = getattr(a, "width", None)
+        prof = known if known is not None and known is getattr(b, "width", None) else None
+        width, wvar = width_variation(a.points, b.points, detrend_deg=WIDTH_DETREND_DEG,
+                                      profile=prof)
         s = np.arange(lo, hi, 2.0)
         ya = np.interp(s, sa[oa], pa[oa])
         yb = np.interp(s, sb[ob], pb[ob])

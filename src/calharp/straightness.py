@@ -173,15 +173,22 @@ def tls_fit(points: np.ndarray) -> LineFit:
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
         raise ValueError(f"points should have shape (N, 2) with N >= 2, got {pts.shape}")
-    c = pts.mean(axis=0)
-    d = pts - c
-    cov = d.T @ d / len(pts)
-    w, v = np.linalg.eigh(cov)
-    direction = v[:, 1]
+    # on the two coordinates as contiguous vectors (numpy's reductions over the rows of an
+    # (N, 2) array are several times slower)
+    x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    n = len(pts)
+    cx, cy = float(np.add.reduce(x)) / n, float(np.add.reduce(y)) / n
+    x = x - cx
+    y = y - cy
+    sxx, syy, sxy = float(x @ x), float(y @ y), float(x @ y)
+    # the major axis of the 2x2 covariance, in closed form
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    direction = np.array([np.cos(theta), np.sin(theta)])
     if direction[1] < 0 or (direction[1] == 0 and direction[0] < 0):
         direction = -direction
     normal = np.array([-direction[1], direction[0]])
-    r = d @ normal
+    r = x * normal[0] + y * normal[1]
+    c = np.array([cx, cy])
     return LineFit(
         centroid=c,
         direction=direction,
