@@ -319,11 +319,11 @@ def band_points(
     bands (about twice it for a band 40 px wide) instead of the photo's. No chaining, no
     hysteresis: the points are traced along their string by :mod:`calharp.trace`.
     """
-    # the rectangles are cut from the photo as it is (8-bit photos stay 8-bit until then)
+    # the rectangles are cut from the photo as it is, and only they are checked for finite
+    # values (they are all that is read)
     img = np.asarray(image)
-    if img.dtype != np.uint8:
-        img = _check_image(img)
-    elif img.ndim != 2 or min(img.shape) < 2 * _BORDER + 2:
+    if img.ndim != 2 or min(img.shape) < 2 * _BORDER + 2 or not (
+            np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)):
         _check_image(img)
     sigma = _check_sigma(sigma)
     variant = _check_variant(variant)
@@ -358,6 +358,8 @@ def band_points(
     if not parts:
         return BandPoints(empty, empty.copy(), np.zeros(0), np.zeros(0), MIN_NOISE_GRADIENT,
                           0.0, 0)
+    if not all(np.isfinite(p.mosaic).all() for p in parts):
+        raise ValueError("image should hold finite values only (no NaN or inf)")
     blurred = [_blur(p.mosaic, sigma) for p in parts]
     noise = _noise_from_samples(np.concatenate([_noise_sample(b) for b in blurred]), sigma)
     low = LOW_NOISE_FACTOR * noise if low is None else float(low)

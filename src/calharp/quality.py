@@ -183,11 +183,14 @@ def blockiness(gray: np.ndarray, *, step: int = 4) -> float | None:
     if min(g.shape) < 32:
         return None
     out = []
-    for a in (g[::step], g[:, ::step].T):
-        d = np.abs(np.diff(a, axis=1))
-        phase = np.arange(d.shape[1]) % 8
-        border = d[:, phase == 7].mean()
-        inside = d[:, phase != 7].mean()
+    # steps between columns along every step-th row, then between rows along every step-th
+    # column (no transposed copy); steps 7 -> 8, 15 -> 16, ... cross the block borders
+    along_rows = np.abs(np.diff(g[::step], axis=1))
+    along_cols = np.abs(np.diff(g[:, ::step], axis=0))
+    for d, cross in ((along_rows, along_rows[:, 7::8]), (along_cols, along_cols[7::8])):
+        total, border_sum = float(d.sum(dtype=np.float64)), float(cross.sum(dtype=np.float64))
+        border = border_sum / cross.size
+        inside = (total - border_sum) / max(d.size - cross.size, 1)
         out.append(float(border / max(inside, 1e-6)))
     return max(out)
 

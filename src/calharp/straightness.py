@@ -49,16 +49,15 @@ def gaussian_sigma(t: float) -> float:
 
 
 def _resample_uniform(points: np.ndarray, step: float) -> np.ndarray:
-    seg = np.hypot(*np.diff(points, axis=0).T)
+    x, y = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
+    seg = np.hypot(np.diff(x), np.diff(y))
     s = np.concatenate([[0.0], np.cumsum(seg)])
     n = int(np.floor(s[-1] / step + 1e-9)) + 1
     # centre the samples on the polyline so both ends are treated alike
     start = 0.5 * (s[-1] - (n - 1) * step)
     si = start + step * np.arange(n)
     keep = np.concatenate([[True], seg > 0])
-    return np.column_stack(
-        [np.interp(si, s[keep], points[keep, 0]), np.interp(si, s[keep], points[keep, 1])]
-    )
+    return np.column_stack([np.interp(si, s[keep], x[keep]), np.interp(si, s[keep], y[keep])])
 
 
 def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndarray:
@@ -91,7 +90,7 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
         raise ValueError(f"the re-sampling factor m should be a positive integer, got {m}")
     if len(pts) < 2:
         return pts.copy()
-    spacing = float(np.mean(np.hypot(*np.diff(pts, axis=0).T)))
+    spacing = float(np.mean(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))))
     if spacing <= 0:
         return pts[:1].copy()
     res = _resample_uniform(pts, spacing / m)
@@ -102,14 +101,15 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
         radius = int(np.ceil(KERNEL_TRUNCATE * sigma))
         k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
         k /= k.sum()
-        padded = np.pad(res, ((radius, radius), (0, 0)))
+        px, py = np.pad(res[:, 0], radius), np.pad(res[:, 1], radius)
         inside = np.pad(np.ones(n), radius)
         start = ((n - 1) % step) // 2
         idx = np.arange(start, n, step)
-        # direct evaluation at the kept samples only: cheaper than a full convolution
+        # direct evaluation at the kept samples only: cheaper than a full convolution (and
+        # on 1-D vectors: gathering rows of an (N, 2) array is several times slower)
         win = idx[:, None] + np.arange(2 * radius + 1)[None, :]
         wsum = inside[win] @ k
-        out = (padded[win, 0] @ k) / wsum, (padded[win, 1] @ k) / wsum
+        out = (px[win] @ k) / wsum, (py[win] @ k) / wsum
         return np.column_stack(out)
     start = ((n - 1) % step) // 2
     return res[start::step].copy()
