@@ -115,13 +115,19 @@ def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
               ) -> np.ndarray:
     """A uint8 mask (1 inside) of the bands around the curves continued to the border."""
     mask = np.zeros(shape, dtype=np.uint8)
-    thick = max(1, int(np.ceil(2 * half_width + 1)))
+    # each band filled as one polygon between the curve's two parallels (a thick polyline
+    # costs several times more); a string's curvature radius is far larger than the band
+    reach = half_width + 1.0
     for c in curves:
         lo, hi = c.extent_in(shape)
         s = np.arange(lo - half_width, hi + half_width + 8.0, 8.0)
         p = c.points(s)
-        pts = np.rint(p * 16).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(mask, [pts], False, 1, thickness=thick, lineType=cv2.LINE_8, shift=4)
+        tangent = np.gradient(p, axis=0)
+        tangent /= np.maximum(np.hypot(tangent[:, 0], tangent[:, 1]), 1e-12)[:, None]
+        off = reach * np.column_stack([-tangent[:, 1], tangent[:, 0]])
+        poly = np.concatenate([p + off, (p - off)[::-1]])
+        cv2.fillPoly(mask, [np.rint(poly * 16).astype(np.int32).reshape(-1, 1, 2)], 1,
+                     lineType=cv2.LINE_8, shift=4)
     return mask
 
 
