@@ -436,23 +436,24 @@ def _cut(img: np.ndarray, m8: np.ndarray, blk: np.ndarray, a: np.ndarray, z: np.
     side = block + 2 * mg
     length = z - a
     start = np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64)
-    total = int(length.sum())
-    shape = (total, side) if tall else (side, total)
-    mosaic = np.empty(shape, dtype=np.float32)
-    core = np.zeros(shape, dtype=np.uint8)
-    for k in range(len(blk)):
-        o, n, s = int(blk[k]) * block - mg, int(length[k]), int(start[k])
+    pieces, masks = [], []
+    ks = blk.tolist(), a.tolist(), length.tolist()
+    for bk, ak, n in zip(*ks, strict=True):
+        o = bk * block - mg
         # photo rows and columns of the rectangle
-        r0, c0, hh, ww = (int(a[k]) - mg, o, n, side) if tall else (o, int(a[k]) - mg, side, n)
-        dst = np.s_[s:s + n, :] if tall else np.s_[:, s:s + n]
+        r0, c0, hh, ww = (ak - mg, o, n, side) if tall else (o, ak - mg, side, n)
         if r0 >= 0 and c0 >= 0 and r0 + hh <= h and c0 + ww <= w:
-            mosaic[dst] = img[r0:r0 + hh, c0:c0 + ww]
-            core[dst] = m8[r0:r0 + hh, c0:c0 + ww]
+            pieces.append(img[r0:r0 + hh, c0:c0 + ww])
+            masks.append(m8[r0:r0 + hh, c0:c0 + ww])
         else:
             rr, cc = np.arange(r0, r0 + hh), np.arange(c0, c0 + ww)
-            mosaic[dst] = img[np.ix_(_reflect101(rr, h), _reflect101(cc, w))]
+            pieces.append(img[np.ix_(_reflect101(rr, h), _reflect101(cc, w))])
             inside = ((rr >= 0) & (rr < h))[:, None] & ((cc >= 0) & (cc < w))[None, :]
-            core[dst] = m8[np.ix_(np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1))] * inside
+            masks.append(m8[np.ix_(np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1))] * inside)
+    axis = 0 if tall else 1
+    mosaic = np.concatenate(pieces, axis=axis).astype(np.float32, copy=False)
+    core = np.concatenate(masks, axis=axis).astype(np.uint8, copy=False)
+    del pieces, masks
     # only the block's own rows (columns) produce points: the rectangles' cores are disjoint
     if tall:
         core[:, :mg] = 0

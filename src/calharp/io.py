@@ -293,6 +293,10 @@ def _header_size(path: Path, data: bytes | None = None) -> tuple[int, int] | Non
         if data.startswith((b"#?RADIANCE", b"#?RGBE")):
             m = _HDR_SIZE.search(data[:4096])
             return (int(m.group(2)), int(m.group(1))) if m else None
+        if data.startswith(b"\xff\xd8"):
+            size = _jpeg_size(data)
+            if size is not None:
+                return size
     try:
         from PIL import Image
 
@@ -302,6 +306,37 @@ def _header_size(path: Path, data: bytes | None = None) -> tuple[int, int] | Non
                 return im.size
     except Exception:
         return None
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's first start-of-frame marker, or None if none is found.
+
+    The markers are walked by their lengths (no scan of the compressed data, which comes
+    after the frame header).
+    """
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:          # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):   # markers without a length
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        # SOF0..SOF15 except DHT (C4), JPG (C8) and DAC (CC)
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if i + 9 > n:
+                return None
+            h = int.from_bytes(data[i + 5:i + 7], "big")
+            w = int.from_bytes(data[i + 7:i + 9], "big")
+            return (w, h) if w > 0 and h > 0 else None
+        if marker == 0xDA or length < 2:   # start of scan before any frame: give up
+            return None
+        i += 2 + length
+    return None
 
 
 def _too_big(path: Path, w: int, h: int, max_pixels: int) -> str:

@@ -375,7 +375,7 @@ def measure_image(
                for edges, var, limit in unparallel]
     quality = assess(gray, raw_lines, blur=blur, block=block,
                      blur_of={k: float(np.mean(v)) for k, v in blur_of.items()},
-                     unparallel=dropped)
+                     unparallel=dropped, value_range=(lo, hi))
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:
         raise NoLinesError(

@@ -201,10 +201,11 @@ def _nonuniformity(gray: np.ndarray) -> float | None:
     if min(h, w) < 64:
         return None
     small = gray[:: max(1, h // 256), :: max(1, w // 256)]
-    by = np.array_split(np.arange(small.shape[0]), 8)
-    bx = np.array_split(np.arange(small.shape[1]), 8)
+    # 8 x 8 blocks of equal size (the last few rows and columns left out)
+    bh, bw = small.shape[0] // 8, small.shape[1] // 8
+    blocks = np.asarray(small[: 8 * bh, : 8 * bw], dtype=np.float64).reshape(8, bh, 8, bw)
     # the sheet is the bright side: a high percentile of each block
-    lev = np.array([[np.percentile(small[np.ix_(r, c)], 90) for c in bx] for r in by])
+    lev = np.percentile(blocks.transpose(0, 2, 1, 3).reshape(64, bh * bw), 90, axis=1)
     top = float(lev.max())
     return float((top - lev.min()) / top) if top > 0 else None
 
@@ -303,7 +304,8 @@ def unparallel_warning(points: np.ndarray, variation: float, limit: float,
 
 def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | None = None,
            blur: float | None = None, block: float | None = None,
-           unparallel: list[str] | None = None) -> Quality:
+           unparallel: list[str] | None = None,
+           value_range: tuple[float, float] | None = None) -> Quality:
     """Diagnostics of a photo and of its strings.
 
     Parameters
@@ -321,13 +323,15 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
     unparallel : list of str, optional
         One warning per string left unpaired because its edges are not parallel
         (:func:`unparallel_warning`), added after the strings' own.
+    value_range : (float, float), optional
+        The photo's smallest and largest grey levels, when already known.
 
     Returns
     -------
     Quality
     """
     noise = _noise(gray)
-    lo, hi = float(gray.min()), float(gray.max())
+    lo, hi = (float(gray.min()), float(gray.max())) if value_range is None else value_range
     clipped_map = None
     clipped = 0.0
     if hi >= 254.5 or lo <= 0.5:

@@ -101,8 +101,10 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
         radius = int(np.ceil(KERNEL_TRUNCATE * sigma))
         k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
         k /= k.sum()
-        px, py = np.pad(res[:, 0], radius), np.pad(res[:, 1], radius)
-        inside = np.pad(np.ones(n), radius)
+        zeros = np.zeros(radius)
+        px = np.concatenate([zeros, res[:, 0], zeros])
+        py = np.concatenate([zeros, res[:, 1], zeros])
+        inside = np.concatenate([zeros, np.ones(n), zeros])
         start = ((n - 1) % step) // 2
         idx = np.arange(start, n, step)
         # direct evaluation at the kept samples only: cheaper than a full convolution (and

@@ -125,12 +125,26 @@ class EdgeCurve:
         h, w = shape
         span = float(np.hypot(h, w))
         s = np.arange(-span, span + step, step)
-        p = self.points(s)
-        inside = (p[:, 0] >= 0) & (p[:, 0] <= w - 1) & (p[:, 1] >= 0) & (p[:, 1] <= h - 1)
-        if not inside.any():
+
+        def inside(s: np.ndarray) -> np.ndarray:
+            p = self.points(s)
+            return (p[:, 0] >= 0) & (p[:, 0] <= w - 1) & (p[:, 1] >= 0) & (p[:, 1] <= h - 1)
+
+        # every 8th sample first, then all the samples around the first and last inside
+        k = 8
+        coarse = np.flatnonzero(inside(s[::k]))
+        if len(coarse) == 0:
+            fine = np.flatnonzero(inside(s))
+        else:
+            a, b = coarse[0] * k, coarse[-1] * k
+            head = np.arange(max(0, a - k), min(len(s), a + 1))
+            tail = np.arange(max(0, b), min(len(s), b + k))
+            ends = np.concatenate([head, tail])
+            fine = ends[inside(s[ends])]
+        if len(fine) == 0:
             return self.s_range
         lo, hi = self.s_range
-        return float(min(lo, s[inside].min())), float(max(hi, s[inside].max()))
+        return float(min(lo, s[fine].min())), float(max(hi, s[fine].max()))
 
 
 def _horner(coef: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -13,7 +13,8 @@ A reduction can also lose what it should show: in a grid of thin lines, the cros
 line into pieces of a dozen reduced pixels whose two edges, a reduced pixel apart, LSD hardly
 sees. :func:`detect_segments` checks
 this on the photo itself: LSD at half the reduction on a central crop; when it finds much more
-long edge there than the reduction did (:data:`LOST_EDGE_RATIO`), the reduction is halved.
+long edge there than the reduction did on the same crop (:data:`LOST_EDGE_RATIO`), the
+reduction is halved.
 """
 
 from __future__ import annotations
@@ -108,18 +109,52 @@ def _long_edge(lines: np.ndarray | None, min_len: float) -> float:
     return float(length[length >= min_len].sum())
 
 
-def _loses_edges(gray: np.ndarray, factor: int, density_th: float) -> bool:
+def _crop_box(shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(row0, col0, rows, cols) of the central crop of the reduction check."""
+    h, w = shape
+    return h // 4, w // 4, h // 2, w // 2
+
+
+def _clipped_length(lines: np.ndarray | None, box: tuple[float, float, float, float],
+                    min_len: float) -> float:
+    """Total length of the segments (x1, y1, x2, y2) inside a box (x0, y0, x1, y1), counting
+    only the clipped pieces of ``min_len`` or more (Liang-Barsky clipping)."""
+    if lines is None or len(lines) == 0:
+        return 0.0
+    seg = lines.reshape(-1, 4).astype(np.float64)
+    p0, d = seg[:, :2], seg[:, 2:] - seg[:, :2]
+    t0, t1 = np.zeros(len(seg)), np.ones(len(seg))
+    for k, (lo, hi) in enumerate(((box[0], box[2]), (box[1], box[3]))):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta, tb = (lo - p0[:, k]) / d[:, k], (hi - p0[:, k]) / d[:, k]
+        flat = d[:, k] == 0
+        outside = flat & ((p0[:, k] < lo) | (p0[:, k] > hi))
+        ta, tb = np.where(flat, -np.inf, np.minimum(ta, tb)), np.where(flat, np.inf,
+                                                                        np.maximum(ta, tb))
+        t0, t1 = np.maximum(t0, ta), np.minimum(t1, tb)
+        t1 = np.where(outside, -1.0, t1)
+    length = np.maximum(t1 - t0, 0.0) * np.hypot(d[:, 0], d[:, 1])
+    return float(length[length >= min_len].sum())
+
+
+def _loses_edges(gray: np.ndarray, factor: int, coarse_lines: np.ndarray | None,
+                 density_th: float) -> bool:
     """Whether the reduction by ``factor`` loses edges that half of it shows.
 
-    LSD on the central crop (half the width and height) reduced ``factor`` and ``factor // 2``
-    times: the total length of the segments of 10 reduced pixels (at ``factor``) or more, in
-    photo pixels, compared (:data:`LOST_EDGE_RATIO`). The crop costs about one LSD of the
-    whole photo at ``factor``.
+    LSD at ``factor // 2`` on the central crop (half the width and height) against the
+    segments that LSD found on the whole photo reduced ``factor`` times (``coarse_lines``, in
+    reduced pixels), clipped to the crop: the total length of the pieces of 10 reduced pixels
+    (at ``factor``) or more, in photo pixels, compared (:data:`LOST_EDGE_RATIO`). The check
+    costs about one LSD of the whole photo at ``factor``.
     """
-    h, w = gray.shape
-    crop = gray[h // 4: h // 4 + h // 2, w // 4: w // 4 + w // 2]
+    r0, c0, rows, cols = _crop_box(gray.shape)
+    crop = gray[r0:r0 + rows, c0:c0 + cols]
     half = factor // 2
-    coarse = _long_edge(_lsd(reduce(crop, factor), 0.8, density_th)[0], 10.0) * factor
+    # the crop in the coarse photo's pixel coordinates (centre of its top-left pixel: 0)
+    off = 0.5 * (factor - 1)
+    box = ((c0 - 0.5 - off) / factor, (r0 - 0.5 - off) / factor,
+           (c0 + cols - 0.5 - off) / factor, (r0 + rows - 0.5 - off) / factor)
+    coarse = _clipped_length(coarse_lines, box, 10.0) * factor
     fine = _long_edge(_lsd(reduce(crop, half), 0.8, density_th)[0], 10.0 * factor / half) * half
     return fine > LOST_EDGE_RATIO * max(coarse, 1.0)
 
@@ -150,14 +185,16 @@ def detect_segments(
     h, w = gray.shape
     if scale is None:
         factor, inner = auto_factor(w, h), 0.8
-        while factor > 1 and _loses_edges(gray, factor, density_th):
+        lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
+        while factor > 1 and _loses_edges(gray, factor, lines, density_th):
             factor //= 2
+            lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
     else:
         if not 0 < scale <= 1:
             raise ValueError(f"the LSD scale should be in (0, 1], got {scale}")
         factor = max(1, int(np.floor(0.8 / scale)))
         inner = min(1.0, scale * factor)
-    lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
+        lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
     if lines is None or len(lines) == 0:
         z = np.zeros((0, 2))
         return Segments(z, z.copy(), np.zeros(0), np.zeros(0)), factor

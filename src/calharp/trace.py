@@ -27,6 +27,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 
 from .edges import BandPoints
+from .straightness import tls_fit
 from .strings import EdgeCurve, _horner
 
 __all__ = ["TraceParams", "TracedEdge", "band_mask", "edge_mask", "kinks", "sample_tiles",
@@ -427,6 +428,7 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
     cells = _Cells(xy, shape)
     out: list[TracedEdge] = []
     meds: list[float] = []       # each traced edge's median offset from its own hypothesis
+    chords: list[tuple[float, ...]] = []
     cos45 = float(np.cos(np.radians(45.0)))
     for curve in curves:
         lo, hi = curve.extent_in(shape)
@@ -473,10 +475,11 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 beside = np.abs(d_same - np.interp(s_same, sr, dr)) <= 2.0 * params.tol_px + 1
                 free[cand[same[within & beside]]] = False
                 new = _edge(idx, xy, grad, curve, sense, params)
-                host = _same_edge(out, meds, new)
+                host = _same_edge(out, meds, chords, new)
                 if host is None:
                     out.append(new)
                     meds.append(float(np.median(dr)))
+                    chords.append(_chord(new.points))
                 else:
                     # another stretch of an edge already traced (from another hypothesis)
                     old = out[host]
@@ -485,6 +488,7 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                     order = np.argsort(sb, kind="stable")
                     out[host] = _edge(both[order], xy, grad, old.curve, old.sense, params)
                     meds[host] = float(np.median(db))
+                    chords[host] = _chord(out[host].points)
     return out
 
 
@@ -497,18 +501,32 @@ def _edge(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray, curve: EdgeCurve, s
                       length_px=float(steps[~gaps].sum()), gaps_px=float(steps[gaps].sum()))
 
 
-def _same_edge(edges: list[TracedEdge], meds: list[float], new: TracedEdge,
-               tol_px: float = 1.5) -> int | None:
+def _same_edge(edges: list[TracedEdge], meds: list[float], chords: list[tuple[float, ...]],
+               new: TracedEdge, tol_px: float = 1.5) -> int | None:
     """Index of an already traced edge that ``new`` continues (same edge, another stretch).
 
-    ``meds`` holds each edge's median offset from its own hypothesis.
+    ``meds`` holds each edge's median offset from its own hypothesis, ``chords`` its
+    :func:`_chord`.
     """
+    if not edges:
+        return None
     dn = -new.sense * new.curve.axis
     probe = new.points[np.linspace(0, len(new.points) - 1, 5).astype(np.int64)]
-    for k, e in enumerate(edges):
-        if np.dot(-e.sense * e.curve.axis, dn) < 0.95:
-            continue
-        # cheap first look: is the new edge anywhere near this one's hypothesis?
+    # a first look at all the edges at once, on their chords: the new edge's probe points must
+    # come within 20 px of an edge's hypothesis (offset by its median), which lies within the
+    # edge's sagitta of its chord over its extent and departs from it by less than 0.6 px per
+    # px beyond (a string's curve never turns more)
+    ch = np.array(chords)
+    dirs = np.array([-e.sense * e.curve.axis for e in edges])
+    rel = probe[None, :, :] - ch[:, None, 0:2]
+    along = rel[..., 0] * ch[:, None, 2] + rel[..., 1] * ch[:, None, 3]
+    across = np.abs(rel[..., 1] * ch[:, None, 2] - rel[..., 0] * ch[:, None, 3])
+    beyond = np.maximum(0.0, np.maximum(along - ch[:, None, 5], ch[:, None, 4] - along))
+    reach = 25.0 + 2.0 * ch[:, None, 6] + np.abs(np.asarray(meds))[:, None] + 0.6 * beyond
+    maybe = (dirs @ dn >= 0.95) & np.any(across <= reach, axis=1)
+    for k in np.flatnonzero(maybe).tolist():
+        e = edges[k]
+        # is the new edge anywhere near this one's hypothesis?
         if np.min(np.abs(e.curve.frame(probe)[1] - meds[k])) > 20.0:
             continue
         se, de = e.curve.frame(e.points[:: max(1, len(e.points) // 200)])
@@ -524,6 +542,15 @@ def _same_edge(edges: list[TracedEdge], meds: list[float], new: TracedEdge,
         if np.percentile(np.abs(dnn - np.polyval(trend, sc)), 90) <= tol_px:
             return k
     return None
+
+
+def _chord(points: np.ndarray) -> tuple[float, ...]:
+    """(cx, cy, dx, dy, s_min, s_max, sagitta) of an edge's TLS chord, from 100 of its points."""
+    q = points[:: max(1, len(points) // 100)]
+    f = tls_fit(q)
+    s = (q - f.centroid) @ f.direction
+    return (float(f.centroid[0]), float(f.centroid[1]), float(f.direction[0]),
+            float(f.direction[1]), float(s.min()), float(s.max()), f.max_px)
 
 
 class _Cells:
