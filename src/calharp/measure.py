@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Executor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -19,7 +19,7 @@ import numpy as np
 from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
-from .quality import assess, blockiness, unparallel_warning
+from .quality import assess, photo_figures, unparallel_warning
 from .results import ImageResult, LineResult, MeasureResult
 from .straightness import smooth_points, tls_fit
 from .strings import group_segments
@@ -284,6 +284,20 @@ def edge_blur(pts: Any, traced: list, sigma: float) -> float | None:
     return float(np.sqrt(max(float(np.median(st)) ** 2 - sigma**2, 0.0)))
 
 
+_POOL: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def _background() -> ThreadPoolExecutor:
+    """One worker thread of the process, for work that overlaps a measurement.
+
+    A new one in a forked child (the parent's thread does not exist there).
+    """
+    global _POOL
+    if _POOL is None or _POOL[0] != os.getpid():
+        _POOL = (os.getpid(), ThreadPoolExecutor(max_workers=1, thread_name_prefix="calharp"))
+    return _POOL[1]
+
+
 def measure_image(
     image: np.ndarray | str | os.PathLike | ImageData,
     params: MeasureParams | None = None,
@@ -330,6 +344,9 @@ def measure_image(
     if hi - lo < 1.0:
         raise InputError(f"{name}: the image is uniform (all pixels near {lo:.0f}); no strings")
     tm["read"] = time.perf_counter() - t0
+    # the photo's own diagnostics (whole-photo array operations, which release the GIL) in a
+    # thread while the strings are found and traced
+    figures = _background().submit(photo_figures, gray, (lo, hi))
     t1 = time.perf_counter()
     segs, factor = detect_segments(gray, scale=p.lsd_scale, density_th=p.lsd_density)
     curves = group_segments(segs, gray.shape, work_px=float(factor))
@@ -340,7 +357,6 @@ def measure_image(
     mask = band_mask(curves, gray.shape, band_half_width(factor, tp))
     sigma = 1.0 if p.sigma is None else p.sigma
     blur = None
-    block = blockiness(gray)
     if p.sigma is None:
         # the edges' blur, from a sample of the bands' tiles: a pre-filter matched to a broad
         # edge keeps the noise from moving its maximum
@@ -373,9 +389,9 @@ def measure_image(
                                   + img.offset, var * img.scale, limit * img.scale,
                                   p.lines.max_width_variation)
                for edges, var, limit in unparallel]
-    quality = assess(gray, raw_lines, blur=blur, block=block,
+    quality = assess(gray, raw_lines, blur=blur, photo=figures.result(),
                      blur_of={k: float(np.mean(v)) for k, v in blur_of.items()},
-                     unparallel=dropped, value_range=(lo, hi))
+                     unparallel=dropped)
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:
         raise NoLinesError(

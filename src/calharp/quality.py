@@ -33,8 +33,8 @@ import numpy as np
 
 from .lines import width_variation
 
-__all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "Quality", "StringQuality", "assess",
-           "blockiness", "unparallel_warning"]
+__all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "PhotoFigures", "Quality", "StringQuality",
+           "assess", "blockiness", "photo_figures", "unparallel_warning"]
 
 #: figure -> (threshold, 'min' or 'max': the figure should be at least / at most the threshold)
 #:
@@ -302,10 +302,67 @@ def unparallel_warning(points: np.ndarray, variation: float, limit: float,
                               t=limit, k=ratio)
 
 
+@dataclass(frozen=True, eq=False)
+class PhotoFigures:
+    """The figures of a photo that do not depend on its strings (:func:`photo_figures`).
+
+    Attributes
+    ----------
+    noise : float or None
+        Robust pixel noise, grey levels.
+    clipped_frac : float
+        Fraction of pixels at 0 or 255.
+    clipped_map : ndarray of uint8 or None
+        1 at those pixels (None when there are none).
+    blockiness : float or None
+        :func:`blockiness`.
+    nonuniformity : float or None
+        Back-light non-uniformity of the sheet.
+    """
+
+    noise: float | None
+    clipped_frac: float
+    clipped_map: np.ndarray | None
+    blockiness: float | None
+    nonuniformity: float | None
+
+
+def photo_figures(gray: np.ndarray, value_range: tuple[float, float] | None = None
+                  ) -> PhotoFigures:
+    """Noise, clipping, blockiness and back-light non-uniformity of a photo.
+
+    Parameters
+    ----------
+    gray : ndarray of shape (M, N)
+        The photo, grey levels 0..255.
+    value_range : (float, float), optional
+        Its smallest and largest grey levels, when already known.
+
+    Returns
+    -------
+    PhotoFigures
+
+    Notes
+    -----
+    Whole-photo array operations only (numpy releases the GIL in them), so that
+    :func:`calharp.measure.measure_image` can compute them in a thread while it traces the
+    strings.
+    """
+    lo, hi = (float(gray.min()), float(gray.max())) if value_range is None else value_range
+    clipped_map = None
+    clipped = 0.0
+    if hi >= 254.5 or lo <= 0.5:
+        clipped_map = ((gray >= 254.5) | (gray <= 0.5)).astype(np.uint8)
+        clipped = float(clipped_map[::2, ::2].mean())
+    return PhotoFigures(noise=_noise(gray), clipped_frac=clipped, clipped_map=clipped_map,
+                        blockiness=blockiness(gray), nonuniformity=_nonuniformity(gray))
+
+
 def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | None = None,
            blur: float | None = None, block: float | None = None,
            unparallel: list[str] | None = None,
-           value_range: tuple[float, float] | None = None) -> Quality:
+           value_range: tuple[float, float] | None = None,
+           photo: PhotoFigures | None = None) -> Quality:
     """Diagnostics of a photo and of its strings.
 
     Parameters
@@ -325,20 +382,21 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
         (:func:`unparallel_warning`), added after the strings' own.
     value_range : (float, float), optional
         The photo's smallest and largest grey levels, when already known.
+    photo : PhotoFigures, optional
+        Its :func:`photo_figures`, when already computed (then `block` and `value_range`
+        are not used).
 
     Returns
     -------
     Quality
     """
-    noise = _noise(gray)
-    lo, hi = (float(gray.min()), float(gray.max())) if value_range is None else value_range
-    clipped_map = None
-    clipped = 0.0
-    if hi >= 254.5 or lo <= 0.5:
-        clipped_map = ((gray >= 254.5) | (gray <= 0.5)).astype(np.uint8)
-        clipped = float(clipped_map[::2, ::2].mean())
-    block = blockiness(gray) if block is None else block
-    nonu = _nonuniformity(gray)
+    if photo is None:
+        photo = photo_figures(gray, value_range)
+        if block is not None:
+            photo = PhotoFigures(photo.noise, photo.clipped_frac, photo.clipped_map, block,
+                                 photo.nonuniformity)
+    noise, clipped, clipped_map = photo.noise, photo.clipped_frac, photo.clipped_map
+    block, nonu = photo.blockiness, photo.nonuniformity
     strings = []
     by: dict[int, dict[int, Any]] = {}
     for ln in lines:
