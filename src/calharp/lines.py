@@ -164,19 +164,27 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
     for ln in lines:
         step = max(1, len(ln.points) // 40)
         samples.append((ln.points[::step], ln.grad[::step]))
-    # the lines that come within reach of each other, from one tree of all the samples
-    label = np.repeat(np.arange(n), [len(s[0]) for s in samples])
-    everyone = cKDTree(np.concatenate([s[0] for s in samples]))
-    spacing = max(float(np.max(np.hypot(*np.diff(s[0], axis=0).T), initial=0.0))
-                  for s in samples)
+    # the lines that may come within reach of each other: all the samples' distances to a
+    # line's chord at once. A point within wmax of one of the line's samples is within wmax
+    # plus the line's sagitta of its chord, and one of its own line's samples is within that
+    # plus the sample spacing: a conservative first look before the trees
+    counts = np.array([len(s[0]) for s in samples])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    every = np.concatenate([s[0] for s in samples])
+    spacing = np.array([float(np.max(np.hypot(*np.diff(s[0], axis=0).T), initial=0.0))
+                        for s in samples])
+    dirs = np.array([ln.direction for ln in lines], dtype=np.float64)
     trees: dict[int, cKDTree] = {}
     for i, ln in enumerate(lines):
         sp, sg = samples[i]
-        hits = everyone.query_ball_point(sp, wmax + spacing)
-        near = np.unique(label[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])])
-        for j in near.tolist():
-            if j == i or np.dot(ln.direction, lines[j].direction) > -0.8:
-                continue
+        chord = tls_fit(sp) if len(sp) >= 2 else None
+        if chord is None:
+            continue
+        off = np.abs((every - chord.centroid) @ chord.normal)
+        closest = np.minimum.reduceat(off, starts)
+        near = (dirs @ ln.direction <= -0.8) & (closest <= wmax + chord.max_px + spacing)
+        near[i] = False
+        for j in np.flatnonzero(near).tolist():
             if j not in trees:
                 pj = lines[j].points
                 trees[j] = cKDTree(pj[:: max(1, len(pj) // 2000)])

@@ -351,9 +351,14 @@ def _strongest_per_scanline(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray,
     horiz = np.abs(g[:, 0]) >= np.abs(g[:, 1])
     line = np.rint(np.where(horiz, xy[:, 1].take(idx), xy[:, 0].take(idx))).astype(np.int64)
     key = line * 2 + horiz
-    order = np.lexsort((-strength[idx], key))
+    st = strength[idx]
+    # one sort by scan line then strength, strongest first: the key scaled by a power of two
+    # above twice the strengths, so that the combined float is exact (as a lexsort would be)
+    scale = 2.0 ** np.ceil(np.log2(2.0 * max(float(st.max(initial=0.0)), 1.0)))
+    order = np.argsort(key * scale - st, kind="stable")
+    ks = key[order]
     first = np.ones(len(order), dtype=bool)
-    first[1:] = key[order][1:] != key[order][:-1]
+    first[1:] = ks[1:] != ks[:-1]
     return np.sort(idx[order[first]])
 
 
