@@ -498,3 +498,21 @@ def test_12_bit_and_float_harps_are_measured_like_8_bit():
         assert len(r.lines) == 8
         assert r.summary.mean_line_rms_px == pytest.approx(ref.summary.mean_line_rms_px,
                                                            abs=0.01)
+
+
+@pytest.mark.parametrize("opts", [{}, {"progressive": True}, {"quality": 20, "subsampling": 0},
+                                  {"exif": b"Exif\x00\x00MM\x00*\x00\x00\x00\x08\x00\x00"}])
+def test_jpeg_size_from_frame_header_matches_pillow(tmp_path, opts):
+    import io as _io
+
+    from PIL import Image
+
+    from calharp.io import _jpeg_size
+
+    rng = np.random.default_rng(0)
+    for w, h in ((37, 53), (640, 480), (1, 9)):
+        buf = _io.BytesIO()
+        Image.fromarray(rng.integers(0, 255, (h, w), dtype=np.uint8)).save(buf, "JPEG", **opts)
+        assert _jpeg_size(buf.getvalue()) == (w, h)
+    assert _jpeg_size(b"\xff\xd8\xff\xda\x00\x02") is None      # scan before any frame
+    assert _jpeg_size(b"\xff\xd8\x00\x00") is None              # not a marker

@@ -68,3 +68,19 @@ def test_reduction_halved_for_a_dense_grid_of_thin_lines():
     segs, factor = detect_segments(_grid(55, both=False))
     assert factor == 4
     assert np.sum(segs.length > 500) >= 2 * 26
+
+
+def test_bin_medians_equal_numpys_median_per_bin():
+    from calharp.lines import bin_medians
+
+    rng = np.random.default_rng(5)
+    for n, nb in ((1, 1), (7, 3), (500, 40), (2000, 7)):
+        k = rng.integers(-2, nb + 2, n)                    # some bins out of range
+        v = np.round(rng.normal(3.0, 2.0, n), 1)           # ties
+        got = bin_medians(k, v, nb)
+        for i in range(nb):
+            sel = v[k == i]
+            assert (np.isnan(got[i]) if len(sel) == 0
+                    else abs(got[i] - np.median(sel)) <= 1e-12 * max(1.0, np.ptp(v)))
+    flat = bin_medians(np.zeros(4, int), np.full(4, 2.5), 2)     # no spread at all
+    assert flat[0] == 2.5 and np.isnan(flat[1])

@@ -254,12 +254,13 @@ class BandPoints:
         Gaussian sigma of the gradient-norm profile across the edge (photo blur and
         pre-filter together), from the three norms around the peak; NaN where undefined.
     noise : float
-        Standard deviation of a gradient component due to noise, estimated on the tiles that
-        were processed (:func:`noise_gradient_sigma`'s method).
+        Standard deviation of a gradient component due to noise, estimated on the rectangles
+        that were processed (:func:`noise_gradient_sigma`'s method).
     low : float
         The threshold on the gradient norm that was applied.
     n_pixels : int
-        Number of photo pixels that went through the blur and gradient (tiles with margins).
+        Number of photo pixels that went through the blur and gradient (rectangles with
+        their margins).
     """
 
     xy: np.ndarray

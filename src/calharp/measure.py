@@ -358,8 +358,8 @@ def measure_image(
     sigma = 1.0 if p.sigma is None else p.sigma
     blur = None
     if p.sigma is None:
-        # the edges' blur, from a sample of the bands' tiles: a pre-filter matched to a broad
-        # edge keeps the noise from moving its maximum
+        # the edges' blur, from a sample of the bands (one 64 px tile in 8): a pre-filter
+        # matched to a broad edge keeps the noise from moving its maximum
         probe = band_points(gray, sample_tiles(mask), sigma=sigma, low=p.low,
                             variant=p.variant, vertex=p.vertex)
         blur = strong_blur(probe.sigma_px, probe.strength, sigma)
