@@ -6,7 +6,8 @@ Usage::
 
 Baseline: OpenCV's LSD (``cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)``, its defaults) on
 the full-resolution 8-bit photo, decoding excluded; ``calharp.measure_image`` runs on the JPEG
-file, decoding included, median of ``--repeat`` runs each, in this one process:
+file, decoding included, in this one process: the two run alternately ``--repeat`` times,
+and the ratio is the median of the ratios of each pair (the host's speed drifts):
 
 - a clean 10 Mpx harp (3888 x 2592, 16 strings 7 px wide, 40 px barrel, SNR 100, JPEG q95);
 - a hard 10 Mpx harp (blur 2, noise 3, vignetting 0.4, 20% back-light gradient, 400 dust
@@ -40,6 +41,19 @@ def _median_time(fn, repeat: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def _paired(base, fn, repeat: int) -> tuple[float, float, float]:
+    """Median times of ``base`` and ``fn`` run alternately, and the median of the ratios of
+    each pair: a machine whose speed drifts (a shared host) moves both runs of a pair alike."""
+    tb, tf = [], []
+    for _ in range(repeat):
+        for f, out in ((base, tb), (fn, tf)):
+            t0 = time.perf_counter()
+            f()
+            out.append(time.perf_counter() - t0)
+    return (statistics.median(tb), statistics.median(tf),
+            statistics.median(f / b for b, f in zip(tb, tf, strict=True)))
 
 
 def _photo(width: int, height: int, n_strings: int, hard: bool, seed: int = 1):
@@ -93,12 +107,12 @@ def speed(repeat: int) -> None:
             lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
             lsd.detect(gray)
             measure_image(path)
-            t_lsd = _median_time(lambda lsd=lsd, gray=gray: lsd.detect(gray), repeat)
-            t_cal = _median_time(lambda path=path: measure_image(path), repeat)
+            t_lsd, t_cal, ratio = _paired(lambda lsd=lsd, gray=gray: lsd.detect(gray),
+                                          lambda path=path: measure_image(path), repeat)
             res = measure_image(path)
         stages = ", ".join(f"{k} {v:.2f}" for k, v in res.timings_s.items() if k != "total")
         print(f"| {'hard' if hard else 'clean'} | {len(res.lines)} | {t_lsd:.3f} | {t_cal:.3f} "
-              f"| {t_cal / t_lsd:.2f} | {stages} |")
+              f"| {ratio:.2f} | {stages} |")
 
 
 def memory() -> None:
@@ -130,10 +144,11 @@ def scaling(repeat: int) -> None:
             _write_jpeg(path, img, q)
             gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
             lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
-            t_lsd = _median_time(lambda lsd=lsd, gray=gray: lsd.detect(gray), repeat)
-            t_cal = _median_time(lambda path=path: measure_image(path), repeat)
+            measure_image(path)
+            t_lsd, t_cal, ratio = _paired(lambda lsd=lsd, gray=gray: lsd.detect(gray),
+                                          lambda path=path: measure_image(path), repeat)
         print(f"| hard JPEG {w}x{h} | {n} | {w * h / 1e6:.1f} | {t_lsd:.3f} | {t_cal:.3f} | "
-              f"{t_cal / t_lsd:.2f} |")
+              f"{ratio:.2f} |")
 
 
 def hard_cases() -> None:
@@ -155,7 +170,7 @@ def hard_cases() -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (default: 3)")
+    ap.add_argument("--repeat", type=int, default=5, help="runs per timing (default: 5)")
     ap.add_argument("--memory", action="store_true", help="peak memory at 10 and 24 Mpx")
     ap.add_argument("--scaling", action="store_true", help="time vs pixels and strings")
     ap.add_argument("--hard", action="store_true", help="the hard synthetic photos, all angles")

@@ -131,7 +131,7 @@ def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:
     if length < params.min_length_px or len(pts) < 10:
         return False
     fit = tls_fit(pts)
-    s = (pts - fit.centroid) @ fit.direction
+    s = fit.coordinates(pts)[0]
     ds = np.diff(s)
     step = np.sign(np.median(ds))
     if np.mean(ds * step < -0.5) > 0.02:
@@ -280,8 +280,8 @@ def width_profile(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0
         when the edges overlap by no more than a bin.
     """
     fa = tls_fit(a[:: max(1, len(a) // 500)])
-    sa, pa = (a - fa.centroid) @ fa.direction, (a - fa.centroid) @ fa.normal
-    sb, pb = (b - fa.centroid) @ fa.direction, (b - fa.centroid) @ fa.normal
+    sa, pa = fa.coordinates(a)
+    sb, pb = fa.coordinates(b)
     lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
     if hi - lo <= bin_px:
         return None

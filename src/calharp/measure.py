@@ -206,8 +206,8 @@ def string_centres(lines: list[tuple[int | None, int, np.ndarray]]
             continue
         a, b = pair[1], pair[-1]
         f = tls_fit(a)
-        sa, pa = (a - f.centroid) @ f.direction, (a - f.centroid) @ f.normal
-        sb, pb = (b - f.centroid) @ f.direction, (b - f.centroid) @ f.normal
+        sa, pa = f.coordinates(a)
+        sb, pb = f.coordinates(b)
         oa, ob = np.argsort(sa), np.argsort(sb)
         lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
         s = np.sort(sa[(sa >= lo) & (sa <= hi)])
@@ -344,11 +344,13 @@ def measure_image(
     if hi - lo < 1.0:
         raise InputError(f"{name}: the image is uniform (all pixels near {lo:.0f}); no strings")
     tm["read"] = time.perf_counter() - t0
-    # the photo's own diagnostics (whole-photo array operations, which release the GIL) in a
-    # thread while the strings are found and traced
-    figures = _background().submit(photo_figures, gray, (lo, hi))
     t1 = time.perf_counter()
-    segs, factor = detect_segments(gray, scale=p.lsd_scale, density_th=p.lsd_density)
+    # the check of LSD's reduction, then the photo's own diagnostics (whole-photo array and
+    # OpenCV operations, which release the GIL) in a thread while the strings are found and
+    # traced
+    segs, factor = detect_segments(gray, scale=p.lsd_scale, density_th=p.lsd_density,
+                                   executor=_background())
+    figures = _background().submit(photo_figures, gray, (lo, hi))
     curves = group_segments(segs, gray.shape, work_px=float(factor))
     tm["strings"] = time.perf_counter() - t1
     t1 = time.perf_counter()

@@ -239,8 +239,8 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
     from .straightness import tls_fit
 
     fa = tls_fit(a.points[:: max(1, len(a.points) // 500)])
-    sa, pa = (a.points - fa.centroid) @ fa.direction, (a.points - fa.centroid) @ fa.normal
-    sb, pb = (b.points - fa.centroid) @ fa.direction, (b.points - fa.centroid) @ fa.normal
+    sa, pa = fa.coordinates(a.points)
+    sb, pb = fa.coordinates(b.points)
     lo, hi = max(sa.min(), sb.min()), min(sa.max(), sb.max())
     width = wvar = snr = contrast = clip = None
     if hi - lo > 64:

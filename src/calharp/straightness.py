@@ -148,6 +148,14 @@ class LineFit:
     max_px: float
     peak_to_peak_px: float
 
+    def coordinates(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(abscissa along ``direction``, signed offset along ``normal``) of points, from the
+        centroid (on the two coordinate vectors: faster than a product with (N, 2) rows)."""
+        pts = np.asarray(points, dtype=np.float64)
+        x, y = pts[:, 0] - self.centroid[0], pts[:, 1] - self.centroid[1]
+        return (x * self.direction[0] + y * self.direction[1],
+                x * self.normal[0] + y * self.normal[1])
+
     @property
     def angle_deg(self) -> float:
         """Angle of ``direction`` from the x axis, in [0, 180) degrees."""

@@ -19,6 +19,7 @@ reduction is halved.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import cv2
@@ -137,30 +138,40 @@ def _clipped_length(lines: np.ndarray | None, box: tuple[float, float, float, fl
     return float(length[length >= min_len].sum())
 
 
-def _loses_edges(gray: np.ndarray, factor: int, coarse_lines: np.ndarray | None,
-                 density_th: float) -> bool:
-    """Whether the reduction by ``factor`` loses edges that half of it shows.
-
-    LSD at ``factor // 2`` on the central crop (half the width and height) against the
-    segments that LSD found on the whole photo reduced ``factor`` times (``coarse_lines``, in
-    reduced pixels), clipped to the crop: the total length of the pieces of 10 reduced pixels
-    (at ``factor``) or more, in photo pixels, compared (:data:`LOST_EDGE_RATIO`). The check
-    costs about one LSD of the whole photo at ``factor``.
-    """
+def _fine_edge(gray: np.ndarray, factor: int, density_th: float) -> float:
+    """Total length (photo px) of the segments of ``10 factor`` photo px or more that LSD finds
+    at ``factor // 2`` on the central crop (half the width and height)."""
     r0, c0, rows, cols = _crop_box(gray.shape)
     crop = gray[r0:r0 + rows, c0:c0 + cols]
     half = factor // 2
+    return _long_edge(_lsd(reduce(crop, half), 0.8, density_th)[0], 10.0 * factor / half) * half
+
+
+def _loses_edges(gray: np.ndarray, factor: int, coarse_lines: np.ndarray | None,
+                 density_th: float, fine: float | None = None) -> bool:
+    """Whether the reduction by ``factor`` loses edges that half of it shows.
+
+    LSD at ``factor // 2`` on the central crop (half the width and height; :func:`_fine_edge`,
+    or ``fine`` when already known) against the segments that LSD found on the whole photo
+    reduced ``factor`` times (``coarse_lines``, in reduced pixels), clipped to the crop: the
+    total length of the pieces of 10 reduced pixels (at ``factor``) or more, in photo pixels,
+    compared (:data:`LOST_EDGE_RATIO`). The check costs about one LSD of the whole photo at
+    ``factor``.
+    """
+    r0, c0, rows, cols = _crop_box(gray.shape)
     # the crop in the coarse photo's pixel coordinates (centre of its top-left pixel: 0)
     off = 0.5 * (factor - 1)
     box = ((c0 - 0.5 - off) / factor, (r0 - 0.5 - off) / factor,
            (c0 + cols - 0.5 - off) / factor, (r0 + rows - 0.5 - off) / factor)
     coarse = _clipped_length(coarse_lines, box, 10.0) * factor
-    fine = _long_edge(_lsd(reduce(crop, half), 0.8, density_th)[0], 10.0 * factor / half) * half
+    if fine is None:
+        fine = _fine_edge(gray, factor, density_th)
     return fine > LOST_EDGE_RATIO * max(coarse, 1.0)
 
 
 def detect_segments(
-    gray: np.ndarray, *, scale: float | None = None, density_th: float = 0.7
+    gray: np.ndarray, *, scale: float | None = None, density_th: float = 0.7,
+    executor: Executor | None = None,
 ) -> tuple[Segments, int]:
     """Detect line segments with OpenCV's LSD on the reduced photo.
 
@@ -174,6 +185,9 @@ def detect_segments(
         the module's notes).
     density_th : float, optional
         LSD's minimal density of aligned region points in the rectangle.
+    executor : concurrent.futures.Executor, optional
+        Where the first check of the reduction runs while LSD works on the whole photo
+        (OpenCV releases the GIL: two cores do both at once); in this thread when None.
 
     Returns
     -------
@@ -185,8 +199,13 @@ def detect_segments(
     h, w = gray.shape
     if scale is None:
         factor, inner = auto_factor(w, h), 0.8
+        first = (executor.submit(_fine_edge, gray, factor, density_th)
+                 if executor is not None and factor > 1 else None)
         lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
-        while factor > 1 and _loses_edges(gray, factor, lines, density_th):
+        while factor > 1 and _loses_edges(
+                gray, factor, lines, density_th,
+                fine=first.result() if first is not None and factor == auto_factor(w, h)
+                else None):
             factor //= 2
             lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
     else:
