@@ -365,21 +365,26 @@ def band_points(
     noise = _noise_from_samples(np.concatenate([_noise_sample(b) for b in blurred]), sigma)
     low = LOW_NOISE_FACTOR * noise if low is None else float(low)
     xs, gs, ss, ws = [], [], [], []
+    # the gradient and the suppression only on the cores' rows (columns) and the 2 on each
+    # side that they read: the rest of the margin only fed the blur
+    lo_, hi_ = mg - _BORDER, mg + block + _BORDER
     for p, bl in zip(parts, blurred, strict=True):
-        gx, gy, mag = _gradient(bl)
+        cut = np.s_[:, lo_:hi_] if p.tall else np.s_[lo_:hi_, :]
+        r0, c0 = (0, lo_) if p.tall else (lo_, 0)
+        gx, gy, mag = _gradient(bl[cut])
+        core = p.core[cut] > 0
         if variant == "ipol":
-            lin, (px, py) = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, p.core > 0), gx, gy,
-                                           mag, vertex)
-        else:
-            lin, (px, py) = _subpixel_seed(_candidates(mag, low, p.core > 0), gx, gy, mag,
+            lin, (px, py) = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, core), gx, gy, mag,
                                            vertex)
+        else:
+            lin, (px, py) = _subpixel_seed(_candidates(mag, low, core), gx, gy, mag, vertex)
         grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
         gs.append(grad)
         ss.append(mag.ravel()[lin].astype(np.float64))
         ws.append(_profile_sigma(lin, grad, mag))
         row, col = np.divmod(lin, mag.shape[1])
-        xs.append(np.stack([p.x_of(row, col) + (px - col), p.y_of(row, col) + (py - row)],
-                           axis=1))
+        xs.append(np.stack([p.x_of(row + r0, col + c0) + (px - col),
+                            p.y_of(row + r0, col + c0) + (py - row)], axis=1))
     return BandPoints(np.concatenate(xs), np.concatenate(gs), np.concatenate(ss),
                       np.concatenate(ws), float(noise), float(low),
                       int(sum(p.mosaic.size for p in parts)))
