@@ -442,24 +442,34 @@ def _cut(img: np.ndarray, m8: np.ndarray, blk: np.ndarray, a: np.ndarray, z: np.
     side = block + 2 * mg
     length = z - a
     start = np.concatenate([[0], np.cumsum(length)[:-1]]).astype(np.int64)
-    pieces, masks = [], []
-    ks = blk.tolist(), a.tolist(), length.tolist()
-    for bk, ak, n in zip(*ks, strict=True):
+    total = int(length.sum())
+    shape = (total, side) if tall else (side, total)
+    # each rectangle assigned into place (joining 600 pieces with one concatenate along the
+    # mosaic's long axis costs twice as much)
+    mosaic = np.empty(shape, dtype=np.float32)
+    core = np.empty(shape, dtype=np.uint8)
+    for bk, ak, n, s in zip(blk.tolist(), a.tolist(), length.tolist(), start.tolist(),
+                            strict=True):
         o = bk * block - mg
         # photo rows and columns of the rectangle
         r0, c0, hh, ww = (ak - mg, o, n, side) if tall else (o, ak - mg, side, n)
+        dst = np.s_[s:s + n, :] if tall else np.s_[:, s:s + n]
         if r0 >= 0 and c0 >= 0 and r0 + hh <= h and c0 + ww <= w:
-            pieces.append(img[r0:r0 + hh, c0:c0 + ww])
-            masks.append(m8[r0:r0 + hh, c0:c0 + ww])
+            mosaic[dst] = img[r0:r0 + hh, c0:c0 + ww]
+            core[dst] = m8[r0:r0 + hh, c0:c0 + ww]
         else:
-            rr, cc = np.arange(r0, r0 + hh), np.arange(c0, c0 + ww)
-            pieces.append(img[np.ix_(_reflect101(rr, h), _reflect101(cc, w))])
-            inside = ((rr >= 0) & (rr < h))[:, None] & ((cc >= 0) & (cc < w))[None, :]
-            masks.append(m8[np.ix_(np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1))] * inside)
-    axis = 0 if tall else 1
-    mosaic = np.concatenate(pieces, axis=axis).astype(np.float32, copy=False)
-    core = np.concatenate(masks, axis=axis).astype(np.uint8, copy=False)
-    del pieces, masks
+            # past the photo's border: its part inside, mirrored (the mask: zeros) outside
+            top, left = max(0, -r0), max(0, -c0)
+            bottom, right = max(0, r0 + hh - h), max(0, c0 + ww - w)
+            ri, ci = slice(r0 + top, r0 + hh - bottom), slice(c0 + left, c0 + ww - right)
+            if top < h and bottom < h and left < w and right < w:
+                mosaic[dst] = cv2.copyMakeBorder(np.ascontiguousarray(img[ri, ci]), top,
+                                                 bottom, left, right, cv2.BORDER_REFLECT_101)
+            else:   # a border wider than the photo: mirrored more than once
+                rr, cc = np.arange(r0, r0 + hh), np.arange(c0, c0 + ww)
+                mosaic[dst] = img[np.ix_(_reflect101(rr, h), _reflect101(cc, w))]
+            core[dst] = cv2.copyMakeBorder(np.ascontiguousarray(m8[ri, ci]), top, bottom,
+                                           left, right, cv2.BORDER_CONSTANT, value=0)
     # only the block's own rows (columns) produce points: the rectangles' cores are disjoint
     if tall:
         core[:, :mg] = 0
