@@ -374,14 +374,16 @@ def band_points(
         gx, gy, mag = _gradient(bl[cut])
         core = p.core[cut] > 0
         if variant == "ipol":
-            lin, (px, py) = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, core), gx, gy, mag,
-                                           vertex)
+            lin, (px, py), width = _subpixel_ipol_width(_peaks_ipol(gx, gy, mag, low, core),
+                                                        gx, gy, mag, vertex)
+            grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
         else:
             lin, (px, py) = _subpixel_seed(_candidates(mag, low, core), gx, gy, mag, vertex)
-        grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
+            grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
+            width = _profile_sigma(lin, grad, mag)
         gs.append(grad)
         ss.append(mag.ravel()[lin].astype(np.float64))
-        ws.append(_profile_sigma(lin, grad, mag))
+        ws.append(width)
         row, col = np.divmod(lin, mag.shape[1])
         xs.append(np.stack([p.x_of(row + r0, col + c0) + (px - col),
                             p.y_of(row + r0, col + c0) + (py - row)], axis=1))
@@ -778,6 +780,32 @@ def _subpixel_ipol(
     off = _vertex(a, b, c, vertex)
     row, col = np.divmod(lin, width)
     return lin, (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off))
+
+
+def _subpixel_ipol_width(
+    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray, vertex: str = "gaussian"
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """:func:`_subpixel_ipol` and :func:`_profile_sigma` at once: the same three norms, and
+    their logarithms once for both."""
+    width = mag.shape[1]
+    m = mag.ravel()
+    g_x = gx.ravel()[lin].astype(np.float64)
+    g_y = gy.ravel()[lin].astype(np.float64)
+    horiz = np.abs(g_x) >= np.abs(g_y)
+    step = np.where(horiz, 1, width)
+    a, b, c = (m[lin + k].astype(np.float64) for k in (-step, 0, step))
+    la, lb, lc = (np.log(np.maximum(v, 1e-12)) for v in (a, b, c))
+    curv = la - 2.0 * lb + lc
+    if vertex == "gaussian":
+        off = 0.5 * (la - lc) / np.where(curv < 0, curv, -1.0)
+        off = np.clip(np.where(curv < 0, off, 0.0), -0.5, 0.5)
+    else:
+        off = _vertex(a, b, c, vertex)
+    row, col = np.divmod(lin, width)
+    cos2 = np.where(horiz, g_x, g_y) ** 2 / np.maximum(g_x * g_x + g_y * g_y, 1e-24)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sig = np.where(curv < 0, np.sqrt(cos2 / -curv), np.nan)
+    return lin, (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off)), sig
 
 
 def _subpixel_seed(
