@@ -374,8 +374,8 @@ def band_points(
         gx, gy, mag = _gradient(bl[cut])
         core = p.core[cut] > 0
         if variant == "ipol":
-            lin, (px, py), width = _subpixel_ipol_width(_peaks_ipol(gx, gy, mag, low, core),
-                                                        gx, gy, mag, vertex)
+            lin, (px, py), width = _subpixel_ipol(_peaks_ipol(gx, gy, mag, low, core), gx, gy,
+                                                  mag, vertex, with_width=True)
             grad = np.stack([gx.ravel()[lin], gy.ravel()[lin]], axis=1).astype(np.float64)
         else:
             lin, (px, py) = _subpixel_seed(_candidates(mag, low, core), gx, gy, mag, vertex)
@@ -502,15 +502,29 @@ def _profile_sigma(lin: np.ndarray, grad: np.ndarray, mag: np.ndarray) -> np.nda
     ``-cos(phi)**2 / sigma**2``, phi being the gradient's angle to that axis. NaN where the
     three norms are not log-concave (noise).
     """
-    width = mag.shape[1]
-    m = mag.ravel()
     horiz = np.abs(grad[:, 0]) >= np.abs(grad[:, 1])
-    step = np.where(horiz, 1, width)
-    a, b, c = (np.log(np.maximum(m[lin + k].astype(np.float64), 1e-12)) for k in (-step, 0,
-                                                                                   step))
-    curv = a - 2.0 * b + c
-    cos2 = np.where(horiz, grad[:, 0], grad[:, 1]) ** 2 / np.maximum(
-        (grad**2).sum(axis=1), 1e-24)
+    la, lb, lc = _logs(*_norms_across(lin, horiz, mag))
+    return _width(la - 2.0 * lb + lc, grad[:, 0], grad[:, 1], horiz)
+
+
+def _norms_across(lin: np.ndarray, horiz: np.ndarray, mag: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The gradient norms before, at and after each point `lin`, along x where `horiz`, else
+    along y (float64)."""
+    m = mag.ravel()
+    step = np.where(horiz, 1, mag.shape[1])
+    return tuple(m[lin + k].astype(np.float64) for k in (-step, 0, step))
+
+
+def _logs(a: np.ndarray, b: np.ndarray, c: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return tuple(np.log(np.maximum(v, 1e-12)) for v in (a, b, c))
+
+
+def _width(curv: np.ndarray, g_x: np.ndarray, g_y: np.ndarray, horiz: np.ndarray
+           ) -> np.ndarray:
+    """:func:`_profile_sigma` from the second difference of the logarithms, ``curv``."""
+    cos2 = np.where(horiz, g_x, g_y) ** 2 / np.maximum(g_x * g_x + g_y * g_y, 1e-24)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(curv < 0, np.sqrt(cos2 / -curv), np.nan)
 
@@ -760,52 +774,37 @@ def _vertex(a: np.ndarray, b: np.ndarray, c: np.ndarray, kind: str = "gaussian")
     With ``kind="gaussian"`` the parabola goes through the logarithms of the values (the peak
     of the Gaussian through the three points).
     """
-    if kind == "gaussian":
-        tiny = 1e-12
-        a, b, c = (np.log(np.maximum(v, tiny)) for v in (a, b, c))
+    return _parabola(*_logs(a, b, c)) if kind == "gaussian" else _parabola(a, b, c)
+
+
+def _parabola(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """:func:`_vertex` of the parabola through the values themselves."""
     den = a - 2.0 * b + c
     off = 0.5 * (a - c) / np.where(den < 0, den, -1.0)
     return np.clip(np.where(den < 0, off, 0.0), -0.5, 0.5)
 
 
 def _subpixel_ipol(
-    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray, vertex: str = "gaussian"
-) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """Sub-pixel (x, y) of the local maxima `lin`, offset along x or y."""
-    width = mag.shape[1]
-    m = mag.ravel()
-    horiz = np.abs(gx.ravel()[lin]) >= np.abs(gy.ravel()[lin])
-    step = np.where(horiz, 1, width)
-    a, b, c = (m[lin + k].astype(np.float64) for k in (-step, 0, step))
-    off = _vertex(a, b, c, vertex)
-    row, col = np.divmod(lin, width)
-    return lin, (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off))
+    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray, vertex: str = "gaussian",
+    *, with_width: bool = False,
+) -> tuple:
+    """Sub-pixel (x, y) of the local maxima `lin`, offset along x or y.
 
-
-def _subpixel_ipol_width(
-    lin: np.ndarray, gx: np.ndarray, gy: np.ndarray, mag: np.ndarray, vertex: str = "gaussian"
-) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray]:
-    """:func:`_subpixel_ipol` and :func:`_profile_sigma` at once: the same three norms, and
-    their logarithms once for both."""
-    width = mag.shape[1]
-    m = mag.ravel()
+    With `with_width`, also their :func:`_profile_sigma`, from the same three norms (and
+    the logarithms that the Gaussian vertex takes anyway).
+    """
     g_x = gx.ravel()[lin].astype(np.float64)
     g_y = gy.ravel()[lin].astype(np.float64)
     horiz = np.abs(g_x) >= np.abs(g_y)
-    step = np.where(horiz, 1, width)
-    a, b, c = (m[lin + k].astype(np.float64) for k in (-step, 0, step))
-    la, lb, lc = (np.log(np.maximum(v, 1e-12)) for v in (a, b, c))
-    curv = la - 2.0 * lb + lc
-    if vertex == "gaussian":
-        off = 0.5 * (la - lc) / np.where(curv < 0, curv, -1.0)
-        off = np.clip(np.where(curv < 0, off, 0.0), -0.5, 0.5)
-    else:
-        off = _vertex(a, b, c, vertex)
-    row, col = np.divmod(lin, width)
-    cos2 = np.where(horiz, g_x, g_y) ** 2 / np.maximum(g_x * g_x + g_y * g_y, 1e-24)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sig = np.where(curv < 0, np.sqrt(cos2 / -curv), np.nan)
-    return lin, (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off)), sig
+    a, b, c = _norms_across(lin, horiz, mag)
+    logs = _logs(a, b, c) if vertex == "gaussian" or with_width else None
+    off = _parabola(*logs) if vertex == "gaussian" else _vertex(a, b, c, vertex)
+    row, col = np.divmod(lin, mag.shape[1])
+    xy = (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off))
+    if not with_width:
+        return lin, xy
+    la, lb, lc = logs
+    return lin, xy, _width(la - 2.0 * lb + lc, g_x, g_y, horiz)
 
 
 def _subpixel_seed(
