@@ -34,15 +34,6 @@ from pathlib import Path
 import cv2
 
 
-def _median_time(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def _paired(base, fn, repeat: int) -> tuple[float, float, float]:
     """Median times of ``base`` and ``fn`` run alternately, and the median of the ratios of
     each pair: a machine whose speed drifts (a shared host) moves both runs of a pair alike."""

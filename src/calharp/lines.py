@@ -333,8 +333,11 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
     return width, float(np.sqrt(np.mean(res**2)))
 
 
-def bin_medians(k: np.ndarray, v: np.ndarray, n_bins: int) -> np.ndarray:
+def bin_medians(k: np.ndarray, v: np.ndarray, n_bins: int, *, lower: bool = False
+                ) -> np.ndarray:
     """Median of the values ``v`` in each bin ``k`` in [0, n_bins) (NaN for an empty bin).
+
+    With `lower`, the lower of the two middle values of an even count instead of their mean.
 
     Values whose bin is out of range are left out. One sort for all bins (of the bin plus the
     value scaled into [0, 0.5)), so the medians come back to about 1e-13 of the values' span.
@@ -361,7 +364,8 @@ def bin_medians(k: np.ndarray, v: np.ndarray, n_bins: int) -> np.ndarray:
     val = (key - np.floor(key)) * (2.0 * span) + lo
     first = np.concatenate([[0], np.cumsum(cnt)[:-1]])[used]
     c = cnt[used]
-    out[used] = 0.5 * (val[first + (c - 1) // 2] + val[first + c // 2])
+    low = val[first + (c - 1) // 2]
+    out[used] = low if lower else 0.5 * (low + val[first + c // 2])
     return out
 
 

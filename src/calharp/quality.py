@@ -359,9 +359,7 @@ def photo_figures(gray: np.ndarray, value_range: tuple[float, float] | None = No
 
 
 def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | None = None,
-           blur: float | None = None, block: float | None = None,
-           unparallel: list[str] | None = None,
-           value_range: tuple[float, float] | None = None,
+           blur: float | None = None, unparallel: list[str] | None = None,
            photo: PhotoFigures | None = None) -> Quality:
     """Diagnostics of a photo and of its strings.
 
@@ -375,26 +373,18 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
         Edge blur (px) of each string.
     blur : float, optional
         Edge blur of the photo.
-    block : float, optional
-        Its :func:`blockiness`, when already known.
     unparallel : list of str, optional
         One warning per string left unpaired because its edges are not parallel
         (:func:`unparallel_warning`), added after the strings' own.
-    value_range : (float, float), optional
-        The photo's smallest and largest grey levels, when already known.
     photo : PhotoFigures, optional
-        Its :func:`photo_figures`, when already computed (then `block` and `value_range`
-        are not used).
+        Its :func:`photo_figures`, when already computed.
 
     Returns
     -------
     Quality
     """
     if photo is None:
-        photo = photo_figures(gray, value_range)
-        if block is not None:
-            photo = PhotoFigures(photo.noise, photo.clipped_frac, photo.clipped_map, block,
-                                 photo.nonuniformity)
+        photo = photo_figures(gray)
     noise, clipped, clipped_map = photo.noise, photo.clipped_frac, photo.clipped_map
     block, nonu = photo.blockiness, photo.nonuniformity
     strings = []

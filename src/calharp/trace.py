@@ -27,6 +27,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 
 from .edges import BandPoints
+from .lines import bin_medians
 from .straightness import tls_fit
 from .strings import EdgeCurve, _horner
 
@@ -229,7 +230,7 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
         occupied = np.flatnonzero(cnt >= max(2, 0.25 * b))
         if len(occupied) == 0:
             return []
-        med = _bin_medians(bins, dd, occupied, cnt)
+        med = bin_medians(bins, dd, nb, lower=True)[occupied]
         cen = ss[0] + (occupied + 0.5) * b
         # a string edge is a smooth curve close to its hypothesis: its offset from it is a
         # low-degree polynomial, which a kink (the edge running into the harp's frame or the
@@ -319,7 +320,7 @@ def kinks(s: np.ndarray, d: np.ndarray, *, bin_px: float = 16.0, window_bins: in
     occ = np.flatnonzero(cnt >= 2)
     if len(occ) < 4 * w:
         return np.zeros(0)
-    med = _bin_medians(bins, d, occ, cnt)
+    med = bin_medians(bins, d, nb, lower=True)[occ]
     cen = s[0] + (occ + 0.5) * bin_px
     i = np.arange(w, len(occ) - w)
     before = np.arctan2(med[i] - med[i - w], cen[i] - cen[i - w])
@@ -384,21 +385,6 @@ def _percentile(values: np.ndarray, q: float) -> float:
         return float(np.max(values))
     part = np.partition(values, [k, k + 1])
     return float(part[k] + (pos - k) * (part[k + 1] - part[k]))
-
-
-def _bin_medians(bins: np.ndarray, values: np.ndarray, occupied: np.ndarray,
-                 cnt: np.ndarray) -> np.ndarray:
-    """Median (the lower one for even counts) of ``values`` in each of the ``occupied`` bins."""
-    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-    pick = first[occupied] + (cnt[occupied] - 1) // 2
-    lo, span = float(values.min()), float(np.ptp(values))
-    if span == 0.0:
-        return np.full(len(occupied), lo)
-    # one sort of bin + value scaled into [0, 0.5): bin-major, by value within a bin (the
-    # values come back to ~1e-13 of their span, plenty for a trend)
-    key = np.sort(bins + 0.5 * (values - lo) / span)
-    frac = key[pick] - np.floor(key[pick])
-    return frac * (2.0 * span) + lo
 
 
 def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
