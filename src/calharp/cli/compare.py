@@ -10,6 +10,7 @@ from .options import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
+    add_camera_options,
     add_measurement_group,
     check_outputs,
     fmt,
@@ -44,10 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON (calharp.compare/1)")
     p.add_argument("--plot", metavar="DIR",
                    help="write a picture of each pair's field difference into DIR")
-    p.add_argument("--camera-id", type=int,
-                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
-    p.add_argument("--scale-model", action="store_true",
-                   help="rescale third-party calibrations made for another image size")
+    add_camera_options(p)
     add_measurement_group(p)
 
 

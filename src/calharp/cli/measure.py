@@ -11,6 +11,7 @@ from .options import (
     EXIT_OK,
     UsageError,
     add_batch_options,
+    add_camera_options,
     add_measurement_options,
     check_outputs,
     fmt,
@@ -74,12 +75,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="correct the edge points with this distortion model before measuring: "
                         "a calharp.model/1 JSON, or a third-party calibration (OpenCV YAML/XML/"
                         "JSON, ROS camera_info, COLMAP cameras.txt, mrcal .cameramodel, discorpy)")
-    p.add_argument("--camera-id", type=int,
-                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
-    p.add_argument("--scale-model", action="store_true",
-                   help="rescale a third-party calibration made for another image size of the "
-                        "same aspect ratio (photos that are plain resizes of the calibrated "
-                        "frame; default: refuse)")
+    add_camera_options(p)
     add_measurement_options(p)
     add_batch_options(p)
 

@@ -189,7 +189,8 @@ def add_camera_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> 
                    help="camera of a COLMAP cameras.txt holding several (default: the only one)")
     p.add_argument("--scale-model", action="store_true",
                    help="rescale a third-party calibration made for another image size of the "
-                        "same aspect ratio (default: refuse)")
+                        "same aspect ratio (photos that are plain resizes of the calibrated "
+                        "frame; default: refuse)")
 
 
 def params_from_args(a: argparse.Namespace):

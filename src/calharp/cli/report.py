@@ -10,6 +10,7 @@ from .options import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
+    add_camera_options,
     add_measurement_group,
     check_outputs,
     load_model_arg,
@@ -54,11 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", metavar="CAL.json",
                    help="the calharp calibrate --json report of the model: per-photo in-sample "
                         "and held-out figures; its model is used without --model")
-    p.add_argument("--camera-id", type=int,
-                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
-    p.add_argument("--scale-model", action="store_true",
-                   help="rescale a model made for another image size (plain resizes; default: "
-                        "refuse)")
+    add_camera_options(p)
     p.add_argument("--title", help="title of the page (default: calharp report)")
     add_measurement_group(p)
 
