@@ -202,11 +202,10 @@ def detect_segments(
         first = (executor.submit(_fine_edge, gray, factor, density_th)
                  if executor is not None and factor > 1 else None)
         lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
-        while factor > 1 and _loses_edges(
-                gray, factor, lines, density_th,
-                fine=first.result() if first is not None and factor == auto_factor(w, h)
-                else None):
+        fine = first.result() if first is not None else None
+        while factor > 1 and _loses_edges(gray, factor, lines, density_th, fine=fine):
             factor //= 2
+            fine = None
             lines, widths, nfa = _lsd(reduce(gray, factor), inner, density_th)
     else:
         if not 0 < scale <= 1:
