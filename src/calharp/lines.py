@@ -31,10 +31,16 @@ from scipy.spatial import cKDTree
 
 from .straightness import tls_fit
 
-__all__ = ["LineParams", "RawLine", "accept_line", "build_lines", "number_strings",
-           "pair_lines", "string_normal", "width_profile", "width_variation"]
+__all__ = ["PIXEL_BLUR_PX", "LineParams", "RawLine", "accept_line", "build_lines",
+           "number_strings", "pair_lines", "string_normal", "width_profile", "width_variation"]
 
 POLARITIES = ("auto", "dark", "bright")
+#: The blur (Gaussian sigma, px) that sampling alone gives an ideal step: the standard deviation
+#: of a pixel's own area, 1 / sqrt(12). No edge of a photo is sharper; a smaller measured blur
+#: is the measurement's bias (a thin string's other edge within the pre-filter's reach narrows
+#: the profile: 2-3 px strings read 0.0-0.2 px), so thresholds that scale with the blur use at
+#: least this.
+PIXEL_BLUR_PX = float(1.0 / np.sqrt(12.0))
 PAIRS = ("auto", "require", "keep")
 
 
@@ -67,6 +73,7 @@ class LineParams:
         (:func:`width_variation`): the two sides of a straight string stay a fixed distance
         apart, so one of the two edges follows something else over much of its length (the
         string's shadow, the vignetting's fall-off), or the string itself is not straight.
+        The blur counted is at least :data:`PIXEL_BLUR_PX`, what sampling alone gives.
     """
 
     border_px: float = 5.0
@@ -389,7 +396,7 @@ def _unparallel(lines: list[RawLine], params: LineParams
         for ln in members:
             ln.width = prof
         _w, var = width_variation(members[0].points, members[1].points, profile=prof)
-        limit = params.max_width_variation * float(np.mean(blur))
+        limit = params.max_width_variation * max(float(np.mean(blur)), PIXEL_BLUR_PX)
         if var is not None and var > limit:
             for ln in members:
                 ln.string = None

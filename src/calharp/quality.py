@@ -31,10 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from .lines import width_variation
+from .lines import PIXEL_BLUR_PX, width_variation
 
 __all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "PhotoFigures", "Quality", "StringQuality",
-           "assess", "blockiness", "photo_figures", "unparallel_warning"]
+           "assess", "blur_text", "measurable_blur", "blockiness", "photo_figures",
+           "unparallel_warning"]
 
 #: figure -> (threshold, 'min' or 'max': the figure should be at least / at most the threshold)
 #:
@@ -80,6 +81,41 @@ _UNPARALLEL = ("string near {axis}={pos:.0f}: its two edges are not parallel (wi
                "string: a shadow or the vignetting along one edge, or a bent string")
 
 
+def measurable_blur(value: float | None) -> float | None:
+    """An edge blur as reported: None when below :data:`calharp.lines.PIXEL_BLUR_PX`.
+
+    No sampled edge is sharper than a pixel's own area makes it, so a smaller figure says only
+    that the blur is below what the profile can measure (a sharp edge, or a string thin
+    enough for its other edge to narrow the profile), not what it is.
+    """
+    if value is None or not np.isfinite(value) or value < PIXEL_BLUR_PX:
+        return None
+    return float(value)
+
+
+def blur_text(value: float | None) -> str:
+    """The edge blur in words: ``edge blur 0.42 px``, or why it has no figure."""
+    if value is None or not np.isfinite(value):
+        return "edge blur not measured (no traced edge long enough)"
+    if measurable_blur(value) is None:
+        return (f"edge blur below what can be measured (reads under {PIXEL_BLUR_PX:.2f} px, a "
+                "pixel's own: sharp edges or thin strings)")
+    return f"edge blur {value:.2f} px"
+
+
+def _blur_dict(value: float | None) -> dict[str, Any]:
+    return {"edge_blur_px": _r(measurable_blur(value)),
+            "edge_blur_below_measurable": value is not None and bool(np.isfinite(value))
+            and measurable_blur(value) is None}
+
+
+def _blur_from(d: dict[str, Any]) -> float | None:
+    # a blur below what can be measured comes back as 0 (still below, still reported so)
+    if d.get("edge_blur_px") is None and d.get("edge_blur_below_measurable"):
+        return 0.0
+    return d.get("edge_blur_px")
+
+
 def _check(name: str, value: float | None) -> str | None:
     if value is None or not np.isfinite(value):
         return None
@@ -105,7 +141,7 @@ class StringQuality:
 
     def to_dict(self) -> dict[str, Any]:
         return {"string": self.string, "snr": _r(self.snr), "contrast": _r(self.contrast),
-                "edge_blur_px": _r(self.edge_blur_px), "width_px": _r(self.width_px),
+                **_blur_dict(self.edge_blur_px), "width_px": _r(self.width_px),
                 "width_variation_px": _r(self.width_variation_px, 4),
                 "clipped_frac": _r(self.clipped_frac, 5), "warnings": list(self.warnings)}
 
@@ -113,7 +149,7 @@ class StringQuality:
     def from_dict(cls, d: dict[str, Any]) -> StringQuality:
         """The inverse of :meth:`to_dict` (figures as rounded there)."""
         return cls(string=int(d["string"]), snr=d["snr"], contrast=d["contrast"],
-                   edge_blur_px=d["edge_blur_px"], width_px=d["width_px"],
+                   edge_blur_px=_blur_from(d), width_px=d["width_px"],
                    width_variation_px=d["width_variation_px"], clipped_frac=d["clipped_frac"],
                    warnings=list(d.get("warnings", [])))
 
@@ -131,10 +167,11 @@ class Quality:
     background_nonuniformity: float | None
     strings: list[StringQuality] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    snr_reason: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"snr": _r(self.snr), "noise": _r(self.noise, 3),
-                "edge_blur_px": _r(self.edge_blur_px), "blockiness": _r(self.blockiness),
+        return {"snr": _r(self.snr), "snr_reason": self.snr_reason, "noise": _r(self.noise, 3),
+                **_blur_dict(self.edge_blur_px), "blockiness": _r(self.blockiness),
                 "clipped_frac": _r(self.clipped_frac, 5),
                 "background_nonuniformity": _r(self.background_nonuniformity),
                 "thresholds": {k: v[0] for k, v in THRESHOLDS.items()},
@@ -145,11 +182,17 @@ class Quality:
     def from_dict(cls, d: dict[str, Any]) -> Quality:
         """The inverse of :meth:`to_dict` (figures as rounded there; the thresholds are the
         module's)."""
-        return cls(snr=d["snr"], noise=d["noise"], edge_blur_px=d["edge_blur_px"],
+        return cls(snr=d["snr"], noise=d["noise"], edge_blur_px=_blur_from(d),
                    blockiness=d["blockiness"], clipped_frac=d["clipped_frac"],
                    background_nonuniformity=d["background_nonuniformity"],
                    strings=[StringQuality.from_dict(x) for x in d.get("strings", [])],
-                   warnings=list(d.get("warnings", [])))
+                   warnings=list(d.get("warnings", [])), snr_reason=d.get("snr_reason"))
+
+    def snr_text(self) -> str:
+        """The SNR in words: ``SNR 64``, or why it was not measured."""
+        if self.snr is not None:
+            return f"SNR {self.snr:.0f}"
+        return f"SNR not measured ({self.snr_reason or 'no figure'})"
 
 
 def _r(v: float | None, nd: int = 3) -> float | None:
@@ -400,6 +443,11 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
                                    (blur_of or {}).get(k, blur), noise, clipped_map))
     snrs = [s.snr for s in strings if s.snr is not None]
     snr = float(np.median(snrs)) if snrs else None
+    reason = None
+    if snr is None:
+        reason = ("the photo's noise could not be measured" if not noise
+                  else "no string with both edges found: it is the contrast across a string"
+                  if not strings else "no string long enough for its contrast")
     figs = dict(snr=snr, edge_blur_px=blur, blockiness=block, clipped_frac=clipped,
                 background_nonuniformity=nonu)
     warnings = [w for n, v in figs.items() if (w := _check(n, v)) is not None]
@@ -409,4 +457,4 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
     warnings += list(unparallel or [])
     return Quality(snr=snr, noise=noise, edge_blur_px=blur, blockiness=block,
                    clipped_frac=clipped, background_nonuniformity=nonu, strings=strings,
-                   warnings=warnings)
+                   warnings=warnings, snr_reason=reason)

@@ -82,6 +82,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def print_table(result, file=None) -> None:
     """Print a readable table of a MeasureResult."""
+    from ..quality import blur_text
+
     file = sys.stdout if file is None else file
     for im in result.images:
         if im.error is not None:
@@ -105,7 +107,7 @@ def print_table(result, file=None) -> None:
                   file=file)
         q = getattr(im, "quality", None)
         if q is not None:
-            print(f"  photo: SNR {fmt(q.snr, 0)}, edge blur {fmt(q.edge_blur_px, 2)} px, "
+            print(f"  photo: {q.snr_text()}, {blur_text(q.edge_blur_px)}, "
                   f"JPEG blocking {fmt(q.blockiness, 2)}, clipped {100 * q.clipped_frac:.2f}%, "
                   f"sheet non-uniformity {fmt(q.background_nonuniformity, 2)}"
                   + (f"; {im.string_polarity} strings" if im.string_polarity else ""),

@@ -1,0 +1,101 @@
+"""Thin, sharp strings (2-3 px, blur below what can be measured): found, paired, measured.
+
+The photos are those of ``calharp synth --string-width W --blur B --contrast 160
+--background 235 --noise 2 --corner-shift -15`` (and noise 5.33: SNR 30). Before the pairing's
+width check had a floor from the sampling, their blur read 0 and every string whose width
+varied by 0.01 px was unpaired: 2 of 12 strings at W 2 / B 0.3, 6 at W 2 / B 0.5.
+"""
+
+import numpy as np
+import pytest
+
+from calharp import measure_image
+from calharp.lines import PIXEL_BLUR_PX
+from calharp.quality import blur_text, measurable_blur
+from calharp.straightness import tls_fit
+from calharp.synth import edge_truth_distance, render_harp
+
+CASES = [(w, b, n) for w in (2.0, 2.5, 3.0) for b in (0.3, 0.5) for n in (2.0, 160.0 / 30.0)]
+
+
+def _thin(width, blur, noise, corner=-15.0, seed=1):
+    return render_harp(1600, 1200, string_width_px=width, blur=blur, contrast=160.0,
+                       background=235.0, noise=noise, corner_shift_px=corner, seed=seed)
+
+
+def _truth_rms(points, edges):
+    d = [np.mean(np.abs(edge_truth_distance(points, e)[0])) for e in edges]
+    k = int(np.argmin(d))
+    return k, d[k], tls_fit(edge_truth_distance(points, edges[k])[1]).rms_px
+
+
+@pytest.mark.parametrize("width,blur,noise", CASES)
+def test_every_thin_string_found_and_paired(width, blur, noise):
+    harp = _thin(width, blur, noise)
+    res = measure_image(harp.image)
+    n_strings = len(harp.strings)
+    assert len(res.centres) == n_strings
+    assert len({ln.string for ln in res.lines}) == n_strings
+    assert all(ln.string is not None for ln in res.lines)
+    assert len(res.lines) == len(harp.edges) == 2 * n_strings
+    seen = set()
+    for ln in res.lines:
+        k, dist, true = _truth_rms(ln.points, harp.edges)
+        # (the two edges of a thin string push each other apart: 0.5 px at 2 px)
+        assert dist < 0.8, f"line {ln.id} lies on no edge"
+        seen.add(k)
+        # the lens bends them (0.1-1.2 px); Devernay's points on a 2 px string at blur 0.3 are
+        # pixel-locked where a string's bow spans less than a pixel (the central strings read
+        # 0.093 px for 0.108; 4 px strings at blur 1 keep 0.005 + 1%): within 0.025 px
+        assert abs(ln.rms_px - true) <= 0.025
+    assert len(seen) == len(harp.edges)
+    q = res.quality
+    # the SNR is measured: contrast 160 over the noise, less where a blurred 2 px string
+    # never reaches its full contrast
+    assert 0.7 * 160.0 / noise <= q.snr <= 1.15 * 160.0 / noise
+    if q.edge_blur_px is not None and q.edge_blur_px < PIXEL_BLUR_PX:
+        assert "below what can be measured" in blur_text(q.edge_blur_px)
+        assert q.to_dict()["edge_blur_px"] is None
+        assert q.to_dict()["edge_blur_below_measurable"] is True
+    assert not any("not parallel" in w for w in q.warnings)
+
+
+@pytest.mark.parametrize("width", [2.0, 3.0])
+def test_thin_straight_strings_noise_floor(width):
+    # straight thin strings: the noise floor of the straightness, as with 4 px strings
+    res = measure_image(_thin(width, 0.3, 2.0, corner=0.0).image)
+    assert len(res.centres) == 12
+    assert res.summary.mean_line_rms_px <= 0.0026
+    assert res.centre_summary.mean_line_rms_px <= 0.0026
+
+
+def test_blur_below_measurable_is_said_so():
+    assert measurable_blur(0.0) is None and measurable_blur(0.2) is None
+    assert measurable_blur(0.5) == 0.5
+    assert blur_text(0.0).startswith("edge blur below what can be measured")
+    assert blur_text(0.42) == "edge blur 0.42 px"
+    assert blur_text(None).startswith("edge blur not measured")
+
+
+def test_bent_thin_string_still_unpaired():
+    # the floor does not let a string whose one edge leaves it pass: a 3 px string whose
+    # right edge bulges 2 px over a sixth of it (width variation 0.57 px) is still refused
+    from calharp.lines import LineParams, RawLine, build_lines
+
+    y = np.arange(0.0, 1000.0, 1.0)
+    bump = 2.0 * np.exp(-0.5 * ((y - 500.0) / 60.0) ** 2)
+    rng = np.random.default_rng(0)
+    lines = []
+    for k, x0 in enumerate((200.0, 400.0, 600.0)):
+        xa = x0 - 1.5 + rng.normal(0, 0.01, y.size)
+        xb = x0 + 1.5 + rng.normal(0, 0.01, y.size) + (bump if k == 1 else 0.0)
+        for xs, gx in ((xa, -1.0), (xb, 1.0)):
+            pts = np.column_stack([xs, y])
+            grad = np.tile([gx, 0.0], (y.size, 1))
+            lines.append(RawLine(points=pts, grad=grad, direction=np.array([0.0, gx]),
+                                 length_px=999.0, blur_px=0.0))
+    dropped: list = []
+    out, kind = build_lines(lines, (1000, 800), LineParams(), unparallel=dropped)
+    assert kind == "dark"
+    assert len(dropped) == 1 and abs(np.median(dropped[0][0][0].points[:, 0]) - 400) < 3
+    assert len({ln.string for ln in out}) == 2
