@@ -177,9 +177,13 @@ def test_same_page_with_a_model(harp_set, model_file, tmp_path):
     after = float(re.search(r"<span>after correction</span><b>([0-9.]+) px", a).group(1))
     before = float(re.search(r"<span>mean line RMS</span><b>([0-9.]+) px", a).group(1))
     assert after < 0.2 * before
-    # with the calibration's report: in-sample and held-out rows, its model used
+    # with the calibration's report: its fitted and cross-validation rows, its model used,
+    # every photo marked as one it was fitted to
     c = run_report([*paths, "--calibration", str(cal), "-o", str(tmp_path / "c.html")])
-    assert "calibration: in-sample" in c and "Correction field" in c
+    assert "calibration, its fitted lines: fitted" in c and "Correction field" in c
+    assert "calibration&#x27;s own cross-validation (held out by" in c
+    assert c.count('<span class="role fit"') >= len(paths) and '<span class="role held"' not in c
+    assert "4 fitted, 0 held out" in c
 
 
 def test_model_on_json_without_raw_points_is_refused(harp_set, model_file, tmp_path, capsys):
@@ -391,13 +395,15 @@ def test_api_with_a_calibration_object(harp_set):
     assert peak == pytest.approx(float(np.max(cal.fit.field_sigma_px)), rel=1e-3, abs=1e-4)
     held = [ph.held_out_mean_line_rms_px for ph in cal.photos]
     assert all(h is not None for h in held)
-    assert f"held out {held[0]:.4f} px" in text
+    split = cal.cross_validation.split
+    assert f"in its own cross-validation (held out by {split}) {held[0]:.4f} px" in text
 
 
 def test_quality_block_with_thresholds_and_per_string_records(harp_set, tmp_path):
-    """The shape of the photo-quality block of issue 6 (figures, a thresholds dict, warnings,
-    one record per string): one row per figure with its threshold, the strings summarised, each
-    warning in the verdict."""
+    """The shape of measure's photo-quality block (figures, a thresholds dict, warnings, one
+    record per string): one row per figure under its plain name with its threshold and status,
+    the strings' figures in a table of their own (median and range, how many cross), and the
+    verdict one grouped item per kind."""
     _, paths = harp_set
     js = tmp_path / "m.json"
     assert main(["measure", paths[0], "--json", str(js), "-q"]) == 0
@@ -411,11 +417,113 @@ def test_quality_block_with_thresholds_and_per_string_records(harp_set, tmp_path
                     for k in range(3)]}
     text = build_report(data, base_dir=tmp_path)
     check_page(text)
-    assert "<td>quality.snr</td><td>62.0</td><td>100.0</td>" in text
-    assert "quality.strings: snr</td><td>median 60.0 (50.0 to 70.0, 3)</td><td>100.0" in text
+    assert "quality.snr" not in text and "edge_blur_px" not in text  # plain names only
+    row = re.search(r'signal-to-noise ratio</span></td><td data-label="value">([^<]*)</td>'
+                    r'<td data-label="threshold">([^<]*)</td><td[^>]*>([^<]*)</td>', text)
+    assert row.groups() == ("62", "\u2265 100", "warning")
+    blur = re.search(r'edge blur \(sigma\)</span></td><td data-label="value">([^<]*)</td>'
+                     r'<td data-label="threshold">([^<]*)</td><td[^>]*>([^<]*)</td>', text)
+    assert blur.groups() == ("0.9 px", "\u2264 1.5 px", "ok")
+    per = text.split("per string (3)")[1].split("</table>")[0]
+    snr = re.search(r'signal-to-noise ratio</span></td><td data-label="median \(range\)">'
+                    r'([^<]*)</td><td data-label="threshold">([^<]*)</td><td[^>]*>([^<]*)</td>',
+                    per)
+    assert snr.groups() == ("60 (50\u201370)", "\u2265 100", "3 of 3 below")
     top = text.split('id="photos"')[0]
-    assert "quality: SNR 62 &lt; 100: noisy for sub-pixel work" in top
+    assert "SNR 62 &lt; 100 (strings 50\u201370): more light on the sheet" in top
+    assert "SNR 62 &lt; 100: noisy for sub-pixel work" in top  # folded beneath the item
+    im["quality"]["snr"] = 120.0
     im["quality"]["warnings"] = []
     ok = build_report(data, base_dir=tmp_path)
-    assert "every figure within its threshold" in ok
-    assert "SNR 62" not in ok.split('id="photos"')[0]
+    assert "SNR" not in ok.split('id="photos"')[0]
+    assert re.search(r'signal-to-noise ratio</span></td><td data-label="value">120</td>'
+                     r'<td data-label="threshold">\u2265 100</td><td[^>]*>ok</td>', ok)
+
+
+def _quality_image(n: int = 14) -> dict:
+    """A photo's JSON with n strings, 13 of them clipped (0.9 to 20.6% of their pixels), one
+    twisted, and every other kind of warning measure gives."""
+    from calharp.quality import THRESHOLDS, _check
+
+    clipped = np.linspace(0.009, 0.206, 13).tolist() + [0.0] * (n - 13)
+    strings = []
+    for k in range(n):
+        rec = {"string": k, "snr": 60.0 + k, "edge_blur_px": 1.2 + 0.05 * k,
+               "width_px": 6.0, "width_variation_px": 0.3 if k == 4 else 0.05,
+               "clipped_frac": clipped[k]}
+        rec["warnings"] = [w for key in ("snr", "edge_blur_px", "width_variation_px",
+                                         "clipped_frac") if (w := _check(key, rec[key]))]
+        strings.append(rec)
+    figs = {"snr": 66.0, "noise": 1.5, "edge_blur_px": 1.6, "blockiness": 1.9,
+            "clipped_frac": 0.012, "background_nonuniformity": 0.62}
+    warnings = [w for key, v in figs.items() if key in THRESHOLDS and (w := _check(key, v))]
+    warnings += [f"string {s['string']}: {w}" for s in strings for w in s["warnings"]
+                 if w.split(" ")[0] not in {"SNR", "edges"}]
+    lines = [make_line(k, (40 + 60 * (k // 2) + 8 * (k % 2), 0), (40 + 60 * (k // 2)
+                                                                 + 8 * (k % 2), 599),
+                       string=k // 2) for k in range(2 * n)]
+    lines_d = [{"id": ln.id, "string": ln.string, "polarity": 1 - 2 * (ln.id % 2),
+                "n_points": ln.n_points, "length_px": ln.length_px, "angle_deg": ln.angle_deg,
+                "rms_px": ln.rms_px, "rms_raw_px": ln.rms_raw_px, "max_px": ln.max_px,
+                "peak_to_peak_px": ln.peak_to_peak_px, "points": ln.points.tolist()}
+               for ln in lines]
+    return {"path": "harp8.jpg", "width": 1000, "height": 600, "error": None,
+            "lines": lines_d, "quality": {**figs, "thresholds": {k: v[0] for k, v in
+                                                                THRESHOLDS.items()},
+                                          "warnings": warnings, "strings": strings}}
+
+
+def test_verdict_groups_warnings_by_kind_with_counts_and_worst_case():
+    """Every per-string warning of measure's quality block grouped into one finding per kind,
+    with its count and range; the verdict shows at most 3 items, the last naming the rest."""
+    from calharp.report import verdict as vd
+
+    im = _quality_image()
+    res = an.image_from_dict(im)
+    pd = vd.photo_diagnostics(im, res.lines)
+    kinds = [f.kind for f in pd.findings]
+    assert sorted(kinds) == sorted(["clipped_frac", "snr", "edge_blur_px", "blockiness",
+                                    "width_variation_px", "background_nonuniformity"])
+    clip = next(f for f in pd.findings if f.kind == "clipped_frac")
+    assert clip.line() == ("13 strings clipped, 0.9\u201320.6% of their pixels; 1.2% of the "
+                           "photo's pixels clipped (> 0.5%): lower the exposure")
+    assert len(clip.details) == 1 + 13  # the photo's warning and each string's
+    wv = next(f for f in pd.findings if f.kind == "width_variation_px")
+    assert wv.text.startswith("1 string (4) whose width varies along it by 0.3 px")
+    items = vd.photo_items(pd.findings)
+    assert len(items) == vd.MAX_ITEMS
+    assert [f.kind for f in items[:2]] == ["clipped_frac", "snr"]  # the worst kinds first
+    assert items[2].text.startswith("4 more: edges blurred")
+    # in the page: at most 3 items, the details folded beneath
+    data = {"schema": "calharp.measure/1", "images": [im], "parameters": {}}
+    text = build_report(data)
+    check_page(text)
+    verdict = text.split('id="verdict"')[1].split("</div>")[0]
+    photo = verdict.split('<li class="vphoto" data-photo="harp8.jpg">')[1]
+    assert photo.count('<li class="vi">') == 3
+    assert "<details><summary>13 strings clipped, 0.9\u201320.6% of their pixels" in verdict
+    assert "string 12: 20.6% of pixels clipped" in verdict  # one click away
+
+
+def test_verdict_says_once_what_every_photo_shares():
+
+    ims = []
+    for k in (10, 2, 1):
+        im = _quality_image()
+        im["path"] = f"harp{k}.jpg"
+        im["quality"]["snr"] = 60.0 + k
+        im["quality"]["blockiness"] = 1.0 if k == 2 else 1.9
+        im["quality"]["background_nonuniformity"] = 0.62 if k == 2 else 0.1
+        ims.append(im)
+    text = build_report({"schema": "calharp.measure/1", "images": ims, "parameters": {}})
+    verdict = text.split('id="verdict"')[1].split("</div>")[0]
+    assert "every photo (3): SNR below its threshold (worst: harp1.jpg, 61)" in verdict
+    assert "every photo (3): clipped pixels (worst: harp" in verdict
+    # the photos in natural order, each with at most 3 items, none of them the shared one
+    per = re.findall(r'<li class="vphoto" data-photo="([^"]+)">(.*?)</ul></li>', verdict)
+    assert [n for n, _ in per] == ["harp1.jpg", "harp2.jpg", "harp10.jpg"]
+    for _, body in per:
+        assert body.count('<li class="vi">') == 1 and "SNR 6" not in body
+    assert "JPEG blocking 1.90" in per[0][1] and "sheet brightness varies" in per[1][1]
+    sections = re.findall(r'<section class="photo" id="photo-\d+" data-photo="([^"]+)"', text)
+    assert sections == ["harp1.jpg", "harp2.jpg", "harp10.jpg"]

@@ -515,8 +515,19 @@ IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pgm", ".ppm", ".
                     ".webp"}
 
 
+def natural_key(name: str | os.PathLike) -> tuple[tuple[int, int | str], ...]:
+    """Sort key that orders numbers by value: ``harp2`` before ``harp10``, case ignored.
+
+    >>> sorted(["harp10.png", "harp2.png", "Harp1.png"], key=natural_key)
+    ['Harp1.png', 'harp2.png', 'harp10.png']
+    """
+    parts = re.split(r"(\d+)", str(name).casefold())
+    return tuple((0, int(p)) if p.isdigit() else (1, p) for p in parts if p)
+
+
 def expand_inputs(paths: list[str]) -> list[str]:
-    """Command-line inputs with every folder replaced by the photos in it (sorted by name).
+    """Command-line inputs with every folder replaced by the photos in it (in natural order of
+    their names: ``harp2`` before ``harp10``).
 
     Files are kept as given, whatever their extension (a wrong one gets its own error); a
     folder contributes its PNG, JPEG, TIFF, PNM and RAW files, not recursively.
@@ -525,9 +536,10 @@ def expand_inputs(paths: list[str]) -> list[str]:
     for p in paths:
         q = Path(p)
         if q.is_dir():
-            found = sorted(str(f) for f in q.iterdir() if f.is_file()
-                           and f.suffix.lower() in IMAGE_EXTENSIONS | RAW_EXTENSIONS
-                           and not f.name.startswith("."))
+            found = sorted((str(f) for f in q.iterdir() if f.is_file()
+                            and f.suffix.lower() in IMAGE_EXTENSIONS | RAW_EXTENSIONS
+                            and not f.name.startswith(".")),
+                           key=lambda f: (natural_key(Path(f).name), f))
             if not found:
                 out.append(str(q))  # reported as "is a folder, not an image"
             out.extend(found)

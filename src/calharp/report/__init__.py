@@ -35,10 +35,12 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from ..io import natural_key
 from ..plot import line_profile as plot_line_profile
 from ..results import SCHEMA_MEASURE, ImageResult, Summary, summarize
 from . import analysis as an
 from . import figures as fg
+from . import verdict as vd
 from .figures import esc
 from .page import CSS, card, diag_table, figures_table
 
@@ -241,17 +243,28 @@ def build_report(
         return profiles[id(ln)][1]
 
 
+    # -- which photos the model was fitted to ----------------------------------------------------
+    names = [Path(str(im.get("path") or f"photo {k + 1}")).name for k, im in enumerate(images_d)]
+    order = sorted(range(len(images_d)), key=lambda k: natural_key(names[k]))
+    role: dict[int, str] = {}
+    if cal_d is not None:
+        for k in ok_idx:
+            found = cal_rows.get(str(images_d[k].get("path"))) or cal_rows.get(names[k])
+            role[k] = "fit" if found else "held"
+
     # -- per photo -----------------------------------------------------------------------------
-    photo_sections, table_rows, verdicts = [], [], []
+    photo_sections, table_rows = [], []
+    findings: dict[int, list[vd.Finding]] = {}
     any_external = False
-    for k, im in enumerate(images_d):
-        name = Path(str(im.get("path") or f"photo {k + 1}")).name
+    for k in order:
+        im = images_d[k]
+        name = names[k]
         anchor = f"photo-{k + 1}"
         res = before[k]
         if im.get("error"):
-            verdicts.append((name, anchor, f"not measured: {im['error']}"))
+            findings[k] = vd.photo_diagnostics(im, []).findings
             table_rows.append(f'<tr><td><a href="#{anchor}">{esc(name)}</a></td>'
-                              f'<td colspan="7" class="bad">{esc(im["error"])}</td></tr>')
+                              f'<td colspan="8" class="bad">{esc(im["error"])}</td></tr>')
             photo_sections.append(f'<section class="photo" id="{anchor}"><h3>{esc(name)}</h3>'
                                   f'<p class="bad">Not measured: {esc(im["error"])}</p></section>')
             continue
@@ -269,71 +282,85 @@ def build_report(
         if gray is None and im.get("path"):
             gray = reader(str(im["path"]))
         uri = fg.jpeg_data_uri(gray) if gray is not None else None
-        diags = an.builtin_diagnostics(im, res.lines)
-        ext = an.external_diagnostics(im)
-        any_external |= bool(ext)
-        diags = ext + diags
+        pd = vd.photo_diagnostics(im, res.lines)
+        any_external |= any(key not in an.IMAGE_KEYS for key in im)
         if aft is None and k in after_err:
-            diags.append(an.Diagnostic("model", None, None, False, after_err[k]))
-        bad = [d for d in diags if d.ok is False]
-        for d in bad:
-            verdicts.append((name, anchor, f"{d.name}: {d.message or d.value}"))
+            pd.rows.append(an.Diagnostic("corrected by the model", "no", None, False,
+                                         after_err[k]))
+            pd.findings.append(vd.model_finding(after_err[k]))
+        findings[k] = pd.findings
         s = res.summary
         nstr = an.n_strings(res.lines)
-        cells = [s.rms_px, s.mean_line_rms_px, s.d_max_px]
-        after_cell = ""
+        badge = _role_badge(role.get(k))
+        n_warn = len(pd.findings)
+        status = "OK" if not n_warn else f"{n_warn} warning{'s' * (n_warn > 1)}"
+        cells = [("pooled RMS", s.rms_px), ("mean line RMS", s.mean_line_rms_px),
+                 ("d_max", s.d_max_px)]
         if model is not None:
-            a = aft.summary if aft is not None else None
-            after_cell = (f"<td>{_f(a.mean_line_rms_px) if a else 'n/a'}</td>")
-        status = ("OK" if not bad else f"{len(bad)} warning{'s' * (len(bad) > 1)}")
+            cells.append(("after", aft.summary.mean_line_rms_px if aft else None))
+        rcls = f' class="{role[k]}"' if k in role else ""
         table_rows.append(
-            f'<tr><td><a href="#{anchor}">{esc(name)}</a></td><td>{w}x{h}</td><td>{nstr}</td>'
-            f'<td>{len(res.lines)}</td>' + "".join(f"<td>{_f(v)}</td>" for v in cells)
-            + after_cell + f'<td class="{"ok" if not bad else "bad"}">{status}</td></tr>')
-        cap = (f"{name}: {len(res.lines)} lines of {nstr} strings, coloured by their RMS"
-               + (" after the correction" if aft is not None else "") + "; labels id\u00b7s<string>"
-               "; dashed: an edge paired with no other")
+            f'<tr{rcls}><td><a href="#{anchor}">{esc(name)}</a></td>'
+            + (f'<td data-label="model">{_ROLE_TEXT[role[k]]}</td>' if role else "")
+            + f'<td data-label="strings">{nstr}</td><td data-label="lines">{len(res.lines)}</td>'
+            + "".join(f'<td data-label="{lab}">{_f(v)}</td>' for lab, v in cells)
+            + f'<td data-label="verdict" class="{"ok" if not n_warn else "bad"}">'
+            f'<a href="#{anchor}-diag">{status}</a></td></tr>')
+        cap = ("Lines coloured by their RMS" + (" after the correction" if aft is not None else "")
+               + "; labels id\u00b7s<string>; dashed: an edge paired with no other")
+        svg_title = f"{name}: {len(res.lines)} lines of {nstr} strings. {cap}"
         prof_html, prof_cap = fg.profiles_html(prof_lines, pal, profile=profile)
         photo_note = "" if uri else ('<p class="note">The photo could not be read (not found '
                                      'next to the results); the lines are drawn on grey.</p>')
         cal_html = ""
         row = cal_rows.get(str(im.get("path"))) or cal_rows.get(name)
-        fig_rows = [("this photo as measured", _summary_row(s))]
+        fig_rows: list[tuple[Any, ...]] = [("as measured", _summary_row(s))]
         if aft is not None:
-            fig_rows.append(("corrected by the model", _summary_row(aft.summary)))
+            fig_rows.append(("corrected by the model", _summary_row(aft.summary),
+                             role.get(k, "")))
         if res.centres:
             fig_rows.append(("string centre lines", _summary_row(summarize(res.centres))))
         if row:
-            cal_html = (f'<p class="note">Calibration (its fitted lines): mean line RMS before '
-                        f'{_f(row["before"]["mean_line_rms_px"])}, in-sample '
-                        f'{_f(row["in_sample"]["mean_line_rms_px"])}, held out '
+            cal_html = (f'<p class="note">In the calibration (its fitted lines of this photo, '
+                        f'mean line RMS): before {_f(row["before"]["mean_line_rms_px"])}, '
+                        f'fitted {_f(row["in_sample"]["mean_line_rms_px"])}, in its own '
+                        f'cross-validation (held out by {esc(_split(cal_d))}) '
                         f'{_f((row.get("held_out") or {}).get("mean_line_rms_px"))} px.</p>')
+        elif role.get(k) == "held":
+            cal_html = ('<p class="note">Not one of the calibration\'s photos: its figures '
+                        'after the correction test the model on a photo it was not fitted to.'
+                        '</p>')
+        role_txt = f", {_ROLE_TEXT[role[k]]}" if k in role else ""
         photo_sections.append(
-            f'<section class="photo" id="{anchor}"><h3>{esc(name)} <small>{w}x{h} px</small>'
-            f'</h3><figure>{fg.photo_svg(shown, w, h, uri, pal, caption=cap)}'
+            f'<section class="photo" id="{anchor}" data-photo="{esc(name)}">'
+            f'<h3>{esc(name)}{badge} <small>{w}x{h} px, {nstr} strings, {len(res.lines)} '
+            f'lines</small></h3><div class="pgrid"><div><figure>'
+            f'{fg.photo_svg(shown, w, h, uri, pal, caption=svg_title)}'
             f'<figcaption>{esc(cap)}. Colour: line RMS (px) {pal.bar(f"cb{next(counter)}")}'
-            f'</figcaption></figure>{photo_note}'
-            f'<div class="two"><div>{figures_table(fig_rows)}{cal_html}</div>'
-            f'<div><h4>Diagnostics</h4>{diag_table(diags)}</div></div>'
-            f'<h4>Residual profile of each line'
-            f'{" after the correction" if aft is not None else ""}</h4>'
+            f'</figcaption></figure>{photo_note}{figures_table(fig_rows, "px")}{cal_html}</div>'
+            f'<div><h4 id="{anchor}-diag">Diagnostics</h4>{diag_table(pd.rows)}'
+            + (diag_table(pd.string_rows, (f"per string ({pd.n_strings})", "median (range)"))
+               if pd.string_rows else "") + '</div></div>'
+            f'<details class="resid"><summary>Residual profile of each line'
+            f'{" after the correction" if aft is not None else ""} ({len(prof_lines)} lines'
+            f'{esc(role_txt)})</summary>'
             f'<p class="note">{esc(prof_cap)}</p><div class="profiles">{prof_html}</div>'
-            '</section>')
+            '</details></section>')
 
     # -- over the set --------------------------------------------------------------------------
     set_html = []
     bow_svg = ""
     n_ok = len(ok_idx)
     if size and set_idx:
-        others = [Path(str(images_d[k].get("path"))).name for k in ok_idx if k not in set_idx]
+        others = [names[k] for k in order if k in ok_idx and k not in set_idx]
         if others:
             set_html.append(
                 f'<p class="note">Over the {len(set_idx)} photos of {size[0]}x{size[1]} px (the '
                 f'most common size: one camera frame); not in these charts: '
                 f'{esc(", ".join(others))}.</p>')
         series = []
-        for j, k in enumerate(set_idx):
-            name = Path(str(images_d[k].get("path") or f"photo {k + 1}")).name
+        for j, k in enumerate(sorted(set_idx, key=lambda k: natural_key(names[k]))):
+            name = names[k] + (f" ({_ROLE_TEXT[role[k]]})" if k in role else "")
             col = fg.categorical(j)
             xs = [an.centre_distance(ln, size) for ln in before[k].lines]
             series.append({"x": xs, "y": [ln.rms_px for ln in before[k].lines],
@@ -378,39 +405,65 @@ def build_report(
     model_html = ""
     if model is not None and size:
         model_html = _model_section(model, model_label, calibration, before, after, set_idx,
-                                    size, params, scale_model, profile, bow_svg)
+                                    size, params, scale_model, profile, bow_svg, role)
 
-    # -- summary -------------------------------------------------------------------------------
+    # -- summary: the headline figures, then the verdict ---------------------------------------
     s_all = summarize(all_lines)
     js = data.get("summary") or {}
     pooled = js.get("rms_px", s_all.rms_px)
+    n_fit = sum(r == "fit" for r in role.values())
+    n_held = sum(r == "held" for r in role.values())
     cards = [card("photos", f"{n_ok}" + (f" (+{len(images_d) - n_ok} failed)"
-                                         if n_ok < len(images_d) else "")),
+                                         if n_ok < len(images_d) else ""),
+                  f"{n_fit} fitted, {n_held} held out" if role else ""),
              card("strings", str(sum(an.n_strings(before[k].lines) for k in ok_idx))),
              card("lines", str(len(all_lines))),
+             card("mean line RMS", _f(js.get("mean_line_rms_px", s_all.mean_line_rms_px), " px"),
+                  "as measured" + (f", through {corrected_by}" if corrected_by else "")),
              card("pooled RMS", _f(pooled, " px")),
-             card("mean line RMS", _f(js.get("mean_line_rms_px", s_all.mean_line_rms_px), " px")),
              card("d_max", _f(js.get("d_max_px", s_all.d_max_px), " px"))]
-    rows = [("as measured" + (f" (through {corrected_by})" if corrected_by else ""),
-             [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px")])]
+    rows: list[tuple[Any, ...]] = [
+        ("as measured" + (f" (through {corrected_by})" if corrected_by else ""),
+         [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px")])]
     if after:
-        sa = summarize([ln for r in after.values() for ln in r.lines])
-        cards.append(card("after correction", _f(sa.mean_line_rms_px, " px"), "mean line RMS"))
-        rows.append(("corrected by the model", _summary_row(sa)))
-        if cal_d and cal_d.get("photos"):
-            ph = cal_d["photos"]
-            mean = lambda key, sub: _mean([(p.get(key) or {}).get(sub) for p in ph])  # noqa: E731
-            for lab, key in (("calibration, fitted lines: before", "before"),
-                             ("calibration: in-sample", "in_sample"),
-                             ("calibration: held out", "held_out")):
-                rows.append((lab + " (mean over photos)",
-                             [mean(key, "rms_px"), mean(key, "mean_line_rms_px"),
-                              mean(key, "d_max_px"), mean(key, "max_px")]))
+        groups_after = ([("fit", "fitted photos"), ("held", "held-out photos")] if role
+                        else [("", "")])
+        for r, lab in groups_after:
+            ks = [k for k in order if k in after and role.get(k, "") == r]
+            if not ks:
+                continue
+            sa = summarize([ln for k in ks for ln in after[k].lines])
+            if r:
+                cards.append(card(f"{lab}, corrected", _f(sa.mean_line_rms_px, " px"),
+                                  f"mean line RMS, {len(ks)} photo{'s' * (len(ks) > 1)}", r))
+                rows.append((f"corrected by the model: {lab} ({len(ks)})", _summary_row(sa), r))
+            else:
+                cards.append(card("after correction", _f(sa.mean_line_rms_px, " px"),
+                                  "mean line RMS"))
+                rows.append(("corrected by the model", _summary_row(sa)))
+    if cal_d and cal_d.get("photos"):
+        ph = cal_d["photos"]
+        split = _split(cal_d)
+        mean = lambda key, sub: _mean([(p.get(key) or {}).get(sub) for p in ph])  # noqa: E731
+        for lab, key in (("calibration, its fitted lines: before", "before"),
+                         ("calibration, its fitted lines: fitted", "in_sample"),
+                         (f"calibration's own cross-validation (held out by {split})",
+                          "held_out")):
+            rows.append((lab + " (mean over its photos)",
+                         [mean(key, "rms_px"), mean(key, "mean_line_rms_px"),
+                          mean(key, "d_max_px"), mean(key, "max_px")], "fit"))
+        pred = cal_d.get("predicted_error_px")
+        if pred is None:
+            pred = mean("held_out", "mean_line_rms_px")
+        cards.append(card("calibration's own cross-validation", _f(pred, " px"),
+                          f"held out by {split}, mean line RMS", "fit"))
     cen = [ln for k in ok_idx for ln in before[k].centres]
     if cen:
         rows.append(("string centre lines", _summary_row(summarize(cen))))
-    verdict = _verdict_html(verdicts, cov, groups, any_external, n_ok)
+    verdict = _verdict_html([(names[k], f"photo-{k + 1}", role.get(k), findings[k])
+                             for k in order], cov, groups, any_external, n_ok)
     after_head = "<th>after</th>" if model is not None else ""
+    role_head = "<th>model</th>" if role else ""
     title = title or "calharp report"
     stamp = (generated or _dt.datetime.now(_dt.UTC)).isoformat(timespec="seconds")
     nav = ('<nav><a href="#summary">Summary</a><a href="#photos">Photos</a>'
@@ -419,20 +472,23 @@ def build_report(
     body = [
         f'<header><h1>{esc(title)}</h1>{nav}</header><main>',
         f'<section id="summary"><h2>Summary</h2><div class="cards">{"".join(cards)}</div>',
-        verdict, figures_table(rows, "all photos"),
-        '<div class="scroll"><table class="photos"><thead><tr><th>photo</th><th>size</th>'
+        verdict, figures_table(rows, "all photos, px"),
+        f'<table class="photos rf"><thead><tr><th>photo</th>{role_head}'
         '<th>strings</th><th>lines</th><th>pooled RMS</th><th>mean line RMS</th><th>d_max</th>'
-        f'{after_head}<th>diagnostics</th></tr></thead><tbody>{"".join(table_rows)}</tbody>'
-        '</table></div><p class="note">Figures in px. Line RMS: RMS distance of a line\'s '
+        f'{after_head}<th>verdict</th></tr></thead><tbody>{"".join(table_rows)}</tbody>'
+        '</table><p class="note">Figures in px. Line RMS: RMS distance of a line\'s '
         'smoothed edge points to their total-least-squares line (the seed\'s S); d_max: RMS over '
         'lines of their peak-to-peak residual; pooled: over all points of all lines.'
         + (' After: mean line RMS of the lines corrected by the model.' if model is not None
-           else '') + '</p></section>',
+           else '')
+        + (' Fitted: one of the photos of the calibration (its figures after the correction '
+           'are in-sample); held out: a photo it was not fitted to (a test of the model).'
+           if role else '') + '</p></section>',
         f'<section id="photos"><h2>Photos</h2>{"".join(photo_sections)}</section>',
         f'<section id="set"><h2>Over the set</h2>{"".join(set_html)}</section>' if set_html
         else "",
         model_html,
-        f'<details><summary>Measurement parameters</summary><pre>'
+        f'<details class="params"><summary>Measurement parameters</summary><pre>'
         f'{esc(json.dumps(params, indent=1, sort_keys=True))}</pre></details>',
         f'<footer>calharp {esc(__version__)}, <time datetime="{stamp}">{stamp}</time>. '
         'Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.'
@@ -496,28 +552,86 @@ def _coverage_text(cov: an.Coverage) -> str:
     return " ".join(parts)
 
 
-def _verdict_html(verdicts: list[tuple[str, str, str]], cov: an.Coverage | None,
-                  groups: Sequence[tuple[float, int]], any_external: bool, n_ok: int) -> str:
-    items = [f'<li><a href="#{a}">{esc(n)}</a>: {esc(m)}</li>' for n, a, m in verdicts]
+_ROLE_TEXT = {"fit": "fitted", "held": "held out"}
+_ROLE_TIP = {"fit": "one of the photos the calibration fitted the model to: its figures after "
+                    "the correction are in-sample",
+             "held": "not one of the calibration's photos: its figures after the correction "
+                     "test the model on a photo it was not fitted to"}
+
+
+def _role_badge(r: str | None) -> str:
+    if r is None:
+        return ""
+    return f'<span class="role {r}" title="{esc(_ROLE_TIP[r])}">{_ROLE_TEXT[r]}</span>'
+
+
+def _split(cal_d: dict[str, Any] | None) -> str:
+    """What the calibration's own cross-validation held out."""
+    return str((cal_d or {}).get("validation_split") or "orientations")
+
+
+def _item(f: vd.Finding) -> str:
+    """One verdict item; its full warnings folded beneath."""
+    if not f.details:
+        return f'<li class="vi">{esc(f.line())}</li>'
+    more = "".join(f"<li>{esc(d)}</li>" for d in f.details)
+    return (f'<li class="vi"><details><summary>{esc(f.line())}</summary><ul>{more}</ul>'
+            '</details></li>')
+
+
+def _verdict_html(per_photo: list[tuple[str, str, str | None, list[vd.Finding]]],
+                  cov: an.Coverage | None, groups: Sequence[tuple[float, int]],
+                  any_external: bool, n_ok: int) -> str:
+    """The verdict: what concerns the whole set, then at most :data:`verdict.MAX_ITEMS` items
+    per photo that warns (grouped by kind, with counts and the worst case), the photos that do
+    not warn named on one line."""
+    measured = [fs for _, _, _, fs in per_photo if not any(f.kind == "failed" for f in fs)]
+    common = frozenset(vd.common_kinds(measured))
+    set_items = []
+    for kind in sorted(common, key=lambda k: vd.KINDS.get(k, (99, ""))[0]):
+        named = [(n, next(f for f in fs if f.kind == kind)) for n, _, _, fs in per_photo
+                 if any(f.kind == kind for f in fs)]
+        set_items.append(_item(vd.set_finding(kind, named)))
     if cov is not None and cov.uncovered:
-        items.append(f"<li>coverage: no string crosses the {esc(', '.join(cov.uncovered))}</li>")
+        set_items.append(f'<li class="vi">coverage: no string crosses the '
+                         f'{esc(", ".join(cov.uncovered))}</li>')
     if len(groups) < 4 and n_ok:
-        items.append(f"<li>orientations: {esc(_orientation_text(groups))}</li>")
+        set_items.append(f'<li class="vi">orientations: {esc(_orientation_text(groups))}</li>')
+    photo_items, quiet = [], []
+    for name, anchor, r, fs in per_photo:
+        items = vd.photo_items(fs, common)
+        link = f'<a href="#{anchor}">{esc(name)}</a>{_role_badge(r)}'
+        if not items:
+            quiet.append(link)
+            continue
+        photo_items.append(f'<li class="vphoto" data-photo="{esc(name)}">{link}'
+                           f'<ul class="items">{"".join(_item(f) for f in items)}</ul></li>')
     note = ("" if any_external else
             '<p class="note">These results carry no photo-quality figures (SNR, blur, JPEG '
             'blocking, clipping): the diagnostics below are those of the measurement itself '
             '(strings found and paired, how far they cross the frame, coverage, '
             'orientations).</p>')
-    if not items:
-        return (f'<div class="verdict ok"><b>Verdict:</b> no diagnostic warns.</div>{note}')
-    return (f'<div class="verdict bad"><b>Verdict:</b> {len(items)} thing'
-            f'{"s" * (len(items) > 1)} to look at<ul>{"".join(items)}</ul></div>{note}')
+    if not set_items and not photo_items:
+        return (f'<div class="verdict ok" id="verdict"><b>Verdict:</b> no diagnostic warns.'
+                f'</div>{note}')
+    parts = ['<div class="verdict warn" id="verdict"><h3>Verdict</h3>']
+    if set_items:
+        parts.append(f'<ul class="set">{"".join(set_items)}</ul>')
+    if photo_items:
+        parts.append(f'<ul class="photos">{"".join(photo_items)}</ul>')
+    if quiet and photo_items:
+        parts.append(f'<p class="quiet">No further warning: {", ".join(quiet)}.</p>')
+    elif quiet and not set_items:
+        parts.append(f'<p class="quiet">No warning: {", ".join(quiet)}.</p>')
+    parts.append("</div>")
+    return "".join(parts) + note
 
 
 def _model_section(model: Any, label: str | None, calibration: Any,
                    before: Sequence[ImageResult], after: dict[int, ImageResult],
                    set_idx: Sequence[int], size: tuple[int, int], params: dict[str, Any],
-                   scale: bool, profile: Callable[[Any], Any], bow_before: str) -> str:
+                   scale: bool, profile: Callable[[Any], Any], bow_before: str,
+                   role: Mapping[int, str]) -> str:
     from ..plot import CMAP, FIELD_CMAP, field_samples
 
     name = label or getattr(model, "type_name", "") or type(model).__name__
@@ -563,20 +677,31 @@ def _model_section(model: Any, label: str | None, calibration: Any,
         parts.append(f'<div><h3>Predicted uncertainty</h3><p class="note">{esc(note)}</p>'
                      '</div></div>')
     lines_b = [ln for k in set_idx for ln in before[k].lines]
-    lines_a = [ln for k in set_idx if k in after for ln in after[k].lines]
-    if lines_a:
-        pal = fg.Palette([ln.rms_px for ln in lines_a])
-        ka = fg.magnification(lines_a, size)
+    kinds = [("fit", "fitted photos"), ("held", "held-out photos")] if role else [("", "")]
+    afters = [(r, lab, [ln for k in set_idx if k in after and role.get(k, "") == r
+                        for ln in after[k].lines]) for r, lab in kinds]
+    afters = [x for x in afters if x[2]]
+    if afters:
         kb = fg.magnification(lines_b, size)
+        # the same lines, scale and colours as over the set
+        cols = [f'<div><h4>Before the correction</h4>{bow_before}<p class="note">Residuals '
+                f'magnified \u00d7{kb:g}.</p></div>']
+        for r, lab, lines_a in afters:
+            pal = fg.Palette([ln.rms_px for ln in lines_a])
+            ka = fg.magnification(lines_a, size)
+            whose = f" of the {lab}" if lab else ""
+            cols.append(
+                f'<div><h4>After the correction{esc(whose)}{_role_badge(r or None)}</h4>'
+                f'{fg.bow_map_svg([(ln, pal(ln.rms_px)) for ln in lines_a], size, ka, profile=profile)}'  # noqa: E501
+                f'<p class="note">Residuals magnified \u00d7{ka:g}; mean line RMS '
+                f'{_f(summarize(lines_a).mean_line_rms_px)} px (colour: line RMS, 0 to '
+                f'{_f(pal.vmax)} px).</p></div>')
         parts.append(
-            '<h3>What the corrected lines still show</h3><div class="two"><div>'
-            f'{bow_before}'  # the same lines, scale and colours as over the set
-            f'<p class="note">Before: residuals magnified \u00d7{kb:g}.</p></div><div>'
-            f'{fg.bow_map_svg([(ln, pal(ln.rms_px)) for ln in lines_a], size, ka, profile=profile)}'
-            f'<p class="note">After the correction: residuals magnified \u00d7{ka:g}; '
-            f'mean line RMS {_f(summarize(lines_a).mean_line_rms_px)} px (colour: line RMS, 0 '
-            f'to {_f(pal.vmax)} px). A pattern shared by neighbouring lines is distortion the '
-            'model leaves; independent wiggles are the strings and the noise.</p></div></div>')
+            '<h3>What the corrected lines still show</h3><div class="two">' + "".join(cols)
+            + '</div><p class="note">A pattern shared by neighbouring lines is distortion the '
+            'model leaves; independent wiggles are the strings and the noise.'
+            + (' Fitted photos show what the fit could not remove; held-out photos, how the '
+               'model does on photos it has not seen.' if role else '') + '</p>')
     parts.append("</section>")
     return "".join(parts)
 

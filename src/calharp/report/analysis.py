@@ -242,7 +242,8 @@ class Diagnostic:
     """One figure of a photo's quality, with its threshold and verdict.
 
     ``ok`` is None when the figure has no verdict; ``message`` is the plain-language warning
-    (or note) that goes with it.
+    (or note) that goes with it; ``meaning`` says what the figure is (the page's tooltip) and
+    ``key`` is where it comes from in the results.
     """
 
     name: str
@@ -250,6 +251,8 @@ class Diagnostic:
     threshold: Any = None
     ok: bool | None = None
     message: str = ""
+    meaning: str = ""
+    key: str = ""
 
 
 def _fmt_value(v: Any) -> Any:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -10,7 +11,8 @@ from .analysis import Diagnostic
 from .figures import esc
 
 CSS = """
-:root{--fg:#1a1a1a;--mute:#555;--line:#ddd;--ok:#1a7f37;--bad:#b42318;--bg:#fff}
+:root{--fg:#1a1a1a;--mute:#555;--line:#ddd;--ok:#1a7f37;--bad:#b42318;--bg:#fff;
+ --fit:#0b57d0;--held:#9a3412}
 *{box-sizing:border-box}
 body{margin:0;color:var(--fg);background:var(--bg);
  font:15px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,"Helvetica Neue",Arial,sans-serif}
@@ -21,20 +23,42 @@ nav a{margin-right:12px;color:#0b57d0;text-decoration:none}
 main{max-width:1180px;margin:0 auto;padding:8px 14px 40px}
 h2{font-size:1.3em;border-bottom:2px solid var(--line);padding-bottom:2px;margin-top:1.6em}
 h3{font-size:1.08em;margin:1.2em 0 .4em} h3 small{color:var(--mute);font-weight:normal}
-h4{font-size:1em;margin:.9em 0 .3em}
-.cards{display:grid;grid-template-columns:repeat(auto-fit,minmax(128px,1fr));gap:8px;
+h4{font-size:1em;margin:.6em 0 .3em}
+.cards{display:grid;grid-template-columns:repeat(auto-fit,minmax(150px,1fr));gap:8px;
  margin:8px 0}
-.card{border:1px solid var(--line);border-radius:6px;padding:6px 10px;background:#fbfbfb}
-.card b{display:block;font-size:1.3em} .card span{color:var(--mute);font-size:.85em}
+.card{border:1px solid var(--line);border-radius:6px;padding:6px 10px;background:#fbfbfb;
+ min-width:0}
+.card b{display:block;font-size:1.3em} .card span{color:var(--mute);font-size:.85em;
+ display:block}
+.card.fit{border-color:#9db8f5} .card.held{border-color:#f0b48a}
 .verdict{border-left:5px solid var(--ok);background:#eef8f0;padding:6px 12px;margin:10px 0}
-.verdict.bad{border-color:#d97706;background:#fff7e6}
-.verdict ul{margin:4px 0 0 0;padding-left:20px}
+.verdict.warn{border-color:#d97706;background:#fff7e6}
+.verdict h3{margin:.2em 0}
+.verdict ul{margin:2px 0 4px 0;padding-left:20px}
+.verdict>ul>li{margin:3px 0}
+.verdict ul.items{padding-left:16px}
+.verdict li.vi details{display:inline}
+.verdict li.vi summary{cursor:pointer}
+.verdict details ul{font-size:.9em;color:var(--mute)}
+.verdict .quiet{color:var(--mute);font-size:.9em}
 .ok{color:var(--ok)} .bad{color:var(--bad)} .note{color:var(--mute);font-size:.88em}
-table{border-collapse:collapse;margin:6px 0;font-size:.9em}
+.role{display:inline-block;font-size:.78em;font-weight:600;border-radius:4px;padding:0 5px;
+ margin-left:6px;vertical-align:middle;border:1px solid currentColor;white-space:nowrap}
+.role.fit{color:var(--fit);background:#eef3fe} .role.held{color:var(--held);background:#fdf3ec}
+table{border-collapse:collapse;margin:6px 0;font-size:.9em;max-width:100%}
 th,td{border-bottom:1px solid var(--line);padding:3px 8px;text-align:right;vertical-align:top}
 th:first-child,td:first-child{text-align:left}
-td.msg{text-align:left;max-width:34em}
-.scroll{overflow-x:auto}
+td{white-space:nowrap} td:first-child,table.diag td{white-space:normal}
+table.diag td:first-child{overflow-wrap:anywhere}
+tr.fit td:first-child{border-left:3px solid var(--fit)}
+tr.held td:first-child{border-left:3px solid var(--held)}
+table.diag{width:100%}
+table.diag td.nm{text-align:left}
+table.diag td.st{white-space:nowrap}
+table.diag tr.msg td{text-align:left;color:var(--mute);font-size:.92em;padding-top:0;
+ border-bottom:1px solid var(--line)}
+table.diag tr:has(+tr.msg) td{border-bottom:0}
+.tip{text-decoration:underline dotted #999;text-underline-offset:2px;cursor:help}
 figure{margin:0} figcaption{color:var(--mute);font-size:.85em}
 img{max-width:100%;height:auto;display:block}
 svg.photo{width:100%;height:auto;display:block;background:#ccc}
@@ -70,26 +94,45 @@ svg.field .iso{fill:none;stroke:#fff;stroke-opacity:.6;stroke-width:.6;
 svg.field .isol{fill:#fff;fill-opacity:.85;text-anchor:middle;font-family:sans-serif}
 svg.field .arrow{fill:none;stroke-linecap:round}
 .two{display:grid;grid-template-columns:repeat(auto-fit,minmax(300px,1fr));gap:8px 22px}
+.two>div{min-width:0}
+.pgrid{display:grid;grid-template-columns:minmax(0,11fr) minmax(0,9fr);gap:8px 20px;
+ align-items:start}
+.pgrid>div{min-width:0}
 section.photo{border-top:1px solid var(--line);padding-top:4px;margin-top:14px}
-details{margin-top:2em} pre{font-size:.8em;overflow-x:auto}
+section.photo>details,section#summary>details{margin:.4em 0}
+section.photo>details>summary,section#summary>details>summary{cursor:pointer;font-weight:600}
+details.params{margin-top:2em} pre{font-size:.8em;overflow-x:auto}
 footer{margin-top:2em;color:var(--mute);font-size:.85em}
+@media (max-width:900px){.pgrid{grid-template-columns:minmax(0,1fr)}}
 @media (max-width:600px){body{font-size:14px} main{padding:6px}
- th,td{padding:2px 4px} .profiles{grid-template-columns:repeat(2,1fr)}}
+ th,td{padding:2px 4px} .profiles{grid-template-columns:repeat(2,minmax(0,1fr))}
+ .cards{grid-template-columns:repeat(2,minmax(0,1fr))}
+ table.rf,table.rf tbody,table.rf tr,table.rf td{display:block;width:100%}
+ table.rf thead{display:none}
+ table.rf tr{border-bottom:1px solid var(--line);padding:3px 0}
+ table.rf td{border:0;text-align:left;padding:0 4px}
+ table.rf td[data-label]{display:inline-block;width:auto;margin-right:10px}
+ table.rf td[data-label]::before{content:attr(data-label) ": ";color:var(--mute)}
+ table.rf td:empty{display:none}
+ table.diag tr.msg{border-bottom:1px solid var(--line)}
+ table.diag tr:has(+tr.msg){border-bottom:0}
+ table.figs{font-size:.82em} table.figs th,table.figs td{padding:2px 3px}
+ svg.photo text.lbl{transform-box:fill-box;transform-origin:center;transform:scale(2)}}
 @media print{
  header{position:static;background:none;border:0} nav{display:none}
  body{font-size:10.5pt} main{max-width:none;padding:0}
  a{color:inherit;text-decoration:none}
  section.photo{break-before:page} section.photo figure,.two>div,svg.prof,table{break-inside:avoid}
  .profiles{grid-template-columns:repeat(6,1fr)}
- details{display:none} .verdict{break-inside:avoid}
+ details.params{display:none} .verdict{break-inside:avoid}
  *{-webkit-print-color-adjust:exact;print-color-adjust:exact}
 }
 """
 
 
-def card(label: str, value: str, sub: str = "") -> str:
-    return (f'<div class="card"><span>{esc(label)}</span><b>{esc(value)}</b>'
-            + (f"<span>{esc(sub)}</span>" if sub else "") + "</div>")
+def card(label: str, value: str, sub: str = "", cls: str = "") -> str:
+    return (f'<div class="card{" " + cls if cls else ""}"><span>{esc(label)}</span>'
+            f'<b>{esc(value)}</b>' + (f"<span>{esc(sub)}</span>" if sub else "") + "</div>")
 
 
 def _f(v: float | None) -> str:
@@ -98,25 +141,42 @@ def _f(v: float | None) -> str:
     return f"{v:.4f}" if abs(v) < 10 else f"{v:.2f}"
 
 
-def figures_table(rows: Sequence[tuple[str, Sequence[float | None]]], head: str = "") -> str:
-    """Rows of (label, [pooled RMS, mean line RMS, d_max, max]) in px."""
-    body = "".join(f"<tr><td>{esc(lab)}</td>" + "".join(f"<td>{_f(v)}</td>" for v in vals)
-                   + "</tr>" for lab, vals in rows)
-    return (f'<div class="scroll"><table class="figs"><thead><tr><th>{esc(head)}</th>'
+def figures_table(rows: Sequence[tuple[Any, ...]], head: str = "") -> str:
+    """Rows of (label, [pooled RMS, mean line RMS, d_max, max]) in px, or (label, values,
+    class): ``fit`` or ``held`` marks the fitted and the held-out photos' rows."""
+    body = []
+    for row in rows:
+        lab, vals = row[0], row[1]
+        cls = f' class="{row[2]}"' if len(row) > 2 and row[2] else ""
+        body.append(f"<tr{cls}><td>{esc(lab)}</td>" + "".join(f"<td>{_f(v)}</td>" for v in vals)
+                    + "</tr>")
+    return (f'<table class="figs"><thead><tr><th>{esc(head)}</th>'
             '<th>pooled RMS</th><th>mean line RMS</th><th>d_max</th><th>max</th></tr></thead>'
-            f"<tbody>{body}</tbody></table></div>")
+            f'<tbody>{"".join(body)}</tbody></table>')
 
 
-def diag_table(diags: Sequence[Diagnostic]) -> str:
-    """Diagnostics: name, value, threshold, verdict and what to do."""
+def diag_table(diags: Sequence[Diagnostic], head: Sequence[str] = ("figure", "value")) -> str:
+    """Diagnostics: a plain name (its meaning as the tooltip), value, threshold, status; a
+    warning's text on a row of its own beneath. `head` names the first two columns."""
     rows = []
     for d in diags:
-        verdict = ("" if d.ok is None else '<span class="ok">ok</span>' if d.ok
-                   else '<span class="bad">warning</span>')
+        if d.ok is None:
+            status, cls = ("\u2013", "")
+        elif d.ok:
+            status, cls = ("ok", "ok")
+        else:
+            status, cls = (d.message if d.message and len(d.message) <= 24 else "warning",
+                           "bad")
         val = "" if d.value is None else esc(d.value)
-        thr = "" if d.threshold is None else esc(d.threshold)
-        rows.append(f"<tr><td>{esc(d.name)}</td><td>{val}</td><td>{thr}</td><td>{verdict}</td>"
-                    f'<td class="msg">{esc(d.message)}</td></tr>')
-    return ('<div class="scroll"><table class="diag"><thead><tr><th>diagnostic</th><th>value'
-            '</th><th>threshold</th><th></th><th>meaning</th></tr></thead><tbody>'
-            + "".join(rows) + "</tbody></table></div>")
+        thr = "" if d.threshold in (None, "") else esc(d.threshold)
+        tip = f' title="{esc(d.meaning)}"' if d.meaning else ""
+        name = (f'<span class="tip"{tip}>{esc(d.name)}</span>' if d.meaning else esc(d.name))
+        rows.append(f'<tr><td class="nm">{name}</td>'
+                    f'<td data-label="{esc(head[1])}">{val}</td>'
+                    f'<td data-label="threshold">{thr}</td>'
+                    f'<td data-label="status" class="st {cls}">{esc(status)}</td></tr>')
+        if d.message and (d.ok is not False or len(d.message) > 24):
+            rows.append(f'<tr class="msg"><td colspan="4">{esc(d.message)}</td></tr>')
+    return (f'<table class="diag rf"><thead><tr><th>{esc(head[0])}</th><th>{esc(head[1])}</th>'
+            '<th>threshold</th><th>status</th></tr></thead><tbody>' + "".join(rows)
+            + "</tbody></table>")
