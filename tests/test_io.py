@@ -421,6 +421,17 @@ def test_folders_include_bmp_and_webp(tmp_path, gray8):
     assert found == ["a.bmp", "a.png", "a.webp"]
 
 
+def test_folders_in_natural_order(tmp_path, gray8):
+    """harp2 before harp10, as a person numbers photos (and the report lists them)."""
+    from calharp.io import expand_inputs, natural_key
+
+    for name in ("harp10.png", "harp2.png", "Harp1.png", "harp1b.png", "harp01.png"):
+        cv2.imwrite(str(tmp_path / name), gray8)
+    found = [p.rsplit("/", 1)[-1] for p in expand_inputs([str(tmp_path)])]
+    assert found == ["Harp1.png", "harp01.png", "harp1b.png", "harp2.png", "harp10.png"]
+    assert sorted(["b10", "b9", "a100"], key=natural_key) == ["a100", "b9", "b10"]
+
+
 # --- property-based: random and mutated image files never give an internal error -------------
 
 from hypothesis import HealthCheck, given, settings  # noqa: E402
