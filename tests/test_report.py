@@ -438,6 +438,14 @@ def test_quality_block_with_thresholds_and_per_string_records(harp_set, tmp_path
     assert "SNR" not in ok.split('id="photos"')[0]
     assert re.search(r'signal-to-noise ratio</span></td><td data-label="value">120</td>'
                      r'<td data-label="threshold">\u2265 100</td><td[^>]*>ok</td>', ok)
+    # a blur below a pixel's own and an SNR not measured say so (measure's null + reason)
+    im["quality"].update(edge_blur_px=None, edge_blur_below_measurable=True, snr=None,
+                         snr_reason="no string long enough for its contrast")
+    text = build_report(data, base_dir=tmp_path)
+    assert re.search(r'edge blur \(sigma\)</span></td><td data-label="value">below what can be '
+                     r'measured</td>', text)
+    assert re.search(r'signal-to-noise ratio</span></td><td data-label="value">not measured'
+                     r'</td>', text) and "no string long enough for its contrast" in text
 
 
 def _quality_image(n: int = 14) -> dict:

@@ -192,8 +192,14 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
         if bad:
             bad_photo[key] = float(v)
         ok = None if thr.get(key) is None or v is None else not bad
-        out.rows.append(Diagnostic(name, fmt(v, unit) if v is not None else "n/a", t_text, ok,
-                                   meaning=meaning, key=key))
+        value, note = (fmt(v, unit) if v is not None else "not measured"), ""
+        if v is None and key == "edge_blur_px" and q.get("edge_blur_below_measurable"):
+            value, ok = "below what can be measured", True
+            note = ("reads under a pixel's own blur (1/sqrt(12) px): sharp edges or thin "
+                    "strings")
+        elif v is None and key == "snr" and q.get("snr_reason"):
+            note = str(q["snr_reason"])
+        out.rows.append(Diagnostic(name, value, t_text, ok, note, meaning=meaning, key=key))
     # per string: one row per figure, the range and how many cross the threshold
     per_bad: dict[str, list[tuple[int, float]]] = {}
     keys = [k for k in (strings[0] if strings else {})
@@ -201,19 +207,26 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
     for key in keys:
         vals = [(int(s.get("string", j)), float(s[key])) for j, s in enumerate(strings)
                 if isinstance(s.get(key), (int, float)) and not isinstance(s.get(key), bool)]
-        if not vals:
-            continue
+        below = sum(bool(st.get(f"{key[:-3]}_below_measurable")) for st in strings
+                    if key.endswith("_px") and st.get(key) is None)
         name, meaning, unit = FIGURES.get(key, (key.replace("_", " "), "", ""))
-        nums = [v for _, v in vals]
         t = thr.get(key)
         t_text, sign = _threshold(key, t)
+        if not vals:
+            if below:
+                out.string_rows.append(Diagnostic(name, "below what can be measured", t_text,
+                                                  True, meaning=meaning, key=f"strings.{key}"))
+            continue
+        nums = [v for _, v in vals]
         bad = [(s, v) for s, v in vals if _bad(v, t, sign)]
         if bad:
             per_bad[key] = bad
         bare = "" if unit in ("px", "") else unit
         value = (f"{fmt(float(np.median(nums)), bare)} ({span(nums, bare)})"
                  + (" px" if unit == "px" else ""))
-        if len(nums) < len(strings):
+        if below:
+            value += f"; {below} below what can be measured"
+        elif len(nums) < len(strings):
             value += f", {len(nums)} strings"
         status = None if t is None else (not bad)
         note = "" if not bad else f"{len(bad)} of {len(nums)} " + (
