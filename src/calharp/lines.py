@@ -74,6 +74,9 @@ class LineParams:
         apart, so one of the two edges follows something else over much of its length (the
         string's shadow, the vignetting's fall-off), or the string itself is not straight.
         The blur counted is at least :data:`PIXEL_BLUR_PX`, what sampling alone gives.
+    refuse_steps : bool
+        Unpaired edges whose two far sides differ (:func:`step_reason`: a frame, a shadow,
+        the sheet's border) are refused as lines, whatever ``pairs`` says (default True).
     """
 
     border_px: float = 5.0
@@ -85,6 +88,7 @@ class LineParams:
     string_polarity: str = "auto"
     max_string_width_px: float | None = None
     max_width_variation: float = 1.5
+    refuse_steps: bool = True
 
     def __post_init__(self) -> None:
         if self.pairs not in PAIRS:
@@ -229,7 +233,7 @@ def pair_lines(lines: list[RawLine], params: LineParams, diag: float) -> str:
         ln.string = None
     if n < 2:
         return "dark" if params.string_polarity == "auto" else params.string_polarity
-    wmax = params.max_string_width_px or max(20.0, 0.03 * diag)
+    wmax = params.max_string_width_px or max(20.0, 0.03 * diag)  # string_reach_px
     cand = _partners(lines, wmax)
     if params.string_polarity == "auto":
         def score(kind: str) -> tuple[int, float]:
@@ -468,9 +472,70 @@ def number_strings(lines: list[RawLine]) -> np.ndarray | None:
     return normal
 
 
+def string_reach_px(params: LineParams, shape: tuple[int, int]) -> float:
+    """The widest string the pairing takes (``max_string_width_px`` or its default), px."""
+    return float(params.max_string_width_px or max(20.0, 0.03 * float(np.hypot(*shape))))
+
+
+def step_reason(gray: np.ndarray, line: RawLine, kind: str, reach_px: float) -> str | None:
+    """Why an edge is a step and no string's edge, or None when it may be a string's.
+
+    Across a string's edge, past the string, comes the sheet again: the two far sides of the
+    edge are equal. Across a step (a frame, a shadow, the sheet's border, the vignetting's
+    fall-off) the far side stays at the other level. The median profile across the edge
+    (samples at every 1 px along its gradient, at about 60 places along it) is read on the
+    string's side (the darker one for dark strings, the brighter one for bright strings) out
+    to ``reach_px``: the edge is a step when it never comes back past half way from there to
+    the sheet's level (the median of the other side's first 2-8 px).
+
+    Parameters
+    ----------
+    gray : ndarray of shape (M, N)
+        The photo, in the coordinates of the line's points.
+    line : RawLine
+    kind : {'dark', 'bright'}
+        How the photo's strings read.
+    reach_px : float
+        How far the string's side is read: the widest string plus the edges' blur.
+
+    Returns
+    -------
+    str or None
+        ``"step: ..."`` with the two levels, or None.
+    """
+    from scipy.ndimage import map_coordinates
+
+    pts = line.points[:: max(1, len(line.points) // 60)]
+    g = line.grad[:: max(1, len(line.grad) // 60)]
+    nrm = g / np.maximum(np.hypot(g[:, 0], g[:, 1]), 1e-12)[:, None]
+    into = -nrm if kind == "dark" else nrm  # towards the string (the gradient: the bright side)
+    d = np.arange(1.0, reach_px + 1.0)
+
+    def profile(direction: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        xy = pts[:, None, :] + dist[None, :, None] * direction[:, None, :]
+        v = map_coordinates(gray, [xy[..., 1].ravel(), xy[..., 0].ravel()], order=1,
+                            mode="nearest").reshape(xy.shape[:2])
+        return np.median(v, axis=0)
+
+    sheet = float(np.median(profile(-into, np.arange(2.0, 9.0))))
+    far = profile(into, d)
+    inner = float(far[:4].min()) if kind == "dark" else float(far[:4].max())
+    contrast = abs(sheet - inner)
+    if contrast < 1e-6:
+        return None
+    back = np.abs(far - sheet) <= 0.5 * contrast
+    if back.any():
+        return None
+    rest = float(np.median(far[len(far) // 2:]))
+    return (f"step: the two sides differ (sheet {sheet:.0f}, the other side {rest:.0f} grey "
+            f"levels {reach_px:.0f} px away): no string's edge")
+
+
 def build_lines(lines: list[RawLine], shape: tuple[int, int],
                 params: LineParams | None = None, *,
                 unparallel: list[tuple[list[RawLine], float, float]] | None = None,
+                gray: np.ndarray | None = None,
+                refused: list[tuple[RawLine, str]] | None = None,
                 ) -> tuple[list[RawLine], str]:
     """Reject, pair, number and orient traced edges.
 
@@ -484,6 +549,13 @@ def build_lines(lines: list[RawLine], shape: tuple[int, int],
     unparallel : list, optional
         When given, each string left unpaired because its two edges are not parallel
         (``max_width_variation``) is appended to it: ``(edges, variation_px, limit_px)``.
+    gray : ndarray of shape (M, N), optional
+        The photo: with it, unpaired edges whose two far sides differ (:func:`step_reason`)
+        are refused whatever ``pairs`` says.
+    refused : list, optional
+        When given, each edge left out after pairing is appended: ``(line, reason)``, the
+        reason ``"step: ..."``, ``"unparallel: ..."`` (its string's edges are not parallel) or
+        ``"unpaired: ..."`` (no partner, dropped as clutter).
 
     Returns
     -------
@@ -509,9 +581,26 @@ def build_lines(lines: list[RawLine], shape: tuple[int, int],
     dropped = _unparallel(lines, params)
     if unparallel is not None:
         unparallel.extend(dropped)
+    out: list[tuple[RawLine, str]] = []
+    if gray is not None and params.refuse_steps:
+        reach = string_reach_px(params, shape) + 3.0 * max(
+            [ln.blur_px for ln in lines if ln.blur_px is not None] or [1.0]) + 3.0
+        steps = set()
+        for i, ln in enumerate(lines):
+            if ln.string is None and (why := step_reason(gray, ln, kind, reach)) is not None:
+                out.append((ln, why))
+                steps.add(i)
+        lines = [ln for i, ln in enumerate(lines) if i not in steps]
+    unpar = {id(ln) for members, _v, _t in dropped for ln in members}
     n_str = len({ln.string for ln in lines if ln.string is not None})
     if params.pairs == "require" or (params.pairs == "auto" and n_str >= 2):
+        for ln in lines:
+            if ln.string is None:
+                out.append((ln, "unparallel: its string's two edges are not parallel"
+                            if id(ln) in unpar else "unpaired: no partner edge (clutter)"))
         lines = [ln for ln in lines if ln.string is not None]
+    if refused is not None:
+        refused.extend(out)
     common = number_strings(lines)
     # one normal per string (that of its longest edge), so that the two edges of a string,
     # whichever their own angles, come out opposite

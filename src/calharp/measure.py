@@ -20,7 +20,7 @@ from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
 from .quality import assess, photo_figures, unparallel_warning
-from .results import ImageResult, LineResult, MeasureResult
+from .results import ImageResult, LineResult, MeasureResult, RefusedLine
 from .straightness import smooth_points, tls_fit
 from .strings import group_segments
 from .support import detect_segments
@@ -258,7 +258,7 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
     lines, centres = both[: len(lines)], both[len(lines):]
     return ImageResult(path=result.path, width=result.width, height=result.height, lines=lines,
                        error=result.error, n_edge_points=result.n_edge_points,
-                       n_segments=result.n_segments, centres=centres)
+                       n_segments=result.n_segments, centres=centres, refused=result.refused)
 
 
 def _blur_of(profile: np.ndarray, sigma: float) -> float | None:
@@ -382,7 +382,10 @@ def measure_image(
                    blur_px=_blur_of(pts.sigma_px[e.index], sigma))
            for e in traced if np.median(pts.strength[e.index]) >= high]
     unparallel: list[tuple[list[RawLine], float, float]] = []
-    raw_lines, polarity = build_lines(raw, gray.shape, p.lines, unparallel=unparallel)
+    refused_raw: list[tuple[RawLine, str]] = []
+    raw_lines, polarity = build_lines(raw, gray.shape, p.lines, unparallel=unparallel,
+                                      gray=gray, refused=refused_raw)
+    refused = [_refused(rl, why, img) for rl, why in refused_raw]
     blur_of: dict[int, list[float]] = {}
     for rl in raw_lines:
         if rl.string is not None and rl.blur_px is not None:
@@ -393,7 +396,7 @@ def measure_image(
                for edges, var, limit in unparallel]
     quality = assess(gray, raw_lines, blur=blur, photo=figures.result(),
                      blur_of={k: float(np.mean(v)) for k, v in blur_of.items()},
-                     unparallel=dropped)
+                     unparallel=dropped, steps=[r for r in refused if r.kind == "step"])
     tm["lines"] = time.perf_counter() - t1
     if not raw_lines:
         raise NoLinesError(
@@ -417,7 +420,16 @@ def measure_image(
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,
                        centres=centres, timings_s=tm, n_edge_points=len(pts),
                        n_segments=len(segs), string_polarity=polarity, quality=quality,
-                       sigma_px=sigma)
+                       sigma_px=sigma, refused=refused)
+
+
+def _refused(rl: RawLine, reason: str, img: ImageData) -> RefusedLine:
+    pts = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
+    fit = tls_fit(pts[:: max(1, len(pts) // 500)])
+    return RefusedLine(reason=reason, n_points=len(pts), length_px=rl.length_px * img.scale,
+                       angle_deg=float(fit.angle_deg % 180.0),
+                       start=(float(pts[0, 0]), float(pts[0, 1])),
+                       end=(float(pts[-1, 0]), float(pts[-1, 1])))
 
 
 def _error_result(item: Any, message: str) -> ImageResult:

@@ -34,7 +34,7 @@ import numpy as np
 from .lines import PIXEL_BLUR_PX, width_variation
 
 __all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "PhotoFigures", "Quality", "StringQuality",
-           "assess", "blur_text", "measurable_blur", "blockiness", "photo_figures",
+           "assess", "steps_warning", "blur_text", "measurable_blur", "blockiness", "photo_figures",
            "unparallel_warning"]
 
 #: figure -> (threshold, 'min' or 'max': the figure should be at least / at most the threshold)
@@ -401,9 +401,27 @@ def photo_figures(gray: np.ndarray, value_range: tuple[float, float] | None = No
                         blockiness=blockiness(gray), nonuniformity=_nonuniformity(gray))
 
 
+def steps_warning(steps: list[Any]) -> str | None:
+    """The one warning naming a photo's step edges refused as lines (None without any).
+
+    Parameters
+    ----------
+    steps : list of RefusedLine
+        Those whose reason is a step, with their ends in photo pixels.
+    """
+    if not steps:
+        return None
+    where = "; ".join(f"({r.start[0]:.0f}, {r.start[1]:.0f})-({r.end[0]:.0f}, {r.end[1]:.0f})"
+                      for r in steps)
+    n = len(steps)
+    return (f"{n} step edge{'s' if n != 1 else ''} refused as line{'s' if n != 1 else ''} "
+            f"(the two sides differ: a frame, a shadow, the sheet's border or the vignetting's "
+            f"fall-off, no string's edge): {where}")
+
+
 def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | None = None,
            blur: float | None = None, unparallel: list[str] | None = None,
-           photo: PhotoFigures | None = None) -> Quality:
+           photo: PhotoFigures | None = None, steps: list[Any] | None = None) -> Quality:
     """Diagnostics of a photo and of its strings.
 
     Parameters
@@ -419,6 +437,8 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
     unparallel : list of str, optional
         One warning per string left unpaired because its edges are not parallel
         (:func:`unparallel_warning`), added after the strings' own.
+    steps : list of RefusedLine, optional
+        The step edges refused as lines, named in one warning (:func:`steps_warning`).
     photo : PhotoFigures, optional
         Its :func:`photo_figures`, when already computed.
 
@@ -455,6 +475,8 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
         warnings += [f"string {s.string}: {w}" for w in s.warnings
                      if w.split(" ")[0] not in {"SNR", "edges"}]
     warnings += list(unparallel or [])
+    if (sw := steps_warning(list(steps or []))) is not None:
+        warnings.append(sw)
     return Quality(snr=snr, noise=noise, edge_blur_px=blur, blockiness=block,
                    clipped_frac=clipped, background_nonuniformity=nonu, strings=strings,
                    warnings=warnings, snr_reason=reason)

@@ -19,8 +19,8 @@ SCHEMA_MEASURE = "calharp.measure/1"
 #: one line of a measurement journal (``calharp measure --journal``): docs/schema-measure.md
 SCHEMA_JOURNAL = "calharp.journal/1"
 
-__all__ = ["LineResult", "ImageResult", "Summary", "MeasureResult", "summarize", "SCHEMA_MEASURE",
-           "SCHEMA_JOURNAL", "image_to_record", "image_from_record"]
+__all__ = ["LineResult", "RefusedLine", "ImageResult", "Summary", "MeasureResult", "summarize",
+           "SCHEMA_MEASURE", "SCHEMA_JOURNAL", "image_to_record", "image_from_record"]
 
 
 @dataclass(frozen=True)
@@ -92,6 +92,50 @@ class LineResult:
         if raw:
             d["raw_points"] = np.round(self.raw_points, 4).tolist()
         return d
+
+
+@dataclass(frozen=True)
+class RefusedLine:
+    """An edge traced whole but left out of the figures, and why.
+
+    Attributes
+    ----------
+    reason : str
+        ``"step: ..."`` (its two far sides differ: a frame, a shadow, the sheet's border, the
+        vignetting's fall-off), ``"unparallel: ..."`` (its string's two edges are not
+        parallel) or ``"unpaired: ..."`` (no partner edge: dropped as clutter).
+    n_points : int
+    length_px : float
+    angle_deg : float
+        Angle of its TLS line, [0, 180) degrees.
+    start, end : (float, float)
+        Its first and last points, photo pixels.
+    """
+
+    reason: str
+    n_points: int
+    length_px: float
+    angle_deg: float
+    start: tuple[float, float]
+    end: tuple[float, float]
+
+    @property
+    def kind(self) -> str:
+        """The reason's first word: ``step``, ``unparallel`` or ``unpaired``."""
+        return self.reason.split(":", 1)[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"reason": self.reason, "n_points": self.n_points,
+                "length_px": round(self.length_px, 3), "angle_deg": round(self.angle_deg, 4),
+                "start": [round(v, 3) for v in self.start],
+                "end": [round(v, 3) for v in self.end]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RefusedLine:
+        return cls(reason=str(d["reason"]), n_points=int(d["n_points"]),
+                   length_px=float(d["length_px"]), angle_deg=float(d["angle_deg"]),
+                   start=(float(d["start"][0]), float(d["start"][1])),
+                   end=(float(d["end"][0]), float(d["end"][1])))
 
 
 @dataclass(frozen=True)
@@ -168,6 +212,7 @@ class ImageResult:
     string_polarity: str | None = None
     quality: Any = None
     sigma_px: float | None = None
+    refused: list[RefusedLine] = field(default_factory=list)
 
     @property
     def centre_summary(self) -> Summary:
@@ -190,6 +235,7 @@ class ImageResult:
             "string_polarity": self.string_polarity,
             "sigma_px": self.sigma_px,
             "quality": None if self.quality is None else self.quality.to_dict(),
+            "refused": [r.to_dict() for r in self.refused],
         }
 
 
@@ -268,7 +314,8 @@ def image_to_record(im: ImageResult) -> dict[str, Any]:
             "lines": [_line_record(ln) for ln in im.lines],
             "centres": [_line_record(ln) for ln in im.centres],
             "string_polarity": im.string_polarity, "sigma_px": im.sigma_px,
-            "quality": None if im.quality is None else im.quality.to_dict()}
+            "quality": None if im.quality is None else im.quality.to_dict(),
+            "refused": [r.to_dict() for r in im.refused]}
 
 
 def image_from_record(d: dict[str, Any]) -> ImageResult:
@@ -282,4 +329,5 @@ def image_from_record(d: dict[str, Any]) -> ImageResult:
                        n_edge_points=int(d["n_edge_points"]), n_segments=int(d["n_segments"]),
                        centres=[_line_from(x) for x in d["centres"]],
                        string_polarity=d.get("string_polarity"), sigma_px=d.get("sigma_px"),
-                       quality=None if q is None else Quality.from_dict(q))
+                       quality=None if q is None else Quality.from_dict(q),
+                       refused=[RefusedLine.from_dict(r) for r in d.get("refused", [])])

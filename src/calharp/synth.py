@@ -800,6 +800,9 @@ def render_harp(
     frame_px: float | None = None,
     supersample: int = 1,
     min_edge_length_px: float = 20.0,
+    corner_frame_px: float | None = None,
+    shadow: tuple[float, float, float, float] | None = None,
+    sheet_border_px: float | None = None,
     seed: int = 0,
 ) -> SynthHarp:
     """Render a synthetic calibration-harp photo with its ground truth.
@@ -852,6 +855,19 @@ def render_harp(
         Sub-pixel samples per axis (default 1; the pixel box is then modelled by its variance).
     min_edge_length_px : float
         Visible edges shorter than this are not reported (default 20).
+    corner_frame_px : float, optional
+        A dark frame edge crossing the top-left corner, in front of the strings: the ideal
+        points with ``(x + y) / sqrt(2) < corner_frame_px`` are at the strings' level (a step
+        from the sheet to the frame, bent by the lens like the strings). Default none.
+    shadow : (offset_px, width_px, depth, angle_deg), optional
+        A shadow band across the sheet and the strings: the ideal points whose distance along
+        the band's normal (``angle_deg`` from +x towards +y) from the image centre is within
+        ``width_px / 2`` of ``offset_px`` are darkened by the factor ``1 - depth``; its edges
+        are blurred 3 times as much as the strings'. Default none.
+    sheet_border_px : float, optional
+        The back-lit sheet ends this far from the right border of the ideal image: beyond it
+        a uniform dark level (background less 0.75 contrast), in front of which no string is
+        seen. Default none.
     seed : int
         Seed of ``numpy.random.default_rng`` for the noise (default 0).
 
@@ -877,6 +893,11 @@ def render_harp(
     _check(int(supersample) == supersample and supersample >= 1, "supersample should be >= 1")
     _check(margin_px >= 0, "margin_px should be >= 0")
     _check(ring_radius_frac is None or ring_radius_frac > 0, "ring_radius_frac should be > 0")
+    _check(corner_frame_px is None or corner_frame_px > 0, "corner_frame_px should be > 0")
+    _check(sheet_border_px is None or 0 < sheet_border_px < width / 2,
+           "sheet_border_px should be in (0, width / 2)")
+    _check(shadow is None or (len(shadow) == 4 and shadow[1] > 0 and 0 < shadow[2] < 1),
+           "shadow should be (offset_px, width_px > 0, depth in (0, 1), angle_deg)")
     _check(all(math.isfinite(v) for v in (angle_deg, background, contrast, k1, k2)),
            "parameters should be finite")
     n_strings, supersample = int(n_strings), int(supersample)
@@ -929,6 +950,7 @@ def render_harp(
 
     acc = np.zeros((height, width), dtype=np.float64)
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
+    steps = sheet_border_px is not None or shadow is not None
     for oy in offsets:
         for ox in offsets:
             xi, yi = ideal_map(lens, width, height, offset=(float(ox), float(oy)))
@@ -937,7 +959,23 @@ def render_harp(
                 inside = _smooth_box(xi, inner[0], inner[1], s) * _smooth_box(
                     yi, inner[2], inner[3], s)
                 cover = 1.0 - (1.0 - cover) * inside
-            acc += cover
+            if corner_frame_px is not None:
+                cover = 1.0 - (1.0 - cover) * ndtr(
+                    ((xi + yi) / math.sqrt(2.0) - corner_frame_px) / s)
+            if steps:
+                gray_k = background - contrast * cover
+                if sheet_border_px is not None:
+                    off = ndtr((xi - (width - 1 - sheet_border_px)) / s)
+                    gray_k = gray_k * (1.0 - off) + (background - 0.75 * contrast) * off
+                if shadow is not None:
+                    sa = math.radians(shadow[3])
+                    u = (xi - 0.5 * (width - 1)) * math.cos(sa) + (
+                        yi - 0.5 * (height - 1)) * math.sin(sa)
+                    gray_k *= 1.0 - shadow[2] * _smooth_box(
+                        u, shadow[0] - 0.5 * shadow[1], shadow[0] + 0.5 * shadow[1], 3.0 * s)
+                acc += (background - gray_k) / contrast
+            else:
+                acc += cover
             del xi, yi, cover
     acc /= supersample**2
     gray = background - contrast * acc
@@ -967,7 +1005,8 @@ def render_harp(
     for st in strings:
         for pol, cc in ((-plus, st.c_px - w2), (plus, st.c_px + w2)):
             e = _edge_truth(lens, st.index, pol, (a, b, float(cc)), t_extent, width, height,
-                            margin_px, inner, 4.0 * s + 1.0, centre, ring_r)
+                            margin_px, inner, 4.0 * s + 1.0, centre, ring_r,
+                            corner_frame_px, sheet_border_px)
             if e is not None and e.length_px >= min_edge_length_px:
                 edges.append(e)
 
@@ -979,7 +1018,9 @@ def render_harp(
         "vignetting": vignetting, "ring_radius_frac": ring_radius_frac,
         "bit_depth": bit_depth, "colour": colour, "margin_px": margin_px, "frame": frame,
         "frame_px": fw if frame else None, "supersample": supersample,
-        "min_edge_length_px": min_edge_length_px, "seed": seed,
+        "min_edge_length_px": min_edge_length_px, "corner_frame_px": corner_frame_px,
+        "shadow": None if shadow is None else [float(v) for v in shadow],
+        "sheet_border_px": sheet_border_px, "seed": seed,
     }
     return SynthHarp(image=image, lens=lens, strings=strings, edges=edges, params=params)
 
@@ -1108,6 +1149,8 @@ def _edge_truth(
     inner_margin: float,
     centre: np.ndarray,
     ring_r: float | None,
+    corner_frame_px: float | None = None,
+    sheet_border_px: float | None = None,
 ) -> EdgeTruth | None:
     a, b, c = line
     origin = centre + (c - centre @ np.array([a, b])) * np.array([a, b])
@@ -1127,6 +1170,10 @@ def _edge_truth(
         if ring_r is not None:
             ok &= np.hypot(photo[:, 0] - centre[0], photo[:, 1] - centre[1]) <= (
                 ring_r - inner_margin)
+        if corner_frame_px is not None:
+            ok &= (ideal[:, 0] + ideal[:, 1]) / math.sqrt(2.0) >= corner_frame_px + inner_margin
+        if sheet_border_px is not None:
+            ok &= ideal[:, 0] <= width - 1 - sheet_border_px - inner_margin
         run = _longest_run(ok)
         if run is None or run[1] - run[0] < 2:
             return None

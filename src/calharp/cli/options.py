@@ -73,6 +73,13 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
     p.add_argument("--pairs", choices=("auto", "require", "keep"), default="auto",
                    help="lines not paired into a string: dropped once 2 strings are found "
                         "(auto, default), always dropped (require), or kept (keep)")
+    p.add_argument("--keep-steps", action="store_true",
+                   help="measure unpaired edges whose two far sides differ (a frame, a "
+                        "shadow, the sheet's border) as lines (default: refused, named in the "
+                        "photo's warnings and listed in the JSON's 'refused')")
+    p.add_argument("--max-string-width", type=positive_float, default=None, metavar="PX",
+                   help="widest string paired, px (default: 3%% of the photo's diagonal, at "
+                        "least 20)")
     p.add_argument("--strings", choices=("auto", "dark", "bright"), default="auto",
                    help="strings darker or brighter than the sheet (default: auto, read from "
                         "the photo: the reading with the narrower pairs)")
@@ -204,7 +211,8 @@ def params_from_args(a: argparse.Namespace):
     if a.oversample < 1:
         raise UsageError(f"-m/--oversample should be >= 1, got {a.oversample}")
     lp = LineParams(min_length_px=a.min_length, max_gap_px=a.max_gap, pairs=a.pairs,
-                    string_polarity=a.strings)
+                    string_polarity=a.strings, refuse_steps=not a.keep_steps,
+                    max_string_width_px=a.max_string_width)
     return MeasureParams(t=a.subsample, m=a.oversample, sigma=a.sigma, variant=a.variant,
                          vertex=a.vertex, low=a.low, high=a.high, lsd_scale=a.lsd_scale, lines=lp,
                          channel=None if a.channel == "luminance" else a.channel,

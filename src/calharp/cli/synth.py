@@ -26,6 +26,8 @@ image, are seen through a radial (+ tangential) lens and rendered analytically: 
 coverage of a pixel is the difference of two normal CDFs of the signed distance to its edges,
 blurred by --blur (sigma, px), with Gaussian noise (--noise, 8-bit units: SNR = contrast / noise),
 vignetting, an optional dark frame and image-circle ring, in 8 or 16 bits, gray or colour.
+Step edges that are no string's (--corner-frame, --shadow, --sheet-border) test that a
+measurement refuses them.
 
 The lens: with (x, y) = (ideal - centre) / r_norm (r_norm = half the image diagonal) and
 r2 = x^2 + y^2, L = 1 + k1 r2 + k2 r2^2, photo = centre + r_norm (x L, y L). Negative k1 is barrel
@@ -77,9 +79,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="RGB image with a light-blue tint of equal luminance (default: gray)")
     p.add_argument("--frame", action="store_true",
                    help="draw a dark frame band along the border (default: no frame)")
+    p.add_argument("--corner-frame", type=float, default=None, metavar="PX",
+                   help="a dark frame edge across the top-left corner, PX from it along the "
+                        "diagonal, in front of the strings (default: none)")
+    p.add_argument("--shadow", type=_shadow, default=None,
+                   metavar="OFFSET,WIDTH,DEPTH[,ANGLE]",
+                   help="a shadow band: WIDTH px wide, OFFSET px from the centre along its "
+                        "normal at ANGLE degrees from +x towards +y (default 90: a horizontal "
+                        "band), darkening by the factor 1 - DEPTH (default: none)")
+    p.add_argument("--sheet-border", type=float, default=None, metavar="PX",
+                   help="the back-lit sheet ends PX from the right border; beyond it a "
+                        "uniform dark level and no string (default: the sheet fills the "
+                        "frame)")
     p.add_argument("--supersample", type=int, default=1,
                    help="sub-pixel samples per axis (default 1)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+
+
+def _shadow(text: str) -> tuple[float, float, float, float]:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) not in (3, 4):
+        raise argparse.ArgumentTypeError(
+            f"expected OFFSET,WIDTH,DEPTH[,ANGLE] (numbers), got {text!r}")
+    return (v[0], v[1], v[2], v[3] if len(v) == 4 else 90.0)
 
 
 def _write_image(path: Path, image: np.ndarray) -> None:
@@ -137,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
             contrast=args.contrast, noise=args.noise, blur=args.blur,
             vignetting=args.vignetting, ring_radius_frac=args.ring, bit_depth=args.bit_depth,
             colour=args.colour, frame=args.frame, supersample=args.supersample, seed=args.seed,
+            corner_frame_px=args.corner_frame, shadow=args.shadow,
+            sheet_border_px=args.sheet_border,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
