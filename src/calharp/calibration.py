@@ -85,7 +85,13 @@ class Calibration:
         Every candidate's predicted error on a new photo (held-out mean line RMS) and how it
         was measured (empty without validation).
     n_fits : int
-        Model fits run (reference, folds, final).
+        Model fits run (reference, folds, final, and the candidates fitted to all lines for
+        the uncertainty limit and the ambiguity).
+    notes : tuple of str
+    alternatives : dict of str to FitResult
+        The other candidates fitted to all lines.
+    max_uncertainty_px : float or None
+        The limit the choice was held to.
     """
 
     model: Any
@@ -100,6 +106,25 @@ class Calibration:
     candidates: tuple[Any, ...] = ()
     n_fits: int = 0
     notes: tuple[str, ...] = ()
+    alternatives: dict[str, Any] = field(default_factory=dict, repr=False)
+    max_uncertainty_px: float | None = None
+
+    @property
+    def passed(self) -> bool:
+        """The model's 1-sigma uncertainty modulo a homography is within the limit."""
+        lim = self.max_uncertainty_px
+        return lim is None or float(self.fit.field_sigma_max_px) <= lim
+
+    @property
+    def ambiguity(self) -> list[Any]:
+        """The candidates whose predicted error is within the noise of the best's, with their
+        field difference to the chosen model modulo a homography (`CandidateScore.difference`)."""
+        return [c for c in self.candidates if c.difference is not None]
+
+    def closest(self) -> Any:
+        """The candidate fitted to all lines whose uncertainty came lowest (None: none)."""
+        fitted = [c for c in self.candidates if np.isfinite(c.field_sigma_max_px)]
+        return min(fitted, key=lambda c: c.field_sigma_max_px) if fitted else None
 
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
@@ -114,6 +139,14 @@ class Calibration:
             "predicted_error_px": None if chosen is None else chosen.held_out_mean_line_rms_px,
             "validation_split": None if cv is None else cv.split,
             "candidates": [c.to_dict() for c in self.candidates],
+            "uncertainty": {"field_sigma_max_px": _none_if_nan(f.field_sigma_max_px),
+                            "at_px": sigma_peak_px(f, self.model.image_size),
+                            "max_uncertainty_px": self.max_uncertainty_px,
+                            "passed": self.passed},
+            "ambiguity": [{"name": c.name,
+                           "held_out_mean_line_rms_px": c.held_out_mean_line_rms_px,
+                           "field_sigma_max_px": _none_if_nan(c.field_sigma_max_px),
+                           **c.difference} for c in self.ambiguity],
             "n_fits": self.n_fits,
             "photos": [p.to_dict() for p in self.photos], "errors": self.errors,
             "fit": {"n_lines": f.n_lines, "n_points": f.n_points,
@@ -125,6 +158,21 @@ class Calibration:
                     "warnings": list(f.warnings), "notes": notes,
                     "coverage": np.asarray(f.coverage).tolist()},
         }
+
+
+def _none_if_nan(v: Any) -> float | None:
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
+def sigma_peak_px(fit: Any, image_size: Sequence[int]) -> list[float] | None:
+    """The photo pixel (x, y) of the grid point where the fit's uncertainty peaks."""
+    from .fit.diagnostics import sigma_grid
+
+    sig = np.asarray(fit.field_sigma_px)
+    if sig.size == 0 or not np.all(np.isfinite(sig)):
+        return None
+    g = sigma_grid(image_size, (sig.shape[1], sig.shape[0]))
+    return [float(v) for v in g[int(sig.argmax())]]
 
 
 def fit_lines(results: Sequence[ImageResult], *, lines: str = "centres", fit_t: float = 10.0,
@@ -178,6 +226,7 @@ def calibrate(
     validate: str | int = "loo",
     params: MeasureParams | None = None,
     options: Any = None,
+    max_uncertainty_px: float | None = None,
     **fit_kwargs: Any,
 ) -> Calibration:
     """Fit a distortion model to harp photos, chosen by how well it predicts held-out photos.
@@ -212,6 +261,11 @@ def calibrate(
     options : calharp.fit.FitOptions, optional
         Fit options shared by the candidates (``**fit_kwargs`` change its fields: ``tangential``,
         ``opencv_terms``, ``allow_single_orientation``, ...).
+    max_uncertainty_px : float, optional
+        Keep the best-predicting candidate whose 1-sigma uncertainty of the field modulo a
+        homography (``fit.field_sigma_max_px``) stays within this over the frame; when none
+        does, the best one is kept and ``passed`` is False (``calharp calibrate`` then refuses
+        it, naming the candidate that came closest).
 
     Returns
     -------
@@ -256,12 +310,14 @@ def calibrate(
     scores: tuple[Any, ...] = ()
     notes: tuple[str, ...] = ()
     cv = None
+    alternatives: dict[str, Any] = {}
     try:
         if do_cv:
             choice = choose_model(obs, default_candidates(base, model=model, degree=degree),
-                                  image_size=size)
+                                  image_size=size, max_field_sigma_px=max_uncertainty_px)
             fit, cv, scores, notes, n_fits = (choice.fit, choice.cross_validation, choice.scores,
                                               choice.notes, choice.n_fits)
+            alternatives = choice.alternatives
             if model == "auto":
                 model_chosen_by = choice.reason
             if model in ("auto", "poly") and degree == "auto" and choice.options.is_poly:
@@ -301,7 +357,8 @@ def calibrate(
     return Calibration(model=fit.model, fit=fit, cross_validation=cv, photos=photos,
                        results=results, errors=errors, labels=labels,
                        degree_chosen_by=degree_chosen_by, model_chosen_by=model_chosen_by,
-                       candidates=tuple(scores), n_fits=n_fits, notes=tuple(notes))
+                       candidates=tuple(scores), n_fits=n_fits, notes=tuple(notes),
+                       alternatives=alternatives, max_uncertainty_px=max_uncertainty_px)
 
 
 def _fit_without_validation(obs: list[Any], size: tuple[int, int], base: Any, model: str,

@@ -120,6 +120,41 @@ def candidates_table(scores: Any) -> str:
     return "\n".join(out)
 
 
+def uncertainty_text(cal: Any) -> str:
+    """One line: the model's 1-sigma uncertainty of the field modulo a homography."""
+    from ..calibration import sigma_peak_px
+
+    sigma = float(cal.fit.field_sigma_max_px)
+    if sigma != sigma:
+        return "uncertainty: not computed"
+    at = sigma_peak_px(cal.fit, cal.model.image_size)
+    where = f" at pixel ({at[0]:.1f}, {at[1]:.1f})" if at else ""
+    lim = cal.max_uncertainty_px
+    verdict = "" if lim is None else (f" (limit {lim:g} px)" if cal.passed else
+                                      f" (over the limit of {lim:g} px)")
+    return (f"uncertainty: 1-sigma of the field modulo a homography up to {sigma:.3g} px over "
+            f"the frame{where}{verdict}; point noise {cal.fit.noise_px:.3g} px")
+
+
+def ambiguity_text(cal: Any) -> str:
+    """The candidates the held-out lines cannot tell from the chosen one, and how far their
+    fields are from it modulo a homography ('' when there are none)."""
+    amb = cal.ambiguity
+    if not amb:
+        return ""
+    out = ["ambiguity: candidates whose predicted error is within the noise of the best, and "
+           "their field difference to the chosen model modulo a homography",
+           f"  {'candidate':<14} {'predicted':>10} {'max':>9} {'RMS':>9}   where (max, px)"
+           f"   {'1-sigma':>9}"]
+    for c in amb:
+        d = c.difference
+        where = f"({d['at_px'][0]:.1f}, {d['at_px'][1]:.1f})"
+        out.append(f"  {c.name:<14} {fmt(c.held_out_mean_line_rms_px, 4, 10)} "
+                   f"{fmt(d['max_px'], 4, 9)} {fmt(d['rms_px'], 4, 9)}   {where:<17}"
+                   f"{fmt(c.field_sigma_max_px, 4, 9)}")
+    return "\n".join(out)
+
+
 def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> None:
     """The calibrate report: tables on stdout; warnings, notes, coverage on stderr.
 
@@ -154,6 +189,10 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
               if hasattr(cal.model, "degree") else "")
     if cal.model_chosen_by != "given":
         print(f"model: {cal.model_chosen_by}", file=sys.stderr)
+    print(uncertainty_text(cal))
+    amb = ambiguity_text(cal)
+    if amb:
+        print(amb)
     print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {what}, {fit.n_points} points, "
           f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
           f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
@@ -161,6 +200,55 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
                                      "no model written"))
     for j in fit.dropped_lines:
         print(f"  dropped: {cal.labels[j]}", file=sys.stderr)
+
+
+def refusal(cal: Any, limit: float) -> str:
+    """The one line that refuses a calibration none of whose candidates passes the limit."""
+    sigma = float(cal.fit.field_sigma_max_px)
+    close = cal.closest()
+    closest = ""
+    if close is not None and not close.chosen:
+        closest = (f"; the closest candidate, {close.name}, reaches "
+                   f"{close.field_sigma_max_px:.3g} px")
+    elif close is not None:
+        n = sum(1 for c in cal.candidates if c.field_sigma_max_px == c.field_sigma_max_px)
+        closest = f", the closest of the {n} candidates fitted to all lines"
+    return (f"refused: no candidate's 1-sigma uncertainty of the field (modulo a homography) is "
+            f"within --max-uncertainty {limit:g} px: the chosen {cal.model.type_name} model "
+            f"reaches {sigma:.3g} px{closest}; {photo_advice(cal)}; no model written")
+
+
+def photo_advice(cal: Any) -> str:
+    """What photos would constrain the model: the orientations missing from the set, and the
+    part of the frame where the uncertainty peaks."""
+    import numpy as np
+
+    from ..calibration import sigma_peak_px
+
+    have = [float(g) % 180.0 for g in cal.fit.orientations_deg]
+    missing = [t for t in (0, 45, 90, 135)
+               if all(min(abs(t - g), 180.0 - abs(t - g)) > 22.5 for g in have)]
+    parts = []
+    if missing:
+        parts.append(f"photograph the harp at {'/'.join(str(t) for t in missing)} degrees too "
+                     f"(the lines hold {len(have)} orientation(s): "
+                     f"{', '.join(f'{g:.0f}' for g in have)} deg)")
+    else:
+        parts.append("photograph the harp in more orientations (0/45/90/135 degrees), each "
+                     "more than once")
+    at = sigma_peak_px(cal.fit, cal.model.image_size)
+    if at is not None:
+        w, h = cal.model.image_size
+        col = "left" if at[0] < w / 3 else "right" if at[0] > 2 * w / 3 else "centre"
+        row = "top" if at[1] < h / 3 else "bottom" if at[1] > 2 * h / 3 else "middle"
+        where = "the centre" if (col, row) == ("centre", "middle") else f"the {row} {col}"
+        parts.append(f"with strings reaching {where} of the frame, where the uncertainty peaks "
+                     f"(pixel {at[0]:.1f}, {at[1]:.1f})")
+    counts = np.asarray(cal.fit.coverage)
+    if counts.size and (counts == 0).any():
+        parts.append(f"{int((counts == 0).sum())} of {counts.size} cells of the frame hold no "
+                     "line point")
+    return ", ".join(parts)
 
 
 def run(a: argparse.Namespace) -> int:
@@ -204,18 +292,14 @@ def run(a: argparse.Namespace) -> int:
         warnings.simplefilter("always")
         try:
             cal = calibrate(ok, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
-                            validate=validate, params=params, **extra)
+                            validate=validate, params=params,
+                            max_uncertainty_px=a.max_uncertainty, **extra)
         except InputError as exc:
             raise InputError(str(exc).replace("allow_single_orientation=True",
                                               "--allow-single-orientation")) from None
-    sigma = float(getattr(cal.fit, "field_sigma_max_px", 0.0) or 0.0)
-    if not sigma <= a.max_uncertainty:
+    if not cal.passed:
         print_report(cal, a.lines, "", [c.message for c in caught])
-        raise InputError(
-            f"refused: the fitted {cal.model.type_name} model's own predicted uncertainty "
-            f"reaches {sigma:.3g} px in the frame (limit --max-uncertainty "
-            f"{a.max_uncertainty:g}); the lines cannot constrain it: photograph the harp in "
-            "more orientations (0/45/90/135 degrees) covering the frame; no model written")
+        raise InputError(refusal(cal, a.max_uncertainty))
     # the provenance is the caller's: the command line that made the model file
     save_model(cal.model, a.output, command="calharp calibrate " + shlex.join(a.argv))
     print_report(cal, a.lines, a.output, [c.message for c in caught])

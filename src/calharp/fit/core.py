@@ -61,9 +61,10 @@ class FitResult:
     residuals_px : tuple of ndarray
         Per input line, the signed residual of every point after correction (NaN if dropped).
     field_sigma_px : ndarray of shape (17, 25)
-        Predicted 1-sigma uncertainty of the corrected position on a grid over the frame (corners
-        included), from the point noise and the fit's Jacobian (`predicted_field_sigma`); empty
-        when the fit ran without diagnostics.
+        Predicted 1-sigma uncertainty of the corrected position modulo a homography on a grid
+        over the frame (corners included), from the point noise and the fit's Jacobian, as a
+        band for the whole frame at once (`predicted_field_sigma`); empty when the fit ran
+        without diagnostics.
     field_sigma_max_px : float
         Its maximum; above ``max_field_sigma_px`` the result warns "POORLY CONSTRAINED".
     noise_px : float
@@ -248,7 +249,8 @@ def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejecti
         if sigma_max > opts.max_field_sigma_px:
             iy, ix = np.unravel_index(int(sigma_map.argmax()), sigma_map.shape)
             warns.append(f"POORLY CONSTRAINED: the predicted 1-sigma uncertainty of the "
-                         f"correction reaches {sigma_max:.3g} px (grid cell col {ix}, row {iy} "
+                         f"correction modulo a homography reaches {sigma_max:.3g} px (grid cell "
+                         f"col {ix}, row {iy} "
                          f"of {sigma_map.shape[1]} x {sigma_map.shape[0]}; point noise "
                          f"{noise:.3g} px): the lines do not pin the model down there; add "
                          "orientations or cover the frame")

@@ -10,7 +10,8 @@ from ..models import DistortionModel
 from ._lsq import residual_jac
 from .lines import LineObs, pack_all
 
-__all__ = ["coverage_map", "empty_cells", "predicted_field_sigma"]
+__all__ = ["coverage_map", "empty_cells", "homography_basis", "predicted_field_sigma",
+           "remove_homography"]
 
 
 def coverage_map(points: np.ndarray, image_size: Sequence[int],
@@ -43,17 +44,105 @@ def empty_cells(counts: np.ndarray) -> list[tuple[int, int]]:
     return [(int(c), int(r)) for r, c in zip(*np.nonzero(counts == 0), strict=True)]
 
 
+def sigma_grid(image_size: Sequence[int], grid: tuple[int, int] = (25, 17)) -> np.ndarray:
+    """The grid of `predicted_field_sigma`, photo pixels (G, 2), row by row from the top left
+    (edges and corners included)."""
+    w, h = image_size
+    gx, gy = np.meshgrid(np.linspace(-0.5, w - 0.5, grid[0]), np.linspace(-0.5, h - 0.5, grid[1]))
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def homography_basis(q: np.ndarray) -> np.ndarray:
+    """First-order changes of the points `q` under a homography near the identity.
+
+    Parameters
+    ----------
+    q : ndarray of shape (G, 2)
+        Corrected points, pixels.
+
+    Returns
+    -------
+    ndarray of shape (2G, 8)
+        Rows 2i, 2i+1: the x and y change of ``q[i]`` per unit of each of the 8 parameters
+        (``H = I + dH``, dH[2, 2] = 0), in coordinates normalised by the points' centroid and
+        spread so that the columns are comparable.
+    """
+    c = q.mean(axis=0)
+    s = float(np.sqrt(np.mean(np.sum((q - c) ** 2, axis=1)))) or 1.0
+    x, y = ((q - c) / s).T
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    bx = np.column_stack([x, y, one, zero, zero, zero, -x * x, -x * y])
+    by = np.column_stack([zero, zero, zero, x, y, one, -x * y, -y * y])
+    out = np.empty((2 * q.shape[0], 8))
+    out[0::2], out[1::2] = bx * s, by * s
+    return out
+
+
+def remove_homography(q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """Changes `dq` of the points `q` less their least-squares homography part.
+
+    Parameters
+    ----------
+    q : ndarray of shape (G, 2)
+    dq : ndarray of shape (G, 2, K)
+        K fields of changes of the points (e.g. one per parameter direction).
+
+    Returns
+    -------
+    ndarray of shape (G, 2, K)
+        Each field minus the first-order homography that best matches it over the G points
+        (the linearisation of `calharp.models.field_difference`, which fits the homography
+        on a grid of the frame the same way).
+    """
+    a = homography_basis(q)
+    flat = dq.reshape(2 * q.shape[0], -1)
+    qa, _ = np.linalg.qr(a)
+    flat = flat - qa @ (qa.T @ flat)
+    return flat.reshape(dq.shape)
+
+
 def predicted_field_sigma(
     model: DistortionModel, lines: Sequence[LineObs], image_size: Sequence[int],
     *, grid: tuple[int, int] = (25, 17), sigma_px: float | None = None,
-    free_names: Sequence[str] | None = None,
+    free_names: Sequence[str] | None = None, modulo_homography: bool = True,
+    simultaneous: bool = True,
 ) -> tuple[np.ndarray, float]:
     """First-order 1-sigma uncertainty of the corrected position over the frame, px.
 
     Propagates the point noise (estimated from the residuals unless `sigma_px` is given) through
-    the fit's Jacobian: ``cov = sigma^2 (J^T J)^-1``, then ``|d q|`` at each grid point. A
-    configuration the lines do not constrain (for the polynomial: fewer than 4 orientations) shows
-    as a huge value. `free_names` restricts the parameters to those fitted (default: all).
+    the fit's Jacobian: ``cov = sigma^2 (J^T J)^-1``, then ``|d q|`` at each grid point. By
+    default the field is taken modulo a homography of the corrected image, in the gauge of
+    `calharp.models.field_difference`: for every direction of the parameters, the homography
+    that best matches its change of the corrected grid is removed before the change is counted.
+    Straightness cannot see a homography, so parameters that trade against one (the centre,
+    tangential and thin-prism terms) do not count as uncertain for what they trade; a
+    configuration the lines do not constrain (for the polynomial: fewer than 4 orientations)
+    still shows as a huge value. `free_names` restricts the parameters to those fitted
+    (default: all).
+
+    With `simultaneous` (default) the map is a band for the whole frame at once: the pointwise
+    1-sigma scaled by the factor c for which the true field error stays within c times it at
+    every grid point with probability 68.3% (c from `SIMULTANEOUS_DRAWS` draws of the fitted
+    parameters' Gaussian, typically 1.3 to 2). Its maximum is then a 1-sigma of the largest
+    error over the frame, the figure `field_difference` gives against the truth; the pointwise
+    1-sigma alone is exceeded somewhere in the frame far more often than one time in three.
+
+    Parameters
+    ----------
+    model : DistortionModel
+    lines : sequence of LineObs
+        The fitted lines (kept points only).
+    image_size : (W, H)
+    grid : (nx, ny)
+        Grid points across and down the frame, edges and corners included.
+    sigma_px : float, optional
+        Point noise (default: from the residuals, degrees of freedom points - parameters -
+        2 per line).
+    free_names : sequence of str, optional
+    modulo_homography : bool
+        Remove each direction's homography part (default); False gives the raw propagation.
+    simultaneous : bool
+        Scale the map to a band for the whole frame (default), else pointwise 1-sigma.
 
     Returns
     -------
@@ -76,11 +165,42 @@ def predicted_field_sigma(
     w, v = np.linalg.eigh(jn.T @ jn)
     w = np.maximum(w, w.max() * 1e-15)  # a null direction shows as a huge, finite variance
     cov_half = (v / np.sqrt(w)) / norms[:, None]  # cov = noise^2 * cov_half @ cov_half.T
-    w_, h_ = image_size
-    gx, gy = np.meshgrid(np.linspace(-0.5, w_ - 0.5, grid[0]), np.linspace(-0.5, h_ - 0.5, grid[1]))
-    g = np.column_stack([gx.ravel(), gy.ravel()])
-    _, dg = model.dundistort_dparams(g, free)
-    ax = dg[:, 0, :] @ cov_half
-    ay = dg[:, 1, :] @ cov_half
-    var = np.sum(ax * ax, axis=1) + np.sum(ay * ay, axis=1)
-    return noise * np.sqrt(var).reshape(grid[1], grid[0]), noise
+    g = sigma_grid(image_size, grid)
+    qg, dg = model.dundistort_dparams(g, free)
+    a = np.einsum("gcp,pk->gck", dg, cov_half)
+    if modulo_homography and np.all(np.isfinite(qg)):
+        a = remove_homography(qg, a)
+    sigma = np.sqrt(np.sum(a * a, axis=(1, 2)))
+    if simultaneous:
+        sigma = sigma * simultaneous_factor(a, sigma)
+    return noise * sigma.reshape(grid[1], grid[0]), noise
+
+
+SIMULTANEOUS_DRAWS = 400
+"""Draws of the parameters used to find the factor of a simultaneous band (its 68.3% quantile
+is then known to about 3%)."""
+
+
+def simultaneous_factor(a: np.ndarray, sigma: np.ndarray, level: float = 0.6827,
+                        draws: int = SIMULTANEOUS_DRAWS) -> float:
+    """Factor c with P(max_g |a_g z| / sigma_g <= c) = `level`, z standard normal.
+
+    Parameters
+    ----------
+    a : ndarray of shape (G, 2, K)
+        The field's change per unit of K independent standard-normal directions.
+    sigma : ndarray of shape (G,)
+        Pointwise 1-sigma, ``sqrt(sum a_g^2)``.
+
+    Returns
+    -------
+    float
+        At least 1 (one point of the frame alone would give about 1 in 2-D).
+    """
+    ok = sigma > 0
+    if not ok.any():
+        return 1.0
+    z = np.random.default_rng(0).standard_normal((a.shape[2], draws))
+    e = np.einsum("gck,kd->gcd", a[ok], z)
+    ratio = np.sqrt(np.sum(e * e, axis=1)) / sigma[ok, None]
+    return float(max(1.0, np.quantile(ratio.max(axis=0), level)))

@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import warnings as _warnings
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from ..models.compare import field_difference
 from .core import FitResult, fit_model
 from .crossval import (
     LEVELS,
@@ -99,6 +100,15 @@ class CandidateScore:
     chosen : bool
     note : str or None
         Why it was not scored, or why its split is weaker than by orientations.
+    field_sigma_max_px : float
+        Its fit to all lines: the largest 1-sigma of the field modulo a homography over the
+        frame (`predicted_field_sigma`); NaN when it was not fitted to all lines.
+    within_noise : bool
+        Its predicted error is within the noise of the best candidate's (see `NOISE_SE`).
+    difference : dict or None
+        For a candidate within the noise of the chosen one (and fitted to all lines): the
+        field difference to the chosen model modulo a homography, ``{"max_px", "rms_px",
+        "at_px"}`` (``at_px``: the photo pixel (x, y) of the largest difference).
     """
 
     name: str
@@ -110,13 +120,53 @@ class CandidateScore:
     constrained: bool
     chosen: bool = False
     note: str | None = None
+    field_sigma_max_px: float = float("nan")
+    within_noise: bool = False
+    difference: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "split": self.split, "n_folds": self.n_folds,
                 "held_out_mean_line_rms_px": self.held_out_mean_line_rms_px,
                 "held_out_rms_px": self.held_out_rms_px,
                 "fold_mean_line_rms_px": list(self.fold_mean_line_rms_px),
-                "constrained": self.constrained, "chosen": self.chosen, "note": self.note}
+                "constrained": self.constrained, "chosen": self.chosen, "note": self.note,
+                "field_sigma_max_px": _finite_or_none(self.field_sigma_max_px),
+                "within_noise": self.within_noise, "field_difference": self.difference}
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
+NOISE_SE = 2.0
+"""A candidate's predicted error is within the noise of the best's when the mean log ratio of
+their held-out line RMS, line by line, is at most this many standard errors above zero."""
+
+
+def within_noise(a: Any, b: Any) -> bool:
+    """Whether the held-out line RMS of `a` is within the noise of that of `b` (`NOISE_SE`).
+
+    Parameters
+    ----------
+    a, b : FoldScores
+        Two candidates scored on the same folds.
+
+    Notes
+    -----
+    The lines are paired (both models are measured on the same held-out lines) and compared
+    by the log of the ratio of their RMS: a family that cannot follow the lens misses some
+    lines by pixels and others not at all, and a difference in pixels would then have a
+    standard error as large as its mean. The standard error treats lines as independent;
+    lines of one fold share its fitted model, so it is if anything small, and fewer
+    candidates count as alike than a clustered estimate would say.
+    """
+    both = a.held & b.held & (a.line_rms_px > 0) & (b.line_rms_px > 0)
+    if both.sum() < 2:
+        return False
+    d = np.log(a.line_rms_px[both] / b.line_rms_px[both])
+    mean = float(d.mean())
+    se = float(d.std(ddof=1)) / np.sqrt(d.size)
+    return mean <= NOISE_SE * se
 
 
 @dataclass(frozen=True)
@@ -140,7 +190,13 @@ class ModelChoice:
     notes : tuple of str
     n_fits : int
         Fits run in all: the reference fit, the folds (one polynomial ladder per fold scores
-        every degree) and the final fit when it is not the reference.
+        every degree), the final fit when it is not the reference, the candidates tried when
+        the best one's uncertainty exceeds the limit, and those fitted to measure the
+        ambiguity.
+    passed : bool
+        The chosen fit's uncertainty is within `max_field_sigma_px` (True without a limit).
+    alternatives : dict of str to FitResult
+        The other candidates fitted to all lines (tried for the limit, or within the noise).
     """
 
     name: str
@@ -151,6 +207,8 @@ class ModelChoice:
     reason: str
     notes: tuple[str, ...]
     n_fits: int
+    passed: bool = True
+    alternatives: dict[str, FitResult] = field(default_factory=dict)
 
 
 def _n_groups(lines) -> int:
@@ -167,6 +225,8 @@ def choose_model(
     image_size: Sequence[int],
     validate: bool = True,
     reference: FitResult | None = None,
+    max_field_sigma_px: float | None = None,
+    ambiguity: bool = True,
 ) -> ModelChoice:
     """Fit every candidate without held-out lines; keep the one that predicts them best.
 
@@ -182,6 +242,13 @@ def choose_model(
     reference : FitResult, optional
         A robust fit already made, whose outlier decisions the folds reuse (with one
         candidate, its fit: it is not repeated).
+    max_field_sigma_px : float, optional
+        Keep the best candidate whose fit to all lines has a 1-sigma uncertainty of the field
+        modulo a homography (`predicted_field_sigma`) within this, trying them in the order of
+        their scores; when none has, the best is kept with ``passed=False``.
+    ambiguity : bool
+        Fit the candidates whose predicted error is within the noise of the best's to all
+        lines, and give their field difference to the chosen model (`CandidateScore`).
 
     Returns
     -------
@@ -270,12 +337,56 @@ def choose_model(
 
     eligible = [k for k in scores_of if (constrained[k] or score_all)
                 and np.isfinite(scores_of[k].mean_line_rms_px)]
-    if eligible:
-        best = min(eligible, key=rank)
+    ranked = sorted(eligible, key=rank)
+    full_fits: dict[int, FitResult] = {}
+    if ref_cand is not None:
+        full_fits[candidates.index(ref_cand)] = reference
+
+    said: dict[int, list[Any]] = {}
+
+    def full_fit(k: int) -> FitResult | None:
+        nonlocal n_fits
+        if k not in full_fits:
+            n_fits += 1
+            try:
+                with _warnings.catch_warnings(record=True) as caught:
+                    _warnings.simplefilter("always")
+                    full_fits[k] = fit_model(obs, candidates[k].options, image_size=image_size)
+                said[k] = list(caught)  # told only for the model kept
+            except (ValueError, np.linalg.LinAlgError):
+                return None
+        return full_fits[k]
+
+    def passes(f: FitResult | None) -> bool:
+        return f is not None and (max_field_sigma_px is None
+                                  or float(f.field_sigma_max_px) <= max_field_sigma_px)
+
+    passed = True
+    if ranked:
+        best = ranked[0]
         s = scores_of[best]
         reason = (f"{candidates[best].name}: predicts held-out lines (by {plans[best][0].level}) "
                   f"to {s.mean_line_rms_px:.4f} px mean line RMS, the best of "
                   f"{len(eligible)} candidates scored")
+        if not passes(full_fit(best)):
+            # the best predictor that its own lines cannot pin down is not kept: the next
+            # one that they can
+            first = best
+            ok = next((k for k in ranked[1:] if passes(full_fit(k))), None)
+            if ok is None:
+                passed = False
+                best = first
+            else:
+                best = ok
+                s = scores_of[best]
+                sig = full_fits[first].field_sigma_max_px if full_fits.get(first) else np.nan
+                reason = (f"{candidates[best].name}: predicts held-out lines (by "
+                          f"{plans[best][0].level}) to {s.mean_line_rms_px:.4f} px mean line RMS,"
+                          f" the best of {len(eligible)} candidates scored whose 1-sigma "
+                          f"uncertainty modulo a homography is within {max_field_sigma_px:g} px "
+                          f"({candidates[first].name} predicts "
+                          f"{scores_of[first].mean_line_rms_px:.4f} px, but its uncertainty "
+                          f"reaches {sig:.3g} px)")
         if skipped:
             notes.append(f"{', '.join(candidates[k].name for k in skipped)}: not scored, the "
                          f"set cannot tell how they predict held-out {plans[best][0].level}; "
@@ -288,27 +399,52 @@ def choose_model(
         notes.append(f"no candidate is constrained by the {n_groups} line orientation(s) of "
                      "this set")
     chosen = candidates[best]
-    if chosen is ref_cand:
-        fit = reference
-    else:
-        fit = fit_model(obs, chosen.options, image_size=image_size)
+    fit = full_fit(best)
+    if fit is None:
+        fit = fit_model(obs, chosen.options, image_size=image_size)  # raises what it raises
         n_fits += 1
+    full_fits[best] = fit
+    for w in said.get(best, ()):
+        _warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    passed = passed and passes(fit)
+
+    # the ambiguity: the candidates the held-out lines cannot tell from the best
+    near: set[int] = set()
+    alike: set[int] = set()
+    if ranked and ambiguity:
+        ref_k = ranked[0]
+        same = {k for k in ranked
+                if plans[k][0].level == plans[ref_k][0].level
+                and np.array_equal(plans[k][0].fold_of, plans[ref_k][0].fold_of)}
+        alike = {ref_k} | {k for k in same if within_noise(scores_of[k], scores_of[ref_k])}
+        near = alike - {best}
+    differences: dict[int, dict[str, Any]] = {}
+    for k in sorted(near):
+        other = full_fit(k)
+        if other is None:
+            continue
+        fd = field_difference(fit.model, other.model, image_size)
+        differences[k] = {"max_px": fd.max_px, "rms_px": fd.rms_px,
+                          "at_px": [float(v) for v in fd.max_at_px]}
 
     out_scores = []
     for k, c in enumerate(candidates):
         s = scores_of.get(k)
-        note = None
+        f = full_fits.get(k)
+        sig = float(f.field_sigma_max_px) if f is not None and f.field_sigma_px.size else np.nan
+        extra = {"field_sigma_max_px": sig, "within_noise": k in alike,
+                 "difference": differences.get(k)}
         if s is None:
             note = skipped.get(k) or ((
                 f"not scored: the set has {n_groups} line orientation(s), the family needs "
                 f"{needed_orientations(c.options)}") if not constrained[k] else None)
             out_scores.append(CandidateScore(c.name, None, 0, float("nan"), float("nan"), (),
-                                             constrained[k], k == best, note))
+                                             constrained[k], k == best, note, **extra))
             continue
         plan, pnote = plans[k]
         out_scores.append(CandidateScore(
             c.name, plan.level, plan.n_folds, s.mean_line_rms_px, s.rms_px,
-            s.fold_mean_line_rms_px, constrained[k], k == best, pnote))
+            s.fold_mean_line_rms_px, constrained[k], k == best, pnote, **extra))
     cv = None
     if best in scores_of:
         plan, pnote = plans[best]
@@ -324,6 +460,8 @@ def choose_model(
                              held_out_mean_line_rms_px=s.mean_line_rms_px, split=plan.level,
                              n_folds=plan.n_folds, in_sample=fit, notes=tuple(cv_notes),
                              n_fits=s.n_fits)
+    alternatives = {candidates[k].name: f for k, f in full_fits.items() if k != best}
     return ModelChoice(name=chosen.name, options=chosen.options, fit=fit,
                        scores=tuple(out_scores), cross_validation=cv, reason=reason,
-                       notes=tuple(notes), n_fits=n_fits)
+                       notes=tuple(notes), n_fits=n_fits, passed=passed,
+                       alternatives=alternatives)

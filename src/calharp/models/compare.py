@@ -33,6 +33,8 @@ class FieldDifference:
         H, mapping b's corrected pixels to a's, normalised so that H[2, 2] = 1.
     n_points : int
         Grid points used.
+    max_at_px : (float, float)
+        The photo pixel (x, y) of the grid point where the difference is largest.
     """
 
     max_px: float
@@ -41,6 +43,7 @@ class FieldDifference:
     raw_rms_px: float
     homography: np.ndarray
     n_points: int
+    max_at_px: tuple[float, float] = (float("nan"), float("nan"))
 
 
 def apply_homography(h: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -122,9 +125,11 @@ def field_difference(
     hmat = fit_homography(qb, qa)
     d = np.hypot(*(qa - apply_homography(hmat, qb)).T)
     d0 = np.hypot(*(qa - qb).T)
+    at = p[ok][int(d.argmax())]
     return FieldDifference(
         max_px=float(d.max()), rms_px=float(np.sqrt(np.mean(d * d))),
         raw_max_px=float(d0.max()), raw_rms_px=float(np.sqrt(np.mean(d0 * d0))),
         homography=hmat, n_points=int(ok.sum()),
+        max_at_px=(float(at[0]), float(at[1])),
     )
 
