@@ -123,12 +123,37 @@ def test_export_agrees_with_the_model_and_straightens_a_held_out_photo(setup, to
     u = model.undistort(p)
     hh = fit_homography(u, q)
     diff = np.hypot(*(q - apply_homography(hh, u)).T)
-    assert diff.max() <= max_px + 2e-4
+    # (this least-squares homography does not minimise the max, which export reports)
+    assert diff.max() <= 1.05 * max_px + 2e-4
     assert diff.max() <= 0.05
     # a photo the fit never saw, measured through the exported file: straight
     held = remeasure(results[20], load_calibration(out)).summary
     assert results[20].summary.mean_line_rms_px > 0.5
     assert held.mean_line_rms_px <= 0.01
+
+
+def test_export_keeps_the_fewest_terms_that_fit_as_well(setup, tmp_path, capsys):
+    """Without --terms every set of the target is fitted and the smallest within 10% (or
+    0.005 px) of the best is written; --terms still forces one."""
+    _d, _model, model_path, _paths, _results = setup
+    out = tmp_path / "a.yml"
+    max_px, rms_px, cap = _export(model_path, "opencv", out, capsys)
+    tried = {int(n): (float(m), float(r)) for n, m, r in re.findall(
+        r"(\d+) \(max ([\d.]+), RMS ([\d.]+) px\)", cap.out)}
+    assert sorted(tried) == [4, 5, 8, 12]
+    kept = int(re.search(r"kept (\d+), the fewest", cap.out).group(1))
+    best_max = min(m for m, _ in tried.values())
+    best_rms = min(r for _, r in tried.values())
+    assert max_px <= max(1.1 * best_max, best_max + 0.005) + 1e-4
+    assert rms_px <= max(1.1 * best_rms, best_rms + 0.005) + 1e-4
+    for n, (m, r) in tried.items():  # no smaller set would have done
+        if n < kept:
+            assert m > max(1.1 * best_max, best_max + 0.005) or r > max(1.1 * best_rms,
+                                                                         best_rms + 0.005)
+    assert np.asarray(load_calibration(out).dist).size == kept
+    forced = tmp_path / "b.yml"
+    _export(model_path, "opencv", forced, capsys, "--terms", "12")
+    assert np.asarray(load_calibration(forced).dist).size == 12
 
 
 def test_colmap_has_no_half_pixel_shift(setup, capsys):

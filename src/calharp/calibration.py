@@ -339,6 +339,10 @@ def calibrate(
     if not np.all(np.isfinite(np.asarray(fit.model.params, dtype=np.float64))):
         raise InputError(f"the {model} fit did not converge (non-finite parameters); try "
                          "another model, fewer terms or photos in more orientations")
+    meta = fit.model.meta.setdefault("fit", {})
+    meta["ambiguity"] = [{"name": c.name, "held_out_mean_line_rms_px":
+                          c.held_out_mean_line_rms_px, **c.difference}
+                         for c in scores if c.difference is not None]
     held = {row.image: row for row in cv.rows} if cv is not None else {}
     dropped = set(fit.dropped_lines)
     photos, start = [], 0

@@ -46,7 +46,7 @@ from .models.base import frame_grid
 from .models.compare import apply_homography
 from .models.formats import CameraCalibration
 
-__all__ = ["ExportFit", "TERMS", "fit_camera", "forward"]
+__all__ = ["ExportFit", "TERMS", "fit_camera", "fit_simplest", "forward"]
 
 #: distortion terms each target can hold (OpenCV's distCoeffs lengths)
 TERMS: dict[str, tuple[int, ...]] = {"opencv": (4, 5, 8, 12), "colmap": (4, 8),
@@ -305,3 +305,50 @@ def fit_camera(
     cam.meta["notes"] = notes
     return ExportFit(camera=cam, homography=hh, max_px=max_px, rms_px=rms_px, n_points=len(p),
                      nominal_k=nominal, notes=notes)
+
+
+#: a coefficient set fits as well as the best when its residual is within this fraction of the
+#: best's, or within `SIMPLEST_ABS_PX`
+SIMPLEST_REL = 0.10
+SIMPLEST_ABS_PX = 0.005
+
+
+def fit_simplest(model: Any, term_sets: Sequence[int], **kwargs: Any
+                 ) -> tuple[ExportFit, list[tuple[int, ExportFit]]]:
+    """The camera with the fewest terms that fits as well as the best of `term_sets`.
+
+    Every set is fitted (`fit_camera`, the other arguments passed on); the one kept is the
+    smallest whose max and RMS residuals are both within 10% (`SIMPLEST_REL`) or 0.005 px
+    (`SIMPLEST_ABS_PX`) of the lowest. More terms than that do not describe the correction
+    better; they trade against each other (the rational denominator against the numerator,
+    k1 / k4 and k2 / k5 nearly cancelling) and against the homography.
+
+    Parameters
+    ----------
+    model : object with ``undistort(xy)``
+    term_sets : sequence of int
+        Candidate numbers of terms (e.g. ``TERMS["opencv"]``).
+    **kwargs
+        Passed to `fit_camera` (not ``terms``).
+
+    Returns
+    -------
+    kept : ExportFit
+        With a note naming the sets tried and why it was kept.
+    tried : list of (int, ExportFit)
+        Every set, in the order given.
+    """
+    tried = [(n, fit_camera(model, terms=n, **kwargs)) for n in sorted(term_sets)]
+    best_max = min(f.max_px for _, f in tried)
+    best_rms = min(f.rms_px for _, f in tried)
+
+    def close(v: float, best: float) -> bool:
+        return v <= max(best * (1 + SIMPLEST_REL), best + SIMPLEST_ABS_PX)
+
+    n, kept = next((n, f) for n, f in tried if close(f.max_px, best_max)
+                   and close(f.rms_px, best_rms))
+    kept.notes.append(
+        f"{n} distortion terms: the fewest whose residual is within 10% (or 0.005 px) of the "
+        f"best of " + ", ".join(f"{m} terms (max {f.max_px:.4f}, RMS {f.rms_px:.4f} px)"
+                               for m, f in tried))
+    return kept, tried

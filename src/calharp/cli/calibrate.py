@@ -33,17 +33,27 @@ constrained everywhere: with a single orientation the fit is refused (--allow-si
 overrides), and a coverage map of the frame shows what the lines leave unseen. Straightness
 cannot see a homography of the corrected image: compare models modulo a homography.
 
-The model is chosen by prediction (--model auto, default): every candidate (poly of degree 3 to
-11, the OpenCV family with thin prism, with and without its rational terms, radial with
-tangential terms, division) is fitted without some of the lines and scored on them. Lines are
-held out by whole orientations (the photos grouped by string direction, one group left out at a
+The model is chosen by prediction (--model auto, default). The candidates scored: poly 3,
+poly 5, poly 7, poly 9, poly 11 (bivariate polynomials of that total degree), opencv prism
+(k1..k3, p1, p2, s1..s4 and the centre), radial (k1..k3, p1, p2, free centre) and division (k1,
+k2, free centre); each is fitted without some of the lines and scored on them. Lines are held
+out by whole orientations (the photos grouped by string direction, one group left out at a
 time), which is what a new photo asks of a model; where the set cannot afford that (a
 polynomial needs 4 orientations in every training fold), by photos, then by alternate lines,
 and the table says so. The table gives every candidate's predicted error on a new photo (mean
 line RMS of its held-out lines); the per-photo table, each photo's straightness before the fit,
-in-sample after it, and held out (corrected by a model fitted without it). --validate 0 skips
-the validation (auto then keeps the polynomial of BIC degree where its predicted uncertainty
-stays below 0.2 px, else radial with tangential terms).
+in-sample after it, and held out (corrected by a model fitted without it).
+
+The uncertainty is that of what straightness sees: the point noise propagated through the fit
+to the corrected field, modulo a homography (the gauge of field_difference), as a 1-sigma band
+for the whole frame at once. The best-predicting candidate whose uncertainty stays within
+--max-uncertainty is kept; only when none does is the fit refused, naming the candidate that
+came closest and the photos that would constrain it. The ambiguity: every candidate whose
+predicted error is within the noise of the best one's is fitted to all lines too, and its
+field difference to the chosen model modulo a homography (max, RMS, where) is printed, written
+to --json and to the model's notes: what the data cannot decide. --validate 0 skips the
+validation (auto then keeps the polynomial of BIC degree where its predicted uncertainty stays
+below 0.2 px, else radial with tangential terms).
 """
 
 
@@ -88,9 +98,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE",
                    help="write the report as JSON (calharp.calibrate/1, docs/schemas.md)")
     p.add_argument("--max-uncertainty", type=float, default=5.0, metavar="PX",
-                   help="refuse (exit 1, no model written) a fit whose own predicted 1-sigma "
-                        "uncertainty of the correction exceeds PX anywhere in the frame "
-                        "(default: 5; the lines cannot constrain such a model)")
+                   help="keep the best candidate whose 1-sigma uncertainty of the field "
+                        "modulo a homography stays within PX over the frame; refuse (exit 1, "
+                        "no model written) when none does (default: 5; the lines cannot "
+                        "constrain such a model)")
     p.add_argument("--plot", metavar="DIR",
                    help="write a picture of the fitted correction field (DIR/<model>_field.png)")
     add_batch_options(p, quiet_help="no progress on stderr while the photos are measured")

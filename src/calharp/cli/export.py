@@ -36,6 +36,26 @@ Pixel convention of calharp, OpenCV, mrcal and ROS: (0, 0) is the centre of the 
 _DEFAULT_TERMS = {"opencv": 8, "colmap": 8, "mrcal": 8, "ros": 8}
 
 
+def model_notes(model: object) -> list[str]:
+    """What a calharp model's calibration could not decide (its uncertainty and ambiguity, from
+    ``meta["fit"]``), for the exported file's notes."""
+    fit = (getattr(model, "meta", None) or {}).get("fit") or {}
+    out = []
+    sigma = fit.get("field_sigma_max_px")
+    if isinstance(sigma, (int, float)) and sigma == sigma:
+        out.append(f"calharp calibration: 1-sigma of the field modulo a homography up to "
+                   f"{sigma:.3g} px over the frame")
+    for a in fit.get("ambiguity") or []:
+        try:
+            out.append(f"calharp calibration: ambiguity: {a['name']} predicts held-out lines "
+                       f"within the noise of the chosen model, and its field differs by max "
+                       f"{a['max_px']:.4f} px, RMS {a['rms_px']:.4f} px modulo a homography "
+                       f"(largest at pixel {a['at_px'][0]:.1f}, {a['at_px'][1]:.1f})")
+        except (KeyError, TypeError, IndexError, ValueError):
+            continue
+    return out
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``calharp export``."""
     p.add_argument("--model", required=True, metavar="MODEL",
@@ -46,8 +66,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="file to write")
     p.add_argument("--terms", type=int, choices=(4, 5, 8, 12),
                    help="distortion coefficients: 4 (k1 k2 p1 p2), 5 (+k3), 8 (+k4 k5 k6, "
-                        "rational), 12 (+s1..s4 thin prism) (default: 8; COLMAP takes 4 or 8, "
-                        "ROS 5 or 8)")
+                        "rational), 12 (+s1..s4 thin prism) (default: every set the target "
+                        "takes, keeping the fewest terms whose residual is within 10%% (or "
+                        "0.005 px) of the best; COLMAP takes 4 or 8, ROS 5 or 8; ignored with "
+                        "--fisheye, always k1..k4)")
     p.add_argument("--fisheye", action="store_true",
                    help="OpenCV's fisheye (Kannala-Brandt k1..k4) model instead (opencv, colmap, "
                         "ros; its fit depends on the focal length: give --camera-matrix)")
@@ -65,11 +87,12 @@ def run(a: argparse.Namespace) -> int:
     """Run ``calharp export``; return the exit status."""
     from pathlib import Path
 
-    from ..export import TERMS, fit_camera
+    from ..export import TERMS, fit_camera, fit_simplest
     from ..io import InputError
     from ..models.formats import write_calibration
 
     terms = a.terms or _DEFAULT_TERMS[a.to]
+    choose = a.terms is None and not a.fisheye
     if a.fisheye and a.to == "mrcal":
         raise UsageError("mrcal's OpenCV lens models have no fisheye variant; use --to opencv, "
                          "colmap or ros")
@@ -107,12 +130,18 @@ def run(a: argparse.Namespace) -> int:
             raise InputError(f"{a.camera_matrix}: the camera matrix is for {csize[0]}x{csize[1]}"
                              f" images, the model for {size[0]}x{size[1]}")
     try:
-        fit = fit_camera(model, terms=terms, fisheye=a.fisheye, camera_matrix=k,
-                         image_size=size, source=str(a.model))
+        if choose:
+            fit, tried = fit_simplest(model, TERMS[a.to], fisheye=False, camera_matrix=k,
+                                      image_size=size, source=str(a.model))
+            terms = len(fit.camera.dist)
+        else:
+            fit = fit_camera(model, terms=terms, fisheye=a.fisheye, camera_matrix=k,
+                             image_size=size, source=str(a.model))
+            tried = []
     except ValueError as exc:
         raise InputError(f"{a.model}: {exc}") from None
     command = "calharp export " + " ".join(getattr(a, "argv", []) or [])
-    fit.camera.meta["notes"] = [command, *fit.notes]
+    fit.camera.meta["notes"] = [command, *fit.notes, *model_notes(model)]
     try:
         write_calibration(fit.camera, a.output, a.to)
     except ValueError as exc:
@@ -125,6 +154,12 @@ def run(a: argparse.Namespace) -> int:
           f"cx {kk[0, 2]:.6g} cy {kk[1, 2]:.6g}")
     print(f"fit residual over the {size[0]}x{size[1]} frame (modulo a homography, "
           f"{fit.n_points} points): max {fit.max_px:.4f} px, RMS {fit.rms_px:.4f} px")
+    if tried:
+        print("terms tried: " + ", ".join(f"{n} (max {f.max_px:.4f}, RMS {f.rms_px:.4f} px)"
+                                          for n, f in tried)
+              + f"; kept {terms}, the fewest within 10% (or 0.005 px) of the best")
+    for n in model_notes(model):
+        print(f"note: {n}", file=sys.stderr)
     if fit.nominal_k:
         warn("export", "the camera matrix is NOMINAL (fx = fy = half the image diagonal; "
              "straightness cannot observe the focal length): give --camera-matrix FILE for real "
