@@ -30,8 +30,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 __all__ = ["BandPoints", "EdgePoints", "band_points", "chains", "devernay", "noise_gradient_sigma"]
 
@@ -941,6 +939,10 @@ def _closest(n: int, who: np.ndarray, other: np.ndarray, dist: np.ndarray) -> np
 
 def _components(nxt: np.ndarray) -> np.ndarray:
     """Chain label of each point (0, 1, ...)."""
+    # scipy.sparse costs 0.3 s to import: only the whole-photo detector links chains
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     n = nxt.shape[0]
     src = np.flatnonzero(nxt >= 0)
     graph = coo_matrix((np.ones(src.size, dtype=np.int8), (src, nxt[src])), shape=(n, n))

@@ -27,7 +27,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .straightness import tls_fit
 
@@ -165,6 +164,22 @@ def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:
     return float(np.sqrt(np.mean(rough**2))) <= params.max_roughness_px
 
 
+def _nearest(q: np.ndarray, p: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each point of ``q``, the distance to its nearest point of ``p`` and that point's
+    index; distance inf (and index ``len(p)``) where none is closer than ``bound``.
+
+    By brute force: a few dozen samples against at most 2000 points (a k-d tree's import
+    costs more than every search of a photo).
+    """
+    dx = q[:, 0:1] - p[:, 0]
+    dy = q[:, 1:2] - p[:, 1]
+    d2 = dx * dx + dy * dy
+    nn = np.argmin(d2, axis=1)
+    dist = np.sqrt(d2[np.arange(len(q)), nn])
+    far = ~(dist < bound)
+    return np.where(far, np.inf, dist), np.where(far, len(p), nn)
+
+
 def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """For each line, its nearest partner (index, -1 if none) and the median distance to it,
     read as a dark string and as a bright one."""
@@ -185,7 +200,7 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
     spacing = np.array([float(np.max(np.hypot(*np.diff(s[0], axis=0).T), initial=0.0))
                         for s in samples])
     dirs = np.array([ln.direction for ln in lines], dtype=np.float64)
-    trees: dict[int, cKDTree] = {}
+    subs: dict[int, np.ndarray] = {}
     for i, ln in enumerate(lines):
         sp, sg = samples[i]
         chord = tls_fit(sp) if len(sp) >= 2 else None
@@ -196,14 +211,14 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
         near = (dirs @ ln.direction <= -0.8) & (closest <= wmax + chord.max_px + spacing)
         near[i] = False
         for j in np.flatnonzero(near).tolist():
-            if j not in trees:
+            if j not in subs:
                 pj = lines[j].points
-                trees[j] = cKDTree(pj[:: max(1, len(pj) // 2000)])
-            dist, nn = trees[j].query(sp, distance_upper_bound=wmax)
+                subs[j] = np.ascontiguousarray(pj[:: max(1, len(pj) // 2000)], dtype=np.float64)
+            dist, nn = _nearest(sp, subs[j], wmax)
             ok = np.isfinite(dist)
             if np.mean(ok) < 0.5:
                 continue
-            vec = trees[j].data[nn[ok]] - sp[ok]
+            vec = subs[j][nn[ok]] - sp[ok]
             # dark string: the gradient of this edge points away from the other edge
             side = np.einsum("ij,ij->i", vec, sg[ok])
             w = float(np.median(dist[ok]))

@@ -203,6 +203,69 @@ def _find(root: np.ndarray, a: int) -> int:
     return a
 
 
+def pairs_within(a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (i, j) with ``|a[i] - b[j]| <= r``, sorted by i then j.
+
+    Parameters
+    ----------
+    a : ndarray of shape (N, 2)
+    b : ndarray of shape (M, 2)
+    r : float
+        Largest distance, > 0.
+
+    Returns
+    -------
+    i, j : ndarray of int64
+
+    Notes
+    -----
+    The points of ``b`` are binned into square cells of side ``r``; each point of ``a`` is
+    compared only with those of its cell and of the 8 around it. (A k-d tree does the same
+    but its import costs a tenth of a second, more than the whole search on a harp photo.)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a = np.array([[0.0, 0.0], [10.0, 0.0]])
+    >>> b = np.array([[0.0, 1.0], [10.0, 3.0], [30.0, 0.0]])
+    >>> [x.tolist() for x in pairs_within(a, b, 2.0)]
+    [[0], [0]]
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
+    none = np.zeros(0, dtype=np.int64)
+    if len(a) == 0 or len(b) == 0:
+        return none, none
+    lo = np.minimum(a.min(axis=0), b.min(axis=0))
+    ca = np.floor((a - lo) / r).astype(np.int64)
+    cb = np.floor((b - lo) / r).astype(np.int64)
+    ny = int(max(ca[:, 1].max(), cb[:, 1].max())) + 3
+    key_b = (cb[:, 0] + 1) * ny + cb[:, 1] + 1
+    order = np.argsort(key_b, kind="stable")
+    sorted_b = key_b[order]
+    ii, jj = [], []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            key = (ca[:, 0] + 1 + dx) * ny + ca[:, 1] + 1 + dy
+            first = np.searchsorted(sorted_b, key, side="left")
+            count = np.searchsorted(sorted_b, key, side="right") - first
+            n = int(count.sum())
+            if n == 0:
+                continue
+            i = np.repeat(np.arange(len(a), dtype=np.int64), count)
+            start = np.repeat(first - np.cumsum(count) + count, count)
+            ii.append(i)
+            jj.append(order[start + np.arange(n, dtype=np.int64)])
+    if not ii:
+        return none, none
+    i, j = np.concatenate(ii), np.concatenate(jj)
+    d = a[i] - b[j]
+    near = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) <= r
+    i, j = i[near], j[near]
+    o = np.lexsort((j, i))
+    return i[o], j[o]
+
+
 def _links(p0: np.ndarray, p1: np.ndarray, d0: np.ndarray, d1: np.ndarray,
            max_gap: float, params: GroupParams, work_px: float) -> list[list[int]]:
     """Chains of pieces (start p0, end p1, directions d0 at the start, d1 at the end).
@@ -214,10 +277,7 @@ def _links(p0: np.ndarray, p1: np.ndarray, d0: np.ndarray, d1: np.ndarray,
     k = len(p0)
     if k == 0:
         return []
-    from scipy.spatial import cKDTree
-
-    pairs = cKDTree(p1).sparse_distance_matrix(cKDTree(p0), max_gap, output_type="ndarray")
-    i, j = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    i, j = pairs_within(p1, p0, max_gap)
     sel = i != j
     i, j = i[sel], j[sel]
     n1 = np.column_stack([-d1[:, 1], d1[:, 0]])

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.ndimage import median_filter
 
 from .edges import BandPoints
 from .lines import bin_medians
@@ -274,6 +273,38 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
     return out
 
 
+def running_median(x: np.ndarray, size: int) -> np.ndarray:
+    """Running median of a 1-D signal over ``size`` samples, its ends extended by their values.
+
+    The same as ``scipy.ndimage.median_filter(x, size=size, mode="nearest")`` (an even
+    ``size`` takes the upper of the two middle values over ``x[i - size // 2 :][:size]``),
+    without importing scipy.ndimage for a few hundred samples.
+
+    Parameters
+    ----------
+    x : ndarray of shape (N,)
+    size : int
+        Window length, >= 1.
+
+    Returns
+    -------
+    ndarray of shape (N,)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> running_median(np.array([1.0, 9.0, 2.0, 3.0, 8.0]), 3).tolist()
+    [1.0, 2.0, 3.0, 3.0, 8.0]
+    """
+    x = np.asarray(x)
+    h = size // 2
+    if x.size == 0:
+        return x.copy()
+    padded = np.concatenate([np.full(h, x[0]), x, np.full(size - 1 - h, x[-1])])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, size)
+    return np.partition(windows, h, axis=1)[:, h]
+
+
 def kinks(s: np.ndarray, d: np.ndarray, *, bin_px: float = 16.0, window_bins: int = 5,
           max_kink_deg: float = 2.0) -> np.ndarray:
     """Abscissae where an edge's direction steps by more than ``max_kink_deg``.
@@ -326,7 +357,7 @@ def kinks(s: np.ndarray, d: np.ndarray, *, bin_px: float = 16.0, window_bins: in
     before = np.arctan2(med[i] - med[i - w], cen[i] - cen[i - w])
     after = np.arctan2(med[i + w] - med[i], cen[i + w] - cen[i])
     turn = after - before
-    trend = median_filter(turn, size=min(len(turn), 8 * w + 1), mode="nearest")
+    trend = running_median(turn, min(len(turn), 8 * w + 1))
     step = np.abs(turn - trend)
     noise = 1.4826 * float(np.median(step))
     bad = step > max(np.radians(max_kink_deg), 6.0 * noise)

@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .base import DistortionModel
 
@@ -64,6 +63,8 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     -------
     ndarray of shape (3, 3), with H[2, 2] = 1
     """
+    from scipy.optimize import least_squares  # 0.2 s to import: not on measure's path
+
     def norm_t(p):
         c = p.mean(axis=0)
         s = np.sqrt(2) / np.mean(np.hypot(*(p - c).T))

@@ -1,0 +1,72 @@
+"""What a fresh ``calharp measure`` process loads, and the small numpy replacements of the scipy
+calls that used to be on the measurement path (each checked against scipy itself)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.ndimage import median_filter
+from scipy.spatial import cKDTree
+
+from calharp.lines import _nearest
+from calharp.strings import pairs_within
+from calharp.trace import running_median
+
+_CHILD = r"""
+import sys
+from calharp.cli import build_parser
+import calharp.cli.measure, calharp.cli.options, calharp.measure, calharp.parallel
+import calharp.models.base
+from calharp.measure import measure_image
+measure_image(sys.argv[1])
+heavy = sorted(m for m in sys.modules
+               if m.split(".")[0] in ("scipy", "matplotlib", "PIL", "tifffile", "numba"))
+print(" ".join(heavy))
+"""
+
+
+def test_a_measurement_imports_no_scipy_nor_matplotlib(harp_photo):
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(harp_photo)], capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert out == ""
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 8, 33, 200, 201])
+def test_running_median_equals_scipys_median_filter(n):
+    rng = np.random.default_rng(n)
+    x = rng.normal(size=n)
+    x[::5] = x[0]  # ties
+    for size in sorted({1, 2, 3, 4, 8, 9, 33, 41, n}):
+        if size <= n:
+            assert np.array_equal(running_median(x, size),
+                                  median_filter(x, size=size, mode="nearest"))
+
+
+@pytest.mark.parametrize("n, m, r", [(50, 60, 30.0), (3000, 2000, 80.0), (200, 300, 5000.0),
+                                     (1, 1, 1.0), (500, 10, 0.5), (0, 5, 1.0)])
+def test_pairs_within_equal_a_kd_trees(n, m, r):
+    rng = np.random.default_rng(m)
+    a = rng.uniform(-100, 4000, (n, 2))
+    b = rng.uniform(0, 4000, (m, 2))
+    k = min(5, n, m)
+    b[:k] = a[:k] + 0.3  # close pairs
+    got = list(zip(*(x.tolist() for x in pairs_within(a, b, r)), strict=True))
+    ref = []
+    if n:
+        d = cKDTree(a).sparse_distance_matrix(cKDTree(b), r, output_type="ndarray")
+        ref = sorted(zip(d["i"].tolist(), d["j"].tolist(), strict=True))
+    assert got == ref
+
+
+def test_nearest_equals_a_kd_trees_query():
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 100, (2000, 2))
+    q = rng.uniform(-20, 120, (40, 2))
+    q[0] = p[7] + [3.0, 4.0]  # at distance 5 from its nearest: the bound is strict
+    tree = cKDTree(p)
+    for bound in (1.0, 5.0, 30.0):
+        d_ref, i_ref = tree.query(q, distance_upper_bound=bound)
+        d, i = _nearest(q, p, bound)
+        assert np.array_equal(d, d_ref)
+        assert np.array_equal(i, i_ref)
