@@ -70,3 +70,20 @@ def test_nearest_equals_a_kd_trees_query():
         d, i = _nearest(q, p, bound)
         assert np.array_equal(d, d_ref)
         assert np.array_equal(i, i_ref)
+
+
+@pytest.mark.parametrize("dtype, top", [(np.uint8, 256), (np.uint16, 65536)])
+def test_luminance_tables_equal_the_products_and_sums_of_float32(dtype, top):
+    from calharp.io import _LUMA, _luminance
+
+    rng = np.random.default_rng(top)
+    w = _LUMA.astype(np.float32)
+    for shape in [(1, 1, 3), (7, 5, 3), (120, 161, 3), (3, 1, 3)]:
+        rgb = rng.integers(0, top, shape, dtype=dtype)
+        for view in (rgb, rgb[..., ::-1], rgb[:, ::2]):  # the decoder's BGR flipped; strided
+            f = view.astype(np.float32)
+            out = _luminance(view, np.float32)
+            assert out.dtype == np.float32
+            assert np.array_equal(out, (f[..., 0] * w[0] + f[..., 1] * w[1]) + f[..., 2] * w[2])
+            if shape[0] * shape[1] > 1:  # what numpy's contraction gave before (not on 1 pixel)
+                assert np.array_equal(out, np.tensordot(f, w, axes=([2], [0])))

@@ -358,6 +358,30 @@ def _bit_depth(arr: np.ndarray, what: object = "image") -> int:
     raise InputError(f"{what}: unsupported pixel type {arr.dtype}; use 8 or 16-bit images")
 
 
+def _luminance(rgb: np.ndarray, work: type) -> np.ndarray:
+    """Rec. 709 luminance ``(r w_r + g w_g) + b w_b`` in ``work`` precision, each product and
+    sum rounded once.
+
+    8- and 16-bit data go through one table of the products per channel and OpenCV's
+    additions (a 10 Mpx photo in a third of the time of numpy's float copy and contraction,
+    the same values); other data through numpy.
+    """
+    w = _LUMA.astype(work)
+    if rgb.dtype in (np.uint8, np.uint16) and work is np.float32:
+        import cv2
+
+        levels = np.arange(256 if rgb.dtype == np.uint8 else 65536, dtype=np.float32)
+        tables = [np.ascontiguousarray((levels * w[c])[:, None]) for c in range(3)]
+        try:
+            plane = cv2.LUT(rgb[..., 0], tables[0])
+            cv2.add(plane, cv2.LUT(rgb[..., 1], tables[1]), dst=plane)
+            cv2.add(plane, cv2.LUT(rgb[..., 2], tables[2]), dst=plane)
+            return plane.reshape(rgb.shape[:2])
+        except cv2.error:  # an OpenCV without 16-bit tables
+            pass
+    return np.tensordot(rgb.astype(work), w, axes=([2], [0]))
+
+
 def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
     """One float32 plane in units 0..255, normalised by the data's range.
 
@@ -379,7 +403,7 @@ def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
     elif arr.ndim == 3 and arr.shape[2] >= 3:
         rgb = arr[..., :3]
         if channel in (None, "luminance", "gray"):
-            plane = np.tensordot(rgb.astype(work), _LUMA.astype(work), axes=([2], [0]))
+            plane = _luminance(rgb, work)
         else:
             idx = {"r": 0, "g": 1, "b": 2}.get(channel)
             if idx is None:

@@ -156,6 +156,15 @@ def _horner(coef: np.ndarray, u: np.ndarray) -> np.ndarray:
     return out
 
 
+def _n_distinct(v: np.ndarray) -> int:
+    """Number of distinct values (``len(np.unique(v))`` without the import of numpy.ma that
+    np.unique makes on its first call, 40 ms of a fresh process)."""
+    if v.size == 0:
+        return 0
+    v = np.sort(v, axis=None)
+    return 1 + int(np.count_nonzero(v[1:] != v[:-1]))
+
+
 def fit_curve(points: np.ndarray, *, weights: np.ndarray | None = None, degree: int = 3,
               support_px: float = 0.0) -> EdgeCurve:
     """Fit a smooth curve (polynomial offset from the TLS axis) to ordered or unordered points.
@@ -190,7 +199,7 @@ def fit_curve(points: np.ndarray, *, weights: np.ndarray | None = None, degree: 
     off = d @ normal
     lo, hi = float(s.min()), float(s.max())
     scale = max(0.5 * (hi - lo), 1.0)
-    deg = int(min(degree, max(0, len(np.unique(np.round(s))) - 1)))
+    deg = int(min(degree, max(0, _n_distinct(np.round(s)) - 1)))
     coef = np.polyfit(s / scale, off, deg, w=np.sqrt(w)) if deg > 0 else np.array([off.mean()])
     return EdgeCurve(origin=c, axis=axis, normal=normal, coef=coef, scale=scale,
                      s_range=(lo, hi), support_px=float(support_px))
@@ -411,7 +420,7 @@ def group_segments(seg: Segments, shape: tuple[int, int], *, work_px: float = 1.
             curve = fit_curve(pts, weights=wts, support_px=support)
             _s, r = curve.frame(pts)
             tol = 1.5 * work_px + params.join_offset_px
-            bad = {int(m) for m in np.unique(owner[np.abs(r) > tol])}
+            bad = set(owner[np.abs(r) > tol].tolist())
             if not bad:
                 span = curve.s_range[1] - curve.s_range[0]
                 sag = float(np.ptp(curve.offset(np.linspace(*curve.s_range, 50))))
