@@ -209,7 +209,8 @@ def test_compare_reports_what_measure_reports(setup, tmp_path, capsys):
         assert rep["pooled"][label] == meas["summary"]
     fd = rep["field_differences"][0]
     assert fd["a"] == "poly.json" and fd["max_px"] < fd["raw_max_px"]
-    assert "field difference" in out and (plots / "field_1_vs_2.png").stat().st_size > 10_000
+    assert "field difference" in out
+    assert (plots / "field_poly_vs_cmp_other.png").stat().st_size > 10_000  # after the models
 
 
 def test_export_refuses_what_the_format_cannot_hold(setup, tmp_path, capsys):

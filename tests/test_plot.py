@@ -169,3 +169,52 @@ def test_plot_field(tmp_path):
     assert img.shape[0] > 300 and img.shape[1] > 600
     # A plain callable also works; zero displacement must not fail.
     read_png(plot_field(lambda p: p, (640, 480), tmp_path / "id.png"))
+
+
+def _texts(monkeypatch, draw) -> list[str]:
+    """Every text of the figures `draw()` saves (titles, labels, colour-bar labels)."""
+    import calharp.plot as cp
+
+    seen: list[str] = []
+    save = cp._save
+
+    def capture(fig, path):
+        from matplotlib.text import Text
+
+        seen.extend(t.get_text() for t in fig.findobj(Text))
+        return save(fig, path)
+
+    monkeypatch.setattr(cp, "_save", capture)
+    draw()
+    return seen
+
+
+def test_titles_say_the_lines_were_corrected_by_the_model(tmp_path, monkeypatch):
+    res = make_result(400, 300, [make_line(0, (50, 10), (60, 290)),
+                                 make_line(1, (200, 10), (210, 290), polarity=-1)])
+    plain = _texts(monkeypatch, lambda: plot_residuals(res, tmp_path / "a.png"))
+    assert any(t.endswith(": residuals to each line's TLS line") for t in plain)
+    assert not any("corrected" in t for t in plain)
+    by = _texts(monkeypatch, lambda: (plot_residuals(res, tmp_path / "b.png",
+                                                     corrected_by="lens.json"),
+                                      plot_lines(res, None, tmp_path / "c.png",
+                                                 corrected_by="lens.json")))
+    assert any("residuals of the lines corrected by lens.json" in t for t in by)
+    assert any("lines corrected by lens.json" in t and t.startswith("synthetic_400x300.png")
+               for t in by)
+
+
+def test_compare_pictures_named_and_labelled_after_the_models(tmp_path, monkeypatch):
+    from calharp.cli.compare import plot_names
+
+    assert plot_names(["pjlab.yml", "harp.json", "old model.json"], [(0, 1), (0, 2)]) == [
+        "field_pjlab_vs_harp.png", "field_pjlab_vs_old_model.png"]
+    assert plot_names(["a/m.json", "b/m.json"], [(0, 1), (0, 1)]) == [
+        "field_m_vs_m.png", "field_m_vs_m_2.png"]
+    texts = _texts(monkeypatch, lambda: plot_field(
+        lambda p: p + 0.01 * p, (320, 240), tmp_path / "f.png", title="a vs b",
+        what="difference of the two corrections", bar_label="difference between the two "
+        "models (px)"))
+    assert "difference between the two models (px)" in texts
+    assert any(t.startswith("a vs b: difference of the two corrections") for t in texts)
+    assert "displacement (px)" not in texts

@@ -228,6 +228,7 @@ def plot_lines(
     *,
     max_size: int = 2000,
     min_size: int = 640,
+    corrected_by: str | None = None,
 ) -> Path:
     """Draw every detected line over the (dimmed) photo, coloured by its RMS straightness.
 
@@ -251,6 +252,9 @@ def plot_lines(
         Photos with a long side above this are shown downscaled to it.
     min_size : int
         Photos with a long side below this are shown enlarged to it, for legible labels.
+    corrected_by : str, optional
+        The model the figures were measured through (its name): the title says that the
+        lines' RMS is that of the lines corrected by it.
 
     Returns
     -------
@@ -299,7 +303,8 @@ def plot_lines(
                       "alpha": 0.85})
 
     summ = image_result.summary
-    title = _name(image_result)
+    title = _name(image_result) + (f": lines corrected by {corrected_by}, drawn where the photo "
+                                   "shows them" if corrected_by else "")
     if image_result.error:
         sub = f"measurement failed: {image_result.error}"
     else:
@@ -373,6 +378,7 @@ def plot_residuals(
     *,
     exaggerate: float | None = None,
     per_page: int = _PER_PAGE,
+    corrected_by: str | None = None,
 ) -> list[Path]:
     """Residuals of each line along its length, one small panel per line (the seed's Fig. 7).
 
@@ -396,6 +402,9 @@ def plot_residuals(
         lines made visible); the grey segment is the TLS line.
     per_page : int
         Panels per page.
+    corrected_by : str, optional
+        The model the lines were corrected by (its name), for the title: the residuals are
+        then those of the corrected lines.
 
     Returns
     -------
@@ -415,7 +424,9 @@ def plot_residuals(
         fig = new_figure(640, 240)
         msg = (f"measurement failed: {image_result.error}" if image_result.error
                else "no line detected")
-        fig.text(0.5, 0.6, f"{name}: residuals", ha="center", fontsize=12, weight="bold")
+        fig.text(0.5, 0.6, f"{name}: residuals" + (f" of the lines corrected by {corrected_by}"
+                                                    if corrected_by else ""),
+                 ha="center", fontsize=12, weight="bold")
         fig.text(0.5, 0.4, msg, ha="center", fontsize=10, wrap=True)
         return [_save(fig, pages[0])]
 
@@ -478,8 +489,10 @@ def plot_residuals(
                      f"of {len(lines)}; " if len(pages) > 1 else "")
         yr = (f"common y range \u00b1{fmt_px(common)}" if common is not None
               else "y range per panel (lines differ a lot)")
-        fig.text(10 / fw, 1 - 6 / fh, f"{name}: residuals to each line's TLS line", ha="left",
-                 va="top", fontsize=12, weight="bold")
+        what = (f"residuals of the lines corrected by {corrected_by}, to each corrected line's "
+                "TLS line" if corrected_by else "residuals to each line's TLS line")
+        fig.text(10 / fw, 1 - 6 / fh, f"{name}: {what}", ha="left", va="top", fontsize=12,
+                 weight="bold")
         fig.text(10 / fw, 1 - 26 / fh,
                  f"{summ.n_lines} lines, pooled RMS {fmt_px(summ.rms_px)}, d_max "
                  f"{fmt_px(summ.d_max_px)}; grey: raw edge points, colour (line RMS): smoothed "
@@ -635,6 +648,8 @@ def plot_field(
     *,
     step: float | None = None,
     title: str | None = None,
+    what: str = "undistort(p) - p",
+    bar_label: str = "displacement (px)",
 ) -> Path:
     """Draw the displacement ``undistort(p) - p`` of a distortion model over the frame.
 
@@ -649,6 +664,11 @@ def plot_field(
     step : float, optional
         Arrow spacing in pixels (about 1/16 of the long side by default).
     title : str, optional
+        The name in the title (default: the model's type).
+    what : str
+        What the field is, after the name in the title.
+    bar_label : str
+        The colour bar's label.
 
     Returns
     -------
@@ -666,12 +686,11 @@ def plot_field(
     norm = draw_field(ax, samples, width, height)
     ax.tick_params(labelsize=8)
     name = title or getattr(model, "type_name", "") or type(model).__name__
-    fig.text(50 / fw, 1 - 8 / fh, f"{name}: undistort(p) - p over {width}x{height} px",
+    fig.text(50 / fw, 1 - 8 / fh, f"{name}: {what} over {width}x{height} px",
              ha="left", va="top", fontsize=12, weight="bold")
     fig.text(50 / fw, 1 - 30 / fh, f"max {fmt_px(float(norm.vmax))}; arrows magnified "
              f"\u00d7{samples['gain']:.3g}", ha="left", va="top", fontsize=9)
     cax = fig.add_axes(((60 + disp_w) / fw, (40 + 0.1 * disp_h) / fh, 16 / fw,
                         0.8 * disp_h / fh))
-    fig.colorbar(ScalarMappable(norm=norm, cmap=FIELD_CMAP), cax=cax).set_label(
-        "displacement (px)")
+    fig.colorbar(ScalarMappable(norm=norm, cmap=FIELD_CMAP), cax=cax).set_label(bar_label)
     return _save(fig, path)

@@ -29,8 +29,9 @@ uncorrected and under each model.
 
 Then, for each pair of models, the difference of their corrections over the frame after
 removing the best homography of the corrected image (which straightness cannot see): max and
-RMS (px), and the same without the homography. With --plot, a picture per pair: the magnitude
-of the difference over the frame, with arrows.
+RMS (px), and the same without the homography. With --plot, a picture per pair named after the
+two models (DIR/field_<A>_vs_<B>.png): the magnitude of the difference over the frame, with
+arrows.
 
 Models: calharp.model/1 JSON files, or any tool's calibration calharp reads (OpenCV, ROS,
 COLMAP, mrcal, discorpy), recognised by content.
@@ -44,7 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a model to judge (repeat the option for each)")
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON (calharp.compare/1)")
     p.add_argument("--plot", metavar="DIR",
-                   help="write a picture of each pair's field difference into DIR")
+                   help="write a picture of each pair's field difference into DIR "
+                        "(field_<A>_vs_<B>.png, after the models' file names)")
     add_camera_options(p)
     add_measurement_group(p)
 
@@ -58,18 +60,37 @@ def _labels(paths: list[str]) -> list[str]:
     return names
 
 
+def plot_names(labels: list[str], pairs: list[tuple[int, int]]) -> list[str]:
+    """The pictures of --plot, named after the models: ``field_<a>_vs_<b>.png`` (their file
+    names without extension, characters other than letters, digits, ``.``, ``-`` and ``_``
+    replaced by ``_``; a pair whose name is taken gets ``_2``, ``_3``...)."""
+    import re
+
+    def safe(label: str) -> str:
+        return re.sub(r"[^A-Za-z0-9._-]+", "_", Path(label).stem or label).strip("_") or "model"
+
+    out: list[str] = []
+    for i, j in pairs:
+        base = f"field_{safe(labels[i])}_vs_{safe(labels[j])}"
+        name, k = f"{base}.png", 2
+        while name in out:
+            name, k = f"{base}_{k}.png", k + 1
+        out.append(name)
+    return out
+
+
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp compare``; return the exit status."""
-    from ..io import InputError, expand_inputs, write_json_atomic
+    from ..io import InputError, expand_inputs, natural_key, write_json_atomic
     from ..measure import measure_image, remeasure
     from ..models.compare import apply_homography, field_difference
     from ..results import MeasureResult
 
     params = params_from_args(a)
-    paths = expand_inputs(a.images)
+    paths = sorted(expand_inputs(a.images), key=natural_key)  # harp2 before harp10
     labels = _labels(a.models)
     pairs = [(i, j) for i in range(len(a.models)) for j in range(i + 1, len(a.models))]
-    plots = [Path(a.plot) / f"field_{i + 1}_vs_{j + 1}.png" for i, j in pairs] if a.plot else []
+    plots = [Path(a.plot) / n for n in plot_names(labels, pairs)] if a.plot else []
     check_outputs([a.json, *plots], [*paths, *a.models])
     if len(set(a.models)) < len(a.models):
         raise UsageError("a model is given twice")
@@ -165,8 +186,10 @@ def run(a: argparse.Namespace) -> int:
                 def diff(p, mi=mi, mj=mj, hh=hh):
                     return p + (mi.undistort(p) - apply_homography(hh, mj.undistort(p)))
 
-                plot_field(diff, size, plot,
-                           title=f"{labels[i]} - H({labels[j]})")
+                plot_field(diff, size, plot, title=f"{labels[i]} vs {labels[j]}",
+                           what=f"difference of the two corrections, {labels[i]} - "
+                                f"H({labels[j]}) (H: the best homography),",
+                           bar_label="difference between the two models (px)")
     if a.json:
         write_json_atomic(a.json, {
             "schema": "calharp.compare/1", "models": list(a.models), "labels": labels,

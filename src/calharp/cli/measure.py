@@ -197,8 +197,9 @@ def _plotter(a: argparse.Namespace, model):
                 # the figures are of the corrected lines; draw them where they are seen
                 shown = replace(r, lines=[replace(ln, raw_points=m.distort(ln.raw_points))
                                           for ln in r.lines])
-            plot_lines(shown, img.gray, out / f"{stem}_lines.png")
-            plot_residuals(r, out / f"{stem}_residuals.png")
+            by = Path(a.model).name if model is not None else None
+            plot_lines(shown, img.gray, out / f"{stem}_lines.png", corrected_by=by)
+            plot_residuals(r, out / f"{stem}_residuals.png", corrected_by=by)
         except InputError as exc:
             print(f"calharp measure: {exc}", file=sys.stderr)
             return 1

@@ -28,18 +28,26 @@ relative to the JSON file's folder first; the page is the same as measuring agai
 needs no network: every picture is embedded (the photos downscaled to 1100 px, as JPEG, the
 lines and charts as SVG); it reads on a phone and prints.
 
-On the page: a summary (photos, strings, pooled and mean line RMS, d_max, the verdict of the
-diagnostics); per photo, the photo with every line coloured by its RMS and labelled by string,
-the residual profile of each line on one shared scale, and its diagnostics; over the set,
+On the page: the set's headline figures (photos, strings, mean line RMS, pooled RMS, d_max),
+then the verdict: what concerns the whole set (coverage, orientations, a warning every photo
+shares), and at most 3 items per photo, grouped by kind with counts and the worst case ("13
+strings clipped, 0.9-20.6% of their pixels: lower the exposure"), the full warnings folded
+beneath. Per photo (in natural order: harp2 before harp10), about one screen: the photo with
+every line coloured by its RMS and labelled by string, its figures, its diagnostics (plain
+names, value, threshold, status; the meaning as a tooltip; the strings' figures in a table of
+their own), and folded, the residual profile of each line on one shared scale. Over the set,
 straightness against distance from the image centre, the bow of every line over the frame, a
 coverage map naming the zones no string crosses, the orientations photographed.
 
 With --model the lines are also corrected by the model (as `calharp measure --model`): the
 figures before and after, the correction field, its predicted uncertainty over the frame, and the
 residual bow of the corrected lines. A saved JSON must then hold the raw edge points (`calharp
-measure --raw-points`) and have been measured without a model. --calibration adds the per-photo
-in-sample and held-out figures of `calharp calibrate --json`, whose model is used when --model
-is not given.
+measure --raw-points`) and have been measured without a model. --calibration (`calharp
+calibrate --json`, whose model is used when --model is not given) tells which photos the model
+was fitted to: each photo is marked "fitted" or "held out" (cards, tables, sections, charts),
+their figures after the correction are given apart (fitted: in-sample; held out: a test of the
+model), and the calibration's own cross-validation (its held-out orientations or photos) is
+named as such.
 """
 
 

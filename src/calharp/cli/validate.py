@@ -51,20 +51,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write before/after figures as JSON (calharp.validate/1); - = stdout")
     p.add_argument("--csv", metavar="FILE", help="write one row per photo as CSV; - = stdout")
     p.add_argument("--plot", metavar="DIR",
-                   help="write for each photo a picture of its corrected lines' residuals "
-                        "(DIR/<photo>_residuals.png)")
+                   help="write for each photo a picture of the residuals of its lines "
+                        "corrected by the model (DIR/<photo>_residuals.png)")
     add_batch_options(p)
     add_measurement_group(p)
 
 
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp validate``; return the exit status."""
-    from ..io import expand_inputs, write_json_atomic, write_text_atomic
+    from ..io import expand_inputs, natural_key, write_json_atomic, write_text_atomic
     from ..parallel import executor
     from ..validation import validate
 
     params = params_from_args(a)
-    paths = expand_inputs(a.images)
+    paths = sorted(expand_inputs(a.images), key=natural_key)  # harp2 before harp10
     plots = [Path(a.plot) / f"{Path(p).stem}_residuals.png" for p in paths] if a.plot else []
     check_outputs([a.json, a.csv, *plots], paths)
     model = load_model_arg(a.model, a.camera_id)
@@ -93,7 +93,8 @@ def run(a: argparse.Namespace) -> int:
         if a.plot:
             from ..plot import plot_residuals
 
-            plot_residuals(row.after, Path(a.plot) / f"{Path(row.path).stem}_residuals.png")
+            plot_residuals(row.after, Path(a.plot) / f"{Path(row.path).stem}_residuals.png",
+                           corrected_by=Path(a.model).name)
     if a.json:
         write_json_atomic(a.json, val.to_dict())
     if a.csv:

@@ -4,11 +4,13 @@ The page is built from a ``calharp.measure/1`` dictionary (a saved ``calharp mea
 file, or :func:`report_data` of a fresh measurement), so a saved file and measuring again give the
 same page. It holds, with no network access and every picture embedded:
 
-- a summary: photos, strings, pooled and mean line RMS, d_max; with a model the figures before and
-  after the correction (and, from a calibration, in-sample and held out); the verdict of the
-  diagnostics (photo quality where the results carry it, coverage, orientations);
-- per photo: the photo with every line coloured by its RMS and labelled by string, each line's
-  residual profile on one shared scale, the diagnostics;
+- a summary: the headline figures (photos, strings, mean line RMS, pooled RMS, d_max; with a
+  model the figures after the correction, those of the photos the calibration was fitted to
+  and of the held-out ones apart, and the calibration's own cross-validation), then the verdict
+  (:mod:`calharp.report.verdict`: at most 3 grouped items per photo, the details folded);
+- per photo (natural order), about one screen: the photo with every line coloured by its RMS
+  and labelled by string, its figures, its diagnostics as a table (plain names, value,
+  threshold, status), each line's residual profile on one shared scale (folded);
 - over the set: straightness against distance from the image centre, the bow of every line over
   the frame, a coverage map naming the zones no string crosses, the orientations photographed;
 - with a model: its correction field, its predicted uncertainty over the frame, and the residual
