@@ -650,6 +650,7 @@ def plot_field(
     title: str | None = None,
     what: str = "undistort(p) - p",
     bar_label: str = "displacement (px)",
+    note: str = "",
 ) -> Path:
     """Draw the displacement ``undistort(p) - p`` of a distortion model over the frame.
 
@@ -669,6 +670,8 @@ def plot_field(
         What the field is, after the name in the title.
     bar_label : str
         The colour bar's label.
+    note : str
+        Said first on the line under the title.
 
     Returns
     -------
@@ -688,7 +691,7 @@ def plot_field(
     name = title or getattr(model, "type_name", "") or type(model).__name__
     fig.text(50 / fw, 1 - 8 / fh, f"{name}: {what} over {width}x{height} px",
              ha="left", va="top", fontsize=12, weight="bold")
-    fig.text(50 / fw, 1 - 30 / fh, f"max {fmt_px(float(norm.vmax))}; arrows magnified "
+    fig.text(50 / fw, 1 - 30 / fh, f"{note}max {fmt_px(float(norm.vmax))}; arrows magnified "
              f"\u00d7{samples['gain']:.3g}", ha="left", va="top", fontsize=9)
     cax = fig.add_axes(((60 + disp_w) / fw, (40 + 0.1 * disp_h) / fh, 16 / fw,
                         0.8 * disp_h / fh))

@@ -187,9 +187,9 @@ def run(a: argparse.Namespace) -> int:
                     return p + (mi.undistort(p) - apply_homography(hh, mj.undistort(p)))
 
                 plot_field(diff, size, plot, title=f"{labels[i]} vs {labels[j]}",
-                           what=f"difference of the two corrections, {labels[i]} - "
-                                f"H({labels[j]}) (H: the best homography),",
-                           bar_label="difference between the two models (px)")
+                           what="difference of the two corrections",
+                           bar_label="difference between the two models (px)",
+                           note=f"{labels[i]} - H({labels[j]}), H the best homography; ")
     if a.json:
         write_json_atomic(a.json, {
             "schema": "calharp.compare/1", "models": list(a.models), "labels": labels,
