@@ -535,3 +535,20 @@ def test_verdict_says_once_what_every_photo_shares():
     assert "JPEG blocking 1.90" in per[0][1] and "sheet brightness varies" in per[1][1]
     sections = re.findall(r'<section class="photo" id="photo-\d+" data-photo="([^"]+)"', text)
     assert sections == ["harp1.jpg", "harp2.jpg", "harp10.jpg"]
+
+
+def test_step_edges_and_left_out_edges():
+    """measure's refused edges: one row counting them by kind, the steps' warning one item."""
+    from calharp.report import verdict as vd
+
+    im = _quality_image(3)
+    im["quality"]["warnings"] = ["2 step edges refused as lines (the two sides differ: a "
+                                 "frame, ...): (739, 594)-(739, 5); (278, 5)-(5, 278)"]
+    im["refused"] = [{"reason": "step: the two sides differ"}] * 2 + [
+        {"reason": "unpaired: no partner edge (clutter)"}]
+    pd = vd.photo_diagnostics(im, an.image_from_dict(im).lines)
+    step = next(f for f in pd.findings if f.kind == "steps")
+    assert step.text.startswith("2 step edges refused as lines") and "--keep-steps" in step.advice
+    row = next(d for d in pd.rows if d.key == "refused")
+    assert (row.name, row.value) == ("edges left out of the figures", "2 steps, 1 unpaired")
+    assert not any("refused." in d.name or "reason" in d.name for d in pd.rows)

@@ -422,8 +422,9 @@ def build_report(
              card("lines", str(len(all_lines))),
              card("mean line RMS", _f(js.get("mean_line_rms_px", s_all.mean_line_rms_px), " px"),
                   "as measured" + (f", through {corrected_by}" if corrected_by else "")),
-             card("pooled RMS", _f(pooled, " px")),
-             card("d_max", _f(js.get("d_max_px", s_all.d_max_px), " px"))]
+]
+    tail = [card("pooled RMS", _f(pooled, " px")),
+            card("d_max", _f(js.get("d_max_px", s_all.d_max_px), " px"))]
     rows: list[tuple[Any, ...]] = [
         ("as measured" + (f" (through {corrected_by})" if corrected_by else ""),
          [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px")])]
@@ -459,6 +460,7 @@ def build_report(
             pred = mean("held_out", "mean_line_rms_px")
         cards.append(card("calibration's own cross-validation", _f(pred, " px"),
                           f"held out by {split}, mean line RMS", "fit"))
+    cards += tail  # the model's figures beside the measured ones, the secondary ones after
     cen = [ln for k in ok_idx for ln in before[k].centres]
     if cen:
         rows.append(("string centre lines", _summary_row(summarize(cen))))

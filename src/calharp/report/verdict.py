@@ -63,6 +63,8 @@ KINDS: dict[str, tuple[int, str]] = {
     "unparallel": (6, "a shadow or the vignetting along one edge, or a bent string"),
     "width_variation_px": (7, "a twisted or fuzzy string, dust on it, or an edge in a shadow"),
     "background_nonuniformity": (8, "light the sheet evenly"),
+    "steps": (9, "keep the harp's frame and the sheet's border out of the frame (or "
+                 "--keep-steps to measure them)"),
     "unpaired": (9, "a string too thin or out of focus, or a border that is not a string"),
     "short": (10, "strings in pieces, the harp's frame in view, or strings too short for the "
                   "field of view"),
@@ -76,7 +78,8 @@ _PATTERNS = (("snr", re.compile(r"^SNR ")), ("edge_blur_px", re.compile(r"^edges
              ("clipped_frac", re.compile(r"of pixels clipped")),
              ("background_nonuniformity", re.compile(r"^sheet brightness varies")),
              ("width_variation_px", re.compile(r"^width varies")),
-             ("unparallel", re.compile(r"two edges are not parallel")))
+             ("unparallel", re.compile(r"two edges are not parallel")),
+             ("steps", re.compile(r"^\d+ step edges? refused")))
 _STRING = re.compile(r"^string (\d+): ")
 
 
@@ -183,7 +186,8 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
     warnings = [str(w) for w in q.get("warnings") or []]
     bad_photo: dict[str, float] = {}
     for key, v in q.items():
-        if key in ("thresholds", "warnings", "strings") or not (
+        if key in ("thresholds", "warnings", "strings", "snr_reason",
+                   "edge_blur_below_measurable") or not (
                 v is None or isinstance(v, (int, float)) and not isinstance(v, bool)):
             continue
         name, meaning, unit = FIGURES.get(key, (key.replace("_", " "), "", ""))
@@ -294,6 +298,12 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
                    if where else ""))
         f.append(_finding("unparallel", text, details, max(var) if var else None,
                           fmt(max(var), "px") if var else ""))
+    steps = details.get("steps", [])
+    if steps:
+        n = sum(int(m.group(1)) for w in steps if (m := re.match(r"(\d+) step", w)))
+        f.append(_finding("steps", f"{_n(n, 'step edge')} refused as lines (the two sides "
+                          "differ: a frame, a shadow, the sheet's border)", details, float(n),
+                          str(n)))
     wv = per_bad.get("width_variation_px", [])
     if wv:
         vals = [v for _, v in wv]
@@ -392,6 +402,20 @@ def photo_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> Pho
             v = rest.pop(key)
             out.rows.append(Diagnostic(label, fmt(v, "px") if key == "sigma_px" else v,
                                        meaning=meaning, key=key))
+    refused = rest.pop("refused", None)
+    if isinstance(refused, list) and refused:
+        kinds: dict[str, int] = {}
+        for r in refused:
+            k = str((r or {}).get("reason", "other")).split(":", 1)[0] if isinstance(r, dict) \
+                else "other"
+            kinds[k] = kinds.get(k, 0) + 1
+        out.rows.append(Diagnostic(
+            "edges left out of the figures", ", ".join(
+                f"{n} {k}{'s' if n > 1 and k == 'step' else ''}"
+                for k, n in sorted(kinds.items())),
+            meaning="edges traced whole but not measured: steps (a frame, a shadow, the "
+                    "sheet's border), strings whose edges are not parallel, unpaired clutter",
+            key="refused"))
     for d in an.external_diagnostics(rest):
         out.rows.append(d)
         if d.ok is False:
@@ -445,6 +469,7 @@ def set_finding(kind: str, named: Sequence[tuple[str, Finding]]) -> Finding:
             "width_variation_px": "strings whose width varies",
             "unparallel": "strings left unpaired (edges not parallel)",
             "unpaired": "unpaired edges", "short": "lines crossing less than half the frame",
+            "steps": "step edges refused as lines",
             "strings": "fewer than 2 strings", "model": "not corrected by the model",
             "failed": "not measured"}.get(kind, kind)
     return Finding(kind, f"every photo ({len(fs)}): {what}{worst}", fs[0].advice,
