@@ -152,3 +152,43 @@ def test_real_photos_calibrate_by_default(which, shared_photo, harp_photo, tmp_p
     assert f"{sigma:.3g} px" in line
     saved = json.loads(model.read_text())
     assert saved["fit"]["field_sigma_max_px"] == pytest.approx(sigma)
+
+
+def test_schemas_md_names_every_key_calibrate_writes(harp_photo, tmp_path, capsys):
+    """docs/schemas.md named `held_out_rms_px` where the file has `held_out: {rms_px, ...}`."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "schemas.md").read_text()
+    block = doc.split("## `calharp.calibrate/1`", 1)[1].split("```", 2)[1]
+    documented = set(re.findall(r'"(\w+)":', block))
+    report = tmp_path / "r.json"
+    assert main(["calibrate", str(harp_photo), "-o", str(tmp_path / "m.json"), "--json",
+                 str(report), "-q", "--allow-single-orientation"]) == 0
+    capsys.readouterr()
+    rep = json.loads(report.read_text())
+
+    def keys(d, skip=("before", "in_sample")):
+        out = set()
+        for k, v in d.items():
+            out.add(k)
+            if isinstance(v, dict) and k not in skip:
+                out |= keys(v)
+            elif isinstance(v, list) and v and isinstance(v[0], dict):
+                out |= keys(v[0])
+        return out
+
+    written = keys(rep)
+    assert rep["ambiguity"] and rep["candidates"][0]  # every part of the block is exercised
+    assert written - documented == set(), "written, not in docs/schemas.md"
+    assert documented - written - {"schema"} == set(), "in docs/schemas.md, not written"
+
+
+def test_calibrate_help_names_the_candidates_scored():
+    from calharp.cli.calibrate import HELP
+
+    names = [c.name for c in default_candidates()]
+    text = " ".join(HELP.split())
+    for n in names:
+        assert n in text, n
+    assert "rational" not in text  # the rational terms are not a candidate of --model auto
