@@ -21,7 +21,7 @@ from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
 from .quality import assess, photo_figures, unparallel_warning
 from .results import ImageResult, LineResult, MeasureResult, RefusedLine
-from .straightness import smooth_points, tls_fit
+from .straightness import separate_noise, smooth_points, smoothing_covariance, tls_fit
 from .strings import group_segments
 from .support import detect_segments
 from .trace import (
@@ -34,7 +34,7 @@ from .trace import (
 )
 
 __all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasure", "NoLinesError",
-           "read_journal", "photo_key"]
+           "read_journal", "photo_key", "split_strings"]
 
 
 #: Edge blur (Gaussian sigma, px) above which the automatic pre-filter follows the blur.
@@ -228,6 +228,34 @@ def _centres(lines: list[tuple[int | None, int, np.ndarray]], p: MeasureParams,
     return out
 
 
+def split_strings(lines: list[LineResult], centres: list[LineResult], p: MeasureParams
+                  ) -> list[LineResult]:
+    """The centre lines with each string's noise split (``split``) from its two edges.
+
+    The longest edge of each polarity of a string (as :func:`string_centres` takes) gives
+    its smoothed points to :func:`calharp.straightness.separate_noise`, with the covariance
+    the smoothing gives their noise (:func:`calharp.straightness.smoothing_covariance`).
+    """
+    by: dict[int, dict[int, LineResult]] = {}
+    for ln in lines:
+        if ln.string is None or ln.polarity == 0:
+            continue
+        cur = by.setdefault(ln.string, {})
+        if ln.polarity not in cur or ln.n_points > cur[ln.polarity].n_points:
+            cur[ln.polarity] = ln
+    out = []
+    for c in centres:
+        pair = by.get(c.string) if c.string is not None else None
+        split = None
+        if pair is not None and set(pair) == {-1, 1}:
+            a, b = pair[1], pair[-1]
+            cov = smoothing_covariance(a.raw_points, t=p.t, m=p.m)
+            if len(cov) == len(a.points):
+                split = separate_noise(a.points, b.points, cov=cov)
+        out.append(replace(c, split=split))
+    return out
+
+
 def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = None
               ) -> ImageResult:
     """The figures of an already measured photo after correcting its edge points by a model.
@@ -256,9 +284,11 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
                for ln in result.centres]
     both = string_angles(lines + centres)
     lines, centres = both[: len(lines)], both[len(lines):]
+    centres = split_strings(lines, centres, p)
     return ImageResult(path=result.path, width=result.width, height=result.height, lines=lines,
                        error=result.error, n_edge_points=result.n_edge_points,
-                       n_segments=result.n_segments, centres=centres, refused=result.refused)
+                       n_segments=result.n_segments, centres=centres, refused=result.refused,
+                       string_polarity=result.string_polarity, sigma_px=result.sigma_px)
 
 
 def _blur_of(profile: np.ndarray, sigma: float) -> float | None:
@@ -415,6 +445,7 @@ def measure_image(
     centres = _centres(photo, p, correct)
     both = string_angles(out + centres)
     out, centres = both[: len(out)], both[len(out):]
+    centres = split_strings(out, centres, p)
     tm["straightness"] = time.perf_counter() - t1
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,

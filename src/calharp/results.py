@@ -14,13 +14,71 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from .straightness import NoiseSplit
 
 SCHEMA_MEASURE = "calharp.measure/1"
 #: one line of a measurement journal (``calharp measure --journal``): docs/schema-measure.md
 SCHEMA_JOURNAL = "calharp.journal/1"
 
 __all__ = ["LineResult", "RefusedLine", "ImageResult", "Summary", "MeasureResult", "summarize",
-           "SCHEMA_MEASURE", "SCHEMA_JOURNAL", "image_to_record", "image_from_record"]
+           "SCHEMA_MEASURE", "SCHEMA_JOURNAL", "image_to_record", "image_from_record",
+           "pool_splits", "split_dict", "NO_STRINGS", "SHORT_STRINGS"]
+
+#: why a photo has no noise-separated figure: nothing to tell the noise from the shape by
+NO_STRINGS = ("not available: no string has both of its edges measured (a line grid, or "
+              "unpaired edges); the noise is told from the shape only by the two edges of one "
+              "string")
+#: why a photo with strings has none either
+SHORT_STRINGS = ("not available: the two edges of each string share too short a stretch "
+                 "(about 17 smoothed samples are needed: 500 px at t = 30)")
+
+_SPLIT_KEYS = ("noise_px", "noise_err_px", "shape_rms_px", "shape_rms_err_px", "shape_ms_px2",
+               "shape_ms_err_px2", "n_samples", "n_independent", "edge_correlation")
+
+
+def split_dict(split: NoiseSplit | None) -> dict[str, Any]:
+    """The JSON fields of a string's noise split (every one None without it)."""
+    if split is None:
+        return {k: None for k in _SPLIT_KEYS} | {"split_note": SHORT_STRINGS}
+    return split.to_dict() | {"split_note": None}
+
+
+def pool_splits(splits: list[NoiseSplit | None], *, note: str = NO_STRINGS
+                ) -> dict[str, Any]:
+    """The noise-separated figures of several strings pooled, as the classic pooled RMS is.
+
+    The shape's mean squares are averaged unclipped, weighted by the strings' samples (the
+    pooled RMS weights every smoothed point alike), then clipped once: averaging the strings'
+    clipped ``shape_rms_px`` would add the noise's positive half back. The noise pools the
+    same way; the standard errors as those of weighted means of independent strings.
+
+    Returns
+    -------
+    dict
+        ``noise_px``, ``noise_err_px``, ``shape_rms_px``, ``shape_rms_err_px``,
+        ``n_strings_split`` and ``split_note`` (None when available, else why not: ``note``
+        when there are no strings, :data:`SHORT_STRINGS` when there are but none could be
+        split).
+    """
+    got = [s for s in splits if s is not None]
+    if not got:
+        return {"noise_px": None, "noise_err_px": None, "shape_rms_px": None,
+                "shape_rms_err_px": None, "n_strings_split": 0,
+                "split_note": SHORT_STRINGS if splits else note}
+    w = np.array([s.n_samples for s in got], dtype=np.float64)
+    w /= w.sum()
+    ms = float(np.sum(w * [s.shape_ms_px2 for s in got]))
+    ms_se = float(np.sqrt(np.sum((w * [s.shape_ms_err_px2 for s in got]) ** 2)))
+    n2 = np.array([s.noise_px**2 for s in got])
+    n2_se = np.array([2.0 * s.noise_px * s.noise_err_px for s in got])
+    noise2 = float(np.sum(w * n2))
+    noise2_se = float(np.sqrt(np.sum((w * n2_se) ** 2)))
+    noise = float(np.sqrt(noise2))
+    shape = float(np.sqrt(max(ms, 0.0)))
+    return {"noise_px": noise, "noise_err_px": noise2_se / (2.0 * noise) if noise > 0 else 0.0,
+            "shape_rms_px": shape,
+            "shape_rms_err_px": float(np.sqrt(max(ms, 0.0) + ms_se)) - shape,
+            "n_strings_split": len(got), "split_note": None}
 
 
 @dataclass(frozen=True)
@@ -59,6 +117,11 @@ class LineResult:
         The smoothed points the figures are computed on.
     raw_points : ndarray of shape (N, 2)
         The raw edge points (kept in memory, written to JSON only on request).
+    split : NoiseSplit or None
+        For a string's centre line: its straightness split into the noise of its edges and
+        the shape the lens leaves (:func:`calharp.straightness.separate_noise`, from the two
+        edges' smoothed points); None for edges, and for a string whose edges share too few
+        samples.
     """
 
     id: int
@@ -74,9 +137,10 @@ class LineResult:
     points: np.ndarray
     raw_points: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
     residuals_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    split: NoiseSplit | None = None
 
     def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
-        d = {
+        d: dict[str, Any] = {
             "id": self.id,
             "string": self.string,
             "polarity": self.polarity,
@@ -89,6 +153,8 @@ class LineResult:
             "peak_to_peak_px": self.peak_to_peak_px,
             "points": np.round(self.points, 5).tolist(),
         }
+        if self.polarity == 0:  # a string's centre line: its straightness, noise separated
+            d.update(split_dict(self.split))
         if raw:
             d["raw_points"] = np.round(self.raw_points, 4).tolist()
         return d
@@ -155,6 +221,16 @@ class Summary:
         Mean over lines of each line's ``rms_px``.
     d_max_px : float or None
         The JOSA peak-to-peak figure: RMS over lines of each line's peak-to-peak residual.
+    noise_px, noise_err_px : float or None
+        The noise of one edge after smoothing, pooled over the strings (:func:`pool_splits`),
+        and its standard error.
+    shape_rms_px, shape_rms_err_px : float or None
+        The strings' straightness with that noise taken out (what the lens, or a correction,
+        leaves), pooled, and its standard error.
+    n_strings_split : int
+        Strings whose noise was separated.
+    split_note : str or None
+        Why the noise-separated figures are not available (None when they are).
     """
 
     n_lines: int
@@ -163,6 +239,12 @@ class Summary:
     max_px: float | None
     mean_line_rms_px: float | None
     d_max_px: float | None
+    noise_px: float | None = None
+    noise_err_px: float | None = None
+    shape_rms_px: float | None = None
+    shape_rms_err_px: float | None = None
+    n_strings_split: int = 0
+    split_note: str | None = NO_STRINGS
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -172,13 +254,30 @@ class Summary:
             "max_px": self.max_px,
             "mean_line_rms_px": self.mean_line_rms_px,
             "d_max_px": self.d_max_px,
+            "noise_px": self.noise_px,
+            "noise_err_px": self.noise_err_px,
+            "shape_rms_px": self.shape_rms_px,
+            "shape_rms_err_px": self.shape_rms_err_px,
+            "n_strings_split": self.n_strings_split,
+            "split_note": self.split_note,
         }
 
 
-def summarize(lines: list[LineResult]) -> Summary:
-    """Pool the figures of several lines (possibly from several images)."""
+def summarize(lines: list[LineResult], strings: list[LineResult] | None = None) -> Summary:
+    """Pool the figures of several lines (possibly from several images).
+
+    Parameters
+    ----------
+    lines : list of LineResult
+        The lines whose classic figures are pooled.
+    strings : list of LineResult, optional
+        The string centre lines whose noise splits are pooled (:func:`pool_splits`); by
+        default the centre lines among ``lines``.
+    """
+    cen = [ln for ln in lines if ln.polarity == 0] if strings is None else strings
+    split = pool_splits([ln.split for ln in cen])
     if not lines:
-        return Summary(0, 0, None, None, None, None)
+        return Summary(0, 0, None, None, None, None, **split)
     r2 = sum(float(np.sum(ln.residuals_px**2)) for ln in lines)
     n = sum(len(ln.residuals_px) for ln in lines)
     return Summary(
@@ -188,6 +287,7 @@ def summarize(lines: list[LineResult]) -> Summary:
         max_px=float(max(ln.max_px for ln in lines)),
         mean_line_rms_px=float(np.mean([ln.rms_px for ln in lines])),
         d_max_px=float(np.sqrt(np.mean([ln.peak_to_peak_px**2 for ln in lines]))),
+        **split,
     )
 
 
@@ -220,7 +320,7 @@ class ImageResult:
 
     @property
     def summary(self) -> Summary:
-        return summarize(self.lines)
+        return summarize(self.lines, strings=self.centres)
 
     def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
         return {
@@ -248,7 +348,8 @@ class MeasureResult:
 
     @property
     def summary(self) -> Summary:
-        return summarize([ln for im in self.images for ln in im.lines])
+        return summarize([ln for im in self.images for ln in im.lines],
+                         strings=[c for im in self.images for c in im.centres])
 
     @property
     def n_failed(self) -> int:
@@ -293,6 +394,10 @@ def _line_record(ln: LineResult) -> dict[str, Any]:
                                      "peak_to_peak_px")}
     d.update(points=ln.points.tolist(), raw_points=ln.raw_points.tolist(),
              residuals_px=ln.residuals_px.tolist())
+    if ln.split is not None:
+        d["split"] = ln.split.to_dict() | {"centre_ms_px2": ln.split.centre_ms_px2,
+                                           "n_independent": ln.split.n_independent,
+                                           "edge_correlation": ln.split.edge_correlation}
     return d
 
 
@@ -303,7 +408,8 @@ def _line_from(d: dict[str, Any]) -> LineResult:
         length_px=float(d["length_px"]), angle_deg=float(d["angle_deg"]),
         rms_px=float(d["rms_px"]), rms_raw_px=float(d["rms_raw_px"]), max_px=float(d["max_px"]),
         peak_to_peak_px=float(d["peak_to_peak_px"]), points=_arr(d["points"], 2),
-        raw_points=_arr(d["raw_points"], 2), residuals_px=_arr(d["residuals_px"], 0))
+        raw_points=_arr(d["raw_points"], 2), residuals_px=_arr(d["residuals_px"], 0),
+        split=NoiseSplit.from_dict(d["split"]) if d.get("split") else None)
 
 
 def image_to_record(im: ImageResult) -> dict[str, Any]:

@@ -17,10 +17,12 @@ noise).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["LineFit", "smooth_points", "tls_fit", "gaussian_sigma"]
+__all__ = ["LineFit", "NoiseSplit", "common_profiles", "cubic_interp", "gaussian_sigma",
+           "separate_noise", "smooth_points", "smoothing_covariance", "tls_fit"]
 
 KERNEL_TRUNCATE = 4.0
 
@@ -117,6 +119,42 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
     return res[start::step].copy()
 
 
+def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndarray:
+    """Covariance of the points :func:`smooth_points` returns, for unit white noise across
+    the line on each re-sampled point.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        The raw edge points, as given to :func:`smooth_points` with the same ``t`` and ``m``.
+
+    Returns
+    -------
+    ndarray of shape (K, K)
+        ``W W^T``, with ``W`` the weights of the smoothed samples on the re-sampled points:
+        the smoothing's correlation along the line, and the larger noise of the end samples
+        (their kernel truncated to the line) included.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return np.eye(len(pts))
+    spacing = float(np.mean(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))))
+    if spacing <= 0:
+        return np.eye(1)
+    n = len(_resample_uniform(pts, spacing / m))
+    sigma = gaussian_sigma(t) * m
+    step = max(1, int(round(m * t)))
+    start = ((n - 1) % step) // 2
+    idx = np.arange(start, n, step)
+    if sigma <= 0:
+        return np.eye(len(idx))
+    j = np.arange(n)
+    w = np.exp(-0.5 * ((j[None, :] - idx[:, None]) / sigma) ** 2)
+    w[np.abs(j[None, :] - idx[:, None]) > int(np.ceil(KERNEL_TRUNCATE * sigma))] = 0.0
+    w /= w.sum(axis=1, keepdims=True)
+    return w @ w.T
+
+
 @dataclass(frozen=True)
 class LineFit:
     """Total-least-squares line through points, and the straightness figures.
@@ -209,3 +247,240 @@ def tls_fit(points: np.ndarray) -> LineFit:
         max_px=float(np.max(np.abs(r))),
         peak_to_peak_px=float(np.max(r) - np.min(r)),
     )
+
+
+#: degree of the trend removed from the half difference of a string's two edges: 1 takes out
+#: the string's mean width and its linear change (perspective, the harp's tilt), 2 also the
+#: lens's change of magnification along the string (the square of the distance to the centre)
+NOISE_DETREND_DEG = 2
+#: fewest common samples (after smoothing) for the noise of a string to be separated
+MIN_SEPARATION_SAMPLES = 8
+#: least fraction of the noise's variance the half difference's trend may leave: on a short
+#: string the trend takes most of the smoothed noise with it, and the correction for it then
+#: rests on the model of the noise's correlation (at t = 30, about 17 samples, 500 px)
+MIN_NOISE_KEPT = 0.5
+
+
+@dataclass(frozen=True)
+class NoiseSplit:
+    """The straightness of one string split into the photo's noise and the lines' shape.
+
+    Attributes
+    ----------
+    noise_px : float
+        Noise of one edge after the smoothing (RMS over the two edges of the per-sample
+        standard deviation of the smoothed points across the line), from the half difference
+        of the two edges' residual profiles.
+    noise_err_px : float
+        Its standard error.
+    shape_rms_px : float
+        The straightness of the string with the noise taken out: the RMS distance of the
+        noise-free centre line to its TLS line, ``sqrt(max(0, shape_ms_px2))``.
+    shape_rms_err_px : float
+        Its standard error, ``sqrt(max(0, ms) + se(ms)) - shape_rms_px`` (which reads
+        ``sqrt(se)`` where the shape cannot be told from 0).
+    shape_ms_px2 : float
+        The unclipped estimate of the shape's mean square (negative when the noise exceeds
+        the shape): the figure to pool, unbiased.
+    shape_ms_err_px2 : float
+        Its standard error.
+    centre_ms_px2 : float
+        Mean square of the measured centre profile about its line (noise included).
+    n_samples : int
+        Common samples of the two edges.
+    n_independent : float
+        Independent samples the noise estimate is worth (its degrees of freedom,
+        ``tr(QR)^2 / tr((QR)^2)``, the smoothing's correlation accounted for).
+    edge_correlation : float
+        Correlation of the two edges' residual profiles about their own lines (shape
+        included): near 1 where the shape dominates, near 0 where the noise does.
+    """
+
+    noise_px: float
+    noise_err_px: float
+    shape_rms_px: float
+    shape_rms_err_px: float
+    shape_ms_px2: float
+    shape_ms_err_px2: float
+    centre_ms_px2: float
+    n_samples: int
+    n_independent: float
+    edge_correlation: float
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {"noise_px": self.noise_px, "noise_err_px": self.noise_err_px,
+                "shape_rms_px": self.shape_rms_px, "shape_rms_err_px": self.shape_rms_err_px,
+                "shape_ms_px2": self.shape_ms_px2, "shape_ms_err_px2": self.shape_ms_err_px2,
+                "n_samples": self.n_samples, "n_independent": round(self.n_independent, 2),
+                "edge_correlation": round(self.edge_correlation, 4)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NoiseSplit:
+        return cls(noise_px=float(d["noise_px"]), noise_err_px=float(d["noise_err_px"]),
+                   shape_rms_px=float(d["shape_rms_px"]),
+                   shape_rms_err_px=float(d["shape_rms_err_px"]),
+                   shape_ms_px2=float(d["shape_ms_px2"]),
+                   shape_ms_err_px2=float(d["shape_ms_err_px2"]),
+                   centre_ms_px2=float(d.get("centre_ms_px2", np.nan)),
+                   n_samples=int(d["n_samples"]), n_independent=float(d["n_independent"]),
+                   edge_correlation=float(d["edge_correlation"]))
+
+
+def _detrender(u: np.ndarray, deg: int) -> np.ndarray:
+    """The projector I - V V^+ onto the complement of the polynomials of degree ``deg``."""
+    v = np.polynomial.legendre.legvander(u, deg)
+    q, _ = np.linalg.qr(v)
+    return np.eye(len(u)) - q @ q.T
+
+
+def cubic_interp(x: np.ndarray, y: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """The natural cubic spline through ``(x, y)`` (``x`` increasing) at ``xi`` in its range.
+
+    In numpy (a dense solve for the second derivatives: a string has at most a few hundred
+    smoothed samples), so that measuring needs no scipy.
+
+    Examples
+    --------
+    >>> x = np.arange(6.0)
+    >>> float(cubic_interp(x, 2 * x + 1, np.array([2.5]))[0])
+    6.0
+    """
+    x, y, xi = (np.asarray(v, dtype=np.float64) for v in (x, y, xi))
+    n = len(x)
+    h = np.diff(x)
+    m = np.zeros(n)
+    if n > 2:
+        a = np.zeros((n - 2, n - 2))
+        i = np.arange(n - 2)
+        a[i, i] = 2.0 * (h[:-1] + h[1:])
+        a[i[1:], i[:-1]] = h[1:-1]
+        a[i[:-1], i[1:]] = h[1:-1]
+        rhs = 6.0 * (np.diff(y[1:]) / h[1:] - np.diff(y[:-1]) / h[:-1])
+        m[1:-1] = np.linalg.solve(a, rhs)
+    k = np.clip(np.searchsorted(x, xi, side="right") - 1, 0, n - 2)
+    hk = h[k]
+    u, v = x[k + 1] - xi, xi - x[k]
+    return ((m[k] * u**3 + m[k + 1] * v**3) / (6.0 * hk)
+            + (y[k] / hk - m[k] * hk / 6.0) * u + (y[k + 1] / hk - m[k + 1] * hk / 6.0) * v)
+
+
+def common_profiles(a: np.ndarray, b: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The residual profiles of two edges of one string on a common parametrisation.
+
+    Parameters
+    ----------
+    a, b : ndarray of shape (K, 2)
+        The smoothed points of the two edges, ordered along the string.
+
+    Returns
+    -------
+    (s, ra, rb, index) or None
+        The abscissae along the TLS line of both edges' points together (one line, so that
+        both profiles are offsets across the same direction), at ``a``'s samples inside the
+        stretch both edges cover (``a[index]``, in order along the line), and the two edges'
+        signed offsets there (``b``'s by cubic interpolation between its own samples); None
+        when they share fewer than :data:`MIN_SEPARATION_SAMPLES` samples.
+    """
+    if len(a) < MIN_SEPARATION_SAMPLES or len(b) < MIN_SEPARATION_SAMPLES:
+        return None
+    f = tls_fit(np.concatenate([a, b]))
+    sa, ra = f.coordinates(a)
+    sb, rb = f.coordinates(b)
+    oa, ob = np.argsort(sa), np.argsort(sb)
+    sa, ra, sb, rb = sa[oa], ra[oa], sb[ob], rb[ob]
+    keep = np.concatenate([[True], np.diff(sb) > 1e-9])
+    sb, rb = sb[keep], rb[keep]
+    if len(sb) < 4:
+        return None
+    inside = (sa >= sb[0]) & (sa <= sb[-1])
+    if inside.sum() < MIN_SEPARATION_SAMPLES:
+        return None
+    s = sa[inside]
+    return s, ra[inside], cubic_interp(sb, rb, s), oa[inside]
+
+
+def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = None,
+                   corr_px: float | None = None, detrend_deg: int = NOISE_DETREND_DEG
+                   ) -> NoiseSplit | None:
+    """Split the straightness of a string into the noise of its edges and its shape.
+
+    Parameters
+    ----------
+    a, b : ndarray of shape (K, 2)
+        The smoothed points of the string's two edges (:func:`smooth_points`, the same
+        parameters for both), ordered along the string.
+    cov : ndarray of shape (K, K), optional
+        Covariance of ``a``'s smoothed samples for unit raw noise
+        (:func:`smoothing_covariance`); ``b``'s is taken the same at the common samples.
+    corr_px : float, optional
+        Without ``cov``: the smoothed noise is taken stationary, with the correlation
+        ``exp(-lag^2 / (4 corr_px^2))`` of white noise smoothed by a Gaussian of sigma
+        ``corr_px`` (px) and unit variance.
+    detrend_deg : int, optional
+        Degree of the trend removed from the half difference (:data:`NOISE_DETREND_DEG`).
+
+    Returns
+    -------
+    NoiseSplit or None
+        None when the two edges share too few samples: fewer than
+        :data:`MIN_SEPARATION_SAMPLES`, or so few that the half difference's trend would take
+        more than ``1 - MIN_NOISE_KEPT`` of the noise with it.
+
+    Notes
+    -----
+    On the common samples ``s_k``, ``c = (ra + rb) / 2`` (the centre profile) and
+    ``d = (ra - rb) / 2`` (the half difference). With independent edge noise of covariance
+    ``s2 R`` on each edge, the noise of ``c`` and of ``d`` both have covariance
+    ``(s2 / 2) R``; the shape is in ``c`` only, the width in ``d`` only. With ``Q1`` and
+    ``Q2`` the projectors removing polynomials of degree 1 (the TLS line) and
+    ``detrend_deg`` (the width's trend), ``E |Q2 d|^2 = (s2 / 2) tr(Q2 R)`` and
+    ``E |Q1 c|^2 = |Q1 shape|^2 + (s2 / 2) tr(Q1 R)``: both traces are known, so both the
+    noise and the shape's mean square come out unbiased (``docs/method.md``, section 6b).
+    """
+    prof = common_profiles(a, b)
+    if prof is None:
+        return None
+    s, ra, rb, inside = prof
+    n = len(s)
+    if n <= detrend_deg + 2:
+        return None
+    span = max(float(s[-1] - s[0]), 1e-9)
+    u = 2.0 * (s - s[0]) / span - 1.0
+    q1 = _detrender(u, 1)
+    q2 = _detrender(u, detrend_deg)
+    if cov is not None:
+        rho = np.asarray(cov, dtype=np.float64)[np.ix_(inside, inside)]
+    else:
+        if corr_px is None:
+            raise ValueError("separate_noise needs cov or corr_px")
+        lag = s[:, None] - s[None, :]
+        rho = np.exp(-0.25 * (lag / max(float(corr_px), 1e-6)) ** 2)
+    c = q1 @ (0.5 * (ra + rb))
+    d = q2 @ (0.5 * (ra - rb))
+    q1r, q2r = q1 @ rho, q2 @ rho
+    t1, t2 = float(np.trace(q1r)), float(np.trace(q2r))
+    if t2 < MIN_NOISE_KEPT * float(np.trace(rho)):
+        return None
+    t11, t22 = float(np.sum(q1r * q1r.T)), float(np.sum(q2r * q2r.T))
+    cms, dms = float(c @ c) / n, float(d @ d) / n
+    var_n = dms * n / t2  # the noise of c and d, per unit of R (s2 / 2)
+    shape_ms = cms - var_n * t1 / n
+    # Gaussian noise: var |Q d|^2 = 2 var_n^2 tr((QR)^2); the shape adds 4 var_n c'QRQc
+    sig = max(shape_ms, 0.0) / max(cms, 1e-300)
+    var_c = (2.0 * var_n**2 * t11 + 4.0 * var_n * sig * float(c @ rho @ c)) / n**2
+    var_d = 2.0 * var_n**2 * t22 / n**2
+    shape_var = var_c + (t1 / t2) ** 2 * var_d
+    shape_se = float(np.sqrt(max(shape_var, 0.0)))
+    shape_rms = float(np.sqrt(max(shape_ms, 0.0)))
+    nu = t2**2 / max(t22, 1e-300)
+    noise = float(np.sqrt(2.0 * var_n * np.trace(rho) / n))
+    qa, qb = q1 @ ra, q1 @ rb
+    den = float(np.sqrt((qa @ qa) * (qb @ qb)))
+    return NoiseSplit(
+        noise_px=noise, noise_err_px=noise / np.sqrt(2.0 * nu),
+        shape_rms_px=shape_rms,
+        shape_rms_err_px=float(np.sqrt(max(shape_ms, 0.0) + shape_se)) - shape_rms,
+        shape_ms_px2=float(shape_ms), shape_ms_err_px2=shape_se, centre_ms_px2=cms,
+        n_samples=n, n_independent=float(nu),
+        edge_correlation=float(qa @ qb) / den if den > 0 else 0.0)

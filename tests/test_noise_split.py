@@ -1,0 +1,254 @@
+"""The noise of a photo separated from the shape of its strings (issue 19).
+
+Synthetic photos of known straightness (straight, and bent by a known lens) at several SNR and
+JPEG q30: the noise-separated shape ``shape_rms_px`` against the truth where the classic figure
+(the seed's S, per edge) is off; the noise figure against the noise of the smoothed edges,
+read from the truth curves; and the estimator itself, with and without a correlation of the
+two edges' noise, on profiles of known noise.
+"""
+
+import numpy as np
+import pytest
+
+from calharp import measure_image
+from calharp.measure import remeasure
+from calharp.results import NO_STRINGS, SHORT_STRINGS, summarize
+from calharp.straightness import (
+    common_profiles,
+    cubic_interp,
+    separate_noise,
+    smooth_points,
+    smoothing_covariance,
+    tls_fit,
+)
+from calharp.synth import RadialLens, degrade_photo, edge_truth_distance, render_harp
+
+
+def _profiles(rng, rho=0.0, bend=1e-5, n=900, noise=0.05):
+    """Two edges 8 px apart of a parabola, with raw noise correlated by ``rho`` between them."""
+    y = np.arange(float(n))
+    common = rng.normal(0.0, noise, n)
+
+    def edge(x0):
+        e = np.sqrt(1 - rho) * rng.normal(0.0, noise, n) + np.sqrt(rho) * common
+        return np.column_stack([x0 + e + bend * (y - n / 2) ** 2, y])
+
+    raw = edge(0.0)
+    a, b = smooth_points(raw), smooth_points(edge(8.0))
+    ta = np.column_stack([bend * (a[:, 1] - n / 2) ** 2, a[:, 1]])
+    tb = np.column_stack([8.0 + bend * (b[:, 1] - n / 2) ** 2, b[:, 1]])
+    return a, b, ta, tb, smoothing_covariance(raw)
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.3])
+def test_estimator_unbiased_and_correlated_noise(rho):
+    """Independent noise: the noise and the shape's mean square come out unbiased, the error
+    bars cover. Correlated noise (rho): the noise reads sqrt(1 - rho) low and the shape's mean
+    square high by about rho times the smoothed noise's variance, as docs/method.md says."""
+    rng = np.random.default_rng(5)
+    ratio, err, pred_bias, se = [], [], [], []
+    for _ in range(150):
+        a, b, ta, tb, cov = _profiles(rng, rho=rho, bend=0.0)
+        true_noise = np.sqrt(0.5 * (np.var(a[:, 0] - ta[:, 0]) + np.var(b[:, 0] - tb[:, 0])))
+        sp = separate_noise(a, b, cov=cov)
+        ratio.append(sp.noise_px / true_noise)
+        err.append(sp.shape_ms_px2)  # the truth is a straight string: 0
+        se.append(sp.shape_ms_err_px2)
+        pred_bias.append(rho * true_noise**2)
+    ratio, err = np.array(ratio), np.array(err)
+    sem = err.std() / np.sqrt(len(err))
+    if rho == 0:
+        assert abs(ratio.mean() - 1.0) < 0.05
+        assert abs(err.mean()) < 3 * sem
+        # the standard error is that of the scatter, within 30%
+        assert np.mean(se) == pytest.approx(err.std(), rel=0.3)
+    else:
+        assert ratio.mean() == pytest.approx(np.sqrt(1 - rho), abs=0.05)
+        # the bias: rho s2 on the centre's noise, less what the TLS line takes of it
+        assert err.mean() == pytest.approx(np.mean(pred_bias), rel=0.3)
+        assert err.mean() > 5 * sem
+
+
+def test_estimator_bent_string():
+    """A parabola of 0.6 px RMS: its mean square comes back within 0.5%, and the noise within
+    5%, though the bend is a hundred times the noise."""
+    rng = np.random.default_rng(6)
+    ratio, rel = [], []
+    for _ in range(60):
+        a, b, ta, tb, cov = _profiles(rng)
+        true_noise = np.sqrt(0.5 * (np.var(a[:, 0] - ta[:, 0]) + np.var(b[:, 0] - tb[:, 0])))
+        sp = separate_noise(a, b, cov=cov)
+        truth = separate_noise(ta, tb, corr_px=24.0)
+        ratio.append(sp.noise_px / true_noise)
+        rel.append(sp.shape_ms_px2 / truth.centre_ms_px2 - 1)
+    assert abs(np.mean(ratio) - 1) < 0.05
+    assert abs(np.mean(rel)) < 0.005
+    assert truth.centre_ms_px2 > 0.3
+
+
+def test_cubic_interp_against_scipy():
+    from scipy.interpolate import CubicSpline
+
+    x = np.cumsum(np.random.default_rng(1).uniform(20, 40, 30))
+    y = np.sin(x / 90.0)
+    xi = np.linspace(x[0], x[-1], 333)
+    ref = CubicSpline(x, y, bc_type="natural")(xi)
+    assert np.max(np.abs(cubic_interp(x, y, xi) - ref)) < 1e-12
+
+
+def test_common_profiles_need_overlap():
+    a = np.column_stack([np.zeros(20), np.arange(20.0) * 30])
+    assert common_profiles(a, a[:5] + [8, 0]) is None
+    assert common_profiles(a, a[::-1] + [8, 0]) is not None  # order along the string is free
+    assert separate_noise(a, a[15:] + [8, 3000], corr_px=24.0) is None
+
+
+# --------------------------------------------------------------------------------------------
+# photos
+# --------------------------------------------------------------------------------------------
+def _matcher(harp):
+    from scipy.spatial import cKDTree
+
+    pts = np.concatenate([e.points[::8] for e in harp.edges])
+    label = np.concatenate([np.full(len(e.points[::8]), k) for k, e in enumerate(harp.edges)])
+    tree = cKDTree(pts)
+
+    def match(ln):
+        d, i = tree.query(ln.points)
+        k = np.bincount(label[i]).argmax()
+        assert np.median(d) < 3.0
+        return harp.edges[int(k)]
+
+    return match
+
+
+def _on_common_samples(a, b, va, vb):
+    """Values at the points of two edges, at the samples :func:`common_profiles` uses
+    (``a``'s, inside ``b``'s stretch), mean removed."""
+    f = tls_fit(np.concatenate([a, b]))
+    sa, sb = f.coordinates(a)[0], f.coordinates(b)[0]
+    oa, ob = np.argsort(sa), np.argsort(sb)
+    sa, va, sb, vb = sa[oa], va[oa], sb[ob], vb[ob]
+    inside = (sa >= sb[0]) & (sa <= sb[-1])
+    x, y = va[inside], cubic_interp(sb, vb, sa[inside])
+    return x - x.mean(), y - y.mean()
+
+
+def _noise_var(d, line):
+    """The noise variance of a smoothed edge from its distances to the true curve: their
+    variance, corrected for what removing their mean (the edge's bias) takes of the noise."""
+    r = smoothing_covariance(line.raw_points)
+    return float(np.var(d)) * np.trace(r) / (np.trace(r) - r.sum() / len(d))
+
+
+def score(harp, res):
+    """Of a measured synthetic photo: mean |classic - true| over the edges, |pooled shape -
+    pooled true shape|, the true shape, estimated / true noise, the true noise and the true
+    correlation of the two edges' noise (pooled over the strings)."""
+    match = _matcher(harp)
+    by: dict[int, dict[int, object]] = {}
+    for ln in res.lines:
+        if ln.string is not None:
+            by.setdefault(ln.string, {})[ln.polarity] = ln
+    classic, w, true_ms, true_n2, cov = [], [], [], [], np.zeros(3)
+    for c in res.centres:
+        pair = by.get(c.string, {})
+        if c.split is None or set(pair) != {-1, 1}:
+            continue
+        a, b = pair[1], pair[-1]
+        da, fa = edge_truth_distance(a.points, match(a))
+        db, fb = edge_truth_distance(b.points, match(b))
+        classic += [abs(a.rms_px - tls_fit(fa).rms_px), abs(b.rms_px - tls_fit(fb).rms_px)]
+        # the truth at the same places: the feet of the smoothed points on the true curves
+        truth = separate_noise(fa, fb, corr_px=24.0)
+        w.append(c.split.n_samples)
+        true_ms.append(truth.centre_ms_px2)
+        true_n2.append(0.5 * (_noise_var(da, a) + _noise_var(db, b)))
+        # the noise of each edge (distance to its true curve) on the common samples
+        na, nb = _on_common_samples(a.points, b.points, da, db)
+        cov += [na @ nb, na @ na, nb @ nb]
+    w = np.array(w) / np.sum(w)
+    true_shape = float(np.sqrt(np.sum(w * true_ms)))
+    true_noise = float(np.sqrt(np.sum(w * true_n2)))
+    s = res.summary
+    return (float(np.mean(classic)), abs(s.shape_rms_px - true_shape), true_shape,
+            s.noise_px / true_noise, true_noise, cov[0] / np.sqrt(cov[1] * cov[2]))
+
+
+CONDITIONS = {  # (contrast, noise, JPEG quality)
+    "snr100": (100.0, 1.0, None),
+    "snr30": (100.0, 10 / 3, None),
+    "snr10": (100.0, 10.0, None),
+    "jpeg30": (100.0, 1.0, 30),
+}
+#: straight strings, and strings bent by a lens that leaves about what a correction does
+LENSES = {"straight": None, "bent": -0.4}
+
+
+@pytest.mark.parametrize("cond", list(CONDITIONS))
+@pytest.mark.parametrize("lens", list(LENSES))
+def test_shape_against_truth(lens, cond):
+    """Three photos (strings at 10, 45 and 97 degrees) per lens and condition:
+
+    - the noise-separated shape is within 0.005 px of the truth (mean over the photos),
+      in particular where the classic figure is off by 0.015 px or more (SNR 10);
+    - on clean photos (SNR 100) the two figures agree within the noise floor (0.004 px);
+    - the noise figure is within 20% of the true noise of the smoothed edges, or, where the
+      two edges' noise correlate (JPEG blocks), low by sqrt(1 - rho) as docs/method.md says.
+    """
+    contrast, noise, q = CONDITIONS[cond]
+    rows = []
+    for seed, angle in ((1, 10.0), (2, 45.0), (3, 97.0)):
+        harp = render_harp(1200, 900, n_strings=10, angle_deg=angle, contrast=contrast,
+                           noise=noise, string_width_px=6.0, seed=seed,
+                           corner_shift_px=LENSES[lens])
+        img = harp.image if q is None else degrade_photo(harp.image, jpeg_quality=q)
+        rows.append(score(harp, measure_image(img)))
+    r = np.array(rows)
+    classic, shape, true = r[:, 0].mean(), r[:, 1].mean(), r[:, 2].mean()
+    print(f"{lens} {cond}: classic off {classic:.4f} px, shape off {shape:.4f} px (true "
+          f"{true:.4f}), noise est/true {np.round(r[:, 3], 3)} (true {r[:, 4].mean():.4f} px, "
+          f"edge noise correlation {np.round(r[:, 5], 2)})")
+    assert shape <= 0.005
+    if cond == "snr10":
+        assert classic >= 0.015  # where the classic figure is off
+    if cond == "snr100":
+        assert classic <= 0.004 and shape <= 0.004
+    # also with JPEG, though its blocks (and the pixels a thin string's two edges share)
+    # correlate the two edges' noise a little (rho, printed; test_jpeg_blocks_aligned)
+    assert np.all(np.abs(r[:, 3] - 1.0) <= 0.2)
+    if lens == "bent":
+        assert true > 0.01
+
+
+def test_remeasure_splits_after_correction():
+    """After correction by the true lens a bent harp's shape falls to the straight floor, the
+    noise stays that of the edges."""
+    lens = RadialLens.for_corner_shift(1200, 900, -30.0)
+    harp = render_harp(1200, 900, n_strings=8, angle_deg=10, noise=3.0, lens=lens, seed=3)
+    res = measure_image(harp.image)
+    after = remeasure(res, lens)
+    b, a = res.summary, after.summary
+    assert b.shape_rms_px > 0.3
+    assert a.shape_rms_px < 0.005
+    assert a.noise_px == pytest.approx(b.noise_px, rel=0.2)
+    # the two short strings in the corners are not split (too short a stretch)
+    assert a.n_strings_split == b.n_strings_split >= 6
+    # every centre line carries its split, in the JSON too
+    d = after.to_dict()
+    for c, cd in zip(after.centres, d["centres"], strict=True):
+        if c.split is None:
+            assert cd["shape_rms_px"] is None and cd["split_note"] == SHORT_STRINGS
+        else:
+            assert cd["shape_rms_px"] == c.split.shape_rms_px and cd["split_note"] is None
+    assert d["summary"]["shape_rms_px"] == pytest.approx(a.shape_rms_px)
+
+
+def test_unpaired_says_why():
+    harp = render_harp(800, 600, n_strings=4, noise=1.0, seed=2)
+    res = measure_image(harp.image)
+    lonely = [ln.__class__(**{**ln.__dict__, "string": None}) for ln in res.lines]
+    s = summarize(lonely, strings=[])
+    assert s.shape_rms_px is None and s.noise_px is None
+    assert s.split_note == NO_STRINGS and "not available" in s.split_note
+    assert s.rms_px is not None  # the classic figure stays
