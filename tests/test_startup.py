@@ -87,3 +87,31 @@ def test_luminance_tables_equal_the_products_and_sums_of_float32(dtype, top):
             assert np.array_equal(out, (f[..., 0] * w[0] + f[..., 1] * w[1]) + f[..., 2] * w[2])
             if shape[0] * shape[1] > 1:  # what numpy's contraction gave before (not on 1 pixel)
                 assert np.array_equal(out, np.tensordot(f, w, axes=([2], [0])))
+
+
+def test_bilinear_equals_scipys_map_coordinates():
+    from scipy.ndimage import map_coordinates
+
+    from calharp.lines import bilinear
+
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0, 255, (60, 81)).astype(np.float32)
+    x, y = rng.uniform(-5, 86, 4000), rng.uniform(-5, 65, 4000)
+    x[:50], y[50:100] = np.round(x[:50]), np.round(y[50:100])  # on pixel centres, off the edge
+    ref = map_coordinates(img, [y, x], order=1, mode="nearest")
+    got = bilinear(img, x, y)
+    assert got.dtype == ref.dtype
+    assert np.array_equal(got, ref)
+
+
+@pytest.mark.parametrize("shape", [(8, 101), (64, 1001), (20, 333)])
+def test_gradient_norms_do_not_depend_on_where_memory_falls(shape):
+    from calharp.edges import _gradient
+
+    rng = np.random.default_rng(1)
+    blurred = rng.normal(0, 20, shape).astype(np.float32)
+    first = _gradient(blurred)[2]
+    for k in range(40):
+        junk = np.empty(int(rng.integers(1, 4096)), dtype=np.uint8)  # moves the next allocation
+        assert np.array_equal(_gradient(blurred)[2], first), k
+        del junk

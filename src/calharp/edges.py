@@ -717,7 +717,21 @@ def _gradient(blurred: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # not matter.
     gx = cv2.filter2D(blurred, cv2.CV_32F, _DIFF_X, borderType=cv2.BORDER_REFLECT_101)
     gy = cv2.filter2D(blurred, cv2.CV_32F, _DIFF_Y, borderType=cv2.BORDER_REFLECT_101)
-    return gx, gy, cv2.magnitude(gx, gy)
+    return gx, gy, cv2.magnitude(gx, gy, _aligned_empty(gx.shape))
+
+
+def _aligned_empty(shape: tuple[int, ...], align: int = 64) -> np.ndarray:
+    """An uninitialised float32 array whose data starts on an ``align``-byte boundary.
+
+    OpenCV's vector loops handle an output's unaligned head and tail with scalar code, which
+    rounds differently (no fused multiply-add): ``cv2.magnitude`` into a fresh array gave a few
+    norms one unit in the last place apart from run to run, and with them a few edge points
+    (4 of 57000 on a hard photo). Into an aligned array its result is the same every time.
+    """
+    n = int(np.prod(shape)) * 4
+    buf = np.empty(n + align, dtype=np.uint8)
+    start = (-buf.ctypes.data) % align
+    return buf[start:start + n].view(np.float32).reshape(shape)
 
 
 def _inner_to_linear(k: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

@@ -492,6 +492,43 @@ def string_reach_px(params: LineParams, shape: tuple[int, int]) -> float:
     return float(params.max_string_width_px or max(20.0, 0.03 * float(np.hypot(*shape))))
 
 
+def bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of ``image`` at (x, y), the border pixels extended outwards.
+
+    What ``scipy.ndimage.map_coordinates(image, [y, x], order=1, mode="nearest")`` gives (in
+    the image's dtype), without scipy.ndimage's import (0.3 s) for a few thousand samples.
+
+    Parameters
+    ----------
+    image : ndarray of shape (M, N)
+    x, y : ndarray of shape (K,)
+        Column and row coordinates, (0, 0) the centre of the top-left pixel.
+
+    Returns
+    -------
+    ndarray of shape (K,)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> img = np.array([[0.0, 10.0], [20.0, 30.0]])
+    >>> bilinear(img, np.array([0.5, -3.0, 1.0]), np.array([0.5, 0.0, 9.0])).tolist()
+    [15.0, 0.0, 30.0]
+    """
+    h, w = image.shape
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, w - 1.0)
+    y = np.clip(np.asarray(y, dtype=np.float64), 0.0, h - 1.0)
+    x0 = np.floor(x).astype(np.intp)
+    y0 = np.floor(y).astype(np.intp)
+    fx, fy = x - x0, y - y0
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    img = np.asarray(image)
+    top = img[y0, x0] * (1.0 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1.0 - fx) + img[y1, x1] * fx
+    v = top * (1.0 - fy) + bottom * fy
+    return v.astype(img.dtype) if img.dtype.kind == "f" else v
+
+
 def step_reason(gray: np.ndarray, line: RawLine, kind: str, reach_px: float) -> str | None:
     """Why an edge is a step and no string's edge, or None when it may be a string's.
 
@@ -518,8 +555,6 @@ def step_reason(gray: np.ndarray, line: RawLine, kind: str, reach_px: float) -> 
     str or None
         ``"step: ..."`` with the two levels, or None.
     """
-    from scipy.ndimage import map_coordinates
-
     pts = line.points[:: max(1, len(line.points) // 60)]
     g = line.grad[:: max(1, len(line.grad) // 60)]
     nrm = g / np.maximum(np.hypot(g[:, 0], g[:, 1]), 1e-12)[:, None]
@@ -528,8 +563,7 @@ def step_reason(gray: np.ndarray, line: RawLine, kind: str, reach_px: float) -> 
 
     def profile(direction: np.ndarray, dist: np.ndarray) -> np.ndarray:
         xy = pts[:, None, :] + dist[None, :, None] * direction[:, None, :]
-        v = map_coordinates(gray, [xy[..., 1].ravel(), xy[..., 0].ravel()], order=1,
-                            mode="nearest").reshape(xy.shape[:2])
+        v = bilinear(gray, xy[..., 0].ravel(), xy[..., 1].ravel()).reshape(xy.shape[:2])
         return np.median(v, axis=0)
 
     sheet = float(np.median(profile(-into, np.arange(2.0, 9.0))))
