@@ -18,6 +18,7 @@ import shutil
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from calharp.cli import main
@@ -116,9 +117,13 @@ def test_thin_string_photo(browser, harp_photo, tmp_path):
     h, w = img.shape[:2]
     thin = tmp_path / "thin.png"
     cv2.imwrite(str(thin), cv2.resize(img, (w // 3, h // 3), interpolation=cv2.INTER_AREA))
+    # beside it, a photo with no string and a long name: its error, a long unbroken path, must
+    # wrap on a phone too
+    blank = tmp_path / ("a_photo_with_no_string_and_a_long_name_" * 3 + ".png")
+    cv2.imwrite(str(blank), np.full((120, 160), 128, np.uint8))
     page = tmp_path / "thin.html"
-    assert main(["report", str(thin), "-o", str(page)]) == 0
-    check(browser, page, 1)
+    assert main(["report", str(thin), str(blank), "-o", str(page)]) == 1
+    check(browser, page, 2)
 
 
 def test_synthetic_set_with_held_out_photos(browser, tmp_path):

@@ -20,7 +20,7 @@ header{position:sticky;top:0;z-index:2;background:#f6f8fa;border-bottom:1px soli
  padding:6px 14px;display:flex;flex-wrap:wrap;align-items:baseline;gap:4px 18px}
 header h1{font-size:1.15em;margin:0}
 nav a{margin-right:12px;color:#0b57d0;text-decoration:none}
-main{max-width:1180px;margin:0 auto;padding:8px 14px 40px}
+main{max-width:1180px;margin:0 auto;padding:8px 14px 40px;overflow-wrap:anywhere}
 h2{font-size:1.3em;border-bottom:2px solid var(--line);padding-bottom:2px;margin-top:1.6em}
 h3{font-size:1.08em;margin:1.2em 0 .4em} h3 small{color:var(--mute);font-weight:normal}
 h4{font-size:1em;margin:.6em 0 .3em}
@@ -47,8 +47,9 @@ h4{font-size:1em;margin:.6em 0 .3em}
 .role.fit{color:var(--fit);background:#eef3fe} .role.held{color:var(--held);background:#fdf3ec}
 table{border-collapse:collapse;margin:6px 0;font-size:.9em;max-width:100%}
 th,td{border-bottom:1px solid var(--line);padding:3px 8px;text-align:right;vertical-align:top}
+th{overflow-wrap:normal}
 th:first-child,td:first-child{text-align:left}
-td{white-space:nowrap} td:first-child,table.diag td{white-space:normal}
+td{white-space:nowrap} td:first-child,table.diag td,td[colspan]{white-space:normal}
 table.diag td:first-child{overflow-wrap:anywhere}
 tr.fit td:first-child{border-left:3px solid var(--fit)}
 tr.held td:first-child{border-left:3px solid var(--held)}
