@@ -354,37 +354,6 @@ def external_diagnostics(image: dict[str, Any]) -> list[Diagnostic]:
     return out
 
 
-def builtin_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> list[Diagnostic]:
-    """What the measurement itself tells of a photo: strings found, paired, whole."""
-    if image.get("error"):
-        return [Diagnostic("measured", False, None, False, str(image["error"]))]
-    size = (int(image["width"]), int(image["height"]))
-    ns = n_strings(lines)
-    paired = len({ln.string for ln in lines if ln.string is not None})
-    unpaired = sum(ln.string is None for ln in lines)
-    out = [Diagnostic("strings", ns, ">= 2", ns >= 2,
-                      "" if ns >= 2 else "fewer than 2 strings: is the harp in the frame, "
-                      "in focus and back-lit?")]
-    if unpaired:
-        out.append(Diagnostic("unpaired edges", unpaired, 0, False,
-                              f"{unpaired} edges have no partner (of {paired} paired strings): "
-                              "a string may be too thin, out of focus, or a border is not a "
-                              "string"))
-    fr = [chord_fraction(ln, size) for ln in lines]
-    fr = [f for f in fr if np.isfinite(f)]
-    if fr:
-        short = sum(f < 0.5 for f in fr)
-        out.append(Diagnostic("line length / frame crossing", f"median {np.median(fr):.2f}",
-                              ">= 0.5", short == 0,
-                              "" if short == 0 else f"{short} lines cover less than half of "
-                              "their way across the frame: strings in pieces, the harp frame "
-                              "in view, or strings too short for the field of view"))
-    groups = orientation_groups([ln.angle_deg for ln in lines])
-    angles = ", ".join(f"{round(g, 1) % 180:.1f}\u00b0" for g, _ in groups)
-    out.append(Diagnostic("orientations in the photo", angles))
-    return out
-
-
 # -- the uncertainty of a correction -----------------------------------------------------------
 def uncertainty(model: Any, images: Sequence[ImageResult], size: tuple[int, int],
                 t: float) -> tuple[np.ndarray | None, str]:
