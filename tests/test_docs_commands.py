@@ -1,6 +1,10 @@
-"""The commands of the docs run as written: those whose inputs the repository ships (the bundled
-harp photo) or an earlier command of the same page writes are executed in order."""
+"""Every `calharp` command of the docs runs as written, in order, on the files the repository
+ships (the bundled harp photo) and those the page's earlier commands write (`calharp synth`
+photos, small to keep this test short); judge.md's chessboard step reads the shared data's
+chessboards (skipped without them). The `python benchmarks/...` lines of docs/benchmarks.md are
+not run: they take minutes."""
 
+import glob
 import shlex
 import shutil
 from pathlib import Path
@@ -11,6 +15,9 @@ from calharp.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 BUNDLED = ROOT / "src" / "calharp" / "data"
+# docs/cli.md is the generated reference: usage synopses, not commands
+PAGES = ["README.md", *sorted(f"docs/{p.name}" for p in (ROOT / "docs").glob("*.md")
+                              if p.name != "cli.md")]
 
 
 def _commands(page: Path) -> list[list[str]]:
@@ -20,32 +27,37 @@ def _commands(page: Path) -> list[list[str]]:
             inside = not inside
             continue
         if inside and line.startswith("calharp "):
-            out.append(shlex.split(line.split(" #")[0])[1:])
+            out.append(shlex.split(line, comments=True)[1:])
     return out
 
 
-def _inputs(argv: list[str]) -> list[str]:
-    """The arguments that name input files or folders (not outputs)."""
-    outs = {"-o", "--output", "--json", "--plot", "--csv"}
-    names = []
-    for k, a in enumerate(argv):
-        if a.startswith("-") or (k and argv[k - 1] in outs):
-            continue
-        if "." in Path(a).name or a.endswith("/"):
-            names.append(a)
-    return names
+def _shell(argv: list[str]) -> list[str]:
+    """Globs expanded as a shell would."""
+    out = []
+    for a in argv:
+        out += sorted(glob.glob(a)) or [a] if "*" in a else [a]
+    return out
 
 
-@pytest.mark.parametrize("page", ["judge.md"])
-def test_walkthrough_runs_on_the_bundled_harp(page, tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("page", [p for p in PAGES if _commands(ROOT / p)])
+def test_every_command_of_the_page_runs(page, tmp_path, monkeypatch, capsys):
+    from conftest import SHARED_DATA
+
     shutil.copy(BUNDLED / "harp_test.png", tmp_path / "harp_test.png")
+    boards = SHARED_DATA / "harp_pjlab_sensorscalibration" / "chessboards"
+    if boards.exists():
+        shutil.copytree(boards, tmp_path / "chessboards")
     monkeypatch.chdir(tmp_path)
-    ran = []
-    for argv in _commands(ROOT / "docs" / page):
-        if not all((tmp_path / f).exists() for f in _inputs(argv)):
-            continue  # an input the repository does not ship (the chessboards, pjlab.yml)
-        assert main(argv) == 0, " ".join(argv)
-        ran.append(argv[0])
+    skipped = []
+    for argv in _commands(ROOT / page):
+        if argv[0] == "chessboard" and not boards.exists():
+            skipped.append(argv)
+            continue
+        if skipped and any(s[s.index("-o") + 1] in argv for s in skipped if "-o" in s):
+            skipped.append(argv)  # reads what a skipped command would have written
+            continue
+        rc = main(_shell(argv))
+        assert rc == 0, f"{page}: calharp {shlex.join(argv)} exited {rc}"
     capsys.readouterr()
-    # the harp calibration of the walkthrough writes its model, and the exports of it run
-    assert "calibrate" in ran and (tmp_path / "harp.json").exists()
+    if skipped:
+        pytest.skip(f"{len(skipped)} commands need the shared chessboards")

@@ -192,3 +192,18 @@ def test_calibrate_help_names_the_candidates_scored():
     for n in names:
         assert n in text, n
     assert "rational" not in text  # the rational terms are not a candidate of --model auto
+
+
+def test_report_shows_the_ambiguity_and_the_uncertainty_modulo_a_homography(harp_photo,
+                                                                           tmp_path, capsys):
+    model, page = tmp_path / "m.json", tmp_path / "r.html"
+    assert main(["calibrate", str(harp_photo), "-o", str(model), "-q",
+                 "--allow-single-orientation"]) == 0
+    amb = json.loads(model.read_text())["fit"]["ambiguity"]
+    assert amb  # one orientation: other families predict the held-out strings alike
+    assert main(["report", str(harp_photo), "--model", str(model), "-o", str(page)]) == 0
+    capsys.readouterr()
+    html = page.read_text()
+    assert "<h3>Ambiguity</h3>" in html and "modulo a homography" in html
+    for a in amb:
+        assert a["name"] in html and f"{a['max_px']:.4f}"[:5] in html

@@ -631,6 +631,25 @@ def _verdict_html(per_photo: list[tuple[str, str, str | None, list[vd.Finding]]]
     return "".join(parts) + note
 
 
+def _ambiguity_html(rows: Any) -> str:
+    """The candidates the calibration could not tell from the model (``fit.ambiguity`` of the
+    model file), and how far their fields are from it modulo a homography."""
+    try:
+        body = "".join(
+            f"<tr><td>{esc(str(a['name']))}</td><td>{_f(a.get('held_out_mean_line_rms_px'))}"
+            f"</td><td>{_f(a['max_px'])}</td><td>{_f(a['rms_px'])}</td>"
+            f"<td>({a['at_px'][0]:.0f}, {a['at_px'][1]:.0f})</td></tr>" for a in rows or [])
+    except (KeyError, TypeError, IndexError, ValueError):
+        return ""
+    if not body:
+        return ""
+    return ('<div><h3>Ambiguity</h3><table><tr><th>candidate</th><th>predicted (px)</th>'
+            '<th>field difference max (px)</th><th>RMS (px)</th><th>where (x, y)</th></tr>'
+            f'{body}</table><p class="note">Candidates whose predicted error on held-out lines '
+            'was within the noise of the best, and how far their corrections are from this '
+            'one modulo a homography: what the photos cannot decide.</p></div>')
+
+
 def _model_section(model: Any, label: str | None, calibration: Any,
                    before: Sequence[ImageResult], after: dict[int, ImageResult],
                    set_idx: Sequence[int], size: tuple[int, int], params: dict[str, Any],
@@ -674,12 +693,14 @@ def _model_section(model: Any, label: str | None, calibration: Any,
         parts.append(
             f'<div><h3>Predicted uncertainty</h3>{fg.field_svg(gs, size, cmap=CMAP)}'
             f'{fg.colour_bar(gs["max_px"], CMAP, "cbu", "1-sigma (px)")}<p class="note">'
-            '1-sigma uncertainty of the corrected '
-            f'position over the frame, up to {_f(float(np.nanmax(sigma)))} px: {esc(note)}. '
+            '1-sigma uncertainty of the corrected position modulo a homography (what '
+            'straightness can see), a band for the whole frame at once, up to '
+            f'{_f(float(np.nanmax(sigma)))} px: {esc(note)}. '
             'Where it is large the lines do not pin the model down.</p></div></div>')
     else:
         parts.append(f'<div><h3>Predicted uncertainty</h3><p class="note">{esc(note)}</p>'
                      '</div></div>')
+    parts.append(_ambiguity_html(fit.get("ambiguity")))
     lines_b = [ln for k in set_idx for ln in before[k].lines]
     kinds = [("fit", "fitted photos"), ("held", "held-out photos")] if role else [("", "")]
     afters = [(r, lab, [ln for k in set_idx if k in after and role.get(k, "") == r
