@@ -20,7 +20,7 @@ from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
 from .quality import assess, photo_figures, unparallel_warning
-from .results import ImageResult, LineResult, MeasureResult, RefusedLine
+from .results import ImageResult, LineResult, MeasureResult, RefusedLine, flag_outliers
 from .straightness import separate_noise, smooth_points, smoothing_covariance, tls_fit
 from .strings import group_segments
 from .support import detect_segments
@@ -284,7 +284,8 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
                for ln in result.centres]
     both = string_angles(lines + centres)
     lines, centres = both[: len(lines)], both[len(lines):]
-    centres = split_strings(lines, centres, p)
+    centres = flag_outliers(split_strings(lines, centres, p))
+    lines = flag_outliers(lines)
     return ImageResult(path=result.path, width=result.width, height=result.height, lines=lines,
                        error=result.error, n_edge_points=result.n_edge_points,
                        n_segments=result.n_segments, centres=centres, refused=result.refused,
@@ -445,7 +446,9 @@ def measure_image(
     centres = _centres(photo, p, correct)
     both = string_angles(out + centres)
     out, centres = both[: len(out)], both[len(out):]
-    centres = split_strings(out, centres, p)
+    # outlier lines flagged among the photo's lines of their kind (calharp.outliers)
+    centres = flag_outliers(split_strings(out, centres, p))
+    out = flag_outliers(out)
     tm["straightness"] = time.perf_counter() - t1
     tm["total"] = time.perf_counter() - t0
     return ImageResult(path=img.path, width=img.width, height=img.height, lines=out,

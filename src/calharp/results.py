@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -122,6 +122,9 @@ class LineResult:
         the shape the lens leaves (:func:`calharp.straightness.separate_noise`, from the two
         edges' smoothed points); None for edges, and for a string whose edges share too few
         samples.
+    outlier : bool
+        Flagged as an outlier among its photo's lines of its kind (edges, or centre lines):
+        :mod:`calharp.outliers`, the rule calibrate drops lines by.
     """
 
     id: int
@@ -138,6 +141,7 @@ class LineResult:
     raw_points: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
     residuals_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     split: NoiseSplit | None = None
+    outlier: bool = False
 
     def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -151,6 +155,7 @@ class LineResult:
             "rms_raw_px": self.rms_raw_px,
             "max_px": self.max_px,
             "peak_to_peak_px": self.peak_to_peak_px,
+            "outlier": self.outlier,
             "points": np.round(self.points, 5).tolist(),
         }
         if self.polarity == 0:  # a string's centre line: its straightness, noise separated
@@ -208,6 +213,9 @@ class RefusedLine:
 class Summary:
     """Figures pooled over lines.
 
+    The figures are over all the lines (the headline, in every command); ``without_outliers``
+    holds the same figures over the lines not flagged as outliers (:mod:`calharp.outliers`).
+
     Attributes
     ----------
     n_lines : int
@@ -231,6 +239,10 @@ class Summary:
         Strings whose noise was separated.
     split_note : str or None
         Why the noise-separated figures are not available (None when they are).
+    n_outliers : int
+        How many of the lines are flagged as outliers.
+    without_outliers : Summary or None
+        The figures without them (None when there is none: the same as these).
     """
 
     n_lines: int
@@ -245,8 +257,15 @@ class Summary:
     shape_rms_err_px: float | None = None
     n_strings_split: int = 0
     split_note: str | None = NO_STRINGS
+    n_outliers: int = 0
+    without_outliers: Summary | None = None
 
-    def to_dict(self) -> dict[str, Any]:
+    @property
+    def clean(self) -> Summary:
+        """The figures without the outlier lines (these when there is none)."""
+        return self.without_outliers if self.without_outliers is not None else self
+
+    def figures(self) -> dict[str, Any]:
         return {
             "n_lines": self.n_lines,
             "n_points": self.n_points,
@@ -262,19 +281,11 @@ class Summary:
             "split_note": self.split_note,
         }
 
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.figures(), "n_outliers": self.n_outliers,
+                "without_outliers": self.clean.figures()}
 
-def summarize(lines: list[LineResult], strings: list[LineResult] | None = None) -> Summary:
-    """Pool the figures of several lines (possibly from several images).
-
-    Parameters
-    ----------
-    lines : list of LineResult
-        The lines whose classic figures are pooled.
-    strings : list of LineResult, optional
-        The string centre lines whose noise splits are pooled (:func:`pool_splits`); by
-        default the centre lines among ``lines``.
-    """
-    cen = [ln for ln in lines if ln.polarity == 0] if strings is None else strings
+def _pool(lines: list[LineResult], cen: list[LineResult]) -> Summary:
     split = pool_splits([ln.split for ln in cen])
     if not lines:
         return Summary(0, 0, None, None, None, None, **split)
@@ -289,6 +300,43 @@ def summarize(lines: list[LineResult], strings: list[LineResult] | None = None) 
         d_max_px=float(np.sqrt(np.mean([ln.peak_to_peak_px**2 for ln in lines]))),
         **split,
     )
+
+
+def summarize(lines: list[LineResult], strings: list[LineResult] | None = None) -> Summary:
+    """Pool the figures of several lines (possibly from several images), with and without
+    the lines flagged as outliers.
+
+    Parameters
+    ----------
+    lines : list of LineResult
+        The lines whose classic figures are pooled.
+    strings : list of LineResult, optional
+        The string centre lines whose noise splits are pooled (:func:`pool_splits`); by
+        default the centre lines among ``lines``.
+    """
+    cen = [ln for ln in lines if ln.polarity == 0] if strings is None else strings
+    full = _pool(lines, cen)
+    n_out = sum(bool(ln.outlier) for ln in lines)
+    if n_out == 0:
+        return full
+    return replace(full, n_outliers=n_out,
+                   without_outliers=_pool([ln for ln in lines if not ln.outlier],
+                                          [ln for ln in cen if not ln.outlier]))
+
+
+def flag_outliers(lines: list[LineResult]) -> list[LineResult]:
+    """The lines with ``outlier`` set by :func:`calharp.outliers.outlier_mask` on their RMS.
+
+    Parameters
+    ----------
+    lines : list of LineResult
+        The lines of one kind (edges, or centre lines) of one photo.
+    """
+    from .outliers import outlier_mask
+
+    bad = outlier_mask(np.array([ln.rms_px for ln in lines], dtype=np.float64))
+    return [ln if ln.outlier == bool(b) else replace(ln, outlier=bool(b))
+            for ln, b in zip(lines, bad, strict=True)]
 
 
 @dataclass(frozen=True)
@@ -370,16 +418,17 @@ class MeasureResult:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         cols = ["path", "line", "string", "polarity", "n_points", "length_px", "angle_deg",
-                "rms_px", "rms_raw_px", "max_px", "peak_to_peak_px", "error"]
+                "rms_px", "rms_raw_px", "max_px", "peak_to_peak_px", "outlier", "error"]
         w.writerow(cols)
         for im in self.images:
             if im.error is not None:
-                w.writerow([im.path, "", "", "", "", "", "", "", "", "", "", im.error])
+                w.writerow([im.path, "", "", "", "", "", "", "", "", "", "", "", im.error])
             for ln in im.lines:
                 w.writerow([im.path, ln.id, "" if ln.string is None else ln.string,
                             ln.polarity, ln.n_points, f"{ln.length_px:.2f}",
                             f"{ln.angle_deg:.3f}", f"{ln.rms_px:.6f}", f"{ln.rms_raw_px:.6f}",
-                            f"{ln.max_px:.6f}", f"{ln.peak_to_peak_px:.6f}", ""])
+                            f"{ln.max_px:.6f}", f"{ln.peak_to_peak_px:.6f}",
+                            int(ln.outlier), ""])
         return buf.getvalue()
 
 
@@ -391,7 +440,7 @@ def _arr(a: Any, cols: int) -> np.ndarray:
 def _line_record(ln: LineResult) -> dict[str, Any]:
     d = {k: getattr(ln, k) for k in ("id", "string", "polarity", "n_points", "length_px",
                                      "angle_deg", "rms_px", "rms_raw_px", "max_px",
-                                     "peak_to_peak_px")}
+                                     "peak_to_peak_px", "outlier")}
     d.update(points=ln.points.tolist(), raw_points=ln.raw_points.tolist(),
              residuals_px=ln.residuals_px.tolist())
     if ln.split is not None:
@@ -409,7 +458,8 @@ def _line_from(d: dict[str, Any]) -> LineResult:
         rms_px=float(d["rms_px"]), rms_raw_px=float(d["rms_raw_px"]), max_px=float(d["max_px"]),
         peak_to_peak_px=float(d["peak_to_peak_px"]), points=_arr(d["points"], 2),
         raw_points=_arr(d["raw_points"], 2), residuals_px=_arr(d["residuals_px"], 0),
-        split=NoiseSplit.from_dict(d["split"]) if d.get("split") else None)
+        split=NoiseSplit.from_dict(d["split"]) if d.get("split") else None,
+        outlier=bool(d.get("outlier", False)))
 
 
 def image_to_record(im: ImageResult) -> dict[str, Any]:

@@ -48,7 +48,12 @@ class Validation:
         return {"schema": SCHEMA_VALIDATE, "calharp_version": __version__, "model": self.model,
                 "lines": "edges",
                 "photos": [{"path": r.path, "before": r.before.summary.to_dict(),
-                            "after": r.after.summary.to_dict()} for r in self.rows],
+                            "after": r.after.summary.to_dict(),
+                            "outliers_after": [{"line": ln.id, "string": ln.string,
+                                                "rms_px": ln.rms_px}
+                                               for ln in r.after.lines if ln.outlier]}
+                           for r in self.rows],
+                "after": self.after.to_dict(),
                 "n_images": self.n_images, "n_failed": len(self.errors),
                 "errors": list(self.errors)}
 

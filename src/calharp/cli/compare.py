@@ -16,7 +16,9 @@ from .options import (
     fmt,
     load_model_arg,
     model_for_image,
+    outlier_notes,
     params_from_args,
+    without_outliers,
 )
 
 HELP = """Judge several distortion corrections on the same harp photos.
@@ -119,11 +121,13 @@ def run(a: argparse.Namespace) -> int:
         row = {"path": str(path), "width": r.width, "height": r.height,
                "uncorrected": r.summary.to_dict(),
                "uncorrected_centres": r.centre_summary.to_dict(), "models": {}, "centres": {}}
+        row["outliers"] = {"(uncorrected)": [ln.id for ln in r.lines if ln.outlier]}
         for k, m in enumerate(ms):
             after = remeasure(r, m, params)
             per_model[k].append(after)
             row["models"][labels[k]] = after.summary.to_dict()
             row["centres"][labels[k]] = after.centre_summary.to_dict()
+            row["outliers"][labels[k]] = [ln.id for ln in after.lines if ln.outlier]
         rows.append(row)
 
     w = max([len(lb) for lb in labels] + [13])
@@ -140,6 +144,12 @@ def run(a: argparse.Namespace) -> int:
         print(line("(uncorrected)", r.summary))
         for j in range(len(models)):
             print(line(labels[j], per_model[j][k].summary))
+        for lb, im in [("(uncorrected)", r)] + [(labels[j], per_model[j][k])
+                                                 for j in range(len(models))]:
+            for note in outlier_notes(im.lines):
+                print(f"  {lb}: {note}")
+            if (wo := without_outliers(im.summary)) is not None:
+                print(f"  {lb}: {wo}")
         if r.centres:
             print(f"  {len(r.centres)} string centre lines:")
             print(line("(uncorrected)", r.centre_summary))
@@ -155,6 +165,8 @@ def run(a: argparse.Namespace) -> int:
             pooled[labels[j]] = {**s.to_dict(), "n_images": len(paths),
                                  "n_failed": len(paths) - len(before)}
             print(line(labels[j], s))
+            if (wo := without_outliers(s)) is not None:
+                print(f"  {labels[j]}: {wo}")
 
     diffs = []
     if pairs:

@@ -19,7 +19,9 @@ from .options import (
     load_model_arg,
     measure_batch,
     model_for_image,
+    outlier_notes,
     params_from_args,
+    without_outliers,
 )
 
 HELP = """Measure the straightness of the string edges in calibration-harp photos.
@@ -95,16 +97,25 @@ def print_table(result, file=None) -> None:
             s = "-" if ln.string is None else str(ln.string)
             print(f"{ln.id:>4} {s:>4} {ln.polarity:>+3d} {ln.n_points:>6} {ln.length_px:>8.1f} "
                   f"{ln.angle_deg:>7.2f} {ln.rms_px:>8.4f} {ln.rms_raw_px:>8.4f} "
-                  f"{ln.max_px:>8.4f} {ln.peak_to_peak_px:>8.4f}", file=file)
+                  f"{ln.max_px:>8.4f} {ln.peak_to_peak_px:>8.4f}"
+                  + ("  outlier" if ln.outlier else ""), file=file)
         s = im.summary
         print(f"  image: pooled RMS {fmt(s.rms_px)} px, max {fmt(s.max_px)} px, "
               f"mean line RMS {fmt(s.mean_line_rms_px)} px, d_max {fmt(s.d_max_px)} px",
               file=file)
+        for note in outlier_notes(im.lines):
+            print(f"  {note}", file=file)
+        if (wo := without_outliers(s)) is not None:
+            print(f"  image {wo}", file=file)
         if im.centres:
             c = im.centre_summary
             print(f"  {c.n_lines} string centre lines: pooled RMS {fmt(c.rms_px)} px, "
                   f"mean line RMS {fmt(c.mean_line_rms_px)} px, d_max {fmt(c.d_max_px)} px",
                   file=file)
+            for note in outlier_notes(im.centres, "centre line"):
+                print(f"  {note}", file=file)
+            if (wo := without_outliers(c)) is not None:
+                print(f"  centre lines {wo}", file=file)
         q = getattr(im, "quality", None)
         if q is not None:
             print(f"  photo: {q.snr_text()}, {blur_text(q.edge_blur_px)}, "
@@ -121,6 +132,8 @@ def print_table(result, file=None) -> None:
           f"{s.n_lines} lines, pooled RMS {fmt(s.rms_px)} px, "
           f"max {fmt(s.max_px)} px, mean line RMS {fmt(s.mean_line_rms_px)} px, "
           f"d_max {fmt(s.d_max_px)} px", file=file)
+    if (wo := without_outliers(s)) is not None:
+        print(f"all {wo}", file=file)
 
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -320,13 +320,70 @@ def harp_doubts(result: Any) -> list[str]:
     if len(paired) < 2:
         out.append(f"{result.path}: only {len(paired)} string(s) with both edges found among "
                    f"{len(result.lines)} lines; is this a harp photo? the figures describe "
-                   "these lines, not the lens")
+                   f"these lines, not the lens; {pairing_advice(result)}")
     longest = max(ln.length_px for ln in result.lines)
     side = min(result.width or 0, result.height or 0)
     if side and longest < 0.5 * side:
         out.append(f"{result.path}: the longest line is {longest:.0f} px, under half the "
                    f"frame's {side} px; harp strings cross most of the frame")
     return out
+
+
+def pairing_advice(result: Any) -> str:
+    """What to try when a photo's edges do not pair into strings (one clause)."""
+    import math
+
+    other = "bright" if result.string_polarity != "bright" else "dark"
+    w, h = result.width or 0, result.height or 0
+    wmax = max(20.0, 0.03 * math.hypot(w, h))
+    tips = [f"--strings {other} if the strings are {other}er than the sheet",
+            f"--max-string-width PX if they are wider than {wmax:.0f} px"]
+    kinds = [r.kind for r in getattr(result, "refused", [])]
+    if "unparallel" in kinds:
+        tips.append("--pairs keep to measure each edge of the strings whose edges are not "
+                    "parallel on its own")
+    if "step" in kinds:
+        tips.append("--keep-steps if the refused step edges are strings' edges")
+    return "try " + ", or ".join(tips)
+
+
+def outlier_notes(lines: Sequence[Any], what: str = "line") -> list[str]:
+    """One line per outlier among a photo's lines: which, its RMS, and the limit it crossed.
+
+    The limit is :func:`calharp.outliers.line_outlier_limit` of the lines given (those of one
+    photo, of one kind), the rule calibrate drops lines by.
+    """
+    import numpy as np
+
+    from ..outliers import LINE_OUTLIER_MIN_PX, LINE_OUTLIER_SIGMA, line_outlier_limit, mad_sigma
+
+    bad = [ln for ln in lines if getattr(ln, "outlier", False)]
+    if not bad:
+        return []
+    rms = np.array([ln.rms_px for ln in lines])
+    limit = line_outlier_limit(rms)
+    med = float(np.median(rms))
+    rule = ("the rule's floor" if limit == LINE_OUTLIER_MIN_PX else
+            "twice the photo's median" if limit == 2.0 * med else
+            f"the photo's median + {LINE_OUTLIER_SIGMA:g} robust sigmas (MAD: "
+            f"{mad_sigma(rms):.4f} px)")
+    out = []
+    for ln in bad:
+        s = "" if ln.string is None else f" (string {ln.string})"
+        out.append(f"outlier {what} {ln.id}{s}: RMS {ln.rms_px:.4f} px > {limit:.4f} px, "
+                   f"{rule}; flagged, kept in the headline figures")
+    return out
+
+
+def without_outliers(summary: Any) -> str | None:
+    """The figures without the flagged lines, in words (None when none is flagged)."""
+    if not getattr(summary, "n_outliers", 0):
+        return None
+    c = summary.clean
+    n = summary.n_outliers
+    return (f"without the {n} outlier line{'s' if n != 1 else ''}: pooled RMS {fmt(c.rms_px)} "
+            f"px, max {fmt(c.max_px)} px, mean line RMS {fmt(c.mean_line_rms_px)} px, d_max "
+            f"{fmt(c.d_max_px)} px ({c.n_lines} lines)")
 
 
 def warn(name: str, message: str) -> None:

@@ -20,7 +20,9 @@ from .options import (
     fmt,
     harp_doubts,
     load_model_arg,
+    outlier_notes,
     params_from_args,
+    without_outliers,
 )
 
 HELP = """Straightness of photos corrected by a model, before and after.
@@ -115,6 +117,14 @@ def run(a: argparse.Namespace) -> int:
             print(f"{Path(row.path).name:<32} {b.n_lines:>5} {fmt8(b.rms_px):>10} "
                   f"{fmt8(s.rms_px):>9} {fmt8(b.mean_line_rms_px):>17} "
                   f"{fmt8(s.mean_line_rms_px):>9} {fmt8(s.d_max_px):>11}")
+            for note in outlier_notes(row.after.lines):
+                print(f"  after: {note}")
+            if (wo := without_outliers(s)) is not None:
+                print(f"  after, {wo}")
         print(f"({len(val.rows)} of {val.n_images} photos validated; figures over the string "
               "edges)")
+        if val.rows and (wo := without_outliers(val.after)) is not None:
+            a_ = val.after
+            print(f"all after: pooled RMS {fmt8(a_.rms_px)} px, mean line RMS "
+                  f"{fmt8(a_.mean_line_rms_px)} px, d_max {fmt8(a_.d_max_px)} px; {wo}")
     return EXIT_FAILED if val.errors else EXIT_OK

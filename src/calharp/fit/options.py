@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from ..models import DistortionModel, PolyModel
+from ..outliers import LINE_OUTLIER_MIN_PX, LINE_OUTLIER_SIGMA
 
 __all__ = ["HOMOGRAPHY_NOTE", "OPENCV_TERMS", "FitOptions", "needed_orientations"]
 
@@ -68,7 +69,8 @@ class FitOptions:
         sigma being the MAD-based spread of all residuals.
     line_outlier_sigma, line_outlier_min_px : float
         A line is an outlier when its robust RMS (1.4826 x median |residual|) exceeds
-        ``max(median + line_outlier_sigma * MAD-sigma, 2 * median, line_outlier_min_px)``.
+        ``max(median + line_outlier_sigma * MAD-sigma, 2 * median, line_outlier_min_px)``:
+        the rule by which every command flags outlier lines (:mod:`calharp.outliers`).
     min_points : int
         Lines with fewer kept points are dropped.
     max_rounds : int
@@ -102,8 +104,8 @@ class FitOptions:
     robust: bool = True
     outlier_sigma: float = 4.0
     outlier_min_px: float = 0.5
-    line_outlier_sigma: float = 6.0
-    line_outlier_min_px: float = 0.1
+    line_outlier_sigma: float = LINE_OUTLIER_SIGMA
+    line_outlier_min_px: float = LINE_OUTLIER_MIN_PX
     min_points: int = 10
     max_rounds: int = 10
     allow_single_orientation: bool = False

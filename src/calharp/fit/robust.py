@@ -8,18 +8,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..models import DistortionModel
+from ..outliers import line_outlier_limit, mad_sigma
 from ._lsq import Packed
 from .lines import LineObs
 from .options import FitOptions
 from .stages import residuals
 
 __all__ = ["Rejection", "mad_sigma", "reject_outliers", "robust_line_rms"]
-
-
-def mad_sigma(x: np.ndarray) -> float:
-    """1.4826 x the median absolute deviation: a robust standard deviation."""
-    med = np.median(x)
-    return float(1.4826 * np.median(np.abs(x - med)))
 
 
 def _group_median(values: np.ndarray, pk: Packed, keep: np.ndarray | None = None) -> np.ndarray:
@@ -90,9 +85,9 @@ def reject_outliers(model: DistortionModel, obs: Sequence[LineObs], rej: Rejecti
     for _ in range(options.max_rounds if options.robust else 0):
         r = residuals(model, pk)
         lr = robust_line_rms(model.undistort(pk.points), pk)
-        med = float(np.median(lr))
-        thr_line = max(med + options.line_outlier_sigma * mad_sigma(lr), 2 * med,
-                       options.line_outlier_min_px)
+        # the rule every command flags outlier lines by (calharp.outliers)
+        thr_line = line_outlier_limit(lr, sigma=options.line_outlier_sigma,
+                                      min_px=options.line_outlier_min_px)
         thr_round = max(thr_line, 0.5 * float(lr.max()))
         bad_lines = [int(pk.line_idx[k]) for k in np.flatnonzero(lr > thr_round)]
         if not (lr > thr_line).any():
