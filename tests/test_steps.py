@@ -6,6 +6,7 @@ warnings, and kept in the result (and its JSON) as refused with the reason.
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -125,3 +126,16 @@ def test_synth_cli_draws_the_steps(tmp_path, capsys):
     assert img[60, 200] > 190 or img[60, 150] > 190  # the sheet
     assert main(["synth", str(out), "--shadow", "1,2"]) == 2
     assert "OFFSET,WIDTH,DEPTH" in capsys.readouterr().err
+
+
+def test_report_counts_strings_not_lines(stepped, tmp_path):
+    # the steps kept as unpaired lines: lines are 22 + 4, strings stay 11
+    from calharp.cli import main
+
+    p = tmp_path / "steps.png"
+    cv2.imwrite(str(p), stepped.image)
+    html = tmp_path / "r.html"
+    assert main(["report", str(p), "-o", str(html), "--keep-steps", "--pairs", "keep"]) == 0
+    page = html.read_text()
+    assert "26 lines of 11 strings" in page
+    assert "11 strings, 26 lines" in page

@@ -121,6 +121,26 @@ class Calibration:
         field difference to the chosen model modulo a homography (`CandidateScore.difference`)."""
         return [c for c in self.candidates if c.difference is not None]
 
+    @property
+    def counts(self) -> dict[str, Any]:
+        """What the measured photos hold, counted as every command counts
+        (:mod:`calharp.counts`): strings (paired edges), lines (edges), centre lines, the
+        orientations of the strings (each held by more than one string), and what the fit
+        used (``fitted``: "centres", "edges", or "centres and edges" where some photo had no
+        paired string)."""
+        from .counts import n_strings, orientations, string_angles_of
+
+        ok = [r for r in self.results if r is not None]
+        kinds = {lab.rsplit(" ", 2)[-2] for lab in self.labels}
+        fitted = ("centres" if kinds == {"string"} else "edges" if kinds == {"line"}
+                  else "centres and edges")
+        groups = orientations([a for r in ok for a in string_angles_of(r)])
+        return {"strings": sum(n_strings(r.lines) for r in ok),
+                "lines": sum(len(r.lines) for r in ok),
+                "centres": sum(len(r.centres) for r in ok),
+                "orientations": [{"angle_deg": g, "strings": n} for g, n in groups],
+                "n_orientations": len(groups), "fitted": fitted}
+
     def closest(self) -> Any:
         """The candidate fitted to all lines whose uncertainty came lowest (None: none)."""
         fitted = [c for c in self.candidates if np.isfinite(c.field_sigma_max_px)]
@@ -149,6 +169,7 @@ class Calibration:
                            **c.difference} for c in self.ambiguity],
             "n_fits": self.n_fits,
             "photos": [p.to_dict() for p in self.photos], "errors": self.errors,
+            "counts": self.counts,
             "fit": {"n_lines": f.n_lines, "n_points": f.n_points,
                     "rms_before_px": f.rms_before_px, "rms_after_px": f.rms_after_px,
                     "mean_line_rms_after_px": f.mean_line_rms_after_px,
@@ -331,7 +352,7 @@ def calibrate(
                 n_fits += cv.n_fits
         else:
             fit, model_chosen_by, n_fits = _fit_without_validation(obs, size, base, model,
-                                                                   degree)
+                                                                   degree, ok)
             if model in ("auto", "poly") and degree == "auto" and fit.model.type_name == "poly":
                 degree_chosen_by = "bic"
     except ValueError as exc:
@@ -366,21 +387,23 @@ def calibrate(
 
 
 def _fit_without_validation(obs: list[Any], size: tuple[int, int], base: Any, model: str,
-                            degree: int | str) -> tuple[Any, str, int]:
+                            degree: int | str, results: Sequence[ImageResult] = ()
+                            ) -> tuple[Any, str, int]:
     """Without validation: the family asked for; for "auto", the polynomial of BIC degree where
     the lines hold 4 orientations and its predicted uncertainty stays below
     ``max_field_sigma_px``, else the radial model with tangential terms (whose structure the
     lines can pin down)."""
     import warnings
 
+    from .counts import orientations, string_angles_of
     from .fit import fit_model
-    from .fit.lines import orientation_groups, orientations_deg
 
     family = "poly" if model == "auto" else model
     opts = replace(base, model=family, degree=degree if family == "poly" else base.degree)
     if model != "auto":
         return fit_model(obs, opts, image_size=size), "given", 1
-    n_groups = len(orientation_groups(orientations_deg(obs)))
+    # the strings' orientations, counted as every command counts them (calharp.counts)
+    n_groups = len(orientations([a for r in results for a in string_angles_of(r)]))
     if n_groups < 4:
         # fewer than 4 orientations cannot constrain a polynomial: not even tried
         ropts = replace(base, model="radial", tangential=True)

@@ -204,6 +204,13 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
     amb = ambiguity_text(cal)
     if amb:
         print(amb)
+    c = cal.counts
+    if what == "centres" and c["fitted"] != "centres":
+        what = f"lines ({c['fitted']}: a photo without paired strings gives its edges)"
+    print(f"photos hold {c['strings']} strings ({c['lines']} edges, {c['centres']} centre "
+          f"lines) in {c['n_orientations']} orientation(s) of 2 or more strings: "
+          + (", ".join(f"{o['angle_deg']:.0f} deg ({o['strings']})" for o in c["orientations"])
+             or "none"), file=sys.stderr)
     print(f"fit: {cal.model.type_name}{degree}, {fit.n_lines} {what}, {fit.n_points} points, "
           f"RMS {fit.rms_before_px:.4f} -> {fit.rms_after_px:.4f} px; dropped "
           f"{len(fit.dropped_lines)} lines and {sum(fit.dropped_points.values())} points; "
@@ -236,7 +243,7 @@ def photo_advice(cal: Any) -> str:
 
     from ..calibration import sigma_peak_px
 
-    have = [float(g) % 180.0 for g in cal.fit.orientations_deg]
+    have = [float(o["angle_deg"]) % 180.0 for o in cal.counts["orientations"]]
     missing = [t for t in (0, 45, 90, 135)
                if all(min(abs(t - g), 180.0 - abs(t - g)) > 22.5 for g in have)]
     parts = []

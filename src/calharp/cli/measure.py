@@ -39,6 +39,12 @@ results. With --json each photo's result is appended to a journal as soon as it 
 (JSON.journal.jsonl, removed once the JSON is written), so an interrupted batch keeps its work
 and --resume continues it. Progress is shown on stderr for runs longer than 2 s (not with -q).
 
+Outlier lines, far outside their photo's others (RMS above max(median + 6 MAD-sigma, 2 x the
+median, 0.1 px), the rule calibrate drops lines by), are flagged: the pooled figures are given
+over all lines (the headline, as in validate, compare and report) and without them. Edges that
+are steps (their two far sides differ: a frame, a shadow, the sheet's border) are refused as
+lines and named once in the photo's warnings (--keep-steps measures them).
+
 With --model, the edge points are corrected by a distortion model before smoothing: the figures
 are then the residual straightness of the correction, with no image resampling. The model is a
 calharp.model/1 JSON (calharp calibrate), or any tool's calibration, recognised by its content:

@@ -135,6 +135,29 @@ def _summary_row(s: Summary) -> list[float | None]:
     return [s.rms_px, s.mean_line_rms_px, s.d_max_px, s.max_px]
 
 
+def _n_out(s: Summary) -> str:
+    return f"{s.n_outliers} outlier line{'s' * (s.n_outliers != 1)}"
+
+
+def _outliers_html(lines: Sequence[Any], after: Sequence[Any] | None) -> str:
+    """The outlier lines of a photo (as measured, and corrected), named: the rule of
+    :mod:`calharp.outliers`, the headline figures keep them."""
+    parts = []
+    for lab, lns in (("as measured", lines), ("corrected by the model", after)):
+        bad = [ln for ln in lns or [] if ln.outlier]
+        if bad:
+            names = ", ".join(f"line {ln.id}" + (f" (string {ln.string})"
+                                                  if ln.string is not None else "")
+                              + f": RMS {ln.rms_px:.4f} px" for ln in bad)
+            parts.append(f"{lab}: {names}")
+    if not parts:
+        return ""
+    return ('<p class="note bad">Outlier lines, far outside their photo\'s others (median + 6 '
+            'MAD-sigma, at least twice the median and 0.1 px; the rule calibrate drops lines '
+            'by): ' + esc("; ".join(parts)) + '. The figures above count them; the rows '
+            '"without" leave them out.</p>')
+
+
 def _calib_rows(calibration: Any) -> tuple[dict[str, dict[str, Any]], dict[str, Any] | None]:
     if calibration is None:
         return {}, None
@@ -232,7 +255,8 @@ def build_report(
     set_idx = [k for k in ok_idx if size and (images_d[k]["width"], images_d[k]["height"]) == size]
     all_lines = [ln for k in ok_idx for ln in before[k].lines]
     # orientations and coverage over the photos of one camera frame (the most common size)
-    groups = an.orientation_groups([ln.angle_deg for k in set_idx for ln in before[k].lines])
+    # (an orientation needs more than one string: calharp.counts, as calibrate counts them)
+    groups = an.string_orientations([before[k] for k in set_idx])
     cov = an.coverage([before[k] for k in set_idx], size, groups) if size else None
     cal_rows, cal_d = _calib_rows(calibration)
     counter = iter(range(10**9))
@@ -317,9 +341,15 @@ def build_report(
         cal_html = ""
         row = cal_rows.get(str(im.get("path"))) or cal_rows.get(name)
         fig_rows: list[tuple[Any, ...]] = [("as measured", _summary_row(s))]
+        if s.n_outliers:
+            fig_rows.append((f"as measured, without the {_n_out(s)}", _summary_row(s.clean)))
         if aft is not None:
-            fig_rows.append(("corrected by the model", _summary_row(aft.summary),
-                             role.get(k, "")))
+            sa_k = aft.summary
+            fig_rows.append(("corrected by the model", _summary_row(sa_k), role.get(k, "")))
+            if sa_k.n_outliers:
+                fig_rows.append((f"corrected, without the {_n_out(sa_k)}",
+                                 _summary_row(sa_k.clean), role.get(k, "")))
+        out_html = _outliers_html(res.lines, aft.lines if aft is not None else None)
         if res.centres:
             fig_rows.append(("string centre lines", _summary_row(summarize(res.centres))))
         if row:
@@ -339,7 +369,8 @@ def build_report(
             f'lines</small></h3><div class="pgrid"><div><figure>'
             f'{fg.photo_svg(shown, w, h, uri, pal, caption=svg_title)}'
             f'<figcaption>{esc(cap)}. Colour: line RMS (px) {pal.bar(f"cb{next(counter)}")}'
-            f'</figcaption></figure>{photo_note}{figures_table(fig_rows, "px")}{cal_html}</div>'
+            f'</figcaption></figure>{photo_note}{figures_table(fig_rows, "px")}{out_html}'
+            f'{cal_html}</div>'
             f'<div><h4 id="{anchor}-diag">Diagnostics</h4>{diag_table(pd.rows)}'
             + (diag_table(pd.string_rows, (f"per string ({pd.n_strings})", "median (range)"))
                if pd.string_rows else "") + '</div></div>'
@@ -428,6 +459,8 @@ def build_report(
     rows: list[tuple[Any, ...]] = [
         ("as measured" + (f" (through {corrected_by})" if corrected_by else ""),
          [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px")])]
+    if s_all.n_outliers:
+        rows.append((f"as measured, without the {_n_out(s_all)}", _summary_row(s_all.clean)))
     if after:
         groups_after = ([("fit", "fitted photos"), ("held", "held-out photos")] if role
                         else [("", "")])
@@ -440,10 +473,15 @@ def build_report(
                 cards.append(card(f"{lab}, corrected", _f(sa.mean_line_rms_px, " px"),
                                   f"mean line RMS, {len(ks)} photo{'s' * (len(ks) > 1)}", r))
                 rows.append((f"corrected by the model: {lab} ({len(ks)})", _summary_row(sa), r))
+                if sa.n_outliers:
+                    rows.append((f"corrected: {lab}, without the {_n_out(sa)}",
+                                 _summary_row(sa.clean), r))
             else:
                 cards.append(card("after correction", _f(sa.mean_line_rms_px, " px"),
                                   "mean line RMS"))
                 rows.append(("corrected by the model", _summary_row(sa)))
+                if sa.n_outliers:
+                    rows.append((f"corrected, without the {_n_out(sa)}", _summary_row(sa.clean)))
     if cal_d and cal_d.get("photos"):
         ph = cal_d["photos"]
         split = _split(cal_d)
@@ -518,10 +556,11 @@ def _mean(vals: Sequence[float | None]) -> float | None:
 
 def _group_photos(groups: Sequence[tuple[float, int]], before: Sequence[ImageResult],
                   ok_idx: Sequence[int]) -> list[tuple[float, int, int]]:
-    photos = [set() for _ in groups]
-    for k in ok_idx:
+    photos: list[set[int]] = [set() for _ in groups]
+    for k in ok_idx if groups else []:
         for ln in before[k].lines:
-            photos[an.group_of(ln.angle_deg, groups)].add(k)
+            if ln.string is not None:
+                photos[an.group_of(ln.angle_deg, groups)].add(k)
     return [(g, n, len(p)) for (g, n), p in zip(groups, photos, strict=True)]
 
 

@@ -50,15 +50,21 @@ def line_from_dict(d: dict[str, Any]) -> LineResult:
         length_px=_num(d.get("length_px")), angle_deg=_num(d.get("angle_deg")),
         rms_px=_num(d.get("rms_px")), rms_raw_px=_num(d.get("rms_raw_px")),
         max_px=_num(d.get("max_px")), peak_to_peak_px=_num(d.get("peak_to_peak_px")),
-        points=pts, raw_points=raw, residuals_px=res)
+        points=pts, raw_points=raw, residuals_px=res, outlier=bool(d.get("outlier", False)))
 
 
 def image_from_dict(d: dict[str, Any]) -> ImageResult:
-    """An :class:`ImageResult` from its JSON form (see :func:`line_from_dict`)."""
+    """An :class:`ImageResult` from its JSON form (see :func:`line_from_dict`); outlier lines
+    flagged by :func:`calharp.results.flag_outliers` where the JSON does not say."""
+    from ..results import flag_outliers
+
+    def lines(key: str) -> list[LineResult]:
+        raw = d.get(key) or []
+        out = [line_from_dict(x) for x in raw]
+        return out if all("outlier" in x for x in raw) else flag_outliers(out)
+
     return ImageResult(path=d.get("path"), width=d.get("width"), height=d.get("height"),
-                       lines=[line_from_dict(x) for x in d.get("lines") or []],
-                       error=d.get("error"),
-                       centres=[line_from_dict(x) for x in d.get("centres") or []])
+                       lines=lines("lines"), error=d.get("error"), centres=lines("centres"))
 
 
 def has_raw_points(images: Iterable[dict[str, Any]]) -> bool:
@@ -74,8 +80,19 @@ def string_key(ln: LineResult) -> tuple[str, int]:
 
 
 def n_strings(lines: Sequence[LineResult]) -> int:
-    """Number of strings (paired edges count once, unpaired lines once each)."""
-    return len({string_key(ln) for ln in lines})
+    """Number of strings: pairs of edges (:func:`calharp.counts.n_strings`; an unpaired line
+    is no string)."""
+    from ..counts import n_strings as count
+
+    return count(lines)
+
+
+def string_orientations(images: Sequence[ImageResult]) -> list[tuple[float, int]]:
+    """The orientations of the photos' strings, (direction, number of strings) each:
+    :func:`calharp.counts.orientations` (an orientation needs more than one string)."""
+    from ..counts import orientations, string_angles_of
+
+    return orientations([a for im in images for a in string_angles_of(im)])
 
 
 def orientation_groups(angles_deg: Sequence[float], gap_deg: float = 10.0

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..results import LineResult
+from ..results import ImageResult, LineResult
 from . import analysis as an
 from .analysis import Diagnostic
 
@@ -369,7 +369,8 @@ def _measurement(image: dict[str, Any], lines: Sequence[LineResult]) -> PhotoDia
             out.findings.append(Finding(
                 "short", f"{_n(short, 'line')} crossing less than half the frame (shortest "
                 f"{min(fr):.2f})", KINDS["short"][1], (), -min(fr), f"{min(fr):.2f}"))
-    groups = an.orientation_groups([ln.angle_deg for ln in lines])
+    groups = an.string_orientations([ImageResult(path=None, width=None, height=None,
+                                                 lines=list(lines))])
     out.rows.append(Diagnostic("orientation of the strings",
                                ", ".join(f"{round(g, 1) % 180:.1f}\u00b0" for g, _ in groups),
                                meaning="angle of the lines from the x axis, modulo 180 degrees"))
