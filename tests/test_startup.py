@@ -115,3 +115,28 @@ def test_gradient_norms_do_not_depend_on_where_memory_falls(shape):
         junk = np.empty(int(rng.integers(1, 4096)), dtype=np.uint8)  # moves the next allocation
         assert np.array_equal(_gradient(blurred)[2], first), k
         del junk
+
+
+def test_the_plot_reads_a_jpeg_reduced_to_its_picture(tmp_path):
+    import cv2
+
+    from calharp.io import read_image
+    from calharp.plot import display_scale, shown_plane
+
+    rng = np.random.default_rng(2)
+    h, w = 1200, 4000
+    photo = np.clip(120 + np.linspace(0, 80, w)[None, :] + rng.normal(0, 2, (h, w)), 0, 255)
+    rgb = np.stack([photo, photo * 0.9, photo * 0.8], axis=2).astype(np.uint8)
+    jpg, png = tmp_path / "p.jpg", tmp_path / "p.png"
+    cv2.imwrite(str(jpg), rgb, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    cv2.imwrite(str(png), rgb[:300, :1000])
+    # shown at 2000 px: decoded at half size; at 800 px: a quarter (never below the picture)
+    for max_size, k in ((2000, 2), (800, 4), (4000, 1)):
+        plane = shown_plane(jpg, w, h, max_size=max_size)
+        assert plane.shape == (h // k, w // k)
+        assert max(plane.shape) >= max(w, h) * display_scale(w, h, max_size, 640)
+        full = cv2.resize(read_image(jpg).gray, (w // k, h // k), interpolation=cv2.INTER_AREA)
+        assert np.abs(plane.astype(float) - full).mean() < 3.0  # luma against luminance
+    g = shown_plane(jpg, w, h, channel="g")
+    assert g.shape == (h // 2, w // 2) and abs(float(g.mean()) - 0.9 * photo.mean()) < 2
+    assert np.array_equal(shown_plane(png, 1000, 300), read_image(png).gray)

@@ -79,7 +79,10 @@ def new_figure(width_px: float, height_px: float) -> Figure:
 
 def _save(fig: Figure, path: str | os.PathLike) -> Path:
     dest = Path(path)
-    write_atomic(dest, lambda tmp: fig.savefig(tmp, dpi=DPI))
+    # zlib's fastest level: a third of the time of the default 6 on a photo's picture (0.3 s
+    # for a 2000 px one), files about 30% larger
+    kw = {"pil_kwargs": {"compress_level": 1}} if dest.suffix.lower() == ".png" else {}
+    write_atomic(dest, lambda tmp: fig.savefig(tmp, dpi=DPI, **kw))
     return dest
 
 
@@ -201,6 +204,60 @@ def lines_png_size(
     return dw + _ML + _MR, dh + _MT + _MB
 
 
+def shown_plane(path: str | os.PathLike, width: int, height: int, *, max_size: int = 2000,
+                min_size: int = 640, channel: str | None = None,
+                max_pixels: int | None = None) -> np.ndarray:
+    """The photo's gray plane for :func:`plot_lines`, read no larger than it is shown.
+
+    A JPEG shown at half its size or less is decoded reduced by 2, 4 or 8 (libjpeg's scaled
+    decoding: a 10 Mpx photo in a tenth of the time of its full decoding and luminance); its
+    plane is then the JPEG's own luma (or the channel asked for), which only the dimmed
+    background shows. Other photos are read whole (:func:`calharp.io.read_image`).
+
+    Parameters
+    ----------
+    path : path-like
+        A photo already measured (width x height).
+    width, height : int
+        Its frame in pixels.
+    max_size, min_size : int
+        As :func:`plot_lines`.
+    channel : {None, 'luminance', 'r', 'g', 'b'}, optional
+    max_pixels : int, optional
+        As :func:`calharp.io.read_image`.
+
+    Returns
+    -------
+    ndarray of shape (M, N)
+        A plane of the frame, possibly reduced.
+    """
+    from .io import DEFAULT_MAX_PIXELS, read_image
+
+    p = Path(path)
+    shown = max(width, height) * display_scale(width, height, max_size, min_size)
+    k = 1
+    while k < 8 and max(width, height) / (2 * k) >= shown:
+        k *= 2
+    if k > 1 and p.suffix.lower() in (".jpg", ".jpeg"):
+        import cv2
+
+        colour = channel in ("r", "g", "b")
+        flag = {(2, False): cv2.IMREAD_REDUCED_GRAYSCALE_2,
+                (4, False): cv2.IMREAD_REDUCED_GRAYSCALE_4,
+                (8, False): cv2.IMREAD_REDUCED_GRAYSCALE_8,
+                (2, True): cv2.IMREAD_REDUCED_COLOR_2, (4, True): cv2.IMREAD_REDUCED_COLOR_4,
+                (8, True): cv2.IMREAD_REDUCED_COLOR_8}[(k, colour)]
+        try:
+            buf = np.frombuffer(p.read_bytes(), dtype=np.uint8)
+            arr = cv2.imdecode(buf, flag | cv2.IMREAD_IGNORE_ORIENTATION)
+        except (OSError, cv2.error):
+            arr = None
+        if arr is not None and arr.size:
+            return arr[..., "bgr".index(channel)] if colour and arr.ndim == 3 else arr
+    return read_image(p, channel=channel,
+                      max_pixels=DEFAULT_MAX_PIXELS if max_pixels is None else max_pixels).gray
+
+
 def dimmed(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
     """The photo as a light, low-contrast float image of dh x dw pixels in [0, 1]."""
     import cv2
@@ -218,6 +275,34 @@ def dimmed(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
     lo, hi = np.percentile(fin[:: max(1, fin.size // 200_000)], [0.5, 99.5])
     v = np.clip((g - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
     return np.nan_to_num(0.5 + 0.42 * v, nan=0.8).astype(np.float32)
+
+
+class _Pixels:
+    """A gray image in [0, 1] drawn unresampled with its bottom-left corner at output pixel
+    (x0, y0), below everything else (built on first use: matplotlib is imported lazily)."""
+
+    def __new__(cls, gray01: np.ndarray, x0: int, y0: int) -> Any:
+        from matplotlib.artist import Artist
+
+        class Pixels(Artist):
+            zorder = -1
+
+            def __init__(self) -> None:
+                super().__init__()
+                # Agg's first row is the bottom one
+                g = np.clip(np.round(np.asarray(gray01, dtype=np.float32)[::-1] * 255.0), 0,
+                            255)
+                rgba = np.empty(g.shape + (4,), dtype=np.uint8)
+                rgba[..., :3] = g.astype(np.uint8)[..., None]
+                rgba[..., 3] = 255
+                self.rgba, self.x0, self.y0 = rgba, x0, y0
+
+            def draw(self, renderer: Any) -> None:
+                gc = renderer.new_gc()
+                renderer.draw_image(gc, self.x0, self.y0, self.rgba)
+                gc.restore()
+
+        return Pixels()
 
 
 # -- the lines over the photo -------------------------------------------------------------------
@@ -273,8 +358,9 @@ def plot_lines(
     extent = (-0.5, width - 0.5, height - 0.5, -0.5)
     bg = (dimmed(gray_image, dw, dh) if gray_image is not None
           else np.full((dh, dw), 0.85, dtype=np.float32))
-    ax.imshow(bg, cmap="gray", vmin=0.0, vmax=1.0, extent=extent, interpolation="nearest",
-              aspect="auto", resample=False)
+    # the photo's pixels are the axes' pixels: blitted as they are (imshow would resample and
+    # colour-map them, 0.3 s at 2000 px)
+    fig.add_artist(_Pixels(bg, _ML, _MB))
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
     ax.set_axis_off()

@@ -201,23 +201,25 @@ def _plotter(a: argparse.Namespace, model):
     """Draw one photo's pictures (the photo is read again; errors are one line)."""
     from dataclasses import replace
 
-    from ..io import InputError, read_image
+    from ..io import InputError
 
     def plot_one(r) -> int:
-        from ..plot import plot_lines, plot_residuals
+        from ..plot import plot_lines, plot_residuals, shown_plane
 
         try:
-            img = read_image(r.path, channel=a.channel, max_pixels=int(a.max_pixels))
+            # the photo no larger than the picture shows it (a JPEG decoded reduced)
+            gray = shown_plane(r.path, r.width, r.height, channel=a.channel,
+                               max_pixels=int(a.max_pixels))
             out, stem = Path(a.plot), Path(r.path).stem
             shown = r
             if model is not None:
-                m = model_for_image(model, a.model, img.width, img.height, a.scale_model,
+                m = model_for_image(model, a.model, r.width, r.height, a.scale_model,
                                     str(r.path))
                 # the figures are of the corrected lines; draw them where they are seen
                 shown = replace(r, lines=[replace(ln, raw_points=m.distort(ln.raw_points))
                                           for ln in r.lines])
             by = Path(a.model).name if model is not None else None
-            plot_lines(shown, img.gray, out / f"{stem}_lines.png", corrected_by=by)
+            plot_lines(shown, gray, out / f"{stem}_lines.png", corrected_by=by)
             plot_residuals(r, out / f"{stem}_residuals.png", corrected_by=by)
         except InputError as exc:
             print(f"calharp measure: {exc}", file=sys.stderr)
