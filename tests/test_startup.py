@@ -140,3 +140,33 @@ def test_the_plot_reads_a_jpeg_reduced_to_its_picture(tmp_path):
     g = shown_plane(jpg, w, h, channel="g")
     assert g.shape == (h // 2, w // 2) and abs(float(g.mean()) - 0.9 * photo.mean()) < 2
     assert np.array_equal(shown_plane(png, 1000, 300), read_image(png).gray)
+
+
+def test_batches_go_to_both_cores_by_default_only_when_that_pays(tmp_path, monkeypatch):
+    import os
+
+    import cv2
+
+    from calharp import parallel
+
+    big = [tmp_path / f"big{i}.png" for i in range(2)]
+    small = [tmp_path / f"small{i}.jpg" for i in range(6)]
+    for p in big:
+        cv2.imwrite(str(p), np.zeros((2000, 2100), np.uint8))  # 4.2 Mpx each
+    for p in small:
+        cv2.imwrite(str(p), np.zeros((600, 800), np.uint8))
+    other = tmp_path / "x.tif"
+    other.write_bytes(b"II*\0")
+    monkeypatch.setattr(parallel, "usable_cpus", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.3, 0.3))
+    assert parallel._pixels(big[0]) == 2000 * 2100 and parallel._pixels(small[0]) == 480000
+    assert parallel._pixels(other) == 0 and parallel._pixels(tmp_path / "none.png") == 0
+    assert parallel.auto_jobs(big) == 2
+    assert parallel.auto_jobs(big[:1]) == 1  # one photo
+    assert parallel.auto_jobs(small) == 1  # 2.9 Mpx in all: the pool's start would not pay
+    assert parallel.auto_jobs([*small, other]) == 1
+    monkeypatch.setattr(os, "getloadavg", lambda: (3.0, 3.0, 3.0))
+    assert parallel.auto_jobs(big) == 1  # the CPUs are busy
+    monkeypatch.setattr(parallel, "usable_cpus", lambda: 1)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert parallel.auto_jobs(big) == 1

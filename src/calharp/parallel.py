@@ -11,11 +11,63 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future
 from typing import Any
 
-__all__ = ["SerialExecutor", "executor", "worker_init"]
+__all__ = ["SerialExecutor", "auto_jobs", "executor", "worker_init"]
+
+#: A batch goes to worker processes by default only when its photos hold this many pixels
+#: in all: the pool's start (a fork server importing the measurement, 0.3-1 s) must be small
+#: against what the second core saves.
+AUTO_MIN_PIXELS = 8e6
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _pixels(path: Any) -> float:
+    """Pixels of a PNG or JPEG from the start of its file (0 when not known)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 18)
+    except (OSError, TypeError):
+        return 0.0
+    from .io import _jpeg_size
+
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and len(head) >= 24:
+        return float(int.from_bytes(head[16:20], "big") * int.from_bytes(head[20:24], "big"))
+    if head.startswith(b"\xff\xd8"):
+        size = _jpeg_size(head)
+        return float(size[0] * size[1]) if size else 0.0
+    return 0.0
+
+
+def auto_jobs(items: Sequence[Any]) -> int:
+    """Worker processes for a batch by default: one per usable CPU (at most one per photo)
+    when the batch holds at least ``AUTO_MIN_PIXELS`` and the CPUs are free (the 1-minute load
+    average below their number less one half), else 1 (this process).
+
+    On a saturated machine the pool cannot get more CPU than one process and only adds its
+    start and the transfer of results (measured 1.1-1.3 x the serial time at a load of 5 per
+    core, docs/benchmarks.md); results do not depend on the choice.
+    """
+    items = list(items)
+    cpus = usable_cpus()
+    if cpus < 2 or len(items) < 2:
+        return 1
+    try:
+        busy = os.getloadavg()[0] >= cpus - 0.5
+    except (AttributeError, OSError):
+        busy = False
+    if busy or sum(_pixels(p) for p in items) < AUTO_MIN_PIXELS:
+        return 1
+    return min(cpus, len(items))
 
 
 class SerialExecutor(Executor):
@@ -58,16 +110,20 @@ def worker_init() -> None:
 
 
 @contextlib.contextmanager
-def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[Executor]:
+def executor(jobs: int | None = 1, scheduler: str | None = None, *,
+             items: Sequence[Any] = ()) -> Iterator[Executor]:
     """The executor of a batch.
 
     Parameters
     ----------
-    jobs : int
-        Worker processes on this machine; 1 = this process; 0 = one per CPU.
+    jobs : int or None
+        Worker processes on this machine; 1 = this process; 0 = one per CPU; None = as
+        :func:`auto_jobs` says for ``items``.
     scheduler : str, optional
         Address of a Dask scheduler (``tcp://host:8786``): the photos are measured on its
         workers; ``jobs`` is then ignored.
+    items : sequence, optional
+        The batch's photos (paths), for ``jobs=None``.
 
     Yields
     ------
@@ -85,8 +141,10 @@ def executor(jobs: int = 1, scheduler: str | None = None) -> Iterator[Executor]:
         finally:
             client.close()
         return
+    if jobs is None:
+        jobs = auto_jobs(items)
     if jobs == 0:
-        jobs = os.cpu_count() or 1
+        jobs = usable_cpus()
     if jobs < 0:
         raise ValueError(f"jobs should be >= 0, got {jobs}")
     if jobs == 1:

@@ -103,9 +103,11 @@ def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup,
                       quiet_help: str = "no table on stdout and no progress on stderr "
                                         "(errors still shown)") -> None:
     """Where and how loudly a batch of photos is measured: --jobs, --scheduler, -q."""
-    p.add_argument("-j", "--jobs", type=jobs_arg, default=1, metavar="N",
-                   help="measure N photos at a time in worker processes (0 = one per CPU; "
-                        "default: 1, in this process); the results do not depend on N")
+    p.add_argument("-j", "--jobs", type=jobs_arg, default=None, metavar="N",
+                   help="measure N photos at a time in worker processes (0 = one per CPU, "
+                        "1 = in this process; default: one per CPU for a batch of 8 Mpx or "
+                        "more in all when the CPUs are free, else 1); the results do not "
+                        "depend on N")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="measure on a Dask cluster (tcp://host:8786; needs calharp[dask]) "
                         "instead of this machine (default: none)")
@@ -173,7 +175,8 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
         bar(r)
 
     try:
-        with executor(getattr(a, "jobs", 1), getattr(a, "scheduler", None)) as ex:
+        with executor(getattr(a, "jobs", 1), getattr(a, "scheduler", None),
+                      items=paths) as ex:
             return measure(paths, params, model=model, scale_model=scale_model,
                            progress=on_done, executor=ex, journal=journal, resume=resume)
     except ImportError as exc:

@@ -80,7 +80,7 @@ def run(a: argparse.Namespace) -> int:
             print(f"calharp validate: {r.error}", file=sys.stderr)
 
     try:
-        with executor(a.jobs, a.scheduler) as ex:
+        with executor(a.jobs, a.scheduler, items=paths) as ex:
             val = validate(paths, model, params, scale_model=a.scale_model, executor=ex,
                            progress=on_done, model_name=a.model)
     except ImportError as exc:
