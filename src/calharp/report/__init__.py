@@ -104,7 +104,8 @@ def photo_for_report(gray: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def _default_reader(base: Path | None, channel: str | None) -> Callable[[str], np.ndarray | None]:
     def read(path: str) -> np.ndarray | None:
-        from ..io import InputError, read_image
+        from ..io import InputError, _jpeg_size, read_image
+        from ..plot import shown_plane
 
         cands = [Path(path)]
         if base is not None and not Path(path).is_absolute():
@@ -112,6 +113,14 @@ def _default_reader(base: Path | None, channel: str | None) -> Callable[[str], n
         for c in cands:
             if c.is_file():
                 try:
+                    size = None
+                    if c.suffix.lower() in (".jpg", ".jpeg"):
+                        with open(c, "rb") as f:
+                            size = _jpeg_size(f.read(1 << 18))
+                    if size is not None:  # a JPEG is decoded no larger than it is shown
+                        plane = shown_plane(c, *size, max_size=fg.PHOTO_MAX_PX,
+                                            min_size=1, channel=channel)
+                        return photo_for_report(plane, *size)
                     img = read_image(c, channel=channel)
                 except (InputError, OSError, MemoryError):
                     return None
