@@ -170,3 +170,25 @@ def test_batches_go_to_both_cores_by_default_only_when_that_pays(tmp_path, monke
     monkeypatch.setattr(parallel, "usable_cpus", lambda: 1)
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     assert parallel.auto_jobs(big) == 1
+
+
+@pytest.mark.parametrize("n, t, m", [(50, 30.0, 1), (1100, 30.0, 1), (5000, 30.0, 1),
+                                     (800, 10.0, 2), (300, 60.0, 1), (40, 1.5, 1)])
+def test_smoothing_covariance_from_the_band_equals_the_dense_product(n, t, m):
+    from calharp.straightness import (
+        KERNEL_TRUNCATE,
+        _resample_uniform,
+        gaussian_sigma,
+        smoothing_covariance,
+    )
+
+    rng = np.random.default_rng(n)
+    pts = np.column_stack([np.arange(n) + rng.normal(0, 0.1, n), rng.normal(0, 0.3, n)])
+    spacing = float(np.mean(np.hypot(*np.diff(pts, axis=0).T)))
+    k = len(_resample_uniform(pts, spacing / m))
+    sigma, step = gaussian_sigma(t) * m, max(1, round(m * t))
+    idx = np.arange(((k - 1) % step) // 2, k, step)
+    d = np.arange(k)[None, :] - idx[:, None]
+    w = np.where(np.abs(d) > np.ceil(KERNEL_TRUNCATE * sigma), 0.0, np.exp(-0.5 * (d / sigma) ** 2))
+    w /= w.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(smoothing_covariance(pts, t=t, m=m), w @ w.T, rtol=0, atol=1e-15)

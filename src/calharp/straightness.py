@@ -148,11 +148,22 @@ def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> 
     idx = np.arange(start, n, step)
     if sigma <= 0:
         return np.eye(len(idx))
-    j = np.arange(n)
-    w = np.exp(-0.5 * ((j[None, :] - idx[:, None]) / sigma) ** 2)
-    w[np.abs(j[None, :] - idx[:, None]) > int(np.ceil(KERNEL_TRUNCATE * sigma))] = 0.0
+    # W is a band: each row holds 2 r + 1 weights around its sample (r the kernel's
+    # truncation), so W W^T is computed from the band's rows (a 10 Mpx photo's lines hold
+    # 5000 re-sampled points against a kernel of 193: the dense product cost 0.3 s a photo)
+    r = int(np.ceil(KERNEL_TRUNCATE * sigma))
+    off = np.arange(-r, r + 1)
+    cols = idx[:, None] + off[None, :]
+    w = np.where((cols >= 0) & (cols < n), np.exp(-0.5 * (off / sigma) ** 2)[None, :], 0.0)
     w /= w.sum(axis=1, keepdims=True)
-    return w @ w.T
+    k = len(idx)
+    cov = np.zeros((k, k))
+    for lag in range(min(k, (2 * r) // step + 1)):
+        shift = lag * step  # row a + lag's band starts shift columns after row a's
+        v = np.einsum("ij,ij->i", w[:k - lag, shift:], w[lag:, :w.shape[1] - shift])
+        cov[np.arange(k - lag), np.arange(lag, k)] = v
+        cov[np.arange(lag, k), np.arange(k - lag)] = v
+    return cov
 
 
 @dataclass(frozen=True)
