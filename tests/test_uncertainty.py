@@ -207,3 +207,15 @@ def test_report_shows_the_ambiguity_and_the_uncertainty_modulo_a_homography(harp
     assert "<h3>Ambiguity</h3>" in html and "modulo a homography" in html
     for a in amb:
         assert a["name"] in html and f"{a['max_px']:.4f}"[:5] in html
+
+
+def test_refused_only_when_no_candidate_passes_naming_the_closest(harp_photo, tmp_path,
+                                                                 capsys):
+    model = tmp_path / "m.json"
+    assert main(["calibrate", str(harp_photo), "-o", str(model), "-q",
+                 "--allow-single-orientation", "--max-uncertainty", "0.01"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "refused: no candidate's 1-sigma uncertainty" in err and "closest" in err
+    # one orientation of near-vertical strings: the others are what is missing
+    assert "photograph the harp at 0/45/135 degrees" in err and "no model written" in err
+    assert not model.exists()

@@ -113,7 +113,9 @@ class Calibration:
     def passed(self) -> bool:
         """The model's 1-sigma uncertainty modulo a homography is within the limit."""
         lim = self.max_uncertainty_px
-        return lim is None or float(self.fit.field_sigma_max_px) <= lim
+        if lim is None or not np.asarray(self.fit.field_sigma_px).size:
+            return True  # no limit, or fitted without diagnostics
+        return float(self.fit.field_sigma_max_px) <= lim
 
     @property
     def ambiguity(self) -> list[Any]:

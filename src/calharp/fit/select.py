@@ -358,8 +358,11 @@ def choose_model(
         return full_fits[k]
 
     def passes(f: FitResult | None) -> bool:
-        return f is not None and (max_field_sigma_px is None
-                                  or float(f.field_sigma_max_px) <= max_field_sigma_px)
+        if f is None:
+            return False
+        if max_field_sigma_px is None or not f.field_sigma_px.size:
+            return True  # no limit, or fitted without diagnostics: nothing to hold it to
+        return float(f.field_sigma_max_px) <= max_field_sigma_px
 
     passed = True
     if ranked:
