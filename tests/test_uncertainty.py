@@ -215,7 +215,7 @@ def test_refused_only_when_no_candidate_passes_naming_the_closest(harp_photo, tm
     assert main(["calibrate", str(harp_photo), "-o", str(model), "-q",
                  "--allow-single-orientation", "--max-uncertainty", "0.01"]) == 1
     err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert "refused: no candidate's 1-sigma uncertainty" in err and "closest" in err
+    assert "refused: no candidate's predicted uncertainty" in err and "closest" in err
     # one orientation of near-vertical strings: the others are what is missing
     assert "photograph the harp at 0/45/135 degrees" in err and "no model written" in err
     assert not model.exists()

@@ -231,9 +231,10 @@ def refusal(cal: Any, limit: float) -> str:
     elif close is not None:
         n = sum(1 for c in cal.candidates if c.field_sigma_max_px == c.field_sigma_max_px)
         closest = f", the closest of the {n} candidates fitted to all lines"
-    return (f"refused: no candidate's 1-sigma uncertainty of the field (modulo a homography) is "
-            f"within --max-uncertainty {limit:g} px: the chosen {cal.model.type_name} model "
-            f"reaches {sigma:.3g} px{closest}; {photo_advice(cal)}; no model written")
+    return (f"refused: no candidate's predicted uncertainty (1-sigma of the field modulo a "
+            f"homography) is within --max-uncertainty {limit:g} px: the chosen "
+            f"{cal.model.type_name} model reaches {sigma:.3g} px{closest}; "
+            f"{photo_advice(cal)}; no model written")
 
 
 def photo_advice(cal: Any) -> str:
