@@ -193,8 +193,9 @@ def test_shape_against_truth(lens, cond):
     - the noise-separated shape is within 0.005 px of the truth (mean over the photos),
       in particular where the classic figure is off by 0.015 px or more (SNR 10);
     - on clean photos (SNR 100) the two figures agree within the noise floor (0.004 px);
-    - the noise figure is within 20% of the true noise of the smoothed edges, or, where the
-      two edges' noise correlate (JPEG blocks), low by sqrt(1 - rho) as docs/method.md says.
+    - the noise figure is within 20% of the true noise of the smoothed edges (JPEG q30 too:
+      on these 6 px strings its blocks hardly correlate the two edges; where they do, see
+      docs/method.md and benchmarks/bench_noise_split.py).
     """
     contrast, noise, q = CONDITIONS[cond]
     rows = []
@@ -252,3 +253,121 @@ def test_unpaired_says_why():
     assert s.shape_rms_px is None and s.noise_px is None
     assert s.split_note == NO_STRINGS and "not available" in s.split_note
     assert s.rms_px is not None  # the classic figure stays
+
+
+# --------------------------------------------------------------------------------------------
+# the commands
+# --------------------------------------------------------------------------------------------
+def _write(tmp_path, name, image):
+    import cv2
+
+    p = tmp_path / name
+    cv2.imwrite(str(p), image)
+    return p
+
+
+def test_measure_outputs_the_split(tmp_path, capsys):
+    """The text table, the JSON and the CSV carry the same noise-separated figures."""
+    import csv
+    import json
+
+    from calharp.cli import main
+
+    harp = render_harp(900, 700, n_strings=5, noise=6.0, seed=4, corner_shift_px=-10.0)
+    photo = _write(tmp_path, "h.png", harp.image)
+    j, c = tmp_path / "r.json", tmp_path / "r.csv"
+    assert main(["measure", str(photo), "--json", str(j), "--csv", str(c)]) == 0
+    assert main(["measure", str(photo)]) == 0
+    out = capsys.readouterr().out
+    rep = json.loads(j.read_text())
+    im = rep["images"][0]
+    s = im["summary"]
+    assert s["shape_rms_px"] is not None and s["split_note"] is None
+    assert f"noise separated: shape {s['shape_rms_px']:.4f} +- {s['shape_rms_err_px']:.4f} px, " \
+           f"edge noise {s['noise_px']:.4f} px" in out
+    assert rep["summary"]["shape_rms_px"] == pytest.approx(s["shape_rms_px"])
+    cen = {cd["string"]: cd for cd in im["centres"]}
+    assert all("shape_rms_px" in cd and "noise_px" in cd for cd in cen.values())
+    rows = list(csv.DictReader(c.open()))
+    assert rows and all(r["string_shape_rms_px"] for r in rows)
+    for r in rows:
+        assert float(r["string_noise_px"]) == pytest.approx(cen[int(r["string"])]["noise_px"],
+                                                             abs=1e-6)
+    for cd in cen.values():  # the per-string table
+        assert f"{cd['shape_rms_px']:>9.4f} {cd['shape_rms_err_px']:>7.4f} " \
+               f"{cd['noise_px']:>9.4f}" in out
+
+
+def test_unpaired_edges_say_not_available(tmp_path, capsys):
+    """Bars too wide to pair as strings: their edges measured, the split not available."""
+    import json
+
+    from calharp.cli import main
+
+    harp = render_harp(900, 700, n_strings=2, string_width_px=120.0, spacing_px=400.0,
+                       noise=1.0, seed=5)
+    photo = _write(tmp_path, "bars.png", harp.image)
+    j = tmp_path / "r.json"
+    main(["measure", str(photo), "--json", str(j), "--pairs", "keep", "--keep-steps"])
+    out = capsys.readouterr().out
+    rep = json.loads(j.read_text())
+    s = rep["images"][0]["summary"]
+    assert s["n_lines"] >= 2 and s["rms_px"] is not None
+    assert s["shape_rms_px"] is None and s["split_note"] == NO_STRINGS
+    assert "noise separated: not available: no string has both of its edges" in out
+
+
+def test_validate_gives_shape_beside_classic(tmp_path, capsys):
+    """validate with the true lens: the classic after-figure is the noise floor, the shape
+    after it near 0; both in the table, the JSON and the CSV."""
+    import csv
+    import json
+
+    import cv2
+
+    from calharp.cli import main
+
+    lens = RadialLens.for_corner_shift(900, 700, -15.0)
+    harp = render_harp(900, 700, n_strings=6, noise=8.0, lens=lens, seed=6)
+    photo = _write(tmp_path, "h.png", harp.image)
+    model = tmp_path / "m.yml"  # the true lens as an OpenCV calibration (f = r_norm)
+    fs = cv2.FileStorage(str(model), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 900)
+    fs.write("image_height", 700)
+    fs.write("camera_matrix", np.array([[lens.r_norm, 0, lens.cx], [0, lens.r_norm, lens.cy],
+                                        [0, 0, 1]]))
+    fs.write("distortion_coefficients", np.array([[lens.k1, lens.k2, 0.0, 0.0, lens.k3]]))
+    fs.release()
+    j, c = tmp_path / "v.json", tmp_path / "v.csv"
+    assert main(["validate", "--model", str(model), str(photo), "--json", str(j),
+                 "--csv", str(c)]) == 0
+    assert main(["validate", "--model", str(model), str(photo)]) == 0
+    out = capsys.readouterr().out
+    rep = json.loads(j.read_text())
+    after = rep["photos"][0]["after"]
+    assert after["mean_line_rms_px"] > 0.01  # the noise of SNR 12
+    assert after["shape_rms_px"] < 0.5 * after["mean_line_rms_px"]
+    assert rep["after"]["shape_rms_px"] == pytest.approx(after["shape_rms_px"])
+    assert "shape after" in out and f"{after['shape_rms_px']:.4f}" in out
+    row = next(csv.DictReader(c.open()))
+    assert float(row["shape_rms_after_px"]) == pytest.approx(after["shape_rms_px"])
+
+
+def test_calibrate_held_out_shape():
+    """Noisy photos (SNR 12) of a radial lens, fitted by a radial model: the held-out figure
+    users read is the photos' noise, the held-out shape what the model leaves: near 0."""
+    from calharp.calibration import calibrate
+
+    lens = RadialLens.for_corner_shift(900, 700, -15.0)
+    imgs = [render_harp(900, 700, n_strings=6, noise=8.0, lens=lens, seed=s, angle_deg=a).image
+            for s, a in ((1, 10.0), (2, 100.0), (3, 50.0))]
+    cal = calibrate(imgs, model="radial")
+    for ph in cal.photos:
+        assert ph.held_out_mean_line_rms_px > 0.015
+        assert ph.held_out_shape_rms_px is not None
+        assert ph.held_out_shape_rms_px < 0.4 * ph.held_out_rms_px
+        assert ph.held_out_shape_rms_px <= ph.held_out_shape_rms_err_px + 0.003
+        assert ph.in_sample.noise_px == pytest.approx(ph.before.noise_px, rel=0.2)
+        held = ph.to_dict()["held_out"]
+        assert held["shape_rms_px"] == ph.held_out_shape_rms_px
+        assert ph.to_dict()["before"]["shape_rms_px"] > 0.3  # the lens's bend, before

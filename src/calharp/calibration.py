@@ -28,7 +28,7 @@ import numpy as np
 
 from .io import InputError
 from .measure import MeasureParams, measure_image, remeasure
-from .results import ImageResult, Summary
+from .results import ImageResult, Summary, pool_splits
 
 __all__ = ["Calibration", "PhotoReport", "calibrate", "fit_lines"]
 
@@ -39,6 +39,9 @@ class PhotoReport:
 
     ``held_out_*`` are the figures of the photo corrected by a model fitted without it (None
     when no cross-validation was run); ``n_dropped`` lines were left out of the fit as outliers.
+    ``held_out_shape_rms_px`` is the held-out pooled RMS with the photo's noise taken out
+    (:func:`held_out_shape`): what the model fitted without the photo leaves of its strings'
+    shape (None without validation, or without strings whose noise was separated).
     """
 
     path: str | None
@@ -48,12 +51,16 @@ class PhotoReport:
     in_sample: Summary
     held_out_rms_px: float | None = None
     held_out_mean_line_rms_px: float | None = None
+    held_out_shape_rms_px: float | None = None
+    held_out_shape_rms_err_px: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"path": self.path, "n_lines": self.n_lines, "n_dropped": self.n_dropped,
                 "before": self.before.to_dict(), "in_sample": self.in_sample.to_dict(),
                 "held_out": {"rms_px": self.held_out_rms_px,
-                             "mean_line_rms_px": self.held_out_mean_line_rms_px}}
+                             "mean_line_rms_px": self.held_out_mean_line_rms_px,
+                             "shape_rms_px": self.held_out_shape_rms_px,
+                             "shape_rms_err_px": self.held_out_shape_rms_err_px}}
 
 
 @dataclass(frozen=True)
@@ -239,6 +246,61 @@ def fit_lines(results: Sequence[ImageResult], *, lines: str = "centres", fit_t: 
     return obs, labels, used
 
 
+def held_out_shape(result: ImageResult, lines: list[Any], rms_px: float, *,
+                   fit_t: float, t: float) -> tuple[float | None, float | None]:
+    """A photo's held-out pooled RMS with the noise of its lines taken out.
+
+    Parameters
+    ----------
+    result : ImageResult
+        The photo's measurement (its centre lines carry the strings' noise splits).
+    lines : list of LineResult
+        The lines it gave the fit (centre lines, or edges).
+    rms_px : float
+        Their held-out pooled RMS (each line smoothed with ``fit_t``, one point in
+        ``round(t / fit_t)`` kept, as :func:`fit_lines` gives them).
+
+    Returns
+    -------
+    (shape_rms_px, shape_rms_err_px) or (None, None)
+        ``sqrt(max(0, rms^2 - noise))``, the noise being each line's
+        (:func:`calharp.straightness.noise_ms` from its string's raw noise), pooled like the
+        RMS; its error from that of the held-out mean square's own noise and of the noise
+        estimate (the shape's part left out: the strings are straight once corrected). None
+        when fewer than half the lines have a string whose noise was separated.
+
+    Notes
+    -----
+    The noise of a string does not depend on the correction (measured: the same to 3% before
+    and after), so the splits of the measurement serve for every model.
+    """
+    from .straightness import noise_ms
+
+    split = {c.string: c.split for c in result.centres if c.split is not None}
+    keep_every = max(1, round(t / fit_t))
+    num = den = var_obs = var_pred = 0.0
+    got = 0
+    for ln in lines:
+        sp = split.get(ln.string) if ln.string is not None else None
+        if sp is None or not np.isfinite(sp.raw_noise_var_px2):
+            continue
+        var = sp.raw_noise_var_px2 * (0.5 if ln.polarity == 0 else 1.0)
+        nm, k, v = noise_ms(ln.raw_points, var, t=fit_t, keep_every=keep_every)
+        if not np.isfinite(nm):
+            continue
+        num += k * nm
+        den += k
+        var_obs += k * k * v  # the held-out mean square's own noise
+        var_pred += (k * nm) ** 2 * 2.0 / sp.n_independent  # that of the noise estimate
+        got += 1
+    if not lines or got < 0.5 * len(lines) or den == 0:
+        return None, None
+    ms = rms_px**2 - num / den
+    se = float(np.sqrt(var_obs + var_pred)) / den
+    shape = float(np.sqrt(max(ms, 0.0)))
+    return shape, float(np.sqrt(max(ms, 0.0) + se)) - shape
+
+
 def calibrate(
     images: Sequence[str | os.PathLike | np.ndarray | ImageResult],
     *,
@@ -375,12 +437,19 @@ def calibrate(
         start += n
         kept = replace(r, lines=keep, centres=[])
         after = remeasure(kept, fit.model, p)
+        # the noise-separated figures from the strings' two edges, before and after the fit
+        split_before = pool_splits([c.split for c in r.centres])
+        split_after = pool_splits([c.split for c in remeasure(r, fit.model, p).centres])
         h = held.get(k)
+        shape, shape_err = (None, None) if h is None else held_out_shape(
+            r, keep, h.held_out_rms_px, fit_t=fit_t, t=p.t)
         photos.append(PhotoReport(
-            path=r.path, n_lines=n, n_dropped=n - len(keep), before=kept.summary,
-            in_sample=after.summary,
+            path=r.path, n_lines=n, n_dropped=n - len(keep),
+            before=replace(kept.summary, **split_before),
+            in_sample=replace(after.summary, **split_after),
             held_out_rms_px=None if h is None else h.held_out_rms_px,
-            held_out_mean_line_rms_px=None if h is None else h.held_out_mean_line_rms_px))
+            held_out_mean_line_rms_px=None if h is None else h.held_out_mean_line_rms_px,
+            held_out_shape_rms_px=shape, held_out_shape_rms_err_px=shape_err))
     return Calibration(model=fit.model, fit=fit, cross_validation=cv, photos=photos,
                        results=results, errors=errors, labels=labels,
                        degree_chosen_by=degree_chosen_by, model_chosen_by=model_chosen_by,

@@ -21,7 +21,13 @@ from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines
 from .quality import assess, photo_figures, unparallel_warning
 from .results import ImageResult, LineResult, MeasureResult, RefusedLine, flag_outliers
-from .straightness import separate_noise, smooth_points, smoothing_covariance, tls_fit
+from .straightness import (
+    flag_noisy_strings,
+    separate_noise,
+    smooth_points,
+    smoothing_covariance,
+    tls_fit,
+)
 from .strings import group_segments
 from .support import detect_segments
 from .trace import (
@@ -235,6 +241,8 @@ def split_strings(lines: list[LineResult], centres: list[LineResult], p: Measure
     The longest edge of each polarity of a string (as :func:`string_centres` takes) gives
     its smoothed points to :func:`calharp.straightness.separate_noise`, with the covariance
     the smoothing gives their noise (:func:`calharp.straightness.smoothing_covariance`).
+    A string whose noise is far above the photo's others is marked ``left_out`` of the
+    pooled figures (:func:`calharp.straightness.flag_noisy_strings`).
     """
     by: dict[int, dict[int, LineResult]] = {}
     for ln in lines:
@@ -243,7 +251,7 @@ def split_strings(lines: list[LineResult], centres: list[LineResult], p: Measure
         cur = by.setdefault(ln.string, {})
         if ln.polarity not in cur or ln.n_points > cur[ln.polarity].n_points:
             cur[ln.polarity] = ln
-    out = []
+    splits = []
     for c in centres:
         pair = by.get(c.string) if c.string is not None else None
         split = None
@@ -252,8 +260,9 @@ def split_strings(lines: list[LineResult], centres: list[LineResult], p: Measure
             cov = smoothing_covariance(a.raw_points, t=p.t, m=p.m)
             if len(cov) == len(a.points):
                 split = separate_noise(a.points, b.points, cov=cov)
-        out.append(replace(c, split=split))
-    return out
+        splits.append(split)
+    return [replace(c, split=sp)
+            for c, sp in zip(centres, flag_noisy_strings(splits), strict=True)]
 
 
 def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = None

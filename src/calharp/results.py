@@ -33,20 +33,28 @@ SHORT_STRINGS = ("not available: the two edges of each string share too short a 
                  "(about 17 smoothed samples are needed: 500 px at t = 30)")
 
 _SPLIT_KEYS = ("noise_px", "noise_err_px", "shape_rms_px", "shape_rms_err_px", "shape_ms_px2",
-               "shape_ms_err_px2", "n_samples", "n_independent", "edge_correlation")
+               "shape_ms_err_px2", "n_samples", "n_independent", "edge_correlation",
+               "detrend_deg")
+
+
+#: why a string's figures are not in its photo's pooled ones
+LEFT_OUT = ("left out of the pooled figures: its noise is more than 3 times the median of the "
+            "photo's strings, so its half difference holds more than noise (a width that "
+            "varies: a twisted or fuzzy string, an edge in a shadow)")
 
 
 def split_dict(split: NoiseSplit | None) -> dict[str, Any]:
     """The JSON fields of a string's noise split (every one None without it)."""
     if split is None:
-        return {k: None for k in _SPLIT_KEYS} | {"split_note": SHORT_STRINGS}
-    return split.to_dict() | {"split_note": None}
+        return {k: None for k in _SPLIT_KEYS} | {"left_out": None, "split_note": SHORT_STRINGS}
+    return split.to_dict() | {"split_note": LEFT_OUT if split.left_out else None}
 
 
 def pool_splits(splits: list[NoiseSplit | None], *, note: str = NO_STRINGS
                 ) -> dict[str, Any]:
     """The noise-separated figures of several strings pooled, as the classic pooled RMS is.
 
+    Strings marked ``left_out`` (:func:`calharp.straightness.flag_noisy_strings`) are not pooled.
     The shape's mean squares are averaged unclipped, weighted by the strings' samples (the
     pooled RMS weights every smoothed point alike), then clipped once: averaging the strings'
     clipped ``shape_rms_px`` would add the noise's positive half back. The noise pools the
@@ -60,7 +68,7 @@ def pool_splits(splits: list[NoiseSplit | None], *, note: str = NO_STRINGS
         when there are no strings, :data:`SHORT_STRINGS` when there are but none could be
         split).
     """
-    got = [s for s in splits if s is not None]
+    got = [s for s in splits if s is not None and not s.left_out]
     if not got:
         return {"noise_px": None, "noise_err_px": None, "shape_rms_px": None,
                 "shape_rms_err_px": None, "n_strings_split": 0,
@@ -414,21 +422,32 @@ class MeasureResult:
         }
 
     def to_csv(self) -> str:
-        """One row per line (and one per failed image), for spreadsheets."""
+        """One row per line (and one per failed image), for spreadsheets.
+
+        The last three columns are the line's string's noise-separated figures (its
+        :class:`~calharp.straightness.NoiseSplit`: the same on both edges of a string), empty
+        for a line whose string has none.
+        """
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         cols = ["path", "line", "string", "polarity", "n_points", "length_px", "angle_deg",
-                "rms_px", "rms_raw_px", "max_px", "peak_to_peak_px", "outlier", "error"]
+                "rms_px", "rms_raw_px", "max_px", "peak_to_peak_px", "outlier", "error",
+                "string_noise_px", "string_shape_rms_px", "string_shape_rms_err_px"]
         w.writerow(cols)
         for im in self.images:
             if im.error is not None:
-                w.writerow([im.path, "", "", "", "", "", "", "", "", "", "", "", im.error])
+                w.writerow([im.path, "", "", "", "", "", "", "", "", "", "", "", im.error,
+                            "", "", ""])
+            splits = {c.string: c.split for c in im.centres if c.split is not None}
             for ln in im.lines:
+                sp = splits.get(ln.string) if ln.string is not None else None
+                extra = ["", "", ""] if sp is None else [
+                    f"{sp.noise_px:.6f}", f"{sp.shape_rms_px:.6f}", f"{sp.shape_rms_err_px:.6f}"]
                 w.writerow([im.path, ln.id, "" if ln.string is None else ln.string,
                             ln.polarity, ln.n_points, f"{ln.length_px:.2f}",
                             f"{ln.angle_deg:.3f}", f"{ln.rms_px:.6f}", f"{ln.rms_raw_px:.6f}",
                             f"{ln.max_px:.6f}", f"{ln.peak_to_peak_px:.6f}",
-                            int(ln.outlier), ""])
+                            int(ln.outlier), "", *extra])
         return buf.getvalue()
 
 
@@ -446,7 +465,8 @@ def _line_record(ln: LineResult) -> dict[str, Any]:
     if ln.split is not None:
         d["split"] = ln.split.to_dict() | {"centre_ms_px2": ln.split.centre_ms_px2,
                                            "n_independent": ln.split.n_independent,
-                                           "edge_correlation": ln.split.edge_correlation}
+                                           "edge_correlation": ln.split.edge_correlation,
+                                           "raw_noise_var_px2": ln.split.raw_noise_var_px2}
     return d
 
 

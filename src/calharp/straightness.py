@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LineFit", "NoiseSplit", "common_profiles", "cubic_interp", "gaussian_sigma",
-           "separate_noise", "smooth_points", "smoothing_covariance", "tls_fit"]
+__all__ = ["LineFit", "NoiseSplit", "common_profiles", "cubic_interp", "flag_noisy_strings",
+           "gaussian_sigma", "noise_ms", "separate_noise", "smooth_points",
+           "smoothing_covariance", "tls_fit"]
 
 KERNEL_TRUNCATE = 4.0
 
@@ -260,10 +261,13 @@ def tls_fit(points: np.ndarray) -> LineFit:
     )
 
 
-#: degree of the trend removed from the half difference of a string's two edges: 1 takes out
-#: the string's mean width and its linear change (perspective, the harp's tilt), 2 also the
-#: lens's change of magnification along the string (the square of the distance to the centre)
-NOISE_DETREND_DEG = 2
+#: highest degree of the trend removed from the half difference of a string's two edges: 1
+#: takes out the string's mean width and its linear change (perspective, the harp's tilt), 2
+#: the lens's change of magnification along the string (the square of the distance to the
+#: centre), 3 and 4 what the vignetting's shading and a correction's higher terms add (on the
+#: bundled photo the noise read 0.052 px with 2, 0.033 with 4, the same before and after
+#: correction with 4 only; on synthetic harps 2, 3 and 4 agree to 5%)
+NOISE_DETREND_DEG = 4
 #: fewest common samples (after smoothing) for the noise of a string to be separated
 MIN_SEPARATION_SAMPLES = 8
 #: least fraction of the noise's variance the half difference's trend may leave: on a short
@@ -305,6 +309,14 @@ class NoiseSplit:
     edge_correlation : float
         Correlation of the two edges' residual profiles about their own lines (shape
         included): near 1 where the shape dominates, near 0 where the noise does.
+    raw_noise_var_px2 : float
+        The noise variance of one edge's raw (re-sampled) points across the line, from which
+        the noise of any other smoothing follows (:func:`noise_ms`).
+    detrend_deg : int
+        Degree of the trend removed from the half difference.
+    left_out : bool
+        Left out of the pooled figures: its noise is more than :data:`NOISE_OUTLIER` times
+        the median of its photo's strings (:func:`flag_noisy_strings`).
     """
 
     noise_px: float
@@ -317,13 +329,17 @@ class NoiseSplit:
     n_samples: int
     n_independent: float
     edge_correlation: float
+    raw_noise_var_px2: float = float("nan")
+    left_out: bool = False
+    detrend_deg: int = NOISE_DETREND_DEG
 
     def to_dict(self) -> dict[str, float | int]:
         return {"noise_px": self.noise_px, "noise_err_px": self.noise_err_px,
                 "shape_rms_px": self.shape_rms_px, "shape_rms_err_px": self.shape_rms_err_px,
                 "shape_ms_px2": self.shape_ms_px2, "shape_ms_err_px2": self.shape_ms_err_px2,
                 "n_samples": self.n_samples, "n_independent": round(self.n_independent, 2),
-                "edge_correlation": round(self.edge_correlation, 4)}
+                "edge_correlation": round(self.edge_correlation, 4),
+                "detrend_deg": self.detrend_deg, "left_out": self.left_out}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NoiseSplit:
@@ -334,7 +350,69 @@ class NoiseSplit:
                    shape_ms_err_px2=float(d["shape_ms_err_px2"]),
                    centre_ms_px2=float(d.get("centre_ms_px2", np.nan)),
                    n_samples=int(d["n_samples"]), n_independent=float(d["n_independent"]),
-                   edge_correlation=float(d["edge_correlation"]))
+                   edge_correlation=float(d["edge_correlation"]),
+                   raw_noise_var_px2=float(d.get("raw_noise_var_px2", np.nan)),
+                   left_out=bool(d.get("left_out", False)),
+                   detrend_deg=int(d.get("detrend_deg", NOISE_DETREND_DEG)))
+
+
+def noise_ms(raw_points: np.ndarray, raw_var_px2: float, *, t: float = 30.0, m: int = 1,
+             keep_every: int = 1) -> tuple[float, int, float]:
+    """The part of a line's mean square about its TLS line that its noise makes.
+
+    Parameters
+    ----------
+    raw_points : ndarray of shape (N, 2)
+        The line's raw points.
+    raw_var_px2 : float
+        Their noise variance across the line (:attr:`NoiseSplit.raw_noise_var_px2` for an
+        edge, half of it for a string's centre line).
+    t, m : float, int
+        The smoothing (:func:`smooth_points`).
+    keep_every : int
+        Of the smoothed points, one in ``keep_every`` is kept (as ``calibrate`` fits them).
+
+    Returns
+    -------
+    ms : float
+        ``raw_var_px2 tr(Q R) / K`` for the ``K`` points kept, ``R`` their covariance
+        (:func:`smoothing_covariance`) and ``Q`` the projector that removes a line: what a
+        figure computed as the RMS about the line holds of noise, in px^2 (NaN for fewer
+        than 3 points).
+    k : int
+        ``K``, the points kept.
+    var : float
+        The variance of a mean square of such noise about the line (Gaussian noise:
+        ``2 raw_var_px2^2 tr((Q R)^2) / K^2``), px^4.
+    """
+    r = smoothing_covariance(raw_points, t=t, m=m)[::keep_every, ::keep_every]
+    k = len(r)
+    if k < 3:
+        return float("nan"), k, float("nan")
+    q = _detrender(np.linspace(-1.0, 1.0, k), 1)
+    qr = q @ r
+    v = float(raw_var_px2)
+    return v * float(np.trace(qr)) / k, k, 2.0 * v * v * float(np.sum(qr * qr.T)) / k**2
+
+
+#: a string whose noise is this many times the median of its photo's is left out of the pooled
+#: figures: the two edges of a string see the same noise as the others (the same photo, SNR,
+#: blur, within the vignetting's 1.5x), so a half difference far above it holds more than
+#: noise: a width that varies (a twisted or fuzzy string, an edge in a shadow)
+NOISE_OUTLIER = 3.0
+
+
+def flag_noisy_strings(splits: list[NoiseSplit | None]) -> list[NoiseSplit | None]:
+    """The splits of one photo's strings with ``left_out`` set where the noise is more than
+    :data:`NOISE_OUTLIER` times the median (with three strings or more)."""
+    from dataclasses import replace
+
+    got = [sp.noise_px for sp in splits if sp is not None]
+    if len(got) < 3:
+        return list(splits)
+    limit = NOISE_OUTLIER * float(np.median(got))
+    return [sp if sp is None or sp.noise_px <= limit else replace(sp, left_out=True)
+            for sp in splits]
 
 
 def _detrender(u: np.ndarray, deg: int) -> np.ndarray:
@@ -389,9 +467,10 @@ def common_profiles(a: np.ndarray, b: np.ndarray
     (s, ra, rb, index) or None
         The abscissae along the TLS line of both edges' points together (one line, so that
         both profiles are offsets across the same direction), at ``a``'s samples inside the
-        stretch both edges cover (``a[index]``, in order along the line), and the two edges'
-        signed offsets there (``b``'s by cubic interpolation between its own samples); None
-        when they share fewer than :data:`MIN_SEPARATION_SAMPLES` samples.
+        stretch both edges cover, give or take half of ``b``'s spacing (``a[index]``, in
+        order along the line), and the two edges' signed offsets there (``b``'s by cubic
+        interpolation between its own samples, its end pieces carried on by up to half a
+        spacing); None when they share fewer than :data:`MIN_SEPARATION_SAMPLES` samples.
     """
     if len(a) < MIN_SEPARATION_SAMPLES or len(b) < MIN_SEPARATION_SAMPLES:
         return None
@@ -404,7 +483,11 @@ def common_profiles(a: np.ndarray, b: np.ndarray
     sb, rb = sb[keep], rb[keep]
     if len(sb) < 4:
         return None
-    inside = (sa >= sb[0]) & (sa <= sb[-1])
+    # b's samples are where a's are give or take half a spacing: a's end samples are kept when
+    # b's end only a little short of them (its end piece carried on), since the ends weigh
+    # most in a bent line's figure
+    reach = 0.5 * float(np.median(np.diff(sb)))
+    inside = (sa >= sb[0] - reach) & (sa <= sb[-1] + reach)
     if inside.sum() < MIN_SEPARATION_SAMPLES:
         return None
     s = sa[inside]
@@ -429,7 +512,9 @@ def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = Non
         ``exp(-lag^2 / (4 corr_px^2))`` of white noise smoothed by a Gaussian of sigma
         ``corr_px`` (px) and unit variance.
     detrend_deg : int, optional
-        Degree of the trend removed from the half difference (:data:`NOISE_DETREND_DEG`).
+        Highest degree of the trend removed from the half difference
+        (:data:`NOISE_DETREND_DEG`); a lower one (down to 2) on a string too short for it to
+        leave :data:`MIN_NOISE_KEPT` of the noise.
 
     Returns
     -------
@@ -454,12 +539,9 @@ def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = Non
         return None
     s, ra, rb, inside = prof
     n = len(s)
-    if n <= detrend_deg + 2:
-        return None
     span = max(float(s[-1] - s[0]), 1e-9)
     u = 2.0 * (s - s[0]) / span - 1.0
     q1 = _detrender(u, 1)
-    q2 = _detrender(u, detrend_deg)
     if cov is not None:
         rho = np.asarray(cov, dtype=np.float64)[np.ix_(inside, inside)]
     else:
@@ -467,12 +549,20 @@ def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = Non
             raise ValueError("separate_noise needs cov or corr_px")
         lag = s[:, None] - s[None, :]
         rho = np.exp(-0.25 * (lag / max(float(corr_px), 1e-6)) ** 2)
+    for deg in range(detrend_deg, min(detrend_deg, 2) - 1, -1):
+        if n <= deg + 2:
+            continue
+        q2 = _detrender(u, deg)
+        q2r = q2 @ rho
+        t2 = float(np.trace(q2r))
+        if t2 >= MIN_NOISE_KEPT * float(np.trace(rho)):
+            break
+    else:
+        return None
     c = q1 @ (0.5 * (ra + rb))
     d = q2 @ (0.5 * (ra - rb))
-    q1r, q2r = q1 @ rho, q2 @ rho
-    t1, t2 = float(np.trace(q1r)), float(np.trace(q2r))
-    if t2 < MIN_NOISE_KEPT * float(np.trace(rho)):
-        return None
+    q1r = q1 @ rho
+    t1 = float(np.trace(q1r))
     t11, t22 = float(np.sum(q1r * q1r.T)), float(np.sum(q2r * q2r.T))
     cms, dms = float(c @ c) / n, float(d @ d) / n
     var_n = dms * n / t2  # the noise of c and d, per unit of R (s2 / 2)
@@ -494,4 +584,5 @@ def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = Non
         shape_rms_err_px=float(np.sqrt(max(shape_ms, 0.0) + shape_se)) - shape_rms,
         shape_ms_px2=float(shape_ms), shape_ms_err_px2=shape_se, centre_ms_px2=cms,
         n_samples=n, n_independent=float(nu),
-        edge_correlation=float(qa @ qb) / den if den > 0 else 0.0)
+        edge_correlation=float(qa @ qb) / den if den > 0 else 0.0,
+        raw_noise_var_px2=2.0 * var_n, detrend_deg=deg)

@@ -62,7 +62,8 @@ class Validation:
         """The corrected figures pooled over every validated photo."""
         from .results import summarize
 
-        return summarize([ln for r in self.rows for ln in r.after.lines])
+        return summarize([ln for r in self.rows for ln in r.after.lines],
+                         strings=[c for r in self.rows for c in r.after.centres])
 
 
 def validate(

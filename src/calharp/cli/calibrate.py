@@ -42,7 +42,9 @@ time), which is what a new photo asks of a model; where the set cannot afford th
 polynomial needs 4 orientations in every training fold), by photos, then by alternate lines,
 and the table says so. The table gives every candidate's predicted error on a new photo (mean
 line RMS of its held-out lines); the per-photo table, each photo's straightness before the fit,
-in-sample after it, and held out (corrected by a model fitted without it).
+in-sample after it, and held out (corrected by a model fitted without it), and beside it the
+held-out shape: the held-out pooled RMS with the photo's noise taken out (the noise of each
+string measured from its two edges), what the model leaves (docs/method.md, section 6b).
 
 The uncertainty is that of what straightness sees: the point noise propagated through the fit
 to the corrected field, modulo a homography (the gauge of field_difference), as a 1-sigma band
@@ -184,18 +186,21 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
     if cal.candidates:
         print(candidates_table(cal.candidates))
     print(f"{'photo':<28} {'lines':>5} {'dropped':>7} {'before':>9} {'fit':>9} {'held-out':>9}"
-          f"   pooled RMS before / fit: {'':>4} [px]")
+          f" {'shape':>9} {'+-':>7} {'noise':>7}   pooled RMS before / fit: {'':>4} [px]")
     for ph in cal.photos:
         name = Path(ph.path or "?").name
         print(f"{name[:28]:<28} {ph.n_lines:>5} {ph.n_dropped:>7} "
               f"{fmt8(ph.before.mean_line_rms_px):>9} {fmt8(ph.in_sample.mean_line_rms_px):>9} "
-              f"{fmt8(ph.held_out_mean_line_rms_px):>9}   {fmt8(ph.before.rms_px)} / "
-              f"{fmt8(ph.in_sample.rms_px)}")
+              f"{fmt8(ph.held_out_mean_line_rms_px):>9} {fmt(ph.held_out_shape_rms_px, 4, 9)} "
+              f"{fmt(ph.held_out_shape_rms_err_px, 4, 7)} {fmt(ph.in_sample.noise_px, 4, 7)}   "
+              f"{fmt8(ph.before.rms_px)} / {fmt8(ph.in_sample.rms_px)}")
     how = {"orientations": "without the photos of its orientation",
            "photos": "without this photo",
            "lines": "without alternate lines of every photo"}.get(cv.split if cv else "", "")
     print("(mean line RMS of the fitted lines, px" + (f"; held-out: corrected by a model fitted "
-                                                      f"{how})" if how else ")"))
+                                                      f"{how}" if how else "")
+          + "; shape: the held-out pooled RMS with the photo's noise taken out, what the model "
+            "leaves, and noise: that of one edge, docs/method.md)")
     degree = (f" degree {cal.model.degree} ({cal.degree_chosen_by})"
               if hasattr(cal.model, "degree") else "")
     if cal.model_chosen_by != "given":

@@ -27,7 +27,9 @@ Each photo is measured once (edges, lines, pairing); its raw edge points are the
 each model and measured again exactly as `calharp measure --model` does (same smoothing, same
 figures: the numbers are identical). The table shows, per photo and pooled over the photos, the
 pooled RMS distance to the lines, the largest residual and the mean line RMS, for the photo
-uncorrected and under each model.
+uncorrected and under each model, and beside them the shape: the strings' straightness with
+the photo's noise (measured from each string's two edges) taken out, what each model leaves
+(docs/method.md, section 6b).
 
 Then, for each pair of models, the difference of their corrections over the frame after
 removing the best homography of the corrected image (which straightness cannot see): max and
@@ -132,11 +134,13 @@ def run(a: argparse.Namespace) -> int:
 
     w = max([len(lb) for lb in labels] + [13])
     head = (f"{'':<2}{'model':<{w}} {'lines':>5} {'RMS px':>9} {'max px':>9} "
-            f"{'mean line RMS':>13} {'d_max':>9}")
+            f"{'mean line RMS':>13} {'d_max':>9} {'shape':>9} {'+-':>7} {'noise':>7}")
 
     def line(label, s):
         return (f"  {label:<{w}} {s.n_lines:>5} {fmt(s.rms_px, 4, 9)} {fmt(s.max_px, 4, 9)} "
-                f"{fmt(s.mean_line_rms_px, 4, 13)} {fmt(s.d_max_px, 4, 9)}")
+                f"{fmt(s.mean_line_rms_px, 4, 13)} {fmt(s.d_max_px, 4, 9)} "
+                f"{fmt(s.shape_rms_px, 4, 9)} {fmt(s.shape_rms_err_px, 4, 7)} "
+                f"{fmt(s.noise_px, 4, 7)}")
 
     for k, r in enumerate(before):
         print(f"\n{r.path}  ({r.width}x{r.height})")
@@ -157,6 +161,8 @@ def run(a: argparse.Namespace) -> int:
                 print(line(labels[j], per_model[j][k].centre_summary))
     pooled = {}
     if before:
+        print("(shape: the strings' straightness with the photo's noise taken out, what the "
+              "model leaves; noise: that of one edge; docs/method.md)")
         print(f"\nall {len(before)} photo(s)")
         print(head)
         print(line("(uncorrected)", MeasureResult(images=before, parameters={}).summary))

@@ -21,6 +21,7 @@ from .options import (
     model_for_image,
     outlier_notes,
     params_from_args,
+    split_text,
     without_outliers,
 )
 
@@ -30,8 +31,11 @@ For every photo: sub-pixel edge points (Devernay), validated by LSD line-support
 and joined into lines (a curved string edge that LSD cuts into pieces is one line), the two edges
 of each string paired; then each line's points are re-sampled uniformly, smoothed by a Gaussian of
 sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS distance of these
-points to their total-least-squares line. Results: a table on stdout, and on request JSON
-(schema calharp.measure/1, docs/schema-measure.md), CSV and pictures.
+points to their total-least-squares line. Each string's two edges also split that figure into
+the photo's noise (from their difference) and the shape the lines keep without it (the
+"noise separated" lines and the per-string table; docs/method.md, section 6b). Results: a table
+on stdout, and on request JSON (schema calharp.measure/1, docs/schema-measure.md), CSV and
+pictures.
 
 Batches: photos may be folders; one bad photo is reported in one line and recorded, the others
 go on; --jobs N measures N photos at a time (--scheduler: on a Dask cluster), with identical
@@ -122,6 +126,19 @@ def print_table(result, file=None) -> None:
                 print(f"  {note}", file=file)
             if (wo := without_outliers(c)) is not None:
                 print(f"  centre lines {wo}", file=file)
+            print(f"{'str':>8} {'centre rms':>10} {'shape px':>9} {'+-':>7} {'noise px':>9} "
+                  f"{'indep':>6}", file=file)
+            for ln in im.centres:
+                sp = ln.split
+                if sp is None:
+                    print(f"{ln.string:>8} {ln.rms_px:>10.4f}   (too short to split)", file=file)
+                    continue
+                print(f"{ln.string:>8} {ln.rms_px:>10.4f} {sp.shape_rms_px:>9.4f} "
+                      f"{sp.shape_rms_err_px:>7.4f} {sp.noise_px:>9.4f} "
+                      f"{sp.n_independent:>6.1f}"
+                      + ("  (left out: noise 3x the others')" if sp.left_out else ""),
+                      file=file)
+        print(f"  {split_text(s)}", file=file)
         q = getattr(im, "quality", None)
         if q is not None:
             print(f"  photo: {q.snr_text()}, {blur_text(q.edge_blur_px)}, "
@@ -137,7 +154,7 @@ def print_table(result, file=None) -> None:
     print(f"\nall: {n_ok} of {n} photo{'s' if n != 1 else ''} measured{failed}, "
           f"{s.n_lines} lines, pooled RMS {fmt(s.rms_px)} px, "
           f"max {fmt(s.max_px)} px, mean line RMS {fmt(s.mean_line_rms_px)} px, "
-          f"d_max {fmt(s.d_max_px)} px", file=file)
+          f"d_max {fmt(s.d_max_px)} px; {split_text(s)}", file=file)
     if (wo := without_outliers(s)) is not None:
         print(f"all {wo}", file=file)
 

@@ -28,6 +28,16 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+def split_text(s: Any) -> str:
+    """A Summary's noise-separated figures in words: the shape the lines keep once the
+    photo's noise is taken out, and that noise; or why they are not available."""
+    if s.shape_rms_px is None:
+        return f"noise separated: {s.split_note}"
+    return (f"noise separated: shape {fmt(s.shape_rms_px)} +- {fmt(s.shape_rms_err_px)} px, "
+            f"edge noise {fmt(s.noise_px)} px ({s.n_strings_split} "
+            f"string{'s' if s.n_strings_split != 1 else ''})")
+
+
 def positive_float(s: str) -> float:
     v = float(s)
     if not v > 0:

@@ -22,6 +22,7 @@ from .options import (
     load_model_arg,
     outlier_notes,
     params_from_args,
+    split_text,
     without_outliers,
 )
 
@@ -32,6 +33,9 @@ model (no image resampling) and measured as by `calharp measure --model`; the ta
 photo's figures before and after, over the string edges (as `calharp measure`; calibrate fits
 and reports the strings' centre lines). The model is checked to be a correction of each photo's
 frame first (a degenerate model, which would make every line "straight", is refused).
+Beside the classic figures (the seed's S, noise included), "shape after" is the strings'
+straightness with the photo's noise taken out, each string's noise measured from its two
+edges: what the model leaves (docs/method.md, section 6b).
 JSON: schema calharp.validate/1 (docs/schemas.md).
 """
 
@@ -103,28 +107,39 @@ def run(a: argparse.Namespace) -> int:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["path", "n_lines", "rms_before_px", "rms_after_px",
-                    "mean_line_rms_before_px", "mean_line_rms_after_px", "d_max_after_px"])
+                    "mean_line_rms_before_px", "mean_line_rms_after_px", "d_max_after_px",
+                    "shape_rms_before_px", "shape_rms_after_px", "shape_rms_after_err_px",
+                    "noise_px"])
         for row in val.rows:
             b, s = row.before.summary, row.after.summary
             w.writerow([row.path, b.n_lines, b.rms_px, s.rms_px, b.mean_line_rms_px,
-                        s.mean_line_rms_px, s.d_max_px])
+                        s.mean_line_rms_px, s.d_max_px,
+                        *("" if v is None else v for v in (b.shape_rms_px, s.shape_rms_px,
+                                                           s.shape_rms_err_px, s.noise_px))])
         write_text_atomic(a.csv, buf.getvalue())
     if not a.quiet and "-" not in (a.json, a.csv):
         print(f"{'photo':<32} {'edges':>5} {'RMS before':>10} {'after':>9} "
-              f"{'mean line before':>17} {'after':>9} {'d_max after':>11}   [px]")
+              f"{'mean line before':>17} {'after':>9} {'d_max after':>11} "
+              f"{'shape after':>11} {'+-':>7} {'noise':>7}   [px]")
         for row in val.rows:
             b, s = row.before.summary, row.after.summary
             print(f"{Path(row.path).name:<32} {b.n_lines:>5} {fmt8(b.rms_px):>10} "
                   f"{fmt8(s.rms_px):>9} {fmt8(b.mean_line_rms_px):>17} "
-                  f"{fmt8(s.mean_line_rms_px):>9} {fmt8(s.d_max_px):>11}")
+                  f"{fmt8(s.mean_line_rms_px):>9} {fmt8(s.d_max_px):>11} "
+                  f"{fmt(s.shape_rms_px, 4, 11)} {fmt(s.shape_rms_err_px, 4, 7)} "
+                  f"{fmt(s.noise_px, 4, 7)}")
             for note in outlier_notes(row.after.lines):
                 print(f"  after: {note}")
             if (wo := without_outliers(s)) is not None:
                 print(f"  after, {wo}")
         print(f"({len(val.rows)} of {val.n_images} photos validated; figures over the string "
-              "edges)")
+              "edges; shape: the strings' straightness with the photo's noise taken out, what "
+              "the model leaves, and noise: that of one edge, docs/method.md)")
         if val.rows and (wo := without_outliers(val.after)) is not None:
             a_ = val.after
             print(f"all after: pooled RMS {fmt8(a_.rms_px)} px, mean line RMS "
                   f"{fmt8(a_.mean_line_rms_px)} px, d_max {fmt8(a_.d_max_px)} px; {wo}")
+        if val.rows:
+            print(f"all: after {fmt(val.after.mean_line_rms_px)} px mean line RMS; "
+                  f"{split_text(val.after)}")
     return EXIT_FAILED if val.errors else EXIT_OK

@@ -141,7 +141,7 @@ def _fit_model(model: Any, im: dict[str, Any], scale: bool) -> tuple[Any, str | 
 
 
 def _summary_row(s: Summary) -> list[float | None]:
-    return [s.rms_px, s.mean_line_rms_px, s.d_max_px, s.max_px]
+    return [s.rms_px, s.mean_line_rms_px, s.d_max_px, s.max_px, s.shape_rms_px, s.noise_px]
 
 
 def _n_out(s: Summary) -> str:
@@ -450,7 +450,7 @@ def build_report(
                                     size, params, scale_model, profile, bow_svg, role)
 
     # -- summary: the headline figures, then the verdict ---------------------------------------
-    s_all = summarize(all_lines)
+    s_all = summarize(all_lines, strings=[c for k in ok_idx for c in before[k].centres])
     js = data.get("summary") or {}
     pooled = js.get("rms_px", s_all.rms_px)
     n_fit = sum(r == "fit" for r in role.values())
@@ -467,7 +467,8 @@ def build_report(
             card("d_max", _f(js.get("d_max_px", s_all.d_max_px), " px"))]
     rows: list[tuple[Any, ...]] = [
         ("as measured" + (f" (through {corrected_by})" if corrected_by else ""),
-         [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px")])]
+         [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px"),
+          js.get("shape_rms_px", s_all.shape_rms_px), js.get("noise_px", s_all.noise_px)])]
     if s_all.n_outliers:
         rows.append((f"as measured, without the {_n_out(s_all)}", _summary_row(s_all.clean)))
     if after:
@@ -477,7 +478,8 @@ def build_report(
             ks = [k for k in order if k in after and role.get(k, "") == r]
             if not ks:
                 continue
-            sa = summarize([ln for k in ks for ln in after[k].lines])
+            sa = summarize([ln for k in ks for ln in after[k].lines],
+                           strings=[c for k in ks for c in after[k].centres])
             if r:
                 cards.append(card(f"{lab}, corrected", _f(sa.mean_line_rms_px, " px"),
                                   f"mean line RMS, {len(ks)} photo{'s' * (len(ks) > 1)}", r))
@@ -501,7 +503,8 @@ def build_report(
                           "held_out")):
             rows.append((lab + " (mean over its photos)",
                          [mean(key, "rms_px"), mean(key, "mean_line_rms_px"),
-                          mean(key, "d_max_px"), mean(key, "max_px")], "fit"))
+                          mean(key, "d_max_px"), mean(key, "max_px"),
+                          mean(key, "shape_rms_px"), mean(key, "noise_px")], "fit"))
         pred = cal_d.get("predicted_error_px")
         if pred is None:
             pred = mean("held_out", "mean_line_rms_px")

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..results import ImageResult, LineResult
-from ..straightness import tls_fit
+from ..straightness import NoiseSplit, tls_fit
 
 #: Keys of the measurement schema the report knows; any other key of an image or a line is a
 #: diagnostic (photo-quality figures) and is rendered generically.
@@ -37,7 +37,7 @@ def _num(v: Any) -> float:
 
 def line_from_dict(d: dict[str, Any]) -> LineResult:
     """A :class:`LineResult` from its JSON form; the residuals are those of ``points`` to their
-    TLS line (the JSON does not store them)."""
+    TLS line (the JSON does not store them); a centre line's noise split when it has one."""
     def arr(key: str) -> np.ndarray:
         v = d.get(key)
         return np.asarray(v if v is not None else [], dtype=np.float64).reshape(-1, 2)
@@ -50,7 +50,8 @@ def line_from_dict(d: dict[str, Any]) -> LineResult:
         length_px=_num(d.get("length_px")), angle_deg=_num(d.get("angle_deg")),
         rms_px=_num(d.get("rms_px")), rms_raw_px=_num(d.get("rms_raw_px")),
         max_px=_num(d.get("max_px")), peak_to_peak_px=_num(d.get("peak_to_peak_px")),
-        points=pts, raw_points=raw, residuals_px=res, outlier=bool(d.get("outlier", False)))
+        points=pts, raw_points=raw, residuals_px=res, outlier=bool(d.get("outlier", False)),
+        split=NoiseSplit.from_dict(d) if d.get("shape_ms_px2") is not None else None)
 
 
 def image_from_dict(d: dict[str, Any]) -> ImageResult:

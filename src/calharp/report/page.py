@@ -143,8 +143,9 @@ def _f(v: float | None) -> str:
 
 
 def figures_table(rows: Sequence[tuple[Any, ...]], head: str = "") -> str:
-    """Rows of (label, [pooled RMS, mean line RMS, d_max, max]) in px, or (label, values,
-    class): ``fit`` or ``held`` marks the fitted and the held-out photos' rows."""
+    """Rows of (label, [pooled RMS, mean line RMS, d_max, max, shape, noise]) in px, or
+    (label, values, class): ``fit`` or ``held`` marks the fitted and the held-out photos' rows.
+    Shape and noise: the noise-separated figures (docs/method.md, 6b), n/a without strings."""
     body = []
     for row in rows:
         lab, vals = row[0], row[1]
@@ -152,7 +153,9 @@ def figures_table(rows: Sequence[tuple[Any, ...]], head: str = "") -> str:
         body.append(f"<tr{cls}><td>{esc(lab)}</td>" + "".join(f"<td>{_f(v)}</td>" for v in vals)
                     + "</tr>")
     return (f'<table class="figs"><thead><tr><th>{esc(head)}</th>'
-            '<th>pooled RMS</th><th>mean line RMS</th><th>d_max</th><th>max</th></tr></thead>'
+            '<th>pooled RMS</th><th>mean line RMS</th><th>d_max</th><th>max</th>'
+            '<th title="the strings\' straightness with the photo\'s noise taken out">shape</th>'
+            '<th title="the noise of one edge">noise</th></tr></thead>'
             f'<tbody>{"".join(body)}</tbody></table>')
 
 
