@@ -226,8 +226,8 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
         if bad:
             per_bad[key] = bad
         bare = "" if unit in ("px", "") else unit
-        value = (f"{fmt(float(np.median(nums)), bare)} ({span(nums, bare)})"
-                 + (" px" if unit == "px" else ""))
+        med, rng = fmt(float(np.median(nums)), bare), span(nums, bare)
+        value = (f"{med} ({rng if rng != med else 'each'})" + (" px" if unit == "px" else ""))
         if below:
             value += f"; {below} below what can be measured"
         elif len(nums) < len(strings):
