@@ -390,8 +390,8 @@ def test_api_with_a_calibration_object(harp_set):
                         model_label="fitted")
     check_page(text)
     assert "The model: fitted" in text and "the calibration&#x27;s own" in text
-    peak = float(re.search(r"1-sigma uncertainty of the corrected position over the frame, up "
-                           r"to ([0-9.]+) px", text).group(1))
+    peak = float(re.search(r"1-sigma uncertainty of the corrected position modulo a homography "
+                           r"[^<]*?, up to ([0-9.]+) px", text).group(1))
     assert peak == pytest.approx(float(np.max(cal.fit.field_sigma_px)), rel=1e-3, abs=1e-4)
     held = [ph.held_out_mean_line_rms_px for ph in cal.photos]
     assert all(h is not None for h in held)
