@@ -139,3 +139,17 @@ def test_report_counts_strings_not_lines(stepped, tmp_path):
     page = html.read_text()
     assert "26 lines of 11 strings" in page
     assert "11 strings, 26 lines" in page
+
+
+def test_unpairable_photo_says_what_to_try(tmp_path, capsys):
+    # one string and a frame's corner: the warning names the options that could help
+    from calharp.cli import main
+
+    harp = render_harp(800, 600, n_strings=1, noise=1.0, corner_frame_px=150.0, seed=1)
+    p = tmp_path / "one.png"
+    cv2.imwrite(str(p), harp.image)
+    assert main(["measure", str(p)]) == 0
+    err = capsys.readouterr().err
+    assert "only 1 string(s) with both edges" in err
+    assert "try --strings bright" in err and "--max-string-width PX" in err
+    assert "--keep-steps" in err

@@ -31,6 +31,7 @@ import numpy as np
 from .straightness import tls_fit
 
 __all__ = ["PIXEL_BLUR_PX", "LineParams", "RawLine", "accept_line", "build_lines",
+           "min_length_for",
            "number_strings", "pair_lines", "string_normal", "width_profile", "width_variation"]
 
 POLARITIES = ("auto", "dark", "bright")
@@ -54,7 +55,12 @@ class LineParams:
     max_gap_px : float
         Longest stretch without edge points bridged inside one line.
     min_length_px : float
-        Shortest line kept, px of edge.
+        Shortest line kept, px of edge; at most ``min_length_frac`` of the photo's smaller
+        side (:func:`min_length_for`).
+    min_length_frac : float
+        On small photos the shortest line kept is this fraction of the smaller side: a
+        string in the corner of a 384 x 240 photo (the bundled harp reduced 5 times) is 113
+        px long, where it was 566 px of 1920 x 1200.
     max_sagitta_ratio : float
         Lines bending more than this fraction of their length are dropped.
     max_roughness_px : float
@@ -81,6 +87,7 @@ class LineParams:
     border_px: float = 5.0
     max_gap_px: float = 250.0
     min_length_px: float = 200.0
+    min_length_frac: float = 1.0 / 3.0
     max_sagitta_ratio: float = 0.15
     max_roughness_px: float = 1.0
     pairs: str = "auto"
@@ -134,6 +141,12 @@ class RawLine:
     gaps_px: float = 0.0
     blur_px: float | None = None
     width: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def min_length_for(params: LineParams, shape: tuple[int, int]) -> float:
+    """The shortest line kept on a photo of this shape (height, width), px:
+    ``min(min_length_px, min_length_frac * smaller side)``."""
+    return float(min(params.min_length_px, params.min_length_frac * min(shape)))
 
 
 def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:

@@ -18,7 +18,7 @@ import numpy as np
 
 from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
-from .lines import LineParams, RawLine, build_lines
+from .lines import LineParams, RawLine, build_lines, min_length_for
 from .quality import assess, photo_figures, unparallel_warning
 from .results import ImageResult, LineResult, MeasureResult, RefusedLine, flag_outliers
 from .straightness import (
@@ -394,7 +394,9 @@ def measure_image(
     curves = group_segments(segs, gray.shape, work_px=float(factor))
     tm["strings"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    tp = TraceParams(max_gap_px=p.lines.max_gap_px, min_length_px=p.lines.min_length_px,
+    # the shortest line, at most a third of a small photo's smaller side
+    lparams = replace(p.lines, min_length_px=min_length_for(p.lines, gray.shape))
+    tp = TraceParams(max_gap_px=p.lines.max_gap_px, min_length_px=lparams.min_length_px,
                      border_px=p.lines.border_px)
     mask = band_mask(curves, gray.shape, band_half_width(factor, tp))
     sigma = 1.0 if p.sigma is None else p.sigma
@@ -423,7 +425,7 @@ def measure_image(
            for e in traced if np.median(pts.strength[e.index]) >= high]
     unparallel: list[tuple[list[RawLine], float, float]] = []
     refused_raw: list[tuple[RawLine, str]] = []
-    raw_lines, polarity = build_lines(raw, gray.shape, p.lines, unparallel=unparallel,
+    raw_lines, polarity = build_lines(raw, gray.shape, lparams, unparallel=unparallel,
                                       gray=gray, refused=refused_raw)
     refused = [_refused(rl, why, img) for rl, why in refused_raw]
     blur_of: dict[int, list[float]] = {}

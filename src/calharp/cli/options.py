@@ -76,7 +76,8 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
     p.add_argument("--high", type=float, help="least median gradient norm of a traced edge "
                    "(default: none; LSD validates the strings)")
     p.add_argument("--min-length", type=positive_float, default=200.0, metavar="PX",
-                   help="shortest line kept, px of edge chain (default: 200)")
+                   help="shortest line kept, px of edge chain (default: 200; on photos "
+                        "smaller than 600 px a third of the smaller side)")
     p.add_argument("--max-gap", type=float, default=250.0, metavar="PX",
                    help="longest stretch without edge points bridged inside one line "
                         "(default: 250); a longer one ends the line")
