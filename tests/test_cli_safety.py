@@ -311,7 +311,9 @@ def test_calibrate_refuses_its_own_absurd_uncertainty(tmp_path, capsys):
     out = tmp_path / "m.json"
     assert main(["calibrate", *paths, "-o", str(out), "--validate", "0"]) == 1
     err = capsys.readouterr().err
-    assert "refused" in err and "predicted uncertainty" in err and not out.exists()
+    # (one string per photo makes no orientation: the radial model is tried, and refused)
+    assert "refused" in err and "uncertainty" in err and not out.exists()
+    assert "no orientation of 2 or more strings" in err
     assert "is this a harp photo" in err  # one string per photo is not a harp
 
 

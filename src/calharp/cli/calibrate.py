@@ -254,9 +254,11 @@ def photo_advice(cal: Any) -> str:
                if all(min(abs(t - g), 180.0 - abs(t - g)) > 22.5 for g in have)]
     parts = []
     if missing:
+        held = (f"{len(have)} orientation(s) of 2 or more strings: "
+                f"{', '.join(f'{g:.0f}' for g in have)} deg" if have
+                else "no orientation of 2 or more strings")
         parts.append(f"photograph the harp at {'/'.join(str(t) for t in missing)} degrees too "
-                     f"(the lines hold {len(have)} orientation(s): "
-                     f"{', '.join(f'{g:.0f}' for g in have)} deg)")
+                     f"(the lines hold {held})")
     else:
         parts.append("photograph the harp in more orientations (0/45/90/135 degrees), each "
                      "more than once")
