@@ -552,3 +552,22 @@ def test_step_edges_and_left_out_edges():
     row = next(d for d in pd.rows if d.key == "refused")
     assert (row.name, row.value) == ("edges left out of the figures", "2 steps, 1 unpaired")
     assert not any("refused." in d.name or "reason" in d.name for d in pd.rows)
+
+
+def test_outlier_lines_row_and_verdict_item():
+    """A bent line among straight ones: one 'outlier lines' row (count, the rule's limit,
+    warning) and one verdict item naming it with its RMS against the photo's median."""
+    from calharp.report import verdict as vd
+    from calharp.results import flag_outliers
+
+    lines = flag_outliers([make_line(k, (40 + 50 * k, 0), (40 + 50 * k, 599), string=k,
+                                     bow=2.0 if k == 3 else 0.01 * (1 + k % 3))
+                           for k in range(8)])
+    assert [ln.id for ln in lines if ln.outlier] == [3]
+    row, finding = vd.outliers(lines)
+    assert (row.name, row.value, row.ok) == ("outlier lines", "1 of 8", False)
+    assert row.threshold.startswith("RMS \u2264 ")
+    assert finding.text.startswith("1 outlier line (line 3 (string 3)): RMS up to ")
+    assert "calibrate leaves such lines out" in finding.advice
+    row, finding = vd.outliers([ln for ln in lines if ln.id != 3])
+    assert finding is None and row.ok is True and row.value == "0 of 7"

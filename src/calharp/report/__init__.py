@@ -161,7 +161,7 @@ def _outliers_html(lines: Sequence[Any], after: Sequence[Any] | None) -> str:
             parts.append(f"{lab}: {names}")
     if not parts:
         return ""
-    return ('<p class="note bad">Outlier lines, far outside their photo\'s others (median + 6 '
+    return ('<p class="note">Outlier lines, far outside their photo\'s others (median + 6 '
             'MAD-sigma, at least twice the median and 0.1 px; the rule calibrate drops lines '
             'by): ' + esc("; ".join(parts)) + '. The figures above count them; the rows '
             '"without" leave them out.</p>')
@@ -323,6 +323,10 @@ def build_report(
             pd.rows.append(an.Diagnostic("corrected by the model", "no", None, False,
                                          after_err[k]))
             pd.findings.append(vd.model_finding(after_err[k]))
+        o_row, o_find = vd.outliers(res.lines, aft.lines if aft is not None else None)
+        pd.rows.append(o_row)
+        if o_find is not None:
+            pd.findings.append(o_find)
         findings[k] = pd.findings
         s = res.summary
         nstr = an.n_strings(res.lines)

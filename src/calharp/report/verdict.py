@@ -61,6 +61,8 @@ KINDS: dict[str, tuple[int, str]] = {
     "edge_blur_px": (4, "check focus, stop down a little, use a tripod and a timer"),
     "blockiness": (5, "save at high quality, or use PNG, TIFF or RAW"),
     "unparallel": (6, "a shadow or the vignetting along one edge, or a bent string"),
+    "outliers": (6, "a bent, touched or dusty string, or an edge that is no string: look at "
+                    "them on the photo (calibrate leaves such lines out)"),
     "width_variation_px": (7, "a twisted or fuzzy string, dust on it, or an edge in a shadow"),
     "background_nonuniformity": (8, "light the sheet evenly"),
     "steps": (9, "keep the harp's frame and the sheet's border out of the frame (or "
@@ -428,6 +430,37 @@ def photo_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> Pho
     return out
 
 
+def outliers(lines: Sequence[LineResult], corrected: Sequence[LineResult] | None = None
+             ) -> tuple[Diagnostic, Finding | None]:
+    """The row and the finding of a photo's outlier lines (:mod:`calharp.outliers`: the rule
+    ``calibrate`` drops lines by), among the corrected lines when there are any."""
+    from ..outliers import line_outlier_limit
+
+    lns = list(corrected) if corrected else list(lines)
+    what = "corrected lines" if corrected else "lines"
+    rms = np.array([ln.rms_px for ln in lns if np.isfinite(ln.rms_px)])
+    bad = [ln for ln in lns if ln.outlier]
+    limit = line_outlier_limit(rms) if rms.size >= 3 else None
+    row = Diagnostic(f"outlier {what}", f"{len(bad)} of {len(lns)}",
+                     "" if limit is None else f"RMS \u2264 {fmt(limit, 'px')}",
+                     None if limit is None else not bad,
+                     meaning="lines whose RMS is far above their photo's others: above "
+                             "max(median + 6 MAD-sigma, 2 x median, 0.1 px)", key="outliers")
+    if not bad:
+        return row, None
+
+    def name(ln: LineResult) -> str:
+        return f"line {ln.id}" + (f" (string {ln.string})" if ln.string is not None else "")
+
+    names = ", ".join(name(ln) for ln in bad[:3]) + (", ..." if len(bad) > 3 else "")
+    top = max(ln.rms_px for ln in bad)
+    text = (f"{_n(len(bad), 'outlier ' + what[:-1])} ({names}): RMS up to "
+            f"{fmt(top, 'px')}, the photo's median {fmt(float(np.median(rms)), 'px')}")
+    details = tuple(f"{name(ln)}: RMS {fmt(ln.rms_px, 'px')}" for ln in bad)
+    return row, Finding("outliers", text, KINDS["outliers"][1], details, top,
+                        fmt(top, "px"))
+
+
 def model_finding(message: str) -> Finding:
     """The finding of a photo the model could not correct."""
     return Finding("model", f"not corrected: {message}", KINDS["model"][1])
@@ -470,7 +503,7 @@ def set_finding(kind: str, named: Sequence[tuple[str, Finding]]) -> Finding:
             "width_variation_px": "strings whose width varies",
             "unparallel": "strings left unpaired (edges not parallel)",
             "unpaired": "unpaired edges", "short": "lines crossing less than half the frame",
-            "steps": "step edges refused as lines",
+            "steps": "step edges refused as lines", "outliers": "outlier lines",
             "strings": "fewer than 2 strings", "model": "not corrected by the model",
             "failed": "not measured"}.get(kind, kind)
     return Finding(kind, f"every photo ({len(fs)}): {what}{worst}", fs[0].advice,
