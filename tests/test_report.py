@@ -571,3 +571,16 @@ def test_outlier_lines_row_and_verdict_item():
     assert "calibrate leaves such lines out" in finding.advice
     row, finding = vd.outliers([ln for ln in lines if ln.id != 3])
     assert finding is None and row.ok is True and row.value == "0 of 7"
+
+
+def test_schema_keys_are_not_diagnostics(harp_set, tmp_path):
+    """The line keys measure writes (``outlier`` among them) are figures of the schema, not
+    diagnostics: a photo without outliers gets no generic row and no verdict item for them."""
+    _, paths = harp_set
+    js = tmp_path / "m.json"
+    assert main(["measure", paths[0], "--json", str(js), "-q"]) == 0
+    data = load_results(js)
+    keys = {k for ln in data["images"][0]["lines"] for k in ln}
+    assert keys <= an.LINE_KEYS, keys - an.LINE_KEYS
+    text = build_report(data, base_dir=tmp_path)
+    assert "lines: outlier" not in text and "outside the threshold" not in text

@@ -24,7 +24,8 @@ from ..straightness import NoiseSplit, tls_fit
 IMAGE_KEYS = frozenset({"path", "width", "height", "error", "lines", "summary", "centres",
                         "centre_summary"})
 LINE_KEYS = frozenset({"id", "string", "polarity", "n_points", "length_px", "angle_deg", "rms_px",
-                       "rms_raw_px", "max_px", "peak_to_peak_px", "points", "raw_points"})
+                       "rms_raw_px", "max_px", "peak_to_peak_px", "points", "raw_points",
+                       "outlier"})
 
 ZONE_NAMES = (("top-left corner", "top edge", "top-right corner"),
               ("left edge", "centre", "right edge"),
