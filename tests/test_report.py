@@ -424,7 +424,7 @@ def test_quality_block_with_thresholds_and_per_string_records(harp_set, tmp_path
     blur = re.search(r'edge blur \(sigma\)</span></td><td data-label="value">([^<]*)</td>'
                      r'<td data-label="threshold">([^<]*)</td><td[^>]*>([^<]*)</td>', text)
     assert blur.groups() == ("0.9 px", "\u2264 1.5 px", "ok")
-    per = text.split("per string (3)")[1].split("</table>")[0]
+    per = text.split("per string (3)</th>")[1].split("</table>")[0]
     snr = re.search(r'signal-to-noise ratio</span></td><td data-label="median \(range\)">'
                     r'([^<]*)</td><td data-label="threshold">([^<]*)</td><td[^>]*>([^<]*)</td>',
                     per)

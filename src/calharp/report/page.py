@@ -53,7 +53,7 @@ td{white-space:nowrap} td:first-child,table.diag td,td[colspan]{white-space:norm
 table.diag td:first-child{overflow-wrap:anywhere}
 tr.fit td:first-child{border-left:3px solid var(--fit)}
 tr.held td:first-child{border-left:3px solid var(--held)}
-table.diag{width:100%}
+table.diag{width:100%} table.diag caption{display:none}
 table.diag td.nm{text-align:left}
 table.diag td.st{white-space:nowrap}
 table.diag tr.msg td{text-align:left;color:var(--mute);font-size:.92em;padding-top:0;
@@ -110,6 +110,7 @@ footer{margin-top:2em;color:var(--mute);font-size:.85em}
  .cards{grid-template-columns:repeat(2,minmax(0,1fr))}
  table.rf,table.rf tbody,table.rf tr,table.rf td{display:block;width:100%}
  table.rf thead{display:none}
+ table.diag caption{display:block;text-align:left;font-weight:600;margin-top:.6em}
  table.rf tr{border-bottom:1px solid var(--line);padding:3px 0}
  table.rf td{border:0;text-align:left;padding:0 4px}
  table.rf td[data-label]{display:inline-block;width:auto;margin-right:10px}
@@ -181,6 +182,9 @@ def diag_table(diags: Sequence[Diagnostic], head: Sequence[str] = ("figure", "va
                     f'<td data-label="status" class="st {cls}">{esc(status)}</td></tr>')
         if d.message and (d.ok is not False or len(d.message) > 24):
             rows.append(f'<tr class="msg"><td colspan="4">{esc(d.message)}</td></tr>')
-    return (f'<table class="diag rf"><thead><tr><th>{esc(head[0])}</th><th>{esc(head[1])}</th>'
+    # the table's name, for the phone where the head row is hidden
+    cap = f'<caption>{esc(head[0])}</caption>' if head[0] != "figure" else ""
+    return (f'<table class="diag rf">{cap}<thead><tr><th>{esc(head[0])}</th>'
+            f'<th>{esc(head[1])}</th>'
             '<th>threshold</th><th>status</th></tr></thead><tbody>' + "".join(rows)
             + "</tbody></table>")
