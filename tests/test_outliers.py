@@ -139,6 +139,18 @@ def test_flagged_in_every_command(planted, tmp_path, capsys):
     assert "as measured, without the 2 outlier lines" in page
     assert "corrected, without the 2 outlier lines" in page
 
+    # the counts agree: measure's text and JSON, calibrate's JSON, the report's page
+    assert main(["measure", str(pb), str(p90), "--json", str(j)]) == 0
+    out = capsys.readouterr().out
+    md = json.loads(j.read_text())
+    mc = md["summary"]["counts"]
+    assert (mc["strings"], mc["lines"], mc["centres"], mc["n_orientations"]) == (16, 32, 16, 2)
+    assert {k: v for k, v in cd["counts"].items() if k != "fitted"} == mc
+    assert cd["counts"]["fitted"] == "centres"
+    assert "(1200x900, 16 lines of 8 strings)" in out and "32 lines of 16 strings" in out
+    assert [im["counts"]["strings"] for im in md["images"]] == [8, 8]
+    assert "16 lines of 8 strings" in page
+
 
 def test_calibrate_rule_is_the_flag_rule():
     o = FitOptions()

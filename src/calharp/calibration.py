@@ -137,18 +137,13 @@ class Calibration:
         orientations of the strings (each held by more than one string), and what the fit
         used (``fitted``: "centres", "edges", or "centres and edges" where some photo had no
         paired string)."""
-        from .counts import n_strings, orientations, string_angles_of
+        from .results import counts_of
 
         ok = [r for r in self.results if r is not None]
         kinds = {lab.rsplit(" ", 2)[-2] for lab in self.labels}
         fitted = ("centres" if kinds == {"string"} else "edges" if kinds == {"line"}
                   else "centres and edges")
-        groups = orientations([a for r in ok for a in string_angles_of(r)])
-        return {"strings": sum(n_strings(r.lines) for r in ok),
-                "lines": sum(len(r.lines) for r in ok),
-                "centres": sum(len(r.centres) for r in ok),
-                "orientations": [{"angle_deg": g, "strings": n} for g, n in groups],
-                "n_orientations": len(groups), "fitted": fitted}
+        return {**counts_of(ok), "fitted": fitted}
 
     def closest(self) -> Any:
         """The candidate fitted to all lines whose uncertainty came lowest (None: none)."""

@@ -392,6 +392,7 @@ class ImageResult:
             "sigma_px": self.sigma_px,
             "quality": None if self.quality is None else self.quality.to_dict(),
             "refused": [r.to_dict() for r in self.refused],
+            "counts": counts_of([self]),
         }
 
 
@@ -418,7 +419,8 @@ class MeasureResult:
             "parameters": self.parameters,
             "images": [im.to_dict(raw=raw) for im in self.images],
             "summary": {**self.summary.to_dict(), "n_images": len(self.images),
-                        "n_failed": self.n_failed},
+                        "n_failed": self.n_failed,
+                        "counts": counts_of([im for im in self.images if im.error is None])},
         }
 
     def to_csv(self) -> str:
@@ -449,6 +451,19 @@ class MeasureResult:
                             f"{ln.max_px:.6f}", f"{ln.peak_to_peak_px:.6f}",
                             int(ln.outlier), "", *extra])
         return buf.getvalue()
+
+
+def counts_of(images: list[ImageResult]) -> dict[str, Any]:
+    """Strings, lines, centre lines and orientations of measured photos, counted as every
+    command counts them (:mod:`calharp.counts`)."""
+    from .counts import n_strings, orientations, string_angles_of
+
+    groups = orientations([a for im in images for a in string_angles_of(im)])
+    return {"strings": sum(n_strings(im.lines) for im in images),
+            "lines": sum(len(im.lines) for im in images),
+            "centres": sum(len(im.centres) for im in images),
+            "orientations": [{"angle_deg": g, "strings": n} for g, n in groups],
+            "n_orientations": len(groups)}
 
 
 def _arr(a: Any, cols: int) -> np.ndarray:

@@ -94,13 +94,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def print_table(result, file=None) -> None:
     """Print a readable table of a MeasureResult."""
+    from ..counts import n_strings
     from ..quality import blur_text
 
     file = sys.stdout if file is None else file
     for im in result.images:
         if im.error is not None:
             continue
-        print(f"\n{im.path}  ({im.width}x{im.height}, {len(im.lines)} lines)", file=file)
+        n_str = n_strings(im.lines)
+        print(f"\n{im.path}  ({im.width}x{im.height}, {len(im.lines)} lines of {n_str} strings)",
+              file=file)
         print(f"{'line':>4} {'str':>4} {'pol':>3} {'points':>6} {'len px':>8} {'angle':>7} "
               f"{'rms px':>8} {'raw rms':>8} {'max px':>8} {'p-p px':>8}", file=file)
         for ln in im.lines:
@@ -152,7 +155,8 @@ def print_table(result, file=None) -> None:
     n, n_ok = len(result.images), len(result.images) - result.n_failed
     failed = f" ({result.n_failed} failed)" if result.n_failed else ""
     print(f"\nall: {n_ok} of {n} photo{'s' if n != 1 else ''} measured{failed}, "
-          f"{s.n_lines} lines, pooled RMS {fmt(s.rms_px)} px, "
+          f"{s.n_lines} lines of {sum(n_strings(im.lines) for im in result.images)} strings, "
+          f"pooled RMS {fmt(s.rms_px)} px, "
           f"max {fmt(s.max_px)} px, mean line RMS {fmt(s.mean_line_rms_px)} px, "
           f"d_max {fmt(s.d_max_px)} px; {split_text(s)}", file=file)
     if (wo := without_outliers(s)) is not None:
