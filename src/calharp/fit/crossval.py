@@ -197,6 +197,8 @@ class FoldScores:
     line_n: np.ndarray
     fold_mean_line_rms_px: tuple[float, ...]
     n_fits: int
+    last_model: Any = None
+    """A physical candidate's model of the last fold (a warm start for a fit to all lines)."""
 
     @property
     def held(self) -> np.ndarray:
@@ -309,7 +311,7 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
         failed = any(not np.isfinite(v) for v in per_fold[k])
         if failed:
             cnt[k][:] = 0
-        out.append(FoldScores(rms[k], cnt[k], tuple(per_fold[k]), n_fits[k]))
+        out.append(FoldScores(rms[k], cnt[k], tuple(per_fold[k]), n_fits[k], warm.get(k)))
     return out
 
 

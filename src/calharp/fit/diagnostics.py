@@ -167,7 +167,7 @@ def predicted_field_sigma(
     cov_half = (v / np.sqrt(w)) / norms[:, None]  # cov = noise^2 * cov_half @ cov_half.T
     g = sigma_grid(image_size, grid)
     qg, dg = model.dundistort_dparams(g, free)
-    a = np.einsum("gcp,pk->gck", dg, cov_half)
+    a = (dg.reshape(-1, dg.shape[2]) @ cov_half).reshape(dg.shape[0], 2, -1)
     if modulo_homography and np.all(np.isfinite(qg)):
         a = remove_homography(qg, a)
     sigma = np.sqrt(np.sum(a * a, axis=(1, 2)))
@@ -201,6 +201,7 @@ def simultaneous_factor(a: np.ndarray, sigma: np.ndarray, level: float = 0.6827,
     if not ok.any():
         return 1.0
     z = np.random.default_rng(0).standard_normal((a.shape[2], draws))
-    e = np.einsum("gck,kd->gcd", a[ok], z)
+    ak = a[ok]
+    e = (ak.reshape(-1, ak.shape[2]) @ z).reshape(ak.shape[0], 2, draws)
     ratio = np.sqrt(np.sum(e * e, axis=1)) / sigma[ok, None]
     return float(max(1.0, np.quantile(ratio.max(axis=0), level)))

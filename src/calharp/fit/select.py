@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..models.compare import field_difference
+from ._lsq import blas_limits
 from .core import FitResult, fit_model
 from .crossval import (
     LEVELS,
@@ -137,6 +138,10 @@ class CandidateScore:
 def _finite_or_none(v: float) -> float | None:
     return float(v) if np.isfinite(v) else None
 
+
+AMBIGUITY_GRID = (36, 24)
+"""Grid of the ambiguity's field differences (a quarter of `field_difference`'s default points:
+the homography's fit dominated the cost; the max moves by a few percent)."""
 
 NOISE_SE = 2.0
 """A candidate's predicted error is within the noise of the best's when the mean log ratio of
@@ -344,14 +349,24 @@ def choose_model(
 
     said: dict[int, list[Any]] = {}
 
-    def full_fit(k: int) -> FitResult | None:
+    def full_fit(k: int, light: bool = False) -> FitResult | None:
         nonlocal n_fits
         if k not in full_fits:
             n_fits += 1
             try:
                 with _warnings.catch_warnings(record=True) as caught:
                     _warnings.simplefilter("always")
-                    full_fits[k] = fit_model(obs, candidates[k].options, image_size=image_size)
+                    if light:
+                        # only to compare with: the lines and points the reference kept, no
+                        # rejection of its own, from its last fold's solution
+                        opts = replace(candidates[k].options, robust=False)
+                        start = getattr(scores_of.get(k), "last_model", None)
+                        if start is not None and not opts.is_poly:
+                            opts = replace(opts, model=start)
+                        full_fits[k] = fit_model(kl, opts, image_size=image_size)
+                    else:
+                        full_fits[k] = fit_model(obs, candidates[k].options,
+                                                 image_size=image_size)
                 said[k] = list(caught)  # told only for the model kept
             except (ValueError, np.linalg.LinAlgError):
                 return None
@@ -423,10 +438,11 @@ def choose_model(
         near = alike - {best}
     differences: dict[int, dict[str, Any]] = {}
     for k in sorted(near):
-        other = full_fit(k)
+        other = full_fit(k, light=True)
         if other is None:
             continue
-        fd = field_difference(fit.model, other.model, image_size)
+        with blas_limits():  # small products: a second BLAS thread only waits
+            fd = field_difference(fit.model, other.model, image_size, grid=AMBIGUITY_GRID)
         differences[k] = {"max_px": fd.max_px, "rms_px": fd.rms_px,
                           "at_px": [float(v) for v in fd.max_at_px]}
 
