@@ -371,3 +371,20 @@ def test_calibrate_held_out_shape():
         held = ph.to_dict()["held_out"]
         assert held["shape_rms_px"] == ph.held_out_shape_rms_px
         assert ph.to_dict()["before"]["shape_rms_px"] > 0.3  # the lens's bend, before
+
+
+def test_bundled_harp_split(harp_photo):
+    """The bundled harp (SNR 61): a string in the vignetting's fall-off, whose two edges are
+    not parallel, is left out of the pooled figures; the others' noise is that of an SNR-61
+    photo, and before correction the shape is the strings' bend, noise hardly changing it."""
+    res = measure_image(harp_photo)
+    sp = [c.split for c in res.centres if c.split is not None]
+    out = [s for s in sp if s.left_out]
+    kept = [s for s in sp if not s.left_out]
+    assert len(out) == 1 and len(kept) >= 8
+    assert out[0].noise_px > 3 * np.median([s.noise_px for s in kept])
+    s = res.summary
+    assert 0.02 < s.noise_px < 0.06 and s.n_strings_split == len(kept)
+    for c in res.centres:
+        if c.split is not None and not c.split.left_out:
+            assert c.split.shape_rms_px == pytest.approx(c.rms_px, rel=0.01)

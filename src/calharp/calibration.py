@@ -248,7 +248,8 @@ def held_out_shape(result: ImageResult, lines: list[Any], rms_px: float, *,
     Parameters
     ----------
     result : ImageResult
-        The photo's measurement (its centre lines carry the strings' noise splits).
+        The photo corrected by the fit to all photos (:func:`calharp.measure.remeasure`): its
+        centre lines carry the strings' noise splits.
     lines : list of LineResult
         The lines it gave the fit (centre lines, or edges).
     rms_px : float
@@ -266,8 +267,12 @@ def held_out_shape(result: ImageResult, lines: list[Any], rms_px: float, *,
 
     Notes
     -----
-    The noise of a string does not depend on the correction (measured: the same to 3% before
-    and after), so the splits of the measurement serve for every model.
+    A good correction moves a string's two edges alike, so the noise measured on the photo
+    corrected by the fit to all photos serves for the models fitted without it (on synthetic
+    harps the noise is the same to 3-15% before and after correction by the true lens). Not
+    the noise measured before correction: under strong distortion the width's change along a
+    string is not all of degree 4 and passes for noise (discorpy's line grid: 0.024 px before,
+    0.014 px after its fit).
     """
     from .straightness import noise_ms
 
@@ -434,10 +439,11 @@ def calibrate(
         after = remeasure(kept, fit.model, p)
         # the noise-separated figures from the strings' two edges, before and after the fit
         split_before = pool_splits([c.split for c in r.centres])
-        split_after = pool_splits([c.split for c in remeasure(r, fit.model, p).centres])
+        corrected = remeasure(r, fit.model, p)
+        split_after = pool_splits([c.split for c in corrected.centres])
         h = held.get(k)
         shape, shape_err = (None, None) if h is None else held_out_shape(
-            r, keep, h.held_out_rms_px, fit_t=fit_t, t=p.t)
+            corrected, keep, h.held_out_rms_px, fit_t=fit_t, t=p.t)
         photos.append(PhotoReport(
             path=r.path, n_lines=n, n_dropped=n - len(keep),
             before=replace(kept.summary, **split_before),
