@@ -11,7 +11,9 @@ table on stdout: everything a user waits for) and, alternately, by the baseline 
 ``python -c "import cv2; g = cv2.imread(PHOTO, cv2.IMREAD_GRAYSCALE);
 cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD).detect(g)"``. The two run ``--repeat`` times
 in turn after one warm-up each, and the ratio is the median of the ratios of each pair (the
-machine is shared: its load moves both runs of a pair alike). The photos:
+machine is shared: its load moves both runs of a pair alike). The CPU time of each child (user
++ system, all its threads, from ``wait4``) is compared the same way: on a saturated machine it
+says more than the wall time (a second thread gains nothing there). The photos:
 
 - ``real10``: the bundled real harp photo (``src/calharp/data/harp_test.png``, the PJLab photo of
   ../shared/data, 1920 x 1200) upscaled bicubically to 4000 x 2500 and saved as a JPEG (q95):
@@ -107,41 +109,67 @@ def child_env(cache: Path | None, src: Path) -> dict[str, str]:
     return env
 
 
-def timed(cmd: list[str], env: dict[str, str]) -> float:
+def timed(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system, all its threads) of one child process."""
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                       text=True)
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         text=True)
+    err = p.stderr.read() if p.stderr else ""
+    _, status, usage = os.wait4(p.pid, 0)
     dt = time.perf_counter() - t0
-    if r.returncode not in (0, 1):
-        raise SystemExit(f"{' '.join(cmd[:4])}... failed ({r.returncode}): {r.stderr.strip()}")
-    return dt
+    p.returncode = code = os.waitstatus_to_exitcode(status)
+    if code not in (0, 1):
+        raise SystemExit(f"{' '.join(cmd[:4])}... failed ({code}): {err.strip()}")
+    return dt, usage.ru_utime + usage.ru_stime
 
 
 def paired(base: list[str], cmd: list[str], env: dict[str, str], repeat: int
-           ) -> tuple[float, float, float, float, float]:
-    """Median times of ``base`` and ``cmd`` run alternately (one warm-up each), the median of
-    the pairs' ratios, and the smallest and largest ratio."""
+           ) -> tuple[float, float, float, float, float, float]:
+    """Median wall times of ``base`` and ``cmd`` run alternately (one warm-up each), the
+    median of the pairs' wall-time ratios, their smallest and largest, and the median of the
+    pairs' CPU-time ratios."""
     timed(base, env)
     timed(cmd, env)
-    tb, tc = [], []
+    tb, tc, cb, cc = [], [], [], []
     for _ in range(repeat):
-        tb.append(timed(base, env))
-        tc.append(timed(cmd, env))
+        w, c = timed(base, env)
+        tb.append(w)
+        cb.append(c)
+        w, c = timed(cmd, env)
+        tc.append(w)
+        cc.append(c)
     ratios = [c / b for b, c in zip(tb, tc, strict=True)]
+    cpu = statistics.median(c / b for b, c in zip(cb, cc, strict=True))
     return (statistics.median(tb), statistics.median(tc), statistics.median(ratios),
-            min(ratios), max(ratios))
+            min(ratios), max(ratios), cpu)
 
 
 def load() -> str:
     return "/".join(f"{v:.1f}" for v in os.getloadavg())
 
 
-def peak_mb(cmd: list[str], env: dict[str, str]) -> float:
-    """Peak resident memory of one child process (its own, from wait4)."""
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(p.pid, 0)
-    p.returncode = os.waitstatus_to_exitcode(status)
-    return usage.ru_maxrss / 1024.0
+MEM_CHILD = r"""
+import atexit, runpy, sys
+def hwm():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            sys.__stderr__.write(f"VmHWM {line.split()[1]}\n")
+atexit.register(hwm)
+sys.argv = ["calharp", *sys.argv[1:]]
+runpy.run_module("calharp", run_name="__main__", alter_sys=True)
+"""
+
+
+def peak_mb(args: list[str], env: dict[str, str]) -> float:
+    """Peak resident memory of ``calharp ARGS`` in a child process: its own VmHWM, read at
+    its exit (``wait4``'s ru_maxrss would count this process's memory too: a child started
+    by vfork records its parent's high-water mark when it calls exec)."""
+    r = subprocess.run([sys.executable, "-c", MEM_CHILD, *args], env=env, capture_output=True,
+                       text=True)
+    kb = [int(x.split()[1]) for x in r.stderr.splitlines() if x.startswith("VmHWM ")]
+    if not kb:
+        raise SystemExit(f"no memory figure from calharp {' '.join(args[:2])}: {r.stderr}")
+    return kb[-1] / 1024.0
 
 
 def lines_of(cmd: list[str], photo: Path, env: dict[str, str], folder: Path) -> dict:
@@ -200,27 +228,28 @@ def main(argv: list[str] | None = None) -> int:
         env = child_env(None if a.no_bytecode_cache else folder / "pycache", a.src)
         photos = make_photos(folder, names)
         print("\n| photo | size | baseline process (s) | calharp measure (s) | ratio, median "
-              "of pairs (min-max) | target | load before/after |")
-        print("|---|---|---|---|---|---|---|")
+              "of pairs (min-max) | CPU-time ratio | target | load before/after |")
+        print("|---|---|---|---|---|---|---|---|")
         for name, photo in photos.items():
             before = load()
             base = ([sys.executable, "-c", "import cv2"] if name == "icon"
                     else [sys.executable, "-c", LSD_CHILD, str(photo)])
-            tb, tc, r, lo, hi = paired(base, [*calharp, str(photo)], env, a.repeat)
+            tb, tc, r, lo, hi, cpu = paired(base, [*calharp, str(photo)], env, a.repeat)
             h, w = cv2.imread(str(photo), cv2.IMREAD_GRAYSCALE).shape
             what = "import cv2" if name == "icon" else "decode + LSD"
             target = TARGETS.get(name)
             print(f"| {name} | {w}x{h} | {tb:.3f} ({what}) | {tc:.3f} | {r:.2f} "
-                  f"({lo:.2f}-{hi:.2f}) | {'<= ' + str(target) if target else '-'} | "
+                  f"({lo:.2f}-{hi:.2f}) | {cpu:.2f} | {'<= ' + str(target) if target else '-'} | "
                   f"{before} / {load()} |")
         if not a.no_plot and "real10" in photos:
             before = load()
             plots = folder / "plots"
-            tb, tc, r, lo, hi = paired([*calharp, str(photos["real10"])],
+            tb, tc, r, lo, hi, cpu = paired([*calharp, str(photos["real10"])],
                                        [*calharp, str(photos["real10"]), "--plot", str(plots)],
                                        env, a.repeat)
             print(f"\n`measure --plot` against `measure` on real10: {tc:.3f} s against "
-                  f"{tb:.3f} s, ratio {r:.2f} ({lo:.2f}-{hi:.2f}; target <= 2.0); load "
+                  f"{tb:.3f} s, ratio {r:.2f} ({lo:.2f}-{hi:.2f}; target <= 2.0), CPU-time "
+                  f"ratio {cpu:.2f}; load "
                   f"{before} / {load()}")
         imports = []
         for _ in range(a.repeat):
@@ -230,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nimport of the measurement path after numpy and cv2: median "
               f"{statistics.median(imports):.3f} s (min {min(imports):.3f}; target <= 0.15)")
         if not a.no_memory and "real10" in photos:
-            mb = peak_mb([*calharp, str(photos["real10"])], env)
+            mb = peak_mb(["measure", str(photos["real10"])], env)
             print(f"peak resident memory of `calharp measure` on real10: {mb:.0f} MB "
                   "(target <= 300)")
         if a.points:
