@@ -63,11 +63,11 @@ LSD_CHILD = ("import sys, cv2; g = cv2.imread(sys.argv[1], cv2.IMREAD_GRAYSCALE)
 IMPORT_CHILD = r"""
 import time
 import numpy, cv2
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 from calharp.cli import build_parser
 build_parser("measure")
 import calharp.cli.options, calharp.measure, calharp.parallel, calharp.models.base
-print(time.perf_counter() - t0)
+print(time.perf_counter() - t0, time.process_time() - c0)
 """
 TARGETS = {"real10": 1.0, "thin2": 1.5, "syn8": 1.0}
 
@@ -251,13 +251,16 @@ def main(argv: list[str] | None = None) -> int:
                   f"{tb:.3f} s, ratio {r:.2f} ({lo:.2f}-{hi:.2f}; target <= 2.0), CPU-time "
                   f"ratio {cpu:.2f}; load "
                   f"{before} / {load()}")
-        imports = []
+        imports, cpus = [], []
         for _ in range(a.repeat):
             out = subprocess.run([sys.executable, "-c", IMPORT_CHILD], env=env,
                                  capture_output=True, text=True, check=True).stdout
-            imports.append(float(out.strip().splitlines()[-1]))
+            wall, cpu = out.strip().splitlines()[-1].split()
+            imports.append(float(wall))
+            cpus.append(float(cpu))
         print(f"\nimport of the measurement path after numpy and cv2: median "
-              f"{statistics.median(imports):.3f} s (min {min(imports):.3f}; target <= 0.15)")
+              f"{statistics.median(imports):.3f} s (min {min(imports):.3f}; CPU "
+              f"{statistics.median(cpus):.3f} s; target <= 0.15)")
         if not a.no_memory and "real10" in photos:
             mb = peak_mb(["measure", str(photos["real10"])], env)
             print(f"peak resident memory of `calharp measure` on real10: {mb:.0f} MB "
