@@ -88,7 +88,7 @@ def run(a: argparse.Namespace) -> int:
     from ..io import InputError, expand_inputs, natural_key, write_json_atomic
     from ..measure import measure_image, remeasure
     from ..models.compare import apply_homography, field_difference
-    from ..results import MeasureResult
+    from ..results import MeasureResult, counts_of
 
     params = params_from_args(a)
     paths = sorted(expand_inputs(a.images), key=natural_key)  # harp2 before harp10
@@ -169,7 +169,8 @@ def run(a: argparse.Namespace) -> int:
         for j in range(len(models)):
             s = MeasureResult(images=per_model[j], parameters={}).summary
             pooled[labels[j]] = {**s.to_dict(), "n_images": len(paths),
-                                 "n_failed": len(paths) - len(before)}
+                                 "n_failed": len(paths) - len(before),
+                                 "counts": counts_of(per_model[j])}
             print(line(labels[j], s))
             if (wo := without_outliers(s)) is not None:
                 print(f"  {labels[j]}: {wo}")
