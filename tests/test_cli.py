@@ -65,7 +65,7 @@ def test_usage_errors(capsys):
     assert main([]) == 2
     assert main(["measure"]) == 2
     assert main(["measure", "x.png", "-t", "0.5"]) == 2
-    assert "subsample should be >= 1" in capsys.readouterr().err
+    assert "subsample: should be >= 1 and <= 1000" in capsys.readouterr().err
     assert main(["frobnicate"]) == 2
 
 

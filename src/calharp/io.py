@@ -36,6 +36,7 @@ __all__ = [
     "InputError",
     "read_image",
     "read_pixels",
+    "check_regular_file",
     "as_image_data",
     "OutputError",
     "protect_inputs",
@@ -177,6 +178,31 @@ def _check_photo_file(p: Path, folder_message: str) -> None:
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"{p}: not a regular file (a device, FIFO or socket); give a photo "
                          "file")
+
+
+def check_regular_file(path: str | os.PathLike, what: str = "file") -> None:
+    """Refuse, before any read, a path that is missing, a folder, or not a regular file.
+
+    A device (``/dev/zero``) or a FIFO would be read until memory runs out, or block forever.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file (callers word it for their kind of file).
+    InputError
+        A folder, a device, a FIFO or a socket; one line naming the path.
+    """
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{path}: is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: not a regular file (a device, FIFO or socket); give a "
+                         f"{what}")
 
 
 def read_pixels(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS
@@ -558,6 +584,8 @@ def expand_inputs(paths: list[str]) -> list[str]:
     """
     out: list[str] = []
     for p in paths:
+        if not str(p).strip():  # Path("") is the current folder: never measure it unasked
+            raise InputError("an empty path was given as a photo; give a photo file or folder")
         q = Path(p)
         if q.is_dir():
             found = sorted((str(f) for f in q.iterdir() if f.is_file()

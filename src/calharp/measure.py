@@ -7,6 +7,7 @@ Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 from __future__ import annotations
 
 import os
+import stat
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, ThreadPoolExecutor
@@ -102,8 +103,48 @@ class MeasureParams:
     channel: str | None = None
     max_pixels: int = DEFAULT_MAX_PIXELS
 
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in PARAM_RANGES.items():
+            v = getattr(self, name)
+            if v is None and name in _OPTIONAL:
+                continue
+            _check_number(name, v, lo, hi, integer=name in ("m", "max_pixels"))
+        for name, allowed in (("variant", ("ipol", "seed")), ("vertex", ("gaussian", "parabola")),
+                              ("channel", (None, "r", "g", "b"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} should be one of {allowed}, got "
+                                 f"{getattr(self, name)!r}")
+        if not isinstance(self.lines, LineParams):
+            raise TypeError(f"lines should be a LineParams, got {type(self.lines).__name__}")
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+#: The range of every numeric parameter (the command line's options say the same): a value
+#: outside would run for minutes (sigma 200), exhaust memory or mean nothing.
+PARAM_RANGES: dict[str, tuple[float, float]] = {
+    "t": (1.0, 1000.0), "m": (1, 20), "sigma": (0.0, 10.0), "low": (0.0, 1000.0),
+    "high": (0.0, 1000.0), "lsd_scale": (0.0, 2.0), "lsd_density": (0.0, 1.0),
+    "max_pixels": (1, 2_000_000_000),
+}
+_OPTIONAL = ("sigma", "low", "high", "lsd_scale")
+#: parameters whose lower bound is excluded (a zero would divide or mean nothing)
+_OPEN_LOW = ("sigma", "lsd_scale", "lsd_density")
+
+
+def _check_number(name: str, v: Any, lo: float, hi: float, *, integer: bool = False) -> None:
+    import math
+    import numbers
+
+    kind = numbers.Integral if integer else numbers.Real
+    if isinstance(v, bool) or not isinstance(v, kind):
+        raise TypeError(f"{name} should be a {'whole ' if integer else ''}number, got "
+                        f"{type(v).__name__} {v!r}")
+    low_ok = v > lo if name in _OPEN_LOW else v >= lo
+    if not (math.isfinite(v) and low_ok and v <= hi):
+        sign = ">" if name in _OPEN_LOW else ">="
+        raise ValueError(f"{name} should be {sign} {lo:g} and <= {hi:g}, got {v!r}")
 
 
 Corrector = Callable[[np.ndarray], np.ndarray]
@@ -372,6 +413,8 @@ def measure_image(
     traced along the whole string (:func:`calharp.trace.trace_all`), then paired into strings
     and numbered (:func:`calharp.lines.build_lines`).
     """
+    if params is not None and not isinstance(params, MeasureParams):
+        raise TypeError(f"params should be a MeasureParams, got {type(params).__name__}")
     p = params or MeasureParams()
     tm: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -522,74 +565,160 @@ def photo_key(item: Any) -> str | None:
     return f"{os.path.abspath(item)}|{st.st_size}|{st.st_mtime_ns}"
 
 
-def read_journal(path: str | os.PathLike, parameters: dict[str, Any]) -> dict[str, ImageResult]:
+def model_identity(model: Any, scale_model: bool = False) -> str | None:
+    """A fingerprint of a correction, recorded in a journal's header so that ``resume``
+    never mixes photos corrected by two models (or corrected and uncorrected ones).
+
+    The model's corrections of a 9 x 9 grid over its frame (1000 x 1000 px when it records
+    no size), rounded to 1e-9 px, hashed with its type: any change of a coefficient, centre
+    or size changes it. None without a model.
+    """
+    if model is None:
+        return None
+    import hashlib
+
+    size = getattr(model, "image_size", None) or (1000, 1000)
+    try:
+        w, h = float(size[0]), float(size[1])
+        gx, gy = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 9))
+        q = np.asarray(_corrector(model)(np.column_stack([gx.ravel(), gy.ravel()])),
+                       dtype=np.float64)
+        digest = hashlib.sha256(np.round(q, 9).tobytes()).hexdigest()[:32]
+    except Exception:  # noqa: BLE001 - a model that cannot correct is refused elsewhere
+        digest = "unevaluable"
+    return f"{type(model).__name__}:{list(size)}:{int(bool(scale_model))}:{digest}"
+
+
+def read_journal(path: str | os.PathLike, parameters: dict[str, Any], *,
+                 model: str | None = None) -> dict[str, ImageResult]:
     """The photos a journal records as done (key -> result), for ``resume``.
 
-    Lines that do not parse (the last one of a run killed while writing it) are skipped; a
-    journal made with other parameters is refused (ValueError), since its figures would not
-    be comparable.
+    The journal must begin with its header (schema ``calharp.journal/1``, the measurement
+    parameters and the model's :func:`model_identity`), and both must be those of the resumed
+    run: a journal with no header, of an unknown schema, or made with other parameters or
+    another model (or none) is refused (:class:`JournalMismatchError`), since its figures would
+    not be comparable. A record line that does not parse (the last one of a run killed while
+    writing it) is skipped.
     """
     import json
 
+    from .io import check_regular_file
     from .results import SCHEMA_JOURNAL, image_from_record
 
     done: dict[str, ImageResult] = {}
     try:
-        lines = Path(path).read_text(encoding="utf-8").splitlines()
+        check_regular_file(path, "journal (JSON lines)")
+        with open(path, "rb") as fh:
+            data = fh.read()
     except FileNotFoundError:
         return done
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the journal ({exc.strerror or exc})") from None
+    lines = data.decode("utf-8", "replace").splitlines()
+    if not any(line.strip() for line in lines):
+        return done
     want = json.loads(json.dumps(parameters, default=str))
-    for line in lines:
+    refuse = "remove it, or measure without --resume"
+    try:
+        head = json.loads(lines[0])
+    except ValueError:
+        head = None
+    if not isinstance(head, dict) or "parameters" not in head:
+        raise JournalMismatchError(f"{path}: not a calharp journal (its first line is not a "
+                                   f"header of schema {SCHEMA_JOURNAL}); {refuse}")
+    if head.get("schema") != SCHEMA_JOURNAL:
+        raise JournalMismatchError(f"{path}: a journal of schema {str(head.get('schema'))[:40]!r}"
+                                   f", this calharp reads {SCHEMA_JOURNAL}; {refuse}")
+    if head["parameters"] != want:
+        diff = sorted(k for k in set(want) | set(head["parameters"] if isinstance(
+            head["parameters"], dict) else {}) if not isinstance(head["parameters"], dict)
+            or head["parameters"].get(k) != want.get(k))
+        raise JournalMismatchError(
+            f"{path}: this journal was made with other measurement parameters "
+            f"({', '.join(diff[:4]) or 'all'}); {refuse}")
+    if head.get("model") != model:
+        was, now = ("no model" if v is None else "a model" for v in (head.get("model"), model))
+        what = "another model" if head.get("model") and model else f"{was}, this run {now}"
+        raise JournalMismatchError(f"{path}: this journal was measured with {what}; resume "
+                                   f"with the same --model, or {refuse}")
+    for line in lines[1:]:
         try:
             rec = json.loads(line)
-            if rec.get("schema") != SCHEMA_JOURNAL:
-                continue
-            if "parameters" in rec:
-                if rec["parameters"] != want:
-                    raise JournalMismatchError(
-                        f"{path}: this journal was made with other measurement parameters; "
-                        "remove it, or measure without --resume")
-                continue
-            done[rec["key"]] = image_from_record(rec["result"])  # the last record wins
-        except JournalMismatchError:
-            raise
+        except ValueError:
+            continue
+        if not isinstance(rec, dict) or rec.get("schema") != SCHEMA_JOURNAL \
+                or "parameters" in rec:
+            raise JournalMismatchError(f"{path}: a line of this journal is not a record of "
+                                       f"schema {SCHEMA_JOURNAL}; {refuse}")
+        try:
+            done[str(rec["key"])] = image_from_record(rec["result"])  # the last record wins
         except (KeyError, TypeError, AttributeError, ValueError):
             continue
     return done
 
 
 class JournalMismatchError(InputError):
-    """A journal made with other measurement parameters than those of the resumed run."""
+    """A journal that the resumed run cannot continue: no header, another schema, other
+    measurement parameters or another model."""
 
 
 class _Journal:
     """Append-only JSON lines, one per finished photo, flushed and synced as they come."""
 
-    def __init__(self, path: str | os.PathLike, parameters: dict[str, Any], fresh: bool):
+    def __init__(self, path: str | os.PathLike, parameters: dict[str, Any], fresh: bool, *,
+                 model: str | None = None, raw: bool = True):
         import json
 
         from .results import SCHEMA_JOURNAL
 
         self._json = json
         self.schema = SCHEMA_JOURNAL
+        self.path, self.raw = str(path), raw
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        self.fh = open(p, "w" if fresh or not p.exists() else "a", encoding="utf-8")
+        try:
+            st = os.stat(p)
+        except FileNotFoundError:
+            st = None
+        except OSError as exc:
+            raise self._error(exc) from None
+        if st is not None and not stat.S_ISREG(st.st_mode):
+            raise InputError(f"{p}: the journal is not a regular file (a device, FIFO or "
+                             "folder); give --journal FILE")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            self.fh = open(p, "w" if fresh or st is None else "a", encoding="utf-8")
+        except OSError as exc:
+            raise self._error(exc) from None
         if self.fh.tell() == 0:
-            self._write({"schema": SCHEMA_JOURNAL, "parameters": parameters})
+            self._write({"schema": SCHEMA_JOURNAL, "parameters": parameters, "model": model})
+
+    def _error(self, exc: OSError) -> InputError:
+        from .io import _os_error
+
+        return _os_error(f"{self.path} (the journal)", exc)
 
     def _write(self, rec: dict[str, Any]) -> None:
-        self.fh.write(self._json.dumps(rec, default=str) + "\n")
-        self.fh.flush()
+        import errno
+
         try:
-            os.fsync(self.fh.fileno())
-        except OSError:
-            pass
+            self.fh.write(self._json.dumps(rec, default=str) + "\n")
+            self.fh.flush()
+            try:
+                os.fsync(self.fh.fileno())
+            except OSError as exc:  # fsync unsupported here is fine; a failed write-back not
+                if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EIO):
+                    raise
+        except OSError as exc:
+            raise self._error(exc) from None
 
     def add(self, key: str, result: ImageResult) -> None:
         from .results import image_to_record
 
-        self._write({"schema": self.schema, "key": key, "result": image_to_record(result)})
+        rec = image_to_record(result)
+        if not self.raw:  # what the outputs need, not the raw points (the journal's bulk)
+            for ln in (*rec["lines"], *rec["centres"]):
+                ln["raw_points"] = []
+        self._write({"schema": self.schema, "key": key, "result": rec})
 
     def close(self) -> None:
         self.fh.close()
@@ -606,6 +735,7 @@ def measure(
     executor: Executor | None = None,
     journal: str | os.PathLike | None = None,
     resume: bool = False,
+    journal_raw: bool = True,
     **overrides: Any,
 ) -> MeasureResult:
     """Measure the straightness of the string edges in one or several harp photos.
@@ -635,7 +765,11 @@ def measure(
         appended as soon as it is done, so an interrupted batch keeps what it measured.
     resume : bool
         With ``journal``: photos the journal records (same path, size and modification time,
-        same parameters) are not measured again; their recorded results are used.
+        same parameters, same model) are not measured again; their recorded results are used.
+    journal_raw : bool
+        Whether the journal records each line's raw edge points (needed to write them or to
+        draw the lines of resumed photos; without them a journal is about the size of the
+        JSON).
 
     Returns
     -------
@@ -654,6 +788,15 @@ def measure(
 
     from .parallel import SerialExecutor
 
+    if params is not None and not isinstance(params, MeasureParams):
+        raise TypeError(f"params should be a MeasureParams (keyword overrides such as t=10 "
+                        f"replace single fields), got {type(params).__name__}")
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise TypeError(f"executor should be a concurrent.futures.Executor (see "
+                        f"calharp.parallel.executor), got {type(executor).__name__}")
+    if isinstance(model, (str, bytes, os.PathLike)):
+        raise TypeError(f"model should be a loaded model, not the path {model!r}: give "
+                        "calharp.load_model(path)")
     p = params or MeasureParams()
     if overrides:
         line_fields = {f for f in LineParams.__dataclass_fields__}
@@ -666,22 +809,19 @@ def measure(
         raise ValueError(f"on_error should be 'record' or 'raise', got {on_error!r}")
     if resume and journal is None:
         raise ValueError("resume needs a journal")
-    if isinstance(images, (str, os.PathLike, ImageData)) or (
-        isinstance(images, np.ndarray) and images.ndim in (2, 3) and images.dtype != object
-    ):
-        items = [images]
-    else:
-        items = list(images)
+    items = _batch_items(images)
     if model is not None and getattr(model, "image_size", None) is not None \
             and not scale_model:
         from .models.base import check_correction
 
         check_correction(model, *model.image_size)  # a degenerate model: one ValueError
     pdict = p.to_dict()
-    done = read_journal(journal, pdict) if resume and journal is not None else {}
+    ident = model_identity(model, scale_model)
+    done = read_journal(journal, pdict, model=ident) if resume and journal is not None else {}
     keys = [photo_key(it) for it in items]
     results: list[ImageResult | None] = [None] * len(items)
-    log = _Journal(journal, pdict, fresh=not resume) if journal is not None else None
+    log = (_Journal(journal, pdict, fresh=not resume, model=ident, raw=journal_raw)
+           if journal is not None else None)
     ex = executor or SerialExecutor()
 
     def finish(fut: Any, i: int) -> None:
@@ -690,6 +830,8 @@ def measure(
         except Exception as exc:  # the worker itself died (killed, out of memory)
             r = _error_result(items[i], f"{_name(items[i])}: the worker measuring it failed "
                               f"({type(exc).__name__}: {exc})")
+        if isinstance(items[i], (str, os.PathLike)) and r.path != str(items[i]):
+            r = replace(r, path=str(items[i]))  # sent absolute; reported as given
         results[i] = r
         if log is not None and keys[i] is not None and r.error is None:
             log.add(keys[i], r)
@@ -704,7 +846,9 @@ def measure(
                 if progress is not None:
                     progress(done[key])
                 continue
-            fut = ex.submit(measure_one, item, p, model, scale_model)
+            # absolute: a worker elsewhere (Dask) resolves a relative path in its own folder
+            sent = os.path.abspath(item) if isinstance(item, (str, os.PathLike)) else item
+            fut = ex.submit(measure_one, sent, p, model, scale_model)
             if fut.done():  # this process (SerialExecutor): journal it before the next photo
                 finish(fut, i)
             else:
@@ -720,6 +864,35 @@ def measure(
         if bad:
             raise InputError(bad[0])
     return MeasureResult(images=out, parameters=pdict)
+
+
+def _batch_items(images: Any) -> list[Any]:
+    """The photos of a batch: one path, array or ImageData, or a sequence of them; anything
+    else (bytes, an open file, a 1-D or object array, a number) is refused."""
+    one = (str, os.PathLike, ImageData)
+
+    def check(x: Any, where: str) -> Any:
+        if isinstance(x, str):
+            if not x:
+                raise InputError(f"{where}: an empty path; give a photo file or folder")
+            return x
+        if isinstance(x, one):
+            return x
+        if isinstance(x, np.ndarray):
+            if x.ndim not in (2, 3) or x.dtype == object or x.dtype.kind not in "buif":
+                raise TypeError(f"{where}: an image array should be 2-D (gray) or 3-D (RGB) "
+                                f"of numbers, got shape {x.shape} dtype {x.dtype}")
+            return x
+        raise TypeError(f"{where}: a photo should be a path, an image array or an ImageData, "
+                        f"got {type(x).__name__}")
+
+    if isinstance(images, (*one, np.ndarray)):
+        return [check(images, "images")]
+    if isinstance(images, (bytes, bytearray, memoryview)) or hasattr(images, "read") \
+            or not isinstance(images, Iterable):
+        raise TypeError(f"images should be a path, an image array, an ImageData or a sequence "
+                        f"of them, got {type(images).__name__}")
+    return [check(x, f"images[{i}]") for i, x in enumerate(images)]
 
 
 def _name(item: Any) -> str:

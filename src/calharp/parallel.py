@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future
 from typing import Any
 
-__all__ = ["SerialExecutor", "auto_jobs", "executor", "worker_init"]
+__all__ = ["ProcessPool", "SerialExecutor", "WorkerDied", "auto_jobs", "executor", "worker_init"]
 
 #: A batch goes to worker processes by default only when its photos hold this many pixels
 #: in all: the pool's start (a fork server importing the measurement, 0.3-1 s) must be small
@@ -89,10 +89,12 @@ _ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
 
 
-def worker_init() -> None:
+def worker_init(parent_pid: int | None = None) -> None:
     """In each worker process: one thread for OpenCV and the BLAS (the processes are the
-    parallelism; N processes of N threads each would fight over the cores), and the parent's
-    signal handling undone."""
+    parallelism; N processes of N threads each would fight over the cores), the parent's
+    signal handling undone, and a watch on the parent: a worker ends as soon as the process
+    that asked for it is gone (``kill -9`` of ``calharp``), instead of running on and keeping
+    the fork server and the resource tracker alive."""
     import signal
 
     for var in _ONE_THREAD:  # read by the BLAS when numpy is first imported, just below
@@ -101,12 +103,165 @@ def worker_init() -> None:
     # kept); workers would each print a traceback. SIGTERM kills a worker plainly.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if parent_pid is not None:
+        import threading
+
+        threading.Thread(target=_die_with, args=(parent_pid,), daemon=True,
+                         name="calharp-parent-watch").start()
     try:
         import cv2
 
         cv2.setNumThreads(1)
     except Exception:  # OpenCV is always there in calharp; be quiet if its build differs
         pass
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _die_with(pid: int) -> None:
+    """Block until process ``pid`` ends, then end this process (a worker's watch thread)."""
+    import select
+    import time
+
+    fd = None
+    try:
+        fd = os.pidfd_open(pid)  # Linux >= 5.3: readable once the process has ended
+    except (AttributeError, OSError):
+        fd = None
+    if fd is not None:
+        select.select([fd], [], [])
+    else:
+        while _alive(pid):
+            time.sleep(0.5)
+    os._exit(1)
+
+
+class WorkerDied(RuntimeError):
+    """The worker process measuring a task died twice, the second time measuring it alone."""
+
+
+class ProcessPool(Executor):
+    """Worker processes that survive the death of one of them.
+
+    A worker killed (``kill``, the kernel's out-of-memory killer, a crash in a C library)
+    breaks a :class:`~concurrent.futures.ProcessPoolExecutor`: every task in it fails with
+    ``BrokenProcessPool``. Here the pool is replaced and the tasks it held are submitted
+    again; a task that was in a pool broken twice is then run alone in a process of its own,
+    so that only the task that kills its worker fails (:class:`WorkerDied`), and the others
+    of the batch are measured.
+    """
+
+    def __init__(self, jobs: int, ctx: Any) -> None:
+        import threading
+
+        self._jobs, self._ctx = jobs, ctx
+        self._lock = threading.Lock()
+        self._alone_lock = threading.Lock()
+        self._closing = False
+        self._pool = self._new(jobs)
+
+    def _new(self, n: int) -> Any:
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(max_workers=n, mp_context=self._ctx,
+                                   initializer=worker_init, initargs=(os.getpid(),))
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
+        outer: Future = Future()
+        outer.set_running_or_notify_cancel()
+        self._launch(outer, fn, args, kwargs, 0)
+        return outer
+
+    def _launch(self, outer: Future, fn: Callable[..., Any], args: tuple, kwargs: dict,
+                tries: int) -> None:
+        from concurrent.futures.process import BrokenProcessPool
+
+        with self._lock:
+            if self._closing:
+                outer.set_exception(RuntimeError("the batch was stopped"))
+                return
+            pool = self._pool
+            try:
+                inner = pool.submit(fn, *args, **kwargs)
+            except BrokenProcessPool:
+                pool = self._replace(pool)
+                inner = pool.submit(fn, *args, **kwargs)
+        inner.add_done_callback(
+            lambda f: self._done(f, pool, outer, fn, args, kwargs, tries))
+
+    def _replace(self, broken: Any) -> Any:
+        """A fresh pool in place of ``broken`` (under the lock)."""
+        if self._pool is broken:
+            broken.shutdown(wait=False, cancel_futures=True)
+            self._pool = self._new(self._jobs)
+        return self._pool
+
+    def _done(self, f: Future, pool: Any, outer: Future, fn: Callable[..., Any], args: tuple,
+              kwargs: dict, tries: int) -> None:
+        import threading
+        from concurrent.futures.process import BrokenProcessPool
+
+        if f.cancelled():
+            outer.cancel()
+            return
+        exc = f.exception()
+        if exc is None:
+            outer.set_result(f.result())
+            return
+        if not isinstance(exc, BrokenProcessPool) or self._closing:
+            outer.set_exception(exc)
+            return
+        if tries >= 1:  # in two broken pools: measure it alone to know whether it is to blame
+            threading.Thread(target=self._alone, args=(outer, fn, args, kwargs),
+                             daemon=True).start()
+            return
+        with self._lock:
+            if not self._closing:
+                self._replace(pool)
+        self._launch(outer, fn, args, kwargs, tries + 1)
+
+    def _alone(self, outer: Future, fn: Callable[..., Any], args: tuple, kwargs: dict) -> None:
+        from concurrent.futures.process import BrokenProcessPool
+
+        with self._alone_lock:
+            solo = self._new(1)
+            try:
+                outer.set_result(solo.submit(fn, *args, **kwargs).result())
+            except BrokenProcessPool:
+                outer.set_exception(WorkerDied(
+                    "its worker process died twice, the second time measuring it alone "
+                    "(killed, out of memory, or a crash)"))
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                outer.set_exception(exc)
+            finally:
+                solo.shutdown(wait=True)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        with self._lock:
+            self._closing = cancel_futures or self._closing
+            pool = self._pool
+        pool.shutdown(wait=wait, cancel_futures=cancel_futures)
+
+    def terminate(self) -> None:
+        """Stop at once: pending tasks cancelled, the workers killed (Ctrl-C, SIGTERM)."""
+        with self._lock:
+            self._closing = True
+            pool = self._pool
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            try:
+                p.terminate()
+            except Exception:  # noqa: BLE001 - already gone
+                pass
 
 
 @contextlib.contextmanager
@@ -129,13 +284,24 @@ def executor(jobs: int | None = 1, scheduler: str | None = None, *,
     ------
     concurrent.futures.Executor
     """
+    import numbers
+
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, numbers.Integral)):
+        raise TypeError(f"jobs should be a whole number or None, got {type(jobs).__name__}")
     if scheduler:
         try:
             from distributed import Client
         except ImportError:
             raise ImportError("--scheduler needs Dask's distributed: pip install "
                               "'calharp[dask]'") from None
-        client = Client(scheduler)
+        from .io import InputError
+
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            msg = " ".join(str(exc).split())[:160] or type(exc).__name__
+            raise InputError(f"cannot reach the Dask scheduler at {scheduler} ({msg}); is it "
+                             "running, and is the address right?") from None
         try:
             yield client.get_executor()
         finally:
@@ -151,7 +317,6 @@ def executor(jobs: int | None = 1, scheduler: str | None = None, *,
         yield SerialExecutor()
         return
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
 
     # Not fork: a fork of a process whose OpenCV / BLAS threads hold a lock deadlocks the child
     # (seen under pytest). A fork server started once, with calharp's measurement imported
@@ -162,11 +327,11 @@ def executor(jobs: int | None = 1, scheduler: str | None = None, *,
         ctx.set_forkserver_preload(["calharp.parallel", "calharp.measure"])
     else:
         ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=worker_init)
+    pool = ProcessPool(jobs, ctx)
     try:
         yield pool
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.terminate()
         raise
     else:
         pool.shutdown(wait=True)

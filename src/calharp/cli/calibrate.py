@@ -326,6 +326,14 @@ def run(a: argparse.Namespace) -> int:
     if not cal.passed:
         print_report(cal, a.lines, "", [c.message for c in caught])
         raise InputError(refusal(cal, a.max_uncertainty))
+    from ..models.base import DegenerateModelError, check_model_file
+
+    try:  # a gate of its own: a model that would make every line "straight" is never written
+        check_model_file(cal.model)
+    except DegenerateModelError as exc:
+        raise InputError(f"refused: the fitted {cal.model.type_name} model is degenerate: "
+                         f"{exc}; the lines cannot constrain it: photograph the harp in more "
+                         "orientations covering the frame; no model written") from None
     # the provenance is the caller's: the command line that made the model file
     save_model(cal.model, a.output, command="calharp calibrate " + shlex.join(a.argv))
     print_report(cal, a.lines, a.output, [c.message for c in caught])

@@ -119,6 +119,12 @@ def run(a: argparse.Namespace) -> int:
         size = given
     if size is None:
         raise InputError(f"{a.model}: the model records no image size; give --image-size WxH")
+    from ..models.base import DegenerateModelError, check_correction
+
+    try:  # a degenerate model would be "fitted" by absurd coefficients, exit 0
+        check_correction(model, int(size[0]), int(size[1]))
+    except DegenerateModelError as exc:
+        raise InputError(f"{a.model}: refused: {exc}") from None
     k = None
     if a.camera_matrix:
         cam = load_model_arg(a.camera_matrix, a.camera_id)

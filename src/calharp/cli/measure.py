@@ -166,10 +166,19 @@ def print_table(result, file=None) -> None:
 
 def journal_path(a: argparse.Namespace) -> tuple[str | None, bool]:
     """The journal of a run, and whether it is kept once the results are written."""
+    import os
+    import stat
+
     if a.journal:
         return a.journal, True
     for out in (a.json, a.csv):
-        if out and out != "-":
+        if not out or out == "-":
+            continue
+        try:
+            regular = stat.S_ISREG(os.stat(out).st_mode)
+        except OSError:
+            regular = True  # not there yet (or unreadable: the writer says why)
+        if regular:  # a device or FIFO output (/dev/null) gets no journal beside it
             return f"{out}.journal.jsonl", False
     return None, False
 
@@ -191,10 +200,12 @@ def run(a: argparse.Namespace) -> int:
         for path in paths:
             stem = Path(path).stem
             plots += [Path(a.plot) / f"{stem}_lines.png", Path(a.plot) / f"{stem}_residuals.png"]
-    check_outputs([a.json, a.csv, journal, *plots], paths)
+    # the model is read too: no output may replace it (nor the photos)
+    check_outputs([a.json, a.csv, journal, *plots], [*paths, *([a.model] if a.model else [])])
     plot_one = _plotter(a, model) if a.plot else None
     res = measure_batch(a, paths, params, name="measure", model=model, model_path=a.model,
-                        scale_model=a.scale_model, journal=journal, resume=a.resume)
+                        scale_model=a.scale_model, journal=journal, resume=a.resume,
+                        journal_raw=bool(a.raw_points or a.plot))
     for r in res.images:
         for d in harp_doubts(r):
             print(f"calharp measure: warning: {d}", file=sys.stderr)

@@ -45,6 +45,28 @@ def positive_float(s: str) -> float:
     return v
 
 
+def bounded(lo: float, hi: float, *, integer: bool = False, open_low: bool = False):
+    """An argparse type: a finite number in ``[lo, hi]`` (``(lo, hi]`` with ``open_low``),
+    whole with ``integer``; anything else is a one-line usage error naming the range."""
+    import math
+
+    def parse(s: str) -> float | int:
+        what = "a whole number" if integer else "a number"
+        span = f"{'>' if open_low else '>='} {lo:g} and <= {hi:g}"
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"should be {what} {span}, got {s!r}") from None
+        if integer and (not math.isfinite(v) or v != int(v)):
+            raise argparse.ArgumentTypeError(f"should be {what} {span}, got {s!r}")
+        if not (math.isfinite(v) and (v > lo if open_low else v >= lo) and v <= hi):
+            raise argparse.ArgumentTypeError(f"should be {span}, got {s}")
+        return int(v) if integer else v
+
+    parse.__name__ = "number"  # argparse names the type in "invalid number value"
+    return parse
+
+
 def fmt(v: float | None, nd: int = 4, width: int = 0) -> str:
     """A figure with ``nd`` decimals, ``-`` when missing or not finite."""
     import math
@@ -56,13 +78,15 @@ def fmt(v: float | None, nd: int = 4, width: int = 0) -> str:
 
 def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """The options that set :class:`calharp.measure.MeasureParams` (shared by the commands)."""
-    p.add_argument("-t", "--subsample", type=float, default=30.0, metavar="T",
-                   help="smoothing/sub-sampling factor t, Gaussian sigma 0.8 sqrt(t^2-1) "
-                        "(default: 30; 1 = no smoothing)")
-    p.add_argument("-m", "--oversample", type=int, default=1, metavar="M",
-                   help="re-sampling step = mean point spacing / M (default: 1)")
-    p.add_argument("--sigma", type=positive_float, default=None,
-                   help="Gaussian pre-filter of the edge detector, px (default: automatic, "
+    p.add_argument("-t", "--subsample", type=bounded(1, 1000), default=30.0, metavar="T",
+                   help="smoothing/sub-sampling factor t, Gaussian sigma 0.8 sqrt(t^2-1), "
+                        "1..1000 (default: 30; 1 = no smoothing)")
+    p.add_argument("-m", "--oversample", type=bounded(1, 20, integer=True), default=1,
+                   metavar="M", help="re-sampling step = mean point spacing / M, 1..20 "
+                                     "(default: 1)")
+    p.add_argument("--sigma", type=bounded(0, 10, open_low=True), default=None,
+                   help="Gaussian pre-filter of the edge detector, px, above 0 up to 10 "
+                        "(default: automatic, "
                         "1.0, or the photo's edge blur when it exceeds 1.5 px)")
     p.add_argument("--variant", choices=("ipol", "seed"), default="ipol",
                    help="Devernay sub-pixel variant (default: ipol, the more accurate; "
@@ -71,15 +95,17 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
                    help="sub-pixel offset from the three gradient norms: parabola through their "
                         "logarithms (gaussian, default: no pixel-locking bias) or through the "
                         "norms (parabola, Devernay's)")
-    p.add_argument("--low", type=float, help="threshold on the gradient norm of edge points, "
-                   "0..255 units per px (default: automatic from the noise)")
-    p.add_argument("--high", type=float, help="least median gradient norm of a traced edge "
-                   "(default: none; LSD validates the strings)")
-    p.add_argument("--min-length", type=positive_float, default=200.0, metavar="PX",
-                   help="shortest line kept, px of edge chain (default: 200; on photos "
-                        "smaller than 600 px a third of the smaller side)")
-    p.add_argument("--max-gap", type=float, default=250.0, metavar="PX",
-                   help="longest stretch without edge points bridged inside one line "
+    p.add_argument("--low", type=bounded(0, 1000), help="threshold on the gradient norm of "
+                   "edge points, units 0..255 per px, 0..1000 (default: automatic from the "
+                   "noise)")
+    p.add_argument("--high", type=bounded(0, 1000), help="least median gradient norm of a "
+                   "traced edge, 0..1000 (default: none; LSD validates the strings)")
+    p.add_argument("--min-length", type=bounded(0, 1e6, open_low=True), default=200.0,
+                   metavar="PX", help="shortest line kept, px of edge chain, above 0 up to "
+                                      "1e6 (default: 200; on photos smaller than 600 px a "
+                                      "third of the smaller side)")
+    p.add_argument("--max-gap", type=bounded(0, 1e6), default=250.0, metavar="PX",
+                   help="longest stretch without edge points bridged inside one line, 0..1e6 "
                         "(default: 250); a longer one ends the line")
     p.add_argument("--pairs", choices=("auto", "require", "keep"), default="auto",
                    help="lines not paired into a string: dropped once 2 strings are found "
@@ -94,20 +120,18 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
     p.add_argument("--strings", choices=("auto", "dark", "bright"), default="auto",
                    help="strings darker or brighter than the sheet (default: auto, read from "
                         "the photo: the reading with the narrower pairs)")
-    p.add_argument("--lsd-scale", type=positive_float,
-                   help="LSD working scale, where strings are first found (default: "
+    p.add_argument("--lsd-scale", type=bounded(0, 2, open_low=True),
+                   help="LSD working scale, where strings are first found, above 0 up to 2 "
+                        "(default: "
                         "automatic, 0.8 on the photo reduced 4 times from 1.5 Mpx)")
     p.add_argument("--channel", choices=("luminance", "r", "g", "b"),
                    help="colour channel to measure (default: luminance)")
-    p.add_argument("--max-pixels", type=float, default=120e6, metavar="N",
-                   help="refuse photos above N pixels (default: 120e6, about 7 GB of memory)")
+    p.add_argument("--max-pixels", type=bounded(1, 2e9), default=120e6, metavar="N",
+                   help="refuse photos above N pixels, 1..2e9 (default: 120e6, about 7 GB of "
+                        "memory)")
 
 
-def jobs_arg(s: str) -> int:
-    v = int(s)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"should be >= 0, got {s}")
-    return v
+jobs_arg = bounded(0, 1024, integer=True)
 
 
 def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup,
@@ -115,14 +139,28 @@ def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup,
                                         "(errors still shown)") -> None:
     """Where and how loudly a batch of photos is measured: --jobs, --scheduler, -q."""
     p.add_argument("-j", "--jobs", type=jobs_arg, default=None, metavar="N",
-                   help="measure N photos at a time in worker processes (0 = one per CPU, "
-                        "1 = in this process; default: one per CPU for a batch of 8 Mpx or "
-                        "more in all when the CPUs are free, else 1); the results do not "
+                   help="measure N photos at a time in worker processes, 0..1024 (0 = one per "
+                        "CPU, 1 = in this process; default: one per CPU for a batch of 8 Mpx "
+                        "or more in all when the CPUs are free, else 1); the results do not "
                         "depend on N")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="measure on a Dask cluster (tcp://host:8786; needs calharp[dask]) "
-                        "instead of this machine (default: none)")
+    p.add_argument("--scheduler", metavar="ADDRESS", type=scheduler_arg,
+                   help="measure on a Dask cluster (tcp://HOST:PORT; needs calharp[dask]) "
+                        "instead of this machine (default: none); the photos' absolute paths "
+                        "are sent, so the workers must see the same files there")
     p.add_argument("-q", "--quiet", action="store_true", help=quiet_help)
+
+
+def scheduler_arg(s: str) -> str:
+    """A Dask scheduler's address: ``tcp://HOST:PORT`` (``HOST:PORT`` means tcp)."""
+    import re
+
+    addr = s if "://" in s else f"tcp://{s}"
+    m = re.fullmatch(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(\d{1,5})", addr)
+    if m is None or not 1 <= int(m.group(2)) <= 65535:
+        raise argparse.ArgumentTypeError(
+            f"should be a Dask scheduler's address tcp://HOST:PORT, got {s!r} (other protocols "
+            "- tls, ucx, inproc - are not supported here)")
+    return addr
 
 
 class Progress:
@@ -167,7 +205,8 @@ class Progress:
 
 def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name: str,
                   model: Any = None, model_path: str | None = None, scale_model: bool = False,
-                  journal: str | None = None, resume: bool = False) -> Any:
+                  journal: str | None = None, resume: bool = False,
+                  journal_raw: bool = True) -> Any:
     """Measure photos as the batch options say (--jobs, --scheduler, -q); errors of single
     photos are printed as they come, once each, and recorded in the result."""
     from ..io import InputError
@@ -189,7 +228,8 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
         with executor(getattr(a, "jobs", 1), getattr(a, "scheduler", None),
                       items=paths) as ex:
             return measure(paths, params, model=model, scale_model=scale_model,
-                           progress=on_done, executor=ex, journal=journal, resume=resume)
+                           progress=on_done, executor=ex, journal=journal, resume=resume,
+                           journal_raw=journal_raw)
     except ImportError as exc:
         raise UsageError(str(exc)) from None
     except DegenerateModelError as exc:
@@ -206,8 +246,9 @@ def add_measurement_group(p: argparse.ArgumentParser) -> None:
 def add_camera_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--camera-id`` and ``--scale-model``: which camera of a model file, and whether a
     calibration made for another image size of the same aspect ratio may be rescaled."""
-    p.add_argument("--camera-id", type=int,
-                   help="camera of a COLMAP cameras.txt holding several (default: the only one)")
+    p.add_argument("--camera-id", type=bounded(0, 2**31 - 1, integer=True),
+                   help="camera of a COLMAP cameras.txt holding several, 0..2^31-1 (default: "
+                        "the only one)")
     p.add_argument("--scale-model", action="store_true",
                    help="rescale a third-party calibration made for another image size of the "
                         "same aspect ratio (photos that are plain resizes of the calibrated "
@@ -220,10 +261,6 @@ def params_from_args(a: argparse.Namespace):
     from ..lines import LineParams
     from ..measure import MeasureParams
 
-    if a.subsample < 1:
-        raise UsageError(f"-t/--subsample should be >= 1, got {a.subsample}")
-    if a.oversample < 1:
-        raise UsageError(f"-m/--oversample should be >= 1, got {a.oversample}")
     lp = LineParams(min_length_px=a.min_length, max_gap_px=a.max_gap, pairs=a.pairs,
                     string_polarity=a.strings, refuse_steps=not a.keep_steps,
                     max_string_width_px=a.max_string_width)
@@ -304,13 +341,22 @@ def check_outputs(outputs: Iterable[str | os.PathLike | None],
         if k in seen:
             raise UsageError(f"two outputs are both written to {out} ({seen[k]}); give them "
                              "distinct paths")
+        if k != "-":
+            import errno
+
+            try:
+                os.stat(out)
+            except OSError as exc:
+                if exc.errno == errno.ELOOP:
+                    raise UsageError(f"the output {out} is a loop of symbolic links; give "
+                                     "another path") from None
         if k != "-" and Path(out).is_dir():
             raise UsageError(f"the output {out} is a folder; give a file name")
         seen[k] = str(out)
     for k, out in seen.items():
         if k != "-":
             try:
-                Path(out).resolve().parent.mkdir(parents=True, exist_ok=True)
+                Path(os.path.realpath(out)).parent.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise UsageError(f"cannot create the folder of {out}: {exc.strerror}") from None
     protect_inputs(inputs)

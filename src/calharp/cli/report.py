@@ -69,22 +69,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _calibration(path: str | None) -> dict | None:
-    import json
-
-    from ..io import InputError
+    """A ``calharp calibrate --json`` report, checked to hold what the page reads."""
+    from ..io import InputError, check_regular_file
+    from ..models.io import read_json
 
     if path is None:
         return None
     try:
-        d = json.loads(Path(path).read_text(encoding="utf-8"))
+        check_regular_file(path, "calibration report")
+        d = read_json(path)
     except FileNotFoundError:
         raise InputError(f"{path}: no such calibration report") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not a JSON file ({exc})") from None
+    except InputError:
+        raise
+    except ValueError as exc:
+        raise InputError(f"{path}: not a usable JSON file ({exc})") from None
     if not isinstance(d, dict) or d.get("schema") != "calharp.calibrate/1":
         raise InputError(f"{path}: not a calharp calibrate --json report (schema "
                          "calharp.calibrate/1)")
+    model = d.get("model")
+    if model is not None and (not isinstance(model, str) or not model.strip()):
+        raise InputError(f"{path}: its 'model' should be the model file's path (text), got "
+                         f"{type(model).__name__}")
+    photos = d.get("photos")
+    if photos is not None and (not isinstance(photos, list) or not all(
+            isinstance(ph, dict) and isinstance(ph.get("path", ""), str) for ph in photos)):
+        raise InputError(f"{path}: its 'photos' should be a list of objects with a text "
+                         "'path'")
     return d
+
+
+def _calibration_model(cal_path: str, cal: dict) -> str | None:
+    """The model file a calibration report names: beside the report first, else as written."""
+    name = cal.get("model")
+    if not name:
+        return None
+    beside = Path(cal_path).parent / name
+    return str(beside) if beside.is_file() else str(name)
+
+
+def _named_photos(data: dict, base: Path) -> list[str]:
+    """Every path a results file's photos may be read from (relative to its folder first)."""
+    out = []
+    for im in data.get("images") or []:
+        p = im.get("path")
+        if isinstance(p, str) and p:
+            out.append(p)
+            if not Path(p).is_absolute():
+                out.append(str(base / p))
+    return out
 
 
 def _preload_matplotlib() -> None:
@@ -109,19 +142,16 @@ def run(a: argparse.Namespace) -> int:
         raise UsageError("give either photos or one calharp measure --json file, not both")
     params = params_from_args(a)
     inputs = [a.inputs[0]] if from_json else expand_inputs(a.inputs)
-    check_outputs([a.output], inputs + [x for x in (a.model, a.calibration) if x])
     cal = _calibration(a.calibration)
     model_path = a.model
-    if model_path is None and cal is not None and cal.get("model"):
-        model_path = str(Path(a.calibration).parent / cal["model"])
-        if not Path(model_path).is_file():
-            model_path = str(cal["model"])
-    model = load_model_arg(model_path, a.camera_id) if model_path else None
+    if model_path is None and cal is not None:
+        model_path = _calibration_model(a.calibration, cal)
 
     from .. import report as rep
 
     photos = {}
     base = None
+    data = None
     if from_json:
         try:
             data = rep.load_results(inputs[0])
@@ -130,7 +160,20 @@ def run(a: argparse.Namespace) -> int:
         except ValueError as exc:
             raise InputError(str(exc)) from None
         base = Path(inputs[0]).parent
-    else:
+    # every file read is an input, with those named inside the inputs (the calibration's
+    # model, the photos of a results file): none may be replaced by the page
+    named = _named_photos(data, base) if data is not None else []
+    check_outputs([a.output], [*inputs, *named,
+                               *[x for x in (a.model, a.calibration, model_path) if x]])
+    model = load_model_arg(model_path, a.camera_id) if model_path else None
+    if model is not None:
+        from ..models.base import DegenerateModelError, check_model_file
+
+        try:
+            check_model_file(model)
+        except DegenerateModelError as exc:
+            raise InputError(f"{model_path}: refused: {exc}") from None
+    if data is None:
         from ..io import read_image
         from ..measure import measure_image
         from ..results import ImageResult, MeasureResult
@@ -159,6 +202,12 @@ def run(a: argparse.Namespace) -> int:
                                 scale_model=a.scale_model, title=a.title)
     except ValueError as exc:
         raise InputError(f"{inputs[0] if from_json else 'report'}: {exc}") from None
+    except (TypeError, KeyError, AttributeError, IndexError) as exc:
+        if not from_json:
+            raise
+        # a hand-edited or foreign results file: its structure, not calharp, is at fault
+        raise InputError(f"{inputs[0]}: a malformed calharp measure --json file "
+                         f"({type(exc).__name__}: {' '.join(str(exc).split())[:100]})") from None
     rep.write_report(a.output, text)
     n_failed = sum(bool(im.get("error")) for im in data.get("images") or [])
     n = len(data.get("images") or [])

@@ -87,7 +87,7 @@ def run(a: argparse.Namespace) -> int:
         else:
             taken[k] = src
             plan.append((src, dest, None))
-    check_outputs([d for _s, d, _e in plan if d is not None], paths)
+    check_outputs([d for _s, d, _e in plan if d is not None], [*paths, a.model])
     model = load_model_arg(a.model, a.camera_id)
     from types import SimpleNamespace
 

@@ -72,7 +72,7 @@ def run(a: argparse.Namespace) -> int:
     params = params_from_args(a)
     paths = sorted(expand_inputs(a.images), key=natural_key)  # harp2 before harp10
     plots = [Path(a.plot) / f"{Path(p).stem}_residuals.png" for p in paths] if a.plot else []
-    check_outputs([a.json, a.csv, *plots], paths)
+    check_outputs([a.json, a.csv, *plots], [*paths, a.model])
     model = load_model_arg(a.model, a.camera_id)
     bar = Progress(len(paths), "validate", a.quiet)
     failed_measures = [0]

@@ -410,6 +410,28 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17) -> Non
                     f"{worst:.3g} px): a broken or inconsistent model")
 
 
+def check_model_file(model: Any) -> None:
+    """Refuse a model that is not a correction of the frame it records (its ``image_size``):
+    the gate before a model is written (``calibrate``), exported, or shown (``report``).
+
+    A model that records no image size is left to :func:`model_for_frame`, which checks it
+    on each photo's frame.
+
+    Raises
+    ------
+    DegenerateModelError
+        As :func:`check_correction`.
+    """
+    size = getattr(model, "image_size", None)
+    if size is None:
+        return
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError, OverflowError):
+        raise DegenerateModelError(f"an unusable image size {size!r}") from None
+    check_correction(model, w, h)
+
+
 def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
                     name: str = "photo", source: str = "the model") -> Any:
     """The model fitted to a ``width`` x ``height`` photo, checked to be a correction of it.

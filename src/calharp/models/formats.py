@@ -798,11 +798,12 @@ def load_calibration(path: str | os.PathLike, *, camera_id: int | None = None) -
         The file is none of the formats, is malformed, or holds an unsupported model; one line
         saying which.
     """
+    from ..io import check_regular_file
+
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such calibration file")
-    if p.is_dir():
-        raise InputError(f"{p}: is a folder, not a calibration file")
+    check_regular_file(p, "calibration file")
     if p.stat().st_size > _MAX_BYTES:
         raise InputError(f"{p}: {p.stat().st_size} bytes, too big for a calibration file")
     return parse_calibration(p.read_bytes(), str(p), suffix=p.suffix.lower(),

@@ -159,7 +159,10 @@ def load_model(path: str | os.PathLike[str]) -> DistortionModel:
     ValueError
         ``"model file X: ..."`` on invalid JSON, an unknown schema or type, or a missing key.
     """
+    from ..io import check_regular_file
+
     path = Path(path)
+    check_regular_file(path, "model file")
     try:
         d = read_json(path)
         if not isinstance(d, dict):
@@ -184,7 +187,10 @@ def _no_constant(c: str) -> Any:
 def read_json(path: str | os.PathLike[str]) -> Any:
     """Parse a small JSON file safely: UTF-8 with or without BOM, numbers finite, bounded size
     and nesting. Raises ValueError (``FileNotFoundError`` when missing) with one line."""
+    from ..io import check_regular_file
+
     path = Path(path)
+    check_regular_file(path, "model file")
     size = path.stat().st_size
     if size > MAX_MODEL_BYTES:
         raise ValueError(f"{size / 1e6:.0f} MB is too big for a model file")
@@ -227,11 +233,12 @@ def load_any_model(path: str | os.PathLike[str], *, camera_id: int | None = None
     ------
     FileNotFoundError, ValueError
     """
+    from ..io import check_regular_file
+
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such model file")
-    if p.is_dir():
-        raise ValueError(f"{p}: is a folder, not a model file")
+    check_regular_file(p, "model file")
     if is_calharp_model(p):
         return load_model(p)
     from .formats import load_calibration

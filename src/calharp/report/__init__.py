@@ -74,16 +74,48 @@ def load_results(path: str | os.PathLike) -> dict[str, Any]:
     ValueError
         Not JSON, or not of the schema ``calharp.measure/1``.
     """
+    from ..io import check_regular_file
+
     p = Path(path)
+    check_regular_file(p, "results file")
     try:
         d = json.loads(p.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{p}: not a JSON file ({exc})") from None
+    except RecursionError:
+        raise ValueError(f"{p}: not a usable JSON file (nested too deeply)") from None
     if not isinstance(d, dict) or d.get("schema") != SCHEMA_MEASURE:
         got = d.get("schema") if isinstance(d, dict) else type(d).__name__
         raise ValueError(f"{p}: not a calharp measure --json file (schema {got!r}, expected "
                          f"{SCHEMA_MEASURE!r})")
+    _check_results(d, p)
     return d
+
+
+def _check_results(d: dict[str, Any], p: Path) -> None:
+    """Refuse a results file whose structure is not the one ``calharp measure`` writes."""
+    images = d.get("images")
+    if not isinstance(images, list):
+        raise ValueError(f"{p}: 'images' should be a list of photos, got "
+                         f"{type(images).__name__}")
+    for i, im in enumerate(images):
+        where = f"{p}: images[{i}]"
+        if not isinstance(im, dict):
+            raise ValueError(f"{where} should be an object, got {type(im).__name__}")
+        if not isinstance(im.get("path"), (str, type(None))):
+            raise ValueError(f"{where}.path should be text")
+        for key in ("width", "height"):
+            v = im.get(key)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise ValueError(f"{where}.{key} should be a whole number of pixels, got {v!r}")
+        if im.get("error") is not None:
+            continue
+        for key in ("lines", "centres"):
+            lines = im.get(key)
+            if key == "centres" and lines is None:
+                continue
+            if not isinstance(lines, list) or not all(isinstance(ln, dict) for ln in lines):
+                raise ValueError(f"{where}.{key} should be a list of line objects")
 
 
 def write_report(path: str | os.PathLike, text: str) -> Path:
