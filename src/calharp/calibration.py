@@ -364,6 +364,11 @@ def calibrate(
     """
     from .fit import FitOptions, choose_model, cross_validate, default_candidates
 
+    if degree != "auto" and (isinstance(degree, bool) or not isinstance(degree, int)
+                             or degree % 2 == 0 or not 3 <= degree <= 11):
+        raise ValueError(f"degree should be 'auto' or odd, 3 to 11, got {degree!r}")
+    if params is not None and not isinstance(params, MeasureParams):
+        raise TypeError(f"params should be a MeasureParams, got {type(params).__name__}")
     p = params or MeasureParams()
     results: list[ImageResult | None] = []
     errors: list[str] = []

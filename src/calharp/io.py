@@ -253,6 +253,10 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
 
         try:
             with tifffile.TiffFile(path) as tif:
+                full = [pg for pg in tif.pages if not getattr(pg, "is_reduced", False)]
+                if len(full) > 1:  # reduced-resolution previews (thumbnails) are fine
+                    raise InputError(f"{path}: a TIFF of {len(full)} pages; calharp measures "
+                                     "one photo per file: save each page as its own file")
                 page = tif.pages[0]
                 shape = page.shape
                 if int(np.prod(shape[:2])) > max_pixels:
@@ -273,6 +277,7 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
     if not data:
         raise InputError(f"{path}: empty file (0 bytes); copy the photo again")
     _check_truncated(path, data)
+    _check_single_frame(path, data)
     size = _header_size(path, data)
     if size is not None and size[0] * size[1] > max_pixels:
         raise InputError(_too_big(path, size[0], size[1], max_pixels))
@@ -293,6 +298,33 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
     if ext in (".pgm", ".ppm", ".pnm"):
         _check_pnm_complete(path, data, arr)
     return arr, _bit_depth(arr, path)
+
+
+def _check_single_frame(path: Path, data: bytes) -> None:
+    """Refuse animations (APNG, animated WebP): decoders silently return their first frame."""
+    frames = None
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        i = 8  # walk the chunks up to the image data: acTL, if any, comes before it
+        while i + 8 <= len(data):
+            n, kind = int.from_bytes(data[i:i + 4], "big"), data[i + 4:i + 8]
+            if kind == b"acTL" and i + 12 <= len(data):
+                frames = int.from_bytes(data[i + 8:i + 12], "big")
+                break
+            if kind in (b"IDAT", b"IEND"):
+                break
+            i += 12 + n
+    elif data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        riff = int.from_bytes(data[4:8], "little")
+        if riff + 8 > len(data) or riff < 4:
+            raise InputError(f"{path}: truncated or damaged WebP file (its RIFF size says "
+                             f"{riff + 8} bytes, the file has {len(data)}); copy it again")
+        if data[12:16] == b"VP8X" and len(data) > 20 and data[20] & 0x02:
+            frames = 2 if b"ANMF" in data else 1
+    if frames is not None and frames > 1:
+        png = data[:1] == b"\x89"
+        what = f"an APNG of {frames} frames" if png else "an animated WebP"
+        raise InputError(f"{path}: {what}; calharp measures one photo: save the frame to "
+                         "measure as its own file")
 
 
 def _check_pnm_complete(path: Path, data: bytes, arr: np.ndarray) -> None:
@@ -822,12 +854,14 @@ def write_image(dest: str | os.PathLike, image: np.ndarray, *,
             import cv2
 
             arr = image[..., ::-1] if image.ndim == 3 else image
-            try:
-                ok = cv2.imwrite(str(tmp), np.ascontiguousarray(arr))
+            try:  # encoded in memory, then written: a full disk is an OSError, not a format
+                ok, buf = cv2.imencode(ext or ".png", np.ascontiguousarray(arr))
             except cv2.error:
                 ok = False
             if not ok:
                 raise OutputError(f"{dest}: cannot write this image format ({image.dtype}, "
                                   f"{ext or 'no extension'}); use .tif")
+            with open(tmp, "wb") as fh:
+                fh.write(buf.tobytes())
 
     write_atomic(dest, writer)

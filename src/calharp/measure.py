@@ -549,6 +549,10 @@ def measure_one(item: Any, params: MeasureParams, model: Any = None,
         return _error_result(item, f"{_name(item)}: out of memory; lower --max-pixels or use "
                              "a smaller photo")
     except Exception as exc:
+        text = str(exc)
+        if "bad_alloc" in text or "Insufficient memory" in text or "Failed to allocate" in text:
+            return _error_result(item, f"{_name(item)}: out of memory ({type(exc).__name__}); "
+                                 "lower --max-pixels, use fewer --jobs or a smaller photo")
         return _error_result(item, f"{_name(item)}: internal error: {type(exc).__name__}: "
                              f"{exc} (please report it)")
 

@@ -144,6 +144,36 @@ def _die_with(pid: int) -> None:
     os._exit(1)
 
 
+def _quiet_orphan_workers() -> None:
+    """In the fork server (which imports this module before forking workers): a worker it
+    starts after the batch's process has ended (SIGTERM, Ctrl-C) cannot open that process's
+    semaphores, and would print a traceback; it ends quietly instead."""
+    import sys
+
+    frame = sys._getframe()
+    while frame is not None and not (frame.f_code.co_name == "main" and frame.f_code
+                                     .co_filename.endswith(os.path.join("multiprocessing",
+                                                                        "forkserver.py"))):
+        frame = frame.f_back
+    if frame is None:
+        return  # imported elsewhere than by the fork server: the hook is left alone
+    previous = sys.excepthook
+
+    def hook(kind: type[BaseException], value: BaseException, tb: Any) -> None:
+        last = tb
+        while last is not None and last.tb_next is not None:
+            last = last.tb_next
+        if issubclass(kind, FileNotFoundError) and last is not None \
+                and last.tb_frame.f_code.co_filename.endswith("synchronize.py"):
+            return
+        previous(kind, value, tb)
+
+    sys.excepthook = hook
+
+
+_quiet_orphan_workers()
+
+
 class WorkerDied(RuntimeError):
     """The worker process measuring a task died twice, the second time measuring it alone."""
 
@@ -259,8 +289,15 @@ class ProcessPool(Executor):
         pool.shutdown(wait=False, cancel_futures=True)
         for p in procs:
             try:
-                p.terminate()
+                p.kill()
             except Exception:  # noqa: BLE001 - already gone
+                pass
+        # joined while this process still holds the pool's semaphores: a worker the fork
+        # server was starting would otherwise fail to open them and print a traceback
+        for p in procs:
+            try:
+                p.join(2)
+            except Exception:  # noqa: BLE001 - not started, or gone
                 pass
 
 

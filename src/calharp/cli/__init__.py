@@ -87,7 +87,25 @@ def build_parser(command: str | None = None, *, full: bool = False) -> Parser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the calharp command line; return the exit status."""
+    import signal
+    import threading
+
     argv = list(sys.argv[1:] if argv is None else argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        # from the first instant: a SIGTERM while the modules load ends the run as later
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _main(argv)
+    except Terminated:
+        print("calharp: terminated", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: list[str]) -> int:
     debug = "--debug" in argv
     if debug:
         argv.remove("--debug")
@@ -115,6 +133,11 @@ class Terminated(BaseException):
 
 
 def _on_sigterm(signum: int, frame: object) -> None:
+    import signal
+
+    # once: a second SIGTERM during the clean-up must not interrupt it (half-removed
+    # temporary files, a traceback from a finalizer)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise Terminated()
 
 
@@ -132,7 +155,8 @@ def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
     from ..io import InputError
 
     previous = None
-    if threading.current_thread() is threading.main_thread():
+    if threading.current_thread() is threading.main_thread() \
+            and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     said: set[str] = set()
 
@@ -146,6 +170,8 @@ def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("always")
+            # a file Python's import left open when a signal interrupted it is not the user's
+            warnings.simplefilter("ignore", ResourceWarning)
             warnings.showwarning = plain
             return fn()
     except SystemExit as exc:
@@ -167,6 +193,12 @@ def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"calharp {name}: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_FAILED
+    except MemoryError:
+        if debug:
+            raise
+        print(f"calharp {name}: out of memory; use smaller photos (--max-pixels) or fewer "
+              "--jobs", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"calharp {name}: interrupted", file=sys.stderr)
         return 130
@@ -176,12 +208,22 @@ def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
     except Exception as exc:
         if debug:
             raise
+        if _out_of_memory(exc):
+            print(f"calharp {name}: out of memory ({type(exc).__name__}); use smaller photos "
+                  "(--max-pixels) or fewer --jobs", file=sys.stderr)
+            return EXIT_FAILED
         print(f"calharp {name}: internal error: {type(exc).__name__}: {exc} "
               "(run with --debug for the traceback, and please report it)", file=sys.stderr)
         return EXIT_FAILED
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _out_of_memory(exc: BaseException) -> bool:
+    """Whether an exception is a C++ allocation failure (OpenCV's ``std::bad_alloc``)."""
+    text = str(exc)
+    return "bad_alloc" in text or "Insufficient memory" in text or "Failed to allocate" in text
 
 
 def _silence_stdout() -> None:

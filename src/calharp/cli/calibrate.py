@@ -314,6 +314,8 @@ def run(a: argparse.Namespace) -> int:
                          if errors else "no photo given")
     import warnings
 
+    import numpy as np
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -323,6 +325,10 @@ def run(a: argparse.Namespace) -> int:
         except InputError as exc:
             raise InputError(str(exc).replace("allow_single_orientation=True",
                                               "--allow-single-orientation")) from None
+        except np.linalg.LinAlgError as exc:
+            raise InputError(f"the fit did not converge ({exc}): the lines found give the "
+                             "model no usable constraint; are these harp photos, with strings "
+                             "crossing the frame in several orientations?") from None
     if not cal.passed:
         print_report(cal, a.lines, "", [c.message for c in caught])
         raise InputError(refusal(cal, a.max_uncertainty))

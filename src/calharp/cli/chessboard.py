@@ -31,7 +31,15 @@ def _pattern(s: str) -> tuple[int, int]:
                                          ) from None
     if c < 2 or r < 2:
         raise argparse.ArgumentTypeError(f"a board has at least 2x2 inner corners, got {s}")
+    if c > MAX_CORNERS_SIDE or r > MAX_CORNERS_SIDE:
+        raise argparse.ArgumentTypeError(f"at most {MAX_CORNERS_SIDE} inner corners a side, "
+                                         f"got {s}")
     return c, r
+
+
+#: the largest board side, inner corners (OpenCV's detectors allocate by the board's size)
+MAX_CORNERS_SIDE = 200
+
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -110,9 +118,20 @@ def run(a: argparse.Namespace) -> int:
                  f"{size[0]}x{size[1]}; left out")
             failed += 1
             continue
+        if min(img.width, img.height) < 4 * (min(cols, rows) + 1):
+            warn("chessboard", f"{path}: {img.width}x{img.height} is too small to hold a "
+                 f"{cols}x{rows} board (4 px per square at least); left out")
+            failed += 1
+            continue
         size = (img.width, img.height)
         gray = np.clip(np.rint(img.gray), 0, 255).astype(np.uint8)
-        c = find_corners(gray, (cols, rows), a.sb)
+        try:
+            c = find_corners(gray, (cols, rows), a.sb)
+        except cv2.error as exc:  # OpenCV's own checks on odd photos: the photo's failure
+            what = str(exc).strip().splitlines()[-1][:120] if str(exc).strip() else "error"
+            warn("chessboard", f"{path}: OpenCV's board detector failed ({what}); left out")
+            failed += 1
+            continue
         if c is None:
             warn("chessboard", f"{path}: no {cols}x{rows} board found; left out")
             continue
@@ -127,8 +146,13 @@ def run(a: argparse.Namespace) -> int:
         flags |= cv2.CALIB_FIX_ASPECT_RATIO
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
     k0 = np.eye(3) if a.fix_aspect else None
-    rms, k, d, rvecs, tvecs = cv2.calibrateCamera([obj] * len(found), found, size, k0, None,
-                                                  flags=flags, criteria=crit)
+    try:
+        rms, k, d, rvecs, tvecs = cv2.calibrateCamera([obj] * len(found), found, size, k0,
+                                                      None, flags=flags, criteria=crit)
+    except cv2.error as exc:
+        what = str(exc).strip().splitlines()[-1][:120] if str(exc).strip() else "error"
+        raise InputError(f"OpenCV's calibration failed on the {len(found)} boards found "
+                         f"({what}); photograph the board in more positions") from None
     n_coef = {4: 4, 5: 5, 8: 8, 12: 12}[a.terms]
     d = np.asarray(d, dtype=np.float64).ravel()[:n_coef]
     print(f"{'photo':<40} {'corners':>7} {'reproj RMS px':>13}")

@@ -280,7 +280,14 @@ def load_model_arg(path: str, camera_id: int | None = None) -> Any:
     from ..models.io import load_any_model
 
     try:
-        return load_any_model(path, camera_id=camera_id)
+        model = load_any_model(path, camera_id=camera_id)
+        if getattr(model, "image_size", 0) is None and getattr(model, "K", None) is not None:
+            import warnings
+
+            warnings.warn(f"{path}: records no image size (image_width, image_height): it "
+                          "is used on photos whose centre is near its principal point, with "
+                          "no other check that it was made for their size", stacklevel=2)
+        return model
     except FileNotFoundError:
         raise InputError(f"{path}: no such model file") from None
     except PermissionError:

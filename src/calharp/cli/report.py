@@ -105,7 +105,7 @@ def _calibration_model(cal_path: str, cal: dict) -> str | None:
     if not name:
         return None
     beside = Path(cal_path).parent / name
-    return str(beside) if beside.is_file() else str(name)
+    return str(beside) if beside.exists() else str(name)
 
 
 def _named_photos(data: dict, base: Path) -> list[str]:

@@ -120,8 +120,11 @@ def _write_image(path: Path, image: np.ndarray) -> None:
         data = image[..., ::-1].copy() if image.ndim == 3 else image
 
         def write(tmp: Path) -> None:
-            if not cv2.imwrite(str(tmp), data):
-                raise OSError(f"OpenCV could not write {path}")
+            ok, buf = cv2.imencode(ext, data)  # in memory: a full disk is then an OSError
+            if not ok:
+                raise OSError(f"OpenCV could not encode {path}")
+            with open(tmp, "wb") as fh:
+                fh.write(buf.tobytes())
     write_atomic(path, write)
 
 

@@ -466,8 +466,34 @@ def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
                     if hasattr(model, "scaled_to") else " use a model made for this image size")
             raise InputError(f"{name}: {source} is for {sw}x{sh} images, the photo is "
                              f"{width}x{height};{hint}")
+    if size is None:
+        _check_sizeless(model, width, height, name, source)
     try:
         check_correction(model, width, height)
     except DegenerateModelError as exc:
         raise InputError(f"{name}: {source} is refused: {exc}") from None
     return model
+
+
+#: how far from the photo's centre (a fraction of its size) the principal point of a
+#: calibration that records no image size may lie before the size is taken to differ
+SIZELESS_CENTRE_FRAC = 0.2
+
+
+def _check_sizeless(model: Any, width: int, height: int, name: str, source: str) -> None:
+    """A camera that records no image size (an OpenCV file without ``image_width``) is used on
+    a photo only when its principal point lies near the photo's centre: one made for a 4000 x
+    3000 sensor would otherwise be applied to a 640 x 480 photo without a word."""
+    from ..io import InputError
+
+    k = getattr(model, "K", None)
+    if k is None:
+        return
+    cx, cy = float(k[0][2]), float(k[1][2])
+    off_x = abs(cx - (width - 1) / 2) / width
+    off_y = abs(cy - (height - 1) / 2) / height
+    if not (off_x <= SIZELESS_CENTRE_FRAC and off_y <= SIZELESS_CENTRE_FRAC):
+        raise InputError(
+            f"{name}: {source} records no image size, and its principal point ({cx:.0f}, "
+            f"{cy:.0f}) is far from the centre of this {width}x{height} photo: it was made for "
+            "another image size; add image_width and image_height to the file")

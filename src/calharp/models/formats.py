@@ -604,6 +604,9 @@ def _read_mrcal(text: str, name: str) -> CameraCalibration:
 
 def _discorpy_from(xc: Any, yc: Any, facts: Any, name: str) -> DiscorpyCamera:
     c = (_num(xc, "xcenter"), _num(yc, "ycenter"))
+    if isinstance(facts, list) and len(facts) > MAX_FACTORS:
+        raise _Bad(f"{len(facts)} factors; a distortion polynomial needs far fewer (at most "
+                   f"{MAX_FACTORS})")
     k = np.array(_nums(facts, "factors"))
     if len(k) == 0:
         raise _Bad("no coefficient (factor0, factor1, ...)")
@@ -720,6 +723,60 @@ def detect_format(text: str, suffix: str = "") -> str:
                "coefficients, calharp.model/1 JSON)")
 
 
+#: What a camera model needs, by format, checked before parsing (a parser's time and memory
+#: grow with what it is given: 10 MB of YAML took 3.4 GB and 158 s).
+MAX_CAMERA_TEXT = 256_000         # the entries a reader uses: matrices of a few numbers
+MAX_TREE_BYTES = 8_000_000        # XML / JSON, parsed by C parsers
+MAX_LITERAL_ITEMS = 100_000       # mrcal: items of its Python literal outside strings
+MAX_FACTORS = 64                  # discorpy: polynomial coefficients
+_TOP_KEY = re.compile(r"^([A-Za-z_][\w-]*)\s*:")
+_CAMERA_KEYS = {"camera_matrix", "cameraMatrix", "K", "M1", "M", "intrinsics",
+                "distortion_coefficients", "dist_coeffs", "distCoeffs", "D", "D1", "distortion",
+                "image_width", "imageWidth", "width", "image_height", "imageHeight", "height",
+                "image_size", "imageSize", "distortion_model", "model", "fisheye",
+                "camera_name"}
+_STRING_LITERAL = re.compile(r"""[bB]?'(?:[^'\\\n]|\\.)*'|[bB]?"(?:[^"\\\n]|\\.)*\"""")
+
+
+def _bounded(text: str, fmt: str) -> str:
+    """The part of a calibration text its reader parses, bounded by what a camera needs.
+
+    OpenCV and ROS YAML: only the top-level entries a camera is read from are kept (the
+    per-view extrinsics and image points an OpenCV sample writes are dropped), at most
+    :data:`MAX_CAMERA_TEXT` characters; XML and JSON at most :data:`MAX_TREE_BYTES`; an mrcal
+    literal at most :data:`MAX_LITERAL_ITEMS` items outside its strings; discorpy at most
+    :data:`MAX_FACTORS` coefficients. Raises :class:`_Bad` beyond.
+    """
+    head = text.lstrip()[:20]
+    if fmt in ("opencv", "ros") and not head.startswith(("<", "{")):
+        kept, keep = [], True
+        for line in text.splitlines():
+            m = _TOP_KEY.match(line)
+            if m is not None:
+                keep = m.group(1) in _CAMERA_KEYS
+            elif line.startswith(("%", "---")):
+                kept.append(line)
+                continue
+            if keep:
+                kept.append(line)
+        body = "\n".join(kept)
+        if len(body) > MAX_CAMERA_TEXT:
+            raise _Bad(f"its camera entries hold {len(body)} characters; a camera model needs "
+                       f"far fewer (at most {MAX_CAMERA_TEXT})")
+        return body
+    if fmt in ("opencv", "ros", "discorpy") and len(text) > MAX_TREE_BYTES:
+        raise _Bad(f"{len(text)} characters, more than a camera model needs (at most "
+                   f"{MAX_TREE_BYTES})")
+    if fmt == "mrcal":
+        items = _STRING_LITERAL.sub("''", text).count(",")
+        if items > MAX_LITERAL_ITEMS:
+            raise _Bad(f"{items} items in the model; an mrcal camera with an OpenCV lens needs "
+                       f"far fewer (at most {MAX_LITERAL_ITEMS})")
+    if fmt == "discorpy" and len(re.findall(r"factor\d+", text)) > MAX_FACTORS:
+        raise _Bad(f"more than {MAX_FACTORS} factors; a distortion polynomial needs far fewer")
+    return text
+
+
 _READERS: dict[str, Callable[..., Any]] = {
     "opencv": _read_opencv, "ros": _read_ros, "mrcal": _read_mrcal, "discorpy": _read_discorpy,
 }
@@ -759,6 +816,7 @@ def parse_calibration(data: bytes | str, name: str = "<text>", *, suffix: str = 
         if "\x00" in text[:65536]:
             raise _Bad("a binary file, not a calibration text file")
         fmt = detect_format(text, suffix)
+        text = _bounded(text, fmt)
         if fmt == "calharp":
             raise _Bad("a calharp.model/1 file; read it with calharp.models.load_model")
         if fmt == "colmap":
