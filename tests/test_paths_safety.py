@@ -629,7 +629,7 @@ def test_15_numeric_options_out_of_range_are_usage_errors(harp, tmp_path, capsys
 def test_15_ranges_are_documented_in_help(capsys):
     assert main(["measure", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    for rng in ("1..1000", "up to 10", "1..20", "0..1000", "up to 2", "1..2e9", "0..1024"):
+    for rng in ("1..1000", "up to 10", "1..20", "0..1000", "up to 1 ", "1..2e9", "0..1024"):
         assert rng in text, rng
 
 

@@ -125,7 +125,7 @@ class MeasureParams:
 #: outside would run for minutes (sigma 200), exhaust memory or mean nothing.
 PARAM_RANGES: dict[str, tuple[float, float]] = {
     "t": (1.0, 1000.0), "m": (1, 20), "sigma": (0.0, 10.0), "low": (0.0, 1000.0),
-    "high": (0.0, 1000.0), "lsd_scale": (0.0, 2.0), "lsd_density": (0.0, 1.0),
+    "high": (0.0, 1000.0), "lsd_scale": (0.0, 1.0), "lsd_density": (0.0, 1.0),
     "max_pixels": (1, 2_000_000_000),
 }
 _OPTIONAL = ("sigma", "low", "high", "lsd_scale")

@@ -120,8 +120,8 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
     p.add_argument("--strings", choices=("auto", "dark", "bright"), default="auto",
                    help="strings darker or brighter than the sheet (default: auto, read from "
                         "the photo: the reading with the narrower pairs)")
-    p.add_argument("--lsd-scale", type=bounded(0, 2, open_low=True),
-                   help="LSD working scale, where strings are first found, above 0 up to 2 "
+    p.add_argument("--lsd-scale", type=bounded(0, 1, open_low=True),
+                   help="LSD working scale, where strings are first found, above 0 up to 1 "
                         "(default: "
                         "automatic, 0.8 on the photo reduced 4 times from 1.5 Mpx)")
     p.add_argument("--channel", choices=("luminance", "r", "g", "b"),
@@ -261,13 +261,16 @@ def params_from_args(a: argparse.Namespace):
     from ..lines import LineParams
     from ..measure import MeasureParams
 
-    lp = LineParams(min_length_px=a.min_length, max_gap_px=a.max_gap, pairs=a.pairs,
-                    string_polarity=a.strings, refuse_steps=not a.keep_steps,
-                    max_string_width_px=a.max_string_width)
-    return MeasureParams(t=a.subsample, m=a.oversample, sigma=a.sigma, variant=a.variant,
-                         vertex=a.vertex, low=a.low, high=a.high, lsd_scale=a.lsd_scale, lines=lp,
-                         channel=None if a.channel == "luminance" else a.channel,
-                         max_pixels=int(a.max_pixels))
+    try:
+        lp = LineParams(min_length_px=a.min_length, max_gap_px=a.max_gap, pairs=a.pairs,
+                        string_polarity=a.strings, refuse_steps=not a.keep_steps,
+                        max_string_width_px=a.max_string_width)
+        return MeasureParams(t=a.subsample, m=a.oversample, sigma=a.sigma, variant=a.variant,
+                             vertex=a.vertex, low=a.low, high=a.high, lsd_scale=a.lsd_scale,
+                             lines=lp, channel=None if a.channel == "luminance" else a.channel,
+                             max_pixels=int(a.max_pixels))
+    except (TypeError, ValueError) as exc:  # a value argparse let through (-t=--)
+        raise UsageError(f"invalid measurement option: {exc}") from None
 
 
 def load_model_arg(path: str, camera_id: int | None = None) -> Any:
