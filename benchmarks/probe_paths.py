@@ -436,12 +436,15 @@ def _(d):
     f = d / "out.fifo"
     os.mkfifo(f)
 
+    seen = []
+
     def during(proc):
-        with open(f, "rb") as fh:
+        with open(f, "rb") as fh:  # returns once the results are being written
+            seen.append((d / "out.fifo.journal.jsonl").exists())
             fh.read()
 
     def check(rc, err):
-        return "silent wrong" if (d / "out.fifo.journal.jsonl").exists() else (
+        return "silent wrong" if any(seen) or (d / "out.fifo.journal.jsonl").exists() else (
             "ok" if rc == 0 else "other")
     return cli("measure", harp(d / "p.png"), "--json", f, "-q", during=during, check=check)
 
@@ -682,7 +685,8 @@ def run_case(c: Case, root: Path) -> tuple[str, str]:
             return "silent wrong", (out + err).strip()[:200]
         lines = [ln for ln in err.splitlines() if ln.strip() and "warning" not in ln]
         api = spec.get("api")
-        if api and rc == 2 or not api and 1 <= len(lines) <= 2 \
+        # one plain line (one per bad photo of a batch, and the verdict)
+        if api and rc == 2 or not api and lines \
                 and all(ln.startswith("calharp") for ln in lines):
             return "clear error", (lines[-1] if lines else out.strip())[:200]
         return "other", err.strip()[:200]

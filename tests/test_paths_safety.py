@@ -461,7 +461,7 @@ def test_10_workers_end_when_the_parent_is_killed(many, tmp_path):
 
 @pytest.mark.parametrize("jobs", ["1", "2"])
 def test_11_sigterm_ends_the_run_in_one_line(many, tmp_path, jobs):
-    for delay in (0.4, 1.0, 2.0):
+    for delay in ((0.4, 0.7, 0.85, 1.0, 2.0) if jobs == "1" else (0.4, 1.0, 2.0)):
         out = tmp_path / f"r{delay}.json"
         p = subprocess.Popen([sys.executable, "-m", "calharp", "measure", *many, "--jobs", jobs,
                               "-q", "--json", str(out)], stdout=subprocess.DEVNULL,
@@ -493,7 +493,8 @@ def test_12_no_journal_beside_a_fifo_output(harp, tmp_path):
     got = []
 
     def drain() -> None:
-        with open(f, "rb") as fh:
+        with open(f, "rb") as fh:  # returns once the results are being written
+            got.append((tmp_path / "out.fifo.journal.jsonl").exists())
             got.append(fh.read())
 
     th = threading.Thread(target=drain, daemon=True)
@@ -501,7 +502,8 @@ def test_12_no_journal_beside_a_fifo_output(harp, tmp_path):
     r = run_cli(["measure", str(harp), "--json", str(f), "-q"], timeout=60)
     th.join(10)
     assert r.returncode == 0, r.stderr
-    assert json.loads(got[0])["schema"] == "calharp.measure/1"
+    assert got[0] is False, "a journal was written beside the FIFO"
+    assert json.loads(got[1])["schema"] == "calharp.measure/1"
     assert not (tmp_path / "out.fifo.journal.jsonl").exists()
 
 

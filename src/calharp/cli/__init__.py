@@ -35,6 +35,7 @@ import contextvars
 import importlib
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from .options import EXIT_FAILED, EXIT_OK, EXIT_PIPE, EXIT_USAGE, Parser, UsageError
 
@@ -132,9 +133,21 @@ class Terminated(BaseException):
     """SIGTERM arrived: unwinds like Ctrl-C, so that temporary files are removed."""
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
+def _on_sigterm(signum: int, frame: Any) -> None:
+    import os
     import signal
+    import threading
 
+    f = frame
+    while f is not None:
+        if f.f_code.co_filename.startswith("<frozen importlib"):
+            # inside an import: an exception raised here becomes an ImportError (numpy's C
+            # imports turn it into one), which code may catch and go on; ask again shortly
+            t = threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM))
+            t.daemon = True
+            t.start()
+            return
+        f = f.f_back
     # once: a second SIGTERM during the clean-up must not interrupt it (half-removed
     # temporary files, a traceback from a finalizer)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
