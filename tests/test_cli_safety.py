@@ -289,7 +289,7 @@ def test_closed_stdout_ends_quietly(photos):
 
 def test_synth_size_is_bounded(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "s.png"), "--width", "200000"]) == 2
-    assert "--width should be" in capsys.readouterr().err
+    assert "--width: should be" in capsys.readouterr().err
     assert main(["synth", str(tmp_path / "s.png"), "--width", "20000", "--height",
                  "20000"]) == 2
     assert "Mpx to render" in capsys.readouterr().err

@@ -130,8 +130,8 @@ def test_resume_from_any_journal(world, tmp_path_factory, capsys, line, where, v
         assert not out.exists()
 
 
-#: the numeric options with a checked range (the measurement and batch options, wherever a
-#: command takes them), with what each command needs around them
+#: every numeric option with a range (the measurement and batch options wherever a command
+#: takes them, and each command's own), with what each command needs around them
 NUMERIC = {
     "measure": ["-t", "-m", "--sigma", "--low", "--high", "--min-length", "--max-gap",
                 "--lsd-scale", "--max-pixels", "--jobs", "--camera-id"],
@@ -139,11 +139,20 @@ NUMERIC = {
     "calibrate": ["-t", "--sigma", "--min-length", "--max-pixels", "--jobs"],
     "compare": ["-t", "--sigma", "--max-gap", "--camera-id"],
     "report": ["-t", "--sigma", "--high", "--camera-id"],
+    "calibrate ": ["--fit-t", "--max-uncertainty"],
+    "undistort": ["--order", "--max-pixels", "--max-map-error", "--camera-id"],
+    "synth": ["--width", "--height", "--strings", "--angle", "--string-width", "--spacing",
+              "--k1", "--k2", "--corner-shift", "--noise", "--contrast", "--background",
+              "--blur", "--ring", "--corner-frame", "--sheet-border", "--supersample",
+              "--seed"],
+    "chessboard": ["--square"],
 }
 REST = {
     "measure": ["X.png"], "validate": ["X.png", "--model", "M.json"],
     "calibrate": ["X.png", "-o", "O.json"], "compare": ["X.png", "--model", "M.json"],
-    "report": ["X.png", "-o", "O.html"],
+    "report": ["X.png", "-o", "O.html"], "calibrate ": ["X.png", "-o", "O.json"],
+    "undistort": ["X.png", "--model", "M.json", "-o", "OUT"], "synth": ["O.png"],
+    "chessboard": ["X.png", "--pattern", "9x6", "-o", "O.yml"],
 }
 bad_numbers = st.sampled_from(["nan", "inf", "-inf", "1e400", "-1e9", "1e12", "abc", "",
                                "0x10", "1,5", "--", "1e-400j"]) | st.text(max_size=6).filter(
@@ -166,7 +175,7 @@ def test_any_bad_option_value_is_one_usage_line(tmp_path_factory, capsys, cmd_op
     d = tmp_path_factory.mktemp("o")
     rest = [str(d / a) if a[0].isupper() else a for a in REST[cmd]]
     before = _state(d)
-    rc = main([cmd, *rest, f"{opt}={value}"])
+    rc = main([cmd.strip(), *rest, f"{opt}={value}"])
     err = capsys.readouterr().err
     assert rc == 2, (cmd, opt, value, rc, err)
     _check(rc, err, before, _state(d), [])

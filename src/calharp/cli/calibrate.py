@@ -15,6 +15,7 @@ from .options import (
     UsageError,
     add_batch_options,
     add_measurement_group,
+    bounded,
     check_outputs,
     fmt,
     harp_doubts,
@@ -89,8 +90,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "push each other apart by an amount that varies with its image width; "
                         "the centre is free of it) or their edges; photos without paired "
                         "strings use their edges")
-    p.add_argument("--fit-t", type=float, default=10.0, metavar="T",
-                   help="smoothing of the points the model is fitted to (default: 10; they are "
+    p.add_argument("--fit-t", type=bounded(1, 1000), default=10.0, metavar="T",
+                   help="smoothing of the points the model is fitted to, 1..1000 (default: 10; "
+                        "they are "
                         "then kept at the density of -t). A Gaussian as wide as t = 30 (sigma 24 "
                         "spacings) moves a curved string towards its centre of curvature by "
                         "curvature x sigma^2 / 2, which varies along the string: enough to bias "
@@ -99,8 +101,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fit even when all strings have one orientation (warned)")
     p.add_argument("--json", metavar="FILE",
                    help="write the report as JSON (calharp.calibrate/1, docs/schemas.md)")
-    p.add_argument("--max-uncertainty", type=float, default=5.0, metavar="PX",
-                   help="keep the best candidate whose 1-sigma uncertainty of the field "
+    p.add_argument("--max-uncertainty", type=bounded(0, 1e6, open_low=True), default=5.0,
+                   metavar="PX",
+                   help="keep the best candidate (PX above 0 up to 1e6) whose 1-sigma "
+                        "uncertainty of the field "
                         "modulo a homography stays within PX over the frame; refuse (exit 1, "
                         "no model written) when none does (default: 5; the lines cannot "
                         "constrain such a model)")

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .options import EXIT_FAILED, EXIT_OK, UsageError, check_outputs, warn
+from .options import EXIT_FAILED, EXIT_OK, UsageError, bounded, check_outputs, warn
 
 HELP = """OpenCV's camera calibration from chessboard photos, to judge beside the harp's.
 
@@ -49,8 +49,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="inner corners per row x per column, e.g. 9x6")
     p.add_argument("-o", "--output", required=True, metavar="FILE",
                    help="OpenCV calibration file to write (.yml, .yaml, .xml or .json)")
-    p.add_argument("--square", type=float, default=1.0, metavar="SIZE",
-                   help="square size in your unit (default: 1; only scales the extrinsics)")
+    p.add_argument("--square", type=bounded(0, 1e9, open_low=True), default=1.0, metavar="SIZE",
+                   help="square size in your unit, above 0 up to 1e9 (default: 1; only scales "
+                        "the extrinsics)")
     p.add_argument("--sb", action="store_true",
                    help="use cv2.findChessboardCornersSB (sub-pixel by itself) instead of "
                         "findChessboardCorners + cornerSubPix")

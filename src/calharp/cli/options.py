@@ -27,6 +27,13 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         raise UsageError(message)
 
+    def _get_values(self, action: argparse.Action, arg_strings: list[str]) -> Any:
+        # argparse drops a "--" value (--jobs=--) and hands the option an empty list
+        if action.option_strings and action.nargs is None and arg_strings == ["--"]:
+            self.error(f"argument {'/'.join(action.option_strings)}: expected a value, got "
+                       "'--'")
+        return super()._get_values(action, arg_strings)
+
 
 def split_text(s: Any) -> str:
     """A Summary's noise-separated figures in words: the shape the lines keep once the

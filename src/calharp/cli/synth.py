@@ -13,7 +13,7 @@ import numpy as np
 
 from ..io import write_atomic
 from ..synth import render_harp
-from .options import UsageError, check_outputs
+from .options import UsageError, bounded, check_outputs
 
 #: Largest side and largest number of rendered pixels (side^2 x supersample^2) of synth.
 MAX_SIDE = 50_000
@@ -45,33 +45,39 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", metavar="OUT", help="output image: .png (8/16 bit) or .tif/.tiff")
     p.add_argument("--truth", metavar="JSON", default=None,
                    help="write the ground truth (schema calharp.synth/1) here (default: none)")
-    p.add_argument("--width", type=int, default=1600, help="image width in px (default 1600)")
-    p.add_argument("--height", type=int, default=1200, help="image height in px (default 1200)")
-    p.add_argument("--strings", type=int, default=12, help="number of strings (default 12)")
-    p.add_argument("--angle", type=float, default=0.0,
-                   help="angle of the strings' normal from +x towards +y, degrees; "
+    p.add_argument("--width", type=bounded(16, MAX_SIDE, integer=True), default=1600,
+                   help=f"image width in px, 16..{MAX_SIDE} (default 1600)")
+    p.add_argument("--height", type=bounded(16, MAX_SIDE, integer=True), default=1200,
+                   help=f"image height in px, 16..{MAX_SIDE} (default 1200)")
+    p.add_argument("--strings", type=bounded(1, 1000, integer=True), default=12,
+                   help="number of strings, 1..1000 (default 12)")
+    p.add_argument("--angle", type=bounded(-360, 360), default=0.0,
+                   help="angle of the strings' normal from +x towards +y, degrees, -360..360; "
                         "0 = vertical strings, 90 = horizontal (default 0)")
-    p.add_argument("--string-width", type=float, default=4.0,
-                   help="string width in px (default 4)")
-    p.add_argument("--spacing", type=float, default=None,
-                   help="distance between strings in px (default: cover the field evenly)")
-    p.add_argument("--k1", type=float, default=0.0,
-                   help="radial k1, r normalised by half the diagonal (default 0)")
-    p.add_argument("--k2", type=float, default=0.0, help="radial k2 (default 0)")
-    p.add_argument("--corner-shift", type=float, default=None, metavar="PX",
-                   help="choose k1 so that the corner moves radially by PX, negative = barrel; "
+    p.add_argument("--string-width", type=bounded(0, 1000, open_low=True), default=4.0,
+                   help="string width in px, above 0 up to 1000 (default 4)")
+    p.add_argument("--spacing", type=bounded(0, 1e5, open_low=True), default=None,
+                   help="distance between strings in px, above 0 up to 1e5 (default: cover the "
+                        "field evenly)")
+    p.add_argument("--k1", type=bounded(-10, 10), default=0.0,
+                   help="radial k1, r normalised by half the diagonal, -10..10 (default 0)")
+    p.add_argument("--k2", type=bounded(-10, 10), default=0.0,
+                   help="radial k2, -10..10 (default 0)")
+    p.add_argument("--corner-shift", type=bounded(-1e4, 1e4), default=None, metavar="PX",
+                   help="choose k1 so that the corner moves radially by PX, -1e4..1e4, "
+                        "negative = barrel; "
                         "overrides --k1 (default: not used)")
-    p.add_argument("--noise", type=float, default=1.0,
-                   help="Gaussian noise sigma in 8-bit units, 0 = none (default 1)")
-    p.add_argument("--contrast", type=float, default=100.0,
-                   help="background minus string level, 8-bit units (default 100)")
-    p.add_argument("--background", type=float, default=200.0,
-                   help="background level, 8-bit units (default 200)")
-    p.add_argument("--blur", type=float, default=1.0,
-                   help="Gaussian optical blur sigma in px (default 1)")
+    p.add_argument("--noise", type=bounded(0, 255), default=1.0,
+                   help="Gaussian noise sigma in 8-bit units, 0..255, 0 = none (default 1)")
+    p.add_argument("--contrast", type=bounded(-255, 255), default=100.0,
+                   help="background minus string level, 8-bit units, -255..255 (default 100)")
+    p.add_argument("--background", type=bounded(0, 255), default=200.0,
+                   help="background level, 8-bit units, 0..255 (default 200)")
+    p.add_argument("--blur", type=bounded(0, 50), default=1.0,
+                   help="Gaussian optical blur sigma in px, 0..50 (default 1)")
     p.add_argument("--vignetting", type=float, default=0.0,
                    help="brightness falloff 1 - v (r/r_max)^2, v in [0, 1) (default 0)")
-    p.add_argument("--ring", type=float, default=None, metavar="FRAC",
+    p.add_argument("--ring", type=bounded(0, 2, open_low=True), default=None, metavar="FRAC",
                    help="black border outside radius FRAC * r_max (default: none)")
     p.add_argument("--bit-depth", type=int, default=8, choices=(8, 16),
                    help="8 or 16 bits per sample (default 8)")
@@ -79,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="RGB image with a light-blue tint of equal luminance (default: gray)")
     p.add_argument("--frame", action="store_true",
                    help="draw a dark frame band along the border (default: no frame)")
-    p.add_argument("--corner-frame", type=float, default=None, metavar="PX",
+    p.add_argument("--corner-frame", type=bounded(0, 1e5), default=None, metavar="PX",
                    help="a dark frame edge across the top-left corner, PX from it along the "
                         "diagonal, in front of the strings (default: none)")
     p.add_argument("--shadow", type=_shadow, default=None,
@@ -87,13 +93,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a shadow band: WIDTH px wide, OFFSET px from the centre along its "
                         "normal at ANGLE degrees from +x towards +y (default 90: a horizontal "
                         "band), darkening by the factor 1 - DEPTH (default: none)")
-    p.add_argument("--sheet-border", type=float, default=None, metavar="PX",
+    p.add_argument("--sheet-border", type=bounded(0, 1e5), default=None, metavar="PX",
                    help="the back-lit sheet ends PX from the right border; beyond it a "
                         "uniform dark level and no string (default: the sheet fills the "
                         "frame)")
-    p.add_argument("--supersample", type=int, default=1,
-                   help="sub-pixel samples per axis (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--supersample", type=bounded(1, 16, integer=True), default=1,
+                   help="sub-pixel samples per axis, 1..16 (default 1)")
+    p.add_argument("--seed", type=bounded(0, 2**32 - 1, integer=True), default=0,
+                   help="noise seed, 0..2^32-1 (default 0)")
 
 
 def _shadow(text: str) -> tuple[float, float, float, float]:

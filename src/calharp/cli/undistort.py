@@ -12,6 +12,7 @@ from .options import (
     Progress,
     UsageError,
     add_camera_options,
+    bounded,
     check_outputs,
     load_model_arg,
     path_key,
@@ -46,13 +47,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "photo's area)")
     p.add_argument("--method", choices=("spline", "lanczos4"), default="spline",
                    help="interpolation: order-5 B-splines (default) or OpenCV's Lanczos-4")
-    p.add_argument("--order", type=int, default=5, help="spline order 1..5 (default: 5)")
+    p.add_argument("--order", type=bounded(1, 5, integer=True), default=5,
+                   help="spline order 1..5 (default: 5)")
     p.add_argument("--suffix", default="",
                    help="added to each output file name (default: none)")
-    p.add_argument("--max-pixels", type=float, default=120e6, metavar="N",
-                   help="refuse photos above N pixels (default: 120e6)")
-    p.add_argument("--max-map-error", type=float, default=0.05, metavar="PX",
-                   help="refuse a photo whose interpolated map is further than PX from the "
+    p.add_argument("--max-pixels", type=bounded(1, 2e9), default=120e6, metavar="N",
+                   help="refuse photos above N pixels, 1..2e9 (default: 120e6)")
+    p.add_argument("--max-map-error", type=bounded(0, 100, open_low=True), default=0.05,
+                   metavar="PX",
+                   help="refuse a photo whose interpolated map is further than PX (above 0 up "
+                        "to 100) from the "
                         "model's exact map (default: 0.05; it is typically 1e-4)")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no line per photo on stdout, no progress on stderr")
