@@ -329,7 +329,8 @@ class DegenerateModelError(ValueError):
     """A model whose map over the frame is not a correction (collapses, folds, shrinks...)."""
 
 
-def check_correction(model: Any, width: int, height: int, *, n: int = 17) -> None:
+def check_correction(model: Any, width: int, height: int, *, n: int = 17,
+                     check_area: bool = True) -> None:
     """Refuse a model whose correction of a ``width`` x ``height`` frame is not a correction.
 
     A distortion correction moves pixels by a fraction of the frame and keeps it one piece: it
@@ -354,6 +355,10 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17) -> Non
         The frame, pixels.
     n : int
         Grid nodes per side.
+    check_area : bool
+        Whether the area of the whole corrected frame is checked too (a plumb-line model is
+        known only modulo a homography, which may change it legitimately; the local checks
+        alone catch collapses and folds).
 
     Raises
     ------
@@ -392,7 +397,7 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17) -> Non
         x, y = border[:, 0], border[:, 1]
         area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
         ratio = area / max((width - 1.0) * (height - 1.0), 1.0)
-        if not MIN_AREA_RATIO <= ratio <= MAX_AREA_RATIO:
+        if check_area and not MIN_AREA_RATIO <= ratio <= MAX_AREA_RATIO:
             raise DegenerateModelError(
                 f"the model's correction changes the area of the {width}x{height} frame by "
                 f"{ratio:.3g} times (a correction keeps it within {MIN_AREA_RATIO:.2g} to "
@@ -429,7 +434,9 @@ def check_model_file(model: Any) -> None:
         w, h = (int(v) for v in size)
     except (TypeError, ValueError, OverflowError):
         raise DegenerateModelError(f"an unusable image size {size!r}") from None
-    check_correction(model, w, h)
+    # non-finite, collapsed or folded; the frame's area is left to the uses of the model,
+    # since a fit modulo a homography may change it (a line grid's OpenCV fit: 0.33 times)
+    check_correction(model, w, h, check_area=False)
 
 
 def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
