@@ -134,7 +134,7 @@ def test_resume_from_any_journal(world, tmp_path_factory, capsys, line, where, v
 #: takes them, and each command's own), with what each command needs around them
 NUMERIC = {
     "measure": ["-t", "-m", "--sigma", "--low", "--high", "--min-length", "--max-gap",
-                "--lsd-scale", "--max-pixels", "--jobs", "--camera-id"],
+                "--lsd-scale", "--max-pixels", "--jobs", "--camera-id", "--max-string-width"],
     "validate": ["-t", "-m", "--sigma", "--low", "--lsd-scale", "--jobs", "--camera-id"],
     "calibrate": ["-t", "--sigma", "--min-length", "--max-pixels", "--jobs"],
     "compare": ["-t", "--sigma", "--max-gap", "--camera-id"],

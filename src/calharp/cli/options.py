@@ -121,9 +121,9 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
                    help="measure unpaired edges whose two far sides differ (a frame, a "
                         "shadow, the sheet's border) as lines (default: refused, named in the "
                         "photo's warnings and listed in the JSON's 'refused')")
-    p.add_argument("--max-string-width", type=positive_float, default=None, metavar="PX",
-                   help="widest string paired, px (default: 3%% of the photo's diagonal, at "
-                        "least 20)")
+    p.add_argument("--max-string-width", type=bounded(0, 1e4, open_low=True), default=None,
+                   metavar="PX", help="widest string paired, px, above 0 up to 1e4 (default: "
+                                      "3%% of the photo's diagonal, at least 20)")
     p.add_argument("--strings", choices=("auto", "dark", "bright"), default="auto",
                    help="strings darker or brighter than the sheet (default: auto, read from "
                         "the photo: the reading with the narrower pairs)")
