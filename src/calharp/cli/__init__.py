@@ -103,7 +103,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 143
     finally:
         if previous is not None:
+            # a SIGTERM deferred out of an import comes too late once the command is done:
+            # it is dropped, and nothing may interrupt this clean-up
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            while _DEFERRED:
+                _DEFERRED.pop().cancel()
             signal.signal(signal.SIGTERM, previous)
+
+
+#: SIGTERMs re-sent shortly after arriving inside an import (see :func:`_on_sigterm`)
+_DEFERRED: list[Any] = []
 
 
 def _main(argv: list[str]) -> int:
@@ -145,6 +154,7 @@ def _on_sigterm(signum: int, frame: Any) -> None:
             # imports turn it into one), which code may catch and go on; ask again shortly
             t = threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGTERM))
             t.daemon = True
+            _DEFERRED.append(t)
             t.start()
             return
         f = f.f_back
