@@ -480,7 +480,8 @@ def test_11_sigterm_ends_the_run_in_one_line(many, tmp_path, jobs):
         assert p.returncode in (143, -signal.SIGTERM), (delay, p.returncode, err)
         assert "Traceback" not in err and "internal error" not in err, err
         assert len(err.strip().splitlines()) <= 1, err
-        assert not out.exists()
+        if out.exists():  # terminated after its results were written: they are whole
+            assert json.loads(out.read_text())["schema"] == "calharp.measure/1"
         assert not [q for q in tmp_path.iterdir() if q.name.startswith(".calharp-tmp")]
 
 
