@@ -318,3 +318,34 @@ def test_malformed_third_party_files_are_one_line(tmp_path, name, text):
     size = getattr(m, "image_size", None) or (640, 480)
     with pytest.raises(DegenerateModelError):  # loaded, but never used as a correction
         check_correction(m, *size)
+
+
+def test_a_homography_is_no_change_of_area():
+    """A plumb-line fit is known modulo a homography: one that shrinks the frame 0.3 times is
+    still a correction (the area is judged after the homography is taken out), while a model
+    that collapses the frame is refused by the local checks."""
+    import numpy as np
+
+    from calharp.models.base import _area_ratio_modulo_homography, check_correction
+
+    hom = np.array([[0.3, 0.05, 10.0], [0.02, 0.35, 5.0], [1e-5, 2e-5, 1.0]])
+
+    class Projective:
+        def undistort(self, xy):
+            v = np.c_[np.asarray(xy, float), np.ones(len(xy))] @ hom.T
+            return v[:, :2] / v[:, 2:]
+
+    check_correction(Projective(), 800, 600)
+    n = 9
+    gx, gy = np.meshgrid(np.linspace(0, 799, n), np.linspace(0, 599, n))
+    p = np.column_stack([gx.ravel(), gy.ravel()])
+    q = Projective().undistort(p)
+    assert _area_ratio_modulo_homography(p.reshape(n, n, 2), q.reshape(n, n, 2)) == \
+        pytest.approx(1.0, abs=1e-6)
+
+    class Collapse:
+        def undistort(self, xy):
+            return np.asarray(xy, float) * 1e-3
+
+    with pytest.raises(DegenerateModelError):
+        check_correction(Collapse(), 800, 600)

@@ -152,6 +152,11 @@ def test_real_photos_calibrate_by_default(which, shared_photo, harp_photo, tmp_p
     assert f"{sigma:.3g} px" in line
     saved = json.loads(model.read_text())
     assert saved["fit"]["field_sigma_max_px"] == pytest.approx(sigma)
+    # the model written is one that the commands using it accept (the line grid's OpenCV fit
+    # shrinks the raw frame 0.33 times, a homography: validate refused it, "changes the area")
+    assert main(["validate", "--model", str(model), str(photo)]) == 0
+    out, err = capsys.readouterr()
+    assert "refused" not in out + err and "(1 of 1 photos validated" in out
 
 
 def test_schemas_md_names_every_key_calibrate_writes(harp_photo, tmp_path, capsys):

@@ -122,7 +122,7 @@ def run(a: argparse.Namespace) -> int:
     from ..models.base import DegenerateModelError, check_correction
 
     try:  # a degenerate model would be "fitted" by absurd coefficients, exit 0
-        check_correction(model, int(size[0]), int(size[1]), check_area=False)
+        check_correction(model, int(size[0]), int(size[1]))
     except DegenerateModelError as exc:
         raise InputError(f"{a.model}: refused: {exc}") from None
     k = None

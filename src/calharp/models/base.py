@@ -341,7 +341,8 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17,
     - every corrected point is finite;
     - the Jacobian determinant of the correction (central differences, 1 px) is positive,
       between 0.02 and 50 (a local area change), at every node: no fold, no collapse;
-    - the area of the corrected frame (its border polygon) is 1/3 to 10 times the frame's;
+    - the area of the corrected frame (its border polygon), modulo the homography that best
+      maps it back onto the frame's border, is 1/3 to 10 times the frame's;
     - where the model has ``distort``, ``distort(undistort(p))`` returns within 0.1 px.
 
     Degenerate files (OpenCV coefficients of 1e300 that map every point to the principal
@@ -356,9 +357,9 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17,
     n : int
         Grid nodes per side.
     check_area : bool
-        Whether the area of the whole corrected frame is checked too (a plumb-line model is
-        known only modulo a homography, which may change it legitimately; the local checks
-        alone catch collapses and folds).
+        Whether the area of the whole corrected frame is checked too (modulo a homography,
+        which a plumb-line model is known only up to; the local checks alone catch collapses
+        and folds).
 
     Raises
     ------
@@ -392,16 +393,12 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17,
                 f"the model's correction is degenerate over the {width}x{height} frame: a local "
                 f"area change of {worst:.3g} (a correction keeps it between {MIN_LOCAL_SCALE} "
                 f"and {MAX_LOCAL_SCALE}; it collapses, folds or explodes the frame)")
-        grid = q0.reshape(n, n, 2)
-        border = np.concatenate([grid[0, :], grid[1:, -1], grid[-1, -2::-1], grid[-2:0:-1, 0]])
-        x, y = border[:, 0], border[:, 1]
-        area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-        ratio = area / max((width - 1.0) * (height - 1.0), 1.0)
+        ratio = _area_ratio_modulo_homography(p.reshape(n, n, 2), q0.reshape(n, n, 2))
         if check_area and not MIN_AREA_RATIO <= ratio <= MAX_AREA_RATIO:
             raise DegenerateModelError(
                 f"the model's correction changes the area of the {width}x{height} frame by "
-                f"{ratio:.3g} times (a correction keeps it within {MIN_AREA_RATIO:.2g} to "
-                f"{MAX_AREA_RATIO:g}): it shrinks or blows up the frame")
+                f"{ratio:.3g} times modulo a homography (a correction keeps it within "
+                f"{MIN_AREA_RATIO:.2g} to {MAX_AREA_RATIO:g}): it shrinks or blows up the frame")
         if hasattr(model, "distort"):
             try:
                 back = np.asarray(model.distort(q0), dtype=np.float64).reshape(-1, 2)
@@ -413,6 +410,35 @@ def check_correction(model: Any, width: int, height: int, *, n: int = 17,
                 raise DegenerateModelError(
                     f"the model's distort does not invert its undistort over the frame (off by "
                     f"{worst:.3g} px): a broken or inconsistent model")
+
+
+def _border(grid: np.ndarray) -> np.ndarray:
+    """The border nodes of an (n, n, 2) grid, once round, clockwise from the top-left."""
+    return np.concatenate([grid[0, :], grid[1:, -1], grid[-1, -2::-1], grid[-2:0:-1, 0]])
+
+
+def _area_ratio_modulo_homography(frame: np.ndarray, corrected: np.ndarray) -> float:
+    """Area of the corrected frame's border polygon over the frame's, modulo a homography.
+
+    Straightness cannot see a homography of the corrected image, and a plumb-line fit may take
+    one on (the discorpy line grid's OpenCV fit shrinks the raw frame 0.33 times); so the
+    corrected border is first brought back by the homography that best maps it onto the
+    frame's border (least squares over the border nodes), and what is left is the correction's
+    own change of area. ``nan`` when no homography maps it back (a collapsed border).
+    """
+    import cv2
+
+    src = _border(corrected).astype(np.float64)
+    dst = _border(frame).astype(np.float64)
+    homography, _ = cv2.findHomography(src, dst, 0)
+    if homography is None or not np.all(np.isfinite(homography)):
+        return float("nan")
+    back = cv2.perspectiveTransform(src.reshape(-1, 1, 2), homography).reshape(-1, 2)
+    x, y = back[:, 0], back[:, 1]
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    fx, fy = dst[:, 0], dst[:, 1]
+    full = 0.5 * abs(float(np.dot(fx, np.roll(fy, -1)) - np.dot(fy, np.roll(fx, -1))))
+    return area / max(full, 1.0)
 
 
 def check_model_file(model: Any) -> None:
@@ -434,9 +460,9 @@ def check_model_file(model: Any) -> None:
         w, h = (int(v) for v in size)
     except (TypeError, ValueError, OverflowError):
         raise DegenerateModelError(f"an unusable image size {size!r}") from None
-    # non-finite, collapsed or folded; the frame's area is left to the uses of the model,
-    # since a fit modulo a homography may change it (a line grid's OpenCV fit: 0.33 times)
-    check_correction(model, w, h, check_area=False)
+    # the same check as every use of the model (measure, validate, undistort), so that no
+    # model is written that those would refuse; its area is judged modulo a homography
+    check_correction(model, w, h)
 
 
 def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
