@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .options import EXIT_OK, UsageError, check_outputs, load_model_arg, warn
+from .options import EXIT_OK, UsageError, bounded, check_outputs, load_model_arg, warn
 
 HELP = """Export a distortion correction to OpenCV, COLMAP, mrcal or ROS.
 
@@ -78,9 +78,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "mrcal); default: a nominal K")
     p.add_argument("--image-size", metavar="WxH",
                    help="the frame, for a model that records no image size (discorpy)")
-    p.add_argument("--camera-id", type=int,
+    p.add_argument("--camera-id", type=bounded(0, 2**31 - 1, integer=True),
                    help="camera of a COLMAP file holding several (for --model or "
-                        "--camera-matrix)")
+                        "--camera-matrix), 0..2^31-1")
 
 
 def run(a: argparse.Namespace) -> int:
