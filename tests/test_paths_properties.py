@@ -144,8 +144,9 @@ NUMERIC = {
     "synth": ["--width", "--height", "--strings", "--angle", "--string-width", "--spacing",
               "--k1", "--k2", "--corner-shift", "--noise", "--contrast", "--background",
               "--blur", "--ring", "--corner-frame", "--sheet-border", "--supersample",
-              "--seed"],
+              "--seed", "--vignetting"],
     "chessboard": ["--square"],
+    "export": ["--camera-id"],
 }
 REST = {
     "measure": ["X.png"], "validate": ["X.png", "--model", "M.json"],
@@ -153,6 +154,7 @@ REST = {
     "report": ["X.png", "-o", "O.html"], "calibrate ": ["X.png", "-o", "O.json"],
     "undistort": ["X.png", "--model", "M.json", "-o", "OUT"], "synth": ["O.png"],
     "chessboard": ["X.png", "--pattern", "9x6", "-o", "O.yml"],
+    "export": ["--model", "M.json", "--to", "colmap", "-o", "O.txt"],
 }
 bad_numbers = st.sampled_from(["nan", "inf", "-inf", "1e400", "-1e9", "1e12", "abc", "",
                                "0x10", "1,5", "--", "1e-400j"]) | st.text(max_size=6).filter(
