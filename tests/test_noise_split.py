@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from calharp import measure_image
-from calharp.measure import remeasure
+from calharp.measure import remeasure, remeasure_all
 from calharp.results import NO_STRINGS, SHORT_STRINGS, summarize
 from calharp.straightness import (
     common_profiles,
@@ -243,6 +243,33 @@ def test_remeasure_splits_after_correction():
         else:
             assert cd["shape_rms_px"] == c.split.shape_rms_px and cd["split_note"] is None
     assert d["summary"]["shape_rms_px"] == pytest.approx(a.shape_rms_px)
+
+
+def test_remeasure_all_corrects_each_line_once():
+    """A photo and the same photo with some of its centre lines only (as calibrate remeasures
+    them): the same results as remeasured one by one, bit for bit, each distinct line through
+    the model once."""
+    from dataclasses import replace
+
+    lens = RadialLens.for_corner_shift(800, 600, -12.0)
+    harp = render_harp(800, 600, n_strings=6, angle_deg=10, noise=2.0, lens=lens, seed=5)
+    res = measure_image(harp.image)
+    kept = replace(res, lines=res.centres[1:], centres=[])
+    calls = []
+
+    def model(xy):
+        calls.append(len(xy))
+        return lens.undistort(xy)
+
+    together = remeasure_all([kept, res], model)
+    assert len(calls) == len(res.lines) + len(res.centres)
+    alone = [remeasure(kept, lens), remeasure(res, lens)]
+    for a, b in zip(together, alone, strict=True):
+        assert a.to_dict() == b.to_dict()
+        for la, lb in zip(a.lines + a.centres, b.lines + b.centres, strict=True):
+            assert np.array_equal(la.points, lb.points)
+            assert (la.outlier, la.angle_deg, la.split) == (lb.outlier, lb.angle_deg, lb.split)
+    assert together[1].summary == alone[1].summary
 
 
 def test_unpaired_says_why():

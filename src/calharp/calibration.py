@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .io import InputError
-from .measure import MeasureParams, measure_image, remeasure
+from .measure import MeasureParams, measure_image, remeasure_all
 from .results import ImageResult, Summary, pool_splits
 
 __all__ = ["Calibration", "PhotoReport", "calibrate", "fit_lines"]
@@ -441,10 +441,10 @@ def calibrate(
         keep = [ln for j, ln in enumerate(used[k]) if start + j not in dropped]
         start += n
         kept = replace(r, lines=keep, centres=[])
-        after = remeasure(kept, fit.model, p)
+        # the photo and its kept lines under the fit, each line corrected and smoothed once
+        after, corrected = remeasure_all([kept, r], fit.model, p)
         # the noise-separated figures from the strings' two edges, before and after the fit
         split_before = pool_splits([c.split for c in r.centres])
-        corrected = remeasure(r, fit.model, p)
         split_after = pool_splits([c.split for c in corrected.centres])
         h = held.get(k)
         shape, shape_err = (None, None) if h is None else held_out_shape(

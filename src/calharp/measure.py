@@ -40,8 +40,8 @@ from .trace import (
     trace_all,
 )
 
-__all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasure", "NoLinesError",
-           "read_journal", "photo_key", "split_strings"]
+__all__ = ["MeasureParams", "measure", "measure_image", "measure_one", "remeasure", "remeasure_all",
+           "NoLinesError", "read_journal", "photo_key", "split_strings"]
 
 
 #: Edge blur (Gaussian sigma, px) above which the automatic pre-filter follows the blur.
@@ -326,12 +326,49 @@ def remeasure(result: ImageResult, model: Any, params: MeasureParams | None = No
     -------
     ImageResult
     """
+    return remeasure_all([result], model, params)[0]
+
+
+def remeasure_all(results: Sequence[ImageResult], model: Any, params: MeasureParams | None = None
+                  ) -> list[ImageResult]:
+    """:func:`remeasure` of several results, each line corrected and smoothed once.
+
+    Results may share lines (a photo, and the same photo with only the lines a fit kept): a
+    line object found in several of them (as an edge or as a centre line) goes through
+    ``model`` and the smoothing once, and each result gets what :func:`remeasure` would give it
+    alone (the angles, outlier flags and noise splits are worked out per result).
+
+    Parameters
+    ----------
+    results : sequence of ImageResult
+        Measurements made without a model.
+    model : object with ``undistort(xy)`` or a callable
+    params : MeasureParams, optional
+        Smoothing parameters (``t``, ``m``); those of the measurement by default.
+
+    Returns
+    -------
+    list of ImageResult
+        One per result, in order.
+    """
     p = params or MeasureParams()
     correct = _corrector(model)
-    lines = [_line_result(ln.id, ln.string, ln.polarity, ln.raw_points, ln.length_px, p, correct)
-             for ln in result.lines]
-    centres = [_line_result(ln.id, ln.string, 0, ln.raw_points, ln.length_px, p, correct)
-               for ln in result.centres]
+    # keyed by the line object and the polarity given; the object is kept so its id stays its own
+    done: dict[tuple[int, int], tuple[LineResult, LineResult]] = {}
+
+    def once(ln: LineResult, polarity: int) -> LineResult:
+        key = (id(ln), polarity)
+        if key not in done:
+            done[key] = (ln, _line_result(ln.id, ln.string, polarity, ln.raw_points,
+                                          ln.length_px, p, correct))
+        return done[key][1]
+
+    return [_remeasured(r, [once(ln, ln.polarity) for ln in r.lines],
+                        [once(ln, 0) for ln in r.centres], p) for r in results]
+
+
+def _remeasured(result: ImageResult, lines: list[LineResult], centres: list[LineResult],
+                p: MeasureParams) -> ImageResult:
     both = string_angles(lines + centres)
     lines, centres = both[: len(lines)], both[len(lines):]
     centres = flag_outliers(split_strings(lines, centres, p))
