@@ -102,20 +102,12 @@ def orientation_groups(angles_deg: Sequence[float], gap_deg: float = 10.0
     """Cluster orientations modulo 180 degrees: (mean orientation, count) of each group.
 
     Two orientations belong to one group when a chain of orientations less than `gap_deg` apart
-    joins them (the strings of one photo differ by a few degrees under distortion).
+    joins them (the strings of one photo differ by a few degrees under distortion). The same
+    clustering as :func:`calharp.counts.orientations`, keeping groups of a single line.
     """
-    a = np.sort(np.asarray([x for x in angles_deg if np.isfinite(x)], dtype=float) % 180.0)
-    if a.size == 0:
-        return []
-    gaps = np.diff(np.concatenate([a, [a[0] + 180.0]]))
-    start = (int(np.argmax(gaps)) + 1) % a.size
-    rolled = np.roll(a, -start)
-    cut = np.flatnonzero(np.diff(rolled) % 180.0 > gap_deg) + 1
-    out = []
-    for grp in np.split(rolled, cut):
-        mean = math.degrees(0.5 * np.angle(np.exp(2j * np.radians(grp)).mean())) % 180.0
-        out.append((round(mean, 6) % 180.0, int(grp.size)))
-    return sorted(out)
+    from ..counts import orientations
+
+    return orientations(angles_deg, gap_deg=gap_deg, min_strings=1)
 
 
 def group_of(angle: float, groups: Sequence[tuple[float, int]]) -> int:
