@@ -168,22 +168,24 @@ def _decode(path: Path, data: bytes) -> np.ndarray | None:
 def _check_photo_file(p: Path, folder_message: str) -> None:
     """Refuse, before any read, a photo path that is missing, a folder or not a regular file."""
     try:
-        st = os.stat(p)
+        check_regular_file(p, "photo file", folder_message=folder_message)
     except FileNotFoundError:
         raise InputError(f"{p}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{p}: {folder_message}")
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{p}: not a regular file (a device, FIFO or socket); give a photo "
-                         "file")
 
 
-def check_regular_file(path: str | os.PathLike, what: str = "file") -> None:
+def check_regular_file(path: str | os.PathLike, what: str = "file", *,
+                       folder_message: str | None = None) -> None:
     """Refuse, before any read, a path that is missing, a folder, or not a regular file.
 
     A device (``/dev/zero``) or a FIFO would be read until memory runs out, or block forever.
+
+    Parameters
+    ----------
+    path : str or path-like
+    what : str
+        What the file should be, for the messages ("a photo file", "a model file").
+    folder_message : str, optional
+        What to say of a folder instead of "is a folder, not a <what>".
 
     Raises
     ------
@@ -199,7 +201,7 @@ def check_regular_file(path: str | os.PathLike, what: str = "file") -> None:
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{path}: is a folder, not a {what}")
+        raise InputError(f"{path}: {folder_message or f'is a folder, not a {what}'}")
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"{path}: not a regular file (a device, FIFO or socket); give a "
                          f"{what}")
