@@ -62,23 +62,33 @@ THRESHOLDS: dict[str, tuple[float, str]] = {
 #: degree of the trend taken off a string's binned width before its variation is measured
 WIDTH_DETREND_DEG = 2
 
+#: what to do about each kind of warning: the photo's warnings and the report's verdict say it
+ADVICE = {
+    "snr": "more light on the sheet, lower ISO, or average several frames",
+    "edge_blur_px": "check focus, stop down a little, use a tripod and a timer",
+    "blockiness": "save at high quality, or use PNG/TIFF/RAW",
+    "clipped_frac": "lower the exposure",
+    "background_nonuniformity": "light the sheet evenly",
+    "width_variation_px": "a twisted or fuzzy string, dust on it, or an edge in a shadow",
+    "unparallel": "a shadow or the vignetting along one edge, or a bent string",
+}
 _WARN = {
-    "snr": "SNR {v:.0f} < {t:.0f}: noisy for sub-pixel work (the harp needs about 100); more "
-           "light on the sheet, lower ISO, or average several frames",
-    "edge_blur_px": "edges blurred (sigma {v:.1f} px > {t:.1f}): check focus, stop down a "
-                    "little, use a tripod and a timer",
-    "blockiness": "JPEG blocking ({v:.2f}x steps at 8x8 borders > {t:.2f}): save at high "
-                  "quality, or use PNG/TIFF/RAW",
-    "clipped_frac": "{p:.1f}% of pixels clipped (> {tp:.1f}%): lower the exposure; edges in "
-                    "saturated areas are cut",
+    "snr": "SNR {v:.0f} < {t:.0f}: noisy for sub-pixel work (the harp needs about 100); "
+           + ADVICE["snr"],
+    "edge_blur_px": "edges blurred (sigma {v:.1f} px > {t:.1f}): " + ADVICE["edge_blur_px"],
+    "blockiness": "JPEG blocking ({v:.2f}x steps at 8x8 borders > {t:.2f}): "
+                  + ADVICE["blockiness"],
+    "clipped_frac": "{p:.1f}% of pixels clipped (> {tp:.1f}%): " + ADVICE["clipped_frac"]
+                    + "; edges in saturated areas are cut",
     "background_nonuniformity": "sheet brightness varies by {p:.0f}% (> {tp:.0f}%): uneven "
-                                "back-light, vignetting or a shadow; light the sheet evenly",
-    "width_variation_px": "width varies by {v:.2f} px along the string (> {t:.2f}): a twisted "
-                          "or fuzzy string, dust on it, or an edge in a shadow",
+                                "back-light, vignetting or a shadow; "
+                                + ADVICE["background_nonuniformity"],
+    "width_variation_px": "width varies by {v:.2f} px along the string (> {t:.2f}): "
+                          + ADVICE["width_variation_px"],
 }
 _UNPARALLEL = ("string near {axis}={pos:.0f}: its two edges are not parallel (width varies by "
                "{v:.2f} px > {t:.2f}, {k:g} edge blurs); left unpaired, not measured as a "
-               "string: a shadow or the vignetting along one edge, or a bent string")
+               "string: " + ADVICE["unparallel"])
 
 
 def measurable_blur(value: float | None) -> float | None:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ..quality import ADVICE
 from ..results import ImageResult, LineResult
 from . import analysis as an
 from .analysis import Diagnostic
@@ -56,15 +57,15 @@ FIGURES: dict[str, tuple[str, str, str]] = {
 KINDS: dict[str, tuple[int, str]] = {
     "failed": (0, "check the file"),
     "strings": (1, "is the harp in the frame, in focus and back-lit?"),
-    "clipped_frac": (2, "lower the exposure"),
-    "snr": (3, "more light on the sheet, lower ISO, or average several frames"),
-    "edge_blur_px": (4, "check focus, stop down a little, use a tripod and a timer"),
-    "blockiness": (5, "save at high quality, or use PNG, TIFF or RAW"),
-    "unparallel": (6, "a shadow or the vignetting along one edge, or a bent string"),
+    "clipped_frac": (2, ADVICE["clipped_frac"]),
+    "snr": (3, ADVICE["snr"]),
+    "edge_blur_px": (4, ADVICE["edge_blur_px"]),
+    "blockiness": (5, ADVICE["blockiness"]),
+    "unparallel": (6, ADVICE["unparallel"]),
     "outliers": (6, "a bent, touched or dusty string, or an edge that is no string: look at "
                     "them on the photo (calibrate leaves such lines out)"),
-    "width_variation_px": (7, "a twisted or fuzzy string, dust on it, or an edge in a shadow"),
-    "background_nonuniformity": (8, "light the sheet evenly"),
+    "width_variation_px": (7, ADVICE["width_variation_px"]),
+    "background_nonuniformity": (8, ADVICE["background_nonuniformity"]),
     "steps": (9, "keep the harp's frame and the sheet's border out of the frame (or "
                  "--keep-steps to measure them)"),
     "unpaired": (9, "a string too thin or out of focus, or a border that is not a string"),
