@@ -21,6 +21,7 @@ from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines, min_length_for
 from .quality import assess, photo_figures, unparallel_warning
+from .ranges import OPEN_LOW, PARAM_RANGES
 from .results import ImageResult, LineResult, MeasureResult, RefusedLine, flag_outliers
 from .straightness import (
     flag_noisy_strings,
@@ -121,16 +122,8 @@ class MeasureParams:
         return asdict(self)
 
 
-#: The range of every numeric parameter (the command line's options say the same): a value
-#: outside would run for minutes (sigma 200), exhaust memory or mean nothing.
-PARAM_RANGES: dict[str, tuple[float, float]] = {
-    "t": (1.0, 1000.0), "m": (1, 20), "sigma": (0.0, 10.0), "low": (0.0, 1000.0),
-    "high": (0.0, 1000.0), "lsd_scale": (0.0, 1.0), "lsd_density": (0.0, 1.0),
-    "max_pixels": (1, 2_000_000_000),
-}
 _OPTIONAL = ("sigma", "low", "high", "lsd_scale")
-#: parameters whose lower bound is excluded (a zero would divide or mean nothing)
-_OPEN_LOW = ("sigma", "lsd_scale", "lsd_density")
+_OPEN_LOW = OPEN_LOW
 
 
 def _check_number(name: str, v: Any, lo: float, hi: float, *, integer: bool = False) -> None:

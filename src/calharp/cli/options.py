@@ -74,6 +74,16 @@ def bounded(lo: float, hi: float, *, integer: bool = False, open_low: bool = Fal
     return parse
 
 
+def param_range(name: str, *, integer: bool = False):
+    """The argparse type of a measurement parameter: :func:`bounded` by its range in
+    :data:`calharp.ranges.PARAM_RANGES`, the one :class:`calharp.measure.MeasureParams`
+    checks."""
+    from ..ranges import OPEN_LOW, PARAM_RANGES
+
+    lo, hi = PARAM_RANGES[name]
+    return bounded(lo, hi, integer=integer, open_low=name in OPEN_LOW)
+
+
 def fmt(v: float | None, nd: int = 4, width: int = 0) -> str:
     """A figure with ``nd`` decimals, ``-`` when missing or not finite."""
     import math
@@ -85,13 +95,13 @@ def fmt(v: float | None, nd: int = 4, width: int = 0) -> str:
 
 def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """The options that set :class:`calharp.measure.MeasureParams` (shared by the commands)."""
-    p.add_argument("-t", "--subsample", type=bounded(1, 1000), default=30.0, metavar="T",
+    p.add_argument("-t", "--subsample", type=param_range("t"), default=30.0, metavar="T",
                    help="smoothing/sub-sampling factor t, Gaussian sigma 0.8 sqrt(t^2-1), "
                         "1..1000 (default: 30; 1 = no smoothing)")
-    p.add_argument("-m", "--oversample", type=bounded(1, 20, integer=True), default=1,
+    p.add_argument("-m", "--oversample", type=param_range("m", integer=True), default=1,
                    metavar="M", help="re-sampling step = mean point spacing / M, 1..20 "
                                      "(default: 1)")
-    p.add_argument("--sigma", type=bounded(0, 10, open_low=True), default=None,
+    p.add_argument("--sigma", type=param_range("sigma"), default=None,
                    help="Gaussian pre-filter of the edge detector, px, above 0 up to 10 "
                         "(default: automatic, "
                         "1.0, or the photo's edge blur when it exceeds 1.5 px)")
@@ -102,10 +112,10 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
                    help="sub-pixel offset from the three gradient norms: parabola through their "
                         "logarithms (gaussian, default: no pixel-locking bias) or through the "
                         "norms (parabola, Devernay's)")
-    p.add_argument("--low", type=bounded(0, 1000), help="threshold on the gradient norm of "
+    p.add_argument("--low", type=param_range("low"), help="threshold on the gradient norm of "
                    "edge points, units 0..255 per px, 0..1000 (default: automatic from the "
                    "noise)")
-    p.add_argument("--high", type=bounded(0, 1000), help="least median gradient norm of a "
+    p.add_argument("--high", type=param_range("high"), help="least median gradient norm of a "
                    "traced edge, 0..1000 (default: none; LSD validates the strings)")
     p.add_argument("--min-length", type=bounded(0, 1e6, open_low=True), default=200.0,
                    metavar="PX", help="shortest line kept, px of edge chain, above 0 up to "
@@ -127,7 +137,7 @@ def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup
     p.add_argument("--strings", choices=("auto", "dark", "bright"), default="auto",
                    help="strings darker or brighter than the sheet (default: auto, read from "
                         "the photo: the reading with the narrower pairs)")
-    p.add_argument("--lsd-scale", type=bounded(0, 1, open_low=True),
+    p.add_argument("--lsd-scale", type=param_range("lsd_scale"),
                    help="LSD working scale, where strings are first found, above 0 up to 1 "
                         "(default: "
                         "automatic, 0.8 on the photo reduced 4 times from 1.5 Mpx)")
