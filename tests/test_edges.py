@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
-from calharp.edges import EdgePoints, chains, devernay, noise_gradient_sigma
+from calharp.edges import EdgePoints, band_points, chains, devernay, noise_gradient_sigma
 
 CONTRAST = 100.0
 DARK = 80.0
@@ -305,3 +305,55 @@ def test_gaussian_vertex_removes_pixel_locking():
     assert worst["parabola"] > 0.01
     with pytest.raises(ValueError, match="vertex"):
         devernay(step(20.0), vertex="cubic")
+
+
+# --- points in the strings' bands (band_points) ----------------------------------------------
+
+def test_band_points_are_devernays_points():
+    rng = np.random.default_rng(0)
+    x = np.arange(200.0)
+    img = np.tile(np.where((x > 80) & (x < 90), 60.0, 180.0), (150, 1))
+    img = img + rng.normal(0, 1, img.shape)
+    mask = np.zeros(img.shape, np.uint8)
+    mask[:, 70:100] = 1
+    full = devernay(img, low=3.0, high=3.0)
+    band = band_points(img, mask, low=3.0)
+    sel = (full.xy[:, 0] > 70) & (full.xy[:, 0] < 99)
+    a = full.xy[sel][np.lexsort(full.xy[sel].T)]
+    # devernay() leaves out the 2 px at the photo's border, band_points mirrors the photo there
+    inner = (band.xy[:, 1] >= 2) & (band.xy[:, 1] <= 147)
+    b = band.xy[inner][np.lexsort(band.xy[inner].T)]
+    assert a.shape == b.shape and np.allclose(a, b, atol=1e-5)
+
+
+def test_band_points_cut_in_runs_are_devernays_points_everywhere():
+    # strings at 3, 40, 88 and 177 degrees, a crossing, bands touching every border and a
+    # height that is no multiple of the 64-row blocks: rectangles by rows and by columns
+    rng = np.random.default_rng(3)
+    h, w = 203, 317
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    img = np.full((h, w), 170.0)
+    mask = np.zeros((h, w), np.uint8)
+    for ang, c in ((3.0, 60.0), (40.0, 150.0), (88.0, 100.0), (177.0, 250.0)):
+        t = np.radians(ang)
+        # distance to a line through (c, h/2) at angle ang (from the x axis, y down)
+        d = -(xx - c) * np.sin(t) + (yy - h / 2) * np.cos(t)
+        img -= 90.0 / (1 + np.exp(-(3.0 - np.abs(d)) / 0.7))
+        mask[np.abs(d) <= 12] = 1
+    img += rng.normal(0, 1, img.shape)
+    for sigma in (1.0, 2.0):
+        full = devernay(img, sigma=sigma, low=3.0, high=3.0)
+        inside = mask[full.pixel[:, 1], full.pixel[:, 0]] > 0
+        a = full.xy[inside]
+        band = band_points(img, mask, sigma=sigma, low=3.0, block=16)
+
+        def inner(p):
+            # devernay() leaves out the 2 px at the photo's border, band_points mirrors it
+            return p[(p[:, 0] >= 3) & (p[:, 0] <= w - 4) & (p[:, 1] >= 3) & (p[:, 1] <= h - 4)]
+
+        a, b = inner(a), inner(band.xy)
+        assert len(np.unique(np.round(band.xy, 6), axis=0)) == len(band.xy)  # no point twice
+        a, b = a[np.lexsort(a.T)], b[np.lexsort(b.T)]
+        assert a.shape == b.shape and np.allclose(a, b, atol=1e-5)
+        assert band.n_pixels < img.size * 4
+

@@ -1,10 +1,16 @@
-"""Pairing checks of calharp.lines and the adaptive LSD reduction of calharp.support."""
+"""Unit tests of calharp.lines: pairing edges into strings, numbering them, their widths."""
 
 import numpy as np
 import pytest
 
-from calharp.lines import LineParams, RawLine, build_lines, width_variation
-from calharp.support import detect_segments
+from calharp.lines import (
+    LineParams,
+    RawLine,
+    build_lines,
+    number_strings,
+    pair_lines,
+    width_variation,
+)
 
 
 def _edge(x: np.ndarray, y: np.ndarray, gx: float, blur: float = 1.0) -> RawLine:
@@ -47,29 +53,6 @@ def test_strings_with_unparallel_edges_are_left_out():
     assert len(out) == 6
 
 
-def _grid(spacing: int, both: bool, shape=(1100, 1500)) -> np.ndarray:
-    import cv2
-
-    img = np.full(shape, 125.0)
-    for x in range(20, shape[1] - 20, spacing):
-        img[:, x: x + 3] = 20.0
-    if both:
-        for y in range(20, shape[0] - 20, spacing):
-            img[y: y + 3, :] = 20.0
-    return cv2.GaussianBlur(img, (0, 0), 1.5)
-
-
-def test_reduction_halved_for_a_dense_grid_of_thin_lines():
-    # 1.65 Mpx: reduced 4 times by default; there, 3 px lines crossing every 55 px leave
-    # pieces of a dozen reduced pixels that LSD hardly sees; at 2 it sees them all
-    _segs, factor = detect_segments(_grid(55, both=True))
-    assert factor == 2
-    # the same lines in one direction (nothing crossing them: strings) are seen at 4
-    segs, factor = detect_segments(_grid(55, both=False))
-    assert factor == 4
-    assert np.sum(segs.length > 500) >= 2 * 26
-
-
 def test_bin_medians_equal_numpys_median_per_bin():
     from calharp.lines import bin_medians
 
@@ -84,3 +67,69 @@ def test_bin_medians_equal_numpys_median_per_bin():
                     else abs(got[i] - np.median(sel)) <= 1e-12 * max(1.0, np.ptp(v)))
     flat = bin_medians(np.zeros(4, int), np.full(4, 2.5), 2)     # no spread at all
     assert flat[0] == 2.5 and np.isnan(flat[1])
+
+
+# --- pairing and numbering --------------------------------------------------------------------
+
+def _vedge(x0, sense, *, n=600, slope=0.0, dark=True):
+    """A vertical edge at x0; sense +1: brighter to the right (x), -1: to the left."""
+    y = np.arange(n, dtype=float)
+    pts = np.column_stack([x0 + slope * y, y])
+    g = np.tile([20.0 * sense, 0.0], (n, 1))
+    direction = np.array([0.0, 1.0]) * (-sense)  # LSD's: gradient on the left on screen
+    return RawLine(points=pts, grad=g, direction=direction, length_px=float(n - 1))
+
+
+def test_dark_strings_pair_and_are_numbered_left_to_right():
+    # three dark strings 6 px wide, 100 px apart, listed out of order
+    lines = [_vedge(306, +1), _vedge(100, -1), _vedge(206, +1), _vedge(300, -1), _vedge(106, +1),
+             _vedge(200, -1)]
+    out, kind = build_lines(lines, (600, 400), LineParams())
+    assert kind == "dark" and len(out) == 6
+    by = {}
+    for ln in out:
+        by.setdefault(ln.string, []).append(ln)
+    assert sorted(by) == [0, 1, 2]
+    for k, x in zip(range(3), (103, 203, 303), strict=True):
+        assert np.mean([ln.points[:, 0].mean() for ln in by[k]]) == pytest.approx(x)
+        assert sorted(ln.polarity for ln in by[k]) == [-1, 1]
+
+
+def test_bright_strings_are_read_without_an_option():
+    # bright strings: gradients point towards each other across the 6 px
+    lines = [_vedge(100, +1), _vedge(106, -1), _vedge(200, +1), _vedge(206, -1),
+             _vedge(300, +1), _vedge(306, -1)]
+    assert pair_lines(lines, LineParams(), 700.0) == "bright"
+    assert len({ln.string for ln in lines}) == 3
+    assert pair_lines(lines, LineParams(string_polarity="dark"), 700.0) == "dark"
+    # read as dark, the 94 px gaps between them are the "strings"
+    assert {ln.string for ln in lines if ln.points[0, 0] in (100, 306)} == {None}
+
+
+def test_unpaired_edges_dropped_once_strings_are_found():
+    lines = [_vedge(100, -1), _vedge(106, +1), _vedge(200, -1), _vedge(206, +1), _vedge(350, +1)]
+    out, _ = build_lines(lines, (600, 400), LineParams())
+    assert len(out) == 4
+    kept, _ = build_lines(lines, (600, 400), LineParams(pairs="keep"))
+    assert len(kept) == 5 and sum(ln.string is None for ln in kept) == 1
+
+
+def test_numbering_horizontal_strings_top_to_bottom():
+    lines = []
+    for y0, s in ((300, 0), (100, 1), (200, 2)):
+        for off, sense in ((0, -1), (6, 1)):
+            x = np.arange(500.0)
+            ln = RawLine(points=np.column_stack([x, np.full(500, y0 + off)]),
+                         grad=np.tile([0.0, 20.0 * sense], (500, 1)),
+                         direction=np.array([sense, 0.0]), length_px=499.0, string=s)
+            lines.append(ln)
+    number_strings(lines)
+    ys = {ln.string: ln.points[0, 1] for ln in lines if ln.points[0, 1] % 100 == 0}
+    assert ys == {0: 100, 1: 200, 2: 300}
+
+
+def test_params_are_checked():
+    with pytest.raises(ValueError, match="string_polarity"):
+        LineParams(string_polarity="grey")
+    with pytest.raises(ValueError, match="pairs"):
+        LineParams(pairs="some")
