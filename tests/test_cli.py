@@ -103,3 +103,20 @@ def test_measure_a_folder(harp_png, tmp_path, capsys):
     assert main(["measure", str(d), "--json", str(j), "-q"]) == 0
     imgs = json.loads(j.read_text())["images"]
     assert [im["path"] for im in imgs] == [str(d / "a.png")]
+
+
+def test_the_version_is_written_once(capsys):
+    # pyproject.toml reads calharp.__version__ (dynamic); the install's metadata, --version
+    # and the package agree
+    import importlib.metadata
+    import tomllib
+    from pathlib import Path
+
+    import calharp
+
+    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml")
+                            .read_text())["project"]
+    assert "version" not in project and "version" in project["dynamic"]
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"calharp {calharp.__version__}"
+    assert importlib.metadata.version("calharp") == calharp.__version__

@@ -8,7 +8,7 @@ and :mod:`calharp.fit`.
 Coordinates everywhere: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.1.0"  # the one version source (pyproject.toml reads it: dynamic)
 
 import importlib
 import sys
