@@ -4,16 +4,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# ../shared/data beside the checkout (or /work/shared/data, for a worktree elsewhere on the
-# developers' machine); $CALHARP_SHARED alone when set (a missing folder then skips those tests)
-_CANDIDATES = ([Path(os.environ["CALHARP_SHARED"]) / "data"] if "CALHARP_SHARED" in os.environ
-               else [ROOT.parent / "shared" / "data", Path("/work/shared/data")])
-SHARED_DATA = next((p for p in _CANDIDATES if p.exists()), _CANDIDATES[0])
+# The photos by others: $CALHARP_SHARED/data when that is set, else ../shared/data beside the
+# checkout; the tests that need them skip when the folder is absent (a fresh clone elsewhere)
+SHARED_DATA = (Path(os.environ["CALHARP_SHARED"]) / "data" if os.environ.get("CALHARP_SHARED")
+               else ROOT.parent / "shared" / "data")
 BUNDLED = ROOT / "src" / "calharp" / "data"
 
 
 def shared(rel: str) -> Path:
-    """A photo of ../shared/data, or skip the test when it is absent (fresh clones elsewhere)."""
+    """A photo of the shared data (``SHARED_DATA``), or skip the test when it is absent."""
     p = SHARED_DATA / rel
     if not p.exists():
         pytest.skip(f"{p} not available")
@@ -27,5 +26,5 @@ def harp_photo() -> Path:
 
 @pytest.fixture(scope="session")
 def shared_photo():
-    """``shared_photo("discorpy/x.jpg")``: a path in ../shared/data, or skip if it is absent."""
+    """``shared_photo("discorpy/x.jpg")``: a path in the shared data, or skip if it is absent."""
     return shared
