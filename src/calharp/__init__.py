@@ -1,9 +1,13 @@
 """calharp: measure lens distortion, and the precision of any correction, with a calibration harp.
 
-The pipeline reads as the method reads: photo -> sub-pixel edges (:mod:`calharp.edges`) -> LSD line
-support (:mod:`calharp.support`) -> lines (:mod:`calharp.lines`) -> smoothed points and
-straightness (:mod:`calharp.straightness`). Models and their fitting live in :mod:`calharp.models`
-and :mod:`calharp.fit`.
+The pipeline reads as the method reads, strings first (:mod:`calharp.measure` runs it): LSD
+segments on the reduced photo (:mod:`calharp.support`) -> whole edge curves
+(:mod:`calharp.strings`) -> Devernay sub-pixel points in a band around each curve
+(:mod:`calharp.edges`) -> edges traced along the strings (:mod:`calharp.trace`) -> edges paired
+into numbered strings (:mod:`calharp.lines`) -> smoothed points and straightness
+(:mod:`calharp.straightness`). Models and their fitting live in :mod:`calharp.models` and
+:mod:`calharp.fit`; calibration, validation and undistortion in :mod:`calharp.calibration`,
+:mod:`calharp.validation` and :mod:`calharp.undistort`.
 
 Coordinates everywhere: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 """

@@ -34,15 +34,18 @@ constrained everywhere: with a single orientation the fit is refused (--allow-si
 overrides), and a coverage map of the frame shows what the lines leave unseen. Straightness
 cannot see a homography of the corrected image: compare models modulo a homography.
 
-The model is chosen by prediction (--model auto, default). The candidates scored: poly 3,
-poly 5, poly 7, poly 9, poly 11 (bivariate polynomials of that total degree), opencv prism
-(k1..k3, p1, p2, s1..s4 and the centre), radial (k1..k3, p1, p2, free centre) and division (k1,
-k2, free centre); each is fitted without some of the lines and scored on them. Lines are held
-out by whole orientations (the photos grouped by string direction, one group left out at a
-time), which is what a new photo asks of a model; where the set cannot afford that (a
-polynomial needs 4 orientations in every training fold), by photos, then by alternate lines,
-and the table says so. The table gives every candidate's predicted error on a new photo (mean
-line RMS of its held-out lines); the per-photo table, each photo's straightness before the fit,
+The model is chosen by prediction (--model auto, default). The candidates: poly 3, poly 5,
+poly 7, poly 9, poly 11 (bivariate polynomials of that total degree), opencv prism (k1..k3, p1,
+p2, s1..s4 and the centre), radial (k1..k3, p1, p2, free centre) and division (k1, k2, free
+centre). Each is fitted without some of the lines and scored on them, held out on the strongest
+split the set affords it: whole orientations (the photos grouped by string direction, one group
+left out at a time), which is what a new photo asks of a model, else photos, else alternate
+lines; the table says which. A polynomial needs 4 orientations (in the set, and in every
+training fold), a physical model 2: a candidate the set cannot constrain, or can only hold out
+on a weaker split than the others', is not scored (it could not be chosen) and the table says
+why; only when no candidate is constrained are they all scored. The table gives every scored
+candidate's predicted error on a new photo (mean line RMS of its held-out lines); the per-photo
+table, each photo's straightness before the fit,
 in-sample after it, and held out (corrected by a model fitted without it), and beside it the
 held-out shape: the held-out pooled RMS with the photo's noise taken out (the noise of each
 string measured from its two edges), what the model leaves (docs/method.md, section 6b).

@@ -27,10 +27,13 @@ from .options import (
 
 HELP = """Measure the straightness of the string edges in calibration-harp photos.
 
-For every photo: sub-pixel edge points (Devernay), validated by LSD line-support regions, chained
-and joined into lines (a curved string edge that LSD cuts into pieces is one line), the two edges
-of each string paired; then each line's points are re-sampled uniformly, smoothed by a Gaussian of
-sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS distance of these
+For every photo, strings first: LSD, on the photo reduced (4 times from 1.5 Mpx, 2 from 0.3 Mpx;
+halved where the reduction loses thin lines), proposes where the strings' edges are, and its
+segments are chained into whole edge curves (a curved string edge that LSD cuts into pieces is
+one curve). Devernay's sub-pixel edge points are computed on the full photo in a band around
+each curve only, traced along the string (gaps bridged, dust specks left out), and the two edges
+of each string paired. Each line's points are then re-sampled uniformly, smoothed by a Gaussian
+of sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS distance of these
 points to their total-least-squares line. Each string's two edges also split that figure into
 the photo's noise (from their difference) and the shape the lines keep without it (the
 "noise separated" lines and the per-string table; docs/method.md, section 6b). Results: a table
