@@ -47,7 +47,7 @@ def render_set(width: int, height: int, n_strings: int):
 
 def held_out_rms(result, model, params=None) -> float:
     """Mean line RMS of a photo's string centre lines corrected by `model`."""
-    from calharp.measure import MeasureParams, remeasure
+    from calharp.pipeline import MeasureParams, remeasure
 
     lines = result.centres or result.lines
     return remeasure(replace(result, lines=lines, centres=[]), model,

@@ -16,9 +16,9 @@ from calharp.fit import (
     plan_folds,
 )
 from calharp.fit.lines import LineObs
-from calharp.measure import MeasureParams, remeasure
 from calharp.models import DivisionModel, OpenCVModel, PolyModel, RadialModel
 from calharp.models.testing import synthetic_lines
+from calharp.pipeline import MeasureParams, remeasure
 from calharp.synth import RadialLens, render_harp
 
 W, H = 800, 600

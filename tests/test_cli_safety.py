@@ -134,7 +134,7 @@ def test_calibrate_creates_the_output_folder_before_the_work(photos, tmp_path, c
 def test_interrupted_batch_keeps_what_is_done_and_resumes(tmp_path, monkeypatch, capsys):
     import importlib
 
-    cm = importlib.import_module("calharp.measure")  # the module (calharp.measure is the API)
+    cm = importlib.import_module("calharp.batch")  # the runner, whose measure_one runs each photo
     paths = [_harp(tmp_path / f"p{i}.png", seed=i + 5) for i in range(4)]
     real = cm.measure_one
     calls = []

@@ -12,10 +12,10 @@ import yaml
 
 from calharp import calibrate, measure_image
 from calharp.cli import main
-from calharp.measure import remeasure
 from calharp.models import save_model
 from calharp.models.compare import apply_homography, fit_homography
 from calharp.models.formats import load_calibration
+from calharp.pipeline import remeasure
 from calharp.synth import RadialLens, render_harp
 
 W, H = 1000, 750

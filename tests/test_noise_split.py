@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from calharp import measure_image
-from calharp.measure import remeasure, remeasure_all
+from calharp.pipeline import remeasure, remeasure_all
 from calharp.results import NO_STRINGS, SHORT_STRINGS, summarize
 from calharp.straightness import (
     common_profiles,

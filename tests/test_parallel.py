@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from calharp.cli import main
-from calharp.measure import MeasureParams
 from calharp.parallel import SerialExecutor, executor
+from calharp.pipeline import MeasureParams
 from calharp.synth import render_harp
 
 

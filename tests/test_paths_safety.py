@@ -29,7 +29,7 @@ W, H = 480, 360
 
 
 def _module(name: str):
-    """A module by name (``calharp.measure`` the attribute is the function of that name)."""
+    """A module by name."""
     import importlib
 
     return importlib.import_module(name)
@@ -243,7 +243,7 @@ class _Recorder:
 
 
 def test_5_remote_workers_get_absolute_paths(harp, tmp_path, monkeypatch):
-    from calharp.measure import measure
+    from calharp.batch import measure
 
     elsewhere = tmp_path / "worker"
     elsewhere.mkdir()
@@ -384,7 +384,7 @@ class _KillsItsWorker(ImageData):
 
 
 def test_9_one_killed_worker_fails_only_its_photo(harp):
-    from calharp.measure import measure
+    from calharp.batch import measure
     from calharp.parallel import executor
 
     killer = _KillsItsWorker(np.zeros((8, 8), np.float32), 8, 8)
@@ -531,7 +531,7 @@ def test_12_disk_full_names_the_file(harp, tmp_path, capsys, monkeypatch):
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(_module("calharp.measure").os, "fsync", full)
+    monkeypatch.setattr(_module("calharp.journal").os, "fsync", full)
     j = tmp_path / "j.jsonl"
     assert main(["measure", str(harp), "--journal", str(j), "-q"]) == 1
     err = capsys.readouterr().err
@@ -701,7 +701,7 @@ def test_16_out_of_memory_and_no_convergence_are_named(harp, tmp_path, capsys, m
         raise cv2.error("OpenCV(4.x) error: (-4:Insufficient memory) Failed to allocate "
                         "1234 bytes: std::bad_alloc")
 
-    monkeypatch.setattr(_module("calharp.measure"), "measure_image", bad_alloc)
+    monkeypatch.setattr(_module("calharp.batch"), "measure_image", bad_alloc)
     assert main(["measure", str(harp), "-q"]) == 1
     err = capsys.readouterr().err
     _one_line_error(err)
@@ -725,15 +725,15 @@ def test_16_out_of_memory_and_no_convergence_are_named(harp, tmp_path, capsys, m
                                 {"m": 0.5}, {"sigma": float("nan")}, {"max_pixels": 0},
                                 {"t": "30"}])
 def test_17_invalid_measure_params_are_refused_when_built(kw):
-    from calharp.measure import MeasureParams
+    from calharp.pipeline import MeasureParams
 
     with pytest.raises((ValueError, TypeError)):
         MeasureParams(**kw)
 
 
 def test_17_measure_refuses_what_is_not_photos_params_or_executor(harp, tmp_path):
+    from calharp.batch import measure
     from calharp.io import InputError
-    from calharp.measure import measure
 
     for images in (str(harp).encode(), b"\x89PNG", np.zeros(1000), np.array([[object()]]),
                    12, None):

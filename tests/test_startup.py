@@ -16,9 +16,9 @@ from calharp.trace import running_median
 _CHILD = r"""
 import sys
 from calharp.cli import build_parser
-import calharp.cli.measure, calharp.cli.options, calharp.measure, calharp.parallel
+import calharp.cli.measure, calharp.cli.options, calharp.batch, calharp.parallel
 import calharp.models.base
-from calharp.measure import measure_image
+from calharp.pipeline import measure_image
 measure_image(sys.argv[1])
 heavy = sorted(m for m in sys.modules
                if m.split(".")[0] in ("scipy", "matplotlib", "PIL", "tifffile", "numba"))

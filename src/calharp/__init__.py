@@ -15,15 +15,13 @@ Coordinates everywhere: (0, 0) is the centre of the top-left pixel, x to the rig
 __version__ = "0.1.0"  # the one version source (pyproject.toml reads it: dynamic)
 
 import importlib
-import sys
-import types
 from typing import Any
 
 # The public API, imported on first use so that ``calharp --help`` does not load OpenCV.
 _LAZY = {
     "calibrate": ".calibration", "Calibration": ".calibration",
     "ImageData": ".io", "InputError": ".io", "read_image": ".io",
-    "MeasureParams": ".measure", "measure": ".measure", "measure_image": ".measure",
+    "MeasureParams": ".pipeline", "measure": ".batch", "measure_image": ".pipeline",
     "ImageResult": ".results", "LineResult": ".results", "MeasureResult": ".results",
     "Summary": ".results",
     "validate": ".validation", "Validation": ".validation",
@@ -41,20 +39,6 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
-
-
-class _Package(types.ModuleType):
-    """Keeps the function ``calharp.measure`` when the submodule of that name is imported
-    (the import system would bind the module over it); the module is
-    ``sys.modules["calharp.measure"]``."""
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name == "measure" and isinstance(value, types.ModuleType):
-            return
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
 
 
 __all__ = [

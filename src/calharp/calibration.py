@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .io import InputError
-from .measure import MeasureParams, measure_image, remeasure_all
+from .pipeline import MeasureParams, measure_image, remeasure_all
 from .results import ImageResult, Summary, pool_splits
 
 __all__ = ["Calibration", "PhotoReport", "calibrate", "fit_lines"]
@@ -248,7 +248,7 @@ def held_out_shape(result: ImageResult, lines: list[Any], rms_px: float, *,
     Parameters
     ----------
     result : ImageResult
-        The photo corrected by the fit to all photos (:func:`calharp.measure.remeasure`): its
+        The photo corrected by the fit to all photos (:func:`calharp.pipeline.remeasure`): its
         centre lines carry the strings' noise splits.
     lines : list of LineResult
         The lines it gave the fit (centre lines, or edges).

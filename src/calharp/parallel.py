@@ -361,7 +361,7 @@ def executor(jobs: int | None = 1, scheduler: str | None = None, *,
     # no fork server (macOS, Windows: each worker imports calharp).
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["calharp.parallel", "calharp.measure"])
+        ctx.set_forkserver_preload(["calharp.parallel", "calharp.batch"])
     else:
         ctx = multiprocessing.get_context("spawn")
     pool = ProcessPool(jobs, ctx)

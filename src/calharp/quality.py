@@ -398,7 +398,7 @@ def photo_figures(gray: np.ndarray, value_range: tuple[float, float] | None = No
     Notes
     -----
     Whole-photo array operations only (numpy releases the GIL in them), so that
-    :func:`calharp.measure.measure_image` can compute them in a thread while it traces the
+    :func:`calharp.pipeline.measure_image` can compute them in a thread while it traces the
     strings.
     """
     lo, hi = (float(gray.min()), float(gray.max())) if value_range is None else value_range

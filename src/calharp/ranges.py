@@ -1,4 +1,4 @@
-"""The range of every numeric measurement parameter, for :class:`calharp.measure.MeasureParams`
+"""The range of every numeric measurement parameter, for :class:`calharp.pipeline.MeasureParams`
 and the command line's options alike (no numpy here, so that ``calharp --help`` stays instant).
 
 A value outside would run for minutes (sigma 200), exhaust memory or mean nothing.
@@ -6,7 +6,7 @@ A value outside would run for minutes (sigma 200), exhaust memory or mean nothin
 
 from __future__ import annotations
 
-#: name of a :class:`calharp.measure.MeasureParams` field -> (lowest, highest) value
+#: name of a :class:`calharp.pipeline.MeasureParams` field -> (lowest, highest) value
 PARAM_RANGES: dict[str, tuple[float, float]] = {
     "t": (1.0, 1000.0), "m": (1, 20), "sigma": (0.0, 10.0), "low": (0.0, 1000.0),
     "high": (0.0, 1000.0), "lsd_scale": (0.0, 1.0), "lsd_density": (0.0, 1.0),

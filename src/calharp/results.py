@@ -113,7 +113,7 @@ class LineResult:
         Length of the raw edge chain (the sum of its point spacings, gaps excluded).
     angle_deg : float
         Angle of the TLS line from the x axis, in [0, 180) degrees (y down); the edges and
-        centre line of one string are wrapped together (:func:`calharp.measure.string_angles`),
+        centre line of one string are wrapped together (:func:`calharp.pipeline.string_angles`),
         so a near-horizontal string's edges read 0.002 and 0.004, not 0.002 and 179.998.
     rms_px : float
         Straightness: RMS distance of the smoothed points to their TLS line (the seed's S).

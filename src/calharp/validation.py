@@ -1,8 +1,8 @@
 """Validation of a correction model on harp photos it was not fitted on.
 
-Each photo is measured (:func:`calharp.measure.measure`, on any executor), the model is fitted
+Each photo is measured (:func:`calharp.batch.measure`, on any executor), the model is fitted
 to its frame and checked (:func:`calharp.models.base.model_for_frame`), and the same raw edge
-points are measured again corrected by the model (:func:`calharp.measure.remeasure`): the
+points are measured again corrected by the model (:func:`calharp.pipeline.remeasure`): the
 figures before and after, over the string edges.
 """
 
@@ -14,8 +14,9 @@ from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
+from .batch import measure
 from .io import InputError
-from .measure import MeasureParams, measure, remeasure
+from .pipeline import MeasureParams, remeasure
 from .results import ImageResult, Summary
 
 __all__ = ["SCHEMA_VALIDATE", "Validation", "ValidationRow", "validate"]

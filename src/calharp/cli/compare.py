@@ -86,8 +86,8 @@ def plot_names(labels: list[str], pairs: list[tuple[int, int]]) -> list[str]:
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp compare``; return the exit status."""
     from ..io import InputError, expand_inputs, natural_key, write_json_atomic
-    from ..measure import measure_image, remeasure
     from ..models.compare import apply_homography, field_difference
+    from ..pipeline import measure_image, remeasure
     from ..results import MeasureResult, counts_of
 
     params = params_from_args(a)

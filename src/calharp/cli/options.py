@@ -76,7 +76,7 @@ def bounded(lo: float, hi: float, *, integer: bool = False, open_low: bool = Fal
 
 def param_range(name: str, *, integer: bool = False):
     """The argparse type of a measurement parameter: :func:`bounded` by its range in
-    :data:`calharp.ranges.PARAM_RANGES`, the one :class:`calharp.measure.MeasureParams`
+    :data:`calharp.ranges.PARAM_RANGES`, the one :class:`calharp.pipeline.MeasureParams`
     checks."""
     from ..ranges import OPEN_LOW, PARAM_RANGES
 
@@ -94,7 +94,7 @@ def fmt(v: float | None, nd: int = 4, width: int = 0) -> str:
 
 
 def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    """The options that set :class:`calharp.measure.MeasureParams` (shared by the commands)."""
+    """The options that set :class:`calharp.pipeline.MeasureParams` (shared by the commands)."""
     p.add_argument("-t", "--subsample", type=param_range("t"), default=30.0, metavar="T",
                    help="smoothing/sub-sampling factor t, Gaussian sigma 0.8 sqrt(t^2-1), "
                         "1..1000 (default: 30; 1 = no smoothing)")
@@ -226,8 +226,8 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
                   journal_raw: bool = True) -> Any:
     """Measure photos as the batch options say (--jobs, --scheduler, -q); errors of single
     photos are printed as they come, once each, and recorded in the result."""
+    from ..batch import measure
     from ..io import InputError
-    from ..measure import measure
     from ..models.base import DegenerateModelError
     from ..parallel import executor
 
@@ -273,10 +273,10 @@ def add_camera_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> 
 
 
 def params_from_args(a: argparse.Namespace):
-    """:class:`calharp.measure.MeasureParams` from the options of
+    """:class:`calharp.pipeline.MeasureParams` from the options of
     :func:`add_measurement_options`."""
     from ..lines import LineParams
-    from ..measure import MeasureParams
+    from ..pipeline import MeasureParams
 
     try:
         lp = LineParams(min_length_px=a.min_length, max_gap_px=a.max_gap, pairs=a.pairs,

@@ -175,7 +175,7 @@ def run(a: argparse.Namespace) -> int:
             raise InputError(f"{model_path}: refused: {exc}") from None
     if data is None:
         from ..io import read_image
-        from ..measure import measure_image
+        from ..pipeline import measure_image
         from ..results import ImageResult, MeasureResult
 
         results = []

@@ -281,7 +281,7 @@ def build_report(
     after: dict[int, ImageResult] = {}
     after_err: dict[int, str] = {}
     if model is not None:
-        from ..measure import MeasureParams, remeasure
+        from ..pipeline import MeasureParams, remeasure
 
         mp = MeasureParams(t=float(params.get("t", 30.0)), m=int(params.get("m", 1)))
         for k in ok_idx:
