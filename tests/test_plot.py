@@ -150,6 +150,50 @@ def test_plot_residuals_draws_and_exaggerates(tmp_path, big):
         plot_residuals(res, tmp_path / "bad.png", exaggerate=-1)
 
 
+def _panel_pixels(img: np.ndarray, n: int) -> list[tuple[int, int, int, int]]:
+    """The panels of a residual page (no map) as (left, top, right, bottom) image rows and
+    columns, from the page's size."""
+    from calharp.plot import _grid, _panel_boxes
+
+    fh, fw = img.shape[:2]
+    ncols, _ = _grid(n)
+    boxes = _panel_boxes(n, ncols, (70, 50, fw - 10, fh - 86))
+    return [(round(x0), round(fh - y0 - h), round(x0 + w), round(fh - y0))
+            for x0, y0, w, h in boxes]
+
+
+@pytest.mark.parametrize("bows", [(4.0, 4.0, 1.0), (12.0, 0.3, 0.3)])
+def test_residual_panels_show_each_line_where_its_panel_says(tmp_path, bows):
+    """Each line's smoothed residuals are drawn in its own panel, spanning it along x and as
+    high as their peak-to-peak on the panel's y scale: a common one (+-1.08 x the largest
+    extent) or, when the lines differ by more than 5 x, the panel's own (data + 5%)."""
+    from calharp.plot import line_profile
+
+    lines = [make_line(k, (100 + 200 * k, 50), (100 + 200 * k, 1150), n=900, bow=b,
+                       noise=0.1, string=None) for k, b in enumerate(bows)]
+    res = make_result(800, 1200, lines)
+    img = read_png(plot_residuals(res, tmp_path / "r.png")[0])
+    profs = [line_profile(ln) for ln in lines]
+    ext = [p["extent"] for p in profs]
+    common = max(ext) <= 5 * float(np.median(ext))
+    assert common == (bows[1] > 1)
+    sat = img.max(axis=2).astype(int) - img.min(axis=2)
+    for (x0, y0, x1, y1), p in zip(_panel_pixels(img, len(lines)), profs, strict=True):
+        inside = sat[y0 + 3:y1 - 2, x0 + 3:x1 - 2] > 60  # the coloured smoothed trace
+        rows, cols = np.nonzero(inside)
+        assert cols.min() < 0.05 * (x1 - x0) and cols.max() > 0.9 * (x1 - x0)
+        if common:
+            half = 1.08 * max(ext)
+        else:
+            lo = min(p["raw_r"].min(), p["sm_r"].min(), 0.0)
+            hi = max(p["raw_r"].max(), p["sm_r"].max(), 0.0)
+            half = 0.5 * 1.1 * (hi - lo)
+        want = np.ptp(p["sm_r"]) / (2 * half) * (y1 - y0)
+        # the markers (2.4 pt) and the line (1.1 pt) widen the trace by about 3 px
+        assert want - 1 <= np.ptp(rows) <= want + 6, (np.ptp(rows), want)
+        assert not (sat[y0 - 30:y0 - 3, x0:x1] > 60).any()  # nothing coloured above the frame
+
+
 def test_plot_image_and_no_raw_points(tmp_path):
     ln = make_line(0, (100, 10), (110, 470))
     bare = LineResult(**{**ln.__dict__, "id": 1, "raw_points": np.zeros((0, 2)), "string": None})

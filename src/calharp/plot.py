@@ -79,10 +79,25 @@ def new_figure(width_px: float, height_px: float) -> Figure:
 
 def _save(fig: Figure, path: str | os.PathLike) -> Path:
     dest = Path(path)
-    # zlib's fastest level: a third of the time of the default 6 on a photo's picture (0.3 s
-    # for a 2000 px one), files about 30% larger
-    kw = {"pil_kwargs": {"compress_level": 1}} if dest.suffix.lower() == ".png" else {}
-    write_atomic(dest, lambda tmp: fig.savefig(tmp, dpi=DPI, **kw))
+    if dest.suffix.lower() != ".png":
+        write_atomic(dest, lambda tmp: fig.savefig(tmp, dpi=DPI))
+        return dest
+    import cv2
+
+    # The canvas's pixels (the figure's dpi is DPI, so they are savefig's) encoded by OpenCV:
+    # zlib's fastest level, each row filtered by the one above (half the time of matplotlib's
+    # PIL writer at level 1 on a photo's picture, 0.08 s for 2000 px, files as large)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    opaque = bool(np.all(rgba[..., 3] == 255))
+    img = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR if opaque else cv2.COLOR_RGBA2BGRA)
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):  # OpenCV >= 4.11
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+    ok, buf = cv2.imencode(".png", img, params)
+    if not ok:  # pragma: no cover - OpenCV encodes any 8-bit image
+        raise RuntimeError(f"{dest}: the picture could not be encoded as PNG")
+    write_atomic(dest, lambda tmp: tmp.write_bytes(buf.tobytes()))
     return dest
 
 
@@ -458,6 +473,59 @@ def _grid(n: int) -> tuple[int, int]:
     return ncols, max(1, math.ceil(n / ncols))
 
 
+def _panel_boxes(n: int, ncols: int, rect: tuple[float, float, float, float], *,
+                hspace: float = 0.55, wspace: float = 0.28) -> np.ndarray:
+    """The boxes of `n` panels in a grid of `ncols` columns filling `rect`, row by row.
+
+    `rect` is (left, bottom, right, top) in output pixels (y up, as matplotlib's display
+    coordinates); the gaps are `wspace` and `hspace` times the panel width and height (the
+    geometry of a matplotlib grid spec). Returns an (n, 4) array of (x0, y0, w, h).
+    """
+    nrows = max(1, math.ceil(n / ncols))
+    left, bottom, right, top = rect
+    w = (right - left) / (ncols + wspace * (ncols - 1))
+    h = (top - bottom) / (nrows + hspace * (nrows - 1))
+    j = np.arange(n)
+    x0 = left + (j % ncols) * w * (1 + wspace)
+    y0 = top - (j // ncols) * h * (1 + hspace) - h
+    return np.column_stack([x0, y0, np.full(n, w), np.full(n, h)])
+
+
+def _tick_text(values: np.ndarray, lo: float, hi: float) -> list[str]:
+    """Tick labels as matplotlib's default formatter writes them."""
+    from matplotlib.ticker import ScalarFormatter
+
+    f = ScalarFormatter()
+    f.create_dummy_axis()
+    f.axis.set_view_interval(lo, hi)
+    return list(f.format_ticks(list(values)))
+
+
+def _ticks(locator: Any, lo: float, hi: float) -> np.ndarray:
+    t = np.asarray(locator.tick_values(lo, hi), dtype=np.float64)
+    tol = 1e-10 * max(abs(hi - lo), 1e-300)
+    return t[(t >= lo - tol) & (t <= hi + tol)]
+
+
+def _nonsingular(lo: float, hi: float, expander: float = 0.05) -> tuple[float, float]:
+    """A view interval of positive length around (lo, hi) (matplotlib's rule for a single
+    value: widened by `expander` times its size, or by `expander` about 0)."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return -expander, expander
+    if hi - lo <= max(abs(lo), abs(hi)) * 1e-15:
+        if hi == 0 and lo == 0:
+            return -expander, expander
+        return lo - expander * abs(lo), hi + expander * abs(hi)
+    return lo, hi
+
+
+def _runs(xy: np.ndarray) -> list[np.ndarray]:
+    """The runs of finite rows of `xy` with 2 points or more (a polyline broken at NaN)."""
+    ok = np.all(np.isfinite(xy), axis=1)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    return [xy[a:b] for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= 2]
+
+
 def plot_residuals(
     image_result: ImageResult,
     path: str | os.PathLike,
@@ -474,6 +542,10 @@ def plot_residuals(
     panel title gives the line id, string, RMS and peak-to-peak of the smoothed points. All panels
     share one y range unless the lines differ by more than a factor 5 in extent (then each panel
     has its own, and the page says so).
+
+    The panels are drawn straight in the page's pixels (frames, ticks and traces as a few
+    collections, the labels as texts), not as one matplotlib Axes per line: their ticks were
+    most of the page's cost (0.9 s for 22 lines).
 
     Parameters
     ----------
@@ -497,8 +569,6 @@ def plot_residuals(
     list of Path
         The pages written.
     """
-    from matplotlib.ticker import MaxNLocator
-
     if per_page < 1:
         raise ValueError(f"per_page should be >= 1, got {per_page}")
     if exaggerate is not None and not (np.isfinite(exaggerate) and exaggerate > 0):
@@ -536,38 +606,9 @@ def plot_residuals(
         head = 86
         fw, fh = ncols * pw + 80, nrows * ph + head + 50 + map_h
         fig = new_figure(fw, fh)
-        gs = fig.add_gridspec(nrows, ncols, left=70 / fw, right=1 - 10 / fw,
-                              bottom=50 / fh, top=1 - (head + map_h) / fh,
-                              hspace=0.55, wspace=0.28)
-        for j, idx in enumerate(chunk):
-            ln, prof = lines[idx], profiles[idx]
-            ax = fig.add_subplot(gs[j // ncols, j % ncols])
-            ax.tick_params(labelsize=7, length=2, pad=1.5)
-            ax.xaxis.set_major_locator(MaxNLocator(nbins=3, integer=True))
-            ax.yaxis.set_major_locator(MaxNLocator(nbins=4, symmetric=common is not None))
-            if common is not None and j % ncols:
-                ax.tick_params(labelleft=False)
-            ax.axhline(0.0, color="0.6", lw=0.6, zorder=1)
-            # A plain text rather than set_title: title placement costs a layout pass per axes.
-            ax.text(0.5, 1.03, f"{line_label(ln)}  rms {fmt_px(ln.rms_px, '')}  p2p "
-                    f"{fmt_px(ln.peak_to_peak_px, '')}", fontsize=7.5, ha="center",
-                    va="bottom", transform=ax.transAxes)
-            if prof is None:
-                ax.text(0.5, 0.5, "too few points", ha="center", va="center",
-                        transform=ax.transAxes, fontsize=8)
-                continue
-            color = cmap(norm(ln.rms_px))
-            if len(prof["raw_s"]):
-                o = np.argsort(prof["raw_s"], kind="stable")
-                xy = break_gaps(np.column_stack([prof["raw_s"][o] - prof["s0"],
-                                                  prof["raw_r"][o]]), factor=8.0)
-                ax.plot(xy[:, 0], xy[:, 1], color="0.55", lw=0.5, zorder=2)
-            if len(prof["sm_s"]):
-                ax.plot(prof["sm_s"] - prof["s0"], prof["sm_r"], color=color, lw=1.1,
-                        marker="o", ms=2.4, mec="black", mew=0.4, zorder=3)
-            if common is not None:
-                ax.set_ylim(-common, common)
-            ax.margins(x=0.01)
+        boxes = _panel_boxes(len(chunk), ncols, (70, 50, fw - 10, fh - head - map_h))
+        _draw_panels(fig, [lines[i] for i in chunk], [profiles[i] for i in chunk], boxes,
+                     common, norm, cmap)
         fig.supxlabel("position along the line (px)", fontsize=9, y=8 / fh, va="bottom")
         fig.supylabel("residual (px)", fontsize=9, x=8 / fw, ha="left")
         first, last = chunk[0], chunk[-1]
@@ -592,6 +633,97 @@ def plot_residuals(
                                 (map_h - 50) / fh))
         written.append(_save(fig, page))
     return written
+
+
+def _draw_panels(fig: Figure, lines: Sequence[LineResult],
+                 profiles: Sequence[dict[str, Any] | None], boxes: np.ndarray,
+                 common: float | None, norm: Normalize, cmap: Colormap) -> None:
+    """One residual panel per line in `boxes` (output pixels, see :func:`_panel_boxes`): a
+    frame with ticks below and left, the zero line, the raw points in grey and the smoothed
+    ones coloured by the line's RMS with markers; the title above. The frames, ticks and zero
+    lines are one collection for the page, the raw points one per panel (clipped to it)."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
+    from matplotlib.transforms import Bbox, IdentityTransform
+
+    pix = IdentityTransform()
+    tick_len = 2.0 * DPI / 72.0  # the ticks: 2 pt outwards, labels 1.5 pt beyond, 7 pt text
+    pad = tick_len + 1.5 * DPI / 72.0
+    xloc = MaxNLocator(nbins=3, integer=True)
+    yloc = MaxNLocator(nbins=4, symmetric=common is not None)
+    ncols = int(np.sum(boxes[:, 1] == boxes[0, 1]))
+    frames: list[np.ndarray] = []
+    zeros: list[np.ndarray] = []
+    ticks: list[np.ndarray] = []
+    for j, (ln, prof) in enumerate(zip(lines, profiles, strict=True)):
+        x0, y0, w, h = (float(v) for v in boxes[j])
+        frames.append(np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h],
+                                [x0, y0]]))
+        fig.text(x0 + w / 2, y0 + 1.03 * h, f"{line_label(ln)}  rms {fmt_px(ln.rms_px, '')}  "
+                 f"p2p {fmt_px(ln.peak_to_peak_px, '')}", fontsize=7.5, ha="center",
+                 va="bottom", transform=pix)
+        if prof is None:
+            fig.text(x0 + w / 2, y0 + h / 2, "too few points", ha="center", va="center",
+                     fontsize=8, transform=pix)
+            continue
+        raw_xy = np.zeros((0, 2))
+        if len(prof["raw_s"]):
+            o = np.argsort(prof["raw_s"], kind="stable")
+            raw_xy = break_gaps(np.column_stack([prof["raw_s"][o] - prof["s0"],
+                                                 prof["raw_r"][o]]), factor=8.0)
+        sm_xy = np.column_stack([prof["sm_s"] - prof["s0"], prof["sm_r"]])
+        both = np.vstack([raw_xy, sm_xy])
+        both = both[np.all(np.isfinite(both), axis=1)]
+        if not len(both):
+            continue
+        xlo, xhi = float(both[:, 0].min()), float(both[:, 0].max())
+        xlo, xhi = xlo - 0.01 * (xhi - xlo), xhi + 0.01 * (xhi - xlo)
+        xlo, xhi = _nonsingular(xlo, xhi)
+        if common is not None:
+            ylo, yhi = -common, common
+        else:  # the data and the zero line, 5% margins (matplotlib's autoscaling)
+            ylo, yhi = min(float(both[:, 1].min()), 0.0), max(float(both[:, 1].max()), 0.0)
+            ylo, yhi = ylo - 0.05 * (yhi - ylo), yhi + 0.05 * (yhi - ylo)
+            ylo, yhi = _nonsingular(ylo, yhi)
+        sx, sy = w / (xhi - xlo), h / (yhi - ylo)
+
+        def to_pix(xy: np.ndarray, x0: float = x0, y0: float = y0, xlo: float = xlo,
+                   ylo: float = ylo, sx: float = sx, sy: float = sy) -> np.ndarray:
+            return np.column_stack([x0 + (xy[:, 0] - xlo) * sx, y0 + (xy[:, 1] - ylo) * sy])
+
+        zy = y0 + (0.0 - ylo) * sy
+        if y0 <= zy <= y0 + h:
+            zeros.append(np.array([[x0, zy], [x0 + w, zy]]))
+        xt = _ticks(xloc, xlo, xhi)
+        for t, s in zip(xt, _tick_text(xt, xlo, xhi), strict=True):
+            tx = x0 + (t - xlo) * sx
+            ticks.append(np.array([[tx, y0], [tx, y0 - tick_len]]))
+            fig.text(tx, y0 - pad, s, fontsize=7, ha="center", va="top", transform=pix)
+        yt = _ticks(yloc, ylo, yhi)
+        labels = _tick_text(yt, ylo, yhi) if common is None or j % ncols == 0 else None
+        for i, t in enumerate(yt):
+            ty = y0 + (t - ylo) * sy
+            ticks.append(np.array([[x0, ty], [x0 - tick_len, ty]]))
+            if labels is not None:
+                fig.text(x0 - pad, ty, labels[i], fontsize=7, ha="right",
+                         va="center_baseline", transform=pix)
+        if len(raw_xy):
+            raw = LineCollection(_runs(to_pix(raw_xy)), colors="0.55", linewidths=0.5,
+                                 transform=pix, zorder=2)
+            raw.set_clip_box(Bbox.from_bounds(x0, y0, w, h))
+            fig.add_artist(raw)
+        if len(sm_xy):
+            # a Line2D: its markers are rasterised once and stamped (a collection of circles
+            # is rasterised circle by circle, 50 times slower)
+            q = to_pix(sm_xy)
+            fig.add_artist(Line2D(q[:, 0], q[:, 1], color=cmap(norm(ln.rms_px)), lw=1.1,
+                                  marker="o", ms=2.4, mec="black", mew=0.4, transform=pix,
+                                  zorder=3))
+    fig.add_artist(LineCollection(zeros, colors="0.6", linewidths=0.6, transform=pix,
+                                  zorder=1))
+    fig.add_artist(LineCollection(frames + ticks, colors="black", linewidths=0.8,
+                                  transform=pix, zorder=2.5))
 
 
 def _residual_map(fig: Figure, image_result: ImageResult, lines: Sequence[LineResult],
