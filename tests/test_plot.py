@@ -262,3 +262,31 @@ def test_compare_pictures_named_and_labelled_after_the_models(tmp_path, monkeypa
     assert "difference between the two models (px)" in texts
     assert any(t.startswith("a vs b: difference of the two corrections") for t in texts)
     assert "displacement (px)" not in texts
+
+
+def test_dimmed8_table_gives_the_levels_of_dimmed():
+    """The 8-bit background of the lines picture: through the table of 256 levels (a uint8
+    plane of the shown size) the same levels as :func:`dimmed` rounded, and by dimmed itself
+    otherwise (a float plane, a plane to resize)."""
+    from calharp.plot import dimmed, dimmed8
+
+    rng = np.random.default_rng(7)
+    g = np.clip(rng.normal(120, 40, (300, 400)), 0, 255).astype(np.uint8)
+    want = np.clip(np.round(dimmed(g, 400, 300) * 255.0), 0, 255).astype(np.uint8)
+    got = dimmed8(g, 400, 300)
+    assert got.dtype == np.uint8 and np.array_equal(got, want)
+    assert np.ptp(got) > 80  # stretched: 0.5..0.92 of 255
+    f = g.astype(np.float32)
+    f[0, :5] = np.nan
+    assert np.array_equal(dimmed8(f, 200, 150), np.clip(np.round(dimmed(f, 200, 150) * 255.0),
+                                                        0, 255).astype(np.uint8))
+
+
+def test_preload_imports_matplotlib_in_a_thread():
+    import sys
+
+    from calharp.plot import preload
+
+    t = preload()
+    t.join(timeout=60)
+    assert not t.is_alive() and "matplotlib.figure" in sys.modules

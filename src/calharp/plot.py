@@ -45,6 +45,7 @@ __all__ = [
     "colormap",
     "hex_colour",
     "dimmed",
+    "dimmed8",
     "fmt_px",
 ]
 
@@ -68,6 +69,33 @@ _PER_PAGE = 48
 
 
 # -- helpers ------------------------------------------------------------------------------------
+def _import_matplotlib() -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+    from matplotlib.cm import ScalarMappable  # noqa: F401
+    from matplotlib.collections import LineCollection  # noqa: F401
+    from matplotlib.figure import Figure  # noqa: F401
+    from matplotlib.patheffects import withStroke  # noqa: F401
+    from matplotlib.ticker import MaxNLocator  # noqa: F401
+
+
+def preload() -> Any:
+    """Import matplotlib in a thread (returned, started), to overlap its import (about 0.45 s)
+    with the measurement of the photos the pictures are of. A picture started before it ends
+    waits for the modules it needs (Python's import locks), and any error of the import is
+    met again, and reported, by the picture itself."""
+    import threading
+
+    def run() -> None:
+        try:
+            _import_matplotlib()
+        except Exception:  # pragma: no cover - the picture's own import reports it
+            pass
+
+    t = threading.Thread(target=run, name="calharp-matplotlib", daemon=True)
+    t.start()
+    return t
+
+
 def new_figure(width_px: float, height_px: float) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -287,16 +315,46 @@ def dimmed(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
     fin = g[np.isfinite(g)]
     if fin.size == 0:
         return np.full((dh, dw), 0.8, dtype=np.float32)
-    lo, hi = np.percentile(fin[:: max(1, fin.size // 200_000)], [0.5, 99.5])
+    return _stretch(g, *_levels(fin))
+
+
+def _levels(values: np.ndarray) -> tuple[float, float]:
+    """The 0.5 and 99.5 percentiles of (a sample of about 200000 of) finite `values`."""
+    sample = np.asarray(values[:: max(1, values.size // 200_000)], dtype=np.float32)
+    lo, hi = np.percentile(sample, [0.5, 99.5])
+    return lo, hi
+
+
+def _stretch(g: np.ndarray, lo: float, hi: float) -> np.ndarray:
     v = np.clip((g - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
     return np.nan_to_num(0.5 + 0.42 * v, nan=0.8).astype(np.float32)
 
 
+def _levels8(gray01: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(np.asarray(gray01, dtype=np.float32) * 255.0), 0, 255).astype(
+        np.uint8)
+
+
+def dimmed8(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
+    """:func:`dimmed` as 8-bit levels (``round(255 v)``). An 8-bit plane already dh x dw (a
+    JPEG decoded reduced to its picture's size) goes through a table of its 256 levels: the
+    same levels, a tenth of the time."""
+    import cv2
+
+    g = np.asarray(gray)
+    if g.dtype != np.uint8 or g.shape != (dh, dw):
+        return _levels8(dimmed(g, dw, dh))
+    flat = g.reshape(-1)
+    table = _levels8(_stretch(np.arange(256, dtype=np.float32), *_levels(flat)))
+    return cv2.LUT(g, table)
+
+
 class _Pixels:
-    """A gray image in [0, 1] drawn unresampled with its bottom-left corner at output pixel
+    """An 8-bit gray image drawn unresampled with its bottom-left corner at output pixel
     (x0, y0), below everything else (built on first use: matplotlib is imported lazily)."""
 
-    def __new__(cls, gray01: np.ndarray, x0: int, y0: int) -> Any:
+    def __new__(cls, gray8: np.ndarray, x0: int, y0: int) -> Any:
+        import cv2
         from matplotlib.artist import Artist
 
         class Pixels(Artist):
@@ -305,12 +363,8 @@ class _Pixels:
             def __init__(self) -> None:
                 super().__init__()
                 # Agg's first row is the bottom one
-                g = np.clip(np.round(np.asarray(gray01, dtype=np.float32)[::-1] * 255.0), 0,
-                            255)
-                rgba = np.empty(g.shape + (4,), dtype=np.uint8)
-                rgba[..., :3] = g.astype(np.uint8)[..., None]
-                rgba[..., 3] = 255
-                self.rgba, self.x0, self.y0 = rgba, x0, y0
+                g = np.ascontiguousarray(np.asarray(gray8, dtype=np.uint8)[::-1])
+                self.rgba, self.x0, self.y0 = cv2.cvtColor(g, cv2.COLOR_GRAY2RGBA), x0, y0
 
             def draw(self, renderer: Any) -> None:
                 gc = renderer.new_gc()
@@ -371,8 +425,8 @@ def plot_lines(
     fig = new_figure(fw, fh)
     ax = fig.add_axes((_ML / fw, _MB / fh, dw / fw, dh / fh))
     extent = (-0.5, width - 0.5, height - 0.5, -0.5)
-    bg = (dimmed(gray_image, dw, dh) if gray_image is not None
-          else np.full((dh, dw), 0.85, dtype=np.float32))
+    bg = (dimmed8(gray_image, dw, dh) if gray_image is not None
+          else np.full((dh, dw), 217, dtype=np.uint8))  # 0.85
     # the photo's pixels are the axes' pixels: blitted as they are (imshow would resample and
     # colour-map them, 0.3 s at 2000 px)
     fig.add_artist(_Pixels(bg, _ML, _MB))

@@ -205,7 +205,12 @@ def run(a: argparse.Namespace) -> int:
             plots += [Path(a.plot) / f"{stem}_lines.png", Path(a.plot) / f"{stem}_residuals.png"]
     # the model is read too: no output may replace it (nor the photos)
     check_outputs([a.json, a.csv, journal, *plots], [*paths, *([a.model] if a.model else [])])
-    plot_one = _plotter(a, model) if a.plot else None
+    plot_one = None
+    if a.plot:
+        from ..plot import preload
+
+        preload()  # matplotlib's import overlaps the measurement
+        plot_one = _plotter(a, model)
     res = measure_batch(a, paths, params, name="measure", model=model, model_path=a.model,
                         scale_model=a.scale_model, journal=journal, resume=a.resume,
                         journal_raw=bool(a.raw_points or a.plot))
