@@ -548,8 +548,9 @@ def test_colmap_half_pixel_and_models(tmp_path):
     assert np.allclose(cal.dist, [-0.1, 0.01, 0.001, 0.002])
     p.write_text("1 OPENCV_FISHEYE 640 480 300 300 320.5 240.5 0.1 0.01 0 0\n"
                  "2 PINHOLE 10 10 5 5 5 5\n")
-    with pytest.raises(ValueError, match="--camera-id"):
+    with pytest.raises(ValueError, match="say which with camera_id") as e:
         load_calibration(p)
+    assert e.value.parameter == "camera_id"
     fish = load_calibration(p, camera_id=1)
     assert fish.fisheye
     pts = np.array([[10.0, 20.0], [600.0, 400.0]])

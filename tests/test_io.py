@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 import tifffile
 
+from calharp.errors import ParameterError
 from calharp.io import InputError, as_image_data, read_image, write_atomic, write_json_atomic
 
 
@@ -94,8 +95,9 @@ def test_not_an_image_and_missing(tmp_path):
 def test_pixel_limit(tmp_path, gray8):
     p = tmp_path / "a.png"
     cv2.imwrite(str(p), gray8)
-    with pytest.raises(InputError, match="above the limit.*--max-pixels"):
+    with pytest.raises(ParameterError, match="above the limit.*raise it with max_pixels") as e:
         read_image(p, max_pixels=1000)
+    assert (e.value.parameter, e.value.value) == ("max_pixels", 1000)
     assert read_image(p, max_pixels=4800).width == 80
     with pytest.raises(InputError, match="above the limit"):
         as_image_data(gray8, max_pixels=100)

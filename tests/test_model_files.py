@@ -146,7 +146,8 @@ def test_scale_model_refuses_another_aspect_ratio(harp, tmp_path, capsys):
     fs.write("distortion_coefficients", np.zeros((1, 5)))
     fs.release()
     assert main(["measure", str(harp), "--model", str(y), "--scale-model", "-q"]) == 1
-    assert "aspect ratio" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "aspect ratio" in err and ": --scale-model: " in err  # the flag, in the CLI's words
 
 
 # --- detection of calharp model files --------------------------------------------------------

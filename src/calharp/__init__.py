@@ -20,7 +20,8 @@ from typing import Any
 # The public API, imported on first use so that ``calharp --help`` does not load OpenCV.
 _LAZY = {
     "calibrate": ".calibration", "Calibration": ".calibration",
-    "ImageData": ".io", "InputError": ".io", "read_image": ".io",
+    "ImageData": ".io", "read_image": ".io",
+    "CalharpError": ".errors", "InputError": ".errors", "ParameterError": ".errors",
     "MeasureParams": ".pipeline", "measure": ".batch", "measure_image": ".pipeline",
     "ImageResult": ".results", "LineResult": ".results", "MeasureResult": ".results",
     "Summary": ".results",
@@ -53,7 +54,9 @@ __all__ = [
     "LineResult",
     "Summary",
     "ImageData",
+    "CalharpError",
     "InputError",
+    "ParameterError",
     "read_image",
     "load_model",
     "validate",

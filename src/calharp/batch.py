@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import Name, Text
 from .io import ImageData, InputError, as_image_data
 from .journal import Journal, model_identity, photo_key, read_journal
 from .lines import LineParams
@@ -49,15 +50,16 @@ def measure_one(item: Any, params: MeasureParams, model: Any = None,
                                 name=img.path or "<array>")
         return measure_image(img, params, model=m)
     except InputError as exc:
-        return _error_result(item, str(exc))
+        return _error_result(item, exc.text)
     except MemoryError:
-        return _error_result(item, f"{_name(item)}: out of memory; lower --max-pixels or use "
-                             "a smaller photo")
+        return _error_result(item, Text(f"{_name(item)}: out of memory; lower ",
+                                        Name("max_pixels"), " or use a smaller photo"))
     except Exception as exc:
         text = str(exc)
         if "bad_alloc" in text or "Insufficient memory" in text or "Failed to allocate" in text:
-            return _error_result(item, f"{_name(item)}: out of memory ({type(exc).__name__}); "
-                                 "lower --max-pixels, use fewer --jobs or a smaller photo")
+            return _error_result(item, Text(
+                f"{_name(item)}: out of memory ({type(exc).__name__}); lower ",
+                Name("max_pixels"), ", use fewer ", Name("jobs"), " or a smaller photo"))
         return _error_result(item, f"{_name(item)}: internal error: {type(exc).__name__}: "
                              f"{exc} (please report it)")
 

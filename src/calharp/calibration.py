@@ -424,6 +424,8 @@ def calibrate(
                                                                    degree, ok)
             if model in ("auto", "poly") and degree == "auto" and fit.model.type_name == "poly":
                 degree_chosen_by = "bic"
+    except InputError:
+        raise  # its words name the parameter at fault for the caller to spell
     except ValueError as exc:
         raise InputError(str(exc)) from None
     if not np.all(np.isfinite(np.asarray(fit.model.params, dtype=np.float64))):

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import InputError, Name, OutputError, ParameterError
+
 __all__ = [
     "ImageData",
     "InputError",
@@ -55,10 +57,6 @@ DEFAULT_MAX_PIXELS = 120_000_000
 
 RAW_EXTENSIONS = {".cr2", ".cr3", ".nef", ".arw", ".dng", ".orf", ".rw2", ".raf", ".pef", ".srw"}
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # R, G, B
-
-
-class InputError(ValueError):
-    """A photo or a file given by the user cannot be used; the message says why and what to do."""
 
 
 @dataclass(frozen=True)
@@ -234,8 +232,8 @@ def read_pixels(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS
     except PermissionError:
         raise InputError(f"{p}: permission denied") from None
     except MemoryError:
-        raise InputError(f"{p}: not enough memory to decode it; lower --max-pixels or use a "
-                         "smaller photo") from None
+        raise ParameterError(f"{p}: not enough memory to decode it; lower ", Name("max_pixels"),
+                             " or use a smaller photo") from None
     except OSError as exc:
         raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
 
@@ -262,7 +260,7 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
                 page = tif.pages[0]
                 shape = page.shape
                 if int(np.prod(shape[:2])) > max_pixels:
-                    raise InputError(_too_big(path, shape[1], shape[0], max_pixels))
+                    raise _too_big(path, shape[1], shape[0], max_pixels)
                 arr = page.asarray()
         except InputError:
             raise
@@ -282,7 +280,7 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
     _check_single_frame(path, data)
     size = _header_size(path, data)
     if size is not None and size[0] * size[1] > max_pixels:
-        raise InputError(_too_big(path, size[0], size[1], max_pixels))
+        raise _too_big(path, size[0], size[1], max_pixels)
     arr = _decode(path, data)
     if arr is None and ext in (".pgm", ".ppm", ".pnm", ".pbm"):
         raise InputError(f"{path}: truncated or corrupt PNM file; copy the photo again")
@@ -296,7 +294,7 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
             arr = arr[..., :3]
         arr = arr[..., ::-1]  # OpenCV decodes to BGR
     if arr.shape[0] * arr.shape[1] > max_pixels:
-        raise InputError(_too_big(path, arr.shape[1], arr.shape[0], max_pixels))
+        raise _too_big(path, arr.shape[1], arr.shape[0], max_pixels)
     if ext in (".pgm", ".ppm", ".pnm"):
         _check_pnm_complete(path, data, arr)
     return arr, _bit_depth(arr, path)
@@ -399,11 +397,11 @@ def _jpeg_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
-def _too_big(path: Path, w: int, h: int, max_pixels: int) -> str:
-    return (
+def _too_big(path: Path, w: int, h: int, max_pixels: int) -> ParameterError:
+    return ParameterError(
         f"{path}: {w}x{h} = {w * h / 1e6:.1f} Mpx is above the limit of {max_pixels / 1e6:.0f} Mpx;"
-        " raise it with --max-pixels if you have the memory (about 60 bytes per pixel)"
-    )
+        " raise it with ", Name("max_pixels"), " if you have the memory (about 60 bytes per pixel)",
+        value=max_pixels)
 
 
 def _bit_depth(arr: np.ndarray, what: object = "image") -> int:
@@ -458,7 +456,8 @@ def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
     work = np.float64 if arr.dtype.kind == "f" else np.float32
     if arr.ndim == 2:
         if channel not in (None, "gray", "luminance"):
-            raise InputError(f"{what}: --channel {channel} asked for but the image is gray")
+            raise ParameterError(f"{what}: ", Name("channel"), f" {channel} asked for but the "
+                                 "image is gray", value=channel)
         plane = arr.astype(work)
     elif arr.ndim == 3 and arr.shape[2] >= 3:
         rgb = arr[..., :3]
@@ -510,7 +509,7 @@ def _read_raw(path: Path, max_pixels: int) -> ImageData:
         raise InputError(f"{path}: cannot read RAW file ({exc})") from None
     h, w = bayer.shape
     if h * w > max_pixels:
-        raise InputError(_too_big(path, w, h, max_pixels))
+        raise _too_big(path, w, h, max_pixels)
     h2, w2 = h // 2 * 2, w // 2 * 2
     bayer, colors = bayer[:h2, :w2], colors[:h2, :w2]
     green = np.array([c == "G" for c in desc])
@@ -588,7 +587,7 @@ def as_image_data(
     if arr.ndim not in (2, 3):
         raise InputError(f"image array should be 2-D (gray) or 3-D (RGB), got shape {arr.shape}")
     if arr.shape[0] * arr.shape[1] > max_pixels:
-        raise InputError(_too_big(Path("<array>"), arr.shape[1], arr.shape[0], max_pixels))
+        raise _too_big(Path("<array>"), arr.shape[1], arr.shape[0], max_pixels)
     plane = _to_plane(arr, channel, "<array>")
     return ImageData(
         gray=plane, width=plane.shape[1], height=plane.shape[0], bit_depth=_bit_depth(arr)
@@ -642,10 +641,6 @@ STALE_TEMP_S = 3600.0
 
 _PROTECTED: contextvars.ContextVar[frozenset[str]] = contextvars.ContextVar(
     "calharp_protected_inputs", default=frozenset())
-
-
-class OutputError(InputError):
-    """An output cannot be written (an input, a folder, no space left...); the message says why."""
 
 
 def _key(path: str | os.PathLike) -> str:

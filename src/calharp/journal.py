@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .io import InputError
+from .errors import InputError, Name, ParameterError, Text
 from .pipeline import _corrector
 from .results import ImageResult
 
@@ -84,29 +84,29 @@ def read_journal(path: str | os.PathLike, parameters: dict[str, Any], *,
     if not any(line.strip() for line in lines):
         return done
     want = json.loads(json.dumps(parameters, default=str))
-    refuse = "remove it, or measure without --resume"
+    refuse = Text("remove it, or measure without ", Name("resume", "resume=True"))
     try:
         head = json.loads(lines[0])
     except ValueError:
         head = None
     if not isinstance(head, dict) or "parameters" not in head:
         raise JournalMismatchError(f"{path}: not a calharp journal (its first line is not a "
-                                   f"header of schema {SCHEMA_JOURNAL}); {refuse}")
+                                   f"header of schema {SCHEMA_JOURNAL}); ", refuse)
     if head.get("schema") != SCHEMA_JOURNAL:
         raise JournalMismatchError(f"{path}: a journal of schema {str(head.get('schema'))[:40]!r}"
-                                   f", this calharp reads {SCHEMA_JOURNAL}; {refuse}")
+                                   f", this calharp reads {SCHEMA_JOURNAL}; ", refuse)
     if head["parameters"] != want:
         diff = sorted(k for k in set(want) | set(head["parameters"] if isinstance(
             head["parameters"], dict) else {}) if not isinstance(head["parameters"], dict)
             or head["parameters"].get(k) != want.get(k))
         raise JournalMismatchError(
             f"{path}: this journal was made with other measurement parameters "
-            f"({', '.join(diff[:4]) or 'all'}); {refuse}")
+            f"({', '.join(diff[:4]) or 'all'}); ", refuse)
     if head.get("model") != model:
         was, now = ("no model" if v is None else "a model" for v in (head.get("model"), model))
         what = "another model" if head.get("model") and model else f"{was}, this run {now}"
         raise JournalMismatchError(f"{path}: this journal was measured with {what}; resume "
-                                   f"with the same --model, or {refuse}")
+                                   "with the same ", Name("model"), ", or ", refuse)
     for line in lines[1:]:
         try:
             rec = json.loads(line)
@@ -115,7 +115,7 @@ def read_journal(path: str | os.PathLike, parameters: dict[str, Any], *,
         if not isinstance(rec, dict) or rec.get("schema") != SCHEMA_JOURNAL \
                 or "parameters" in rec:
             raise JournalMismatchError(f"{path}: a line of this journal is not a record of "
-                                       f"schema {SCHEMA_JOURNAL}; {refuse}")
+                                       f"schema {SCHEMA_JOURNAL}; ", refuse)
         try:
             done[str(rec["key"])] = image_from_record(rec["result"])  # the last record wins
         except (KeyError, TypeError, AttributeError, ValueError):
@@ -148,8 +148,8 @@ class Journal:
         except OSError as exc:
             raise self._error(exc) from None
         if st is not None and not stat.S_ISREG(st.st_mode):
-            raise InputError(f"{p}: the journal is not a regular file (a device, FIFO or "
-                             "folder); give --journal FILE")
+            raise ParameterError(f"{p}: the journal is not a regular file (a device, FIFO or "
+                                 "folder); give ", Name("journal"), " FILE")
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
             self.fh = open(p, "w" if fresh or st is None else "a", encoding="utf-8")

@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future
 from typing import Any
 
+from .errors import MissingDependency, Name
+
 __all__ = ["ProcessPool", "SerialExecutor", "WorkerDied", "auto_jobs", "executor", "worker_init"]
 
 #: A batch goes to worker processes by default only when its photos hold this many pixels
@@ -329,8 +331,8 @@ def executor(jobs: int | None = 1, scheduler: str | None = None, *,
         try:
             from distributed import Client
         except ImportError:
-            raise ImportError("--scheduler needs Dask's distributed: pip install "
-                              "'calharp[dask]'") from None
+            raise MissingDependency(Name("scheduler"), " needs Dask's distributed: pip "
+                                    "install 'calharp[dask]'") from None
         from .io import InputError
 
         try:

@@ -112,7 +112,7 @@ def validate(
             m = model_for_frame(model, r.width, r.height, scale=scale_model, name=str(r.path),
                                 source=f"the model {model_name}")
         except InputError as exc:
-            errors.append(str(exc))
+            errors.append(exc.text)
             continue
         rows.append(ValidationRow(path=r.path, before=r, after=remeasure(r, m, p)))
     return Validation(rows=rows, errors=errors, n_images=len(res.images), model=model_name)

@@ -37,7 +37,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from .options import EXIT_FAILED, EXIT_OK, EXIT_PIPE, EXIT_USAGE, Parser, UsageError
+from .options import EXIT_FAILED, EXIT_OK, EXIT_PIPE, EXIT_USAGE, Parser, UsageError, words
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -208,7 +208,7 @@ def run_guarded(fn: Callable[[], int], name: str, debug: bool) -> int:
     except (InputError, IsADirectoryError) as exc:
         if debug:
             raise
-        print(f"calharp {name}: {exc}", file=sys.stderr)
+        print(f"calharp {name}: {words(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except OSError as exc:  # disk full, permissions... (the writer's own are InputErrors)
         if debug:

@@ -329,9 +329,6 @@ def run(a: argparse.Namespace) -> int:
             cal = calibrate(ok, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
                             validate=validate, params=params,
                             max_uncertainty_px=a.max_uncertainty, **extra)
-        except InputError as exc:
-            raise InputError(str(exc).replace("allow_single_orientation=True",
-                                              "--allow-single-orientation")) from None
         except np.linalg.LinAlgError as exc:
             raise InputError(f"the fit did not converge ({exc}): the lines found give the "
                              "model no usable constraint; are these harp photos, with strings "

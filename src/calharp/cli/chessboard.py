@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .options import EXIT_FAILED, EXIT_OK, UsageError, bounded, check_outputs, warn
+from .options import EXIT_FAILED, EXIT_OK, UsageError, bounded, check_outputs, warn, words
 
 HELP = """OpenCV's camera calibration from chessboard photos, to judge beside the harp's.
 
@@ -111,7 +111,7 @@ def run(a: argparse.Namespace) -> int:
         try:
             img = read_image(path)
         except InputError as exc:
-            print(f"calharp chessboard: {exc}", file=sys.stderr)
+            print(f"calharp chessboard: {words(exc)}", file=sys.stderr)
             failed += 1
             continue
         if size is not None and (img.width, img.height) != size:

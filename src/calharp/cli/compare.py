@@ -19,6 +19,7 @@ from .options import (
     outlier_notes,
     params_from_args,
     without_outliers,
+    words,
 )
 
 HELP = """Judge several distortion corrections on the same harp photos.
@@ -106,17 +107,17 @@ def run(a: argparse.Namespace) -> int:
         try:
             r = measure_image(path, params)
         except InputError as exc:
-            print(f"calharp compare: {exc}", file=sys.stderr)
-            errors.append(str(exc))
-            rows.append({"path": str(path), "error": str(exc)})
+            print(f"calharp compare: {words(exc)}", file=sys.stderr)
+            errors.append(words(exc))
+            rows.append({"path": str(path), "error": words(exc)})
             continue
         try:
             ms = [model_for_image(m, mp, r.width, r.height, a.scale_model, str(path))
                   for m, mp in zip(models, a.models, strict=True)]
         except InputError as exc:
-            print(f"calharp compare: {exc}", file=sys.stderr)
-            errors.append(str(exc))
-            rows.append({"path": str(path), "error": str(exc)})
+            print(f"calharp compare: {words(exc)}", file=sys.stderr)
+            errors.append(words(exc))
+            rows.append({"path": str(path), "error": words(exc)})
             continue
         size = size or (r.width, r.height)
         before.append(r)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .options import EXIT_OK, UsageError, bounded, check_outputs, load_model_arg, warn
+from .options import EXIT_OK, UsageError, bounded, check_outputs, load_model_arg, warn, words
 
 HELP = """Export a distortion correction to OpenCV, COLMAP, mrcal or ROS.
 
@@ -145,13 +145,13 @@ def run(a: argparse.Namespace) -> int:
                              image_size=size, source=str(a.model))
             tried = []
     except ValueError as exc:
-        raise InputError(f"{a.model}: {exc}") from None
+        raise InputError(f"{a.model}: {words(exc)}") from None
     command = "calharp export " + " ".join(getattr(a, "argv", []) or [])
     fit.camera.meta["notes"] = [command, *fit.notes, *model_notes(model)]
     try:
         write_calibration(fit.camera, a.output, a.to)
     except ValueError as exc:
-        raise InputError(f"{a.output}: {exc}") from None
+        raise InputError(f"{a.output}: {words(exc)}") from None
     family = ("fisheye k1..k4" if a.fisheye else
               {4: "k1 k2 p1 p2", 5: "k1 k2 p1 p2 k3", 8: "k1 k2 p1 p2 k3 k4 k5 k6 (rational)",
                12: "rational + thin prism s1..s4"}[terms])

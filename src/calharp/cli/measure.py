@@ -23,6 +23,7 @@ from .options import (
     params_from_args,
     split_text,
     without_outliers,
+    words,
 )
 
 HELP = """Measure the straightness of the string edges in calibration-harp photos.
@@ -262,7 +263,7 @@ def _plotter(a: argparse.Namespace, model):
             plot_lines(shown, gray, out / f"{stem}_lines.png", corrected_by=by)
             plot_residuals(r, out / f"{stem}_residuals.png", corrected_by=by)
         except InputError as exc:
-            print(f"calharp measure: {exc}", file=sys.stderr)
+            print(f"calharp measure: {words(exc)}", file=sys.stderr)
             return 1
         return 0
 

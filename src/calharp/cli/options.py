@@ -21,6 +21,20 @@ class UsageError(Exception):
     """A usage error: printed as one line, exit status 2."""
 
 
+def flag(parameter: str) -> str:
+    """The command line's flag for a parameter of the library (``max_pixels``: ``--max-pixels``):
+    every flag is its parameter's name with dashes."""
+    return "--" + parameter.replace("_", "-")
+
+
+def words(message: object) -> str:
+    """A library message or error (:class:`calharp.errors.Text`) in the command line's words:
+    the parameters it names spelled as flags."""
+    from ..errors import spelled
+
+    return spelled(message, flag)
+
+
 class Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line and raise :class:`UsageError`."""
 
@@ -220,6 +234,20 @@ class Progress:
             self.bar.close()
 
 
+def in_words(result: Any) -> Any:
+    """A :class:`~calharp.results.MeasureResult` whose photos' errors read in the command
+    line's words (what it prints and writes)."""
+    from dataclasses import replace
+
+    from ..errors import Text
+
+    if not any(isinstance(im.error, Text) for im in result.images):
+        return result
+    return replace(result, images=[replace(im, error=words(im.error))
+                                   if isinstance(im.error, Text) else im
+                                   for im in result.images])
+
+
 def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name: str,
                   model: Any = None, model_path: str | None = None, scale_model: bool = False,
                   journal: str | None = None, resume: bool = False,
@@ -236,19 +264,20 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
     def on_done(r: Any) -> None:
         if r.error is not None:
             if bar.bar is not None:
-                bar.bar.write(f"calharp {name}: {r.error}", file=sys.stderr)
+                bar.bar.write(f"calharp {name}: {words(r.error)}", file=sys.stderr)
             else:
-                print(f"calharp {name}: {r.error}", file=sys.stderr)
+                print(f"calharp {name}: {words(r.error)}", file=sys.stderr)
         bar(r)
 
     try:
         with executor(getattr(a, "jobs", 1), getattr(a, "scheduler", None),
                       items=paths) as ex:
-            return measure(paths, params, model=model, scale_model=scale_model,
+            done = measure(paths, params, model=model, scale_model=scale_model,
                            progress=on_done, executor=ex, journal=journal, resume=resume,
                            journal_raw=journal_raw)
+        return in_words(done)
     except ImportError as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(words(exc)) from None
     except DegenerateModelError as exc:
         raise InputError(f"{model_path or 'the model'}: refused: {exc}") from None
     finally:

@@ -15,6 +15,7 @@ from .options import (
     check_outputs,
     load_model_arg,
     params_from_args,
+    words,
 )
 
 HELP = """Write one self-contained HTML page to look at: photos, strings, residuals, coverage.
@@ -158,7 +159,7 @@ def run(a: argparse.Namespace) -> int:
         except FileNotFoundError:
             raise InputError(f"{inputs[0]}: no such file") from None
         except ValueError as exc:
-            raise InputError(str(exc)) from None
+            raise InputError(words(exc)) from None
         base = Path(inputs[0]).parent
     # every file read is an input, with those named inside the inputs (the calibration's
     # model, the photos of a results file): none may be replaced by the page
@@ -185,9 +186,9 @@ def run(a: argparse.Namespace) -> int:
                 results.append(measure_image(img, params))
                 photos[str(img.path)] = rep.photo_for_report(img.gray, img.width, img.height)
             except InputError as exc:
-                print(f"calharp report: {exc}", file=sys.stderr)
+                print(f"calharp report: {words(exc)}", file=sys.stderr)
                 results.append(ImageResult(path=str(path), width=None, height=None, lines=[],
-                                           error=str(exc)))
+                                           error=words(exc)))
             except MemoryError:
                 msg = f"{path}: out of memory; lower --max-pixels or use a smaller photo"
                 print(f"calharp report: {msg}", file=sys.stderr)
@@ -201,7 +202,7 @@ def run(a: argparse.Namespace) -> int:
                                 calibration=cal, photos=photos, base_dir=base,
                                 scale_model=a.scale_model, title=a.title)
     except ValueError as exc:
-        raise InputError(f"{inputs[0] if from_json else 'report'}: {exc}") from None
+        raise InputError(f"{inputs[0] if from_json else 'report'}: {words(exc)}") from None
     except (TypeError, KeyError, AttributeError, IndexError) as exc:
         if not from_json:
             raise

@@ -16,6 +16,7 @@ from .options import (
     check_outputs,
     load_model_arg,
     path_key,
+    words,
 )
 
 HELP = """Resample photos into corrected images.
@@ -110,8 +111,8 @@ def run(a: argparse.Namespace) -> int:
                       f"{res.map_error_px:.1e} px)")
             bar(SimpleNamespace(path=str(src), error=None))
         except InputError as exc:
-            print(f"calharp undistort: {exc}", file=sys.stderr)
+            print(f"calharp undistort: {words(exc)}", file=sys.stderr)
             failed += 1
-            bar(SimpleNamespace(path=str(src), error=str(exc)))
+            bar(SimpleNamespace(path=str(src), error=words(exc)))
     bar.close()
     return EXIT_FAILED if failed else EXIT_OK

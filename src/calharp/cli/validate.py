@@ -24,6 +24,7 @@ from .options import (
     params_from_args,
     split_text,
     without_outliers,
+    words,
 )
 
 HELP = """Straightness of photos corrected by a model, before and after.
@@ -81,16 +82,19 @@ def run(a: argparse.Namespace) -> int:
         bar(r)
         if r.error is not None:
             failed_measures[0] += 1
-            print(f"calharp validate: {r.error}", file=sys.stderr)
+            print(f"calharp validate: {words(r.error)}", file=sys.stderr)
 
     try:
         with executor(a.jobs, a.scheduler, items=paths) as ex:
             val = validate(paths, model, params, scale_model=a.scale_model, executor=ex,
                            progress=on_done, model_name=a.model)
     except ImportError as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(words(exc)) from None
     finally:
         bar.close()
+    from dataclasses import replace
+
+    val = replace(val, errors=[words(e) for e in val.errors])  # in the command line's words
     for e in val.errors[failed_measures[0]:]:  # refused models (measure errors are shown)
         print(f"calharp validate: {e}", file=sys.stderr)
     for row in val.rows:

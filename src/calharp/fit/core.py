@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import Name, ParameterError
 from ..models import DistortionModel, OpenCVModel, PolyModel
 from ._lsq import Packed, blas_limits
 from .diagnostics import coverage_map, empty_cells, predicted_field_sigma
@@ -123,7 +124,9 @@ def _check_orientations(obs: list[LineObs], active: list[int], options: FitOptio
                f"{options.min_orientation_spread_deg:g} deg): the model is unconstrained along "
                "the lines; photograph the harp in several orientations")
         if not options.allow_single_orientation:
-            raise ValueError(msg + " (pass allow_single_orientation=True to fit anyway)")
+            raise ParameterError(msg, " (pass ",
+                                 Name("allow_single_orientation", "allow_single_orientation=True"),
+                                 " to fit anyway)", value=False)
         warns.append("SINGLE ORIENTATION: " + msg)
         _warnings.warn("SINGLE ORIENTATION: " + msg, UserWarning, stacklevel=3)
     groups = orientation_groups(angles)

@@ -14,6 +14,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..errors import DegenerateModelError, InputError, Name, ParameterError
+
 __all__ = ["DistortionModel", "DegenerateModelError", "as_points", "check_correction",
            "model_for_frame", "newton_solve"]
 
@@ -325,10 +327,6 @@ MIN_LOCAL_SCALE, MAX_LOCAL_SCALE = 0.02, 50.0
 MAX_ROUND_TRIP_PX = 0.1
 
 
-class DegenerateModelError(ValueError):
-    """A model whose map over the frame is not a correction (collapses, folds, shrinks...)."""
-
-
 def check_correction(model: Any, width: int, height: int, *, n: int = 17,
                      check_area: bool = True) -> None:
     """Refuse a model whose correction of a ``width`` x ``height`` frame is not a correction.
@@ -478,8 +476,6 @@ def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
     calharp.io.InputError
         One line naming the photo and the model.
     """
-    from ..io import InputError
-
     size = getattr(model, "image_size", None)
     if size is not None:
         try:
@@ -490,15 +486,18 @@ def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
     if size is not None and (sw, sh) != (width, height):
         if scale and hasattr(model, "scaled_to"):
             if abs(width * sh - height * sw) > max(sw, sh):  # one pixel of rounding allowed
-                raise InputError(f"{name}: --scale-model: {source} is for {sw}x{sh} images, the "
-                                 f"photo is {width}x{height}, another aspect ratio; a crop is "
-                                 "not a resize: use a model made for this frame")
+                raise ParameterError(f"{name}: ", Name("scale_model"), f": {source} is for "
+                                     f"{sw}x{sh} images, the photo is {width}x{height}, another "
+                                     "aspect ratio; a crop is not a resize: use a model made for "
+                                     "this frame", value=True)
             model = model.scaled_to(width, height)
         else:
-            hint = (" pass --scale-model if the photo is a resize of the calibrated frame"
-                    if hasattr(model, "scaled_to") else " use a model made for this image size")
-            raise InputError(f"{name}: {source} is for {sw}x{sh} images, the photo is "
-                             f"{width}x{height};{hint}")
+            what = f"{name}: {source} is for {sw}x{sh} images, the photo is {width}x{height};"
+            if hasattr(model, "scaled_to"):
+                raise ParameterError(what, " pass ", Name("scale_model", "scale_model=True"),
+                                     " if the photo is a resize of the calibrated frame",
+                                     value=False)
+            raise InputError(what + " use a model made for this image size")
     if size is None:
         _check_sizeless(model, width, height, name, source)
     try:
@@ -517,8 +516,6 @@ def _check_sizeless(model: Any, width: int, height: int, name: str, source: str)
     """A camera that records no image size (an OpenCV file without ``image_width``) is used on
     a photo only when its principal point lies near the photo's centre: one made for a 4000 x
     3000 sensor would otherwise be applied to a 640 x 480 photo without a word."""
-    from ..io import InputError
-
     k = getattr(model, "K", None)
     if k is None:
         return

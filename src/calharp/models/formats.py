@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from ..io import InputError
+from ..errors import InputError, Name, ParameterError
 
 __all__ = [
     "CameraCalibration",
@@ -75,7 +75,7 @@ def _criteria():
     return (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15)
 
 
-class _Bad(ValueError):
+class _Bad(InputError):
     """A reader's complaint; :func:`parse_calibration` turns it into one InputError line."""
 
 
@@ -530,7 +530,7 @@ def _read_colmap(text: str, name: str, camera_id: int | None = None):
         raise _Bad("no camera in the COLMAP cameras file")
     if camera_id is None:
         if len(rows) > 1:
-            raise _Bad(f"{len(rows)} cameras in the file; say which with --camera-id")
+            raise _Bad(f"{len(rows)} cameras in the file; say which with ", Name("camera_id"))
         n, row = rows[0]
     else:
         match = [(n, r) for n, r in rows if r[0] == str(camera_id)]
@@ -824,7 +824,9 @@ def parse_calibration(data: bytes | str, name: str = "<text>", *, suffix: str = 
         return _READERS[fmt](text, name)
     except _Bad as exc:
         what = f" ({_NAMES[fmt]})" if fmt in _NAMES else ""
-        raise InputError(f"{name}{what}: {exc}") from None
+        if exc.text.names:  # it asks for a parameter (camera_id)
+            raise ParameterError(f"{name}{what}: ", exc.text) from None
+        raise InputError(f"{name}{what}: ", exc.text) from None
     except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError,
             RecursionError, MemoryError) as exc:
         what = f" ({_NAMES[fmt]})" if fmt in _NAMES else ""

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from ..errors import Name, ParameterError
 from ..io import natural_key
 from ..plot import line_profile as plot_line_profile
 from ..results import SCHEMA_MEASURE, ImageResult, Summary, summarize
@@ -269,8 +270,9 @@ def build_report(
             raise ValueError(f"these results were measured through a model already "
                              f"({corrected_by}); report the photos measured without one")
         if not an.has_raw_points(images_d):
-            raise ValueError("these results hold no raw edge points, which correcting the lines "
-                             "by a model needs: measure with --raw-points, or report the photos")
+            raise ParameterError("these results hold no raw edge points, which correcting the "
+                                 "lines by a model needs: measure with ",
+                                 Name("raw_points", "raw=True"), ", or report the photos")
     reader = read_photo or _default_reader(Path(base_dir) if base_dir else None,
                                            params.get("channel"))
     photos = dict(photos or {})
