@@ -35,7 +35,7 @@ from .crossval import (
     rows_from_scores,
     score_folds,
 )
-from .lines import as_lines, group_index, orientation_groups, orientations_deg
+from .lines import LineObs, as_lines, group_index, orientation_groups, orientations_deg
 from .options import FitOptions, needed_orientations
 
 __all__ = ["Candidate", "CandidateScore", "ModelChoice", "choose_model", "default_candidates"]
@@ -261,226 +261,311 @@ def choose_model(
 
     Notes
     -----
-    One robust fit (a polynomial of degree 7 when several candidates compete on 4 or more
-    orientations, else the first physical candidate, or the one candidate) decides which lines
-    and points are outliers; every fold fit reuses its decisions instead of repeating the
-    rejection. The chosen candidate is then fitted to all lines with
-    outlier rejection and diagnostics (unless it is the reference itself).
+    The steps, each a function of this module:
+
+    1. `_reference_fit`: one robust fit (a polynomial of degree 7 when several candidates
+       compete on 4 or more orientations, else the first physical candidate, or the one
+       candidate) decides which lines and points are outliers; every fold fit reuses its
+       decisions instead of repeating the rejection.
+    2. `_score`: each candidate the kept lines constrain is scored on the strongest split
+       they afford it (`auto_plan`, `score_folds`); one scored only on a weaker split than
+       the others' is not fitted at all.
+    3. `_pick`: the candidates ranked by split, then by held-out mean line RMS; the best whose
+       fit to all lines passes `max_field_sigma_px` is kept, fitted to all lines with outlier
+       rejection and diagnostics (unless it is the reference itself).
+    4. `_differences`: the candidates within the noise of the best, and their field
+       difference to the chosen model.
+    5. `_score_table` and `_chosen_cross_validation`: what is returned.
     """
     obs = as_lines(lines)
     if not candidates:
         raise ValueError("no candidate models given")
-    polys = [c for c in candidates if c.options.is_poly and isinstance(c.options.degree, int)]
-    ref_cand = candidates[0] if len(candidates) == 1 else None  # whose fit the reference is
-    n_fits = 0
-    if reference is None:
-        physical = [c for c in candidates if not c.options.is_poly]
-        if len(candidates) > 1 and (_n_groups(obs) >= 4 or not physical):
-            # outliers are judged by a flexible model (so that a family's misfit is not taken
-            # for outliers): the polynomial of degree 7, or the highest degree asked for below
-            ref_deg = min(max((c.options.degree for c in polys), default=7), 7)
-            ref_opts = replace(candidates[0].options, model="poly", degree=ref_deg,
-                               diagnostics=False)
-            with _warnings.catch_warnings():
-                _warnings.simplefilter("ignore", UserWarning)  # told by the final fit
-                reference = fit_model(obs, ref_opts, image_size=image_size)
-            ref_cand = None
-        else:
-            # one candidate; or fewer than 4 orientations, where a polynomial is unconstrained
-            # (and its LM wanders): the first physical model judges the outliers
-            ref_cand = physical[0] if len(candidates) > 1 else candidates[0]
-            reference = fit_model(obs, ref_cand.options, image_size=image_size)
-        n_fits += 1
+    reference, ref_cand, n_ref = _reference_fit(obs, candidates, image_size, reference)
     kept = reference.kept_lines(obs)
     idx = [i for i, _ in kept]
     kl = [o for _, o in kept]
-    pos = positions_in_photos(obs, idx)
     n_groups = _n_groups(kl)
     constrained = [n_groups >= needed_orientations(c.options) for c in candidates]
     score_all = not any(constrained)
-    notes: list[str] = []
-
-    plans: dict[int, tuple[FoldPlan, str | None]] = {}
-    scores_of: dict[int, Any] = {}
-    skipped: dict[int, str] = {}
-    if validate and (len({o.image for o in kl}) >= 2 or len(kl) >= 4):
-        by_level: dict[tuple, list[int]] = {}
-        gidx = line_groups(kl)
-        by_need: dict[int, tuple[FoldPlan, str | None]] = {}
-        for k, c in enumerate(candidates):
-            if constrained[k] or score_all:
-                need = needed_orientations(c.options)
-                if need not in by_need:
-                    by_need[need] = auto_plan(kl, need, pos, gidx)
-                plans[k] = by_need[need]
-        strongest = min((LEVELS.index(p.level) for p, _ in plans.values()), default=0)
-        for k in list(plans):
-            level = LEVELS.index(plans[k][0].level)
-            if level > strongest:
-                # ranked below every candidate scored on the stronger split: it cannot be
-                # chosen, so it is not fitted
-                need = needed_orientations(candidates[k].options)
-                skipped[k] = (f"not scored: with {need} orientations needed in every training "
-                              f"fold it can only be held out by {plans[k][0].level}, a weaker "
-                              f"split than by {LEVELS[strongest]}")
-                del plans[k]
-                continue
-            key = (plans[k][0].level, tuple(plans[k][0].fold_of.tolist()))
-            by_level.setdefault(key, []).append(k)
-        for ks in by_level.values():
-            plan = plans[ks[0]][0]
-            res = score_folds(kl, plan, [candidates[k].options for k in ks], image_size)
-            for k, s in zip(ks, res, strict=True):
-                scores_of[k] = s
-            n_poly = sum(1 for k in ks if candidates[k].options.is_poly)
-            n_fits += plan.n_folds * ((1 if n_poly else 0) + len(ks) - n_poly)
-
-    def rank(k: int) -> tuple[int, float]:
-        s = scores_of[k]
-        v = s.mean_line_rms_px
-        return (LEVELS.index(plans[k][0].level), v if np.isfinite(v) else np.inf)
-
-    eligible = [k for k in scores_of if (constrained[k] or score_all)
-                and np.isfinite(scores_of[k].mean_line_rms_px)]
-    ranked = sorted(eligible, key=rank)
-    full_fits: dict[int, FitResult] = {}
+    sc = _score(kl, positions_in_photos(obs, idx), candidates,
+                [c or score_all for c in constrained], image_size, validate)
+    fits = _FullFits(obs, kl, candidates, image_size, sc.scores)
+    fits.n_fits = n_ref + sc.n_fits
     if ref_cand is not None:
-        full_fits[candidates.index(ref_cand)] = reference
+        fits.done[candidates.index(ref_cand)] = reference
 
-    said: dict[int, list[Any]] = {}
+    eligible = [k for k in sc.scores if (constrained[k] or score_all)
+                and np.isfinite(sc.scores[k].mean_line_rms_px)]
+    ranked = sorted(eligible, key=sc.rank)
+    best, reason, passed, notes = _pick(ranked, len(eligible), sc, fits, candidates,
+                                        constrained, max_field_sigma_px)
+    if score_all:
+        notes.append(f"no candidate is constrained by the {n_groups} line orientation(s) of "
+                     "this set")
+    fit = fits.chosen(best)
+    passed = passed and _passes(fit, max_field_sigma_px)
 
-    def full_fit(k: int, light: bool = False) -> FitResult | None:
-        nonlocal n_fits
-        if k not in full_fits:
-            n_fits += 1
+    alike: set[int] = set()
+    differences: dict[int, dict[str, Any]] = {}
+    if ranked and ambiguity:
+        alike, differences = _differences(ranked, best, fit, sc, fits, image_size)
+    chosen = candidates[best]
+    cv = _chosen_cross_validation(best, sc, kl, idx, fit)
+    return ModelChoice(
+        name=chosen.name, options=chosen.options, fit=fit,
+        scores=_score_table(candidates, best, sc, fits.done, constrained, n_groups, alike,
+                            differences),
+        cross_validation=cv, reason=reason, notes=tuple(notes), n_fits=fits.n_fits,
+        passed=passed,
+        alternatives={candidates[k].name: f for k, f in fits.done.items() if k != best})
+
+
+def _reference_fit(obs: list[LineObs], candidates: Sequence[Candidate],
+                   image_size: Sequence[int], reference: FitResult | None
+                   ) -> tuple[FitResult, Candidate | None, int]:
+    """The robust fit that judges the outliers: (the fit, the candidate it is the fit of or
+    None, the fits it took)."""
+    if reference is not None:  # given: with one candidate, that candidate's fit
+        return reference, candidates[0] if len(candidates) == 1 else None, 0
+    physical = [c for c in candidates if not c.options.is_poly]
+    if len(candidates) > 1 and (_n_groups(obs) >= 4 or not physical):
+        # outliers are judged by a flexible model (so that a family's misfit is not taken
+        # for outliers): the polynomial of degree 7, or the highest degree asked for below
+        polys = [c for c in candidates if c.options.is_poly and isinstance(c.options.degree, int)]
+        ref_deg = min(max((c.options.degree for c in polys), default=7), 7)
+        ref_opts = replace(candidates[0].options, model="poly", degree=ref_deg,
+                           diagnostics=False)
+        with _warnings.catch_warnings():
+            _warnings.simplefilter("ignore", UserWarning)  # told by the final fit
+            return fit_model(obs, ref_opts, image_size=image_size), None, 1
+    # one candidate; or fewer than 4 orientations, where a polynomial is unconstrained (and
+    # its LM wanders): the first physical model judges the outliers
+    ref_cand = physical[0] if len(candidates) > 1 else candidates[0]
+    return fit_model(obs, ref_cand.options, image_size=image_size), ref_cand, 1
+
+
+@dataclass
+class _Scoring:
+    """The candidates scored on held-out lines (`_score`).
+
+    plans : candidate index -> (its fold plan, the plan's note)
+    scores : candidate index -> its FoldScores
+    skipped : candidate index -> why it was not scored although it could have been
+    """
+
+    plans: dict[int, tuple[FoldPlan, str | None]] = field(default_factory=dict)
+    scores: dict[int, Any] = field(default_factory=dict)
+    skipped: dict[int, str] = field(default_factory=dict)
+    n_fits: int = 0
+
+    def level(self, k: int) -> str:
+        return self.plans[k][0].level
+
+    def rank(self, k: int) -> tuple[int, float]:
+        """Stronger splits first, then the held-out mean line RMS."""
+        v = self.scores[k].mean_line_rms_px
+        return (LEVELS.index(self.level(k)), v if np.isfinite(v) else np.inf)
+
+
+def _score(kl: list[LineObs], pos: np.ndarray, candidates: Sequence[Candidate],
+           to_score: Sequence[bool], image_size: Sequence[int], validate: bool) -> _Scoring:
+    """Score the candidates marked in `to_score` on the kept lines `kl`, each on the strongest
+    split it affords; the candidates that share a split share its folds' fits."""
+    sc = _Scoring()
+    if not validate or (len({o.image for o in kl}) < 2 and len(kl) < 4):
+        return sc
+    gidx = line_groups(kl)
+    by_need: dict[int, tuple[FoldPlan, str | None]] = {}
+    for k, c in enumerate(candidates):
+        if to_score[k]:
+            need = needed_orientations(c.options)
+            if need not in by_need:
+                by_need[need] = auto_plan(kl, need, pos, gidx)
+            sc.plans[k] = by_need[need]
+    strongest = min((LEVELS.index(p.level) for p, _ in sc.plans.values()), default=0)
+    by_level: dict[tuple, list[int]] = {}
+    for k in list(sc.plans):
+        if LEVELS.index(sc.level(k)) > strongest:
+            # ranked below every candidate scored on the stronger split: it cannot be
+            # chosen, so it is not fitted
+            need = needed_orientations(candidates[k].options)
+            sc.skipped[k] = (f"not scored: with {need} orientations needed in every training "
+                             f"fold it can only be held out by {sc.level(k)}, a weaker "
+                             f"split than by {LEVELS[strongest]}")
+            del sc.plans[k]
+            continue
+        key = (sc.level(k), tuple(sc.plans[k][0].fold_of.tolist()))
+        by_level.setdefault(key, []).append(k)
+    for ks in by_level.values():
+        plan = sc.plans[ks[0]][0]
+        res = score_folds(kl, plan, [candidates[k].options for k in ks], image_size)
+        for k, s in zip(ks, res, strict=True):
+            sc.scores[k] = s
+        n_poly = sum(1 for k in ks if candidates[k].options.is_poly)
+        # one polynomial ladder per fold scores every degree
+        sc.n_fits += plan.n_folds * ((1 if n_poly else 0) + len(ks) - n_poly)
+    return sc
+
+
+class _FullFits:
+    """The candidates' fits to all lines, made once each when first asked for, with the
+    warnings each fit gave (told only for the model kept)."""
+
+    def __init__(self, obs: list[LineObs], kl: list[LineObs], candidates: Sequence[Candidate],
+                 image_size: Sequence[int], scores: dict[int, Any]) -> None:
+        self.obs, self.kl, self.candidates = obs, kl, candidates
+        self.image_size, self.scores = image_size, scores
+        self.done: dict[int, FitResult] = {}
+        self.said: dict[int, list[Any]] = {}
+        self.n_fits = 0
+
+    def get(self, k: int, light: bool = False) -> FitResult | None:
+        """Candidate `k` fitted to all lines (None when its fit fails). `light`: only to
+        compare with, on the lines and points the reference kept, no rejection of its own,
+        from its last fold's solution."""
+        if k not in self.done:
+            self.n_fits += 1
             try:
                 with _warnings.catch_warnings(record=True) as caught:
                     _warnings.simplefilter("always")
                     if light:
-                        # only to compare with: the lines and points the reference kept, no
-                        # rejection of its own, from its last fold's solution
-                        opts = replace(candidates[k].options, robust=False)
-                        start = getattr(scores_of.get(k), "last_model", None)
+                        opts = replace(self.candidates[k].options, robust=False)
+                        start = getattr(self.scores.get(k), "last_model", None)
                         if start is not None and not opts.is_poly:
                             opts = replace(opts, model=start)
-                        full_fits[k] = fit_model(kl, opts, image_size=image_size)
+                        self.done[k] = fit_model(self.kl, opts, image_size=self.image_size)
                     else:
-                        full_fits[k] = fit_model(obs, candidates[k].options,
-                                                 image_size=image_size)
-                said[k] = list(caught)  # told only for the model kept
+                        self.done[k] = fit_model(self.obs, self.candidates[k].options,
+                                                 image_size=self.image_size)
+                self.said[k] = list(caught)
             except (ValueError, np.linalg.LinAlgError):
                 return None
-        return full_fits[k]
+        return self.done[k]
 
-    def passes(f: FitResult | None) -> bool:
-        if f is None:
-            return False
-        if max_field_sigma_px is None or not f.field_sigma_px.size:
-            return True  # no limit, or fitted without diagnostics: nothing to hold it to
-        return float(f.field_sigma_max_px) <= max_field_sigma_px
+    def chosen(self, k: int) -> FitResult:
+        """The kept candidate's fit to all lines, its warnings told now; a fit that failed
+        is made again, to raise what it raises."""
+        fit = self.get(k)
+        if fit is None:
+            fit = fit_model(self.obs, self.candidates[k].options, image_size=self.image_size)
+            self.n_fits += 1
+        self.done[k] = fit
+        for w in self.said.get(k, ()):
+            _warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return fit
 
-    passed = True
-    if ranked:
-        best = ranked[0]
-        s = scores_of[best]
-        reason = (f"{candidates[best].name}: predicts held-out lines (by {plans[best][0].level}) "
-                  f"to {s.mean_line_rms_px:.4f} px mean line RMS, the best of "
-                  f"{len(eligible)} candidates scored")
-        if not passes(full_fit(best)):
-            # the best predictor that its own lines cannot pin down is not kept: the next
-            # one that they can
-            first = best
-            ok = next((k for k in ranked[1:] if passes(full_fit(k))), None)
-            if ok is None:
-                passed = False
-                best = first
-            else:
-                best = ok
-                s = scores_of[best]
-                sig = full_fits[first].field_sigma_max_px if full_fits.get(first) else np.nan
-                reason = (f"{candidates[best].name}: predicts held-out lines (by "
-                          f"{plans[best][0].level}) to {s.mean_line_rms_px:.4f} px mean line RMS,"
-                          f" the best of {len(eligible)} candidates scored whose 1-sigma "
-                          f"uncertainty modulo a homography is within {max_field_sigma_px:g} px "
-                          f"({candidates[first].name} predicts "
-                          f"{scores_of[first].mean_line_rms_px:.4f} px, but its uncertainty "
-                          f"reaches {sig:.3g} px)")
-        if skipped:
-            notes.append(f"{', '.join(candidates[k].name for k in skipped)}: not scored, the "
-                         f"set cannot tell how they predict held-out {plans[best][0].level}; "
-                         "photograph more orientations to let them compete, or ask for one")
-    else:
+
+def _passes(f: FitResult | None, max_field_sigma_px: float | None) -> bool:
+    if f is None:
+        return False
+    if max_field_sigma_px is None or not f.field_sigma_px.size:
+        return True  # no limit, or fitted without diagnostics: nothing to hold it to
+    return float(f.field_sigma_max_px) <= max_field_sigma_px
+
+
+def _pick(ranked: list[int], n_eligible: int, sc: _Scoring, fits: _FullFits,
+          candidates: Sequence[Candidate], constrained: Sequence[bool],
+          max_field_sigma_px: float | None) -> tuple[int, str, bool, list[str]]:
+    """The candidate kept: (its index, why, whether it passed the limit, notes)."""
+    notes: list[str] = []
+    if not ranked:
         best = next((k for k in range(len(candidates)) if constrained[k]), 0)
-        reason = (f"{candidates[best].name}: " + ("no validation" if not scores_of else
-                                                  "no candidate could be scored"))
-    if score_all:
-        notes.append(f"no candidate is constrained by the {n_groups} line orientation(s) of "
-                     "this set")
-    chosen = candidates[best]
-    fit = full_fit(best)
-    if fit is None:
-        fit = fit_model(obs, chosen.options, image_size=image_size)  # raises what it raises
-        n_fits += 1
-    full_fits[best] = fit
-    for w in said.get(best, ()):
-        _warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    passed = passed and passes(fit)
+        return best, (f"{candidates[best].name}: " + ("no validation" if not sc.scores else
+                                                      "no candidate could be scored")), True, notes
+    best = ranked[0]
+    s = sc.scores[best]
+    passed = True
+    reason = (f"{candidates[best].name}: predicts held-out lines (by {sc.level(best)}) "
+              f"to {s.mean_line_rms_px:.4f} px mean line RMS, the best of "
+              f"{n_eligible} candidates scored")
+    if not _passes(fits.get(best), max_field_sigma_px):
+        # the best predictor that its own lines cannot pin down is not kept: the next one
+        # that they can
+        first = best
+        ok = next((k for k in ranked[1:] if _passes(fits.get(k), max_field_sigma_px)), None)
+        if ok is None:
+            passed = False
+        else:
+            best = ok
+            s = sc.scores[best]
+            sig = fits.done[first].field_sigma_max_px if fits.done.get(first) else np.nan
+            reason = (f"{candidates[best].name}: predicts held-out lines (by "
+                      f"{sc.level(best)}) to {s.mean_line_rms_px:.4f} px mean line RMS,"
+                      f" the best of {n_eligible} candidates scored whose 1-sigma "
+                      f"uncertainty modulo a homography is within {max_field_sigma_px:g} px "
+                      f"({candidates[first].name} predicts "
+                      f"{sc.scores[first].mean_line_rms_px:.4f} px, but its uncertainty "
+                      f"reaches {sig:.3g} px)")
+    if sc.skipped:
+        notes.append(f"{', '.join(candidates[k].name for k in sc.skipped)}: not scored, the "
+                     f"set cannot tell how they predict held-out {sc.level(best)}; "
+                     "photograph more orientations to let them compete, or ask for one")
+    return best, reason, passed, notes
 
-    # the ambiguity: the candidates the held-out lines cannot tell from the best
-    near: set[int] = set()
-    alike: set[int] = set()
-    if ranked and ambiguity:
-        ref_k = ranked[0]
-        same = {k for k in ranked
-                if plans[k][0].level == plans[ref_k][0].level
-                and np.array_equal(plans[k][0].fold_of, plans[ref_k][0].fold_of)}
-        alike = {ref_k} | {k for k in same if within_noise(scores_of[k], scores_of[ref_k])}
-        near = alike - {best}
+
+def _differences(ranked: list[int], best: int, fit: FitResult, sc: _Scoring, fits: _FullFits,
+                 image_size: Sequence[int]) -> tuple[set[int], dict[int, dict[str, Any]]]:
+    """The ambiguity: the candidates the held-out lines cannot tell from the best scored
+    (scored on the same folds, within its noise), and the field difference of each but the
+    chosen one to the chosen model."""
+    ref_k = ranked[0]
+    ref_plan = sc.plans[ref_k][0]
+    same = {k for k in ranked if sc.level(k) == ref_plan.level
+            and np.array_equal(sc.plans[k][0].fold_of, ref_plan.fold_of)}
+    alike = {ref_k} | {k for k in same if within_noise(sc.scores[k], sc.scores[ref_k])}
     differences: dict[int, dict[str, Any]] = {}
-    for k in sorted(near):
-        other = full_fit(k, light=True)
+    for k in sorted(alike - {best}):
+        other = fits.get(k, light=True)
         if other is None:
             continue
         with blas_limits():  # small products: a second BLAS thread only waits
             fd = field_difference(fit.model, other.model, image_size, grid=AMBIGUITY_GRID)
         differences[k] = {"max_px": fd.max_px, "rms_px": fd.rms_px,
                           "at_px": [float(v) for v in fd.max_at_px]}
+    return alike, differences
 
-    out_scores = []
+
+def _score_table(candidates: Sequence[Candidate], best: int, sc: _Scoring,
+                 full_fits: dict[int, FitResult], constrained: Sequence[bool], n_groups: int,
+                 alike: set[int], differences: dict[int, dict[str, Any]]
+                 ) -> tuple[CandidateScore, ...]:
+    """Every candidate's `CandidateScore`, in the order given."""
+    out = []
     for k, c in enumerate(candidates):
-        s = scores_of.get(k)
+        s = sc.scores.get(k)
         f = full_fits.get(k)
         sig = float(f.field_sigma_max_px) if f is not None and f.field_sigma_px.size else np.nan
         extra = {"field_sigma_max_px": sig, "within_noise": k in alike,
                  "difference": differences.get(k)}
         if s is None:
-            note = skipped.get(k) or ((
+            note = sc.skipped.get(k) or ((
                 f"not scored: the set has {n_groups} line orientation(s), the family needs "
                 f"{needed_orientations(c.options)}") if not constrained[k] else None)
-            out_scores.append(CandidateScore(c.name, None, 0, float("nan"), float("nan"), (),
-                                             constrained[k], k == best, note, **extra))
+            out.append(CandidateScore(c.name, None, 0, float("nan"), float("nan"), (),
+                                      constrained[k], k == best, note, **extra))
             continue
-        plan, pnote = plans[k]
-        out_scores.append(CandidateScore(
+        plan, pnote = sc.plans[k]
+        out.append(CandidateScore(
             c.name, plan.level, plan.n_folds, s.mean_line_rms_px, s.rms_px,
             s.fold_mean_line_rms_px, constrained[k], k == best, pnote, **extra))
-    cv = None
-    if best in scores_of:
-        plan, pnote = plans[best]
-        s = scores_of[best]
-        cv_notes = ["held-out figures use the lines and points the reference fit kept"]
-        if pnote:
-            cv_notes.append(pnote)
-        if plan.level == "lines":
-            cv_notes.append("alternate lines held out within photos: neighbouring lines carry "
-                            "nearly the same information, so this underestimates the error on a "
-                            "new photo")
-        cv = CrossValidation(rows=rows_from_scores(kl, idx, fit, s), held_out_rms_px=s.rms_px,
-                             held_out_mean_line_rms_px=s.mean_line_rms_px, split=plan.level,
-                             n_folds=plan.n_folds, in_sample=fit, notes=tuple(cv_notes),
-                             n_fits=s.n_fits)
-    alternatives = {candidates[k].name: f for k, f in full_fits.items() if k != best}
-    return ModelChoice(name=chosen.name, options=chosen.options, fit=fit,
-                       scores=tuple(out_scores), cross_validation=cv, reason=reason,
-                       notes=tuple(notes), n_fits=n_fits, passed=passed,
-                       alternatives=alternatives)
+    return tuple(out)
+
+
+def _chosen_cross_validation(best: int, sc: _Scoring, kl: list[LineObs], idx: list[int],
+                             fit: FitResult) -> CrossValidation | None:
+    """The chosen candidate's held-out figures per photo (None when it was not scored)."""
+    if best not in sc.scores:
+        return None
+    plan, pnote = sc.plans[best]
+    s = sc.scores[best]
+    cv_notes = ["held-out figures use the lines and points the reference fit kept"]
+    if pnote:
+        cv_notes.append(pnote)
+    if plan.level == "lines":
+        cv_notes.append("alternate lines held out within photos: neighbouring lines carry "
+                        "nearly the same information, so this underestimates the error on a "
+                        "new photo")
+    return CrossValidation(rows=rows_from_scores(kl, idx, fit, s), held_out_rms_px=s.rms_px,
+                           held_out_mean_line_rms_px=s.mean_line_rms_px, split=plan.level,
+                           n_folds=plan.n_folds, in_sample=fit, notes=tuple(cv_notes),
+                           n_fits=s.n_fits)
