@@ -66,7 +66,7 @@ import numpy, cv2
 t0, c0 = time.perf_counter(), time.process_time()
 from calharp.cli import build_parser
 build_parser("measure")
-import calharp.cli.options, calharp.batch, calharp.parallel, calharp.models.base
+import calharp.cli.measure, calharp.cli.options, calharp.batch, calharp.parallel
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 TARGETS = {"real10": 1.0, "thin2": 1.5, "syn8": 1.0}

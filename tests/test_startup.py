@@ -32,6 +32,71 @@ def test_a_measurement_imports_no_scipy_nor_matplotlib(harp_photo):
     assert out == ""
 
 
+_CLI_CHILD = r"""
+import atexit, runpy, sys
+def loaded():
+    heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("scipy", "matplotlib", "PIL")
+                   or m.startswith(("numpy.polynomial", "calharp.models", "calharp.fit")))
+    sys.__stdout__.write("LOADED " + " ".join(heavy) + "\n")
+atexit.register(loaded)
+sys.argv = ["calharp", *sys.argv[1:]]
+runpy.run_module("calharp", run_name="__main__", alter_sys=True)
+"""
+
+
+@pytest.mark.parametrize("ext", [".png", ".pgm"])
+def test_calharp_measure_loads_no_model_nor_numpy_polynomial(harp_photo, tmp_path, ext):
+    """The command as a user runs it: no distortion model's modules without --model, no
+    numpy.polynomial (its fits are done in place), no scipy, no matplotlib without --plot, no
+    Pillow for a PNG or a PGM (their sizes are read from their headers by hand)."""
+    import cv2
+
+    photo = tmp_path / f"harp{ext}"
+    cv2.imwrite(str(photo), cv2.imread(str(harp_photo), cv2.IMREAD_GRAYSCALE))
+    out = subprocess.run([sys.executable, "-c", _CLI_CHILD, "measure", str(photo), "-q"],
+                         capture_output=True, text=True, check=True).stdout
+    assert [ln for ln in out.splitlines() if ln.startswith("LOADED")] == ["LOADED "]
+
+
+@pytest.mark.parametrize("header", [b"P5\n640 480\n255\n",
+                                    b"P5\n# by a scanner\n# 2\n 64\t48 255\n",
+                                    b"P6 7\n5\n65535\n", b"P2\n3 2\n255\n"])
+def test_pnm_size_from_its_header_equals_pillows(tmp_path, header):
+    from PIL import Image
+
+    from calharp.io import _pnm_size
+
+    w, h = _pnm_size(header)
+    magic = header[:2]
+    per = {b"P2": 0, b"P5": 1, b"P6": 3}[magic] * (2 if b"65535" in header else 1)
+    body = b" ".join([b"0"] * (w * h)) + b"\n" if magic == b"P2" else bytes(w * h * per)
+    f = tmp_path / "x.pnm"
+    f.write_bytes(header + body)
+    with Image.open(f) as im:
+        assert im.size == (w, h)
+    assert _pnm_size(b"P5\n# no size") is None
+
+
+def test_chebyshev_fit_equals_numpys_to_the_bit():
+    from calharp.lines import _chebyshev_fit
+
+    rng = np.random.default_rng(2)
+    for n, deg in [(12, 1), (40, 4), (400, 5), (37, 0), (25, 2)]:
+        x = np.sort(rng.uniform(-1, 1, n))
+        y = np.sin(3 * x) + rng.normal(0, 0.1, n)
+        want = np.polynomial.chebyshev.chebval(x, np.polynomial.chebyshev.chebfit(x, y, deg))
+        assert np.array_equal(_chebyshev_fit(x, y, deg), want)
+
+
+def test_detrender_equals_the_one_of_numpys_legendre_basis_to_the_bit():
+    from calharp.straightness import _detrender
+
+    for n, deg in [(5, 1), (60, 1), (60, 3), (301, 5)]:
+        u = np.linspace(-1.0, 1.0, n) ** 3
+        q, _ = np.linalg.qr(np.polynomial.legendre.legvander(u, deg))
+        assert np.array_equal(_detrender(u, deg), np.eye(n) - q @ q.T)
+
+
 @pytest.mark.parametrize("n", [1, 2, 7, 8, 33, 200, 201])
 def test_running_median_equals_scipys_median_filter(n):
     rng = np.random.default_rng(n)

@@ -40,12 +40,12 @@ def measure_one(item: Any, params: MeasureParams, model: Any = None,
     measured. Any failure is the photo's ``error``: an :class:`InputError` with its message,
     anything else as ``internal error: ...``, so one bad file never ends a batch.
     """
-    from .models.base import model_for_frame
-
     try:
         img = as_image_data(item, channel=params.channel, max_pixels=params.max_pixels)
         m = None
-        if model is not None:
+        if model is not None:  # (the models' modules only when there is one)
+            from .models.base import model_for_frame
+
             m = model_for_frame(model, img.width, img.height, scale=scale_model,
                                 name=img.path or "<array>")
         return measure_image(img, params, model=m)

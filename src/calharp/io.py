@@ -355,6 +355,10 @@ def _header_size(path: Path, data: bytes | None = None) -> tuple[int, int] | Non
             size = _jpeg_size(data)
             if size is not None:
                 return size
+        if data[:1] == b"P" and data[1:2] in b"123456":
+            size = _pnm_size(data)
+            if size is not None:
+                return size
     try:
         from PIL import Image
 
@@ -364,6 +368,23 @@ def _header_size(path: Path, data: bytes | None = None) -> tuple[int, int] | Non
                 return im.size
     except Exception:
         return None
+
+
+_PNM_FIELD = re.compile(rb"(?:\s|#[^\n\r]*[\n\r])*(\d+)")
+
+
+def _pnm_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) of a PBM/PGM/PPM header (P1-P6: the magic, then the width and the
+    height, separated by whitespace and '#' comments), read by hand (no Pillow import: 60 ms
+    of a fresh process)."""
+    pos, size = 2, []
+    for _ in range(2):
+        m = _PNM_FIELD.match(data, pos, min(len(data), pos + 4096))
+        if m is None:
+            return None
+        size.append(int(m.group(1)))
+        pos = m.end()
+    return size[0], size[1]
 
 
 def _jpeg_size(data: bytes) -> tuple[int, int] | None:

@@ -172,9 +172,40 @@ def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:
     sn = ((s[: m * k].reshape(m, k).mean(1)) - s.mean()) / max(span / 2, 1e-9)
     r = fit.residuals_px[: m * k].reshape(m, k).mean(1)
     deg = min(5, len(sn) // 10)
-    coef = np.polynomial.chebyshev.chebfit(sn, r, deg)
-    rough = r - np.polynomial.chebyshev.chebval(sn, coef)
+    rough = r - _chebyshev_fit(sn, r, deg)
     return float(np.sqrt(np.mean(rough**2))) <= params.max_roughness_px
+
+
+def _chebyshev_fit(x: np.ndarray, y: np.ndarray, deg: int) -> np.ndarray:
+    """The least-squares Chebyshev series of degree `deg` through (x, y), at x.
+
+    NumPy's ``chebval(x, chebfit(x, y, deg))`` step for step (the same values to the last
+    bit), without the import of numpy.polynomial (30 ms of a fresh process).
+    """
+    x = np.asarray(x) + 0.0
+    y = np.asarray(y) + 0.0
+    v = np.empty((deg + 1,) + x.shape, dtype=x.dtype)
+    v[0] = x * 0 + 1
+    if deg > 0:
+        x2 = 2 * x
+        v[1] = x
+        for i in range(2, deg + 1):
+            v[i] = v[i - 1] * x2 - v[i - 2]
+    lhs = np.moveaxis(v, 0, -1).T
+    scl = np.sqrt(np.square(lhs).sum(1))
+    scl[scl == 0] = 1
+    c = np.linalg.lstsq(lhs.T / scl, y.T, len(x) * np.finfo(x.dtype).eps)[0]
+    c = (c.T / scl).T
+    if len(c) == 1:
+        c0, c1 = c[0], 0
+    elif len(c) == 2:
+        c0, c1 = c[0], c[1]
+    else:
+        x2 = 2 * x
+        c0, c1 = c[-2], c[-1]
+        for i in range(3, len(c) + 1):
+            c0, c1 = c[-i] - c1, c0 + c1 * x2
+    return c0 + c1 * x
 
 
 def _nearest(q: np.ndarray, p: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:

@@ -417,8 +417,16 @@ def flag_noisy_strings(splits: list[NoiseSplit | None]) -> list[NoiseSplit | Non
 
 def _detrender(u: np.ndarray, deg: int) -> np.ndarray:
     """The projector I - V V^+ onto the complement of the polynomials of degree ``deg``."""
-    v = np.polynomial.legendre.legvander(u, deg)
-    q, _ = np.linalg.qr(v)
+    # NumPy's legvander(u, deg) step for step, without the import of numpy.polynomial (30 ms
+    # of a fresh process)
+    x = np.array(u, ndmin=1) + 0.0
+    v = np.empty((deg + 1,) + x.shape, dtype=x.dtype)
+    v[0] = x * 0 + 1
+    if deg > 0:
+        v[1] = x
+        for i in range(2, deg + 1):
+            v[i] = (v[i - 1] * x * (2 * i - 1) - v[i - 2] * (i - 1)) / i
+    q, _ = np.linalg.qr(np.moveaxis(v, 0, -1))
     return np.eye(len(u)) - q @ q.T
 
 

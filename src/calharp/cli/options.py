@@ -256,8 +256,13 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
     photos are printed as they come, once each, and recorded in the result."""
     from ..batch import measure
     from ..io import InputError
-    from ..models.base import DegenerateModelError
     from ..parallel import executor
+
+    refused: tuple[type[Exception], ...] = ()
+    if model is not None:  # (the models' modules only when there is one)
+        from ..models.base import DegenerateModelError
+
+        refused = (DegenerateModelError,)
 
     bar = Progress(len(paths), name, getattr(a, "quiet", False))
 
@@ -278,7 +283,7 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
         return in_words(done)
     except ImportError as exc:
         raise UsageError(words(exc)) from None
-    except DegenerateModelError as exc:
+    except refused as exc:
         raise InputError(f"{model_path or 'the model'}: refused: {exc}") from None
     finally:
         bar.close()
