@@ -111,7 +111,22 @@ def test_choice_counts_fits_and_reuses_the_full_fit():
     assert one.cross_validation.n_fits == 2
     auto = choose_model(lines, default_candidates(), image_size=(1200, 900))
     assert auto.name in ("radial", "opencv prism")
-    assert auto.scores[[s.name for s in auto.scores].index(auto.name)].split == "orientations"
+    chosen = auto.scores[[s.name for s in auto.scores].index(auto.name)]
+    assert chosen.split == "orientations"
+    # why, as data: the best predictor among those scored on held-out orientations
+    scored = [s for s in auto.scores if s.split is not None]
+    assert (auto.reason.code, auto.reason.subject) == ("best_predictor", auto.name)
+    assert auto.reason.figures == {"split": "orientations", "n_scored": len(scored),
+                                   "mean_line_rms_px": chosen.held_out_mean_line_rms_px}
+    assert min(s.held_out_mean_line_rms_px for s in scored) == chosen.held_out_mean_line_rms_px
+    # the polynomials need 4 orientations in every training fold: on 4 they could only be held
+    # out by lines, a weaker split, so they are not scored, and the choice says so
+    polys = [s for s in auto.scores if s.name.startswith("poly")]
+    assert polys and all(s.split is None and s.note.code == "held_out_only_weakly"
+                         and s.note.figures == {"needed": 4, "split": "lines",
+                                                "strongest": "orientations"} for s in polys)
+    assert [(n.code, n.subject, n.figures) for n in auto.notes] == [
+        ("not_scored_weaker_split", ", ".join(s.name for s in polys), {"split": "orientations"})]
 
 
 # ----------------------------------------------------------------------------------------------

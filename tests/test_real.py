@@ -94,14 +94,16 @@ def test_line_grid_calibration(shared_photo, name, before_min, after_max, held_m
     assert ph.in_sample.mean_line_rms_px < after_max
     assert ph.held_out_mean_line_rms_px < held_max
     assert any("ORIENTATIONS" in w or "orientation" in w for w in cal.fit.warnings)
-    assert cal.degree_chosen_by.startswith("held-out")
+    assert cal.degree_chosen_by.code == "degree_held_out"
+    assert str(cal.degree_chosen_by).startswith("held-out")
     # two directions leave maps x' = f(x), y' = g(y) unseen: the default model says so and
     # takes the radial family instead
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         auto = calibrate(cal.results, validate=0)
     assert auto.model.type_name == "radial"
-    assert "cannot constrain a polynomial" in auto.model_chosen_by
+    assert auto.model_chosen_by.code == "radial_too_few_orientations"
+    assert auto.model_chosen_by.figures == {"n_orientations": 2, "needed": 4}
     assert auto.photos[0].in_sample.mean_line_rms_px < 0.6 * ph.before.mean_line_rms_px
 
 

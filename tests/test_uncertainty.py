@@ -100,7 +100,12 @@ def test_the_choice_keeps_the_best_candidate_within_the_limit():
     assert free.passed and free.name == "opencv prism"
     assert held.passed and held.name != free.name
     assert held.fit.field_sigma_max_px <= limit
-    assert "uncertainty" in held.reason and "opencv prism" in held.reason
+    r = held.reason
+    assert (r.code, r.subject, r.figures["better"]) == ("best_within_uncertainty", held.name,
+                                                        "opencv prism")
+    assert r.figures["max_field_sigma_px"] == limit
+    assert r.figures["better_field_sigma_max_px"] == pytest.approx(sig["opencv prism"])
+    assert "uncertainty" in str(r) and "opencv prism" in str(r)
     # none passes: the best is kept, marked, and every candidate was fitted to all lines
     assert not none.passed and none.name == free.name
     assert all(np.isfinite(s.field_sigma_max_px) for s in none.scores if s.split)

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .decisions import GIVEN, Decision, Notice, describe
 from .io import InputError
 from .pipeline import MeasureParams, measure_image, remeasure_all
 from .results import ImageResult, Summary, pool_splits
@@ -83,18 +84,19 @@ class Calibration:
         One line per photo that failed.
     labels : list of str
         The fitted lines, as "path string 3" / "path line 7", in the fit's order.
-    degree_chosen_by : str
-        How the poly degree was chosen: "given", "bic" (without validation), or the held-out
-        mean line RMS of each degree tried.
-    model_chosen_by : str
-        With ``model="auto"``, which family was kept and why.
+    degree_chosen_by : Decision
+        How the poly degree was chosen (`calharp.decisions`): "given", "bic" (without
+        validation), or "degree_held_out" with the held-out mean line RMS of each degree tried.
+    model_chosen_by : Decision
+        With ``model="auto"``, which family was kept and why; "given" otherwise.
     candidates : tuple of CandidateScore
         Every candidate's predicted error on a new photo (held-out mean line RMS) and how it
         was measured (empty without validation).
     n_fits : int
         Model fits run (reference, folds, final, and the candidates fitted to all lines for
         the uncertainty limit and the ambiguity).
-    notes : tuple of str
+    notes : tuple of Notice
+        What the set could not tell the model choice (`calharp.decisions.Notice`).
     alternatives : dict of str to FitResult
         The other candidates fitted to all lines.
     max_uncertainty_px : float or None
@@ -108,11 +110,11 @@ class Calibration:
     results: list[ImageResult | None]
     errors: list[str] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
-    degree_chosen_by: str = "given"
-    model_chosen_by: str = "given"
+    degree_chosen_by: Decision = GIVEN
+    model_chosen_by: Decision = GIVEN
     candidates: tuple[Any, ...] = ()
     n_fits: int = 0
-    notes: tuple[str, ...] = ()
+    notes: tuple[Notice, ...] = ()
     alternatives: dict[str, Any] = field(default_factory=dict, repr=False)
     max_uncertainty_px: float | None = None
 
@@ -153,13 +155,14 @@ class Calibration:
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
         cv = self.cross_validation
-        notes = list(f.notes) + list(self.notes) + (list(cv.notes) if cv else [])
+        notes = [describe(n) for n in
+                 [*f.notes, *self.notes, *(cv.notes if cv else [])]]
         chosen = next((c for c in self.candidates if c.chosen), None)
         return {
             "schema": "calharp.calibrate/1", "model_type": self.model.type_name,
             "degree": getattr(self.model, "degree", None),
-            "degree_chosen_by": self.degree_chosen_by,
-            "model_chosen_by": self.model_chosen_by,
+            "degree_chosen_by": describe(self.degree_chosen_by),
+            "model_chosen_by": describe(self.model_chosen_by),
             "predicted_error_px": None if chosen is None else chosen.held_out_mean_line_rms_px,
             "validation_split": None if cv is None else cv.split,
             "candidates": [c.to_dict() for c in self.candidates],
@@ -395,10 +398,9 @@ def calibrate(
         raise ValueError(f"unknown model {model!r}; use auto, poly, radial, division or opencv")
     base = FitOptions.from_kwargs(options, **fit_kwargs)
     do_cv = validate not in (0, "0", None, False) and (len(ok) >= 2 or len(obs) >= 4)
-    model_chosen_by = "given"
-    degree_chosen_by = "given"
+    model_chosen_by = degree_chosen_by = GIVEN
     scores: tuple[Any, ...] = ()
-    notes: tuple[str, ...] = ()
+    notes: tuple[Notice, ...] = ()
     cv = None
     alternatives: dict[str, Any] = {}
     try:
@@ -412,9 +414,10 @@ def calibrate(
                 model_chosen_by = choice.reason
             if model in ("auto", "poly") and degree == "auto" and choice.options.is_poly:
                 polys = [s for s in scores if s.name.startswith("poly") and s.split]
-                degree_chosen_by = (f"held-out {polys[0].split}: " + ", ".join(
-                    f"{s.name.split()[1]}: {s.held_out_mean_line_rms_px:.4f} px"
-                    for s in polys)) if polys else "given"
+                degree_chosen_by = Decision("degree_held_out", figures={
+                    "split": polys[0].split,
+                    "held_out_mean_line_rms_px": {s.name.split()[1]: s.held_out_mean_line_rms_px
+                                                  for s in polys}}) if polys else GIVEN
             if validate != "loo":
                 cv = cross_validate(obs, choice.options, image_size=size, folds=int(validate),
                                     split="photos", full=fit)
@@ -423,7 +426,7 @@ def calibrate(
             fit, model_chosen_by, n_fits = _fit_without_validation(obs, size, base, model,
                                                                    degree, ok)
             if model in ("auto", "poly") and degree == "auto" and fit.model.type_name == "poly":
-                degree_chosen_by = "bic"
+                degree_chosen_by = Decision("bic")
     except InputError:
         raise  # its words name the parameter at fault for the caller to spell
     except ValueError as exc:
@@ -467,7 +470,7 @@ def calibrate(
 
 def _fit_without_validation(obs: list[Any], size: tuple[int, int], base: Any, model: str,
                             degree: int | str, results: Sequence[ImageResult] = ()
-                            ) -> tuple[Any, str, int]:
+                            ) -> tuple[Any, Decision, int]:
     """Without validation: the family asked for; for "auto", the polynomial of BIC degree where
     the lines hold 4 orientations and its predicted uncertainty stays below
     ``max_field_sigma_px``, else the radial model with tangential terms (whose structure the
@@ -480,22 +483,20 @@ def _fit_without_validation(obs: list[Any], size: tuple[int, int], base: Any, mo
     family = "poly" if model == "auto" else model
     opts = replace(base, model=family, degree=degree if family == "poly" else base.degree)
     if model != "auto":
-        return fit_model(obs, opts, image_size=size), "given", 1
+        return fit_model(obs, opts, image_size=size), GIVEN, 1
     # the strings' orientations, counted as every command counts them (calharp.counts)
     n_groups = len(orientations([a for r in results for a in string_angles_of(r)]))
     if n_groups < 4:
         # fewer than 4 orientations cannot constrain a polynomial: not even tried
         ropts = replace(base, model="radial", tangential=True)
-        return fit_model(obs, ropts, image_size=size), (
-            f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a polynomial "
-            f"({n_groups} line orientations, 4 needed; no validation: the model was not chosen "
-            "by prediction)"), 1
+        return fit_model(obs, ropts, image_size=size), Decision(
+            "radial_too_few_orientations", "radial",
+            {"n_orientations": n_groups, "needed": 4}), 1
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fit = fit_model(obs, opts, image_size=size)
     sigma = float(fit.field_sigma_max_px)
-    reason = (f"poly: predicted uncertainty of the correction <= {sigma:.3g} px over the frame "
-              "(no validation: the model was not chosen by prediction)")
+    reason = Decision("poly_by_uncertainty", "poly", {"field_sigma_max_px": sigma})
     n_fits = 1
     if not sigma <= base.max_field_sigma_px:
         ropts = replace(base, model="radial", tangential=True)
@@ -505,11 +506,9 @@ def _fit_without_validation(obs: list[Any], size: tuple[int, int], base: Any, mo
             rfit = None
         n_fits += 1
         if rfit is not None and rfit.field_sigma_max_px < sigma:
-            reason = (f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a "
-                      f"polynomial (its predicted uncertainty reaches {sigma:.3g} px away from "
-                      f"the lines, with {len(fit.orientations_deg)} line orientations); the "
-                      f"radial model's is {rfit.field_sigma_max_px:.3g} px (no validation: "
-                      "the model was not chosen by prediction)")
+            reason = Decision("radial_poly_uncertain", "radial", {
+                "poly_field_sigma_max_px": sigma, "n_orientations": len(fit.orientations_deg),
+                "field_sigma_max_px": float(rfit.field_sigma_max_px)})
             return rfit, reason, n_fits
     for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

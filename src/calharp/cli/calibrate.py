@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..decisions import describe
 from ..io import InputError
 from .options import (
     EXIT_FAILED,
@@ -136,7 +137,7 @@ def candidates_table(scores: Any) -> str:
         out.append(f"{s.name:<14} {s.split or '-':<13} {s.n_folds:>5} "
                    f"{fmt(s.held_out_mean_line_rms_px, 4, 10)}{mark}")
         if s.note and s.split is None:
-            out.append(f"{'':<14} {s.note}")
+            out.append(f"{'':<14} {describe(s.note)}")
     return "\n".join(out)
 
 
@@ -188,7 +189,7 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
             print(f"calharp calibrate: warning: {w}", file=sys.stderr)
     cv = cal.cross_validation
     for n in list(fit.notes) + list(cal.notes) + (list(cv.notes) if cv else []):
-        print(f"note: {n}", file=sys.stderr)
+        print(f"note: {describe(n)}", file=sys.stderr)
     print(coverage_text(fit.coverage), file=sys.stderr)
     if cal.candidates:
         print(candidates_table(cal.candidates))
@@ -208,10 +209,10 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
                                                       f"{how}" if how else "")
           + "; shape: the held-out pooled RMS with the photo's noise taken out, what the model "
             "leaves, and noise: that of one edge, docs/method.md)")
-    degree = (f" degree {cal.model.degree} ({cal.degree_chosen_by})"
+    degree = (f" degree {cal.model.degree} ({describe(cal.degree_chosen_by)})"
               if hasattr(cal.model, "degree") else "")
-    if cal.model_chosen_by != "given":
-        print(f"model: {cal.model_chosen_by}", file=sys.stderr)
+    if cal.model_chosen_by.code != "given":
+        print(f"model: {describe(cal.model_chosen_by)}", file=sys.stderr)
     print(uncertainty_text(cal))
     amb = ambiguity_text(cal)
     if amb:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ..decisions import Decision, Notice, describe
 from ..models.compare import field_difference
 from ._lsq import blas_limits
 from .core import FitResult, fit_model
@@ -99,8 +100,9 @@ class CandidateScore:
     constrained : bool
         The whole set holds the orientations the family needs (4 for poly, 2 for the others).
     chosen : bool
-    note : str or None
-        Why it was not scored, or why its split is weaker than by orientations.
+    note : Notice, str or None
+        Why it was not scored (a `calharp.decisions.Notice`), or why its split is weaker than
+        by orientations.
     field_sigma_max_px : float
         Its fit to all lines: the largest 1-sigma of the field modulo a homography over the
         frame (`predicted_field_sigma`); NaN when it was not fitted to all lines.
@@ -120,7 +122,7 @@ class CandidateScore:
     fold_mean_line_rms_px: tuple[float, ...]
     constrained: bool
     chosen: bool = False
-    note: str | None = None
+    note: Notice | str | None = None
     field_sigma_max_px: float = float("nan")
     within_noise: bool = False
     difference: dict[str, Any] | None = None
@@ -130,7 +132,8 @@ class CandidateScore:
                 "held_out_mean_line_rms_px": self.held_out_mean_line_rms_px,
                 "held_out_rms_px": self.held_out_rms_px,
                 "fold_mean_line_rms_px": list(self.fold_mean_line_rms_px),
-                "constrained": self.constrained, "chosen": self.chosen, "note": self.note,
+                "constrained": self.constrained, "chosen": self.chosen,
+                "note": describe(self.note),
                 "field_sigma_max_px": _finite_or_none(self.field_sigma_max_px),
                 "within_noise": self.within_noise, "field_difference": self.difference}
 
@@ -190,9 +193,10 @@ class ModelChoice:
         Every candidate, in the order given.
     cross_validation : CrossValidation or None
         The chosen candidate's held-out figures per photo (None without validation).
-    reason : str
-        Why it was chosen.
-    notes : tuple of str
+    reason : Decision
+        Why it was chosen (`calharp.decisions`: its code, the candidate, the figures).
+    notes : tuple of Notice
+        What the set could not tell (candidates not scored, none constrained).
     n_fits : int
         Fits run in all: the reference fit, the folds (one polynomial ladder per fold scores
         every degree), the final fit when it is not the reference, the candidates tried when
@@ -209,8 +213,8 @@ class ModelChoice:
     fit: FitResult
     scores: tuple[CandidateScore, ...]
     cross_validation: CrossValidation | None
-    reason: str
-    notes: tuple[str, ...]
+    reason: Decision
+    notes: tuple[Notice, ...]
     n_fits: int
     passed: bool = True
     alternatives: dict[str, FitResult] = field(default_factory=dict)
@@ -300,8 +304,7 @@ def choose_model(
     best, reason, passed, notes = _pick(ranked, len(eligible), sc, fits, candidates,
                                         constrained, max_field_sigma_px)
     if score_all:
-        notes.append(f"no candidate is constrained by the {n_groups} line orientation(s) of "
-                     "this set")
+        notes.append(Notice("unconstrained_set", figures={"n_orientations": n_groups}))
     fit = fits.chosen(best)
     passed = passed and _passes(fit, max_field_sigma_px)
 
@@ -350,12 +353,12 @@ class _Scoring:
 
     plans : candidate index -> (its fold plan, the plan's note)
     scores : candidate index -> its FoldScores
-    skipped : candidate index -> why it was not scored although it could have been
+    skipped : candidate index -> why it was not scored although it could have been (a Notice)
     """
 
     plans: dict[int, tuple[FoldPlan, str | None]] = field(default_factory=dict)
     scores: dict[int, Any] = field(default_factory=dict)
-    skipped: dict[int, str] = field(default_factory=dict)
+    skipped: dict[int, Notice] = field(default_factory=dict)
     n_fits: int = 0
 
     def level(self, k: int) -> str:
@@ -389,9 +392,8 @@ def _score(kl: list[LineObs], pos: np.ndarray, candidates: Sequence[Candidate],
             # ranked below every candidate scored on the stronger split: it cannot be
             # chosen, so it is not fitted
             need = needed_orientations(candidates[k].options)
-            sc.skipped[k] = (f"not scored: with {need} orientations needed in every training "
-                             f"fold it can only be held out by {sc.level(k)}, a weaker "
-                             f"split than by {LEVELS[strongest]}")
+            sc.skipped[k] = Notice("held_out_only_weakly", candidates[k].name, {
+                "needed": need, "split": sc.level(k), "strongest": LEVELS[strongest]})
             del sc.plans[k]
             continue
         key = (sc.level(k), tuple(sc.plans[k][0].fold_of.tolist()))
@@ -465,19 +467,18 @@ def _passes(f: FitResult | None, max_field_sigma_px: float | None) -> bool:
 
 def _pick(ranked: list[int], n_eligible: int, sc: _Scoring, fits: _FullFits,
           candidates: Sequence[Candidate], constrained: Sequence[bool],
-          max_field_sigma_px: float | None) -> tuple[int, str, bool, list[str]]:
+          max_field_sigma_px: float | None) -> tuple[int, Decision, bool, list[Notice]]:
     """The candidate kept: (its index, why, whether it passed the limit, notes)."""
-    notes: list[str] = []
+    notes: list[Notice] = []
     if not ranked:
         best = next((k for k in range(len(candidates)) if constrained[k]), 0)
-        return best, (f"{candidates[best].name}: " + ("no validation" if not sc.scores else
-                                                      "no candidate could be scored")), True, notes
+        code = "no_validation" if not sc.scores else "none_scored"
+        return best, Decision(code, candidates[best].name), True, notes
     best = ranked[0]
     s = sc.scores[best]
     passed = True
-    reason = (f"{candidates[best].name}: predicts held-out lines (by {sc.level(best)}) "
-              f"to {s.mean_line_rms_px:.4f} px mean line RMS, the best of "
-              f"{n_eligible} candidates scored")
+    reason = Decision("best_predictor", candidates[best].name, {
+        "split": sc.level(best), "mean_line_rms_px": s.mean_line_rms_px, "n_scored": n_eligible})
     if not _passes(fits.get(best), max_field_sigma_px):
         # the best predictor that its own lines cannot pin down is not kept: the next one
         # that they can
@@ -489,17 +490,16 @@ def _pick(ranked: list[int], n_eligible: int, sc: _Scoring, fits: _FullFits,
             best = ok
             s = sc.scores[best]
             sig = fits.done[first].field_sigma_max_px if fits.done.get(first) else np.nan
-            reason = (f"{candidates[best].name}: predicts held-out lines (by "
-                      f"{sc.level(best)}) to {s.mean_line_rms_px:.4f} px mean line RMS,"
-                      f" the best of {n_eligible} candidates scored whose 1-sigma "
-                      f"uncertainty modulo a homography is within {max_field_sigma_px:g} px "
-                      f"({candidates[first].name} predicts "
-                      f"{sc.scores[first].mean_line_rms_px:.4f} px, but its uncertainty "
-                      f"reaches {sig:.3g} px)")
+            reason = Decision("best_within_uncertainty", candidates[best].name, {
+                "split": sc.level(best), "mean_line_rms_px": s.mean_line_rms_px,
+                "n_scored": n_eligible, "max_field_sigma_px": max_field_sigma_px,
+                "better": candidates[first].name,
+                "better_mean_line_rms_px": sc.scores[first].mean_line_rms_px,
+                "better_field_sigma_max_px": float(sig)})
     if sc.skipped:
-        notes.append(f"{', '.join(candidates[k].name for k in sc.skipped)}: not scored, the "
-                     f"set cannot tell how they predict held-out {sc.level(best)}; "
-                     "photograph more orientations to let them compete, or ask for one")
+        notes.append(Notice("not_scored_weaker_split",
+                            ", ".join(candidates[k].name for k in sc.skipped),
+                            {"split": sc.level(best)}))
     return best, reason, passed, notes
 
 
@@ -538,9 +538,9 @@ def _score_table(candidates: Sequence[Candidate], best: int, sc: _Scoring,
         extra = {"field_sigma_max_px": sig, "within_noise": k in alike,
                  "difference": differences.get(k)}
         if s is None:
-            note = sc.skipped.get(k) or ((
-                f"not scored: the set has {n_groups} line orientation(s), the family needs "
-                f"{needed_orientations(c.options)}") if not constrained[k] else None)
+            note = sc.skipped.get(k) or (Notice("too_few_orientations", c.name, {
+                "n_orientations": n_groups, "needed": needed_orientations(c.options)})
+                if not constrained[k] else None)
             out.append(CandidateScore(c.name, None, 0, float("nan"), float("nan"), (),
                                       constrained[k], k == best, note, **extra))
             continue

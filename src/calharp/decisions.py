@@ -1,0 +1,110 @@
+"""The library's decisions and notices as data: what was decided (a code), about what (the
+subject), on which figures; and their words.
+
+`calharp.fit.choose_model` and `calharp.calibrate` say why they kept a model with a
+:class:`Decision` and what the set could not tell with a :class:`Notice`; tests and programs
+read their ``code`` and ``figures``. The prose is written here once, one template per code
+(:func:`describe`), for the command line, the report and the JSON's text fields, which keep
+the words they always had.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["GIVEN", "Decision", "Notice", "describe"]
+
+
+@dataclass(frozen=True)
+class Notice:
+    """Something the library noticed and tells: a code, its subject, its figures.
+
+    Attributes
+    ----------
+    code : str
+        What kind of notice (one of `describe`'s templates).
+    subject : str
+        What it is about (a candidate's name, several names joined by ", ", or "").
+    figures : mapping of str to object
+        The numbers and words it rests on, with their units in their names.
+    """
+
+    code: str
+    subject: str = ""
+    figures: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.code not in _WORDS:
+            raise ValueError(f"unknown {type(self).__name__} code {self.code!r}")
+
+    def __str__(self) -> str:
+        return describe(self)
+
+
+@dataclass(frozen=True)
+class Decision(Notice):
+    """A choice the library made (which model, which degree) and what it rests on."""
+
+
+def _degrees(f: Mapping[str, Any]) -> str:
+    return ", ".join(f"{d}: {v:.4f} px" for d, v in f["held_out_mean_line_rms_px"].items())
+
+
+_NO_VALIDATION = "(no validation: the model was not chosen by prediction)"
+
+_WORDS: dict[str, Callable[[str, Mapping[str, Any]], str]] = {
+    # the model (Calibration.model_chosen_by, ModelChoice.reason)
+    "given": lambda s, f: "given",
+    "best_predictor": lambda s, f: (
+        f"{s}: predicts held-out lines (by {f['split']}) to {f['mean_line_rms_px']:.4f} px "
+        f"mean line RMS, the best of {f['n_scored']} candidates scored"),
+    "best_within_uncertainty": lambda s, f: (
+        f"{s}: predicts held-out lines (by {f['split']}) to {f['mean_line_rms_px']:.4f} px "
+        f"mean line RMS, the best of {f['n_scored']} candidates scored whose 1-sigma "
+        f"uncertainty modulo a homography is within {f['max_field_sigma_px']:g} px "
+        f"({f['better']} predicts {f['better_mean_line_rms_px']:.4f} px, but its uncertainty "
+        f"reaches {f['better_field_sigma_max_px']:.3g} px)"),
+    "no_validation": lambda s, f: f"{s}: no validation",
+    "none_scored": lambda s, f: f"{s}: no candidate could be scored",
+    "poly_by_uncertainty": lambda s, f: (
+        f"poly: predicted uncertainty of the correction <= {f['field_sigma_max_px']:.3g} px over "
+        f"the frame {_NO_VALIDATION}"),
+    "radial_too_few_orientations": lambda s, f: (
+        f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a polynomial "
+        f"({f['n_orientations']} line orientations, {f['needed']} needed; no validation: the "
+        "model was not chosen by prediction)"),
+    "radial_poly_uncertain": lambda s, f: (
+        f"radial (k1..k3, p1, p2, free centre): the lines cannot constrain a polynomial (its "
+        f"predicted uncertainty reaches {f['poly_field_sigma_max_px']:.3g} px away from the "
+        f"lines, with {f['n_orientations']} line orientations); the radial model's is "
+        f"{f['field_sigma_max_px']:.3g} px {_NO_VALIDATION}"),
+    # the degree (Calibration.degree_chosen_by)
+    "bic": lambda s, f: "bic",
+    "degree_held_out": lambda s, f: f"held-out {f['split']}: {_degrees(f)}",
+    # what the set could not tell (ModelChoice.notes, CandidateScore.note)
+    "not_scored_weaker_split": lambda s, f: (
+        f"{s}: not scored, the set cannot tell how they predict held-out {f['split']}; "
+        "photograph more orientations to let them compete, or ask for one"),
+    "held_out_only_weakly": lambda s, f: (
+        f"not scored: with {f['needed']} orientations needed in every training fold it can "
+        f"only be held out by {f['split']}, a weaker split than by {f['strongest']}"),
+    "too_few_orientations": lambda s, f: (
+        f"not scored: the set has {f['n_orientations']} line orientation(s), the family needs "
+        f"{f['needed']}"),
+    "unconstrained_set": lambda s, f: (
+        f"no candidate is constrained by the {f['n_orientations']} line orientation(s) of this "
+        "set"),
+}
+
+
+def describe(notice: Notice | str | None) -> str | None:
+    """The words of a :class:`Notice` or :class:`Decision` (a string is its own words)."""
+    if notice is None or isinstance(notice, str):
+        return notice
+    return _WORDS[notice.code](notice.subject, notice.figures)
+
+
+#: The decision of a caller who gave the model (or the degree) itself.
+GIVEN = Decision("given")
