@@ -4,6 +4,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from calharp.cli import main
 from calharp.models.formats import load_calibration
@@ -43,6 +44,7 @@ def _render(rays, rvec, tvec):
     return np.clip(acc / len(rays), 0, 255).astype(np.uint8)
 
 
+@pytest.mark.slow
 def test_chessboard_recovers_the_camera(tmp_path, capsys):
     views = [((0.3, -0.2, 0.05), (-4.0, -2.5, 14.0)), ((-0.25, 0.3, -0.1), (-4.5, -3.0, 15.0)),
              ((0.1, 0.45, 0.2), (-5.0, -2.0, 16.0)), ((-0.4, -0.1, 0.0), (-3.5, -3.5, 13.0)),

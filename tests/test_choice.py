@@ -53,6 +53,7 @@ def test_synth_lens_is_the_opencv_model():
     assert np.hypot(lens.cx - (W - 1) / 2, lens.cy - (H - 1) / 2) == pytest.approx(9.0)
 
 
+@pytest.mark.slow
 def test_leave_one_photo_out_every_fold(six_photos, capsys):
     """The fit never sees 45 (or 135) degrees in their folds: the choice still predicts them."""
     rows = []
@@ -184,6 +185,7 @@ def test_exact_family_fit(kind, true, kw, names):
         assert np.hypot(*np.subtract(res.model.centre, true.centre)) < 0.5
 
 
+@pytest.mark.slow
 def test_exact_poly_is_chosen_by_prediction_on_five_orientations():
     true = _poly_truth()
     lines = synthetic_lines(true, (0, 36, 72, 108, 144), spacing=160.0, step=20.0,
@@ -209,6 +211,7 @@ def test_lineobs_in_choice_keeps_labels():
     assert len(ch.cross_validation.rows) == 3
 
 
+@pytest.mark.slow
 def test_calibrate_command_reports_every_candidate(tmp_path, capsys):
     import json
 

@@ -37,6 +37,7 @@ def calibrated(harp_set):
     return model, report
 
 
+@pytest.mark.slow
 def test_calibrate_then_held_out_orientation(harp_set, calibrated, capsys):
     _d, lens, paths = harp_set
     model_path, report = calibrated
@@ -65,6 +66,7 @@ def test_calibrate_then_held_out_orientation(harp_set, calibrated, capsys):
     assert diff.max_px <= 0.05
 
 
+@pytest.mark.slow
 def test_validate_command(harp_set, calibrated, capsys, tmp_path):
     _d, _lens, paths = harp_set
     model_path, _report = calibrated
@@ -74,6 +76,7 @@ def test_validate_command(harp_set, calibrated, capsys, tmp_path):
     assert row["before"]["mean_line_rms_px"] > 0.5 and row["after"]["mean_line_rms_px"] < 0.01
 
 
+@pytest.mark.slow
 def test_undistort_command_keeps_inputs_and_depth(harp_set, calibrated, tmp_path, capsys):
     _d, _lens, paths = harp_set
     model_path, _ = calibrated
@@ -108,6 +111,7 @@ def test_calibrate_usage_errors(harp_set, tmp_path):
                  "--degree", "4"]) == 2
 
 
+@pytest.mark.slow
 def test_calibrate_api_with_leave_one_out(harp_set):
     from calharp import calibrate
 
@@ -126,6 +130,7 @@ def test_calibrate_api_with_leave_one_out(harp_set):
     assert d["schema"] == "calharp.calibrate/1" and len(d["photos"]) == 4
 
 
+@pytest.mark.slow
 def test_three_orientations_fall_back_to_radial(harp_set, capsys):
     """A polynomial fitted to 3 orientations goes wild on the 4th; the default model does not."""
     from calharp import calibrate
@@ -143,6 +148,7 @@ def test_three_orientations_fall_back_to_radial(harp_set, capsys):
     assert wild > 10 * held
 
 
+@pytest.mark.slow
 def test_undistort_keeps_exif_and_16_bit_colour(harp_set, calibrated, tmp_path):
     from PIL import Image
 

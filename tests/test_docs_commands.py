@@ -13,6 +13,8 @@ import pytest
 
 from calharp.cli import main
 
+pytestmark = pytest.mark.slow  # the whole module (see CONTRIBUTING.md)
+
 ROOT = Path(__file__).resolve().parents[1]
 BUNDLED = ROOT / "src" / "calharp" / "data"
 # docs/cli.md is the generated reference: usage synopses, not commands

@@ -110,8 +110,9 @@ def _read_back(to, out):
     return p, q, (k, d)
 
 
-@pytest.mark.parametrize("to,ext", [("opencv", ".yml"), ("colmap", ".txt"),
-                                    ("mrcal", ".cameramodel"), ("ros", ".yaml")])
+@pytest.mark.parametrize("to,ext", [("opencv", ".yml")] + [
+    pytest.param(to, ext, marks=pytest.mark.slow)
+    for to, ext in (("colmap", ".txt"), ("mrcal", ".cameramodel"), ("ros", ".yaml"))])
 def test_export_agrees_with_the_model_and_straightens_a_held_out_photo(setup, to, ext, capsys):
     d, model, model_path, _paths, results = setup
     out = d / f"exported_{to}{ext}"
@@ -132,6 +133,7 @@ def test_export_agrees_with_the_model_and_straightens_a_held_out_photo(setup, to
     assert held.mean_line_rms_px <= 0.01
 
 
+@pytest.mark.slow
 def test_export_keeps_the_fewest_terms_that_fit_as_well(setup, tmp_path, capsys):
     """Without --terms every set of the target is fitted and the smallest within 10% (or
     0.005 px) of the best is written; --terms still forces one."""
@@ -156,6 +158,7 @@ def test_export_keeps_the_fewest_terms_that_fit_as_well(setup, tmp_path, capsys)
     assert np.asarray(load_calibration(forced).dist).size == 12
 
 
+@pytest.mark.slow
 def test_colmap_has_no_half_pixel_shift(setup, capsys):
     d, _model, model_path, _paths, _results = setup
     _export(model_path, "opencv", d / "a.yml", capsys)
@@ -189,6 +192,7 @@ def test_export_with_a_camera_matrix_keeps_it(setup, tmp_path, capsys):
     assert remeasure(results[110], cam).summary.mean_line_rms_px <= 0.01
 
 
+@pytest.mark.slow
 def test_compare_reports_what_measure_reports(setup, tmp_path, capsys):
     d, _model, model_path, paths, _results = setup
     other = d / "cmp_other.yml"
@@ -229,6 +233,7 @@ def test_export_refuses_what_the_format_cannot_hold(setup, tmp_path, capsys):
 # ----------------------------------------------------------------------------------------------
 # real photos: the PJLab harp photo and the same camera's chessboards (skipped when absent)
 # ----------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_chessboard_baseline_on_the_pjlab_camera(shared_photo, tmp_path, capsys):
     root = shared_photo("harp_pjlab_sensorscalibration")
     yml = tmp_path / "pjlab.yml"

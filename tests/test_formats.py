@@ -596,6 +596,7 @@ def test_cli_judges_a_calibration_and_checks_size(harp_and_truth, tmp_path, caps
     assert "is for 1600x1200 images" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_real_harp_with_chessboard_calibration(harp_photo, tmp_path):
     # OpenCV calibration of the same camera from its 22 chessboards, as published in the data's
     # SOURCE.md; the source's own crude check went from 2.67 to 0.36 px RMS

@@ -55,6 +55,7 @@ def score(harp, result, *, off_px: float = 3.0):
     return len(need), whole, off, float(np.mean(errs)) if errs else None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case,angle", [("hard", 38), ("hard", 97), ("snr7", 3),
                                         ("thin", 141)])
 def test_hard_photos_strings_whole(case, angle):

@@ -27,6 +27,7 @@ def straight_harps():
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("angle", [0, 10, 30, 45, 80])
 def test_straight_strings_snr100(straight_harps, angle):
     harp = straight_harps[angle]
@@ -43,6 +44,7 @@ def test_straight_strings_snr100(straight_harps, angle):
     assert raw > 3 * rms  # smoothing does reduce the detection noise
 
 
+@pytest.mark.slow
 def test_more_smoothing_less_noise(straight_harps):
     harp = straight_harps[30]
     figs = [measure_image(harp.image, MeasureParams(t=t)).summary.mean_line_rms_px
@@ -105,6 +107,7 @@ def test_string_pairs_have_opposite_polarity(angle):
     assert xs == sorted(xs)
 
 
+@pytest.mark.slow
 def test_frame_ring_and_vignetting_rejected():
     harp = render_harp(1600, 1200, n_strings=10, angle_deg=5, corner_shift_px=-40, frame=True,
                        ring_radius_frac=0.95, vignetting=0.5, noise=1.0, seed=3)

@@ -89,6 +89,7 @@ def test_degenerate_opencv_is_refused_not_scored_perfect(harp, tmp_path, capsys)
     assert not (tmp_path / "r.json").exists()  # no figure at all rather than a perfect one
 
 
+@pytest.mark.slow
 def test_all_zero_and_shrunk_poly_models_are_refused(harp, tmp_path, capsys):
     """An all-zero poly scored 0.0000 px and one scaled by 1e-3 0.0010 px."""
     for name, model in (("zero", _poly(0.0)), ("shrunk", _poly(1e-3))):
@@ -268,6 +269,7 @@ json_values = st.recursive(
     max_leaves=12)
 
 
+@pytest.mark.slow
 @settings(max_examples=80, deadline=None, suppress_health_check=FIXTURE)
 @given(key=st.sampled_from(["image_size", "centre", "scale", "parameters", "type", "schema"]),
        value=json_values)

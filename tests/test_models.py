@@ -47,7 +47,8 @@ def make_models() -> dict[str, DistortionModel]:
 MODELS = make_models()
 
 
-@pytest.mark.parametrize("name", sorted(MODELS))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "poly" else n
+                                  for n in sorted(MODELS)])
 def test_round_trip_over_frame(name):
     model = MODELS[name]
     g = frame_grid(SIZE, 20.0)  # dense, edges and corners included
@@ -115,7 +116,8 @@ def test_poly_identity_and_centre_fixed():
     assert np.allclose(m.distort(p), p)
 
 
-@pytest.mark.parametrize("name", sorted(MODELS))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "poly" else n
+                                  for n in sorted(MODELS)])
 def test_json_round_trip(tmp_path, name):
     model = MODELS[name]
     model.meta["fit"] = {"rms_after_px": 0.01}

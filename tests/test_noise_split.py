@@ -187,6 +187,7 @@ LENSES = {"straight": None, "bent": -0.4}
 
 @pytest.mark.parametrize("cond", list(CONDITIONS))
 @pytest.mark.parametrize("lens", list(LENSES))
+@pytest.mark.slow
 def test_shape_against_truth(lens, cond):
     """Three photos (strings at 10, 45 and 97 degrees) per lens and condition:
 

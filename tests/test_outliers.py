@@ -80,6 +80,7 @@ def test_bent_string_flagged_and_the_rest_is_the_photo_without_it(planted, with_
     assert d["summary"]["rms_px"] == pytest.approx(s.rms_px)  # the headline: all lines
 
 
+@pytest.mark.slow
 def test_flagged_in_every_command(planted, tmp_path, capsys):
     harp, bent, _erased = planted
     h90 = render_harp(1200, 900, n_strings=8, angle_deg=90, lens=harp.lens, noise=1.0, seed=9)

@@ -47,6 +47,7 @@ def test_jobs_2_gives_the_jobs_1_json(small_photos, tmp_path):
     assert [im["error"] is None for im in outs[0]["images"]] == [True, True, True, False]
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_results(small_photos):
     distributed = pytest.importorskip("distributed")
     from calharp import measure

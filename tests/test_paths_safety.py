@@ -433,6 +433,7 @@ def many(tmp_path_factory, harp) -> list[str]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.slow
 def test_10_workers_end_when_the_parent_is_killed(many, tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "calharp", "measure", *many, "--jobs", "2",
                           "-q", "--json", str(tmp_path / "r.json")],
@@ -459,6 +460,7 @@ def test_10_workers_end_when_the_parent_is_killed(many, tmp_path):
     assert not left, f"{len(left)} processes outlived their parent"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jobs", ["1", "2"])
 def test_11_sigterm_ends_the_run_in_one_line(many, tmp_path, jobs):
     for delay in ((0.4, 0.7, 0.85, 1.0, 2.0) if jobs == "1" else (0.4, 1.0, 2.0)):

@@ -127,6 +127,7 @@ def test_plot_residuals_zero_lines(tmp_path):
     assert read_png(paths[0]).shape[0] > 100
 
 
+@pytest.mark.slow
 def test_plot_residuals_pages(tmp_path):
     lines = [make_line(k, (20 + 6 * k, 10), (25 + 6 * k, 470), string=k // 2, n=120, bow=k % 3)
              for k in range(100)]

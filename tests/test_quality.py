@@ -88,6 +88,7 @@ def _bent(amp: float, n: int = 10, width: float = 6.0, w: int = 1600, h: int = 1
 
 
 @pytest.mark.parametrize("angle", [0.0, 90.0, 135.0])
+@pytest.mark.slow
 def test_clean_distorted_harp_has_no_width_warning(angle):
     # a 40 px barrel changes the strings' width along them (the lens's magnification):
     # that is no fault of the string (figures measured: <= 0.05 px)

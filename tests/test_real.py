@@ -61,6 +61,7 @@ def test_harp_is_strongly_barrel(harp_result):
         assert abs(mid - cx) > abs(ends - cx)
 
 
+@pytest.mark.slow
 def test_line_grid_both_directions_joined_across_crossings(shared_photo):
     res = measure_image(shared_photo("discorpy/line_pattern_01.jpg"))
     ang = np.array([ln.angle_deg for ln in res.lines])
@@ -80,6 +81,7 @@ def test_line_grid_both_directions_joined_across_crossings(shared_photo):
     ("discorpy/line_pattern_01.jpg", 0.3, 0.012, 0.02),
     ("discorpy/GoPro8_line_pattern_2000x1500_fig1.jpg", 5.0, 0.04, 0.08),
 ])
+@pytest.mark.slow
 def test_line_grid_calibration(shared_photo, name, before_min, after_max, held_max):
     """One photo, lines of two directions: fit, and predict held-out lines (split alternately)."""
     import warnings
@@ -107,6 +109,7 @@ def test_line_grid_calibration(shared_photo, name, before_min, after_max, held_m
     assert auto.photos[0].in_sample.mean_line_rms_px < 0.6 * ph.before.mean_line_rms_px
 
 
+@pytest.mark.slow
 def test_gopro_radial_centre_near_published(shared_photo):
     from calharp import calibrate
 

@@ -117,6 +117,7 @@ def run_report(args) -> str:
     return out.read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 def test_page_self_contained_well_formed_every_photo_and_string(harp_set, tmp_path):
     d, paths = harp_set
     js = tmp_path / "m.json"
@@ -149,6 +150,7 @@ def test_page_self_contained_well_formed_every_photo_and_string(harp_set, tmp_pa
     assert "4 orientations" in text
 
 
+@pytest.mark.slow
 def test_same_page_from_json_as_measuring_again(harp_set, tmp_path):
     _, paths = harp_set
     js = tmp_path / "m.json"
@@ -159,6 +161,7 @@ def test_same_page_from_json_as_measuring_again(harp_set, tmp_path):
     assert a != strip_stamp(a)
 
 
+@pytest.mark.slow
 def test_same_page_with_a_model(harp_set, model_file, tmp_path):
     _, paths = harp_set
     model, cal = model_file
@@ -319,6 +322,7 @@ def test_quality_diagnostics_rendered_generically(harp_set, tmp_path):
     assert "carry no photo-quality figures" in build_report(plain, base_dir=tmp_path)
 
 
+@pytest.mark.slow
 def test_real_harp_photo(harp_photo, tmp_path):
     text = run_report([str(harp_photo), "-o", str(tmp_path / "r.html")])
     check_page(text)
@@ -329,6 +333,7 @@ def test_real_harp_photo(harp_photo, tmp_path):
     assert len(text.encode()) < 600_000
 
 
+@pytest.mark.slow
 def test_real_line_grid(shared_photo, tmp_path):
     p = shared_photo("discorpy/line_pattern_01.jpg")
     js = tmp_path / "m.json"
@@ -359,6 +364,7 @@ def test_cli_reference_is_generated_from_the_parsers():
     assert committed == text, "docs/cli.md is stale: python -m calharp.cli.docgen > docs/cli.md"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium not installed")
 def test_chromium_renders_the_lines(harp_set, tmp_path):
     """Headless Chromium draws the page: the photo region holds the coloured lines."""
@@ -378,6 +384,7 @@ def test_chromium_renders_the_lines(harp_set, tmp_path):
     assert (sat > 60).sum() > 2000  # the coloured lines and the cards' colours
 
 
+@pytest.mark.slow
 def test_api_with_a_calibration_object(harp_set):
     """From Python: the Calibration's own uncertainty map and per-photo held-out figures."""
     import calharp

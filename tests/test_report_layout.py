@@ -23,6 +23,8 @@ import pytest
 
 from calharp.cli import main
 
+pytestmark = pytest.mark.slow  # the whole module (see CONTRIBUTING.md)
+
 MAX_ITEMS = 3
 MAX_SECTION_PX = 3500
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",

@@ -46,6 +46,7 @@ def _named(steps):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pairs", ["auto", "keep"])
 def test_steps_refused_and_named(stepped, pairs):
     res = measure_image(stepped.image, MeasureParams(lines=LineParams(pairs=pairs)))

@@ -29,6 +29,7 @@ def _truth_rms(points, edges):
     return k, d[k], tls_fit(edge_truth_distance(points, edges[k])[1]).rms_px
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("width,blur,noise", CASES)
 def test_every_thin_string_found_and_paired(width, blur, noise):
     harp = _thin(width, blur, noise)

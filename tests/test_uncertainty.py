@@ -66,6 +66,7 @@ def test_tangential_prism_and_centre_terms_no_longer_inflate_the_uncertainty():
     assert 1.0 < band.max() / mod.max() < 3.0
 
 
+@pytest.mark.slow
 def test_reported_sigma_covers_the_true_field_error_of_the_chosen_prism_family(capsys):
     """20 seeds: the true field error modulo a homography is within the reported 1-sigma in
     at least 68% of them, and the 1-sigma is within 3x of it."""
@@ -88,6 +89,7 @@ def test_reported_sigma_covers_the_true_field_error_of_the_chosen_prism_family(c
     assert 1 / 3 <= np.median(ratios) <= 3.0
 
 
+@pytest.mark.slow
 def test_the_choice_keeps_the_best_candidate_within_the_limit():
     lines = _prism_lines(1)
     with warnings.catch_warnings():
@@ -136,6 +138,7 @@ def test_the_ambiguity_figure_against_the_true_field():
         assert s.difference["rms_px"] < d
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["line grid", "bundled harp"])
 def test_real_photos_calibrate_by_default(which, shared_photo, harp_photo, tmp_path, capsys):
     """Both were refused (326 px and 5.35 px of raw uncertainty): a model is written, with its
@@ -164,6 +167,7 @@ def test_real_photos_calibrate_by_default(which, shared_photo, harp_photo, tmp_p
     assert "refused" not in out + err and "(1 of 1 photos validated" in out
 
 
+@pytest.mark.slow
 def test_schemas_md_names_every_key_calibrate_writes(harp_photo, tmp_path, capsys):
     """docs/schemas.md named `held_out_rms_px` where the file has `held_out: {rms_px, ...}`."""
     import re
@@ -204,6 +208,7 @@ def test_calibrate_help_names_the_candidates_scored():
     assert "rational" not in text  # the rational terms are not a candidate of --model auto
 
 
+@pytest.mark.slow
 def test_report_shows_the_ambiguity_and_the_uncertainty_modulo_a_homography(harp_photo,
                                                                            tmp_path, capsys):
     model, page = tmp_path / "m.json", tmp_path / "r.html"
@@ -219,6 +224,7 @@ def test_report_shows_the_ambiguity_and_the_uncertainty_modulo_a_homography(harp
         assert a["name"] in html and f"{a['max_px']:.4f}"[:5] in html
 
 
+@pytest.mark.slow
 def test_refused_only_when_no_candidate_passes_naming_the_closest(harp_photo, tmp_path,
                                                                  capsys):
     model = tmp_path / "m.json"
