@@ -276,6 +276,7 @@ def test_disk_full_is_one_line(photos, tmp_path, monkeypatch, capsys):
     assert [p.name for p in tmp_path.iterdir()] == ["r.json.journal.jsonl"]
 
 
+@pytest.mark.slow
 def test_closed_stdout_ends_quietly(photos):
     """`calharp measure ... | head` gave an internal BrokenPipeError."""
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}

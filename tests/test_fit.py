@@ -329,6 +329,7 @@ def test_fitted_model_file_round_trip(poly_fit, tmp_path):
     assert np.abs(back.distort(back.undistort(g)) - g).max() < 1e-4
 
 
+@pytest.mark.slow
 def test_auto_degree_picks_by_bic():
     lines = _lines(RADIAL, step=60.0, seed=10)
     auto = fit_model(lines, degree="auto", image_size=SIZE)

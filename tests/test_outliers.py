@@ -167,6 +167,7 @@ def test_calibrate_rule_is_the_flag_rule():
     assert not outlier_mask(np.array([0.01, 5.0])).any()
 
 
+@pytest.mark.slow
 def test_distorted_photo_without_model_flags_nothing():
     # the outer strings of a strong barrel bend most, smoothly: not outliers
     for n in (3, 12):

@@ -76,6 +76,7 @@ def _mutate(data, path: list, value):
 paths = st.lists(st.integers(0, 50), min_size=0, max_size=5)
 
 
+@pytest.mark.slow
 @FAST
 @given(where=paths, value=json_values)
 def test_report_on_any_results_file(world, tmp_path_factory, capsys, where, value):
@@ -105,6 +106,7 @@ def test_report_on_any_calibration_report(world, tmp_path_factory, capsys, where
     _check(rc, capsys.readouterr().err, before, _state(d), [out])
 
 
+@pytest.mark.slow
 @FAST
 @given(line=st.integers(0, 5), where=paths, value=json_values,
        raw=st.sampled_from([None, "", "{", "[]", "null", "\x00\xff", '{"schema": 1}']))

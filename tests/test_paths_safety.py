@@ -276,6 +276,7 @@ def _zero_poly(path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_6_calibrate_never_writes_a_degenerate_model(tmp_path, capsys):
     photos = []
     for a in (0, 45, 90, 135):  # one string per photo: a division model "fits" exactly
@@ -383,6 +384,7 @@ class _KillsItsWorker(ImageData):
         return (os._exit, (3,))
 
 
+@pytest.mark.slow
 def test_9_one_killed_worker_fails_only_its_photo(harp):
     from calharp.batch import measure
     from calharp.parallel import executor

@@ -100,6 +100,7 @@ def test_clean_distorted_harp_has_no_width_warning(angle):
     assert not any("width" in w or "parallel" in w for w in q.warnings), q.warnings
 
 
+@pytest.mark.slow
 def test_strings_whose_edges_are_not_parallel_are_flagged():
     # S-bent by 1 px: still paired, flagged (about 0.67 px)
     q = measure_image(_bent(1.0)).quality

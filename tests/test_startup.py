@@ -26,6 +26,7 @@ print(" ".join(heavy))
 """
 
 
+@pytest.mark.slow
 def test_a_measurement_imports_no_scipy_nor_matplotlib(harp_photo):
     out = subprocess.run([sys.executable, "-c", _CHILD, str(harp_photo)], capture_output=True,
                          text=True, check=True).stdout.strip()
