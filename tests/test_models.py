@@ -93,6 +93,37 @@ def test_opencv_agrees_with_cv2():
     assert np.abs(und - model.undistort(q)).max() < 1e-6
 
 
+def test_opencv_undistort_of_many_points_from_the_grid_start():
+    """Many points start Newton from a coarse grid's interpolated solution: the same
+    corrected points (to the 1e-9 px tolerance) as each solved from its photo point, with as
+    many converged, in a few iterations (a strong lens whose centre lies far outside the
+    frame, like the discorpy line grid's fit, takes some 30 from the photo point)."""
+    from calharp.models import opencv
+
+    m = OpenCVModel((2560, 2160), {"k1": -0.0303, "k2": 0.00116, "k3": -4.5e-6, "p1": 2e-3,
+                                   "s1": 1e-3}, centre=(11925.4, 612.7))
+    rng = np.random.default_rng(3)
+    p = rng.uniform([0, 0], [2559, 2159], (20000, 2))
+    assert len(p) >= opencv.GRID_START_MIN
+    x, y = m._solve(p, p)  # every point from itself
+    alone = m._to_px(x, y)
+    calls = []
+    forward = m._forward_n
+
+    def counted(xa, ya):
+        calls.append(xa.size)
+        return forward(xa, ya)
+
+    m._forward_n = counted  # type: ignore[method-assign]
+    batch = m.undistort(p)
+    ok = np.all(np.isfinite(alone), axis=1)
+    assert ok.all() and np.all(np.isfinite(batch))
+    assert np.abs(batch - alone).max() < 1e-8
+    assert np.abs(m.distort(batch) - p).max() < 1e-8
+    # the full set of points is iterated a few times only (the rest is the small grid)
+    assert sum(1 for n in calls if n > opencv.GRID_START_NODES * 2) <= 5
+
+
 def test_poly_gauge_and_params():
     model = MODELS["poly"]
     assert model.n_params == 2 * (n_terms(11) - 3) - 2 == 148

@@ -53,7 +53,8 @@ def apply_homography(h: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Homography H minimising ``sum |dst - H(src)|^2``: normalised DLT, then LM refinement.
+    """Homography H minimising ``sum |dst - H(src)|^2``: normalised DLT, then LM refinement
+    (`_refine_homography`, on the analytic Jacobian: no scipy import on calibrate's path).
 
     Parameters
     ----------
@@ -63,8 +64,6 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     -------
     ndarray of shape (3, 3), with H[2, 2] = 1
     """
-    from scipy.optimize import least_squares  # 0.2 s to import: not on measure's path
-
     def norm_t(p):
         c = p.mean(axis=0)
         s = np.sqrt(2) / np.mean(np.hypot(*(p - c).T))
@@ -83,14 +82,63 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     hn = vt[-1].reshape(3, 3)
     hn /= hn[2, 2]
 
-    def res(x):
-        hh = np.append(x, 1.0).reshape(3, 3)
-        return (apply_homography(hh, a) - b).ravel()
-
-    sol = least_squares(res, hn.ravel()[:8], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    hn = np.append(sol.x, 1.0).reshape(3, 3)
+    hn = np.append(_refine_homography(hn.ravel()[:8], a, b), 1.0).reshape(3, 3)
     h = np.linalg.inv(td) @ hn @ ts
     return h / h[2, 2]
+
+
+def _homography_residuals(x: np.ndarray, a: np.ndarray, b: np.ndarray, want_jac: bool = True):
+    """Residuals ``H(a) - b`` (2N,) of the homography ``x`` (8 entries, H[2, 2] = 1) and their
+    Jacobian (2N, 8)."""
+    w = x[6] * a[:, 0] + x[7] * a[:, 1] + 1.0
+    u = (x[0] * a[:, 0] + x[1] * a[:, 1] + x[2]) / w
+    v = (x[3] * a[:, 0] + x[4] * a[:, 1] + x[5]) / w
+    r = np.column_stack([u - b[:, 0], v - b[:, 1]]).ravel()
+    if not want_jac:
+        return r, None
+    jac = np.zeros((a.shape[0], 2, 8))
+    ax, ay = a[:, 0] / w, a[:, 1] / w
+    jac[:, 0, 0], jac[:, 0, 1], jac[:, 0, 2] = ax, ay, 1.0 / w
+    jac[:, 1, 3], jac[:, 1, 4], jac[:, 1, 5] = ax, ay, 1.0 / w
+    jac[:, 0, 6], jac[:, 0, 7] = -u * ax, -u * ay
+    jac[:, 1, 6], jac[:, 1, 7] = -v * ax, -v * ay
+    return r, jac.reshape(-1, 8)
+
+
+def _refine_homography(x0: np.ndarray, a: np.ndarray, b: np.ndarray, *,
+                       max_iter: int = 100) -> np.ndarray:
+    """Levenberg-Marquardt on the geometric error ``sum |H(a) - b|^2`` from ``x0`` (normalised
+    coordinates, so the 8 columns are comparable), until a step no longer lowers the cost by
+    more than a part in 1e15."""
+    x = np.asarray(x0, dtype=np.float64).copy()
+    r, jac = _homography_residuals(x, a, b)
+    cost = float(r @ r)
+    lam = 1e-3
+    for _ in range(max_iter):
+        jtj = jac.T @ jac
+        grad = jac.T @ r
+        diag = np.maximum(np.diag(jtj), 1e-300)
+        while True:
+            try:
+                step = -np.linalg.solve(jtj + lam * np.diag(diag), grad)
+            except np.linalg.LinAlgError:
+                step = np.full(8, np.nan)
+            new_r, _ = _homography_residuals(x + step, a, b, want_jac=False)
+            new_cost = float(new_r @ new_r)
+            if np.isfinite(new_cost) and new_cost <= cost:
+                break
+            lam *= 10.0
+            if lam > 1e16:
+                return x
+        x = x + step
+        gain = cost - new_cost
+        r, jac = _homography_residuals(x, a, b)
+        cost = float(r @ r)
+        lam = max(lam / 10.0, 1e-15)
+        if gain <= 1e-15 * max(cost, 1e-300) or not np.any(np.abs(step) > 1e-15 * (
+                np.abs(x) + 1e-15)):
+            break
+    return x
 
 
 def field_difference(

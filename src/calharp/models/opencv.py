@@ -30,6 +30,11 @@ __all__ = ["OpenCVModel", "OPENCV_COEFFS"]
 OPENCV_COEFFS = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4")
 """The order of OpenCV's ``distCoeffs`` vector (14-coefficient form without tau_x, tau_y)."""
 
+GRID_START_MIN = 4096
+"""From this many points on, `OpenCVModel.undistort` starts Newton from a coarse grid's solution."""
+GRID_START_NODES = 1024
+"""Nodes of that grid (over the points' bounding box)."""
+
 
 class OpenCVModel(DistortionModel):
     """OpenCV rational model with fx = fy = f, a free centre and 12 coefficients.
@@ -220,9 +225,66 @@ class OpenCVModel(DistortionModel):
         return self._forward(as_points(xy))[0]
 
     def undistort(self, xy: Any, *, start: Any = None, max_iter: int = 50) -> np.ndarray:
+        """Photo pixels (N, 2) to corrected pixels, by Newton's method from `start`.
+
+        Without `start`, many points (at least `GRID_START_MIN`) start from the solution on a
+        coarse grid over their bounding box, interpolated (bilinear): Newton then converges in
+        two or three steps instead of the tens a strong lens takes from the photo point (steps
+        are clipped to 0.1 f). Points that do not converge from there are solved again from
+        the photo point, so as many converge as from it; the solution is the same to the
+        tolerance (1e-9 px).
+        """
         p = as_points(xy)
-        x, y = self._solve(p, p if start is None else as_points(start), max_iter=max_iter)
+        if start is not None:
+            x, y = self._solve(p, as_points(start), max_iter=max_iter)
+            return self._to_px(x, y)
+        if p.shape[0] < GRID_START_MIN:
+            x, y = self._solve(p, p, max_iter=max_iter)
+            return self._to_px(x, y)
+        x, y = self._solve(p, self._grid_start(p, max_iter), max_iter=max_iter)
+        bad = ~np.isfinite(x)
+        if bad.any():
+            x[bad], y[bad] = self._solve(p[bad], p[bad], max_iter=max_iter)
         return self._to_px(x, y)
+
+    def _grid_start(self, p: np.ndarray, max_iter: int) -> np.ndarray:
+        """Starting points for `undistort`: its solution on a grid of about `GRID_START_NODES`
+        nodes over the bounding box of `p`, interpolated bilinearly (the photo point where a
+        cell has a node that did not converge, or where `p` is not finite)."""
+        ok = np.all(np.isfinite(p), axis=1)
+        start = p.copy()
+        if not ok.any():
+            return start
+        lo = p[ok].min(axis=0)
+        hi = p[ok].max(axis=0)
+        span = np.maximum(hi - lo, 1e-9)
+        step = max(float(np.sqrt(span[0] * span[1] / GRID_START_NODES)), 1.0)
+        nx = int(np.ceil(span[0] / step)) + 1
+        ny = int(np.ceil(span[1] / step)) + 1
+        gx = np.linspace(lo[0], lo[0] + (nx - 1) * step, nx)
+        gy = np.linspace(lo[1], lo[1] + (ny - 1) * step, ny)
+        mx, my = np.meshgrid(gx, gy)
+        nodes = np.column_stack([mx.ravel(), my.ravel()])
+        qx, qy = self._solve(nodes, nodes, max_iter=max_iter)
+        dx = (self._centre[0] + self.focal * qx - nodes[:, 0]).reshape(ny, nx)
+        dy = (self._centre[1] + self.focal * qy - nodes[:, 1]).reshape(ny, nx)
+        u = (p[ok, 0] - lo[0]) / step
+        v = (p[ok, 1] - lo[1]) / step
+        i = np.clip(np.floor(u).astype(int), 0, max(nx - 2, 0))
+        j = np.clip(np.floor(v).astype(int), 0, max(ny - 2, 0))
+        fu, fv = u - i, v - j
+        i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
+
+        def interp(g: np.ndarray) -> np.ndarray:
+            return ((1 - fv) * ((1 - fu) * g[j, i] + fu * g[j, i1])
+                    + fv * ((1 - fu) * g[j1, i] + fu * g[j1, i1]))
+
+        sx, sy = interp(dx), interp(dy)
+        good = np.isfinite(sx) & np.isfinite(sy)
+        rows = np.flatnonzero(ok)[good]
+        start[rows, 0] += sx[good]
+        start[rows, 1] += sy[good]
+        return start
 
     def jacobian(self, xy: Any) -> np.ndarray:
         q = self.undistort(xy)
