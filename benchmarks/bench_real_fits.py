@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
                                           / "data"), help="the shared data folder")
     a = ap.parse_args(argv)
     from calharp import calibrate, measure_image
+    from calharp.io import InputError
 
     photos = {"discorpy line_pattern_01.jpg": Path(a.data) / "discorpy" / "line_pattern_01.jpg",
               "GoPro8 line grid": Path(a.data) / "discorpy"
@@ -53,9 +54,14 @@ def main(argv: list[str] | None = None) -> int:
             continue
         res = measure_image(path)
         for model, kw in models:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                cal = calibrate([res], model=model, validate="loo", **kw)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    cal = calibrate([res], model=model, validate="loo", **kw)
+            except InputError as exc:  # a model the fit cannot make a correction of
+                terms = f" {kw['opencv_terms']}" if kw.get("opencv_terms") else ""
+                print(f"| {name} | {model}{terms}: {exc} | | | | | | |")
+                continue
             ph = cal.photos[0]
             m = cal.model
             label = model + (f" (degree {m.degree})" if hasattr(m, "degree") else "")

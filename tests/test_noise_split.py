@@ -263,7 +263,8 @@ def test_remeasure_all_corrects_each_line_once():
         return lens.undistort(xy)
 
     together = remeasure_all([kept, res], model)
-    assert len(calls) == len(res.lines) + len(res.centres)
+    # every distinct line's points in one call (an implicit model solves them together)
+    assert calls == [sum(len(ln.raw_points) for ln in res.lines + res.centres)]
     alone = [remeasure(kept, lens), remeasure(res, lens)]
     for a, b in zip(together, alone, strict=True):
         assert a.to_dict() == b.to_dict()
@@ -271,6 +272,28 @@ def test_remeasure_all_corrects_each_line_once():
             assert np.array_equal(la.points, lb.points)
             assert (la.outlier, la.angle_deg, la.split) == (lb.outlier, lb.angle_deg, lb.split)
     assert together[1].summary == alone[1].summary
+
+
+def test_remeasure_refuses_points_the_model_cannot_correct():
+    """A model whose map cannot be inverted at some of the photo's points (NaN, as an implicit
+    OpenCV map whose Newton iterations do not converge) is refused in one line that counts
+    them, instead of failing inside the smoothing."""
+    from calharp.io import InputError
+
+    harp = render_harp(800, 600, n_strings=6, angle_deg=10, noise=2.0, seed=5)
+    res = measure_image(harp.image)
+
+    def model(xy):
+        q = np.array(xy, dtype=np.float64)
+        q[q[:, 0] > 700] = np.nan  # not invertible on the right of the frame
+        return q
+
+    n_bad = sum(int((ln.raw_points[:, 0] > 700).sum()) for ln in res.lines + res.centres)
+    assert n_bad > 0
+    with pytest.raises(InputError, match=f"cannot correct {n_bad} of .* edge points"):
+        remeasure(res, model)
+    with pytest.raises(InputError, match="cannot correct .* points of line"):
+        measure_image(harp.image, model=model)
 
 
 def test_unpaired_says_why():

@@ -121,3 +121,26 @@ def test_gopro_radial_centre_near_published(shared_photo):
     dx, dy = np.subtract(cal.model.centre, published)
     assert np.hypot(dx, dy) < 40
     assert cal.photos[0].in_sample.mean_line_rms_px < 0.2
+
+
+@pytest.mark.slow
+def test_gopro_opencv_fit_that_cannot_be_inverted_is_refused(shared_photo):
+    """The GoPro grid's OpenCV (Brown) fit is an implicit map whose Newton iterations do not
+    converge over part of the frame: calibrate refuses it in one line counting the points it
+    cannot correct (it used to fail inside the smoothing on NaN points); the default choice
+    still gives a model."""
+    import warnings
+
+    from calharp import calibrate
+    from calharp.io import InputError
+
+    res = measure_image(shared_photo("discorpy/GoPro8_line_pattern_2000x1500_fig1.jpg"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(InputError, match=r"refused: the fitted opencv model is not a "
+                           r"correction of its own photos: .*: the model cannot correct \d+ of "
+                           r"\d+ edge points"):
+            calibrate([res], model="opencv", validate=0)
+        auto = calibrate([res], validate="loo")
+    assert auto.model.type_name != "opencv"
+    assert auto.photos[0].in_sample.mean_line_rms_px < 0.3

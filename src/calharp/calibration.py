@@ -447,7 +447,11 @@ def calibrate(
         start += n
         kept = replace(r, lines=keep, centres=[])
         # the photo and its kept lines under the fit, each line corrected and smoothed once
-        after, corrected = remeasure_all([kept, r], fit.model, p)
+        try:
+            after, corrected = remeasure_all([kept, r], fit.model, p)
+        except InputError as exc:  # an implicit map that cannot be inverted at some points
+            raise InputError(f"refused: the fitted {fit.model.type_name} model is not a "
+                             f"correction of its own photos: {exc}; no model written") from None
         # the noise-separated figures from the strings' two edges, before and after the fit
         split_before = pool_splits([c.split for c in r.centres])
         split_after = pool_splits([c.split for c in corrected.centres])

@@ -155,6 +155,13 @@ def _line_result(k: int, string: int | None, polarity: int, pts: np.ndarray, len
                  p: MeasureParams, correct: Corrector | None) -> LineResult:
     if correct is not None:
         pts = np.asarray(correct(pts), dtype=np.float64)
+        bad = int((~np.all(np.isfinite(pts), axis=1)).sum())
+        if bad:
+            from .io import InputError
+
+            raise InputError(f"the model cannot correct {bad} of {len(pts)} points of line {k} "
+                             "(its map cannot be inverted there: not a correction of this "
+                             "photo); use another model or fewer terms")
     sm = smooth_points(pts, t=p.t, m=p.m)
     raw_fit = tls_fit(pts)
     fit = tls_fit(sm) if len(sm) >= 2 else raw_fit
@@ -347,17 +354,35 @@ def remeasure_all(results: Sequence[ImageResult], model: Any, params: MeasurePar
     p = params or MeasureParams()
     correct = _corrector(model)
     # keyed by the line object and the polarity given; the object is kept so its id stays its own
-    done: dict[tuple[int, int], tuple[LineResult, LineResult]] = {}
+    todo: dict[tuple[int, int], tuple[LineResult, int]] = {}
+    for r in results:
+        for ln, polarity in [(ln, ln.polarity) for ln in r.lines] + [(ln, 0) for ln in r.centres]:
+            todo.setdefault((id(ln), polarity), (ln, polarity))
+    raw = [ln.raw_points for ln, _ in todo.values()]
+    if correct is not None and raw:
+        # every point at once: an implicit model (OpenCV's Newton) solves them together, from a
+        # start interpolated on a coarse grid of their solutions
+        flat = np.asarray(correct(np.concatenate(raw)), dtype=np.float64)
+        raw = np.split(flat, np.cumsum([len(q) for q in raw])[:-1])
+        _check_corrected(flat, len(raw), results)
+    done = {key: _line_result(ln.id, ln.string, polarity, pts, ln.length_px, p, None)
+            for (key, (ln, polarity)), pts in zip(todo.items(), raw, strict=True)}
+    return [_remeasured(r, [done[(id(ln), ln.polarity)] for ln in r.lines],
+                        [done[(id(ln), 0)] for ln in r.centres], p) for r in results]
 
-    def once(ln: LineResult, polarity: int) -> LineResult:
-        key = (id(ln), polarity)
-        if key not in done:
-            done[key] = (ln, _line_result(ln.id, ln.string, polarity, ln.raw_points,
-                                          ln.length_px, p, correct))
-        return done[key][1]
 
-    return [_remeasured(r, [once(ln, ln.polarity) for ln in r.lines],
-                        [once(ln, 0) for ln in r.centres], p) for r in results]
+def _check_corrected(q: np.ndarray, n_lines: int, results: Sequence[ImageResult]) -> None:
+    """Refuse corrected points that are not finite (a model that cannot be inverted there, such
+    as an implicit OpenCV map whose Newton iterations do not converge), in one line."""
+    bad = ~np.all(np.isfinite(q), axis=1)
+    if bad.any():
+        from .io import InputError
+
+        where = ", ".join(sorted({str(r.path) for r in results if r.path})) or "the photo"
+        raise InputError(
+            f"{where}: the model cannot correct {int(bad.sum())} of {len(q)} edge points of "
+            f"its {n_lines} lines (its map cannot be inverted there: not a correction of this "
+            "photo); use another model or fewer terms")
 
 
 def _remeasured(result: ImageResult, lines: list[LineResult], centres: list[LineResult],
