@@ -292,7 +292,7 @@ def test_remeasure_refuses_points_the_model_cannot_correct():
     assert n_bad > 0
     with pytest.raises(InputError, match=f"cannot correct {n_bad} of .* edge points"):
         remeasure(res, model)
-    with pytest.raises(InputError, match="cannot correct .* points of line"):
+    with pytest.raises(InputError, match=f"cannot correct {n_bad} of .* edge points"):
         measure_image(harp.image, model=model)
 
 

@@ -154,14 +154,7 @@ def _corrector(model: Any) -> Corrector | None:
 def _line_result(k: int, string: int | None, polarity: int, pts: np.ndarray, length: float,
                  p: MeasureParams, correct: Corrector | None) -> LineResult:
     if correct is not None:
-        pts = np.asarray(correct(pts), dtype=np.float64)
-        bad = int((~np.all(np.isfinite(pts), axis=1)).sum())
-        if bad:
-            from .io import InputError
-
-            raise InputError(f"the model cannot correct {bad} of {len(pts)} points of line {k} "
-                             "(its map cannot be inverted there: not a correction of this "
-                             "photo); use another model or fewer terms")
+        pts = correct_all([pts], correct)[0]
     sm = smooth_points(pts, t=p.t, m=p.m)
     raw_fit = tls_fit(pts)
     fit = tls_fit(sm) if len(sm) >= 2 else raw_fit
@@ -265,14 +258,30 @@ def string_centres(lines: list[tuple[int | None, int, np.ndarray]]
     return out
 
 
-def _centres(lines: list[tuple[int | None, int, np.ndarray]], p: MeasureParams,
-             correct: Corrector | None) -> list[LineResult]:
-    cen = string_centres(lines)
-    out = []
-    for k, (string, pts) in enumerate(cen):
-        length = float(np.hypot(*np.diff(pts, axis=0).T).sum())
-        out.append(_line_result(k, string, 0, pts, length, p, correct))
-    return out
+def correct_all(point_sets: Sequence[np.ndarray], correct: Corrector | None,
+                where: str | None = None) -> list[np.ndarray]:
+    """Every set of photo points corrected in one call (an implicit model, OpenCV's Newton,
+    then solves them together from a start interpolated on a coarse grid); the sets as given
+    without a model.
+
+    Raises
+    ------
+    InputError
+        Some points cannot be corrected (NaN: a map that cannot be inverted there), counted.
+    """
+    sets = [np.asarray(q, dtype=np.float64) for q in point_sets]
+    if correct is None or not sets:
+        return sets
+    flat = np.asarray(correct(np.concatenate(sets)), dtype=np.float64)
+    bad = ~np.all(np.isfinite(flat), axis=1)
+    if bad.any():
+        from .io import InputError
+
+        raise InputError(
+            f"{where or 'the photo'}: the model cannot correct {int(bad.sum())} of {len(flat)} "
+            f"edge points of its {len(sets)} lines (its map cannot be inverted there: not a "
+            "correction of this photo); use another model or fewer terms")
+    return np.split(flat, np.cumsum([len(q) for q in sets])[:-1])
 
 
 def split_strings(lines: list[LineResult], centres: list[LineResult], p: MeasureParams
@@ -358,31 +367,12 @@ def remeasure_all(results: Sequence[ImageResult], model: Any, params: MeasurePar
     for r in results:
         for ln, polarity in [(ln, ln.polarity) for ln in r.lines] + [(ln, 0) for ln in r.centres]:
             todo.setdefault((id(ln), polarity), (ln, polarity))
-    raw = [ln.raw_points for ln, _ in todo.values()]
-    if correct is not None and raw:
-        # every point at once: an implicit model (OpenCV's Newton) solves them together, from a
-        # start interpolated on a coarse grid of their solutions
-        flat = np.asarray(correct(np.concatenate(raw)), dtype=np.float64)
-        raw = np.split(flat, np.cumsum([len(q) for q in raw])[:-1])
-        _check_corrected(flat, len(raw), results)
+    where = ", ".join(sorted({str(r.path) for r in results if r.path})) or None
+    raw = correct_all([ln.raw_points for ln, _ in todo.values()], correct, where)
     done = {key: _line_result(ln.id, ln.string, polarity, pts, ln.length_px, p, None)
             for (key, (ln, polarity)), pts in zip(todo.items(), raw, strict=True)}
     return [_remeasured(r, [done[(id(ln), ln.polarity)] for ln in r.lines],
                         [done[(id(ln), 0)] for ln in r.centres], p) for r in results]
-
-
-def _check_corrected(q: np.ndarray, n_lines: int, results: Sequence[ImageResult]) -> None:
-    """Refuse corrected points that are not finite (a model that cannot be inverted there, such
-    as an implicit OpenCV map whose Newton iterations do not converge), in one line."""
-    bad = ~np.all(np.isfinite(q), axis=1)
-    if bad.any():
-        from .io import InputError
-
-        where = ", ".join(sorted({str(r.path) for r in results if r.path})) or "the photo"
-        raise InputError(
-            f"{where}: the model cannot correct {int(bad.sum())} of {len(q)} edge points of "
-            f"its {n_lines} lines (its map cannot be inverted there: not a correction of this "
-            "photo); use another model or fewer terms")
 
 
 def _remeasured(result: ImageResult, lines: list[LineResult], centres: list[LineResult],
@@ -544,15 +534,18 @@ def measure_image(
             "curves); is this a harp photo? strings should cross most of the frame"
         )
     t1 = time.perf_counter()
-    correct = _corrector(model)
-    out, photo = [], []
-    for k, rl in enumerate(raw_lines):
-        pts_k = rl.points * img.scale + img.offset if img.scale != 1 else rl.points
-        photo.append((rl.string, rl.polarity, pts_k))
-        out.append(_line_result(k, rl.string, rl.polarity, pts_k, rl.length_px * img.scale,
-                                p, correct))
+    photo = [(rl.string, rl.polarity,
+              rl.points * img.scale + img.offset if img.scale != 1 else rl.points)
+             for rl in raw_lines]
     # centre lines from the photo's points (uncorrected), corrected like the edges
-    centres = _centres(photo, p, correct)
+    cen = string_centres(photo)
+    lengths = [float(np.hypot(*np.diff(c, axis=0).T).sum()) for _, c in cen]
+    corrected = correct_all([q for *_, q in photo] + [c for _, c in cen], _corrector(model),
+                            img.path)
+    out = [_line_result(k, rl.string, rl.polarity, q, rl.length_px * img.scale, p, None)
+           for k, (rl, q) in enumerate(zip(raw_lines, corrected, strict=False))]
+    centres = [_line_result(k, string, 0, q, length, p, None) for k, ((string, _), q, length)
+               in enumerate(zip(cen, corrected[len(out):], lengths, strict=True))]
     both = string_angles(out + centres)
     out, centres = both[: len(out)], both[len(out):]
     # outlier lines flagged among the photo's lines of their kind (calharp.outliers)
