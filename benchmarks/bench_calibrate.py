@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import os
 import sys
 import tempfile
 import time
@@ -90,8 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3, help="runs per timing (default: 3)")
-    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared"
-                                          / "data"), help="the shared data folder")
+    shared = (Path(os.environ["CALHARP_SHARED"]) if os.environ.get("CALHARP_SHARED")
+              else Path(__file__).resolve().parents[1].parent / "shared")
+    ap.add_argument("--data", default=str(shared / "data"),
+                    help="the shared data folder (default: $CALHARP_SHARED/data, else "
+                         "../shared/data beside the checkout)")
     a = ap.parse_args(argv)
 
     from calharp.synth import RadialLens, render_harp
@@ -112,8 +116,6 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(report.strip())
         grid = Path(a.data) / "discorpy" / "line_pattern_01.jpg"
-        if not grid.exists():
-            grid = Path("/work/shared/data/discorpy/line_pattern_01.jpg")
         if grid.exists():
             rows, report = _table(f"discorpy line grid {grid.name} (one photo)", [str(grid)],
                                   model, a.repeat)

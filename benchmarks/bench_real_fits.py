@@ -21,6 +21,7 @@ first).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -33,8 +34,11 @@ GOPRO_CENTRE = ((2004.2138466438653 + 0.5) / 2 - 0.5, (1525.2905119790387 + 0.5)
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared"
-                                          / "data"), help="the shared data folder")
+    shared = (Path(os.environ["CALHARP_SHARED"]) if os.environ.get("CALHARP_SHARED")
+              else Path(__file__).resolve().parents[1].parent / "shared")
+    ap.add_argument("--data", default=str(shared / "data"),
+                    help="the shared data folder (default: $CALHARP_SHARED/data, else "
+                         "../shared/data beside the checkout)")
     a = ap.parse_args(argv)
     from calharp import calibrate, measure_image
     from calharp.io import InputError

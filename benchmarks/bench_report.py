@@ -11,8 +11,8 @@ Sets of photos:
 - ``synthetic + model``: the same with the model ``calharp calibrate`` fitted to them (the fit is
   not timed): the report corrects the lines, draws the field and its uncertainty; the baseline is
   then ``calharp measure --model``;
-- ``real``: the bundled harp photo and, when ../shared/data (or /work/shared/data) is there, the
-  discorpy line grids.
+- ``real``: the bundled harp photo and, when the shared data is there ($CALHARP_SHARED/data,
+  else ../shared/data beside the checkout), the discorpy line grids.
 
 Each command runs in a fresh process (``python -m calharp ...``: start-up, imports and reading
 the photos included, as a user sees it), the two commands alternating; the best of ``--repeat``
@@ -37,10 +37,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _shared() -> Path | None:
-    for c in (ROOT.parent / "shared" / "data", Path("/work/shared/data")):
-        if c.is_dir():
-            return c
-    return None
+    c = (Path(os.environ["CALHARP_SHARED"]) / "data" if os.environ.get("CALHARP_SHARED")
+         else ROOT.parent / "shared" / "data")
+    return c if c.is_dir() else None
 
 
 def _run(args: list[str]) -> float:
