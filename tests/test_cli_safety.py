@@ -67,9 +67,9 @@ def test_undistort_never_writes_over_an_input_of_the_run(photos, model_file, tmp
     before = b_a.read_bytes()
     os.chdir(tmp_path)
     rc = main(["undistort", "--model", str(model_file), "b/a.png", "a.png", "-o", "b"])
-    assert rc == 1
+    assert rc == 2  # a usage error, before any work
     assert b_a.read_bytes() == before and a.read_bytes() == photos[1].read_bytes()
-    assert len(_one_line(capsys.readouterr().err)) == 2
+    assert len(_one_line(capsys.readouterr().err)) == 1
 
 
 @pytest.mark.parametrize("make_args", [
@@ -100,10 +100,11 @@ def test_outputs_of_one_name_are_refused(photos, model_file, tmp_path, capsys):
     d1 = _copy(photos[0], tmp_path / "d1" / "x.png")
     d2 = _copy(photos[1], tmp_path / "d2" / "x.png")
     out = tmp_path / "out"
-    assert main(["undistort", "--model", str(model_file), str(d1), str(d2), "-o", str(out)]) == 1
+    # refused before any work, as a usage error: nothing written, not even the first photo
+    assert main(["undistort", "--model", str(model_file), str(d1), str(d2), "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "also the output of" in err
-    assert [p.name for p in out.iterdir()] == ["x.png"]  # the first one, not overwritten
+    assert not out.exists()
     assert main(["measure", str(d1), str(d2), "--plot", str(tmp_path / "plots")]) == 2
     assert "two outputs" in capsys.readouterr().err
 

@@ -89,8 +89,8 @@ def test_undistort_command_keeps_inputs_and_depth(harp_set, calibrated, tmp_path
     assert src.read_bytes() == before
     corrected = measure_image(out / src.name).summary
     assert corrected.mean_line_rms_px < 0.01
-    # refuses to overwrite its input
-    assert main(["undistort", "--model", str(model_path), str(src), "-o", str(src.parent)]) == 1
+    # refuses to overwrite its input: a usage error, before any work (README: exit 2)
+    assert main(["undistort", "--model", str(model_path), str(src), "-o", str(src.parent)]) == 2
     assert "overwrite" in capsys.readouterr().err
     assert src.read_bytes() == before
 

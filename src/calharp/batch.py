@@ -31,15 +31,27 @@ def _error_result(item: Any, message: str) -> ImageResult:
     return ImageResult(path=path, width=None, height=None, lines=[], error=message)
 
 
+#: a per-photo hook: called with the decoded photo and its result where the photo was measured
+#: (a worker process, a Dask worker: a module-level function, picklable), its value kept
+Keep = Callable[[ImageData, ImageResult], Any]
+
+
 def measure_one(item: Any, params: MeasureParams, model: Any = None,
-                scale_model: bool = False) -> ImageResult:
+                scale_model: bool = False, keep: Keep | None = None) -> Any:
     """Measure one photo of a batch, never raising for a bad photo.
 
     The task every executor runs (:mod:`calharp.parallel`): the photo is read, the model
     fitted to its frame and checked (:func:`calharp.models.base.model_for_frame`), the photo
     measured. Any failure is the photo's ``error``: an :class:`InputError` with its message,
     anything else as ``internal error: ...``, so one bad file never ends a batch.
+
+    Returns
+    -------
+    ImageResult, or (ImageResult, kept) with `keep`
+        ``kept`` is ``keep(photo, result)`` (None for a photo that failed): what the caller
+        keeps of the decoded photo (a reduced picture), so that it is never decoded again.
     """
+    kept = None
     try:
         img = as_image_data(item, channel=params.channel, max_pixels=params.max_pixels)
         m = None
@@ -48,20 +60,24 @@ def measure_one(item: Any, params: MeasureParams, model: Any = None,
 
             m = model_for_frame(model, img.width, img.height, scale=scale_model,
                                 name=img.path or "<array>")
-        return measure_image(img, params, model=m)
+        r = measure_image(img, params, model=m)
+        if keep is not None:
+            kept = keep(img, r)
     except InputError as exc:
-        return _error_result(item, exc.text)
+        r = _error_result(item, exc.text)
     except MemoryError:
-        return _error_result(item, Text(f"{_name(item)}: out of memory; lower ",
-                                        Name("max_pixels"), " or use a smaller photo"))
+        r = _error_result(item, Text(f"{_name(item)}: out of memory; lower ",
+                                     Name("max_pixels"), " or use a smaller photo"))
     except Exception as exc:
         text = str(exc)
         if "bad_alloc" in text or "Insufficient memory" in text or "Failed to allocate" in text:
-            return _error_result(item, Text(
+            r = _error_result(item, Text(
                 f"{_name(item)}: out of memory ({type(exc).__name__}); lower ",
                 Name("max_pixels"), ", use fewer ", Name("jobs"), " or a smaller photo"))
-        return _error_result(item, f"{_name(item)}: internal error: {type(exc).__name__}: "
-                             f"{exc} (please report it)")
+        else:
+            r = _error_result(item, f"{_name(item)}: internal error: {type(exc).__name__}: "
+                              f"{exc} (please report it)")
+    return r if keep is None else (r, kept)
 
 
 def measure(
@@ -76,6 +92,7 @@ def measure(
     journal: str | os.PathLike | None = None,
     resume: bool = False,
     journal_raw: bool = True,
+    keep: Keep | None = None,
     **overrides: Any,
 ) -> MeasureResult:
     """Measure the straightness of the string edges in one or several harp photos.
@@ -110,6 +127,12 @@ def measure(
         Whether the journal records each line's raw edge points (needed to write them or to
         draw the lines of resumed photos; without them a journal is about the size of the
         JSON).
+    keep : callable, optional
+        ``keep(photo, result)``, called where each photo was measured with the decoded photo
+        (:class:`~calharp.io.ImageData`) and its result; what it returns is in the result's
+        ``kept`` (None for a photo that failed or was taken from the journal). A picture of
+        the photo for a plot or the report is made this way, without decoding it again; on
+        worker processes or Dask it must be picklable (a module-level function).
 
     Returns
     -------
@@ -160,6 +183,7 @@ def measure(
     done = read_journal(journal, pdict, model=ident) if resume and journal is not None else {}
     keys = [photo_key(it) for it in items]
     results: list[ImageResult | None] = [None] * len(items)
+    kept: list[Any] = [None] * len(items)
     log = (Journal(journal, pdict, fresh=not resume, model=ident, raw=journal_raw)
            if journal is not None else None)
     ex = executor or SerialExecutor()
@@ -167,6 +191,8 @@ def measure(
     def finish(fut: Any, i: int) -> None:
         try:
             r = fut.result()
+            if keep is not None:
+                r, kept[i] = r
         except Exception as exc:  # the worker itself died (killed, out of memory)
             r = _error_result(items[i], f"{_name(items[i])}: the worker measuring it failed "
                               f"({type(exc).__name__}: {exc})")
@@ -188,7 +214,8 @@ def measure(
                 continue
             # absolute: a worker elsewhere (Dask) resolves a relative path in its own folder
             sent = os.path.abspath(item) if isinstance(item, (str, os.PathLike)) else item
-            fut = ex.submit(measure_one, sent, p, model, scale_model)
+            fut = (ex.submit(measure_one, sent, p, model, scale_model) if keep is None
+                   else ex.submit(measure_one, sent, p, model, scale_model, keep))
             if fut.done():  # this process (SerialExecutor): journal it before the next photo
                 finish(fut, i)
             else:
@@ -203,7 +230,9 @@ def measure(
         bad = [r.error for r in out if r.error is not None]
         if bad:
             raise InputError(bad[0])
-    return MeasureResult(images=out, parameters=pdict)
+    return MeasureResult(images=out, parameters=pdict,
+                         kept=[k for k, r in zip(kept, results, strict=True) if r is not None]
+                         if keep is not None else None)
 
 
 def _batch_items(images: Any) -> list[Any]:

@@ -28,8 +28,8 @@ import numpy as np
 
 from .decisions import GIVEN, Decision, Notice, describe
 from .io import InputError
-from .pipeline import MeasureParams, measure_image, remeasure_all
-from .results import ImageResult, Summary, pool_splits
+from .pipeline import MeasureParams, remeasure_all
+from .results import ImageResult, MeasureResult, Summary, pool_splits
 
 __all__ = ["Calibration", "PhotoReport", "calibrate", "fit_lines"]
 
@@ -304,6 +304,26 @@ def held_out_shape(result: ImageResult, lines: list[Any], rms_px: float, *,
     return shape, float(np.sqrt(max(ms, 0.0) + se)) - shape
 
 
+def measured_photos(images: Any, params: MeasureParams, **batch: Any) -> list[ImageResult]:
+    """The photos of ``images`` measured, in order: a MeasureResult's, ImageResults as they
+    are, the others measured by :func:`calharp.batch.measure` with ``batch``'s options (a
+    photo that failed has its ``error``)."""
+    from .batch import measure
+
+    if isinstance(images, MeasureResult):
+        items: list[Any] = list(images.images)
+    elif isinstance(images, (str, os.PathLike, np.ndarray)):
+        items = [images]
+    else:
+        items = list(images)
+    todo = [k for k, it in enumerate(items) if not isinstance(it, ImageResult)]
+    if todo:
+        res = measure([items[k] for k in todo], params, **batch)
+        for k, r in zip(todo, res.images, strict=True):
+            items[k] = r
+    return items
+
+
 def calibrate(
     images: Sequence[str | os.PathLike | np.ndarray | ImageResult],
     *,
@@ -315,15 +335,19 @@ def calibrate(
     params: MeasureParams | None = None,
     options: Any = None,
     max_uncertainty_px: float | None = None,
+    batch: dict[str, Any] | None = None,
     **fit_kwargs: Any,
 ) -> Calibration:
     """Fit a distortion model to harp photos, chosen by how well it predicts held-out photos.
 
     Parameters
     ----------
-    images : sequence of paths, arrays or ImageResult
+    images : MeasureResult, or a sequence of paths, arrays or ImageResult
         Harp photos of one camera and image size, ideally in several orientations (0, 45, 90,
-        135 degrees). Already measured photos (ImageResult) are used as they are.
+        135 degrees). Already measured photos (a MeasureResult, ImageResults) are used as
+        they are; the others are measured through the one runner,
+        :func:`calharp.batch.measure` (``batch``: its ``executor``, ``journal``, ``resume``,
+        ``progress``), each bad photo an error while the others go on.
     model : {"auto", "poly", "radial", "division", "opencv"}
         "auto" (default): every candidate of :func:`calharp.fit.default_candidates` (poly of
         degree 3..11, the OpenCV family with thin prism, with and without the rational terms,
@@ -373,18 +397,10 @@ def calibrate(
     if params is not None and not isinstance(params, MeasureParams):
         raise TypeError(f"params should be a MeasureParams, got {type(params).__name__}")
     p = params or MeasureParams()
-    results: list[ImageResult | None] = []
-    errors: list[str] = []
-    for item in images:
-        if isinstance(item, ImageResult):
-            results.append(item)
-            continue
-        try:
-            results.append(measure_image(item, p))
-        except InputError as exc:
-            errors.append(str(exc))
-            results.append(None)
-    ok = [r for r in results if r is not None]
+    measured = measured_photos(images, p, **(batch or {}))
+    results = [r if r.error is None else None for r in measured]
+    ok = [r for r in measured if r.error is None]
+    errors = [r.error for r in measured if r.error is not None]
     if not ok:
         first = f" ({errors[0]})" if errors else ""
         raise InputError(f"no photo could be measured; nothing to fit{first}")

@@ -35,7 +35,7 @@ from .lines import PIXEL_BLUR_PX, width_variation
 
 __all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "PhotoFigures", "Quality", "StringQuality",
            "assess", "steps_warning", "blur_text", "measurable_blur", "blockiness", "photo_figures",
-           "unparallel_warning"]
+           "unparallel_warning", "HarpDoubt", "harp_doubts"]
 
 #: figure -> (threshold, 'min' or 'max': the figure should be at least / at most the threshold)
 #:
@@ -490,3 +490,58 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
     return Quality(snr=snr, noise=noise, edge_blur_px=blur, blockiness=block,
                    clipped_frac=clipped, background_nonuniformity=nonu, strings=strings,
                    warnings=warnings, snr_reason=reason)
+
+
+@dataclass(frozen=True)
+class HarpDoubt:
+    """A sign that a measured photo may not be a harp photo (:func:`harp_doubts`).
+
+    Attributes
+    ----------
+    code : {"few_strings", "short_lines"}
+        Fewer than 2 strings with both edges found; or the longest line under half the
+        frame's smaller side.
+    path : str or None
+        The photo.
+    figures : dict
+        ``few_strings``: ``n_paired`` (strings with both edges), ``n_lines``;
+        ``short_lines``: ``longest_px``, ``side_px`` (the frame's smaller side).
+    """
+
+    code: str
+    path: str | None
+    figures: dict[str, float]
+
+
+def harp_doubts(result: Any) -> list[HarpDoubt]:
+    """Why a measured photo may not be a harp photo (empty when it looks like one).
+
+    A harp photo shows several strings, each a pair of opposite edges, crossing most of the
+    frame. Two signs that the lines are something else (a portrait's stray edges, a door
+    frame): fewer than 2 strings whose two edges were paired, and lines much shorter than the
+    frame (the longest below half of the frame's smaller side). Either is a doubt: the
+    figures describe those lines, not a lens.
+
+    Parameters
+    ----------
+    result : ImageResult
+
+    Returns
+    -------
+    list of HarpDoubt
+    """
+    if result.error is not None or not result.lines:
+        return []
+    out = []
+    strings = {ln.string for ln in result.lines if ln.string is not None}
+    paired = [s for s in strings
+              if {ln.polarity for ln in result.lines if ln.string == s} >= {-1, 1}]
+    if len(paired) < 2:
+        out.append(HarpDoubt("few_strings", result.path,
+                             {"n_paired": len(paired), "n_lines": len(result.lines)}))
+    longest = max(ln.length_px for ln in result.lines)
+    side = min(result.width or 0, result.height or 0)
+    if side and longest < 0.5 * side:
+        out.append(HarpDoubt("short_lines", result.path,
+                             {"longest_px": float(longest), "side_px": side}))
+    return out

@@ -398,10 +398,14 @@ class ImageResult:
 
 @dataclass(frozen=True)
 class MeasureResult:
-    """Measurement of a set of photos."""
+    """Measurement of a set of photos.
+
+    ``kept``: with :func:`calharp.batch.measure`'s ``keep`` hook, what it kept of each decoded
+    photo (None where a photo failed or came from the journal); not part of the JSON."""
 
     images: list[ImageResult]
     parameters: dict[str, Any]
+    kept: list[Any] | None = field(default=None, repr=False, compare=False)
 
     @property
     def summary(self) -> Summary:

@@ -17,7 +17,7 @@ from typing import Any
 from .batch import measure
 from .io import InputError
 from .pipeline import MeasureParams, remeasure
-from .results import ImageResult, Summary
+from .results import ImageResult, MeasureResult, Summary
 
 __all__ = ["SCHEMA_VALIDATE", "Validation", "ValidationRow", "validate"]
 
@@ -58,6 +58,26 @@ class Validation:
                 "n_images": self.n_images, "n_failed": len(self.errors),
                 "errors": list(self.errors)}
 
+    def to_csv(self) -> str:
+        """One row per validated photo: its figures before and after (``calharp validate
+        --csv``)."""
+        import csv
+        import io
+
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["path", "n_lines", "rms_before_px", "rms_after_px",
+                    "mean_line_rms_before_px", "mean_line_rms_after_px", "d_max_after_px",
+                    "shape_rms_before_px", "shape_rms_after_px", "shape_rms_after_err_px",
+                    "noise_px"])
+        for row in self.rows:
+            b, s = row.before.summary, row.after.summary
+            w.writerow([row.path, b.n_lines, b.rms_px, s.rms_px, b.mean_line_rms_px,
+                        s.mean_line_rms_px, s.d_max_px,
+                        *("" if v is None else v for v in (b.shape_rms_px, s.shape_rms_px,
+                                                           s.shape_rms_err_px, s.noise_px))])
+        return buf.getvalue()
+
     @property
     def after(self) -> Summary:
         """The corrected figures pooled over every validated photo."""
@@ -68,7 +88,7 @@ class Validation:
 
 
 def validate(
-    images: Sequence[str | os.PathLike | Any],
+    images: MeasureResult | Sequence[str | os.PathLike | Any],
     model: Any,
     params: MeasureParams | None = None,
     *,
@@ -76,13 +96,16 @@ def validate(
     executor: Executor | None = None,
     progress: Callable[[ImageResult], None] | None = None,
     model_name: str = "model",
+    **batch: Any,
 ) -> Validation:
     """Straightness of photos before and after correction by ``model``.
 
     Parameters
     ----------
-    images : sequence of paths or arrays
-        Harp photos the model was not fitted on.
+    images : MeasureResult, or a sequence of paths or arrays
+        Harp photos the model was not fitted on: measured without a model
+        (:func:`calharp.batch.measure`), or measured here through it (``executor``,
+        ``progress`` and ``**batch``: ``journal``, ``resume``).
     model : DistortionModel or third-party calibration
         Fitted to each photo's frame and checked to be a correction of it; a photo for which
         it is refused (another size, a degenerate map) is an error, the others go on.
@@ -103,7 +126,8 @@ def validate(
     from .models.base import model_for_frame
 
     p = params or MeasureParams()
-    res = measure(list(images), p, executor=executor, progress=progress)
+    res = images if isinstance(images, MeasureResult) else measure(
+        list(images), p, executor=executor, progress=progress, **batch)
     rows, errors = [], [r.error for r in res.images if r.error is not None]
     for r in res.images:
         if r.error is not None:

@@ -15,11 +15,14 @@ from .options import (
     EXIT_OK,
     UsageError,
     add_batch_options,
+    add_journal_options,
     add_measurement_group,
     bounded,
     check_outputs,
     fmt,
     harp_doubts,
+    journal_kept,
+    journal_path,
     measure_batch,
     params_from_args,
 )
@@ -114,6 +117,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "constrain such a model)")
     p.add_argument("--plot", metavar="DIR",
                    help="write a picture of the fitted correction field (DIR/<model>_field.png)")
+    add_journal_options(p, beside="-o", what="MODEL.json")
     add_batch_options(p, quiet_help="no progress on stderr while the photos are measured")
     add_measurement_group(p)
 
@@ -301,7 +305,8 @@ def run(a: argparse.Namespace) -> int:
 
     inputs = expand_inputs(a.images)
     field_png = Path(a.plot) / f"{Path(a.output).stem}_field.png" if a.plot else None
-    check_outputs([a.output, a.json, field_png], inputs)
+    journal, keep = journal_path(a, [a.output], beside="-o")
+    check_outputs([a.output, a.json, field_png, journal], inputs)
 
     extra: dict[str, Any] = {"allow_single_orientation": a.allow_single_orientation}
     if a.model == "radial":
@@ -311,53 +316,55 @@ def run(a: argparse.Namespace) -> int:
     validate: str | int = a.validate if a.validate == "loo" else int(a.validate)
     # the photos are measured as a batch (--jobs, --scheduler, progress, each bad photo one
     # line), then fitted
-    measured = measure_batch(a, inputs, params, name="calibrate")
-    ok = [r for r in measured.images if r.error is None]
-    errors = [r.error for r in measured.images if r.error is not None]
-    for r in ok:
-        for d in harp_doubts(r):
-            print(f"calharp calibrate: warning: {d}", file=sys.stderr)
-    if not ok:
-        raise InputError(f"no photo could be measured; nothing to fit ({errors[0]})"
-                         if errors else "no photo given")
-    import warnings
+    with journal_kept(journal, keep):
+        measured = measure_batch(a, inputs, params, name="calibrate", journal=journal,
+                                 resume=a.resume)
+        ok = [r for r in measured.images if r.error is None]
+        errors = [r.error for r in measured.images if r.error is not None]
+        for r in ok:
+            for d in harp_doubts(r):
+                print(f"calharp calibrate: warning: {d}", file=sys.stderr)
+        if not ok:
+            raise InputError(f"no photo could be measured; nothing to fit ({errors[0]})"
+                             if errors else "no photo given")
+        import warnings
 
-    import numpy as np
+        import numpy as np
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            cal = calibrate(ok, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
-                            validate=validate, params=params,
-                            max_uncertainty_px=a.max_uncertainty, **extra)
-        except np.linalg.LinAlgError as exc:
-            raise InputError(f"the fit did not converge ({exc}): the lines found give the "
-                             "model no usable constraint; are these harp photos, with strings "
-                             "crossing the frame in several orientations?") from None
-    if not cal.passed:
-        print_report(cal, a.lines, "", [c.message for c in caught])
-        raise InputError(refusal(cal, a.max_uncertainty))
-    from ..models.base import DegenerateModelError, check_model_file
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                cal = calibrate(ok, model=a.model, degree=a.degree, lines=a.lines, fit_t=a.fit_t,
+                                validate=validate, params=params,
+                                max_uncertainty_px=a.max_uncertainty, **extra)
+            except np.linalg.LinAlgError as exc:
+                raise InputError(f"the fit did not converge ({exc}): the lines found give the "
+                                 "model no usable constraint; are these harp photos, with strings "
+                                 "crossing the frame in several orientations?") from None
+        if not cal.passed:
+            print_report(cal, a.lines, "", [c.message for c in caught])
+            raise InputError(refusal(cal, a.max_uncertainty))
+        from ..models.base import DegenerateModelError, check_model_file
 
-    try:  # a gate of its own: a model that would make every line "straight" is never written
-        check_model_file(cal.model)
-    except DegenerateModelError as exc:
-        raise InputError(f"refused: the fitted {cal.model.type_name} model is degenerate: "
-                         f"{exc}; the lines cannot constrain it: photograph the harp in more "
-                         "orientations covering the frame; no model written") from None
-    # the provenance is the caller's: the command line that made the model file
-    save_model(cal.model, a.output, command="calharp calibrate " + shlex.join(a.argv))
-    print_report(cal, a.lines, a.output, [c.message for c in caught])
-    if a.json:
-        from .. import __version__
+        try:  # a gate of its own: a model that would make every line "straight" is never written
+            check_model_file(cal.model)
+        except DegenerateModelError as exc:
+            raise InputError(f"refused: the fitted {cal.model.type_name} model is degenerate: "
+                             f"{exc}; the lines cannot constrain it: photograph the harp in more "
+                             "orientations covering the frame; no model written") from None
+        # the provenance is the caller's: the command line that made the model file
+        save_model(cal.model, a.output, command="calharp calibrate " + shlex.join(a.argv))
+        print_report(cal, a.lines, a.output, [c.message for c in caught])
+        if a.json:
+            from .. import __version__
 
-        write_json_atomic(a.json, {**cal.to_dict(), "calharp_version": __version__,
-                                   "model": str(a.output), "n_images": len(measured.images),
-                                   "n_failed": len(errors), "errors": errors})
-    if a.plot:
-        from ..plot import plot_field
+            write_json_atomic(a.json, {**cal.to_dict(), "calharp_version": __version__,
+                                       "model": str(a.output), "n_images": len(measured.images),
+                                       "n_failed": len(errors), "errors": errors})
+        if a.plot:
+            from ..plot import plot_field
 
-        plot_field(cal.model, cal.model.image_size, field_png,
-                   title=f"{cal.model.type_name} correction (modulo a homography)")
-        print(f"field picture: {field_png}", file=sys.stderr)
-    return EXIT_FAILED if errors else EXIT_OK
+            plot_field(cal.model, cal.model.image_size, field_png,
+                       title=f"{cal.model.type_name} correction (modulo a homography)")
+            print(f"field picture: {field_png}", file=sys.stderr)
+        return EXIT_FAILED if errors else EXIT_OK

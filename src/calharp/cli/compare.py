@@ -4,18 +4,23 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from .options import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
+    add_batch_options,
     add_camera_options,
+    add_journal_options,
     add_measurement_group,
     check_outputs,
     fmt,
+    journal_kept,
+    journal_path,
     load_model_arg,
-    model_for_image,
+    measure_batch,
     outlier_notes,
     params_from_args,
     without_outliers,
@@ -53,16 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write a picture of each pair's field difference into DIR "
                         "(field_<A>_vs_<B>.png, after the models' file names)")
     add_camera_options(p)
+    add_journal_options(p)
+    add_batch_options(p, quiet_help="no progress on stderr while the photos are measured")
     add_measurement_group(p)
-
-
-def _labels(paths: list[str]) -> list[str]:
-    names = [Path(m).name for m in paths]
-    if len(set(names)) < len(names):
-        names = list(paths)
-    if len(set(names)) < len(names):
-        names = [f"{n} #{i + 1}" for i, n in enumerate(names)]
-    return names
 
 
 def plot_names(labels: list[str], pairs: list[tuple[int, int]]) -> list[str]:
@@ -86,53 +84,46 @@ def plot_names(labels: list[str], pairs: list[tuple[int, int]]) -> list[str]:
 
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp compare``; return the exit status."""
-    from ..io import InputError, expand_inputs, natural_key, write_json_atomic
-    from ..models.compare import apply_homography, field_difference
-    from ..pipeline import measure_image, remeasure
-    from ..results import MeasureResult, counts_of
+    from ..comparison import compare, model_labels
+    from ..io import expand_inputs, natural_key, write_json_atomic
 
     params = params_from_args(a)
     paths = sorted(expand_inputs(a.images), key=natural_key)  # harp2 before harp10
-    labels = _labels(a.models)
+    labels = model_labels(a.models)
     pairs = [(i, j) for i in range(len(a.models)) for j in range(i + 1, len(a.models))]
     plots = [Path(a.plot) / n for n in plot_names(labels, pairs)] if a.plot else []
-    check_outputs([a.json, *plots], [*paths, *a.models])
+    journal, keep = journal_path(a, [a.json])
+    check_outputs([a.json, journal, *plots], [*paths, *a.models])
     if len(set(a.models)) < len(a.models):
         raise UsageError("a model is given twice")
     models = [load_model_arg(m, a.camera_id) for m in a.models]
-    errors: list[str] = []
-    per_model: list[list] = [[] for _ in models]
-    before, rows, size = [], [], None
-    for path in paths:
-        try:
-            r = measure_image(path, params)
-        except InputError as exc:
-            print(f"calharp compare: {words(exc)}", file=sys.stderr)
-            errors.append(words(exc))
-            rows.append({"path": str(path), "error": words(exc)})
-            continue
-        try:
-            ms = [model_for_image(m, mp, r.width, r.height, a.scale_model, str(path))
-                  for m, mp in zip(models, a.models, strict=True)]
-        except InputError as exc:
-            print(f"calharp compare: {words(exc)}", file=sys.stderr)
-            errors.append(words(exc))
-            rows.append({"path": str(path), "error": words(exc)})
-            continue
-        size = size or (r.width, r.height)
-        before.append(r)
-        row = {"path": str(path), "width": r.width, "height": r.height,
-               "uncorrected": r.summary.to_dict(),
-               "uncorrected_centres": r.centre_summary.to_dict(), "models": {}, "centres": {}}
-        row["outliers"] = {"(uncorrected)": [ln.id for ln in r.lines if ln.outlier]}
-        for k, m in enumerate(ms):
-            after = remeasure(r, m, params)
-            per_model[k].append(after)
-            row["models"][labels[k]] = after.summary.to_dict()
-            row["centres"][labels[k]] = after.centre_summary.to_dict()
-            row["outliers"][labels[k]] = [ln.id for ln in after.lines if ln.outlier]
-        rows.append(row)
+    with journal_kept(journal, keep):
+        measured = measure_batch(a, paths, params, name="compare", journal=journal,
+                                 resume=a.resume)
+        cmp = compare(measured, models, params, model_names=a.models, scale_model=a.scale_model)
+        cmp = replace(cmp, photos=[replace(ph, error=words(ph.error)) if ph.error else ph
+                                   for ph in cmp.photos])  # in the command line's words
+        for r, ph in zip(measured.images, cmp.photos, strict=True):
+            if r.error is None and ph.error is not None:  # a model refused (measure errors shown)
+                print(f"calharp compare: {ph.error}", file=sys.stderr)
+        print_comparison(cmp)
+        if plots:
+            from ..plot import plot_field
 
+            for fc, plot in zip(cmp.fields, plots, strict=True):
+                la, lb = labels[fc.a], labels[fc.b]
+                plot_field(fc.residual_map, cmp.size, plot, title=f"{la} vs {lb}",
+                           what="difference of the two corrections",
+                           bar_label="difference between the two models (px)",
+                           note=f"{la} - H({lb}), H the best homography; ")
+        if a.json:
+            write_json_atomic(a.json, cmp.to_dict())
+        return EXIT_FAILED if cmp.errors else EXIT_OK
+
+
+def print_comparison(cmp) -> None:
+    """The tables of ``calharp compare``: per photo, pooled, and the fields' differences."""
+    labels = cmp.labels
     w = max([len(lb) for lb in labels] + [13])
     head = (f"{'':<2}{'model':<{w}} {'lines':>5} {'RMS px':>9} {'max px':>9} "
             f"{'mean line RMS':>13} {'d_max':>9} {'shape':>9} {'+-':>7} {'noise':>7}")
@@ -143,14 +134,15 @@ def run(a: argparse.Namespace) -> int:
                 f"{fmt(s.shape_rms_px, 4, 9)} {fmt(s.shape_rms_err_px, 4, 7)} "
                 f"{fmt(s.noise_px, 4, 7)}")
 
-    for k, r in enumerate(before):
+    ok = cmp.measured
+    for ph in ok:
+        r = ph.before
         print(f"\n{r.path}  ({r.width}x{r.height})")
         print(head)
         print(line("(uncorrected)", r.summary))
-        for j in range(len(models)):
-            print(line(labels[j], per_model[j][k].summary))
-        for lb, im in [("(uncorrected)", r)] + [(labels[j], per_model[j][k])
-                                                 for j in range(len(models))]:
+        for j, after in enumerate(ph.after):
+            print(line(labels[j], after.summary))
+        for lb, im in [("(uncorrected)", r), *zip(labels, ph.after, strict=True)]:
             for note in outlier_notes(im.lines):
                 print(f"  {lb}: {note}")
             if (wo := without_outliers(im.summary)) is not None:
@@ -158,61 +150,25 @@ def run(a: argparse.Namespace) -> int:
         if r.centres:
             print(f"  {len(r.centres)} string centre lines:")
             print(line("(uncorrected)", r.centre_summary))
-            for j in range(len(models)):
-                print(line(labels[j], per_model[j][k].centre_summary))
-    pooled = {}
-    if before:
+            for j, after in enumerate(ph.after):
+                print(line(labels[j], after.centre_summary))
+    if ok:
         print("(shape: the strings' straightness with the photo's noise taken out, what the "
               "model leaves; noise: that of one edge; docs/method.md)")
-        print(f"\nall {len(before)} photo(s)")
+        print(f"\nall {len(ok)} photo(s)")
         print(head)
-        print(line("(uncorrected)", MeasureResult(images=before, parameters={}).summary))
-        for j in range(len(models)):
-            s = MeasureResult(images=per_model[j], parameters={}).summary
-            pooled[labels[j]] = {**s.to_dict(), "n_images": len(paths),
-                                 "n_failed": len(paths) - len(before),
-                                 "counts": counts_of(per_model[j])}
-            print(line(labels[j], s))
+        print(line("(uncorrected)", cmp.pooled_before()))
+        for j, lb in enumerate(labels):
+            s = cmp.pooled(j)
+            print(line(lb, s))
             if (wo := without_outliers(s)) is not None:
-                print(f"  {labels[j]}: {wo}")
-
-    diffs = []
-    if pairs:
-        if size is None:
-            size = next((tuple(m.image_size) for m in models
-                         if getattr(m, "image_size", None) is not None), None)
-        if size is None:
-            raise InputError("no photo measured and no model records its image size: cannot "
-                             "compare the fields")
+                print(f"  {lb}: {wo}")
+    if cmp.fields:
+        size = cmp.size
         print(f"\nfield difference over the {size[0]}x{size[1]} frame, after the best homography "
               "(raw: without it)")
-        for (i, j), plot in zip(pairs, plots or [None] * len(pairs), strict=True):
-            mi = model_for_image(models[i], a.models[i], size[0], size[1], a.scale_model,
-                                 "the comparison")
-            mj = model_for_image(models[j], a.models[j], size[0], size[1], a.scale_model,
-                                 "the comparison")
-            fd = field_difference(mi, mj, size)
-            print(f"  {labels[i]} vs {labels[j]}: max {fmt(fd.max_px)} px, RMS {fmt(fd.rms_px)} "
-                  f"px (raw: max {fmt(fd.raw_max_px, 3)} px, RMS {fmt(fd.raw_rms_px, 3)} px)")
-            diffs.append({"a": labels[i], "b": labels[j], "max_px": fd.max_px,
-                          "rms_px": fd.rms_px, "raw_max_px": fd.raw_max_px,
-                          "raw_rms_px": fd.raw_rms_px, "n_points": fd.n_points,
-                          "homography_b_to_a": fd.homography.tolist()})
-            if plot is not None:
-                from ..plot import plot_field
-
-                hh = fd.homography
-
-                def diff(p, mi=mi, mj=mj, hh=hh):
-                    return p + (mi.undistort(p) - apply_homography(hh, mj.undistort(p)))
-
-                plot_field(diff, size, plot, title=f"{labels[i]} vs {labels[j]}",
-                           what="difference of the two corrections",
-                           bar_label="difference between the two models (px)",
-                           note=f"{labels[i]} - H({labels[j]}), H the best homography; ")
-    if a.json:
-        write_json_atomic(a.json, {
-            "schema": "calharp.compare/1", "models": list(a.models), "labels": labels,
-            "parameters": params.to_dict(), "photos": rows, "pooled": pooled,
-            "field_differences": diffs, "errors": errors})
-    return EXIT_FAILED if errors else EXIT_OK
+        for fc in cmp.fields:
+            fd = fc.difference
+            print(f"  {labels[fc.a]} vs {labels[fc.b]}: max {fmt(fd.max_px)} px, RMS "
+                  f"{fmt(fd.rms_px)} px (raw: max {fmt(fd.raw_max_px, 3)} px, RMS "
+                  f"{fmt(fd.raw_rms_px, 3)} px)")

@@ -9,13 +9,14 @@ from pathlib import Path
 from .options import (
     EXIT_FAILED,
     EXIT_OK,
-    UsageError,
     add_batch_options,
     add_camera_options,
+    add_journal_options,
     add_measurement_options,
     check_outputs,
     fmt,
     harp_doubts,
+    journal_path,
     load_model_arg,
     measure_batch,
     model_for_image,
@@ -80,13 +81,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--csv", metavar="FILE", help="write one row per line as CSV; - = stdout")
     p.add_argument("--plot", metavar="DIR",
                    help="write for each photo a picture of its lines and of their residuals")
-    p.add_argument("--journal", metavar="FILE",
-                   help="append each photo's result to this JSON-lines file as soon as it is "
-                        "done (default: JSON.journal.jsonl next to --json, removed once the "
-                        "JSON is written; kept when given)")
-    p.add_argument("--resume", action="store_true",
-                   help="skip the photos the journal already holds (same file, same "
-                        "parameters): continue an interrupted batch")
+    add_journal_options(p)
     p.add_argument("--model", metavar="MODEL",
                    help="correct the edge points with this distortion model before measuring: "
                         "a calharp.model/1 JSON, or a third-party calibration (OpenCV YAML/XML/"
@@ -168,25 +163,6 @@ def print_table(result, file=None) -> None:
 
 
 
-def journal_path(a: argparse.Namespace) -> tuple[str | None, bool]:
-    """The journal of a run, and whether it is kept once the results are written."""
-    import os
-    import stat
-
-    if a.journal:
-        return a.journal, True
-    for out in (a.json, a.csv):
-        if not out or out == "-":
-            continue
-        try:
-            regular = stat.S_ISREG(os.stat(out).st_mode)
-        except OSError:
-            regular = True  # not there yet (or unreadable: the writer says why)
-        if regular:  # a device or FIFO output (/dev/null) gets no journal beside it
-            return f"{out}.journal.jsonl", False
-    return None, False
-
-
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp measure``; return the exit status."""
     from ..io import expand_inputs, write_json_atomic, write_text_atomic
@@ -195,10 +171,7 @@ def run(a: argparse.Namespace) -> int:
     params = params_from_args(a)
     model = load_model_arg(a.model, a.camera_id) if a.model else None
     paths = expand_inputs(a.images)
-    journal, keep = journal_path(a)
-    if a.resume and journal is None:
-        raise UsageError("--resume needs a journal: give --journal FILE (or the --json of "
-                         "the interrupted run)")
+    journal, keep = journal_path(a, [a.json, a.csv])
     plots = []
     if a.plot:
         for path in paths:

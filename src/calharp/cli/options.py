@@ -7,9 +7,10 @@ Nothing here imports numpy or OpenCV at module level, so that ``calharp --help``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -181,6 +182,62 @@ def add_batch_options(p: argparse.ArgumentParser | argparse._ArgumentGroup,
     p.add_argument("-q", "--quiet", action="store_true", help=quiet_help)
 
 
+def add_journal_options(p: argparse.ArgumentParser | argparse._ArgumentGroup,
+                        beside: str = "--json", what: str = "JSON") -> None:
+    """--journal and --resume: each photo's result appended to a journal as it is done, and an
+    interrupted batch continued (every command that measures photos)."""
+    p.add_argument("--journal", metavar="FILE",
+                   help="append each photo's result to this JSON-lines file as soon as it is "
+                        f"done (default: {what}.journal.jsonl next to {beside}, removed once "
+                        f"the {what} is written; kept when given)")
+    p.add_argument("--resume", action="store_true",
+                   help="skip the photos the journal already holds (same file, same "
+                        "parameters): continue an interrupted batch")
+
+
+def journal_path(a: argparse.Namespace, outputs: Sequence[str | None], beside: str = "--json"
+                 ) -> tuple[str | None, bool]:
+    """The journal of a run (--journal, else beside its first file output), and whether it is
+    kept once the outputs are written; --resume without one is a usage error."""
+    import stat
+
+    journal, keep = None, False
+    if getattr(a, "journal", None):
+        journal, keep = a.journal, True
+    for out in outputs if journal is None else ():
+        if not out or out == "-":
+            continue
+        try:
+            regular = stat.S_ISREG(os.stat(out).st_mode)
+        except OSError:
+            regular = True  # not there yet (or unreadable: the writer says why)
+        if regular:  # a device or FIFO output (/dev/null) gets no journal beside it
+            journal = f"{out}.journal.jsonl"
+            break
+    if getattr(a, "resume", False) and journal is None:
+        raise UsageError(f"--resume needs a journal: give --journal FILE (or the {beside} "
+                         "of the interrupted run)")
+    return journal, keep
+
+
+@contextlib.contextmanager
+def journal_kept(journal: str | None, keep: bool) -> Iterator[None]:
+    """Around a command's work: its default journal (``keep`` False) is removed once the
+    command is done, its outputs written or its result refused; it stays when the command is
+    interrupted (Ctrl-C, SIGTERM) or an output could not be written, for ``--resume``."""
+    from ..io import InputError, OutputError
+
+    try:
+        yield
+    except InputError as exc:
+        if journal and not keep and not isinstance(exc, OutputError):
+            Path(journal).unlink(missing_ok=True)
+        raise
+    else:
+        if journal and not keep:
+            Path(journal).unlink(missing_ok=True)
+
+
 def scheduler_arg(s: str) -> str:
     """A Dask scheduler's address: ``tcp://HOST:PORT`` (``HOST:PORT`` means tcp)."""
     import re
@@ -251,9 +308,10 @@ def in_words(result: Any) -> Any:
 def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name: str,
                   model: Any = None, model_path: str | None = None, scale_model: bool = False,
                   journal: str | None = None, resume: bool = False,
-                  journal_raw: bool = True) -> Any:
-    """Measure photos as the batch options say (--jobs, --scheduler, -q); errors of single
-    photos are printed as they come, once each, and recorded in the result."""
+                  journal_raw: bool = True, keep: Any = None) -> Any:
+    """Measure photos as the batch options say (--jobs, --scheduler, -q, the journal and
+    --resume) through the one runner, :func:`calharp.batch.measure`; errors of single photos
+    are printed as they come, once each, and recorded in the result."""
     from ..batch import measure
     from ..io import InputError
     from ..parallel import executor
@@ -279,7 +337,7 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
                       items=paths) as ex:
             done = measure(paths, params, model=model, scale_model=scale_model,
                            progress=on_done, executor=ex, journal=journal, resume=resume,
-                           journal_raw=journal_raw)
+                           journal_raw=journal_raw, keep=keep)
         return in_words(done)
     except ImportError as exc:
         raise UsageError(words(exc)) from None
@@ -424,29 +482,20 @@ def check_outputs(outputs: Iterable[str | os.PathLike | None],
 
 
 def harp_doubts(result: Any) -> list[str]:
-    """Why a measured photo may not be a harp photo (empty when it looks like one).
+    """The doubts that a measured photo is a harp photo (:func:`calharp.quality.harp_doubts`),
+    in words, with what to try."""
+    from ..quality import harp_doubts as doubts
 
-    A harp photo shows several strings, each a pair of opposite edges, crossing most of the
-    frame. Two signs that the lines are something else (a portrait's stray edges, a door
-    frame): fewer than 2 strings whose two edges were paired, and lines much shorter than the
-    frame (the longest below half of the frame's smaller side). Either gets a warning: the
-    figures describe those lines, not a lens.
-    """
-    if result.error is not None or not result.lines:
-        return []
     out = []
-    strings = {ln.string for ln in result.lines if ln.string is not None}
-    paired = [s for s in strings
-              if {ln.polarity for ln in result.lines if ln.string == s} >= {-1, 1}]
-    if len(paired) < 2:
-        out.append(f"{result.path}: only {len(paired)} string(s) with both edges found among "
-                   f"{len(result.lines)} lines; is this a harp photo? the figures describe "
-                   f"these lines, not the lens; {pairing_advice(result)}")
-    longest = max(ln.length_px for ln in result.lines)
-    side = min(result.width or 0, result.height or 0)
-    if side and longest < 0.5 * side:
-        out.append(f"{result.path}: the longest line is {longest:.0f} px, under half the "
-                   f"frame's {side} px; harp strings cross most of the frame")
+    for d in doubts(result):
+        f = d.figures
+        if d.code == "few_strings":
+            out.append(f"{d.path}: only {f['n_paired']} string(s) with both edges found among "
+                       f"{f['n_lines']} lines; is this a harp photo? the figures describe "
+                       f"these lines, not the lens; {pairing_advice(result)}")
+        else:
+            out.append(f"{d.path}: the longest line is {f['longest_px']:.0f} px, under half "
+                       f"the frame's {f['side_px']} px; harp strings cross most of the frame")
     return out
 
 

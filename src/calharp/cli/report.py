@@ -10,10 +10,15 @@ from .options import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
+    add_batch_options,
     add_camera_options,
+    add_journal_options,
     add_measurement_group,
     check_outputs,
+    journal_kept,
+    journal_path,
     load_model_arg,
+    measure_batch,
     params_from_args,
     words,
 )
@@ -66,6 +71,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "and held-out figures; its model is used without --model")
     add_camera_options(p)
     p.add_argument("--title", help="title of the page (default: calharp report)")
+    add_journal_options(p, beside="-o", what="REPORT.html")
+    add_batch_options(p, quiet_help="no progress on stderr while the photos are measured")
     add_measurement_group(p)
 
 
@@ -164,8 +171,12 @@ def run(a: argparse.Namespace) -> int:
     # every file read is an input, with those named inside the inputs (the calibration's
     # model, the photos of a results file): none may be replaced by the page
     named = _named_photos(data, base) if data is not None else []
-    check_outputs([a.output], [*inputs, *named,
-                               *[x for x in (a.model, a.calibration, model_path) if x]])
+    if from_json and (a.resume or a.journal):
+        raise UsageError("--journal and --resume are for photos measured here; a results "
+                         "file is not measured again")
+    journal, keep = (None, False) if from_json else journal_path(a, [a.output], beside="-o")
+    check_outputs([a.output, journal], [*inputs, *named,
+                                        *[x for x in (a.model, a.calibration, model_path) if x]])
     model = load_model_arg(model_path, a.camera_id) if model_path else None
     if model is not None:
         from ..models.base import DegenerateModelError, check_model_file
@@ -174,44 +185,32 @@ def run(a: argparse.Namespace) -> int:
             check_model_file(model)
         except DegenerateModelError as exc:
             raise InputError(f"{model_path}: refused: {exc}") from None
-    if data is None:
-        from ..io import read_image
-        from ..pipeline import measure_image
-        from ..results import ImageResult, MeasureResult
-
-        results = []
-        for path in inputs:
-            try:
-                img = read_image(path, channel=params.channel, max_pixels=params.max_pixels)
-                results.append(measure_image(img, params))
-                photos[str(img.path)] = rep.photo_for_report(img.gray, img.width, img.height)
-            except InputError as exc:
-                print(f"calharp report: {words(exc)}", file=sys.stderr)
-                results.append(ImageResult(path=str(path), width=None, height=None, lines=[],
-                                           error=words(exc)))
-            except MemoryError:
-                msg = f"{path}: out of memory; lower --max-pixels or use a smaller photo"
-                print(f"calharp report: {msg}", file=sys.stderr)
-                results.append(ImageResult(path=str(path), width=None, height=None, lines=[],
-                                           error=msg))
-        data = rep.report_data(MeasureResult(images=results, parameters=params.to_dict()),
-                               raw=model is not None)
-    try:
-        text = rep.build_report(data, model=model,
-                                model_label=Path(model_path).name if model_path else None,
-                                calibration=cal, photos=photos, base_dir=base,
-                                scale_model=a.scale_model, title=a.title)
-    except ValueError as exc:
-        raise InputError(f"{inputs[0] if from_json else 'report'}: {words(exc)}") from None
-    except (TypeError, KeyError, AttributeError, IndexError) as exc:
-        if not from_json:
-            raise
-        # a hand-edited or foreign results file: its structure, not calharp, is at fault
-        raise InputError(f"{inputs[0]}: a malformed calharp measure --json file "
-                         f"({type(exc).__name__}: {' '.join(str(exc).split())[:100]})") from None
-    rep.write_report(a.output, text)
-    n_failed = sum(bool(im.get("error")) for im in data.get("images") or [])
-    n = len(data.get("images") or [])
-    print(f"report of {n - n_failed} photo(s) written to {a.output} "
-          f"({len(text.encode('utf-8')) / 1e6:.2f} MB)", file=sys.stderr)
-    return EXIT_FAILED if n_failed else EXIT_OK
+    with journal_kept(journal, keep):
+        if data is None:
+            # measured through the one runner; each photo's picture is made from the decoded
+            # photo where it was measured (photos taken from the journal are read for it)
+            measured = measure_batch(a, inputs, params, name="report", journal=journal,
+                                     resume=a.resume, keep=rep.keep_photo)
+            photos = {str(r.path): k for r, k in zip(measured.images, measured.kept or [],
+                                                    strict=True) if k is not None}
+            data = rep.report_data(measured, raw=model is not None)
+        try:
+            text = rep.build_report(data, model=model,
+                                    model_label=Path(model_path).name if model_path else None,
+                                    calibration=cal, photos=photos, base_dir=base,
+                                    scale_model=a.scale_model, title=a.title)
+        except ValueError as exc:
+            raise InputError(f"{inputs[0] if from_json else 'report'}: {words(exc)}") from None
+        except (TypeError, KeyError, AttributeError, IndexError) as exc:
+            if not from_json:
+                raise
+            # a hand-edited or foreign results file: its structure, not calharp, is at fault
+            what = " ".join(str(exc).split())[:100]
+            raise InputError(f"{inputs[0]}: a malformed calharp measure --json file "
+                             f"({type(exc).__name__}: {what})") from None
+        rep.write_report(a.output, text)
+        n_failed = sum(bool(im.get("error")) for im in data.get("images") or [])
+        n = len(data.get("images") or [])
+        print(f"report of {n - n_failed} photo(s) written to {a.output} "
+              f"({len(text.encode('utf-8')) / 1e6:.2f} MB)", file=sys.stderr)
+        return EXIT_FAILED if n_failed else EXIT_OK

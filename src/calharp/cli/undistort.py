@@ -75,7 +75,7 @@ def run(a: argparse.Namespace) -> int:
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"-o {out_dir} is a file; give a folder")
     # every output is known before any is written: one that is an input or that two photos
-    # share is refused for its photo, and the writer refuses every input
+    # share is a usage error before any work (exit 2), and the writer refuses every input
     plan: list[tuple[Path, Path | None, str | None]] = []
     inputs = {path_key(p) for p in paths}
     taken: dict[str, Path] = {}
@@ -83,15 +83,14 @@ def run(a: argparse.Namespace) -> int:
         dest = out_dir / f"{src.stem}{a.suffix}{src.suffix}"
         k = path_key(dest)
         if k in inputs:
-            plan.append((src, None, f"{src}: the output {dest} would overwrite an input photo; "
-                         "choose another -o folder or a --suffix"))
-        elif k in taken:
-            plan.append((src, None, f"{src}: the output {dest} is also the output of "
-                         f"{taken[k]}; photos of one name from several folders need separate "
-                         "runs or a --suffix"))
-        else:
-            taken[k] = src
-            plan.append((src, dest, None))
+            raise UsageError(f"{src}: the output {dest} would overwrite an input photo; "
+                             "choose another -o folder or a --suffix")
+        if k in taken:
+            raise UsageError(f"{src}: the output {dest} is also the output of {taken[k]}; "
+                             "photos of one name from several folders need separate runs or "
+                             "a --suffix")
+        taken[k] = src
+        plan.append((src, dest, None))
     check_outputs([d for _s, d, _e in plan if d is not None], [*paths, a.model])
     model = load_model_arg(a.model, a.camera_id)
     from types import SimpleNamespace

@@ -47,7 +47,8 @@ from . import verdict as vd
 from .figures import esc
 from .page import CSS, card, diag_table, figures_table
 
-__all__ = ["build_report", "report_data", "write_report", "load_results", "photo_for_report"]
+__all__ = ["build_report", "report_data", "write_report", "load_results", "photo_for_report",
+           "keep_photo"]
 
 
 def report_data(result: Any, *, raw: bool = True) -> dict[str, Any]:
@@ -133,6 +134,12 @@ def photo_for_report(gray: np.ndarray, width: int, height: int) -> np.ndarray:
 
     Give these to :func:`build_report` (``photos=``) to avoid reading the photos again."""
     return fg.display_photo(gray, width, height)
+
+
+def keep_photo(img: Any, result: Any) -> np.ndarray:
+    """The per-photo hook of :func:`calharp.batch.measure` (``keep=``) that keeps the photo as
+    the report shows it (:func:`photo_for_report`), made where the photo was decoded."""
+    return photo_for_report(img.gray, img.width, img.height)
 
 
 def _default_reader(base: Path | None, channel: str | None) -> Callable[[str], np.ndarray | None]:

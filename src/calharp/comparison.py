@@ -1,0 +1,231 @@
+"""Several corrections judged on the same harp photos (the library behind ``calharp compare``).
+
+Each photo is measured once (through the one runner, :func:`calharp.batch.measure`); its raw
+edge points are then corrected by each model and measured again exactly as ``measure
+--model`` does (:func:`calharp.pipeline.remeasure`). For each pair of models, the difference
+of their corrections over the frame modulo a homography of the corrected image
+(:func:`calharp.models.compare.field_difference`).
+
+Example
+-------
+>>> import calharp                                                       # doctest: +SKIP
+>>> from calharp.comparison import compare                               # doctest: +SKIP
+>>> cmp = compare(["h020.png"], [calharp.load_model("a.json"),
+...                              calharp.load_model("b.yml")], model_names=["a.json", "b.yml"])
+>>> cmp.pooled(0).mean_line_rms_px, cmp.fields[0].difference.max_px     # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .io import InputError
+from .pipeline import MeasureParams, remeasure
+from .results import ImageResult, MeasureResult, Summary, counts_of
+
+__all__ = ["SCHEMA_COMPARE", "ComparedPhoto", "FieldComparison", "Comparison", "compare",
+           "model_labels"]
+
+SCHEMA_COMPARE = "calharp.compare/1"
+
+
+def model_labels(names: Sequence[str]) -> list[str]:
+    """Short distinct labels of models: their file names, else the paths given, else numbered."""
+    labels = [Path(m).name for m in names]
+    if len(set(labels)) < len(labels):
+        labels = list(names)
+    if len(set(labels)) < len(labels):
+        labels = [f"{n} #{i + 1}" for i, n in enumerate(labels)]
+    return labels
+
+
+@dataclass(frozen=True)
+class ComparedPhoto:
+    """One photo: uncorrected, and under each model (in the order of the models).
+
+    ``error`` is set (``before`` None, ``after`` empty) for a photo that could not be
+    measured or for which a model was refused."""
+
+    path: str | None
+    before: ImageResult | None
+    after: list[ImageResult] = field(default_factory=list)
+    error: str | None = None
+
+    def to_dict(self, labels: Sequence[str]) -> dict[str, Any]:
+        r = self.before
+        if r is None:
+            return {"path": self.path, "error": self.error}
+        out: dict[str, Any] = {
+            "path": self.path, "width": r.width, "height": r.height,
+            "uncorrected": r.summary.to_dict(),
+            "uncorrected_centres": r.centre_summary.to_dict(),
+            "models": {lb: a.summary.to_dict() for lb, a in zip(labels, self.after, strict=True)},
+            "centres": {lb: a.centre_summary.to_dict()
+                        for lb, a in zip(labels, self.after, strict=True)},
+        }
+        out["outliers"] = {"(uncorrected)": [ln.id for ln in r.lines if ln.outlier],
+                           **{lb: [ln.id for ln in a.lines if ln.outlier]
+                              for lb, a in zip(labels, self.after, strict=True)}}
+        return out
+
+
+@dataclass(frozen=True)
+class FieldComparison:
+    """Two models' corrections compared over the frame (models ``a`` and ``b``, indices).
+
+    ``difference``: :class:`calharp.models.compare.FieldDifference`; ``fitted``: the two
+    models fitted to the frame compared."""
+
+    a: int
+    b: int
+    difference: Any
+    fitted: tuple[Any, Any]
+
+    def residual_map(self, p: np.ndarray) -> np.ndarray:
+        """``p`` moved by the difference of the two corrections after the homography
+        (``p + a(p) - H(b(p))``): the map a picture of the difference draws."""
+        from .models.compare import apply_homography
+
+        ma, mb = self.fitted
+        return p + (ma.undistort(p) - apply_homography(self.difference.homography,
+                                                       mb.undistort(p)))
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """What :func:`compare` found: per photo, pooled, and the fields' differences."""
+
+    model_names: list[str]
+    labels: list[str]
+    parameters: dict[str, Any]
+    photos: list[ComparedPhoto]
+    fields: list[FieldComparison]
+    size: tuple[int, int] | None
+
+    @property
+    def measured(self) -> list[ComparedPhoto]:
+        """The photos measured under every model."""
+        return [ph for ph in self.photos if ph.before is not None]
+
+    @property
+    def errors(self) -> list[str]:
+        return [ph.error for ph in self.photos if ph.error is not None]
+
+    def pooled_before(self) -> Summary:
+        """The uncorrected figures pooled over the measured photos."""
+        return MeasureResult(images=[ph.before for ph in self.measured if ph.before],
+                             parameters={}).summary
+
+    def pooled(self, k: int) -> Summary:
+        """The figures under model ``k`` pooled over the measured photos."""
+        return MeasureResult(images=[ph.after[k] for ph in self.measured],
+                             parameters={}).summary
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``calharp.compare/1`` document (docs/schemas.md)."""
+        ok = self.measured
+        pooled = {}
+        if ok:
+            for k, lb in enumerate(self.labels):
+                pooled[lb] = {**self.pooled(k).to_dict(), "n_images": len(self.photos),
+                              "n_failed": len(self.photos) - len(ok),
+                              "counts": counts_of([ph.after[k] for ph in ok])}
+        diffs = []
+        for fc in self.fields:
+            fd = fc.difference
+            diffs.append({"a": self.labels[fc.a], "b": self.labels[fc.b], "max_px": fd.max_px,
+                          "rms_px": fd.rms_px, "raw_max_px": fd.raw_max_px,
+                          "raw_rms_px": fd.raw_rms_px, "n_points": fd.n_points,
+                          "homography_b_to_a": fd.homography.tolist()})
+        return {"schema": SCHEMA_COMPARE, "models": list(self.model_names),
+                "labels": list(self.labels), "parameters": self.parameters,
+                "photos": [ph.to_dict(self.labels) for ph in self.photos], "pooled": pooled,
+                "field_differences": diffs, "errors": self.errors}
+
+
+def compare(
+    images: MeasureResult | Sequence[str | os.PathLike | Any],
+    models: Sequence[Any],
+    params: MeasureParams | None = None,
+    *,
+    model_names: Sequence[str] | None = None,
+    scale_model: bool = False,
+    **batch: Any,
+) -> Comparison:
+    """Straightness of the same photos under several models, and the models' differences.
+
+    Parameters
+    ----------
+    images : MeasureResult, or photos
+        Photos measured without a model (:func:`calharp.batch.measure`), or the photos to
+        measure through it (``**batch``: ``executor``, ``journal``, ``resume``,
+        ``progress``).
+    models : sequence of loaded models
+        calharp models or third-party calibrations; each is fitted to every photo's frame and
+        checked (:func:`calharp.models.base.model_for_frame`): a photo for which one is
+        refused is an error, the others go on.
+    params : MeasureParams, optional
+        The measurement's parameters (its smoothing is that of the corrected lines).
+    model_names : sequence of str, optional
+        The models' file names (labels, messages and the JSON); "model 1", ... by default.
+    scale_model : bool
+        Rescale a third-party calibration made for another size of the same aspect ratio.
+
+    Returns
+    -------
+    Comparison
+
+    Raises
+    ------
+    InputError
+        Two models or more, no photo measured and no model records its image size.
+    """
+    from .batch import measure
+    from .models.base import model_for_frame
+    from .models.compare import field_difference
+
+    p = params or MeasureParams()
+    names = list(model_names) if model_names is not None else [
+        f"model {k + 1}" for k in range(len(models))]
+    if len(names) != len(models):
+        raise ValueError(f"{len(names)} model names for {len(models)} models")
+    res = images if isinstance(images, MeasureResult) else measure(list(images), p, **batch)
+    photos: list[ComparedPhoto] = []
+    size: tuple[int, int] | None = None
+    for r in res.images:
+        if r.error is not None:
+            photos.append(ComparedPhoto(path=r.path, before=None, error=r.error))
+            continue
+        try:
+            ms = [model_for_frame(m, r.width, r.height, scale=scale_model, name=str(r.path),
+                                  source=f"the model {n}") for m, n in zip(models, names,
+                                                                          strict=True)]
+        except InputError as exc:
+            photos.append(ComparedPhoto(path=r.path, before=None, error=exc.text))
+            continue
+        size = size or (r.width, r.height)
+        photos.append(ComparedPhoto(path=r.path, before=r,
+                                    after=[remeasure(r, m, p) for m in ms]))
+    pairs = [(i, j) for i in range(len(models)) for j in range(i + 1, len(models))]
+    fields = []
+    if pairs:
+        if size is None:
+            size = next((tuple(m.image_size) for m in models
+                         if getattr(m, "image_size", None) is not None), None)
+        if size is None:
+            raise InputError("no photo measured and no model records its image size: cannot "
+                             "compare the fields")
+        for i, j in pairs:
+            mi, mj = (model_for_frame(models[k], size[0], size[1], scale=scale_model,
+                                      name="the comparison", source=f"the model {names[k]}")
+                      for k in (i, j))
+            fields.append(FieldComparison(a=i, b=j, difference=field_difference(mi, mj, size),
+                                          fitted=(mi, mj)))
+    return Comparison(model_names=names, labels=model_labels(names), parameters=p.to_dict(),
+                      photos=photos, fields=fields, size=size)

@@ -1,0 +1,242 @@
+"""The one runner of photos (calharp.batch.measure) under every command that measures photos.
+
+measure, calibrate, validate, compare and report all measure through ``measure()``: the same
+outputs with ``--jobs 2`` (worker processes) as in this process, a journal written as each
+photo is done, and an interrupted run continued by ``--resume`` to the outputs of an
+uninterrupted one, without measuring again the photos the journal holds. The per-photo hook
+(``keep=``) gets each decoded photo once; output clashes are usage errors before any work.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calharp.cli import main
+from calharp.synth import render_harp
+
+W, H = 480, 360
+ANGLES = (0, 45, 90, 135)
+
+
+def _write(path: Path, img: np.ndarray) -> Path:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)
+    return path
+
+
+@pytest.fixture(scope="module")
+def harps(tmp_path_factory) -> tuple[list[Path], Path]:
+    """Four small harps in four orientations through one barrel lens, and a model of it."""
+    d = tmp_path_factory.mktemp("harps")
+    paths = [_write(d / f"h{a:03d}.png",
+                    render_harp(W, H, n_strings=8, angle_deg=a, corner_shift_px=-8.0,
+                                noise=0.5, seed=k + 1).image)
+             for k, a in enumerate(ANGLES)]
+    model = d / "model.json"
+    assert main(["calibrate", *map(str, paths), "-o", str(model), "--validate", "0",
+                 "-q"]) == 0
+    return paths, model
+
+
+def _commands(paths: list[Path], model: Path, out: Path) -> dict[str, tuple[list[str], Path]]:
+    """Each command that measures photos: its command line (writing ``out``) and the output
+    compared between runs."""
+    ps = [str(p) for p in paths]
+    return {
+        "measure": (["measure", *ps, "--json", str(out / "m.json")], out / "m.json"),
+        "calibrate": (["calibrate", *ps, "-o", str(out / "cal_model.json"), "--json",
+                       str(out / "cal.json"), "--validate", "0"], out / "cal.json"),
+        "validate": (["validate", "--model", str(model), *ps, "--json", str(out / "v.json")],
+                     out / "v.json"),
+        "compare": (["compare", "--model", str(model), *ps, "--json", str(out / "c.json")],
+                    out / "c.json"),
+        "report": (["report", *ps, "--model", str(model), "-o", str(out / "r.html")],
+                   out / "r.html"),
+    }
+
+
+COMMANDS = ["measure", "calibrate", "validate", "compare", "report"]
+
+
+def _content(path: Path, root: Path) -> str:
+    """An output as compared: its text with its folder ``root`` and the page's date taken out."""
+    import re
+
+    text = path.read_text(encoding="utf-8").replace(str(root), "<root>")
+    return re.sub(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d", "<date>", text)
+
+
+def _run(argv: list[str], *extra: str) -> int:
+    return main([*argv, "-q", *extra])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", COMMANDS)
+def test_jobs_2_gives_the_outputs_of_one_process(harps, tmp_path, command):
+    paths, model = harps
+    one = _commands(paths, model, tmp_path / "one")[command]
+    two = _commands(paths, model, tmp_path / "two")[command]
+    assert _run(one[0], "--jobs", "1") == 0
+    assert _run(two[0], "--jobs", "2") == 0
+    assert _content(one[1], tmp_path / "one") == _content(two[1], tmp_path / "two")
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_journal_and_resume_continue_an_interrupted_run(harps, tmp_path, monkeypatch, capsys,
+                                                        command):
+    """The run is interrupted while measuring its third photo: the journal holds the first
+    two; --resume measures only the last two and writes what an uninterrupted run writes."""
+    paths, model = harps
+    whole = _commands(paths, model, tmp_path / "whole")[command]
+    assert _run(whole[0], "--jobs", "1") == 0
+    argv, out = _commands(paths, model, tmp_path / "cut")[command]
+    journal = tmp_path / "cut" / "j.jsonl"
+    batch = importlib.import_module("calharp.batch")
+    real = batch.measure_one
+    calls: list[str] = []
+
+    def dies_on_third(item, *a, **k):
+        calls.append(Path(item).name)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(item, *a, **k)
+
+    monkeypatch.setattr(batch, "measure_one", dies_on_third)
+    assert _run(argv, "--jobs", "1", "--journal", str(journal)) == 130
+    assert not out.exists()
+    recs = [json.loads(x) for x in journal.read_text().splitlines()]
+    assert recs[0]["schema"] == "calharp.journal/1" and "parameters" in recs[0]
+    assert [Path(r["result"]["path"]).name for r in recs[1:]] == ["h000.png", "h045.png"]
+    calls.clear()
+    monkeypatch.setattr(batch, "measure_one", lambda item, *a, **k: (
+        calls.append(Path(item).name), real(item, *a, **k))[1])
+    capsys.readouterr()
+    assert _run(argv, "--jobs", "1", "--journal", str(journal), "--resume") == 0
+    assert calls == ["h090.png", "h135.png"]  # the journal's photos are not measured again
+    assert _content(out, tmp_path / "cut") == _content(whole[1], tmp_path / "whole")
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_the_default_journal_is_beside_the_output_and_removed(harps, tmp_path, command):
+    paths, model = harps
+    argv, out = _commands(paths, model, tmp_path)[command]
+    assert _run(argv, "--jobs", "1") == 0
+    assert out.exists() and not list(tmp_path.glob("*.journal.jsonl"))
+
+
+@pytest.mark.parametrize("command", ["measure", "validate", "compare"])
+def test_resume_without_a_journal_is_a_usage_error(harps, tmp_path, capsys, command):
+    paths, model = harps
+    argv, _out = _commands(paths, model, tmp_path)[command]
+    argv = argv[: argv.index("--json")]  # no output file: no journal beside it
+    assert _run(argv, "--resume") == 2
+    assert "--resume needs a journal" in capsys.readouterr().err
+
+
+def test_report_of_a_results_file_refuses_resume(harps, tmp_path, capsys):
+    paths, _model = harps
+    res = tmp_path / "m.json"
+    assert main(["measure", str(paths[0]), "--json", str(res), "-q"]) == 0
+    assert main(["report", str(res), "-o", str(tmp_path / "r.html"), "--resume"]) == 2
+    assert "not measured again" in capsys.readouterr().err
+
+
+def test_the_hook_gets_each_decoded_photo_once(harps, monkeypatch):
+    """``keep`` is called with the decoded photo where it was measured; the photo is read
+    once (the report's picture made from it), and its value comes back in ``kept``."""
+    import calharp.batch as batch
+    import calharp.io as cio
+
+    paths, _model = harps
+    reads: list[str] = []
+    real = cio.as_image_data
+
+    def counting(item, *a, **k):
+        if isinstance(item, (str, Path)):
+            reads.append(Path(item).name)
+        return real(item, *a, **k)
+
+    monkeypatch.setattr(batch, "as_image_data", counting)
+    res = batch.measure([*map(str, paths[:2]), str(paths[0].parent / "missing.png")],
+                        keep=_shape_of)
+    assert reads == ["h000.png", "h045.png", "missing.png"]
+    assert res.kept == [(H, W), (H, W), None]
+    assert res.images[2].error is not None
+    assert batch.measure(str(paths[0])).kept is None
+
+
+def _shape_of(img, result):
+    assert result.width == img.width and result.height == img.height
+    return img.gray.shape
+
+
+def test_compare_and_harp_doubts_are_library_functions(harps):
+    """compare() gives the JSON calharp compare writes; harp_doubts is structured."""
+    from calharp import load_model, measure
+    from calharp.comparison import compare
+    from calharp.quality import harp_doubts
+
+    paths, model = harps
+    m = load_model(model)
+    res = measure([str(paths[0])])
+    cmp = compare(res, [m, m], model_names=["a.json", "b/a.json"])
+    assert cmp.labels == ["a.json", "b/a.json"]
+    # the same model twice: identical figures, no field difference
+    assert cmp.pooled(0) == cmp.pooled(1)
+    assert cmp.fields[0].difference.max_px < 1e-9
+    d = cmp.to_dict()
+    assert d["schema"] == "calharp.compare/1" and list(d["pooled"]) == cmp.labels
+    assert cmp.pooled(0).mean_line_rms_px < 0.2 * res.summary.mean_line_rms_px
+    assert harp_doubts(res.images[0]) == []
+    # one string: only one pair of edges
+    r = measure(render_harp(W, H, n_strings=1, seed=3).image).images[0]
+    assert [(d.code, d.figures) for d in harp_doubts(r)] == [
+        ("few_strings", {"n_paired": 1, "n_lines": 2})]
+    # strings crossing a third of the frame: lines under half its smaller side
+    short = np.full((H, W), 200, np.uint8)
+    short[:160] = render_harp(W, 160, n_strings=3, seed=3).image
+    (d,) = harp_doubts(measure(short).images[0])
+    assert d.code == "short_lines" and d.figures["side_px"] == H
+    assert 120 < d.figures["longest_px"] < 160
+
+
+def test_undistort_output_clashes_are_usage_errors_before_any_work(harps, tmp_path, capsys):
+    paths, model = harps
+    d1, d2 = tmp_path / "d1" / "x.png", tmp_path / "d2" / "x.png"
+    for p in (d1, d2):
+        p.parent.mkdir()
+        p.write_bytes(paths[0].read_bytes())
+    out = tmp_path / "out"
+    assert main(["undistort", "--model", str(model), str(d1), str(d2), "-o", str(out)]) == 2
+    assert "also the output of" in capsys.readouterr().err and not out.exists()
+    before = d1.read_bytes()
+    assert main(["undistort", "--model", str(model), str(d1), "-o", str(d1.parent)]) == 2
+    assert "overwrite an input" in capsys.readouterr().err and d1.read_bytes() == before
+    assert sorted(p.name for p in d1.parent.iterdir()) == ["x.png"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_an_output_that_is_a_photo_is_refused_before_any_work(harps, tmp_path, capsys,
+                                                              monkeypatch, command):
+    paths, model = harps
+    photo = tmp_path / "p.png"
+    photo.write_bytes(paths[0].read_bytes())
+    batch = importlib.import_module("calharp.batch")
+    monkeypatch.setattr(batch, "measure_one", _never)
+    argv, _out = _commands([photo, *paths[1:]], model, tmp_path)[command]
+    flag = "-o" if command in ("report",) else "--json"
+    argv[argv.index(flag) + 1] = str(photo)
+    before = photo.read_bytes()
+    assert _run(argv) == 2
+    assert "one of the inputs" in capsys.readouterr().err and photo.read_bytes() == before
+
+
+def _never(*a, **k):
+    raise AssertionError("a photo was measured before the outputs were checked")
