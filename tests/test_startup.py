@@ -37,7 +37,8 @@ _CLI_CHILD = r"""
 import atexit, runpy, sys
 def loaded():
     heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("scipy", "matplotlib", "PIL")
-                   or m.startswith(("numpy.polynomial", "calharp.models", "calharp.fit")))
+                   or m == "numpy.ma" or m.startswith(("numpy.polynomial", "numpy.ma.",
+                                                         "calharp.models", "calharp.fit")))
     sys.__stdout__.write("LOADED " + " ".join(heavy) + "\n")
 atexit.register(loaded)
 sys.argv = ["calharp", *sys.argv[1:]]
@@ -48,8 +49,9 @@ runpy.run_module("calharp", run_name="__main__", alter_sys=True)
 @pytest.mark.parametrize("ext", [".png", ".pgm"])
 def test_calharp_measure_loads_no_model_nor_numpy_polynomial(harp_photo, tmp_path, ext):
     """The command as a user runs it: no distortion model's modules without --model, no
-    numpy.polynomial (its fits are done in place), no scipy, no matplotlib without --plot, no
-    Pillow for a PNG or a PGM (their sizes are read from their headers by hand)."""
+    numpy.polynomial (its fits are done in place), no numpy.ma (np.median and np.percentile
+    import it: calharp._stats has them), no scipy, no matplotlib without --plot, no Pillow for
+    a PNG or a PGM (their sizes are read from their headers by hand)."""
     import cv2
 
     photo = tmp_path / f"harp{ext}"
@@ -76,6 +78,32 @@ def test_pnm_size_from_its_header_equals_pillows(tmp_path, header):
     with Image.open(f) as im:
         assert im.size == (w, h)
     assert _pnm_size(b"P5\n# no size") is None
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int64, np.uint8])
+def test_median_and_percentile_equal_numpys_to_the_bit(dtype):
+    from calharp._stats import median, percentile
+
+    rng = np.random.default_rng(4)
+
+    def same(a, b):
+        return (np.array_equal(a, b, equal_nan=True) and type(a) is type(b)
+                and np.asarray(a).dtype == np.asarray(b).dtype and np.shape(a) == np.shape(b))
+
+    for shape in [(1,), (2,), (7,), (8,), (1000,), (4, 6), (7, 3), (64, 25)]:
+        for with_nan in (False, True):
+            x = (rng.normal(50, 20, shape) if np.dtype(dtype).kind == "f"
+                 else rng.integers(0, 100, shape)).astype(dtype)
+            if with_nan:
+                if x.dtype.kind != "f" or x.size < 3:
+                    continue
+                x.flat[x.size // 3] = np.nan
+            for axis in [None, *range(x.ndim)]:
+                assert same(median(x, axis=axis), np.median(x, axis=axis)), (shape, axis)
+                if x.dtype.kind == "f" and (axis is None or x.ndim == 2):
+                    for q in (0, 0.5, 33.3, 50, 90, 95, 99.5, 100):
+                        assert same(percentile(x, q, axis=axis),
+                                    np.percentile(x, q, axis=axis)), (shape, axis, q)
 
 
 def test_chebyshev_fit_equals_numpys_to_the_bit():

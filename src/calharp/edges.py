@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._stats import median
+
 __all__ = ["BandPoints", "EdgePoints", "band_points", "chains", "devernay", "noise_gradient_sigma"]
 
 VARIANTS = ("ipol", "seed")
@@ -618,7 +620,7 @@ def _noise_from_samples(sample: np.ndarray, sigma: float) -> float:
     sample = sample[sample > 0.01 * MIN_NOISE_GRADIENT * probe_gain / grad_gain]
     if sample.size == 0:
         return MIN_NOISE_GRADIENT
-    noise = float(np.median(sample)) / 0.6745
+    noise = float(median(sample)) / 0.6745
     return max(noise * grad_gain / probe_gain, MIN_NOISE_GRADIENT)
 
 

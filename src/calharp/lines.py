@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._stats import median
 from .straightness import tls_fit
 
 __all__ = ["PIXEL_BLUR_PX", "LineParams", "RawLine", "accept_line", "build_lines",
@@ -156,7 +157,7 @@ def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:
     fit = tls_fit(pts)
     s = fit.coordinates(pts)[0]
     ds = np.diff(s)
-    step = np.sign(np.median(ds))
+    step = np.sign(median(ds))
     if np.mean(ds * step < -0.5) > 0.02:
         return False  # folds back on itself
     span = float(np.ptp(s))
@@ -265,7 +266,7 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
             vec = subs[j][nn[ok]] - sp[ok]
             # dark string: the gradient of this edge points away from the other edge
             side = np.einsum("ij,ij->i", vec, sg[ok])
-            w = float(np.median(dist[ok]))
+            w = float(median(dist[ok]))
             for kind, good in (("dark", side < 0), ("bright", side > 0)):
                 if np.mean(good) >= 0.9 and w < width[kind][i]:
                     width[kind][i], best[kind][i] = w, j
@@ -298,7 +299,7 @@ def pair_lines(lines: list[RawLine], params: LineParams, diag: float) -> str:
         def score(kind: str) -> tuple[int, float]:
             b, w = cand[kind]
             mutual = [i for i in range(n) if b[i] >= 0 and b[b[i]] == i]
-            return len(mutual) // 2, float(np.median(w[mutual])) if mutual else np.inf
+            return len(mutual) // 2, float(median(w[mutual])) if mutual else np.inf
         nd, wd = score("dark")
         nb, wb = score("bright")
         # the reading that pairs clearly more wins; between similar ones, the narrower
@@ -395,7 +396,7 @@ def width_variation(a: np.ndarray, b: np.ndarray, bin_px: float = 64.0, *,
     if prof is None or len(prof[1]) == 0:
         return None, None
     starts, wid = prof
-    width = float(np.median(wid))
+    width = float(median(wid))
     if len(wid) < 6:
         return width, None
     u = (starts - starts.mean()) / max(float(np.ptp(starts)), 1.0)
@@ -608,9 +609,9 @@ def step_reason(gray: np.ndarray, line: RawLine, kind: str, reach_px: float) -> 
     def profile(direction: np.ndarray, dist: np.ndarray) -> np.ndarray:
         xy = pts[:, None, :] + dist[None, :, None] * direction[:, None, :]
         v = bilinear(gray, xy[..., 0].ravel(), xy[..., 1].ravel()).reshape(xy.shape[:2])
-        return np.median(v, axis=0)
+        return median(v, axis=0)
 
-    sheet = float(np.median(profile(-into, np.arange(2.0, 9.0))))
+    sheet = float(median(profile(-into, np.arange(2.0, 9.0))))
     far = profile(into, d)
     inner = float(far[:4].min()) if kind == "dark" else float(far[:4].max())
     contrast = abs(sheet - inner)
@@ -619,7 +620,7 @@ def step_reason(gray: np.ndarray, line: RawLine, kind: str, reach_px: float) -> 
     back = np.abs(far - sheet) <= 0.5 * contrast
     if back.any():
         return None
-    rest = float(np.median(far[len(far) // 2:]))
+    rest = float(median(far[len(far) // 2:]))
     return (f"step: the two sides differ (sheet {sheet:.0f}, the other side {rest:.0f} grey "
             f"levels {reach_px:.0f} px away): no string's edge")
 

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._stats import median
+
 __all__ = ["LINE_OUTLIER_MIN_PX", "LINE_OUTLIER_SIGMA", "line_outlier_limit", "mad_sigma",
            "outlier_mask"]
 
@@ -34,8 +36,8 @@ LINE_OUTLIER_MIN_PX = 0.1
 def mad_sigma(x: np.ndarray) -> float:
     """1.4826 x the median absolute deviation: a robust standard deviation."""
     x = np.asarray(x, dtype=np.float64)
-    med = np.median(x)
-    return float(1.4826 * np.median(np.abs(x - med)))
+    med = median(x)
+    return float(1.4826 * median(np.abs(x - med)))
 
 
 def line_outlier_limit(rms: np.ndarray, *, sigma: float = LINE_OUTLIER_SIGMA,
@@ -60,7 +62,7 @@ def line_outlier_limit(rms: np.ndarray, *, sigma: float = LINE_OUTLIER_SIGMA,
     0.1
     """
     r = np.asarray(rms, dtype=np.float64)
-    med = float(np.median(r))
+    med = float(median(r))
     return max(med + sigma * mad_sigma(r), 2.0 * med, min_px)
 
 

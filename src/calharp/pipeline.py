@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ._stats import median
 from .edges import band_points
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines, min_length_for
@@ -391,7 +392,7 @@ def _blur_of(profile: np.ndarray, sigma: float) -> float | None:
     st = profile[np.isfinite(profile)]
     if len(st) < 20:
         return None
-    return float(np.sqrt(max(float(np.median(st)) ** 2 - sigma**2, 0.0)))
+    return float(np.sqrt(max(float(median(st)) ** 2 - sigma**2, 0.0)))
 
 
 def edge_blur(pts: Any, traced: list, sigma: float) -> float | None:
@@ -407,7 +408,7 @@ def edge_blur(pts: Any, traced: list, sigma: float) -> float | None:
     st = st[np.isfinite(st)]
     if len(st) < 20:
         return None
-    return float(np.sqrt(max(float(np.median(st)) ** 2 - sigma**2, 0.0)))
+    return float(np.sqrt(max(float(median(st)) ** 2 - sigma**2, 0.0)))
 
 
 _POOL: tuple[int, ThreadPoolExecutor] | None = None
@@ -510,7 +511,7 @@ def measure_image(
     raw = [RawLine(points=e.points, grad=e.grad, direction=-e.sense * e.curve.axis,
                    length_px=e.length_px, gaps_px=e.gaps_px,
                    blur_px=_blur_of(pts.sigma_px[e.index], sigma))
-           for e in traced if np.median(pts.strength[e.index]) >= high]
+           for e in traced if median(pts.strength[e.index]) >= high]
     unparallel: list[tuple[list[RawLine], float, float]] = []
     refused_raw: list[tuple[RawLine, str]] = []
     raw_lines, polarity = build_lines(raw, gray.shape, lparams, unparallel=unparallel,

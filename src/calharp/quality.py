@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ._stats import median, percentile
 from .lines import PIXEL_BLUR_PX, width_variation
 
 __all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "PhotoFigures", "Quality", "StringQuality",
@@ -258,7 +259,7 @@ def _nonuniformity(gray: np.ndarray) -> float | None:
     bh, bw = small.shape[0] // 8, small.shape[1] // 8
     blocks = np.asarray(small[: 8 * bh, : 8 * bw], dtype=np.float64).reshape(8, bh, 8, bw)
     # the sheet is the bright side: a high percentile of each block
-    lev = np.percentile(blocks.transpose(0, 2, 1, 3).reshape(64, bh * bw), 90, axis=1)
+    lev = percentile(blocks.transpose(0, 2, 1, 3).reshape(64, bh * bw), 90, axis=1)
     top = float(lev.max())
     return float((top - lev.min()) / top) if top > 0 else None
 
@@ -276,7 +277,7 @@ def _noise(gray: np.ndarray) -> float | None:
     rows = g[1:-3:4] - 2.0 * g[2:-2:4] + g[3:-1:4]
     probe = np.abs(rows[:, 1:-3:4] - 2.0 * rows[:, 2:-2:4] + rows[:, 3:-1:4])
     probe = probe[probe > 1e-3]
-    return float(1.4826 * np.median(probe) / 6.0) if probe.size else None
+    return float(1.4826 * median(probe) / 6.0) if probe.size else None
 
 
 def _sample(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -310,7 +311,7 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
         mid = 0.5 * (ya + yb)
         half = 0.5 * np.abs(yb - ya)
         reach = half + 3.0 * (blur or 1.0) + 3.0
-        sgn = np.sign(np.median(yb - ya))
+        sgn = np.sign(median(yb - ya))
 
         def at(off: np.ndarray) -> np.ndarray:
             return fa.centroid + s[:, None] * fa.direction + off[:, None] * fa.normal
@@ -318,7 +319,7 @@ def _string(gray: np.ndarray, k: int, a: Any, b: Any, blur: float | None, noise:
         inside = _sample(gray, at(mid))
         outside = np.concatenate([_sample(gray, at(mid - sgn * reach)),
                                   _sample(gray, at(mid + sgn * reach))])
-        contrast = float(abs(np.median(outside) - np.median(inside)))
+        contrast = float(abs(median(outside) - median(inside)))
         if noise:
             snr = contrast / noise
         if clipped is not None:
@@ -351,7 +352,7 @@ def unparallel_warning(points: np.ndarray, variation: float, limit: float,
     pts = np.asarray(points, dtype=np.float64)
     d = tls_fit(pts[:: max(1, len(pts) // 500)]).direction
     k = 0 if abs(d[1]) >= abs(d[0]) else 1
-    return _UNPARALLEL.format(axis="xy"[k], pos=float(np.median(pts[:, k])), v=variation,
+    return _UNPARALLEL.format(axis="xy"[k], pos=float(median(pts[:, k])), v=variation,
                               t=limit, k=ratio)
 
 
@@ -472,7 +473,7 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
             strings.append(_string(gray, k, by[k][1], by[k][-1],
                                    (blur_of or {}).get(k, blur), noise, clipped_map))
     snrs = [s.snr for s in strings if s.snr is not None]
-    snr = float(np.median(snrs)) if snrs else None
+    snr = float(median(snrs)) if snrs else None
     reason = None
     if snr is None:
         reason = ("the photo's noise could not be measured" if not noise

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from ._stats import median
+
 __all__ = ["LineFit", "NoiseSplit", "common_profiles", "cubic_interp", "flag_noisy_strings",
            "gaussian_sigma", "noise_ms", "separate_noise", "smooth_points",
            "smoothing_covariance", "tls_fit"]
@@ -410,7 +412,7 @@ def flag_noisy_strings(splits: list[NoiseSplit | None]) -> list[NoiseSplit | Non
     got = [sp.noise_px for sp in splits if sp is not None]
     if len(got) < 3:
         return list(splits)
-    limit = NOISE_OUTLIER * float(np.median(got))
+    limit = NOISE_OUTLIER * float(median(got))
     return [sp if sp is None or sp.noise_px <= limit else replace(sp, left_out=True)
             for sp in splits]
 
@@ -494,7 +496,7 @@ def common_profiles(a: np.ndarray, b: np.ndarray
     # b's samples are where a's are give or take half a spacing: a's end samples are kept when
     # b's end only a little short of them (its end piece carried on), since the ends weigh
     # most in a bent line's figure
-    reach = 0.5 * float(np.median(np.diff(sb)))
+    reach = 0.5 * float(median(np.diff(sb)))
     inside = (sa >= sb[0] - reach) & (sa <= sb[-1] + reach)
     if inside.sum() < MIN_SEPARATION_SAMPLES:
         return None

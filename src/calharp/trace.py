@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._stats import median, percentile
 from .edges import BandPoints
 from .lines import bin_medians
 from .straightness import tls_fit
@@ -155,11 +156,11 @@ def strong_blur(profile_sigma: np.ndarray, strength: np.ndarray, sigma: float
     """
     if len(strength) == 0:
         return None
-    strong = strength >= 0.5 * np.percentile(strength, 95)
+    strong = strength >= 0.5 * percentile(strength, 95)
     st = profile_sigma[strong & np.isfinite(profile_sigma)]
     if len(st) < 50:
         return None
-    return float(np.sqrt(max(float(np.median(st)) ** 2 - sigma**2, 0.0)))
+    return float(np.sqrt(max(float(median(st)) ** 2 - sigma**2, 0.0)))
 
 
 def edge_mask(edges: list[TracedEdge], shape: tuple[int, int], half_width: float
@@ -359,7 +360,7 @@ def kinks(s: np.ndarray, d: np.ndarray, *, bin_px: float = 16.0, window_bins: in
     turn = after - before
     trend = running_median(turn, min(len(turn), 8 * w + 1))
     step = np.abs(turn - trend)
-    noise = 1.4826 * float(np.median(step))
+    noise = 1.4826 * float(median(step))
     bad = step > max(np.radians(max_kink_deg), 6.0 * noise)
     if not np.any(bad):
         return np.zeros(0)
@@ -487,7 +488,7 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
             s_same, d_same = s[same], d[same]
             for run in trace_edge(ss, dd, params):
                 idx = cand[ci[run]]
-                if np.median(strength[idx]) < params.min_edge_strength_frac * band_strong:
+                if median(strength[idx]) < params.min_edge_strength_frac * band_strong:
                     continue
                 free[idx] = False
                 # the edge also owns the weaker maxima beside it (noise, double maxima of a
@@ -500,7 +501,7 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 host = _same_edge(out, meds, chords, new)
                 if host is None:
                     out.append(new)
-                    meds.append(float(np.median(dr)))
+                    meds.append(float(median(dr)))
                     chords.append(_chord(new.points))
                 else:
                     # another stretch of an edge already traced (from another hypothesis)
@@ -509,7 +510,7 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                     sb, db = old.curve.frame(xy.take(both, axis=0))
                     order = np.argsort(sb, kind="stable")
                     out[host] = _edge(both[order], xy, grad, old.curve, old.sense, params)
-                    meds[host] = float(np.median(db))
+                    meds[host] = float(median(db))
                     chords[host] = _chord(out[host].points)
     return out
 
@@ -561,7 +562,7 @@ def _same_edge(edges: list[TracedEdge], meds: list[float], chords: list[tuple[fl
         sc = (np.clip(sn, se.min(), se.max()) - mid) / half
         # all along (90%): a piece cut off at a kink, which meets the edge at a shallow
         # angle, is not merged back
-        if np.percentile(np.abs(dnn - np.polyval(trend, sc)), 90) <= tol_px:
+        if percentile(np.abs(dnn - np.polyval(trend, sc)), 90) <= tol_px:
             return k
     return None
 

@@ -1,0 +1,66 @@
+"""Small statistics of the measurement path, in numpy without numpy's heavier modules."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def median(a: Any, axis: int | None = None) -> Any:
+    """``np.median(a, axis=axis)`` step for step: the same values to the bit, NaN where a slice
+    holds one, without the import of numpy.ma that np.median makes on its first call (35 ms
+    of a fresh process). Empty, 0-d, masked or non-numeric input goes to np.median itself."""
+    a = np.asanyarray(a)
+    if (type(a) is not np.ndarray or a.size == 0 or a.ndim == 0
+            or a.dtype.kind not in "biuf"):
+        return np.median(a, axis=axis)
+    n = a.size if axis is None else a.shape[axis]
+    kth = [n // 2 - 1, n // 2] if n % 2 == 0 else [(n - 1) // 2]
+    inexact = a.dtype.kind == "f"
+    if inexact:
+        kth.append(-1)
+    part = np.partition(a, kth, axis=axis)
+    if axis is None:
+        axis = 0
+    half = n // 2
+    mid = slice(half, half + 1) if n % 2 == 1 else slice(half - 1, half + 1)
+    out = np.mean(part[(slice(None),) * (axis % part.ndim) + (mid,)], axis=axis)
+    if inexact:
+        last = part.take(-1, axis=axis)
+        nan = np.isnan(last)
+        if nan.any():
+            if isinstance(out, np.generic):
+                return last
+            np.copyto(out, last, where=nan)
+    return out
+
+
+def percentile(a: Any, q: float, axis: int | None = None) -> Any:
+    """``np.percentile(a, q, axis=axis)`` (linear interpolation, `q` a Python number) step for
+    step: the same values to the bit, NaN where a slice holds one, without the import of
+    numpy.ma that np.percentile makes (through np.unique) on its first call. Anything but a
+    float array, whole or along an axis of a 2-d one, goes to np.percentile itself."""
+    a = np.asanyarray(a)
+    if (type(a) is not np.ndarray or type(q) not in (int, float) or a.dtype.kind != "f"
+            or a.size == 0 or not 0 <= q <= 100 or (axis is not None and a.ndim != 2)):
+        return np.percentile(a, q, axis=axis)
+    arr = a.reshape(-1) if axis is None else np.moveaxis(a, axis, 0)
+    n = arr.shape[0]
+    virtual = (n - 1) * np.true_divide(q, 100)
+    if virtual >= n - 1:
+        lo = hi = n - 1
+    else:
+        lo = int(np.floor(virtual))
+        hi = lo + 1
+    part = np.partition(arr, sorted({0, lo, hi, n - 1}), axis=0)
+    t = float(virtual - (-1 if lo == n - 1 else lo))  # numpy's gamma (its index -1 above)
+    below, above = part[lo], part[hi]
+    diff = above - below
+    out = above - diff * (1 - t) if t >= 0.5 else below + diff * t
+    nan = np.isnan(part[-1])
+    if np.any(nan):
+        if np.ndim(out) == 0:
+            return part[-1]
+        out = np.where(nan, part[-1], out)
+    return out
