@@ -18,7 +18,7 @@ import pytest
 from calharp.cli import main
 from calharp.report import analysis as an
 from calharp.report import build_report, load_results
-from calharp.results import LineResult
+from calharp.results import ImageResult, LineResult
 from calharp.straightness import tls_fit
 from calharp.synth import RadialLens, render_harp
 
@@ -494,7 +494,7 @@ def test_verdict_groups_warnings_by_kind_with_counts_and_worst_case():
     from calharp.report import verdict as vd
 
     im = _quality_image()
-    res = an.image_from_dict(im)
+    res = ImageResult.from_dict(im)
     pd = vd.photo_diagnostics(im, res.lines)
     kinds = [f.kind for f in pd.findings]
     assert sorted(kinds) == sorted(["clipped_frac", "snr", "edge_blur_px", "blockiness",
@@ -553,7 +553,7 @@ def test_step_edges_and_left_out_edges():
                                  "frame, ...): (739, 594)-(739, 5); (278, 5)-(5, 278)"]
     im["refused"] = [{"reason": "step: the two sides differ"}] * 2 + [
         {"reason": "unpaired: no partner edge (clutter)"}]
-    pd = vd.photo_diagnostics(im, an.image_from_dict(im).lines)
+    pd = vd.photo_diagnostics(im, ImageResult.from_dict(im).lines)
     step = next(f for f in pd.findings if f.kind == "steps")
     assert step.text.startswith("2 step edges refused as lines") and "--keep-steps" in step.advice
     row = next(d for d in pd.rows if d.key == "refused")

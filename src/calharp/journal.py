@@ -69,7 +69,7 @@ def read_journal(path: str | os.PathLike, parameters: dict[str, Any], *,
     import json
 
     from .io import check_regular_file
-    from .results import SCHEMA_JOURNAL, image_from_record
+    from .results import SCHEMA_JOURNAL
 
     done: dict[str, ImageResult] = {}
     try:
@@ -117,7 +117,7 @@ def read_journal(path: str | os.PathLike, parameters: dict[str, Any], *,
             raise JournalMismatchError(f"{path}: a line of this journal is not a record of "
                                        f"schema {SCHEMA_JOURNAL}; ", refuse)
         try:
-            done[str(rec["key"])] = image_from_record(rec["result"])  # the last record wins
+            done[str(rec["key"])] = ImageResult.from_dict(rec["result"])  # the last record wins
         except (KeyError, TypeError, AttributeError, ValueError):
             continue
     return done
@@ -178,9 +178,7 @@ class Journal:
             raise self._error(exc) from None
 
     def add(self, key: str, result: ImageResult) -> None:
-        from .results import image_to_record
-
-        rec = image_to_record(result)
+        rec = result.to_dict(full=True)
         if not self.raw:  # what the outputs need, not the raw points (the journal's bulk)
             for ln in (*rec["lines"], *rec["centres"]):
                 ln["raw_points"] = []

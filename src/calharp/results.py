@@ -21,7 +21,7 @@ SCHEMA_MEASURE = "calharp.measure/1"
 SCHEMA_JOURNAL = "calharp.journal/1"
 
 __all__ = ["LineResult", "RefusedLine", "ImageResult", "Summary", "MeasureResult", "summarize",
-           "SCHEMA_MEASURE", "SCHEMA_JOURNAL", "image_to_record", "image_from_record",
+           "SCHEMA_MEASURE", "SCHEMA_JOURNAL",
            "pool_splits", "split_dict", "NO_STRINGS", "SHORT_STRINGS"]
 
 #: why a photo has no noise-separated figure: nothing to tell the noise from the shape by
@@ -151,7 +151,12 @@ class LineResult:
     split: NoiseSplit | None = None
     outlier: bool = False
 
-    def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
+    def to_dict(self, *, raw: bool = False, full: bool = False) -> dict[str, Any]:
+        """The line as JSON: as ``calharp measure --json`` writes it (figures and smoothed
+        points rounded, the raw points with `raw`), or with `full` at full precision with
+        every array (the journal's record). :meth:`from_dict` reads both."""
+        if full:
+            return _line_record(self)
         d: dict[str, Any] = {
             "id": self.id,
             "string": self.string,
@@ -171,6 +176,33 @@ class LineResult:
         if raw:
             d["raw_points"] = np.round(self.raw_points, 4).tolist()
         return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> LineResult:
+        """A line from either form of :meth:`to_dict`. Of a JSON file's line: the residuals
+        are those of ``points`` to their TLS line (the JSON does not store them), the raw
+        points when it has them, a centre line's noise split when it has one."""
+        from .straightness import tls_fit
+
+        def arr(key: str, cols: int) -> np.ndarray:
+            v = d.get(key)
+            return _arr(v if v is not None else [], cols)
+
+        pts, raw = arr("points", 2), arr("raw_points", 2)
+        if "residuals_px" in d:
+            res = arr("residuals_px", 0)
+        else:
+            res = tls_fit(pts).residuals_px if len(pts) >= 2 else np.zeros(0)
+        split = (NoiseSplit.from_dict(d["split"]) if d.get("split") else
+                 NoiseSplit.from_dict(d) if d.get("shape_ms_px2") is not None else None)
+        return cls(
+            id=int(d["id"]), string=None if d.get("string") is None else int(d["string"]),
+            polarity=int(d.get("polarity", 0)), n_points=int(d.get("n_points", len(raw))),
+            length_px=_num(d.get("length_px")), angle_deg=_num(d.get("angle_deg")),
+            rms_px=_num(d.get("rms_px")), rms_raw_px=_num(d.get("rms_raw_px")),
+            max_px=_num(d.get("max_px")), peak_to_peak_px=_num(d.get("peak_to_peak_px")),
+            points=pts, raw_points=raw, residuals_px=res, split=split,
+            outlier=bool(d.get("outlier", False)))
 
 
 @dataclass(frozen=True)
@@ -378,7 +410,19 @@ class ImageResult:
     def summary(self) -> Summary:
         return summarize(self.lines, strings=self.centres)
 
-    def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
+    def to_dict(self, *, raw: bool = False, full: bool = False) -> dict[str, Any]:
+        """The photo as JSON: as ``calharp measure --json`` writes it (see
+        :meth:`LineResult.to_dict`), or with `full` every figure and array at full precision
+        (the journal's record: :meth:`from_dict` gives back an equal result)."""
+        if full:
+            return {"path": self.path, "width": self.width, "height": self.height,
+                    "error": self.error, "n_edge_points": self.n_edge_points,
+                    "n_segments": self.n_segments,
+                    "lines": [ln.to_dict(full=True) for ln in self.lines],
+                    "centres": [ln.to_dict(full=True) for ln in self.centres],
+                    "string_polarity": self.string_polarity, "sigma_px": self.sigma_px,
+                    "quality": None if self.quality is None else self.quality.to_dict(),
+                    "refused": [r.to_dict() for r in self.refused]}
         return {
             "path": self.path,
             "width": self.width,
@@ -394,6 +438,31 @@ class ImageResult:
             "refused": [r.to_dict() for r in self.refused],
             "counts": counts_of([self]),
         }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ImageResult:
+        """A photo from either form of :meth:`to_dict`: a journal's record (``full``) whole;
+        a ``calharp measure --json`` file's photo (which the report reads, leniently) its
+        frame, error and lines, its diagnostics and refused lines left to the dictionary.
+        Outlier lines are flagged by :func:`flag_outliers` where the dictionary does not say.
+        Raises KeyError/TypeError/ValueError when malformed."""
+        from .quality import Quality
+
+        def lines(key: str) -> list[LineResult]:
+            raw = d.get(key) or []
+            out = [LineResult.from_dict(x) for x in raw]
+            return out if all("outlier" in x for x in raw) else flag_outliers(out)
+
+        out = cls(path=d.get("path"), width=d.get("width"), height=d.get("height"),
+                  lines=lines("lines"), error=d.get("error"), centres=lines("centres"))
+        if "n_edge_points" not in d:  # the JSON form
+            return out
+        q = d["quality"]
+        return replace(out, n_edge_points=int(d["n_edge_points"]),
+                       n_segments=int(d["n_segments"]),
+                       string_polarity=d.get("string_polarity"), sigma_px=d.get("sigma_px"),
+                       quality=None if q is None else Quality.from_dict(q),
+                       refused=[RefusedLine.from_dict(r) for r in d.get("refused", [])])
 
 
 @dataclass(frozen=True)
@@ -470,6 +539,10 @@ def counts_of(images: list[ImageResult]) -> dict[str, Any]:
             "n_orientations": len(groups)}
 
 
+def _num(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
 def _arr(a: Any, cols: int) -> np.ndarray:
     out = np.asarray(a, dtype=np.float64)
     return out.reshape(-1, cols) if cols else out.reshape(-1)
@@ -487,42 +560,3 @@ def _line_record(ln: LineResult) -> dict[str, Any]:
                                            "edge_correlation": ln.split.edge_correlation,
                                            "raw_noise_var_px2": ln.split.raw_noise_var_px2}
     return d
-
-
-def _line_from(d: dict[str, Any]) -> LineResult:
-    return LineResult(
-        id=int(d["id"]), string=None if d["string"] is None else int(d["string"]),
-        polarity=int(d["polarity"]), n_points=int(d["n_points"]),
-        length_px=float(d["length_px"]), angle_deg=float(d["angle_deg"]),
-        rms_px=float(d["rms_px"]), rms_raw_px=float(d["rms_raw_px"]), max_px=float(d["max_px"]),
-        peak_to_peak_px=float(d["peak_to_peak_px"]), points=_arr(d["points"], 2),
-        raw_points=_arr(d["raw_points"], 2), residuals_px=_arr(d["residuals_px"], 0),
-        split=NoiseSplit.from_dict(d["split"]) if d.get("split") else None,
-        outlier=bool(d.get("outlier", False)))
-
-
-def image_to_record(im: ImageResult) -> dict[str, Any]:
-    """An :class:`ImageResult` at full precision (every array, every float as ``repr``), for
-    the measurement journal: :func:`image_from_record` gives back an equal result."""
-    return {"path": im.path, "width": im.width, "height": im.height, "error": im.error,
-            "n_edge_points": im.n_edge_points, "n_segments": im.n_segments,
-            "lines": [_line_record(ln) for ln in im.lines],
-            "centres": [_line_record(ln) for ln in im.centres],
-            "string_polarity": im.string_polarity, "sigma_px": im.sigma_px,
-            "quality": None if im.quality is None else im.quality.to_dict(),
-            "refused": [r.to_dict() for r in im.refused]}
-
-
-def image_from_record(d: dict[str, Any]) -> ImageResult:
-    """The inverse of :func:`image_to_record`; raises KeyError/TypeError/ValueError on a
-    malformed record."""
-    from .quality import Quality
-
-    q = d.get("quality")
-    return ImageResult(path=d["path"], width=d["width"], height=d["height"],
-                       lines=[_line_from(x) for x in d["lines"]], error=d["error"],
-                       n_edge_points=int(d["n_edge_points"]), n_segments=int(d["n_segments"]),
-                       centres=[_line_from(x) for x in d["centres"]],
-                       string_polarity=d.get("string_polarity"), sigma_px=d.get("sigma_px"),
-                       quality=None if q is None else Quality.from_dict(q),
-                       refused=[RefusedLine.from_dict(r) for r in d.get("refused", [])])

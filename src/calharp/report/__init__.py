@@ -283,7 +283,7 @@ def build_report(
     reader = read_photo or _default_reader(Path(base_dir) if base_dir else None,
                                            params.get("channel"))
     photos = dict(photos or {})
-    before = [an.image_from_dict(im) for im in images_d]
+    before = [ImageResult.from_dict(im) for im in images_d]
     ok_idx = [k for k, im in enumerate(images_d) if not im.get("error")]
 
     # -- the correction ------------------------------------------------------------------------

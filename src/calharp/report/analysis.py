@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from ..results import ImageResult, LineResult
-from ..straightness import NoiseSplit, tls_fit
 
 #: Keys of the measurement schema the report knows; any other key of an image or a line is a
 #: diagnostic (photo-quality figures) and is rendered generically.
@@ -30,43 +29,6 @@ LINE_KEYS = frozenset({"id", "string", "polarity", "n_points", "length_px", "ang
 ZONE_NAMES = (("top-left corner", "top edge", "top-right corner"),
               ("left edge", "centre", "right edge"),
               ("bottom-left corner", "bottom edge", "bottom-right corner"))
-
-
-def _num(v: Any) -> float:
-    return float("nan") if v is None else float(v)
-
-
-def line_from_dict(d: dict[str, Any]) -> LineResult:
-    """A :class:`LineResult` from its JSON form; the residuals are those of ``points`` to their
-    TLS line (the JSON does not store them); a centre line's noise split when it has one."""
-    def arr(key: str) -> np.ndarray:
-        v = d.get(key)
-        return np.asarray(v if v is not None else [], dtype=np.float64).reshape(-1, 2)
-
-    pts, raw = arr("points"), arr("raw_points")
-    res = tls_fit(pts).residuals_px if len(pts) >= 2 else np.zeros(0)
-    return LineResult(
-        id=int(d["id"]), string=None if d.get("string") is None else int(d["string"]),
-        polarity=int(d.get("polarity", 0)), n_points=int(d.get("n_points", len(raw))),
-        length_px=_num(d.get("length_px")), angle_deg=_num(d.get("angle_deg")),
-        rms_px=_num(d.get("rms_px")), rms_raw_px=_num(d.get("rms_raw_px")),
-        max_px=_num(d.get("max_px")), peak_to_peak_px=_num(d.get("peak_to_peak_px")),
-        points=pts, raw_points=raw, residuals_px=res, outlier=bool(d.get("outlier", False)),
-        split=NoiseSplit.from_dict(d) if d.get("shape_ms_px2") is not None else None)
-
-
-def image_from_dict(d: dict[str, Any]) -> ImageResult:
-    """An :class:`ImageResult` from its JSON form (see :func:`line_from_dict`); outlier lines
-    flagged by :func:`calharp.results.flag_outliers` where the JSON does not say."""
-    from ..results import flag_outliers
-
-    def lines(key: str) -> list[LineResult]:
-        raw = d.get(key) or []
-        out = [line_from_dict(x) for x in raw]
-        return out if all("outlier" in x for x in raw) else flag_outliers(out)
-
-    return ImageResult(path=d.get("path"), width=d.get("width"), height=d.get("height"),
-                       lines=lines("lines"), error=d.get("error"), centres=lines("centres"))
 
 
 def has_raw_points(images: Iterable[dict[str, Any]]) -> bool:

@@ -388,7 +388,7 @@ def photo_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> Pho
     image : dict
         One photo of a ``calharp.measure/1`` dictionary.
     lines : sequence of LineResult
-        Its lines (:func:`calharp.report.analysis.image_from_dict`).
+        Its lines (:meth:`calharp.results.ImageResult.from_dict`).
     """
     if image.get("error"):
         return PhotoDiagnostics([Diagnostic("measured", "no", None, False, str(image["error"]))],
