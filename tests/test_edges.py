@@ -357,3 +357,13 @@ def test_band_points_cut_in_runs_are_devernays_points_everywhere():
         assert a.shape == b.shape and np.allclose(a, b, atol=1e-5)
         assert band.n_pixels < img.size * 4
 
+
+
+def test_edge_blur_removes_the_prefilter_in_quadrature():
+    from calharp.edges import edge_blur_px
+
+    st = np.full(30, 1.25)  # a 1.0 px edge seen through a 0.75 px pre-filter
+    st[:5] = np.nan  # points without a profile do not count
+    assert edge_blur_px(st, 0.75) == pytest.approx(1.0)
+    assert edge_blur_px(st, 0.75, min_points=26) is None  # 25 finite points
+    assert edge_blur_px(np.full(30, 0.5), 0.75) == 0.0  # no wider than the pre-filter

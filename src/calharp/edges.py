@@ -33,7 +33,8 @@ import numpy as np
 
 from ._stats import median
 
-__all__ = ["BandPoints", "EdgePoints", "band_points", "chains", "devernay", "noise_gradient_sigma"]
+__all__ = ["BandPoints", "EdgePoints", "band_points", "chains", "devernay", "edge_blur_px",
+           "noise_gradient_sigma"]
 
 VARIANTS = ("ipol", "seed")
 VERTICES = ("gaussian", "parabola")
@@ -603,6 +604,32 @@ def noise_gradient_sigma(image: np.ndarray, sigma: float = 1.0) -> float:
     img = _check_image(image)
     sigma = _check_sigma(sigma)
     return _noise_from_blurred(_blur(img, sigma), sigma)
+
+
+def edge_blur_px(profile_sigma: np.ndarray, sigma: float, *, min_points: int = 20
+                 ) -> float | None:
+    """The edges' own blur (Gaussian sigma, px): the median profile sigma of edge points
+    (`BandPoints.sigma_px`), less the pre-filter `sigma` in quadrature.
+
+    Parameters
+    ----------
+    profile_sigma : ndarray of float
+        The profile sigma of each edge point (NaN where it was not measured).
+    sigma : float
+        The pre-filter's Gaussian sigma, px, which every measured profile includes.
+    min_points : int
+        None with fewer finite values than this.
+
+    Returns
+    -------
+    float or None
+        ``sqrt(max(median^2 - sigma^2, 0))``: 0 for edges no wider than the pre-filter.
+    """
+    st = np.asarray(profile_sigma)
+    st = st[np.isfinite(st)]
+    if len(st) < min_points:
+        return None
+    return float(np.sqrt(max(float(median(st)) ** 2 - sigma**2, 0.0)))
 
 
 def _noise_from_blurred(blurred: np.ndarray, sigma: float) -> float:

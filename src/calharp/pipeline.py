@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ._stats import median
-from .edges import band_points
+from .edges import band_points, edge_blur_px
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines, min_length_for
 from .quality import assess, photo_figures, unparallel_warning
@@ -388,13 +388,6 @@ def _remeasured(result: ImageResult, lines: list[LineResult], centres: list[Line
                        string_polarity=result.string_polarity, sigma_px=result.sigma_px)
 
 
-def _blur_of(profile: np.ndarray, sigma: float) -> float | None:
-    st = profile[np.isfinite(profile)]
-    if len(st) < 20:
-        return None
-    return float(np.sqrt(max(float(median(st)) ** 2 - sigma**2, 0.0)))
-
-
 def edge_blur(pts: Any, traced: list, sigma: float) -> float | None:
     """The photo's edge blur (Gaussian sigma, px, pre-filter removed) on its traced edges.
 
@@ -404,11 +397,7 @@ def edge_blur(pts: Any, traced: list, sigma: float) -> float | None:
     strong = [e for e in traced if e.length_px >= 100]
     if not strong:
         return None
-    st = np.concatenate([pts.sigma_px[e.index] for e in strong])
-    st = st[np.isfinite(st)]
-    if len(st) < 20:
-        return None
-    return float(np.sqrt(max(float(median(st)) ** 2 - sigma**2, 0.0)))
+    return edge_blur_px(np.concatenate([pts.sigma_px[e.index] for e in strong]), sigma)
 
 
 _POOL: tuple[int, ThreadPoolExecutor] | None = None
@@ -510,7 +499,7 @@ def measure_image(
     high = 0.0 if p.high is None else p.high
     raw = [RawLine(points=e.points, grad=e.grad, direction=-e.sense * e.curve.axis,
                    length_px=e.length_px, gaps_px=e.gaps_px,
-                   blur_px=_blur_of(pts.sigma_px[e.index], sigma))
+                   blur_px=edge_blur_px(pts.sigma_px[e.index], sigma))
            for e in traced if median(pts.strength[e.index]) >= high]
     unparallel: list[tuple[list[RawLine], float, float]] = []
     refused_raw: list[tuple[RawLine, str]] = []

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from ._stats import median, percentile
-from .edges import BandPoints
+from .edges import BandPoints, edge_blur_px
 from .lines import bin_medians
 from .straightness import tls_fit
 from .strings import EdgeCurve, _horner
@@ -157,10 +157,7 @@ def strong_blur(profile_sigma: np.ndarray, strength: np.ndarray, sigma: float
     if len(strength) == 0:
         return None
     strong = strength >= 0.5 * percentile(strength, 95)
-    st = profile_sigma[strong & np.isfinite(profile_sigma)]
-    if len(st) < 50:
-        return None
-    return float(np.sqrt(max(float(median(st)) ** 2 - sigma**2, 0.0)))
+    return edge_blur_px(profile_sigma[strong], sigma, min_points=50)
 
 
 def edge_mask(edges: list[TracedEdge], shape: tuple[int, int], half_width: float
