@@ -108,6 +108,21 @@ def newton_solve(
     return x, converged
 
 
+#: The schema of a calharp model file (docs/model-format.md): written by ``to_dict``, read by
+#: :func:`calharp.models.io.model_from_dict`.
+SCHEMA = "calharp.model/1"
+
+
+def require(d: Any, key: str, where: str = "") -> Any:
+    """``d[key]``, or a ValueError saying which key is missing (and where)."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{where or 'model'} should be a JSON object, got {type(d).__name__}")
+    if key not in d:
+        loc = f" in '{where}'" if where else ""
+        raise ValueError(f"missing key '{key}'{loc}")
+    return d[key]
+
+
 class DistortionModel(ABC):
     """Base class of the distortion models.
 
@@ -239,8 +254,6 @@ class DistortionModel(ABC):
 
     def to_dict(self) -> dict[str, Any]:
         """The model as a JSON-ready ``calharp.model/1`` dictionary (see docs/model-format.md)."""
-        from .io import SCHEMA
-
         return {
             "schema": SCHEMA,
             "type": self.type_name,
@@ -251,16 +264,6 @@ class DistortionModel(ABC):
             "fit": self.meta.get("fit"),
             "provenance": self.meta.get("provenance"),
         }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DistortionModel:
-        """Build a model from a ``calharp.model/1`` dictionary (any registered type)."""
-        from .io import model_from_dict
-
-        model = model_from_dict(d)
-        if cls is not DistortionModel and not isinstance(model, cls):
-            raise ValueError(f"model type {model.type_name!r} is not a {cls.type_name!r} model")
-        return model
 
     def __repr__(self) -> str:
         names = self.param_names

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import ExplicitUndistort, as_points, default_centre, default_scale
+from .base import ExplicitUndistort, as_points, default_centre, default_scale, require
 
 __all__ = ["DivisionModel"]
 
@@ -126,6 +126,4 @@ class DivisionModel(ExplicitUndistort):
 
     @classmethod
     def _from_parameters(cls, image_size, centre, scale, parameters):
-        from .io import require
-
         return cls(image_size, require(parameters, "k", "parameters"), centre=centre, scale=scale)

@@ -14,13 +14,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .base import DistortionModel
+from .base import SCHEMA, DistortionModel, require
 
 __all__ = ["SCHEMA", "is_calharp_model", "load_any_model", "load_model", "model_from_dict",
            "provenance", "read_json", "require", "save_model"]
-
-SCHEMA = "calharp.model/1"
-
 
 def _registry() -> dict[str, type[DistortionModel]]:
     from .division import DivisionModel
@@ -29,16 +26,6 @@ def _registry() -> dict[str, type[DistortionModel]]:
     from .radial import RadialModel
 
     return {m.type_name: m for m in (PolyModel, RadialModel, DivisionModel, OpenCVModel)}
-
-
-def require(d: Any, key: str, where: str = "") -> Any:
-    """``d[key]``, or a ValueError saying which key is missing (and where)."""
-    if not isinstance(d, dict):
-        raise ValueError(f"{where or 'model'} should be a JSON object, got {type(d).__name__}")
-    if key not in d:
-        loc = f" in '{where}'" if where else ""
-        raise ValueError(f"missing key '{key}'{loc}")
-    return d[key]
 
 
 #: Bounds on what a model file may ask for: a calharp model has a few hundred numbers at most.

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import DistortionModel, as_points, default_centre, default_scale
+from .base import DistortionModel, as_points, default_centre, default_scale, require
 
 __all__ = ["OpenCVModel", "OPENCV_COEFFS"]
 
@@ -371,8 +371,6 @@ class OpenCVModel(DistortionModel):
 
     @classmethod
     def _from_parameters(cls, image_size, centre, scale, parameters):
-        from .io import require
-
         coeffs = require(parameters, "coeffs", "parameters")
         if not isinstance(coeffs, dict):
             raise ValueError("parameters.coeffs should be an object of named coefficients")

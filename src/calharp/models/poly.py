@@ -33,6 +33,7 @@ from .base import (
     default_scale,
     frame_grid,
     newton_solve,
+    require,
 )
 
 __all__ = ["PolyModel", "monomial_exponents", "n_terms"]
@@ -350,8 +351,6 @@ class PolyModel(DistortionModel):
 
     @classmethod
     def _from_parameters(cls, image_size, centre, scale, parameters):
-        from .io import require
-
         degree = int(require(parameters, "degree", "parameters"))
         und = require(parameters, "undistort", "parameters")
         cx = np.asarray(require(und, "x", "parameters.undistort"), dtype=np.float64)

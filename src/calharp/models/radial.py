@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import ExplicitUndistort, as_points, default_centre, default_scale
+from .base import ExplicitUndistort, as_points, default_centre, default_scale, require
 
 __all__ = ["RadialModel"]
 
@@ -154,8 +154,6 @@ class RadialModel(ExplicitUndistort):
 
     @classmethod
     def _from_parameters(cls, image_size, centre, scale, parameters):
-        from .io import require
-
         k = require(parameters, "k", "parameters")
         return cls(image_size, k, centre=centre, tangential=parameters.get("tangential"),
                    scale=scale)
