@@ -343,3 +343,36 @@ def test_auto_degree_picks_by_bic():
     assert auto.field_sigma_max_px < full.field_sigma_max_px
     with pytest.raises(ValueError, match="'auto'"):
         fit_model(lines, degree="best", image_size=SIZE)
+
+
+def test_one_clustering_of_orientations_for_strings_and_lines():
+    """calharp.counts and the fit cluster directions with the same function: on any set of
+    directions, the fit's groups are the strings' orientations with single members kept."""
+    from calharp.counts import orientations
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        centres = rng.uniform(0, 180, rng.integers(1, 5))
+        a = np.concatenate([c + rng.normal(0, 2.0, rng.integers(1, 6)) for c in centres])
+        fit_groups = orientation_groups(a)
+        strings = orientations(list(a), min_strings=1)
+        assert len(fit_groups) == len(strings)
+        assert np.allclose(sorted(g % 180 for g in fit_groups),
+                           [m for m, _ in strings], atol=1e-4)
+        assert sum(n for _, n in strings) == a.size
+
+
+def test_orientations_of_a_fit_count_lines():
+    from calharp.fit.lines import MIN_LINES_PER_ORIENTATION, as_lines, line_groups, n_orientations
+
+    lines = as_lines(_lines(RADIAL, step=60.0))  # 4 directions, many lines each
+    assert n_orientations(lines) == 4
+    g = line_groups(lines)
+    # a direction held by fewer lines than MIN_LINES_PER_ORIENTATION does not count...
+    few = [ln for ln, k in zip(lines, g, strict=True) if k != g[0]]
+    few += [ln for ln, k in zip(lines, g, strict=True) if k == g[0]][
+        :MIN_LINES_PER_ORIENTATION - 1]
+    assert n_orientations(few) == 3
+    # ...unless no direction has more
+    tiny = [next(ln for ln, k in zip(lines, g, strict=True) if k == v) for v in np.unique(g)]
+    assert n_orientations(tiny) == 4

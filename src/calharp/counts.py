@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GAP_DEG", "MIN_STRINGS_PER_ORIENTATION", "n_strings", "orientations",
-           "string_angles_of"]
+__all__ = ["GAP_DEG", "MIN_STRINGS_PER_ORIENTATION", "circular_mean_deg", "n_strings",
+           "orientation_clusters", "orientations", "string_angles_of"]
 
 #: strings whose directions differ by less than this (degrees, through a chain) share one
 #: orientation: those of one photo differ by a few degrees under distortion
@@ -60,6 +60,35 @@ def string_angles_of(result: Any) -> list[float]:
     return out
 
 
+def circular_mean_deg(angles_deg: np.ndarray) -> float:
+    """The mean of directions modulo 180 degrees (doubled-angle mean), in [0, 180)."""
+    return float(np.degrees(0.5 * np.angle(np.exp(2j * np.radians(angles_deg)).mean())) % 180.0)
+
+
+def orientation_clusters(angles_deg: Sequence[float] | np.ndarray, gap_deg: float = GAP_DEG
+                         ) -> list[np.ndarray]:
+    """The one clustering of directions (modulo 180 degrees), for strings and for lines.
+
+    Two directions share a cluster when a chain of directions less than `gap_deg` apart joins
+    them. Returns the indices into `angles_deg` of each cluster's members, each in the order
+    of their directions (a cluster across 0/180 from its end near 180); the caller filters
+    them (:func:`orientations` keeps those of at least ``MIN_STRINGS_PER_ORIENTATION``
+    strings, :func:`calharp.fit.lines.orientation_groups` every cluster of lines).
+    """
+    a = np.asarray(angles_deg, dtype=float) % 180.0
+    if a.size == 0:
+        return []
+    order = np.argsort(a, kind="stable")
+    s = a[order]
+    gaps = np.diff(np.concatenate([s, [s[0] + 180.0]]))
+    big = np.flatnonzero(gaps > gap_deg)
+    if big.size == 0:
+        return [order]
+    rolled = np.roll(order, -((big[-1] + 1) % s.size))
+    cut = np.flatnonzero(np.diff(a[rolled]) % 180.0 > gap_deg) + 1
+    return np.split(rolled, cut)
+
+
 def orientations(angles_deg: Sequence[float], *, gap_deg: float = GAP_DEG,
                  min_strings: int = MIN_STRINGS_PER_ORIENTATION
                  ) -> list[tuple[float, int]]:
@@ -84,17 +113,6 @@ def orientations(angles_deg: Sequence[float], *, gap_deg: float = GAP_DEG,
     >>> orientations([0.2, 179.9, 1.0, 45.0, 90.3, 89.8])
     [(0.3667, 3), (90.05, 2)]
     """
-    a = np.sort(np.asarray([x for x in angles_deg if math.isfinite(x)], dtype=float) % 180.0)
-    if a.size == 0:
-        return []
-    gaps = np.diff(np.concatenate([a, [a[0] + 180.0]]))
-    start = (int(np.argmax(gaps)) + 1) % a.size
-    rolled = np.roll(a, -start)
-    cut = np.flatnonzero(np.diff(rolled) % 180.0 > gap_deg) + 1
-    out = []
-    for grp in np.split(rolled, cut):
-        if grp.size < min_strings:
-            continue
-        mean = math.degrees(0.5 * np.angle(np.exp(2j * np.radians(grp)).mean())) % 180.0
-        out.append((round(mean, 4) % 180.0, int(grp.size)))
-    return sorted(out)
+    a = np.asarray([x for x in angles_deg if math.isfinite(x)], dtype=float) % 180.0
+    return sorted((round(circular_mean_deg(a[idx]), 4) % 180.0, int(idx.size))
+                  for idx in orientation_clusters(a, gap_deg) if idx.size >= min_strings)

@@ -30,11 +30,11 @@ from .core import FitResult, fit_model
 from .lines import (
     LineObs,
     as_lines,
-    group_index,
-    orientation_groups,
-    orientations_deg,
+    line_groups,
+    n_orientations,
     pack_all,
     straightness_from_residuals,
+    strong_groups,
 )
 from .options import FitOptions, needed_orientations
 from .stages import linear_refine, residuals
@@ -43,7 +43,6 @@ __all__ = ["LEVELS", "CrossValidation", "CrossValidationRow", "FoldPlan", "cross
            "plan_folds"]
 
 LEVELS = ("orientations", "photos", "lines")
-_MIN_GROUP_LINES = 3  # lines of one direction needed to count it as an orientation
 
 
 @dataclass(frozen=True)
@@ -75,18 +74,8 @@ def _orientation_keys(lines: Sequence[LineObs], gidx: np.ndarray) -> dict[int, f
     images = np.array([o.image for o in lines])
     keys = {}
     for im in np.unique(images):
-        g = gidx[images == im]
-        vals, cnt = np.unique(g, return_counts=True)
-        strong = vals[cnt >= min(_MIN_GROUP_LINES, cnt.max())]
-        keys[int(im)] = frozenset(int(v) for v in strong)
+        keys[int(im)] = frozenset(int(v) for v in strong_groups(gidx[images == im]))
     return keys
-
-
-def _n_orientations(gidx: np.ndarray) -> int:
-    if gidx.size == 0:
-        return 0
-    _, cnt = np.unique(gidx, return_counts=True)
-    return int((cnt >= min(_MIN_GROUP_LINES, cnt.max())).sum())
 
 
 def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | None = None,
@@ -143,15 +132,9 @@ def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | 
             idx = np.flatnonzero(images == u)
             fold_of[idx] = np.arange(idx.size) % 2
     ids = sorted(set(fold_of[fold_of >= 0].tolist()))
-    weak = tuple((f, n) for f in ids if (n := _n_orientations(gidx[fold_of != f])) < need)
+    weak = tuple((f, n) for f in ids if (n := n_orientations(gidx[fold_of != f])) < need)
     n_folds = len(ids) if held_out is None else max(len(ids), 2)
     return FoldPlan(level, fold_of, weak, n_folds)
-
-
-def line_groups(lines: Sequence[LineObs]) -> np.ndarray:
-    """Index of each line's orientation group (`orientation_groups` of the raw lines)."""
-    angles = orientations_deg(lines)
-    return group_index(angles, orientation_groups(angles))
 
 
 def positions_in_photos(lines: Sequence[LineObs], idx: Sequence[int]) -> np.ndarray:

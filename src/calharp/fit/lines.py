@@ -8,10 +8,12 @@ from typing import Any
 
 import numpy as np
 
+from ..counts import GAP_DEG, circular_mean_deg, orientation_clusters
 from ..models import DistortionModel
 from ._lsq import Packed, tls
 
-__all__ = ["LineObs", "Straightness", "as_lines", "orientation_groups", "straightness"]
+__all__ = ["MIN_LINES_PER_ORIENTATION", "LineObs", "Straightness", "as_lines", "line_groups",
+           "n_orientations", "orientation_groups", "straightness", "strong_groups"]
 
 
 @dataclass(frozen=True)
@@ -147,27 +149,45 @@ def orientation_spread_deg(angles: np.ndarray) -> float:
     return float(180.0 - gaps.max())
 
 
-def _circular_mean_deg(a: np.ndarray) -> float:
-    return float(np.degrees(0.5 * np.angle(np.exp(2j * np.radians(a)).mean())) % 180.0)
-
-
-def orientation_groups(angles_deg: np.ndarray, gap_deg: float = 10.0) -> list[float]:
+def orientation_groups(angles_deg: np.ndarray, gap_deg: float = GAP_DEG) -> list[float]:
     """Cluster line orientations (modulo 180 deg); return the mean orientation of each group.
 
     Two orientations belong to one group when a chain of orientations less than `gap_deg` apart
-    joins them (the lines of one harp photo vary by a few degrees under distortion).
+    joins them (the lines of one harp photo vary by a few degrees under distortion): the
+    clustering of strings (:func:`calharp.counts.orientation_clusters`), every group kept.
     """
-    a = np.sort(np.asarray(angles_deg, dtype=float) % 180.0)
-    if a.size == 0:
-        return []
-    gaps = np.diff(np.concatenate([a, [a[0] + 180.0]]))
-    big = np.flatnonzero(gaps > gap_deg)
-    if big.size == 0:
-        return [_circular_mean_deg(a)]
-    start = (big[-1] + 1) % a.size
-    rolled = np.roll(a, -start)
-    cut = np.flatnonzero(np.diff(rolled) % 180.0 > gap_deg) + 1
-    return sorted(_circular_mean_deg(grp) for grp in np.split(rolled, cut))
+    a = np.asarray(angles_deg, dtype=float) % 180.0
+    return sorted(circular_mean_deg(a[idx]) for idx in orientation_clusters(a, gap_deg))
+
+
+#: Lines of one direction that make it an orientation of a fit. The fit counts lines, not
+#: strings: a string gives one centre line or two edges, so 3 lines are the edges of 2 strings
+#: or 3 centre lines (calharp.counts asks 2 strings of an orientation of the photos). When no
+#: group of a set reaches it (a few lines), its largest groups count.
+MIN_LINES_PER_ORIENTATION = 3
+
+
+def line_groups(lines: Sequence[LineObs]) -> np.ndarray:
+    """Index of each line's orientation group (`orientation_groups` of the raw lines)."""
+    angles = orientations_deg(lines)
+    return group_index(angles, orientation_groups(angles))
+
+
+def strong_groups(group_of: np.ndarray) -> np.ndarray:
+    """The groups (of `line_groups`) that count as orientations: those with at least
+    ``MIN_LINES_PER_ORIENTATION`` lines, or as many as the largest when none has."""
+    vals, cnt = np.unique(np.asarray(group_of), return_counts=True)
+    if cnt.size == 0:
+        return vals
+    return vals[cnt >= min(MIN_LINES_PER_ORIENTATION, cnt.max())]
+
+
+def n_orientations(lines_or_groups: Sequence[LineObs] | np.ndarray) -> int:
+    """The orientations of a set of lines, counted as the fit counts them (`strong_groups`);
+    given lines, or the group of each line (`line_groups`)."""
+    g = lines_or_groups if isinstance(lines_or_groups, np.ndarray) else line_groups(
+        as_lines(lines_or_groups))
+    return int(strong_groups(g).size)
 
 
 def group_index(angles_deg: np.ndarray, groups: Sequence[float]) -> np.ndarray:

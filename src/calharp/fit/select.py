@@ -31,12 +31,11 @@ from .crossval import (
     CrossValidation,
     FoldPlan,
     auto_plan,
-    line_groups,
     positions_in_photos,
     rows_from_scores,
     score_folds,
 )
-from .lines import LineObs, as_lines, group_index, orientation_groups, orientations_deg
+from .lines import LineObs, as_lines, line_groups, n_orientations
 from .options import FitOptions, needed_orientations
 
 __all__ = ["Candidate", "CandidateScore", "ModelChoice", "choose_model", "default_candidates"]
@@ -220,13 +219,6 @@ class ModelChoice:
     alternatives: dict[str, FitResult] = field(default_factory=dict)
 
 
-def _n_groups(lines) -> int:
-    ang = orientations_deg(lines)
-    gidx = group_index(ang, orientation_groups(ang))
-    _, cnt = np.unique(gidx, return_counts=True)
-    return int((cnt >= min(3, cnt.max())).sum())
-
-
 def choose_model(
     lines: Iterable[Any],
     candidates: Sequence[Candidate],
@@ -288,7 +280,7 @@ def choose_model(
     kept = reference.kept_lines(obs)
     idx = [i for i, _ in kept]
     kl = [o for _, o in kept]
-    n_groups = _n_groups(kl)
+    n_groups = n_orientations(kl)
     constrained = [n_groups >= needed_orientations(c.options) for c in candidates]
     score_all = not any(constrained)
     sc = _score(kl, positions_in_photos(obs, idx), candidates,
@@ -331,7 +323,7 @@ def _reference_fit(obs: list[LineObs], candidates: Sequence[Candidate],
     if reference is not None:  # given: with one candidate, that candidate's fit
         return reference, candidates[0] if len(candidates) == 1 else None, 0
     physical = [c for c in candidates if not c.options.is_poly]
-    if len(candidates) > 1 and (_n_groups(obs) >= 4 or not physical):
+    if len(candidates) > 1 and (n_orientations(obs) >= 4 or not physical):
         # outliers are judged by a flexible model (so that a family's misfit is not taken
         # for outliers): the polynomial of degree 7, or the highest degree asked for below
         polys = [c for c in candidates if c.options.is_poly and isinstance(c.options.degree, int)]
