@@ -352,3 +352,26 @@ def test_a_homography_is_no_change_of_area():
 
     with pytest.raises(DegenerateModelError):
         check_correction(Collapse(), 800, 600)
+
+
+def test_the_report_and_the_runner_fit_a_model_to_a_frame_alike():
+    """One fitting of a model to a photo's frame (models.base.sized_for_frame): the report
+    refuses and rescales exactly where measure does (a crop is not a resize for either)."""
+    from calharp.errors import InputError
+    from calharp.models.base import model_for_frame, sized_for_frame
+    from calharp.models.formats import CameraCalibration
+    from calharp.report import _fit_model
+
+    k = np.array([[500.0, 0, 399.5], [0, 500.0, 299.5], [0, 0, 1]])
+    cam = CameraCalibration(k, np.array([-0.05, 0.01, 0, 0, 0]), image_size=(800, 600))
+    for w, h, scale, usable in [(800, 600, False, True), (400, 300, True, True),
+                                (400, 300, False, False), (400, 400, True, False)]:
+        in_report, why = _fit_model(cam, {"width": w, "height": h}, scale)
+        try:
+            model_for_frame(cam, w, h, scale=scale)
+            measured = True
+        except InputError:
+            measured = False
+        assert (in_report is not None) == measured == usable, (w, h, scale)
+        assert (why is None) == usable
+    assert tuple(sized_for_frame(cam, 400, 300, scale=True).image_size) == (400, 300)

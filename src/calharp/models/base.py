@@ -470,14 +470,37 @@ def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
                     name: str = "photo", source: str = "the model") -> Any:
     """The model fitted to a ``width`` x ``height`` photo, checked to be a correction of it.
 
-    A model made for another size is refused unless ``scale`` (third-party calibrations,
-    which have ``scaled_to``), and a rescale must keep the aspect ratio (a crop is not a
-    resize). A model that records no size is used as it is. Then :func:`check_correction`.
+    The model for the frame (:func:`sized_for_frame`); one that records no size is used on a
+    photo whose centre is near its principal point. Then :func:`check_correction`.
 
     Raises
     ------
-    calharp.io.InputError
-        One line naming the photo and the model.
+    calharp.errors.InputError
+        One line naming the photo and the model (a :class:`ParameterError` naming
+        ``scale_model`` where it would help or was the trouble).
+    """
+    model = sized_for_frame(model, width, height, scale=scale, name=name, source=source)
+    if getattr(model, "image_size", None) is None:
+        _check_sizeless(model, width, height, name, source)
+    try:
+        check_correction(model, width, height)
+    except DegenerateModelError as exc:
+        raise InputError(f"{name}: {source} is refused: {exc}") from None
+    return model
+
+
+def sized_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
+                    name: str = "photo", source: str = "the model") -> Any:
+    """The one fitting of a model to a ``width`` x ``height`` frame (no check of its map).
+
+    The model itself when it is for that size or records none; rescaled with ``scale`` (a
+    third-party calibration, which has ``scaled_to``) when the aspect ratio is the same (a
+    crop is not a resize, one pixel of rounding allowed); else refused.
+
+    Raises
+    ------
+    calharp.errors.InputError
+        Another size (or an unusable one), as :func:`model_for_frame`.
     """
     size = getattr(model, "image_size", None)
     if size is not None:
@@ -501,12 +524,6 @@ def model_for_frame(model: Any, width: int, height: int, *, scale: bool = False,
                                      " if the photo is a resize of the calibrated frame",
                                      value=False)
             raise InputError(what + " use a model made for this image size")
-    if size is None:
-        _check_sizeless(model, width, height, name, source)
-    try:
-        check_correction(model, width, height)
-    except DegenerateModelError as exc:
-        raise InputError(f"{name}: {source} is refused: {exc}") from None
     return model
 
 

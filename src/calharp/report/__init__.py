@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import Name, ParameterError
+from ..errors import InputError, Name, ParameterError
 from ..io import natural_key
 from ..plot import line_profile as plot_line_profile
 from ..results import SCHEMA_MEASURE, ImageResult, Summary, summarize
@@ -171,13 +171,17 @@ def _default_reader(base: Path | None, channel: str | None) -> Callable[[str], n
 
 
 def _fit_model(model: Any, im: dict[str, Any], scale: bool) -> tuple[Any, str | None]:
-    size = getattr(model, "image_size", None)
+    """The model for a photo's frame (:func:`calharp.models.base.sized_for_frame`), or why
+    not, in the page's words."""
+    from ..models.base import sized_for_frame
+
     w, h = int(im["width"]), int(im["height"])
-    if size is None or (int(size[0]), int(size[1])) == (w, h):
-        return model, None
-    if scale and hasattr(model, "scaled_to"):
-        return model.scaled_to(w, h), None
-    return None, f"the model is for {size[0]}x{size[1]} images, the photo is {w}x{h}"
+    try:
+        return sized_for_frame(model, w, h, scale=scale), None
+    except InputError:
+        size = getattr(model, "image_size", None) or ("?", "?")
+        crop = ", another aspect ratio" if scale and hasattr(model, "scaled_to") else ""
+        return None, f"the model is for {size[0]}x{size[1]} images, the photo is {w}x{h}{crop}"
 
 
 def _summary_row(s: Summary) -> list[float | None]:
