@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .io import write_atomic
+from .numbers import caption
 from .results import ImageResult, LineResult
 from .straightness import tls_fit
 
@@ -133,20 +134,7 @@ def _name(image_result: ImageResult) -> str:
     return Path(image_result.path).name if image_result.path else "<array>"
 
 
-def fmt_px(v: float | None, unit: str = " px") -> str:
-    """A length for a caption: 3 significant digits below 1, fewer above; ``n/a`` if missing."""
-    if v is None or not np.isfinite(v):
-        return "n/a"
-    a = abs(v)
-    if a >= 100:
-        s = f"{v:.0f}"
-    elif a >= 10:
-        s = f"{v:.1f}"
-    elif a >= 1:
-        s = f"{v:.2f}"
-    else:
-        s = f"{v:.3g}"
-    return s + unit
+fmt_px = caption  # a length for a caption (calharp.numbers)
 
 
 def rms_norm(lines: Sequence[LineResult] | Sequence[float]) -> Normalize:

@@ -14,6 +14,8 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from ..numbers import fixed
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 EXIT_PIPE = 141  # 128 + SIGPIPE: standard output closed by the reader (measure | head)
 
@@ -99,13 +101,7 @@ def param_range(name: str, *, integer: bool = False):
     return bounded(lo, hi, integer=integer, open_low=name in OPEN_LOW)
 
 
-def fmt(v: float | None, nd: int = 4, width: int = 0) -> str:
-    """A figure with ``nd`` decimals, ``-`` when missing or not finite."""
-    import math
-
-    if v is None or not math.isfinite(v):
-        return f"{'-':>{width}}"
-    return f"{v:{width}.{nd}f}"
+fmt = fixed  # a figure with nd decimals, "-" when missing (calharp.numbers)
 
 
 def add_measurement_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

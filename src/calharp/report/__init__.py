@@ -39,6 +39,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, Name, ParameterError
 from ..io import natural_key
+from ..numbers import table
 from ..plot import line_profile as plot_line_profile
 from ..results import SCHEMA_MEASURE, ImageResult, Summary, summarize
 from . import analysis as an
@@ -604,10 +605,7 @@ def build_report(
 
 
 # -- pieces --------------------------------------------------------------------------------------
-def _f(v: float | None, unit: str = "") -> str:
-    if v is None or not np.isfinite(v):
-        return "n/a"
-    return f"{v:.4f}{unit}" if abs(v) < 10 else f"{v:.2f}{unit}"
+_f = table  # a figure of a table (calharp.numbers)
 
 
 def _mean(vals: Sequence[float | None]) -> float | None:

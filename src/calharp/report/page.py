@@ -5,8 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
+from ..numbers import table
 from .analysis import Diagnostic
 from .figures import esc
 
@@ -137,10 +136,7 @@ def card(label: str, value: str, sub: str = "", cls: str = "") -> str:
             f'<b>{esc(value)}</b>' + (f"<span>{esc(sub)}</span>" if sub else "") + "</div>")
 
 
-def _f(v: float | None) -> str:
-    if v is None or not np.isfinite(v):
-        return "n/a"
-    return f"{v:.4f}" if abs(v) < 10 else f"{v:.2f}"
+_f = table  # a figure of a table (calharp.numbers)
 
 
 def figures_table(rows: Sequence[tuple[Any, ...]], head: str = "") -> str:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ..numbers import short
 from ..quality import ADVICE
 from ..results import ImageResult, LineResult
 from . import analysis as an
@@ -136,17 +137,7 @@ class PhotoDiagnostics:
 
 
 # -- formatting --------------------------------------------------------------------------------
-def fmt(v: float | None, unit: str = "") -> str:
-    """A figure as the page writes it, in its unit (fractions as %)."""
-    if v is None or not np.isfinite(v):
-        return "n/a"
-    if unit == "%":
-        p = 100.0 * v
-        return f"{p:.2g}%" if 0 < p < 0.1 else f"{p:.1f}%"
-    if unit == "x":
-        return f"{v:.2f}\u00d7"
-    s = f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
-    return f"{s} {unit}".strip()
+fmt = short  # a figure as the page writes it, in its unit (calharp.numbers)
 
 
 def span(vals: Sequence[float], unit: str) -> str:

@@ -1,0 +1,85 @@
+"""How figures are written, in one place: what a missing figure is, and the style of each
+place that shows figures.
+
+- :func:`fixed`: the command line's tables (a fixed number of decimals, aligned; ``-``);
+- :func:`table`: the report's tables (4 decimals below 10, 2 above; ``n/a``);
+- :func:`short`: the report's verdict and its cards (3 significant digits, ``%`` and ``x``);
+- :func:`caption`: the captions of pictures (3 significant digits below 1, fewer above).
+
+A figure is missing when it is None or not finite (NaN, inf): each style writes it its way.
+Nothing here imports numpy, so that the command line's help stays instant.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+__all__ = ["caption", "fixed", "is_missing", "short", "table"]
+
+
+def is_missing(v: Any) -> bool:
+    """None, NaN or infinite: a figure that could not be computed."""
+    return v is None or not math.isfinite(v)
+
+
+def fixed(v: float | None, nd: int = 4, width: int = 0) -> str:
+    """A figure with `nd` decimals in `width` characters; ``-`` when missing.
+
+    >>> fixed(0.012345), fixed(None, width=3), fixed(2.5, 1, 5)
+    ('0.0123', '  -', '  2.5')
+    """
+    if is_missing(v):
+        return f"{'-':>{width}}"
+    return f"{v:{width}.{nd}f}"
+
+
+def table(v: float | None, unit: str = "") -> str:
+    """A figure of the report's tables: 4 decimals below 10, 2 above; ``n/a`` when missing.
+
+    >>> table(0.012345), table(12.345, " px"), table(float("nan"))
+    ('0.0123', '12.35 px', 'n/a')
+    """
+    if is_missing(v):
+        return "n/a"
+    return f"{v:.4f}{unit}" if abs(v) < 10 else f"{v:.2f}{unit}"
+
+
+def short(v: float | None, unit: str = "") -> str:
+    """A figure of the verdict in its unit: 3 significant digits (none after the point from
+    100), fractions as ``%``, ratios as ``x``; ``n/a`` when missing.
+
+    >>> short(0.01234, "px"), short(0.0004, "%"), short(0.25, "%"), short(250.4)
+    ('0.0123 px', '0.04%', '25.0%', '250')
+    >>> short(1.5, "x") == "1.50\\u00d7"
+    True
+    """
+    if is_missing(v):
+        return "n/a"
+    if unit == "%":
+        p = 100.0 * v
+        return f"{p:.2g}%" if 0 < p < 0.1 else f"{p:.1f}%"
+    if unit == "x":
+        return f"{v:.2f}\u00d7"
+    s = f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
+    return f"{s} {unit}".strip()
+
+
+def caption(v: float | None, unit: str = " px") -> str:
+    """A length for a caption: 3 significant digits below 1, fewer above; ``n/a`` if missing.
+
+    >>> caption(0.01234), caption(3.14159), caption(42.42), caption(123.4, "")
+    ('0.0123 px', '3.14 px', '42.4 px', '123')
+    """
+    if is_missing(v):
+        return "n/a"
+    a = abs(v)
+    if a >= 100:
+        s = f"{v:.0f}"
+    elif a >= 10:
+        s = f"{v:.1f}"
+    elif a >= 1:
+        s = f"{v:.2f}"
+    else:
+        s = f"{v:.3g}"
+    return s + unit
