@@ -106,6 +106,41 @@ def test_median_and_percentile_equal_numpys_to_the_bit(dtype):
                                     np.percentile(x, q, axis=axis)), (shape, axis, q)
 
 
+_BLAS_CHILD = r"""
+import atexit, runpy, sys
+def threads():
+    from calharp.fit._lsq import _openblas_pairs
+    sys.__stdout__.write("BLAS " + " ".join(str(int(g())) for g, _ in _openblas_pairs()) + "\n")
+atexit.register(threads)
+sys.argv = ["calharp", *sys.argv[1:]]
+runpy.run_module("calharp", run_name="__main__", alter_sys=True)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="OpenBLAS found via /proc")
+def test_the_command_line_measures_with_one_blas_thread_unless_told(harp_photo, tmp_path):
+    import os
+
+    from calharp.fit._lsq import _openblas_pairs
+
+    if not _openblas_pairs():
+        pytest.skip("numpy's BLAS is not an OpenBLAS")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")}
+    photo = tmp_path / "icon.png"
+    import cv2
+
+    cv2.imwrite(str(photo), cv2.resize(cv2.imread(str(harp_photo)), (480, 300)))
+
+    def blas(extra):
+        out = subprocess.run([sys.executable, "-c", _BLAS_CHILD, "measure", str(photo), "-q"],
+                             capture_output=True, text=True, env={**env, **extra}).stdout
+        return [ln.split()[1:] for ln in out.splitlines() if ln.startswith("BLAS")][0]
+
+    assert set(blas({})) == {"1"}
+    assert set(blas({"OPENBLAS_NUM_THREADS": "2"})) == {"2"}
+
+
 def test_chebyshev_fit_equals_numpys_to_the_bit():
     from calharp.lines import _chebyshev_fit
 

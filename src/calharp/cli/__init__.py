@@ -88,9 +88,19 @@ def build_parser(command: str | None = None, *, full: bool = False) -> Parser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the calharp command line; return the exit status."""
+    import os
     import signal
     import threading
 
+    if "numpy" not in sys.modules and not any(
+            v in os.environ for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                      "OMP_NUM_THREADS")):
+        # One BLAS thread, read by OpenBLAS (or MKL) when numpy loads, unless the caller chose:
+        # a measurement's matrix products are small (the noise split's ~80 x 80) and a
+        # threaded BLAS's threads spin and wait on them (a fifth of the CPU and wall time of
+        # measuring a 10 Mpx photo on a busy 2-core machine); the fits already take one
+        # thread (calharp.fit._lsq.blas_limits)
+        os.environ["OPENBLAS_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
     argv = list(sys.argv[1:] if argv is None else argv)
     previous = None
     if threading.current_thread() is threading.main_thread():
