@@ -30,7 +30,7 @@ import datetime as _dt
 import json
 import os
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +46,7 @@ from . import analysis as an
 from . import figures as fg
 from . import verdict as vd
 from .figures import esc
-from .page import CSS, card, diag_table, figures_table
+from .page import CSS, PAGE, card, diag_table, figures_table
 
 __all__ = ["build_report", "report_data", "write_report", "load_results", "photo_for_report",
            "keep_photo"]
@@ -271,248 +271,355 @@ def build_report(
     ValueError
         `data` is not a measurement, or a model is given and `data` lacks the raw points or was
         already corrected.
+
+    Notes
+    -----
+    The page is built in named steps: :func:`_check_data`, :func:`_prepare` (the photos'
+    results, their correction by the model, the frame, orientations, coverage and the
+    calibration's roles: a :class:`_Set`), then its parts in the page's order of work: each
+    photo (:func:`_photo_part`), the set (:func:`_set_part`), the model
+    (:func:`_model_section`), the summary (:func:`_summary_part`) and the verdict; the page
+    itself is :data:`calharp.report.page.PAGE` filled by :func:`_page`.
     """
+    _check_data(data, model)
+    s = _prepare(data, model, model_label, calibration, photos, read_photo, base_dir,
+                 scale_model)
+    parts = [_photo_part(s, k) for k in s.order]
+    table_rows = [p.table_row for p in parts]
+    photo_sections = [p.section for p in parts]
+    findings = {k: p.findings for k, p in zip(s.order, parts, strict=True)}
+    any_external = any(p.external for p in parts)
+    set_html, bow_svg = _set_part(s)
+    model_html = ""
+    if model is not None and s.size:
+        model_html = _model_section(model, model_label, calibration, s.before, s.after,
+                                    s.set_idx, s.size, s.params, scale_model, s.profile,
+                                    bow_svg, s.role)
+    cards, rows = _summary_part(s, data)
+    verdict = _verdict_html([(s.names[k], f"photo-{k + 1}", s.role.get(k), findings[k])
+                             for k in s.order], s.cov, s.groups, any_external, len(s.ok_idx))
+    return _page(s, title or "calharp report", generated, cards, verdict, rows, table_rows,
+                 photo_sections, set_html, model_html)
+
+
+@dataclass
+class _Set:
+    """What the steps of :func:`build_report` read: the photos' dictionaries and results, their
+    correction by the model, the frame of the set, its orientations and coverage, the
+    calibration's rows and each photo's role in it, how the photos are found."""
+
+    images_d: list[dict[str, Any]]
+    params: dict[str, Any]
+    corrected_by: Any
+    model: Any
+    before: list[ImageResult]
+    ok_idx: list[int]
+    after: dict[int, ImageResult]
+    after_err: dict[int, str]
+    size: tuple[int, int] | None
+    set_idx: list[int]
+    groups: list[tuple[float, int]]
+    cov: an.Coverage | None
+    cal_rows: dict[str, dict[str, Any]]
+    cal_d: dict[str, Any] | None
+    names: list[str]
+    order: list[int]
+    role: dict[int, str]
+    photos: dict[str, np.ndarray]
+    reader: Callable[[str], np.ndarray | None]
+    counter: Any = field(default_factory=lambda: iter(range(10**9)))
+    profiles: dict[int, Any] = field(default_factory=dict)
+
+    def profile(self, ln: Any) -> Any:
+        """plot.line_profile, once per line of this page (the lines live as long as it)."""
+        if id(ln) not in self.profiles:
+            self.profiles[id(ln)] = (ln, plot_line_profile(ln))
+        return self.profiles[id(ln)][1]
+
+
+def _check_data(data: dict[str, Any], model: Any) -> None:
+    """Refuse what is not a measurement, or cannot be corrected by a model."""
     if data.get("schema") != SCHEMA_MEASURE:
         raise ValueError(f"not a {SCHEMA_MEASURE} measurement (schema {data.get('schema')!r})")
-    images_d: list[dict[str, Any]] = list(data.get("images") or [])
     params = data.get("parameters") or {}
     corrected_by = params.get("model")
     if model is not None:
         if corrected_by:
             raise ValueError(f"these results were measured through a model already "
                              f"({corrected_by}); report the photos measured without one")
-        if not an.has_raw_points(images_d):
+        if not an.has_raw_points(list(data.get("images") or [])):
             raise ParameterError("these results hold no raw edge points, which correcting the "
                                  "lines by a model needs: measure with ",
                                  Name("raw_points", "raw=True"), ", or report the photos")
+
+
+def _prepare(data: dict[str, Any], model: Any, model_label: str | None, calibration: Any,
+             photos: Mapping[str, np.ndarray] | None,
+             read_photo: Callable[[str], np.ndarray | None] | None,
+             base_dir: str | os.PathLike | None, scale_model: bool) -> _Set:
+    """The photos' results, corrected by the model; the set's frame, orientations, coverage;
+    the calibration's rows and each photo's role in it; the natural order of the photos."""
+    images_d: list[dict[str, Any]] = list(data.get("images") or [])
+    params = data.get("parameters") or {}
     reader = read_photo or _default_reader(Path(base_dir) if base_dir else None,
                                            params.get("channel"))
-    photos = dict(photos or {})
     before = [ImageResult.from_dict(im) for im in images_d]
     ok_idx = [k for k, im in enumerate(images_d) if not im.get("error")]
-
-    # -- the correction ------------------------------------------------------------------------
-    after: dict[int, ImageResult] = {}
-    after_err: dict[int, str] = {}
-    if model is not None:
-        from ..pipeline import MeasureParams, remeasure
-
-        mp = MeasureParams(t=float(params.get("t", 30.0)), m=int(params.get("m", 1)))
-        for k in ok_idx:
-            m, err = _fit_model(model, images_d[k], scale_model)
-            if m is None:
-                after_err[k] = str(err)
-                continue
-            # the edges only: the page shows no corrected centre line
-            after[k] = remeasure(replace(before[k], centres=[]), m, mp)
-
+    after, after_err = _correct(model, images_d, before, ok_idx, params, scale_model)
     size = an.main_size(images_d)
     set_idx = [k for k in ok_idx if size and (images_d[k]["width"], images_d[k]["height"]) == size]
-    all_lines = [ln for k in ok_idx for ln in before[k].lines]
     # orientations and coverage over the photos of one camera frame (the most common size)
     # (an orientation needs more than one string: calharp.counts, as calibrate counts them)
     groups = an.string_orientations([before[k] for k in set_idx])
     cov = an.coverage([before[k] for k in set_idx], size, groups) if size else None
     cal_rows, cal_d = _calib_rows(calibration)
-    counter = iter(range(10**9))
-    profiles: dict[int, Any] = {}
-
-    def profile(ln: Any) -> Any:
-        """plot.line_profile, once per line of this page (the lines live as long as it)."""
-        if id(ln) not in profiles:
-            profiles[id(ln)] = (ln, plot_line_profile(ln))
-        return profiles[id(ln)][1]
-
-
-    # -- which photos the model was fitted to ----------------------------------------------------
     names = [Path(str(im.get("path") or f"photo {k + 1}")).name for k, im in enumerate(images_d)]
     order = sorted(range(len(images_d)), key=lambda k: natural_key(names[k]))
+    # which photos the model was fitted to
     role: dict[int, str] = {}
     if cal_d is not None:
         for k in ok_idx:
             found = cal_rows.get(str(images_d[k].get("path"))) or cal_rows.get(names[k])
             role[k] = "fit" if found else "held"
+    return _Set(images_d=images_d, params=params, corrected_by=params.get("model"),
+                model=model, before=before, ok_idx=ok_idx, after=after, after_err=after_err,
+                size=size, set_idx=set_idx, groups=groups, cov=cov, cal_rows=cal_rows,
+                cal_d=cal_d, names=names, order=order, role=role, photos=dict(photos or {}),
+                reader=reader)
 
-    # -- per photo -----------------------------------------------------------------------------
-    photo_sections, table_rows = [], []
-    findings: dict[int, list[vd.Finding]] = {}
-    any_external = False
-    for k in order:
-        im = images_d[k]
-        name = names[k]
-        anchor = f"photo-{k + 1}"
-        res = before[k]
-        if im.get("error"):
-            findings[k] = vd.photo_diagnostics(im, []).findings
-            table_rows.append(f'<tr><td><a href="#{anchor}">{esc(name)}</a></td>'
-                              f'<td colspan="8" class="bad">{esc(im["error"])}</td></tr>')
-            photo_sections.append(f'<section class="photo" id="{anchor}"><h3>{esc(name)}</h3>'
-                                  f'<p class="bad">Not measured: {esc(im["error"])}</p></section>')
+
+def _correct(model: Any, images_d: list[dict[str, Any]], before: list[ImageResult],
+             ok_idx: list[int], params: dict[str, Any], scale_model: bool
+             ) -> tuple[dict[int, ImageResult], dict[int, str]]:
+    """Each measured photo's edges corrected by the model (the page shows no corrected centre
+    line), or why the model was refused for it."""
+    after: dict[int, ImageResult] = {}
+    after_err: dict[int, str] = {}
+    if model is None:
+        return after, after_err
+    from ..pipeline import MeasureParams, remeasure
+
+    mp = MeasureParams(t=float(params.get("t", 30.0)), m=int(params.get("m", 1)))
+    for k in ok_idx:
+        m, err = _fit_model(model, images_d[k], scale_model)
+        if m is None:
+            after_err[k] = str(err)
             continue
-        w, h = int(im["width"]), int(im["height"])
-        shown = res.lines
-        aft = after.get(k)
-        if aft is not None:
-            by_id = {ln.id: ln for ln in aft.lines}
-            shown = [replace(ln, rms_px=by_id[ln.id].rms_px,
-                             peak_to_peak_px=by_id[ln.id].peak_to_peak_px)
-                     if ln.id in by_id else ln for ln in res.lines]
-        prof_lines = aft.lines if aft is not None else res.lines
-        pal = fg.Palette([ln.rms_px for ln in shown])
-        gray = photos.get(str(im.get("path"))) if im.get("path") else None
-        if gray is None and im.get("path"):
-            gray = reader(str(im["path"]))
-        uri = fg.jpeg_data_uri(gray) if gray is not None else None
-        pd = vd.photo_diagnostics(im, res.lines)
-        any_external |= any(key not in an.IMAGE_KEYS for key in im)
-        if aft is None and k in after_err:
-            pd.rows.append(an.Diagnostic("corrected by the model", "no", None, False,
-                                         after_err[k]))
-            pd.findings.append(vd.model_finding(after_err[k]))
-        o_row, o_find = vd.outliers(res.lines, aft.lines if aft is not None else None)
-        pd.rows.append(o_row)
-        if o_find is not None:
-            pd.findings.append(o_find)
-        findings[k] = pd.findings
-        s = res.summary
-        nstr = an.n_strings(res.lines)
-        badge = _role_badge(role.get(k))
-        n_warn = len(pd.findings)
-        status = "OK" if not n_warn else f"{n_warn} warning{'s' * (n_warn > 1)}"
-        cells = [("pooled RMS", s.rms_px), ("mean line RMS", s.mean_line_rms_px),
-                 ("d_max", s.d_max_px)]
-        if model is not None:
-            cells.append(("after", aft.summary.mean_line_rms_px if aft else None))
-        rcls = f' class="{role[k]}"' if k in role else ""
-        table_rows.append(
-            f'<tr{rcls}><td><a href="#{anchor}">{esc(name)}</a></td>'
-            + (f'<td data-label="model">{_ROLE_TEXT[role[k]]}</td>' if role else "")
-            + f'<td data-label="strings">{nstr}</td><td data-label="lines">{len(res.lines)}</td>'
-            + "".join(f'<td data-label="{lab}">{_f(v)}</td>' for lab, v in cells)
-            + f'<td data-label="verdict" class="{"ok" if not n_warn else "bad"}">'
-            f'<a href="#{anchor}-diag">{status}</a></td></tr>')
-        cap = ("Lines coloured by their RMS" + (" after the correction" if aft is not None else "")
-               + "; labels id\u00b7s<string>; dashed: an edge paired with no other")
-        svg_title = f"{name}: {len(res.lines)} lines of {nstr} strings. {cap}"
-        prof_html, prof_cap = fg.profiles_html(prof_lines, pal, profile=profile)
-        photo_note = "" if uri else ('<p class="note">The photo could not be read (not found '
-                                     'next to the results); the lines are drawn on grey.</p>')
-        cal_html = ""
-        row = cal_rows.get(str(im.get("path"))) or cal_rows.get(name)
-        fig_rows: list[tuple[Any, ...]] = [("as measured", _summary_row(s))]
-        if s.n_outliers:
-            fig_rows.append((f"as measured, without the {_n_out(s)}", _summary_row(s.clean)))
-        if aft is not None:
-            sa_k = aft.summary
-            fig_rows.append(("corrected by the model", _summary_row(sa_k), role.get(k, "")))
-            if sa_k.n_outliers:
-                fig_rows.append((f"corrected, without the {_n_out(sa_k)}",
-                                 _summary_row(sa_k.clean), role.get(k, "")))
-        out_html = _outliers_html(res.lines, aft.lines if aft is not None else None)
-        if res.centres:
-            fig_rows.append(("string centre lines", _summary_row(summarize(res.centres))))
-        if row:
-            cal_html = (f'<p class="note">In the calibration (its fitted lines of this photo, '
-                        f'mean line RMS): before {_f(row["before"]["mean_line_rms_px"])}, '
-                        f'fitted {_f(row["in_sample"]["mean_line_rms_px"])}, in its own '
-                        f'cross-validation (held out by {esc(_split(cal_d))}) '
-                        f'{_f((row.get("held_out") or {}).get("mean_line_rms_px"))} px.</p>')
-        elif role.get(k) == "held":
-            cal_html = ('<p class="note">Not one of the calibration\'s photos: its figures '
-                        'after the correction test the model on a photo it was not fitted to.'
-                        '</p>')
-        role_txt = f", {_ROLE_TEXT[role[k]]}" if k in role else ""
-        photo_sections.append(
-            f'<section class="photo" id="{anchor}" data-photo="{esc(name)}">'
-            f'<h3>{esc(name)}{badge} <small>{w}x{h} px, {nstr} strings, {len(res.lines)} '
-            f'lines</small></h3><div class="pgrid"><div><figure>'
-            f'{fg.photo_svg(shown, w, h, uri, pal, caption=svg_title)}'
-            f'<figcaption>{esc(cap)}. Colour: line RMS (px) {pal.bar(f"cb{next(counter)}")}'
-            f'</figcaption></figure>{photo_note}{figures_table(fig_rows, "px")}{out_html}'
-            f'{cal_html}</div>'
-            f'<div><h4 id="{anchor}-diag">Diagnostics</h4>{diag_table(pd.rows)}'
-            + (diag_table(pd.string_rows, (f"per string ({pd.n_strings})", "median (range)"))
-               if pd.string_rows else "") + '</div></div>'
-            f'<details class="resid"><summary>Residual profile of each line'
-            f'{" after the correction" if aft is not None else ""} ({len(prof_lines)} lines'
-            f'{esc(role_txt)})</summary>'
-            f'<p class="note">{esc(prof_cap)}</p><div class="profiles">{prof_html}</div>'
-            '</details></section>')
+        after[k] = remeasure(replace(before[k], centres=[]), m, mp)
+    return after, after_err
 
-    # -- over the set --------------------------------------------------------------------------
-    set_html = []
+
+@dataclass(frozen=True)
+class _PhotoPart:
+    """One photo's row of the summary table, its section, its findings for the verdict, and
+    whether its dictionary holds keys of another tool."""
+
+    table_row: str
+    section: str
+    findings: list[vd.Finding]
+    external: bool
+
+
+def _photo_part(s: _Set, k: int) -> _PhotoPart:
+    """One photo: its row in the summary's table and its section (the photo with its lines,
+    its figures, its diagnostics, the residual profiles)."""
+    im = s.images_d[k]
+    name = s.names[k]
+    anchor = f"photo-{k + 1}"
+    res = s.before[k]
+    role = s.role
+    if im.get("error"):
+        return _PhotoPart(
+            f'<tr><td><a href="#{anchor}">{esc(name)}</a></td>'
+            f'<td colspan="8" class="bad">{esc(im["error"])}</td></tr>',
+            f'<section class="photo" id="{anchor}"><h3>{esc(name)}</h3>'
+            f'<p class="bad">Not measured: {esc(im["error"])}</p></section>',
+            vd.photo_diagnostics(im, []).findings, False)
+    w, h = int(im["width"]), int(im["height"])
+    shown = res.lines
+    aft = s.after.get(k)
+    if aft is not None:
+        by_id = {ln.id: ln for ln in aft.lines}
+        shown = [replace(ln, rms_px=by_id[ln.id].rms_px,
+                         peak_to_peak_px=by_id[ln.id].peak_to_peak_px)
+                 if ln.id in by_id else ln for ln in res.lines]
+    prof_lines = aft.lines if aft is not None else res.lines
+    pal = fg.Palette([ln.rms_px for ln in shown])
+    gray = s.photos.get(str(im.get("path"))) if im.get("path") else None
+    if gray is None and im.get("path"):
+        gray = s.reader(str(im["path"]))
+    uri = fg.jpeg_data_uri(gray) if gray is not None else None
+    pd = vd.photo_diagnostics(im, res.lines)
+    external = any(key not in an.IMAGE_KEYS for key in im)
+    if aft is None and k in s.after_err:
+        pd.rows.append(an.Diagnostic("corrected by the model", "no", None, False,
+                                     s.after_err[k]))
+        pd.findings.append(vd.model_finding(s.after_err[k]))
+    o_row, o_find = vd.outliers(res.lines, aft.lines if aft is not None else None)
+    pd.rows.append(o_row)
+    if o_find is not None:
+        pd.findings.append(o_find)
+    sm = res.summary
+    nstr = an.n_strings(res.lines)
+    badge = _role_badge(role.get(k))
+    n_warn = len(pd.findings)
+    status = "OK" if not n_warn else f"{n_warn} warning{'s' * (n_warn > 1)}"
+    cells = [("pooled RMS", sm.rms_px), ("mean line RMS", sm.mean_line_rms_px),
+             ("d_max", sm.d_max_px)]
+    if s.model is not None:
+        cells.append(("after", aft.summary.mean_line_rms_px if aft else None))
+    rcls = f' class="{role[k]}"' if k in role else ""
+    table_row = (
+        f'<tr{rcls}><td><a href="#{anchor}">{esc(name)}</a></td>'
+        + (f'<td data-label="model">{_ROLE_TEXT[role[k]]}</td>' if role else "")
+        + f'<td data-label="strings">{nstr}</td><td data-label="lines">{len(res.lines)}</td>'
+        + "".join(f'<td data-label="{lab}">{_f(v)}</td>' for lab, v in cells)
+        + f'<td data-label="verdict" class="{"ok" if not n_warn else "bad"}">'
+        f'<a href="#{anchor}-diag">{status}</a></td></tr>')
+    cap = ("Lines coloured by their RMS" + (" after the correction" if aft is not None else "")
+           + "; labels id\u00b7s<string>; dashed: an edge paired with no other")
+    svg_title = f"{name}: {len(res.lines)} lines of {nstr} strings. {cap}"
+    prof_html, prof_cap = fg.profiles_html(prof_lines, pal, profile=s.profile)
+    photo_note = "" if uri else ('<p class="note">The photo could not be read (not found '
+                                 'next to the results); the lines are drawn on grey.</p>')
+    fig_rows = _photo_figures(sm, aft, role.get(k, ""), res)
+    out_html = _outliers_html(res.lines, aft.lines if aft is not None else None)
+    cal_html = _photo_calibration(s, k, name)
+    role_txt = f", {_ROLE_TEXT[role[k]]}" if k in role else ""
+    section = (
+        f'<section class="photo" id="{anchor}" data-photo="{esc(name)}">'
+        f'<h3>{esc(name)}{badge} <small>{w}x{h} px, {nstr} strings, {len(res.lines)} '
+        f'lines</small></h3><div class="pgrid"><div><figure>'
+        f'{fg.photo_svg(shown, w, h, uri, pal, caption=svg_title)}'
+        f'<figcaption>{esc(cap)}. Colour: line RMS (px) {pal.bar(f"cb{next(s.counter)}")}'
+        f'</figcaption></figure>{photo_note}{figures_table(fig_rows, "px")}{out_html}'
+        f'{cal_html}</div>'
+        f'<div><h4 id="{anchor}-diag">Diagnostics</h4>{diag_table(pd.rows)}'
+        + (diag_table(pd.string_rows, (f"per string ({pd.n_strings})", "median (range)"))
+           if pd.string_rows else "") + '</div></div>'
+        f'<details class="resid"><summary>Residual profile of each line'
+        f'{" after the correction" if aft is not None else ""} ({len(prof_lines)} lines'
+        f'{esc(role_txt)})</summary>'
+        f'<p class="note">{esc(prof_cap)}</p><div class="profiles">{prof_html}</div>'
+        '</details></section>')
+    return _PhotoPart(table_row, section, pd.findings, external)
+
+
+def _photo_figures(sm: Summary, aft: ImageResult | None, role: str, res: ImageResult
+                   ) -> list[tuple[Any, ...]]:
+    """A photo's table of figures: as measured, corrected, its centre lines."""
+    fig_rows: list[tuple[Any, ...]] = [("as measured", _summary_row(sm))]
+    if sm.n_outliers:
+        fig_rows.append((f"as measured, without the {_n_out(sm)}", _summary_row(sm.clean)))
+    if aft is not None:
+        sa_k = aft.summary
+        fig_rows.append(("corrected by the model", _summary_row(sa_k), role))
+        if sa_k.n_outliers:
+            fig_rows.append((f"corrected, without the {_n_out(sa_k)}",
+                             _summary_row(sa_k.clean), role))
+    if res.centres:
+        fig_rows.append(("string centre lines", _summary_row(summarize(res.centres))))
+    return fig_rows
+
+
+def _photo_calibration(s: _Set, k: int, name: str) -> str:
+    """What the calibration says of a photo: its figures there, or that it was held out."""
+    row = s.cal_rows.get(str(s.images_d[k].get("path"))) or s.cal_rows.get(name)
+    if row:
+        return (f'<p class="note">In the calibration (its fitted lines of this photo, '
+                f'mean line RMS): before {_f(row["before"]["mean_line_rms_px"])}, '
+                f'fitted {_f(row["in_sample"]["mean_line_rms_px"])}, in its own '
+                f'cross-validation (held out by {esc(_split(s.cal_d))}) '
+                f'{_f((row.get("held_out") or {}).get("mean_line_rms_px"))} px.</p>')
+    if s.role.get(k) == "held":
+        return ('<p class="note">Not one of the calibration\'s photos: its figures '
+                'after the correction test the model on a photo it was not fitted to.'
+                '</p>')
+    return ""
+
+
+def _set_part(s: _Set) -> tuple[list[str], str]:
+    """Over the set: straightness against the distance from the centre, the bow of every
+    line, the coverage of the frame, the orientations; and the bow map (for the model's)."""
+    set_html: list[str] = []
     bow_svg = ""
+    size, set_idx, names, role, before, after = (s.size, s.set_idx, s.names, s.role,
+                                                 s.before, s.after)
+    if not (size and set_idx):
+        return set_html, bow_svg
+    cov = s.cov
+    assert cov is not None
+    others = [names[k] for k in s.order if k in s.ok_idx and k not in set_idx]
+    if others:
+        set_html.append(
+            f'<p class="note">Over the {len(set_idx)} photos of {size[0]}x{size[1]} px (the '
+            f'most common size: one camera frame); not in these charts: '
+            f'{esc(", ".join(others))}.</p>')
+    series = []
+    for j, k in enumerate(sorted(set_idx, key=lambda k: natural_key(names[k]))):
+        name = names[k] + (f" ({_ROLE_TEXT[role[k]]})" if k in role else "")
+        col = fg.categorical(j)
+        xs = [an.centre_distance(ln, size) for ln in before[k].lines]
+        series.append({"x": xs, "y": [ln.rms_px for ln in before[k].lines],
+                       "colour": col, "label": name, "hollow": k in after})
+        if k in after:
+            series.append({"x": [an.centre_distance(ln, size) for ln in after[k].lines],
+                           "y": [ln.rms_px for ln in after[k].lines], "colour": col,
+                           "label": f"{name}, corrected"})
+    log_y = bool(after)
+    set_html.append(
+        '<h3>Straightness against distance from the image centre</h3>'
+        f'{fg.scatter_svg(series, "distance of the line from the image centre (px)", "line RMS (px)", log_y=log_y)}'  # noqa: E501
+        f'{fg.legend_html(series)}<p class="note">Each point is one line: its RMS against '
+        'the distance from the image centre to its TLS line. Radial distortion bends lines '
+        'more the further they pass from the centre'
+        + ('; hollow: before the correction, filled: after (log scale)' if after else '')
+        + '.</p>')
+    set_lines = [ln for k in set_idx for ln in before[k].lines]
+    pal = fg.Palette([ln.rms_px for ln in set_lines])
+    bow_lines = [(ln, pal(ln.rms_px)) for ln in set_lines]
+    kb = fg.magnification([ln for ln, _ in bow_lines], size)
+    bow_svg = fg.bow_map_svg(bow_lines, size, kb, profile=s.profile)
+    set_html.append(
+        f'<h3>The bow of every line over the frame</h3><div class="narrow">'
+        f'{bow_svg}</div><p class="note">The '
+        f'smoothed points of '
+        f'every line of the {len(set_idx)} photos of {size[0]}x{size[1]} px, their residual '
+        f'magnified \u00d7{kb:g} about the line\'s TLS line (grey); colour: line RMS.</p>')
+    cov_text = _coverage_text(cov)
+    set_html.append(
+        '<div class="two"><div><h3>Coverage of the frame</h3>'
+        f'{fg.coverage_svg(cov.strings, cov.orientations, size, cov.n_orientations)}'
+        f'<p class="note">Strings crossing each of {cov.strings.shape[1]} x '
+        f'{cov.strings.shape[0]} cells of the frame over all photos'
+        + (' / their orientations' if cov.n_orientations > 1 else '')
+        + f'; hatched: no string.</p><p>{esc(cov_text)}</p></div>'
+        '<div><h3>Orientations photographed</h3>'
+        f'{fg.orientations_svg(_group_photos(s.groups, before, s.ok_idx))}'
+        f'<p>{esc(_orientation_text(s.groups))}</p></div></div>')
+    return set_html, bow_svg
+
+
+def _summary_part(s: _Set, data: dict[str, Any]) -> tuple[list[str], list[tuple[Any, ...]]]:
+    """The headline cards and the table of figures over all photos: as measured, corrected
+    (fitted and held-out photos apart), the calibration's own figures, the centre lines."""
+    ok_idx, before, after, role, order = s.ok_idx, s.before, s.after, s.role, s.order
+    corrected_by, cal_d = s.corrected_by, s.cal_d
+    all_lines = [ln for k in ok_idx for ln in before[k].lines]
     n_ok = len(ok_idx)
-    if size and set_idx:
-        others = [names[k] for k in order if k in ok_idx and k not in set_idx]
-        if others:
-            set_html.append(
-                f'<p class="note">Over the {len(set_idx)} photos of {size[0]}x{size[1]} px (the '
-                f'most common size: one camera frame); not in these charts: '
-                f'{esc(", ".join(others))}.</p>')
-        series = []
-        for j, k in enumerate(sorted(set_idx, key=lambda k: natural_key(names[k]))):
-            name = names[k] + (f" ({_ROLE_TEXT[role[k]]})" if k in role else "")
-            col = fg.categorical(j)
-            xs = [an.centre_distance(ln, size) for ln in before[k].lines]
-            series.append({"x": xs, "y": [ln.rms_px for ln in before[k].lines],
-                           "colour": col, "label": name, "hollow": k in after})
-            if k in after:
-                series.append({"x": [an.centre_distance(ln, size) for ln in after[k].lines],
-                               "y": [ln.rms_px for ln in after[k].lines], "colour": col,
-                               "label": f"{name}, corrected"})
-        log_y = bool(after)
-        set_html.append(
-            '<h3>Straightness against distance from the image centre</h3>'
-            f'{fg.scatter_svg(series, "distance of the line from the image centre (px)", "line RMS (px)", log_y=log_y)}'  # noqa: E501
-            f'{fg.legend_html(series)}<p class="note">Each point is one line: its RMS against '
-            'the distance from the image centre to its TLS line. Radial distortion bends lines '
-            'more the further they pass from the centre'
-            + ('; hollow: before the correction, filled: after (log scale)' if after else '')
-            + '.</p>')
-        set_lines = [ln for k in set_idx for ln in before[k].lines]
-        pal = fg.Palette([ln.rms_px for ln in set_lines])
-        bow_lines = [(ln, pal(ln.rms_px)) for ln in set_lines]
-        kb = fg.magnification([ln for ln, _ in bow_lines], size)
-        bow_svg = fg.bow_map_svg(bow_lines, size, kb, profile=profile)
-        set_html.append(
-            f'<h3>The bow of every line over the frame</h3><div class="narrow">'
-            f'{bow_svg}</div><p class="note">The '
-            f'smoothed points of '
-            f'every line of the {len(set_idx)} photos of {size[0]}x{size[1]} px, their residual '
-            f'magnified \u00d7{kb:g} about the line\'s TLS line (grey); colour: line RMS.</p>')
-        cov_text = _coverage_text(cov)
-        set_html.append(
-            '<div class="two"><div><h3>Coverage of the frame</h3>'
-            f'{fg.coverage_svg(cov.strings, cov.orientations, size, cov.n_orientations)}'
-            f'<p class="note">Strings crossing each of {cov.strings.shape[1]} x '
-            f'{cov.strings.shape[0]} cells of the frame over all photos'
-            + (' / their orientations' if cov.n_orientations > 1 else '')
-            + f'; hatched: no string.</p><p>{esc(cov_text)}</p></div>'
-            '<div><h3>Orientations photographed</h3>'
-            f'{fg.orientations_svg(_group_photos(groups, before, ok_idx))}'
-            f'<p>{esc(_orientation_text(groups))}</p></div></div>')
-
-    # -- the model -----------------------------------------------------------------------------
-    model_html = ""
-    if model is not None and size:
-        model_html = _model_section(model, model_label, calibration, before, after, set_idx,
-                                    size, params, scale_model, profile, bow_svg, role)
-
-    # -- summary: the headline figures, then the verdict ---------------------------------------
     s_all = summarize(all_lines, strings=[c for k in ok_idx for c in before[k].centres])
     js = data.get("summary") or {}
     pooled = js.get("rms_px", s_all.rms_px)
     n_fit = sum(r == "fit" for r in role.values())
     n_held = sum(r == "held" for r in role.values())
-    cards = [card("photos", f"{n_ok}" + (f" (+{len(images_d) - n_ok} failed)"
-                                         if n_ok < len(images_d) else ""),
+    cards = [card("photos", f"{n_ok}" + (f" (+{len(s.images_d) - n_ok} failed)"
+                                         if n_ok < len(s.images_d) else ""),
                   f"{n_fit} fitted, {n_held} held out" if role else ""),
              card("strings", str(sum(an.n_strings(before[k].lines) for k in ok_idx))),
              card("lines", str(len(all_lines))),
              card("mean line RMS", _f(js.get("mean_line_rms_px", s_all.mean_line_rms_px), " px"),
                   "as measured" + (f", through {corrected_by}" if corrected_by else "")),
-]
+             ]
     tail = [card("pooled RMS", _f(pooled, " px")),
             card("d_max", _f(js.get("d_max_px", s_all.d_max_px), " px"))]
     rows: list[tuple[Any, ...]] = [
@@ -564,44 +671,34 @@ def build_report(
     cen = [ln for k in ok_idx for ln in before[k].centres]
     if cen:
         rows.append(("string centre lines", _summary_row(summarize(cen))))
-    verdict = _verdict_html([(names[k], f"photo-{k + 1}", role.get(k), findings[k])
-                             for k in order], cov, groups, any_external, n_ok)
-    after_head = "<th>after</th>" if model is not None else ""
-    role_head = "<th>model</th>" if role else ""
-    title = title or "calharp report"
+    return cards, rows
+
+
+def _page(s: _Set, title: str, generated: _dt.datetime | None, cards: list[str], verdict: str,
+          rows: list[tuple[Any, ...]], table_rows: list[str], photo_sections: list[str],
+          set_html: list[str], model_html: str) -> str:
+    """The page: :data:`calharp.report.page.PAGE` filled with its parts."""
+    after_head = "<th>after</th>" if s.model is not None else ""
+    role_head = "<th>model</th>" if s.role else ""
     stamp = (generated or _dt.datetime.now(_dt.UTC)).isoformat(timespec="seconds")
     nav = ('<nav><a href="#summary">Summary</a><a href="#photos">Photos</a>'
            + ('<a href="#set">Over the set</a>' if set_html else '')
            + ('<a href="#model">Model</a>' if model_html else '') + '</nav>')
-    body = [
-        f'<header><h1>{esc(title)}</h1>{nav}</header><main>',
-        f'<section id="summary"><h2>Summary</h2><div class="cards">{"".join(cards)}</div>',
-        verdict, figures_table(rows, "all photos, px"),
-        f'<table class="photos rf"><thead><tr><th>photo</th>{role_head}'
-        '<th>strings</th><th>lines</th><th>pooled RMS</th><th>mean line RMS</th><th>d_max</th>'
-        f'{after_head}<th>verdict</th></tr></thead><tbody>{"".join(table_rows)}</tbody>'
-        '</table><p class="note">Figures in px. Line RMS: RMS distance of a line\'s '
-        'smoothed edge points to their total-least-squares line (the seed\'s S); d_max: RMS over '
-        'lines of their peak-to-peak residual; pooled: over all points of all lines.'
-        + (' After: mean line RMS of the lines corrected by the model.' if model is not None
-           else '')
+    notes = (
+        (' After: mean line RMS of the lines corrected by the model.' if s.model is not None
+         else '')
         + (' Fitted: one of the photos of the calibration (its figures after the correction '
            'are in-sample); held out: a photo it was not fitted to (a test of the model).'
-           if role else '') + '</p></section>',
-        f'<section id="photos"><h2>Photos</h2>{"".join(photo_sections)}</section>',
-        f'<section id="set"><h2>Over the set</h2>{"".join(set_html)}</section>' if set_html
-        else "",
-        model_html,
-        f'<details class="params"><summary>Measurement parameters</summary><pre>'
-        f'{esc(json.dumps(params, indent=1, sort_keys=True))}</pre></details>',
-        f'<footer>calharp {esc(__version__)}, <time datetime="{stamp}">{stamp}</time>. '
-        'Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.'
-        '</footer></main>',
-    ]
-    return ('<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-            '<meta name="viewport" content="width=device-width, initial-scale=1">'
-            f'<title>{esc(title)}</title><style>{CSS}</style></head><body>'
-            + "".join(body) + "</body></html>\n")
+           if s.role else ''))
+    return PAGE.substitute(
+        title=esc(title), css=CSS, nav=nav, cards="".join(cards), verdict=verdict,
+        figures=figures_table(rows, "all photos, px"), role_head=role_head,
+        after_head=after_head, table_rows="".join(table_rows), table_notes=notes,
+        photos="".join(photo_sections),
+        set=(f'<section id="set"><h2>Over the set</h2>{"".join(set_html)}</section>'
+             if set_html else ""),
+        model=model_html, params=esc(json.dumps(s.params, indent=1, sort_keys=True)),
+        version=esc(__version__), stamp=stamp)
 
 
 # -- pieces --------------------------------------------------------------------------------------

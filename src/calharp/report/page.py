@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import string
 from collections.abc import Sequence
 from typing import Any
 
@@ -129,6 +130,32 @@ footer{margin-top:2em;color:var(--mute);font-size:.85em}
  *{-webkit-print-color-adjust:exact;print-color-adjust:exact}
 }
 """
+
+
+#: The page: one self-contained HTML document, filled by :func:`calharp.report._page`
+#: (``$name`` the parts; each part is HTML already escaped where it holds text).
+PAGE = string.Template(
+    '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+    '<meta name="viewport" content="width=device-width, initial-scale=1">'
+    '<title>$title</title><style>$css</style></head><body>'
+    '<header><h1>$title</h1>$nav</header><main>'
+    '<section id="summary"><h2>Summary</h2><div class="cards">$cards</div>'
+    '$verdict$figures'
+    '<table class="photos rf"><thead><tr><th>photo</th>$role_head'
+    '<th>strings</th><th>lines</th><th>pooled RMS</th><th>mean line RMS</th><th>d_max</th>'
+    '$after_head<th>verdict</th></tr></thead><tbody>$table_rows</tbody>'
+    '</table><p class="note">Figures in px. Line RMS: RMS distance of a line\'s '
+    'smoothed edge points to their total-least-squares line (the seed\'s S); d_max: RMS over '
+    'lines of their peak-to-peak residual; pooled: over all points of all lines.'
+    '$table_notes</p></section>'
+    '<section id="photos"><h2>Photos</h2>$photos</section>'
+    '$set$model'
+    '<details class="params"><summary>Measurement parameters</summary><pre>'
+    '$params</pre></details>'
+    '<footer>calharp $version, <time datetime="$stamp">$stamp</time>. '
+    'Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.'
+    '</footer></main>'
+    '</body></html>\n')
 
 
 def card(label: str, value: str, sub: str = "", cls: str = "") -> str:
