@@ -240,3 +240,56 @@ def test_an_output_that_is_a_photo_is_refused_before_any_work(harps, tmp_path, c
 
 def _never(*a, **k):
     raise AssertionError("a photo was measured before the outputs were checked")
+
+
+def _clashes(paths: list[Path], model: Path, t: Path) -> list[tuple[str, list[str]]]:
+    """For every command, command lines whose outputs clash: an output that is an input, two
+    outputs on one path."""
+    p0, p1 = str(paths[0]), str(paths[1])
+    m, x = str(model), str(t / "x.json")
+    ps = [str(p) for p in paths]
+    return [
+        ("measure: --json is a photo", ["measure", p0, p1, "--json", p1]),
+        ("measure: --json and --csv one file", ["measure", p0, "--json", x, "--csv", x]),
+        ("measure: --journal is the --json", ["measure", p0, "--json", x, "--journal", x]),
+        ("measure: --json is the model", ["measure", p0, "--model", m, "--json", m]),
+        ("calibrate: -o is a photo", ["calibrate", *ps, "-o", p1]),
+        ("calibrate: -o and --json one file", ["calibrate", *ps, "-o", x, "--json", x]),
+        ("validate: --json is the model", ["validate", "--model", m, p0, "--json", m]),
+        ("validate: --json and --csv one file",
+         ["validate", "--model", m, p0, "--json", x, "--csv", x]),
+        ("compare: --json is the model", ["compare", "--model", m, p0, "--json", m]),
+        ("compare: --json is the journal",
+         ["compare", "--model", m, p0, "--json", x, "--journal", x]),
+        ("report: -o is a photo", ["report", p0, "-o", p0]),
+        ("report: -o is the model", ["report", p0, "--model", m, "-o", m]),
+        ("report: -o is the journal", ["report", p0, "-o", x, "--journal", x]),
+        ("undistort: -o is the photos' folder", ["undistort", "--model", m, p0, "-o",
+                                                 str(paths[0].parent)]),
+        ("export: -o is the model", ["export", "--model", m, "--to", "opencv", "-o",
+                                     str(model.with_suffix(".json"))]),
+        ("chessboard: -o is a photo", ["chessboard", p0, p1, p1, "--pattern", "9x6", "-o",
+                                       str(t / "c.yml"), "--json", p0]),
+        ("chessboard: -o and --json one file", ["chessboard", p0, p1, "--pattern", "9x6",
+                                                "-o", str(t / "c.json"), "--json",
+                                                str(t / "c.json")]),
+        ("synth: --truth is the image", ["synth", str(t / "s.png"), "--truth",
+                                         str(t / "s.png")]),
+    ]
+
+
+def test_every_output_clash_of_every_command_is_a_usage_error_before_any_work(
+        harps, tmp_path, monkeypatch, capsys):
+    """README: exit 2 for "an output that is one of the inputs, a folder, or shared by two
+    outputs: checked before any work". No photo is measured, no file written or changed."""
+    paths, model = harps
+    batch = importlib.import_module("calharp.batch")
+    monkeypatch.setattr(batch, "measure_one", _never)
+    before = {p: p.read_bytes() for p in [*paths, model]}
+    for what, argv in _clashes(paths, model, tmp_path):
+        assert main([*argv, "-q"] if argv[0] not in ("export", "chessboard", "synth")
+                    else argv) == 2, what
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err, (what, err)
+        assert not list(tmp_path.iterdir()), what
+        assert {p: p.read_bytes() for p in before} == before, what
