@@ -330,3 +330,21 @@ def test_cli_help(capsys) -> None:
 
 def synth_main(argv: list[str]) -> int:
     return main(["synth", *argv])
+
+
+def test_render_of_a_grouped_scene_is_render_harp():
+    """render_harp is render(HarpScene) with the scene's fields given one by one: the same
+    photo and truth, the lens given one way (lens_for) or another."""
+    from calharp.synth import HarpScene, Look, Props, Strings, lens_for, render
+
+    flat = render_harp(320, 240, n_strings=5, angle_deg=20.0, corner_shift_px=-6.0, noise=2.0,
+                       contrast=80.0, vignetting=0.2, corner_frame_px=30.0, seed=4)
+    scene = HarpScene(320, 240, Strings(5, 20.0), lens_for(320, 240, corner_shift_px=-6.0),
+                      Look(contrast=80.0, noise=2.0, vignetting=0.2, seed=4),
+                      Props(corner_frame_px=30.0), corner_shift_px=-6.0)
+    grouped = render(scene)
+    assert np.array_equal(flat.image, grouped.image)
+    assert flat.truth_dict() == grouped.truth_dict()
+    assert render(HarpScene(64, 48, Strings(2), look=Look(noise=0))).lens.k1 == 0.0
+    with pytest.raises(ValueError, match="n_strings should be >= 1"):
+        render(HarpScene(64, 48, Strings(0)))

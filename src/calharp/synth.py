@@ -109,9 +109,15 @@ __all__ = [
     "RadialLens",
     "StringTruth",
     "SynthHarp",
+    "HarpScene",
+    "Look",
+    "Props",
+    "Strings",
     "degrade_photo",
     "edge_truth_distance",
     "ideal_map",
+    "lens_for",
+    "render",
     "render_harp",
     "SCHEMA",
 ]
@@ -775,6 +781,86 @@ def _string_cover(
     return cover
 
 
+@dataclass(frozen=True)
+class Strings:
+    """The harp's strings (see `render_harp` for each field)."""
+
+    n_strings: int = 12
+    angle_deg: float = 0.0
+    string_width_px: float = 4.0
+    spacing_px: float | None = None
+
+
+@dataclass(frozen=True)
+class Look:
+    """How the photo records the scene: the sheet's levels, noise, optics, sampling, encoding
+    (see `render_harp` for each field)."""
+
+    background: float = 200.0
+    contrast: float = 100.0
+    noise: float = 1.0
+    blur: float = 1.0
+    vignetting: float = 0.0
+    ring_radius_frac: float | None = None
+    bit_depth: int = 8
+    colour: bool = False
+    supersample: int = 1
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Props:
+    """What else the photo shows besides the strings on the sheet: a frame, a corner of a
+    frame, a shadow, the sheet's end (see `render_harp` for each field)."""
+
+    frame: bool = False
+    frame_px: float | None = None
+    corner_frame_px: float | None = None
+    shadow: tuple[float, float, float, float] | None = None
+    sheet_border_px: float | None = None
+
+
+@dataclass(frozen=True)
+class HarpScene:
+    """Everything `render` draws, grouped: the frame, the strings, the one true lens, the look
+    of the photo, the props, and which truth is reported.
+
+    Attributes
+    ----------
+    width, height : int
+    strings : Strings
+    lens : RadialLens or None
+        The true lens, the one way to give the distortion (None: no distortion). Build it with
+        :meth:`RadialLens.for_image` (k1, k2) or :meth:`RadialLens.for_corner_shift`.
+    look : Look
+    props : Props
+    margin_px, min_edge_length_px : float
+        As in `render_harp`.
+    corner_shift_px : float, optional
+        The corner shift the lens was made for, recorded in the truth (``params``) only.
+    """
+
+    width: int = 1600
+    height: int = 1200
+    strings: Strings = Strings()
+    lens: RadialLens | None = None
+    look: Look = Look()
+    props: Props = Props()
+    margin_px: float = 2.0
+    min_edge_length_px: float = 20.0
+    corner_shift_px: float | None = None
+
+
+def lens_for(width: float, height: float, *, k1: float = 0.0, k2: float = 0.0,
+             corner_shift_px: float | None = None) -> RadialLens:
+    """The true lens of a `HarpScene` from the coefficients ``calharp synth`` takes: a corner
+    shift (which sets ``k1``, :meth:`RadialLens.for_corner_shift`) or ``k1``, with ``k2``."""
+    _check(all(math.isfinite(v) for v in (k1, k2)), "parameters should be finite")
+    if corner_shift_px is not None:
+        return RadialLens.for_corner_shift(int(width), int(height), corner_shift_px, k2=k2)
+    return RadialLens.for_image(int(width), int(height), k1=k1, k2=k2)
+
+
 def render_harp(
     width: int = 1600,
     height: int = 1200,
@@ -806,6 +892,10 @@ def render_harp(
     seed: int = 0,
 ) -> SynthHarp:
     """Render a synthetic calibration-harp photo with its ground truth.
+
+    The fields of a `HarpScene` given one by one (its `Strings`, `Look` and `Props`): this
+    builds the scene and calls `render`. The distortion is the scene's one ``lens``; here it
+    may also be given by ``k1``, ``k2`` or ``corner_shift_px`` (`lens_for`).
 
     Parameters
     ----------
@@ -881,6 +971,32 @@ def render_harp(
     >>> harp.image.shape, len(harp.edges)
     ((240, 320), 8)
     """
+    if lens is None:
+        lens = lens_for(width, height, k1=k1, k2=k2, corner_shift_px=corner_shift_px)
+    return render(HarpScene(
+        width, height, Strings(n_strings, angle_deg, string_width_px, spacing_px), lens,
+        Look(background, contrast, noise, blur, vignetting, ring_radius_frac, bit_depth, colour,
+             supersample, seed),
+        Props(frame, frame_px, corner_frame_px, shadow, sheet_border_px),
+        margin_px, min_edge_length_px, corner_shift_px))
+
+
+def render(scene: HarpScene) -> SynthHarp:
+    """Render a synthetic calibration-harp photo of `scene` with its ground truth.
+
+    `render_harp` is this with the scene's fields given one by one.
+    """
+    sc, st, lk, pr = scene, scene.strings, scene.look, scene.props
+    width, height, lens = sc.width, sc.height, sc.lens
+    margin_px, min_edge_length_px, corner_shift_px = (sc.margin_px, sc.min_edge_length_px,
+                                                      sc.corner_shift_px)
+    n_strings, angle_deg = st.n_strings, st.angle_deg
+    string_width_px, spacing_px = st.string_width_px, st.spacing_px
+    background, contrast, noise, blur = lk.background, lk.contrast, lk.noise, lk.blur
+    vignetting, ring_radius_frac, bit_depth = lk.vignetting, lk.ring_radius_frac, lk.bit_depth
+    colour, supersample, seed = lk.colour, lk.supersample, lk.seed
+    frame, frame_px, corner_frame_px = pr.frame, pr.frame_px, pr.corner_frame_px
+    shadow, sheet_border_px = pr.shadow, pr.sheet_border_px
     _check(int(width) == width and width >= 8, "width should be an integer >= 8")
     _check(int(height) == height and height >= 8, "height should be an integer >= 8")
     width, height = int(width), int(height)
@@ -898,15 +1014,11 @@ def render_harp(
            "sheet_border_px should be in (0, width / 2)")
     _check(shadow is None or (len(shadow) == 4 and shadow[1] > 0 and 0 < shadow[2] < 1),
            "shadow should be (offset_px, width_px > 0, depth in (0, 1), angle_deg)")
-    _check(all(math.isfinite(v) for v in (angle_deg, background, contrast, k1, k2)),
+    _check(all(math.isfinite(v) for v in (angle_deg, background, contrast)),
            "parameters should be finite")
     n_strings, supersample = int(n_strings), int(supersample)
-
     if lens is None:
-        if corner_shift_px is not None:
-            lens = RadialLens.for_corner_shift(width, height, corner_shift_px, k2=k2)
-        else:
-            lens = RadialLens.for_image(width, height, k1=k1, k2=k2)
+        lens = RadialLens.for_image(width, height)
     s = math.sqrt(blur**2 + 1.0 / (12.0 * supersample**2))
     theta = math.radians(angle_deg)
     a, b = math.cos(theta), math.sin(theta)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..io import write_atomic
-from ..synth import render_harp
+from ..synth import HarpScene, Look, Props, Strings, lens_for, render
 from .options import UsageError, bounded, check_outputs
 
 #: Largest side and largest number of rendered pixels (side^2 x supersample^2) of synth.
@@ -165,16 +165,15 @@ def run(args: argparse.Namespace) -> int:
                          "Mpx (about 40 bytes per pixel of memory); render a smaller image")
     check_outputs([out, args.truth], [])
     try:
-        harp = render_harp(
-            args.width, args.height, n_strings=args.strings, angle_deg=args.angle,
-            string_width_px=args.string_width, spacing_px=args.spacing, k1=args.k1,
-            k2=args.k2, corner_shift_px=args.corner_shift, background=args.background,
-            contrast=args.contrast, noise=args.noise, blur=args.blur,
-            vignetting=args.vignetting, ring_radius_frac=args.ring, bit_depth=args.bit_depth,
-            colour=args.colour, frame=args.frame, supersample=args.supersample, seed=args.seed,
-            corner_frame_px=args.corner_frame, shadow=args.shadow,
-            sheet_border_px=args.sheet_border,
-        )
+        harp = render(HarpScene(
+            args.width, args.height,
+            Strings(args.strings, args.angle, args.string_width, args.spacing),
+            lens_for(args.width, args.height, k1=args.k1, k2=args.k2,
+                     corner_shift_px=args.corner_shift),
+            Look(args.background, args.contrast, args.noise, args.blur, args.vignetting,
+                 args.ring, args.bit_depth, args.colour, args.supersample, args.seed),
+            Props(args.frame, None, args.corner_frame, args.shadow, args.sheet_border),
+            corner_shift_px=args.corner_shift))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     try:
