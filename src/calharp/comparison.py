@@ -199,7 +199,7 @@ def compare(
     photos: list[ComparedPhoto] = []
     size: tuple[int, int] | None = None
     for r in res.images:
-        if r.error is not None:
+        if r.error is not None or r.width is None or r.height is None:
             photos.append(ComparedPhoto(path=r.path, before=None, error=r.error))
             continue
         try:

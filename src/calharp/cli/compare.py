@@ -107,7 +107,7 @@ def run(a: argparse.Namespace) -> int:
             if r.error is None and ph.error is not None:  # a model refused (measure errors shown)
                 print(f"calharp compare: {ph.error}", file=sys.stderr)
         print_comparison(cmp)
-        if plots:
+        if plots and cmp.size is not None:
             from ..plot import plot_field
 
             for fc, plot in zip(cmp.fields, plots, strict=True):
