@@ -8,6 +8,7 @@ without the string.
 """
 
 import json
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -183,3 +184,22 @@ def test_an_orientation_needs_more_than_one_string():
     assert min(groups[0][0], 180 - groups[0][0]) < 0.2
     assert orientations([10.0]) == []
     assert [n for _, n in orientations([0, 1, 2, 90, 91, 135, 136])] == [3, 2, 2]
+
+
+def test_the_rule_says_which_term_set_the_limit():
+    from calharp.cli.options import outlier_notes
+    from calharp.outliers import line_outlier_limit, line_outlier_rule
+
+    floor = np.array([0.01, 0.01, 0.01, 0.011, 0.5])
+    twice = np.array([0.2, 0.2, 0.2, 0.2, 0.9])  # no spread: twice the median, 0.4 px
+    spread = np.array([0.2, 0.3, 0.25, 0.35, 0.22, 0.28, 5.0])
+    for rms, term in ((floor, "floor"), (twice, "twice_median"), (spread, "mad")):
+        r = line_outlier_rule(rms)
+        assert r.term == term and r.limit_px == line_outlier_limit(rms)
+    assert line_outlier_rule(twice).limit_px == pytest.approx(0.4)
+    r = line_outlier_rule(spread)
+    assert r.limit_px == pytest.approx(r.median_px + 6 * r.mad_sigma_px)
+    lines = [SimpleNamespace(id=k, string=None, rms_px=float(v), outlier=v > r.limit_px)
+             for k, v in enumerate(spread)]
+    (note,) = outlier_notes(lines)
+    assert note.startswith("outlier line 6: RMS 5.0000 px > ") and "robust sigmas" in note

@@ -20,12 +20,14 @@ centre, smoothly) from flagging its outermost strings: on synthetic barrels of 1
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ._stats import median
 
 __all__ = ["LINE_OUTLIER_MIN_PX", "LINE_OUTLIER_SIGMA", "line_outlier_limit", "mad_sigma",
-           "outlier_mask"]
+           "outlier_mask", "OutlierRule", "line_outlier_rule"]
 
 #: how many robust standard deviations above the median a line's RMS must be to be flagged
 LINE_OUTLIER_SIGMA = 6.0
@@ -73,3 +75,36 @@ def outlier_mask(rms: np.ndarray, *, sigma: float = LINE_OUTLIER_SIGMA,
     if r.size < 3:
         return np.zeros(r.size, dtype=bool)
     return r > line_outlier_limit(r, sigma=sigma, min_px=min_px)
+
+
+@dataclass(frozen=True)
+class OutlierRule:
+    """Which term of :func:`line_outlier_limit` set the limit of a photo's lines.
+
+    Attributes
+    ----------
+    limit_px : float
+    term : {"floor", "twice_median", "mad"}
+        The rule's floor ``min_px``, twice the median, or the median + ``sigma`` MAD-sigmas.
+    median_px, mad_sigma_px : float
+        The lines' median RMS and its robust spread.
+    sigma : float
+    """
+
+    limit_px: float
+    term: str
+    median_px: float
+    mad_sigma_px: float
+    sigma: float
+
+
+def line_outlier_rule(rms: np.ndarray, *, sigma: float = LINE_OUTLIER_SIGMA,
+                      min_px: float = LINE_OUTLIER_MIN_PX) -> OutlierRule:
+    """The limit of :func:`line_outlier_limit` and the term that set it (what a message says of
+    the outliers it flags)."""
+    r = np.asarray(rms, dtype=np.float64)
+    limit = line_outlier_limit(r, sigma=sigma, min_px=min_px)
+    med = float(median(r))
+    term = "floor" if limit == min_px else "twice_median" if limit == 2.0 * med else "mad"
+    return OutlierRule(limit_px=limit, term=term, median_px=med, mad_sigma_px=mad_sigma(r),
+                       sigma=sigma)

@@ -516,23 +516,19 @@ def pairing_advice(result: Any) -> str:
 def outlier_notes(lines: Sequence[Any], what: str = "line") -> list[str]:
     """One line per outlier among a photo's lines: which, its RMS, and the limit it crossed.
 
-    The limit is :func:`calharp.outliers.line_outlier_limit` of the lines given (those of one
+    The limit is :func:`calharp.outliers.line_outlier_rule` of the lines given (those of one
     photo, of one kind), the rule calibrate drops lines by.
     """
-    import numpy as np
-
-    from ..outliers import LINE_OUTLIER_MIN_PX, LINE_OUTLIER_SIGMA, line_outlier_limit, mad_sigma
+    from ..outliers import line_outlier_rule
 
     bad = [ln for ln in lines if getattr(ln, "outlier", False)]
     if not bad:
         return []
-    rms = np.array([ln.rms_px for ln in lines])
-    limit = line_outlier_limit(rms)
-    med = float(np.median(rms))
-    rule = ("the rule's floor" if limit == LINE_OUTLIER_MIN_PX else
-            "twice the photo's median" if limit == 2.0 * med else
-            f"the photo's median + {LINE_OUTLIER_SIGMA:g} robust sigmas (MAD: "
-            f"{mad_sigma(rms):.4f} px)")
+    r = line_outlier_rule([ln.rms_px for ln in lines])
+    limit = r.limit_px
+    rule = ("the rule's floor" if r.term == "floor" else
+            "twice the photo's median" if r.term == "twice_median" else
+            f"the photo's median + {r.sigma:g} robust sigmas (MAD: {r.mad_sigma_px:.4f} px)")
     out = []
     for ln in bad:
         s = "" if ln.string is None else f" (string {ln.string})"
