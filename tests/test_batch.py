@@ -293,3 +293,24 @@ def test_every_output_clash_of_every_command_is_a_usage_error_before_any_work(
         assert err.count("\n") == 1 and "Traceback" not in err, (what, err)
         assert not list(tmp_path.iterdir()), what
         assert {p: p.read_bytes() for p in before} == before, what
+
+
+def test_report_is_a_library_function_through_the_runner(harps, tmp_path):
+    """report() measures through the one runner (the pictures kept from the decoded photos),
+    and gives the page of a MeasureResult or of its saved dictionary alike."""
+    import datetime as dt
+
+    from calharp import load_model, measure
+    from calharp.report import keep_photo, report, report_data
+
+    paths, model = harps
+    m = load_model(model)
+    when = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
+    ps = [str(p) for p in paths[:2]]
+    page = report(ps, model=m, generated=when)
+    res = measure(ps, keep=keep_photo)
+    assert all(k is not None for k in res.kept)
+    assert report(res, model=m, generated=when) == page
+    # the saved results file's dictionary, its photos read from disk: the same page
+    assert report(report_data(res), model=m, generated=when) == page
+    assert page.count('<section class="photo"') == 2

@@ -157,7 +157,6 @@ def run(a: argparse.Namespace) -> int:
 
     from .. import report as rep
 
-    photos = {}
     base = None
     data = None
     if from_json:
@@ -191,14 +190,11 @@ def run(a: argparse.Namespace) -> int:
             # photo where it was measured (photos taken from the journal are read for it)
             measured = measure_batch(a, inputs, params, name="report", journal=journal,
                                      resume=a.resume, keep=rep.keep_photo)
-            photos = {str(r.path): k for r, k in zip(measured.images, measured.kept or [],
-                                                    strict=True) if k is not None}
-            data = rep.report_data(measured, raw=model is not None)
         try:
-            text = rep.build_report(data, model=model,
-                                    model_label=Path(model_path).name if model_path else None,
-                                    calibration=cal, photos=photos, base_dir=base,
-                                    scale_model=a.scale_model, title=a.title)
+            text = rep.report(data if data is not None else measured, model=model,
+                              model_label=Path(model_path).name if model_path else None,
+                              calibration=cal, base_dir=base, scale_model=a.scale_model,
+                              title=a.title)
         except ValueError as exc:
             raise InputError(f"{inputs[0] if from_json else 'report'}: {words(exc)}") from None
         except (TypeError, KeyError, AttributeError, IndexError) as exc:
@@ -209,8 +205,10 @@ def run(a: argparse.Namespace) -> int:
             raise InputError(f"{inputs[0]}: a malformed calharp measure --json file "
                              f"({type(exc).__name__}: {what})") from None
         rep.write_report(a.output, text)
-        n_failed = sum(bool(im.get("error")) for im in data.get("images") or [])
-        n = len(data.get("images") or [])
+        images = (data.get("images") or []) if data is not None else measured.images
+        n_failed = sum(bool(im.get("error") if isinstance(im, dict) else im.error)
+                       for im in images)
+        n = len(images)
         print(f"report of {n - n_failed} photo(s) written to {a.output} "
               f"({len(text.encode('utf-8')) / 1e6:.2f} MB)", file=sys.stderr)
         return EXIT_FAILED if n_failed else EXIT_OK

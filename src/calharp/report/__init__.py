@@ -41,15 +41,15 @@ from ..errors import InputError, Name, ParameterError
 from ..io import natural_key
 from ..numbers import table
 from ..plot import line_profile as plot_line_profile
-from ..results import SCHEMA_MEASURE, ImageResult, Summary, summarize
+from ..results import SCHEMA_MEASURE, ImageResult, MeasureResult, Summary, summarize
 from . import analysis as an
 from . import figures as fg
 from . import verdict as vd
 from .figures import esc
 from .page import CSS, PAGE, card, diag_table, figures_table
 
-__all__ = ["build_report", "report_data", "write_report", "load_results", "photo_for_report",
-           "keep_photo"]
+__all__ = ["report", "build_report", "report_data", "write_report", "load_results",
+           "photo_for_report", "keep_photo"]
 
 
 def report_data(result: Any, *, raw: bool = True) -> dict[str, Any]:
@@ -222,6 +222,55 @@ def _calib_rows(calibration: Any) -> tuple[dict[str, dict[str, Any]], dict[str, 
             rows[str(ph["path"])] = ph
             rows.setdefault(Path(str(ph["path"])).name, ph)
     return rows, d
+
+
+def report(
+    images: Any,
+    *,
+    model: Any = None,
+    model_label: str | None = None,
+    calibration: Any = None,
+    params: Any = None,
+    scale_model: bool = False,
+    title: str | None = None,
+    base_dir: str | os.PathLike | None = None,
+    generated: _dt.datetime | None = None,
+    **batch: Any,
+) -> str:
+    """The page of a set of harp photos (:func:`build_report`).
+
+    Parameters
+    ----------
+    images : photos, MeasureResult, or a calharp.measure/1 dictionary
+        Photos are measured through the one runner, :func:`calharp.batch.measure` (``params``
+        and ``**batch``: ``executor``, ``journal``, ``resume``, ``progress``), each photo's
+        picture made from the decoded photo where it was measured (its ``keep`` hook,
+        :func:`keep_photo`). A MeasureResult is used as it is, its kept pictures with it (the
+        others read from disk); a saved results file's dictionary (:func:`load_results`) is
+        rendered as it reads, its photos read relative to `base_dir` first.
+    model, model_label, calibration, scale_model, title, generated
+        As :func:`build_report`.
+
+    Returns
+    -------
+    str
+        The page (:func:`write_report` writes it).
+    """
+    photos: dict[str, np.ndarray] = {}
+    if isinstance(images, Mapping):
+        data = dict(images)
+    else:
+        if not isinstance(images, MeasureResult):
+            from ..batch import measure
+
+            images = measure(list(images), params, keep=keep_photo, **batch)
+        kept = images.kept or [None] * len(images.images)
+        photos = {str(r.path): k for r, k in zip(images.images, kept, strict=True)
+                  if k is not None}
+        data = report_data(images, raw=model is not None)
+    return build_report(data, model=model, model_label=model_label, calibration=calibration,
+                        photos=photos, base_dir=base_dir, scale_model=scale_model, title=title,
+                        generated=generated)
 
 
 def build_report(
