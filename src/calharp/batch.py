@@ -199,8 +199,9 @@ def measure(
         if isinstance(items[i], (str, os.PathLike)) and r.path != str(items[i]):
             r = replace(r, path=str(items[i]))  # sent absolute; reported as given
         results[i] = r
-        if log is not None and keys[i] is not None and r.error is None:
-            log.add(keys[i], r)
+        key = keys[i]
+        if log is not None and key is not None and r.error is None:
+            log.add(key, r)
         if progress is not None:
             progress(r)
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,10 @@ from .decisions import GIVEN, Decision, Notice, describe
 from .io import InputError
 from .pipeline import MeasureParams, remeasure_all
 from .results import ImageResult, MeasureResult, Summary, pool_splits
+
+if TYPE_CHECKING:  # the fit is imported when a calibration runs, not with this module
+    from .fit import CandidateScore, CrossValidation, FitResult
+    from .models import DistortionModel
 
 __all__ = ["Calibration", "PhotoReport", "calibrate", "fit_lines"]
 
@@ -103,19 +107,19 @@ class Calibration:
         The limit the choice was held to.
     """
 
-    model: Any
-    fit: Any
-    cross_validation: Any
+    model: DistortionModel
+    fit: FitResult
+    cross_validation: CrossValidation | None
     photos: list[PhotoReport]
     results: list[ImageResult | None]
     errors: list[str] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
     degree_chosen_by: Decision = GIVEN
     model_chosen_by: Decision = GIVEN
-    candidates: tuple[Any, ...] = ()
+    candidates: tuple[CandidateScore, ...] = ()
     n_fits: int = 0
     notes: tuple[Notice, ...] = ()
-    alternatives: dict[str, Any] = field(default_factory=dict, repr=False)
+    alternatives: dict[str, FitResult] = field(default_factory=dict, repr=False)
     max_uncertainty_px: float | None = None
 
     @property
@@ -127,7 +131,7 @@ class Calibration:
         return float(self.fit.field_sigma_max_px) <= lim
 
     @property
-    def ambiguity(self) -> list[Any]:
+    def ambiguity(self) -> list[CandidateScore]:
         """The candidates whose predicted error is within the noise of the best's, with their
         field difference to the chosen model modulo a homography (`CandidateScore.difference`)."""
         return [c for c in self.candidates if c.difference is not None]
@@ -147,7 +151,7 @@ class Calibration:
                   else "centres and edges")
         return {**counts_of(ok), "fitted": fitted}
 
-    def closest(self) -> Any:
+    def closest(self) -> CandidateScore | None:
         """The candidate fitted to all lines whose uncertainty came lowest (None: none)."""
         fitted = [c for c in self.candidates if np.isfinite(c.field_sigma_max_px)]
         return min(fitted, key=lambda c: c.field_sigma_max_px) if fitted else None
@@ -155,8 +159,8 @@ class Calibration:
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
         cv = self.cross_validation
-        notes = [describe(n) for n in
-                 [*f.notes, *self.notes, *(cv.notes if cv else [])]]
+        told: list[Notice | str] = [*f.notes, *self.notes, *(cv.notes if cv else ())]
+        notes = [describe(n) for n in told]
         chosen = next((c for c in self.candidates if c.chosen), None)
         return {
             "schema": "calharp.calibrate/1", "model_type": self.model.type_name,
@@ -173,7 +177,7 @@ class Calibration:
             "ambiguity": [{"name": c.name,
                            "held_out_mean_line_rms_px": c.held_out_mean_line_rms_px,
                            "field_sigma_max_px": _none_if_nan(c.field_sigma_max_px),
-                           **c.difference} for c in self.ambiguity],
+                           **(c.difference or {})} for c in self.ambiguity],
             "n_fits": self.n_fits,
             "photos": [p.to_dict() for p in self.photos], "errors": self.errors,
             "counts": self.counts,
@@ -192,7 +196,7 @@ def _none_if_nan(v: Any) -> float | None:
     return None if v is None or not np.isfinite(v) else float(v)
 
 
-def sigma_peak_px(fit: Any, image_size: Sequence[int]) -> list[float] | None:
+def sigma_peak_px(fit: FitResult, image_size: Sequence[int]) -> list[float] | None:
     """The photo pixel (x, y) of the grid point where the fit's uncertainty peaks."""
     from .fit.diagnostics import sigma_grid
 
@@ -404,7 +408,7 @@ def calibrate(
     if not ok:
         first = f" ({errors[0]})" if errors else ""
         raise InputError(f"no photo could be measured; nothing to fit{first}")
-    sizes = {(r.width, r.height) for r in ok}
+    sizes = {r.size for r in ok}
     if len(sizes) > 1:
         raise InputError(f"the photos have different sizes {sorted(sizes)}; a model is for one "
                          "camera and one image size")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, overload
 
 __all__ = ["GIVEN", "Decision", "Notice", "describe"]
 
@@ -97,6 +97,14 @@ _WORDS: dict[str, Callable[[str, Mapping[str, Any]], str]] = {
         f"no candidate is constrained by the {f['n_orientations']} line orientation(s) of this "
         "set"),
 }
+
+
+@overload
+def describe(notice: Notice | str) -> str: ...
+
+
+@overload
+def describe(notice: None) -> None: ...
 
 
 def describe(notice: Notice | str | None) -> str | None:

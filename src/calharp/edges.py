@@ -353,9 +353,9 @@ def band_points(
         cb, ca, cz = _block_runs(np.ascontiguousarray(left.T), block, mg)
         rb, ra, rz = rb[~is_wide], ra[~is_wide], rz[~is_wide]
     parts = []
-    for m, runs, tall in ((m8, (rb, ra, rz), False), (left, (cb, ca, cz), True)):
-        if m is not None and len(runs[0]):
-            parts.append(_cut(img, m, *runs, block, mg, tall=tall))
+    for m, (blk, a, z), tall in ((m8, (rb, ra, rz), False), (left, (cb, ca, cz), True)):
+        if m is not None and len(blk):
+            parts.append(_cut(img, m, blk, a, z, block, mg, tall=tall))
     empty = np.zeros((0, 2))
     if not parts:
         return BandPoints(empty, empty.copy(), np.zeros(0), np.zeros(0), MIN_NOISE_GRADIENT,
@@ -712,11 +712,12 @@ def _check_mask(mask: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 def _thresholds(
     blurred: np.ndarray, sigma: float, low: float | None, high: float | None
 ) -> tuple[float, float]:
-    if low is None and high is None:
-        s = _noise_from_blurred(blurred, sigma)
-        low, high = LOW_NOISE_FACTOR * s, HIGH_NOISE_FACTOR * s
-    elif low is None:
-        low = float(high) * LOW_NOISE_FACTOR / HIGH_NOISE_FACTOR
+    if low is None:
+        if high is None:
+            s = _noise_from_blurred(blurred, sigma)
+            low, high = LOW_NOISE_FACTOR * s, HIGH_NOISE_FACTOR * s
+        else:
+            low = float(high) * LOW_NOISE_FACTOR / HIGH_NOISE_FACTOR
     elif high is None:
         high = float(low) * HIGH_NOISE_FACTOR / LOW_NOISE_FACTOR
     low, high = float(low), float(high)
@@ -789,8 +790,11 @@ def _peaks_ipol(
     """
     b = _BORDER
     centre = mag[b:-b, b:-b]
+    # OpenCV takes a scalar for an array operand; its type stubs do not say so
     horiz = cv2.compare(
-        cv2.absdiff(gx[b:-b, b:-b], 0.0), cv2.absdiff(gy[b:-b, b:-b], 0.0), cv2.CMP_GE
+        cv2.absdiff(gx[b:-b, b:-b], 0.0),  # type: ignore[call-overload]
+        cv2.absdiff(gy[b:-b, b:-b], 0.0),  # type: ignore[call-overload]
+        cv2.CMP_GE,
     )
     along_x = cv2.bitwise_and(
         cv2.compare(mag[b:-b, b - 1 : -b - 1], centre, cv2.CMP_LT),
@@ -803,7 +807,8 @@ def _peaks_ipol(
     peak = cv2.bitwise_or(
         cv2.bitwise_and(horiz, along_x), cv2.bitwise_and(cv2.bitwise_not(horiz), along_y)
     )
-    peak = cv2.bitwise_and(peak, cv2.compare(centre, float(low), cv2.CMP_GT))
+    peak = cv2.bitwise_and(peak, cv2.compare(centre, float(low),  # type: ignore[call-overload]
+                                             cv2.CMP_GT))
     if mask is not None:
         peak = cv2.bitwise_and(peak, np.ascontiguousarray(mask[b:-b, b:-b]).view(np.uint8))
     return _inner_to_linear(np.flatnonzero(peak), mag.shape)
@@ -839,11 +844,13 @@ def _subpixel_ipol(
     horiz = np.abs(g_x) >= np.abs(g_y)
     a, b, c = _norms_across(lin, horiz, mag)
     logs = _logs(a, b, c) if vertex == "gaussian" or with_width else None
-    off = _parabola(*logs) if vertex == "gaussian" else _vertex(a, b, c, vertex)
+    off = _parabola(*logs) if logs is not None and vertex == "gaussian" else _vertex(a, b, c,
+                                                                                    vertex)
     row, col = np.divmod(lin, mag.shape[1])
     xy = (col + np.where(horiz, off, 0.0), row + np.where(horiz, 0.0, off))
     if not with_width:
         return lin, xy
+    assert logs is not None  # computed with_width
     la, lb, lc = logs
     return lin, xy, _width(la - 2.0 * lb + lc, g_x, g_y, horiz)
 

@@ -102,7 +102,7 @@ class _Worded(CalharpError):
         return (_rebuild, (type(self), self.text, dict(self.__dict__)))
 
 
-def _rebuild(cls: type, text: Text, state: dict[str, Any]) -> BaseException:
+def _rebuild(cls: type[BaseException], text: Text, state: dict[str, Any]) -> BaseException:
     exc = cls.__new__(cls)
     Exception.__init__(exc, text)
     exc.__dict__.update(state)

@@ -271,9 +271,8 @@ def fit_camera(
     # frozen per pass (first order in the residual); the second pass re-evaluates it at the
     # first pass's solution, which changes the result by much less than the residual
     theta = np.zeros(n + 8 + (2 if nominal else 0))
-    start = _same_family_start(model, k0, n, fisheye, nominal)
-    if start is None:
-        start = _linear_start(p, q0, k0, n, fisheye)
+    same = _same_family_start(model, k0, n, fisheye, nominal)
+    start = same if same is not None else _linear_start(p, q0, k0, n, fisheye)
     theta[:n] = start
     winv = np.broadcast_to(np.eye(2), (len(p), 2, 2))
     for _ in range(2):

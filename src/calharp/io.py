@@ -281,14 +281,15 @@ def _read_pixels(path: Path, max_pixels: int) -> tuple[np.ndarray, int]:
     size = _header_size(path, data)
     if size is not None and size[0] * size[1] > max_pixels:
         raise _too_big(path, size[0], size[1], max_pixels)
-    arr = _decode(path, data)
-    if arr is None and ext in (".pgm", ".ppm", ".pnm", ".pbm"):
+    decoded = _decode(path, data)
+    if decoded is None and ext in (".pgm", ".ppm", ".pnm", ".pbm"):
         raise InputError(f"{path}: truncated or corrupt PNM file; copy the photo again")
-    if arr is None:
+    if decoded is None:
         raise InputError(
             f"{path}: not a readable image (PNG, JPEG, TIFF, PGM/PPM, BMP, WebP; RAW with "
             "calharp[raw])"
         )
+    arr = decoded
     if arr.ndim == 3:
         if arr.shape[2] == 4:
             arr = arr[..., :3]
@@ -437,7 +438,7 @@ def _bit_depth(arr: np.ndarray, what: object = "image") -> int:
     raise InputError(f"{what}: unsupported pixel type {arr.dtype}; use 8 or 16-bit images")
 
 
-def _luminance(rgb: np.ndarray, work: type) -> np.ndarray:
+def _luminance(rgb: np.ndarray, work: type[np.floating[Any]]) -> np.ndarray:
     """Rec. 709 luminance ``(r w_r + g w_g) + b w_b`` in ``work`` precision, each product and
     sum rounded once.
 
@@ -474,7 +475,8 @@ def _to_plane(arr: np.ndarray, channel: str | None, what: str) -> np.ndarray:
     """
     if arr.dtype == np.bool_:
         arr = arr.astype(np.uint8) * np.uint8(255)
-    work = np.float64 if arr.dtype.kind == "f" else np.float32
+    work: type[np.floating[Any]] = np.float64 if arr.dtype.kind == "f" else np.float32
+    plane: np.ndarray
     if arr.ndim == 2:
         if channel not in (None, "gray", "luminance"):
             raise ParameterError(f"{what}: ", Name("channel"), f" {channel} asked for but the "
@@ -699,7 +701,7 @@ def _umask() -> int:
     return mask
 
 
-def clean_stale_temps(folder: str | os.PathLike, max_age_s: float = STALE_TEMP_S) -> int:
+def clean_stale_temps(folder: str | os.PathLike[str], max_age_s: float = STALE_TEMP_S) -> int:
     """Remove this writer's temporary files older than ``max_age_s`` from ``folder``.
 
     A run killed by SIGKILL cannot clean up after itself; its temporary files carry
@@ -747,7 +749,7 @@ def _stream_to(dest: str, tmp: Path) -> None:
         shutil.copyfileobj(fh, out)
 
 
-def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> None:
+def write_atomic(path: str | os.PathLike, writer: Callable[[Path], object]) -> None:
     """The one output writer: ``writer(tmp)`` fills a temporary file, which then replaces
     ``path`` atomically.
 

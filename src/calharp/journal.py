@@ -45,9 +45,11 @@ def model_identity(model: Any, scale_model: bool = False) -> str | None:
 
     size = getattr(model, "image_size", None) or (1000, 1000)
     try:
+        correct = _corrector(model)
+        assert correct is not None  # a model was given
         w, h = float(size[0]), float(size[1])
         gx, gy = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 9))
-        q = np.asarray(_corrector(model)(np.column_stack([gx.ravel(), gy.ravel()])),
+        q = np.asarray(correct(np.column_stack([gx.ravel(), gy.ravel()])),
                        dtype=np.float64)
         digest = hashlib.sha256(np.round(q, 9).tobytes()).hexdigest()[:32]
     except Exception:  # noqa: BLE001 - a model that cannot correct is refused elsewhere

@@ -151,8 +151,9 @@ def _quiet_orphan_workers() -> None:
     starts after the batch's process has ended (SIGTERM, Ctrl-C) cannot open that process's
     semaphores, and would print a traceback; it ends quietly instead."""
     import sys
+    from types import FrameType
 
-    frame = sys._getframe()
+    frame: FrameType | None = sys._getframe()
     while frame is not None and not (frame.f_code.co_name == "main" and frame.f_code
                                      .co_filename.endswith(os.path.join("multiprocessing",
                                                                         "forkserver.py"))):
@@ -361,6 +362,7 @@ def executor(jobs: int | None = 1, scheduler: str | None = None, *,
     # (seen under pytest). A fork server started once, with calharp's measurement imported
     # into it, forks clean workers that need no imports of their own; spawn where there is
     # no fork server (macOS, Windows: each worker imports calharp).
+    ctx: multiprocessing.context.BaseContext
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["calharp.parallel", "calharp.batch"])

@@ -135,8 +135,9 @@ def _check_number(name: str, v: Any, lo: float, hi: float, *, integer: bool = Fa
     if isinstance(v, bool) or not isinstance(v, kind):
         raise TypeError(f"{name} should be a {'whole ' if integer else ''}number, got "
                         f"{type(v).__name__} {v!r}")
-    low_ok = v > lo if name in _OPEN_LOW else v >= lo
-    if not (math.isfinite(v) and low_ok and v <= hi):
+    x = float(v)
+    low_ok = x > lo if name in _OPEN_LOW else x >= lo
+    if not (math.isfinite(x) and low_ok and x <= hi):
         sign = ">" if name in _OPEN_LOW else ">="
         raise ValueError(f"{name} should be {sign} {lo:g} and <= {hi:g}, got {v!r}")
 

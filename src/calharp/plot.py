@@ -116,8 +116,12 @@ def _save(fig: Figure, path: str | os.PathLike) -> Path:
     # The canvas's pixels (the figure's dpi is DPI, so they are savefig's) encoded by OpenCV:
     # zlib's fastest level, each row filtered by the one above (half the time of matplotlib's
     # PIL writer at level 1 on a photo's picture, 0.08 s for 2000 px, files as large)
-    fig.canvas.draw()
-    rgba = np.asarray(fig.canvas.buffer_rgba())
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = fig.canvas
+    assert isinstance(canvas, FigureCanvasAgg)  # the figures of new_figure
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
     opaque = bool(np.all(rgba[..., 3] == 255))
     img = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR if opaque else cv2.COLOR_RGBA2BGRA)
     params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
@@ -141,10 +145,17 @@ def rms_norm(lines: Sequence[LineResult] | Sequence[float]) -> Normalize:
     """The colour scale of the line RMS: 0 to the largest RMS of `lines` (or of the values)."""
     from matplotlib.colors import Normalize
 
-    vals = [float(getattr(ln, "rms_px", ln)) for ln in lines]
+    vals = [float(ln.rms_px if isinstance(ln, LineResult) else ln) for ln in lines]
     vals = [v for v in vals if np.isfinite(v)]
     vmax = max(vals) if vals else 1.0
     return Normalize(vmin=0.0, vmax=vmax if vmax > 0 else 1e-3)
+
+
+def norm_limits(norm: Normalize) -> tuple[float, float]:
+    """(vmin, vmax) of a colour scale whose limits are set (`rms_norm`, `draw_field`)."""
+    if norm.vmin is None or norm.vmax is None:
+        raise ValueError("the colour scale has no limits")
+    return float(norm.vmin), float(norm.vmax)
 
 
 def colormap(name: str = CMAP) -> Colormap:
@@ -284,7 +295,9 @@ def shown_plane(path: str | os.PathLike, width: int, height: int, *, max_size: i
         except (OSError, cv2.error):
             arr = None
         if arr is not None and arr.size:
-            return arr[..., "bgr".index(channel)] if colour and arr.ndim == 3 else arr
+            plane = np.asarray(arr)
+            return (plane[..., "bgr".index(channel)] if channel in ("r", "g", "b")
+                    and plane.ndim == 3 else plane)
     return read_image(p, channel=channel,
                       max_pixels=DEFAULT_MAX_PIXELS if max_pixels is None else max_pixels).gray
 
@@ -539,6 +552,7 @@ def _tick_text(values: np.ndarray, lo: float, hi: float) -> list[str]:
 
     f = ScalarFormatter()
     f.create_dummy_axis()
+    assert f.axis is not None  # the dummy axis
     f.axis.set_view_interval(lo, hi)
     return list(f.format_ticks(list(values)))
 
@@ -951,7 +965,7 @@ def plot_field(
     name = title or getattr(model, "type_name", "") or type(model).__name__
     fig.text(50 / fw, 1 - 8 / fh, f"{name}: {what} over {width}x{height} px",
              ha="left", va="top", fontsize=12, weight="bold")
-    fig.text(50 / fw, 1 - 30 / fh, f"{note}max {fmt_px(float(norm.vmax))}; arrows magnified "
+    fig.text(50 / fw, 1 - 30 / fh, f"{note}max {fmt_px(norm_limits(norm)[1])}; arrows magnified "
              f"\u00d7{samples['gain']:.3g}", ha="left", va="top", fontsize=9)
     cax = fig.add_axes(((60 + disp_w) / fw, (40 + 0.1 * disp_h) / fh, 16 / fw,
                         0.8 * disp_h / fh))

@@ -403,6 +403,13 @@ class ImageResult:
     refused: list[RefusedLine] = field(default_factory=list)
 
     @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the measured photo; ValueError for a photo that failed."""
+        if self.width is None or self.height is None:
+            raise ValueError(f"{self.path}: not measured ({self.error}), it has no size")
+        return self.width, self.height
+
+    @property
     def centre_summary(self) -> Summary:
         return summarize(self.centres)
 

@@ -762,7 +762,7 @@ def _string_cover(
     np.clip(k, 0, n - 1, out=k)
     # only the nearest string matters unless neighbours' blur tails reach (> 1e-16)
     neighbours = (spacing - 2.0 * w2) / 2.0 < 8.5 * s and n > 1
-    cover = np.zeros_like(u) if neighbours else None
+    cover: np.ndarray | None = np.zeros_like(u) if neighbours else None
     for dk in (-1, 0, 1) if neighbours else (0,):
         kk = k + dk
         d = u - kk * spacing
@@ -778,6 +778,7 @@ def _string_cover(
         else:
             hi[(kk < 0) | (kk > n - 1)] = 0.0
             cover += hi
+    assert cover is not None  # the nearest string's (dk = 0) at least
     return cover
 
 

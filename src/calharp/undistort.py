@@ -305,7 +305,7 @@ def undistort_file(
     calharp.io.InputError
         The photo cannot be read, the model is refused, the frame or map is refused.
     """
-    from dataclasses import replace
+    from dataclasses import is_dataclass, replace
 
     from .io import DEFAULT_MAX_PIXELS, RAW_EXTENSIONS, InputError, read_pixels, write_image
     from .models.base import model_for_frame
@@ -318,7 +318,7 @@ def undistort_file(
     arr, _depth = read_pixels(src_p, int(max_pixels or DEFAULT_MAX_PIXELS))
     h, w = arr.shape[:2]
     m = model
-    if getattr(m, "image_size", "x") is None:
+    if getattr(m, "image_size", "x") is None and is_dataclass(m) and not isinstance(m, type):
         try:
             m = replace(m, image_size=(w, h))
         except TypeError:

@@ -133,7 +133,7 @@ def validate(
         if r.error is not None:
             continue
         try:
-            m = model_for_frame(model, r.width, r.height, scale=scale_model, name=str(r.path),
+            m = model_for_frame(model, *r.size, scale=scale_model, name=str(r.path),
                                 source=f"the model {model_name}")
         except InputError as exc:
             errors.append(exc.text)

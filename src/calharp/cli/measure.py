@@ -189,8 +189,8 @@ def run(a: argparse.Namespace) -> int:
                         scale_model=a.scale_model, journal=journal, resume=a.resume,
                         journal_raw=bool(a.raw_points or a.plot))
     for r in res.images:
-        for d in harp_doubts(r):
-            print(f"calharp measure: warning: {d}", file=sys.stderr)
+        for doubt in harp_doubts(r):
+            print(f"calharp measure: warning: {doubt}", file=sys.stderr)
     failed = 0
     if plot_one is not None:
         for r in res.images:

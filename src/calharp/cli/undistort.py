@@ -97,15 +97,16 @@ def run(a: argparse.Namespace) -> int:
 
     failed = 0
     bar = Progress(len(plan), "undistort", a.quiet)
-    for src, dest, err in plan:
+    for src, out, err in plan:
         try:
             if err is not None:
                 raise InputError(err)
-            res = undistort_file(src, dest, model, fit=a.fit, order=a.order, method=a.method,
+            assert out is not None  # planned without an error
+            res = undistort_file(src, out, model, fit=a.fit, order=a.order, method=a.method,
                                  max_pixels=int(a.max_pixels), scale_model=a.scale_model,
                                  max_map_error_px=a.max_map_error)
             if not a.quiet:
-                print(f"{src} -> {dest} ({res.image.shape[1]}x{res.image.shape[0]}, offset "
+                print(f"{src} -> {out} ({res.image.shape[1]}x{res.image.shape[0]}, offset "
                       f"({res.offset[0]:.1f}, {res.offset[1]:.1f}), map error "
                       f"{res.map_error_px:.1e} px)")
             bar(SimpleNamespace(path=str(src), error=None))

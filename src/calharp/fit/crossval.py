@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..models import PolyModel
 from ._lsq import blas_limits
 from .core import FitResult, fit_model
 from .lines import (
@@ -80,7 +81,7 @@ def _orientation_keys(lines: Sequence[LineObs], gidx: np.ndarray) -> dict[int, f
 
 def plan_folds(lines: Sequence[LineObs], level: str, need: int, *, folds: int | None = None,
                held_out: Sequence[int] | None = None,
-               positions: Sequence[int] | None = None,
+               positions: Sequence[int] | np.ndarray | None = None,
                groups_of: np.ndarray | None = None) -> FoldPlan:
     """Hold out lines by orientation group, photo or alternate line (see the module notes).
 
@@ -148,7 +149,7 @@ def positions_in_photos(lines: Sequence[LineObs], idx: Sequence[int]) -> np.ndar
 
 
 def auto_plan(lines: Sequence[LineObs], need: int,
-              positions: Sequence[int] | None = None,
+              positions: Sequence[int] | np.ndarray | None = None,
               groups_of: np.ndarray | None = None) -> tuple[FoldPlan, str | None]:
     """The strongest affordable split, and a note when it is not by orientations."""
     tried = []
@@ -238,7 +239,8 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
         _warnings.simplefilter("ignore")  # fold fits may hold few orientations: scored, not told
         for f in ids:
             train = [o for o, fo in zip(lines, plan.fold_of, strict=True) if fo != f]
-            test = [i for i in np.flatnonzero(plan.fold_of == f) if lines[i].points.shape[0] >= 3]
+            test = [i for i in np.flatnonzero(plan.fold_of == f).tolist()
+                    if lines[i].points.shape[0] >= 3]
             if not test:
                 continue
             pk_test = pack_all([lines[i] for i in test])
@@ -252,6 +254,7 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
                     by_degree = {s.degree: s for s in res.ladder}
                     for k in poly:
                         d = candidates[k].degree
+                        assert isinstance(d, int)  # poly holds the candidates of one degree
                         models[k] = (res.model if d == top else
                                      linear_refine(by_degree[d].model, by_degree[d].dq,
                                                    pk_train)[0])
@@ -346,19 +349,19 @@ def rows_from_scores(lines: Sequence[LineObs], idx: Sequence[int], full: FitResu
     """Per photo: in-sample figures of `full`, held-out ones of `scores` (kept line `k` is input
     line ``idx[k]``)."""
     images = np.array([o.image for o in lines])
-    idx = np.asarray(idx)
+    ix = np.asarray(idx)
     rows = []
     for u in np.unique(images):
         sel = np.flatnonzero((images == u) & scores.held)
         if sel.size == 0:
             continue
-        ins = np.concatenate([full.residuals_px[idx[i]] for i in sel])
+        ins = np.concatenate([full.residuals_px[ix[i]] for i in sel])
         ins = ins[np.isfinite(ins)]
         n = scores.line_n[sel]
         rows.append(CrossValidationRow(
             image=int(u), n_lines=int(sel.size),
             in_sample_rms_px=float(np.sqrt(np.mean(ins**2))) if ins.size else float("nan"),
-            in_sample_mean_line_rms_px=float(np.nanmean(full.line_rms_px[idx[sel]])),
+            in_sample_mean_line_rms_px=float(np.nanmean(full.line_rms_px[ix[sel]])),
             held_out_rms_px=float(np.sqrt(np.sum(scores.line_rms_px[sel] ** 2 * n) / n.sum())),
             held_out_mean_line_rms_px=float(scores.line_rms_px[sel].mean())))
     return tuple(rows)
@@ -426,8 +429,10 @@ def cross_validate(
     if plan.level == "lines":
         notes.append("alternate lines held out within photos: neighbouring lines carry nearly "
                      "the same information, so this underestimates the error on a new photo")
-    fit_opts = opts if isinstance(opts.degree, int) or not opts.is_poly else replace(
-        opts, degree=full.model.degree)
+    fit_opts = opts
+    if opts.is_poly and not isinstance(opts.degree, int):
+        assert isinstance(full.model, PolyModel)  # a poly fit
+        fit_opts = replace(opts, degree=full.model.degree)
     scores = score_folds(kl, plan, [fit_opts], image_size)[0]
     return CrossValidation(
         rows=rows_from_scores(kl, idx, full, scores),

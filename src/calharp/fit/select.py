@@ -527,19 +527,19 @@ def _score_table(candidates: Sequence[Candidate], best: int, sc: _Scoring,
         s = sc.scores.get(k)
         f = full_fits.get(k)
         sig = float(f.field_sigma_max_px) if f is not None and f.field_sigma_px.size else np.nan
-        extra = {"field_sigma_max_px": sig, "within_noise": k in alike,
-                 "difference": differences.get(k)}
         if s is None:
             note = sc.skipped.get(k) or (Notice("too_few_orientations", c.name, {
                 "n_orientations": n_groups, "needed": needed_orientations(c.options)})
                 if not constrained[k] else None)
             out.append(CandidateScore(c.name, None, 0, float("nan"), float("nan"), (),
-                                      constrained[k], k == best, note, **extra))
+                                      constrained[k], k == best, note, field_sigma_max_px=sig,
+                                      within_noise=k in alike, difference=differences.get(k)))
             continue
         plan, pnote = sc.plans[k]
         out.append(CandidateScore(
             c.name, plan.level, plan.n_folds, s.mean_line_rms_px, s.rms_px,
-            s.fold_mean_line_rms_px, constrained[k], k == best, pnote, **extra))
+            s.fold_mean_line_rms_px, constrained[k], k == best, pnote, field_sigma_max_px=sig,
+            within_noise=k in alike, difference=differences.get(k)))
     return tuple(out)
 
 

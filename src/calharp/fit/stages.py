@@ -252,14 +252,14 @@ def run_stages(start: DistortionModel, pk: Packed, options: FitOptions, full_lad
             history.append({"stage": "auto", "degree": best.degree,
                             "n_params": best.model.n_params,
                             "rms_px": _rms(residuals(best.model, pk)), "nfev": 0})
-        m = best.model
+        pm = best.model
         if options.refine:
-            m, rounds = linear_refine(m, best.dq, pk)
-            history.append({"stage": "linear", "degree": m.degree, "n_params": m.n_params,
-                            "rms_px": _rms(residuals(m, pk)), "nfev": rounds})
-        return m, None, ladder
+            pm, rounds = linear_refine(pm, best.dq, pk)
+            history.append({"stage": "linear", "degree": pm.degree, "n_params": pm.n_params,
+                            "rms_px": _rms(residuals(pm, pk)), "nfev": rounds})
+        return pm, None, ladder
     if isinstance(start, OpenCVModel):
-        m = start
+        m: DistortionModel = start
         # the Brown stage starts the other terms from zero; a start that holds them already
         # (a warm start from a fit with the same terms) goes to the last stage directly
         warm = all(start.coeffs.get(t, 0.0) != 0.0 for t in options.terms if t not in _BROWN)

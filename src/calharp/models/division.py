@@ -45,9 +45,9 @@ class DivisionModel(ExplicitUndistort):
     def __init__(
         self,
         image_size: Sequence[int],
-        k: Sequence[float] = (0.0,),
+        k: Sequence[float] | np.ndarray = (0.0,),
         *,
-        centre: Sequence[float] | None = None,
+        centre: Sequence[float] | np.ndarray | None = None,
         scale: float | None = None,
     ) -> None:
         super().__init__(image_size)

@@ -553,7 +553,7 @@ def _read_colmap(text: str, name: str, camera_id: int | None = None):
         raise _Bad(f"line {n}: COLMAP {model} has {nparam} parameters, got {len(params)}")
     meta = {"camera_id": cam_id, "colmap_model": model}
     source = f"COLMAP {model} {name}"
-    if model == "FOV":
+    if build is None:  # FOV: no OpenCV model
         k = _check_k(_k(*params[:4]))
         k[0, 2] -= 0.5
         k[1, 2] -= 0.5

@@ -59,7 +59,7 @@ class OpenCVModel(DistortionModel):
         image_size: Sequence[int],
         coeffs: dict[str, float] | Sequence[float] | None = None,
         *,
-        centre: Sequence[float] | None = None,
+        centre: Sequence[float] | np.ndarray | None = None,
         focal: float | None = None,
     ) -> None:
         super().__init__(image_size)

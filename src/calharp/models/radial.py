@@ -47,10 +47,10 @@ class RadialModel(ExplicitUndistort):
     def __init__(
         self,
         image_size: Sequence[int],
-        k: Sequence[float] = (0.0,),
+        k: Sequence[float] | np.ndarray = (0.0,),
         *,
-        centre: Sequence[float] | None = None,
-        tangential: Sequence[float] | None = None,
+        centre: Sequence[float] | np.ndarray | None = None,
+        tangential: Sequence[float] | np.ndarray | None = None,
         scale: float | None = None,
     ) -> None:
         super().__init__(image_size)

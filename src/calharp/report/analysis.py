@@ -142,8 +142,8 @@ def coverage(images: Sequence[ImageResult], size: tuple[int, int],
     w, h = size
     nx, ny = cells
     step = 0.3 * min(w / nx, h / ny)
-    sets = [[set() for _ in range(nx)] for _ in range(ny)]
-    ors = [[set() for _ in range(nx)] for _ in range(ny)]
+    sets: list[list[set[tuple[Any, ...]]]] = [[set() for _ in range(nx)] for _ in range(ny)]
+    ors: list[list[set[int]]] = [[set() for _ in range(nx)] for _ in range(ny)]
     for k, im in enumerate(images):
         for ln in im.lines:
             if len(ln.points) < 2:

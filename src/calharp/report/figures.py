@@ -70,12 +70,12 @@ class Palette:
 
     @property
     def vmax(self) -> float:
-        return float(self.norm.vmax)
+        return plot.norm_limits(self.norm)[1]
 
     def __call__(self, v: float) -> str:
         if not np.isfinite(v):
             return "#888888"
-        lo, hi = float(self.norm.vmin), float(self.norm.vmax)
+        lo, hi = plot.norm_limits(self.norm)
         x = (float(v) - lo) / (hi - lo)  # Normalize's arithmetic, without masked arrays
         return self._lut[min(self.cmap.N - 1, max(0, int(x * self.cmap.N)))]
 

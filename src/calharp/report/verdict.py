@@ -186,10 +186,10 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
             continue
         name, meaning, unit = FIGURES.get(key, (key.replace("_", " "), "", ""))
         t_text, sign = _threshold(key, thr.get(key))
-        bad = _bad(v, thr.get(key), sign)
-        if bad:
+        is_bad = _bad(v, thr.get(key), sign)
+        if is_bad and v is not None:
             bad_photo[key] = float(v)
-        ok = None if thr.get(key) is None or v is None else not bad
+        ok = None if thr.get(key) is None or v is None else not is_bad
         value, note = (fmt(v, unit) if v is not None else "not measured"), ""
         if v is None and key == "edge_blur_px" and q.get("edge_blur_below_measurable"):
             value, ok = "below what can be measured", True
@@ -255,8 +255,8 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
     if clip or "clipped_frac" in bad_photo:
         parts = []
         if clip:
-            vals = [v for _, v in clip]
-            parts.append(f"{_n(len(clip), 'string')} clipped, {span(vals, '%')} of their "
+            fracs = [v for _, v in clip]
+            parts.append(f"{_n(len(clip), 'string')} clipped, {span(fracs, '%')} of their "
                          "pixels")
         if "clipped_frac" in bad_photo:
             parts.append(f"{fmt(bad_photo['clipped_frac'], '%')} of the photo's pixels "
@@ -300,12 +300,13 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
                           str(n)))
     wv = per_bad.get("width_variation_px", [])
     if wv:
-        vals = [v for _, v in wv]
+        widths = [v for _, v in wv]
         t = thr.get("width_variation_px")
         names = ", ".join(str(s) for s, _ in wv[:4]) + (", ..." if len(wv) > 4 else "")
         text = (f"{_n(len(wv), 'string')} ({names}) whose width varies along "
-                f"{'it' if len(wv) == 1 else 'them'} by {span(vals, 'px')} (> {fmt(t, 'px')})")
-        f.append(_finding("width_variation_px", text, details, max(vals), fmt(max(vals), "px")))
+                f"{'it' if len(wv) == 1 else 'them'} by {span(widths, 'px')} (> {fmt(t, 'px')})")
+        f.append(_finding("width_variation_px", text, details, max(widths),
+                          fmt(max(widths), "px")))
     if "background_nonuniformity" in bad_photo:
         b = bad_photo["background_nonuniformity"]
         f.append(_finding("background_nonuniformity",
@@ -487,7 +488,7 @@ def set_finding(kind: str, named: Sequence[tuple[str, Finding]]) -> Finding:
     with_worst = [(n, f) for n, f in named if f.worst is not None]
     worst = ""
     if with_worst:
-        n, f = max(with_worst, key=lambda nf: nf[1].sign * nf[1].worst)
+        n, f = max(with_worst, key=lambda nf: nf[1].sign * (nf[1].worst or 0.0))
         worst = f" (worst: {n}, {f.worst_text})" if f.worst_text else f" (worst: {n})"
     what = {"snr": "SNR below its threshold", "edge_blur_px": "edges blurred",
             "blockiness": "JPEG blocking", "clipped_frac": "clipped pixels",
