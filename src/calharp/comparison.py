@@ -203,13 +203,13 @@ def compare(
             photos.append(ComparedPhoto(path=r.path, before=None, error=r.error))
             continue
         try:
-            ms = [model_for_frame(m, r.width, r.height, scale=scale_model, name=str(r.path),
+            ms = [model_for_frame(m, *r.size, scale=scale_model, name=str(r.path),
                                   source=f"the model {n}") for m, n in zip(models, names,
                                                                           strict=True)]
         except InputError as exc:
             photos.append(ComparedPhoto(path=r.path, before=None, error=exc.text))
             continue
-        size = size or (r.width, r.height)
+        size = size or r.size
         photos.append(ComparedPhoto(path=r.path, before=r,
                                     after=[remeasure(r, m, p) for m in ms]))
     pairs = [(i, j) for i in range(len(models)) for j in range(i + 1, len(models))]

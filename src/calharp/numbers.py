@@ -23,6 +23,11 @@ def is_missing(v: Any) -> bool:
     return v is None or not math.isfinite(v)
 
 
+def _present(v: float | None) -> float | None:
+    """The figure as a float, None when it is missing (`is_missing`)."""
+    return None if v is None or is_missing(v) else float(v)
+
+
 def fixed(v: float | None, nd: int = 4, width: int = 0) -> str:
     """A figure with `nd` decimals in `width` characters; ``-`` when missing.
 
@@ -40,9 +45,10 @@ def table(v: float | None, unit: str = "") -> str:
     >>> table(0.012345), table(12.345, " px"), table(float("nan"))
     ('0.0123', '12.35 px', 'n/a')
     """
-    if is_missing(v):
+    x = _present(v)
+    if x is None:
         return "n/a"
-    return f"{v:.4f}{unit}" if abs(v) < 10 else f"{v:.2f}{unit}"
+    return f"{x:.4f}{unit}" if abs(x) < 10 else f"{x:.2f}{unit}"
 
 
 def short(v: float | None, unit: str = "") -> str:
@@ -54,14 +60,15 @@ def short(v: float | None, unit: str = "") -> str:
     >>> short(1.5, "x") == "1.50\\u00d7"
     True
     """
-    if is_missing(v):
+    x = _present(v)
+    if x is None:
         return "n/a"
     if unit == "%":
-        p = 100.0 * v
+        p = 100.0 * x
         return f"{p:.2g}%" if 0 < p < 0.1 else f"{p:.1f}%"
     if unit == "x":
-        return f"{v:.2f}\u00d7"
-    s = f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
+        return f"{x:.2f}\u00d7"
+    s = f"{x:.3g}" if abs(x) < 100 else f"{x:.0f}"
     return f"{s} {unit}".strip()
 
 
@@ -71,15 +78,16 @@ def caption(v: float | None, unit: str = " px") -> str:
     >>> caption(0.01234), caption(3.14159), caption(42.42), caption(123.4, "")
     ('0.0123 px', '3.14 px', '42.4 px', '123')
     """
-    if is_missing(v):
+    x = _present(v)
+    if x is None:
         return "n/a"
-    a = abs(v)
+    a = abs(x)
     if a >= 100:
-        s = f"{v:.0f}"
+        s = f"{x:.0f}"
     elif a >= 10:
-        s = f"{v:.1f}"
+        s = f"{x:.1f}"
     elif a >= 1:
-        s = f"{v:.2f}"
+        s = f"{x:.2f}"
     else:
-        s = f"{v:.3g}"
+        s = f"{x:.3g}"
     return s + unit

@@ -361,7 +361,7 @@ def run(a: argparse.Namespace) -> int:
             write_json_atomic(a.json, {**cal.to_dict(), "calharp_version": __version__,
                                        "model": str(a.output), "n_images": len(measured.images),
                                        "n_failed": len(errors), "errors": errors})
-        if a.plot:
+        if field_png is not None:  # --plot
             from ..plot import plot_field
 
             plot_field(cal.model, cal.model.image_size, field_png,

@@ -169,7 +169,7 @@ def run(a: argparse.Namespace) -> int:
         base = Path(inputs[0]).parent
     # every file read is an input, with those named inside the inputs (the calibration's
     # model, the photos of a results file): none may be replaced by the page
-    named = _named_photos(data, base) if data is not None else []
+    named = _named_photos(data, base) if data is not None and base is not None else []
     if from_json and (a.resume or a.journal):
         raise UsageError("--journal and --resume are for photos measured here; a results "
                          "file is not measured again")

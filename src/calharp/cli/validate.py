@@ -90,7 +90,8 @@ def run(a: argparse.Namespace) -> int:
             if a.plot:
                 from ..plot import plot_residuals
 
-                plot_residuals(row.after, Path(a.plot) / f"{Path(row.path).stem}_residuals.png",
+                stem = Path(str(row.path)).stem
+                plot_residuals(row.after, Path(a.plot) / f"{stem}_residuals.png",
                                corrected_by=Path(a.model).name)
         if a.json:
             write_json_atomic(a.json, val.to_dict())
@@ -102,7 +103,7 @@ def run(a: argparse.Namespace) -> int:
                   f"{'shape after':>11} {'+-':>7} {'noise':>7}   [px]")
             for row in val.rows:
                 b, s = row.before.summary, row.after.summary
-                print(f"{Path(row.path).name:<32} {b.n_lines:>5} {fmt8(b.rms_px):>10} "
+                print(f"{Path(str(row.path)).name:<32} {b.n_lines:>5} {fmt8(b.rms_px):>10} "
                       f"{fmt8(s.rms_px):>9} {fmt8(b.mean_line_rms_px):>17} "
                       f"{fmt8(s.mean_line_rms_px):>9} {fmt8(s.d_max_px):>11} "
                       f"{fmt(s.shape_rms_px, 4, 11)} {fmt(s.shape_rms_err_px, 4, 7)} "
