@@ -20,6 +20,7 @@ centre, smoothly) from flagging its outermost strings: on synthetic barrels of 1
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,7 +99,7 @@ class OutlierRule:
     sigma: float
 
 
-def line_outlier_rule(rms: np.ndarray, *, sigma: float = LINE_OUTLIER_SIGMA,
+def line_outlier_rule(rms: Sequence[float] | np.ndarray, *, sigma: float = LINE_OUTLIER_SIGMA,
                       min_px: float = LINE_OUTLIER_MIN_PX) -> OutlierRule:
     """The limit of :func:`line_outlier_limit` and the term that set it (what a message says of
     the outliers it flags)."""

@@ -1115,9 +1115,9 @@ def render(scene: HarpScene) -> SynthHarp:
     t_extent = float(np.max(np.abs((ideal_border - centre) @ tdir))) + 10.0
     # polarity: +1 for the edge on the side of string_normal (+n or -n), as measure reads it
     plus = 1 if float(string_normal(tdir) @ ndir) > 0 else -1
-    for st in strings:
-        for pol, cc in ((-plus, st.c_px - w2), (plus, st.c_px + w2)):
-            e = _edge_truth(lens, st.index, pol, (a, b, float(cc)), t_extent, width, height,
+    for truth in strings:
+        for pol, cc in ((-plus, truth.c_px - w2), (plus, truth.c_px + w2)):
+            e = _edge_truth(lens, truth.index, pol, (a, b, float(cc)), t_extent, width, height,
                             margin_px, inner, 4.0 * s + 1.0, centre, ring_r,
                             corner_frame_px, sheet_border_px)
             if e is not None and e.length_px >= min_edge_length_px:

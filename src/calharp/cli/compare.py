@@ -110,7 +110,6 @@ def run(a: argparse.Namespace) -> int:
         if plots and cmp.size is not None:
             from ..plot import plot_field
 
-            assert cmp.size is not None  # the fields were compared over it
             for fc, plot in zip(cmp.fields, plots, strict=True):
                 la, lb = labels[fc.a], labels[fc.b]
                 plot_field(fc.residual_map, cmp.size, plot, title=f"{la} vs {lb}",
