@@ -193,6 +193,9 @@ def test_residual_panels_show_each_line_where_its_panel_says(tmp_path, bows):
         # the markers (2.4 pt) and the line (1.1 pt) widen the trace by about 3 px
         assert want - 1 <= np.ptp(rows) <= want + 6, (np.ptp(rows), want)
         assert not (sat[y0 - 30:y0 - 3, x0:x1] > 60).any()  # nothing coloured above the frame
+        dark = img.min(axis=2) < 100
+        assert dark[y0 - 16:y0 - 2, x0:x1].sum() > 30  # the panel's title above it
+        assert dark[y1 + 3:y1 + 16, x0 - 8:x1].sum() > 10  # the x tick labels below it
 
 
 def test_plot_image_and_no_raw_points(tmp_path):

@@ -375,6 +375,55 @@ class _Pixels:
         return Pixels()
 
 
+class _Texts:
+    """Small texts (a residual page's titles and tick labels) drawn by Pillow's FreeType in
+    matplotlib's own font (DejaVu Sans, its basic layout) and blitted: 0.4 ms a text where a
+    matplotlib Text takes 2-3 ms (its shaping and glyph-by-glyph rendering), 0.2 s on a page
+    of 22 panels. :meth:`add` takes matplotlib's alignments at output pixel (x, y)."""
+
+    _H = {"left": "l", "center": "m", "right": "r"}
+    _V = {"top": "a", "bottom": "d", "center": "m", "center_baseline": "m", "baseline": "s"}
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, float, float, float, str]] = []
+
+    def add(self, s: str, x: float, y: float, *, size: float, ha: str = "left",
+            va: str = "baseline") -> None:
+        self.items.append((s, x, y, size, self._H[ha] + self._V[va]))
+
+    def artist(self) -> Any:
+        from matplotlib.artist import Artist
+        from matplotlib.font_manager import FontProperties, findfont
+        from PIL import Image, ImageDraw, ImageFont
+
+        items, path = self.items, findfont(FontProperties())
+        fonts: dict[float, Any] = {}
+
+        class Texts(Artist):
+            zorder = 3
+
+            def draw(self, renderer: Any) -> None:
+                gc = renderer.new_gc()
+                for s, x, y, size, anchor in items:
+                    if size not in fonts:
+                        fonts[size] = ImageFont.truetype(path, size=size * DPI / 72.0,
+                                                         layout_engine=ImageFont.Layout.BASIC)
+                    font = fonts[size]
+                    left, top, right, bottom = font.getbbox(s, anchor=anchor)
+                    if right <= left or bottom <= top:
+                        continue
+                    im = Image.new("L", (right - left, bottom - top))
+                    ImageDraw.Draw(im).text((-left, -top), s, font=font, fill=255,
+                                            anchor=anchor)
+                    alpha = np.asarray(im)[::-1]
+                    rgba = np.zeros(alpha.shape + (4,), dtype=np.uint8)
+                    rgba[..., 3] = alpha
+                    renderer.draw_image(gc, round(x) + left, round(y) - bottom, rgba)
+                gc.restore()
+
+        return Texts()
+
+
 # -- the lines over the photo -------------------------------------------------------------------
 def plot_lines(
     image_result: ImageResult,
@@ -709,6 +758,7 @@ def _draw_panels(fig: Figure, lines: Sequence[LineResult],
     xloc = MaxNLocator(nbins=3, integer=True)
     yloc = MaxNLocator(nbins=4, symmetric=common is not None)
     ncols = int(np.sum(boxes[:, 1] == boxes[0, 1]))
+    texts = _Texts()
     frames: list[np.ndarray] = []
     zeros: list[np.ndarray] = []
     ticks: list[np.ndarray] = []
@@ -716,12 +766,12 @@ def _draw_panels(fig: Figure, lines: Sequence[LineResult],
         x0, y0, w, h = (float(v) for v in boxes[j])
         frames.append(np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h],
                                 [x0, y0]]))
-        fig.text(x0 + w / 2, y0 + 1.03 * h, f"{line_label(ln)}  rms {fmt_px(ln.rms_px, '')}  "
-                 f"p2p {fmt_px(ln.peak_to_peak_px, '')}", fontsize=7.5, ha="center",
-                 va="bottom", transform=pix)
+        texts.add(f"{line_label(ln)}  rms {fmt_px(ln.rms_px, '')}  p2p "
+                  f"{fmt_px(ln.peak_to_peak_px, '')}", x0 + w / 2, y0 + 1.03 * h, size=7.5,
+                  ha="center", va="bottom")
         if prof is None:
-            fig.text(x0 + w / 2, y0 + h / 2, "too few points", ha="center", va="center",
-                     fontsize=8, transform=pix)
+            texts.add("too few points", x0 + w / 2, y0 + h / 2, size=8, ha="center",
+                      va="center")
             continue
         raw_xy = np.zeros((0, 2))
         if len(prof["raw_s"]):
@@ -755,15 +805,15 @@ def _draw_panels(fig: Figure, lines: Sequence[LineResult],
         for t, s in zip(xt, _tick_text(xt, xlo, xhi), strict=True):
             tx = x0 + (t - xlo) * sx
             ticks.append(np.array([[tx, y0], [tx, y0 - tick_len]]))
-            fig.text(tx, y0 - pad, s, fontsize=7, ha="center", va="top", transform=pix)
+            texts.add(s, tx, y0 - pad, size=7, ha="center", va="top")
         yt = _ticks(yloc, ylo, yhi)
         labels = _tick_text(yt, ylo, yhi) if common is None or j % ncols == 0 else None
         for i, t in enumerate(yt):
             ty = y0 + (t - ylo) * sy
             ticks.append(np.array([[x0, ty], [x0 - tick_len, ty]]))
             if labels is not None:
-                fig.text(x0 - pad, ty, labels[i], fontsize=7, ha="right",
-                         va="center_baseline", transform=pix)
+                texts.add(labels[i], x0 - pad, ty, size=7, ha="right",
+                          va="center_baseline")
         if len(raw_xy):
             raw = LineCollection(_runs(to_pix(raw_xy)), colors="0.55", linewidths=0.5,
                                  transform=pix, zorder=2)
@@ -778,6 +828,7 @@ def _draw_panels(fig: Figure, lines: Sequence[LineResult],
                                   zorder=3))
     fig.add_artist(LineCollection(zeros, colors="0.6", linewidths=0.6, transform=pix,
                                   zorder=1))
+    fig.add_artist(texts.artist())
     fig.add_artist(LineCollection(frames + ticks, colors="black", linewidths=0.8,
                                   transform=pix, zorder=2.5))
 
