@@ -4,7 +4,14 @@ The photos are those of ``calharp synth --string-width W --blur B --contrast 160
 --background 235 --noise 2 --corner-shift -15`` (and noise 5.33: SNR 30). Before the pairing's
 width check had a floor from the sampling, their blur read 0 and every string whose width
 varied by 0.01 px was unpaired: 2 of 12 strings at W 2 / B 0.3, 6 at W 2 / B 0.5.
+
+Their straightness is measured within the tolerance of the distorted figures (1 % + 0.005 px
+of the truth) since their edges come from the bar model fitted across them
+(:mod:`calharp.profiles`): Devernay's points were pixel-locked on them (worst line 1.0-3.4
+times that tolerance, 0.018 px off).
 """
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -29,6 +36,21 @@ def _truth_rms(points, edges):
     return k, d[k], tls_fit(edge_truth_distance(points, edges[k])[1]).rms_px
 
 
+def _centre_truths(harp):
+    """Each string's true centre line: its edge's curve moved to the string's middle."""
+    out = []
+    for st in harp.strings:
+        e = next(e for e in harp.edges if e.string == st.index)
+        a, b, _ = e.line
+        out.append(dataclasses.replace(e, line=(a, b, st.c_px)))
+    return out
+
+
+def _tolerance(true_rms):
+    # the tolerance of the distorted synthetic figures
+    return 0.01 * true_rms + 0.005
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("width,blur,noise", CASES)
 def test_every_thin_string_found_and_paired(width, blur, noise):
@@ -41,15 +63,22 @@ def test_every_thin_string_found_and_paired(width, blur, noise):
     assert len(res.lines) == len(harp.edges) == 2 * n_strings
     seen = set()
     for ln in res.lines:
-        k, dist, true = _truth_rms(ln.points, harp.edges)
-        # (the two edges of a thin string push each other apart: 0.5 px at 2 px)
-        assert dist < 0.8, f"line {ln.id} lies on no edge"
+        k, dist, true = _truth_rms(ln.raw_points, harp.edges)
+        # on the true edge (Devernay's maxima of a 2 px string lay 0.5 px outside it)
+        assert dist < 0.1, f"line {ln.id} lies {dist:.2f} px from its edge"
         seen.add(k)
-        # the lens bends them (0.1-1.2 px); Devernay's points on a 2 px string at blur 0.3 are
-        # pixel-locked where a string's bow spans less than a pixel (the central strings read
-        # 0.093 px for 0.108; 4 px strings at blur 1 keep 0.005 + 1%): within 0.025 px
-        assert abs(ln.rms_px - true) <= 0.025
+        # the lens bends them by 0.1-1.2 px; where a bow spans less than a pixel (the
+        # central strings) Devernay's pixel-locked points read 0.090 px for 0.107
+        assert abs(ln.rms_px - true) <= _tolerance(true), (ln.id, ln.rms_px, true)
     assert len(seen) == len(harp.edges)
+    centres = _centre_truths(harp)
+    found = set()
+    for c in res.centres:
+        k, dist, true = _truth_rms(c.raw_points, centres)
+        assert dist < 0.1
+        found.add(k)
+        assert abs(c.rms_px - true) <= _tolerance(true), (c.string, c.rms_px, true)
+    assert len(found) == n_strings
     q = res.quality
     # the SNR is measured: contrast 160 over the noise, less where a blurred 2 px string
     # never reaches its full contrast

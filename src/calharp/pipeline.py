@@ -21,6 +21,7 @@ from ._stats import median
 from .edges import band_points, edge_blur_px
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines, min_length_for
+from .profiles import fit_bar, may_need_bar_fit, needs_bar_fit
 from .quality import assess, photo_figures, unparallel_warning
 from .ranges import OPEN_LOW, PARAM_RANGES
 from .results import ImageResult, LineResult, RefusedLine, flag_outliers
@@ -525,9 +526,12 @@ def measure_image(
             "curves); is this a harp photo? strings should cross most of the frame"
         )
     t1 = time.perf_counter()
-    photo = [(rl.string, rl.polarity,
-              rl.points * img.scale + img.offset if img.scale != 1 else rl.points)
-             for rl in raw_lines]
+    # sharp or thin strings: their edges from the bar model fitted across them
+    bar = bar_edges(gray, raw_lines, polarity, sigma)
+    photo = []
+    for rl in raw_lines:
+        q = bar.get(id(rl), rl.points)
+        photo.append((rl.string, rl.polarity, q * img.scale + img.offset if img.scale != 1 else q))
     # centre lines from the photo's points (uncorrected), corrected like the edges
     cen = string_centres(photo)
     lengths = [float(np.hypot(*np.diff(c, axis=0).T).sum()) for _, c in cen]
@@ -548,6 +552,80 @@ def measure_image(
                        centres=centres, timings_s=tm, n_edge_points=len(pts),
                        n_segments=len(segs), string_polarity=polarity, quality=quality,
                        sigma_px=sigma, refused=refused)
+
+
+def bar_edges(gray: np.ndarray, lines: list[RawLine], kind: str, prefilter_px: float
+              ) -> dict[int, np.ndarray]:
+    """The edges of the strings whose Devernay points are biased by their phase, from the bar
+    model fitted across each (:mod:`calharp.profiles`).
+
+    Parameters
+    ----------
+    gray : ndarray of shape (M, N)
+        The photo.
+    lines : list of RawLine
+        Paired and numbered edges (:func:`calharp.lines.build_lines`).
+    kind : {'dark', 'bright'}
+        How the strings were read.
+    prefilter_px : float
+        The pre-filter of the edge detector (sigma, px).
+
+    Returns
+    -------
+    dict
+        ``id(line)`` -> its new points (ordered as the line's own), for the two edges (the
+        longest of each polarity) of every string that :func:`calharp.profiles.needs_bar_fit`
+        (a quick fit on about 100 rows tells, for the strings that
+        :func:`calharp.profiles.may_need_bar_fit`); other lines are not in it.
+    """
+    by: dict[int, dict[int, RawLine]] = {}
+    for rl in lines:
+        if rl.string is None or rl.polarity == 0:
+            continue
+        cur = by.setdefault(rl.string, {})
+        if rl.polarity not in cur or len(rl.points) > len(cur[rl.polarity].points):
+            cur[rl.polarity] = rl
+    out: dict[int, np.ndarray] = {}
+    dark = kind != "bright"
+    for pair in by.values():
+        if set(pair) != {-1, 1}:
+            continue
+        a, b = pair[-1], pair[1]
+        blurs = [v for v in (a.blur_px, b.blur_px) if v is not None]
+        blur = max(blurs) if blurs else None
+        width = float(median(np.abs(_offsets(a.points, b.points))))
+        if not may_need_bar_fit(width, blur, prefilter_px):
+            continue
+        blur = 0.0 if blur is None else blur
+        # the quick look: about 100 rows
+        every = max(8, int(min(np.ptp(a.points, axis=0).max(), np.ptp(b.points, axis=0).max())
+                           // 100))
+        quick = fit_bar(gray, a.points, b.points, dark=dark, sigma0=max(blur, 0.5), every=every)
+        if quick is None or not needs_bar_fit(quick, prefilter_px):
+            continue
+        fit = fit_bar(gray, a.points, b.points, dark=dark, sigma0=quick.sigma_px, hold=True)
+        if fit is None:
+            continue
+        axis = 0 if np.ptp(fit.left[:, 1]) >= np.ptp(fit.left[:, 0]) else 1
+        first_left = median(a.points[:, axis]) <= median(b.points[:, axis])
+        for rl, pts in ((a, fit.left if first_left else fit.right),
+                        (b, fit.right if first_left else fit.left)):
+            along = 1 - axis
+            if (rl.points[-1, along] - rl.points[0, along]) * (pts[-1, along] - pts[0, along]) < 0:
+                pts = pts[::-1]
+            out[id(rl)] = np.ascontiguousarray(pts)
+    return out
+
+
+def _offsets(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances across the string from a sample of edge ``a``'s points to edge ``b`` (along
+    the axis closer to the string's normal)."""
+    pts = np.concatenate([a, b])
+    across = 0 if np.ptp(pts[:, 1]) >= np.ptp(pts[:, 0]) else 1
+    along = 1 - across
+    sa = a[:: max(1, len(a) // 200)]
+    ob = np.argsort(b[:, along], kind="stable")
+    return np.interp(sa[:, along], b[ob, along], b[ob, across]) - sa[:, across]
 
 
 def _refused(rl: RawLine, reason: str, img: ImageData) -> RefusedLine:
