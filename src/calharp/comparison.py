@@ -21,13 +21,17 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .io import InputError
 from .pipeline import MeasureParams, remeasure
 from .results import ImageResult, MeasureResult, Summary, counts_of
+
+if TYPE_CHECKING:
+    from .models import DistortionModel
+    from .models.compare import FieldDifference
 
 __all__ = ["SCHEMA_COMPARE", "ComparedPhoto", "FieldComparison", "Comparison", "compare",
            "model_labels"]
@@ -84,8 +88,8 @@ class FieldComparison:
 
     a: int
     b: int
-    difference: Any
-    fitted: tuple[Any, Any]
+    difference: FieldDifference
+    fitted: tuple[DistortionModel, DistortionModel]
 
     def residual_map(self, p: np.ndarray) -> np.ndarray:
         """``p`` moved by the difference of the two corrections after the homography

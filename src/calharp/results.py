@@ -9,12 +9,15 @@ from __future__ import annotations
 import csv
 import io
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import __version__
 from .straightness import NoiseSplit
+
+if TYPE_CHECKING:  # read back from JSON on first use, not imported with the results
+    from .quality import Quality
 
 SCHEMA_MEASURE = "calharp.measure/1"
 #: one line of a measurement journal (``calharp measure --journal``): docs/schema-measure.md
@@ -398,7 +401,7 @@ class ImageResult:
     n_segments: int = 0
     centres: list[LineResult] = field(default_factory=list)
     string_polarity: str | None = None
-    quality: Any = None
+    quality: Quality | None = None
     sigma_px: float | None = None
     refused: list[RefusedLine] = field(default_factory=list)
 
