@@ -159,6 +159,10 @@ def predicted_field_sigma(
     r, jac = residual_jac(q, (dq3[:, 0, :].copy(), dq3[:, 1, :].copy()), pk)
     dof = max(r.size - jac.shape[1] - 2 * pk.n_lines, 1)
     noise = float(np.sqrt(r @ r / dof)) if sigma_px is None else float(sigma_px)
+    if not (np.all(np.isfinite(jac)) and np.all(np.isfinite(r))):
+        # a fit that left the model's domain (non-finite corrected points or derivatives):
+        # nothing is pinned down
+        return np.full((grid[1], grid[0]), np.inf), noise
     norms = np.linalg.norm(jac, axis=0)
     norms[norms == 0] = 1.0
     jn = jac / norms
