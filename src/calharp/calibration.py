@@ -426,7 +426,8 @@ def calibrate(
     try:
         if do_cv:
             choice = choose_model(obs, default_candidates(base, model=model, degree=degree),
-                                  image_size=size, max_field_sigma_px=max_uncertainty_px)
+                                  image_size=size, max_field_sigma_px=max_uncertainty_px,
+                                  residual=model == "auto")
             fit, cv, scores, notes, n_fits = (choice.fit, choice.cross_validation, choice.scores,
                                               choice.notes, choice.n_fits)
             alternatives = choice.alternatives
@@ -438,7 +439,9 @@ def calibrate(
                     "split": polys[0].split,
                     "held_out_mean_line_rms_px": {s.name.split()[1]: s.held_out_mean_line_rms_px
                                                   for s in polys}}) if polys else GIVEN
-            if validate != "loo":
+            if validate != "loo" and choice.fit.model.type_name == "composite":
+                notes = (*notes, Notice("composite_photo_folds", figures={"folds": validate}))
+            elif validate != "loo":
                 cv = cross_validate(obs, choice.options, image_size=size, folds=int(validate),
                                     split="photos", full=fit)
                 n_fits += cv.n_fits

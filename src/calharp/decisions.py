@@ -66,6 +66,10 @@ _WORDS: dict[str, Callable[[str, Mapping[str, Any]], str]] = {
         f"uncertainty modulo a homography is within {f['max_field_sigma_px']:g} px "
         f"({f['better']} predicts {f['better_mean_line_rms_px']:.4f} px, but its uncertainty "
         f"reaches {f['better_field_sigma_max_px']:.3g} px)"),
+    "composite_predictor": lambda s, f: (
+        f"{s}: predicts held-out lines (by {f['split']}) to {f['mean_line_rms_px']:.4f} px "
+        f"mean line RMS, the best of {f['n_scored']} candidates scored, better than "
+        f"{f['other']} ({f['other_mean_line_rms_px']:.4f} px) beyond the noise"),
     "no_validation": lambda s, f: f"{s}: no validation",
     "none_scored": lambda s, f: f"{s}: no candidate could be scored",
     "poly_by_uncertainty": lambda s, f: (
@@ -93,6 +97,16 @@ _WORDS: dict[str, Callable[[str, Mapping[str, Any]], str]] = {
     "too_few_orientations": lambda s, f: (
         f"not scored: the set has {f['n_orientations']} line orientation(s), the family needs "
         f"{f['needed']}"),
+    "composite_scored": lambda s, f: (
+        f"{f['physical']} then a polynomial residual of degree {f['degree']}, ridge weight "
+        f"{f['weight']:g} (the best of {', '.join(f'{w:g}' for w in f['weights'])} on held-out "
+        "orientations)" + ("" if f["first"] else
+                           f"; not better than {f['other']} beyond the noise, so not chosen")),
+    "composite_photo_folds": lambda s, f: (
+        f"--validate {f['folds']}: the composite model is held out by orientations only (its "
+        "weight is chosen on them); its held-out figures are those"),
+    "composite_not_scored": lambda s, f: (
+        "not scored: the residual could not be fitted in every fold"),
     "unconstrained_set": lambda s, f: (
         f"no candidate is constrained by the {f['n_orientations']} line orientation(s) of this "
         "set"),

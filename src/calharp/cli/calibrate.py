@@ -47,7 +47,12 @@ left out at a time), which is what a new photo asks of a model, else photos, els
 lines; the table says which. A polynomial needs 4 orientations (in the set, and in every
 training fold), a physical model 2: a candidate the set cannot constrain, or can only hold out
 on a weaker split than the others', is not scored (it could not be chosen) and the table says
-why; only when no candidate is constrained are they all scored. The table gives every scored
+why; only when no candidate is constrained are they all scored. Where the set is held out by
+orientations, one more candidate is scored: the best physical model then a polynomial residual
+of degree 7 ("division + poly 7", say), fitted with a ridge penalty on its field whose weight
+is chosen among 0.001, 0.01, 0.1 and 1 by the held-out orientations; it is chosen only when it
+predicts them better than every other candidate beyond the noise (model type "composite"; its
+export holds the residual only as far as the target's terms do). The table gives every scored
 candidate's predicted error on a new photo (mean line RMS of its held-out lines); the per-photo
 table, each photo's straightness before the fit,
 in-sample after it, and held out (corrected by a model fitted without it), and beside it the
@@ -134,14 +139,16 @@ def coverage_text(counts: Any) -> str:
 
 def candidates_table(scores: Any) -> str:
     """The candidates of a model choice and their predicted error on a new photo."""
-    out = [f"{'candidate':<14} {'held out by':<13} {'folds':>5} {'predicted':>10}   "
+    w = max([14, *(len(s.name) for s in scores)])
+    out = [f"{'candidate':<{w}} {'held out by':<13} {'folds':>5} {'predicted':>10}   "
            "(mean line RMS of held-out lines, px)"]
     for s in scores:
         mark = "  <- chosen" if s.chosen else ""
-        out.append(f"{s.name:<14} {s.split or '-':<13} {s.n_folds:>5} "
+        out.append(f"{s.name:<{w}} {s.split or '-':<13} {s.n_folds:>5} "
                    f"{fmt(s.held_out_mean_line_rms_px, 4, 10)}{mark}")
-        if s.note and s.split is None:
-            out.append(f"{'':<14} {describe(s.note)}")
+        # a composite's note says its weight, and whether it beat the others beyond the noise
+        if s.note and (s.split is None or getattr(s.note, "code", "") == "composite_scored"):
+            out.append(f"{'':<{w}} {describe(s.note)}")
     return "\n".join(out)
 
 
@@ -167,14 +174,15 @@ def ambiguity_text(cal: Any) -> str:
     amb = cal.ambiguity
     if not amb:
         return ""
+    w = max([14, *(len(c.name) for c in amb)])
     out = ["ambiguity: candidates whose predicted error is within the noise of the best, and "
            "their field difference to the chosen model modulo a homography",
-           f"  {'candidate':<14} {'predicted':>10} {'max':>9} {'RMS':>9}   where (max, px)"
+           f"  {'candidate':<{w}} {'predicted':>10} {'max':>9} {'RMS':>9}   where (max, px)"
            f"   {'1-sigma':>9}"]
     for c in amb:
         d = c.difference
         where = f"({d['at_px'][0]:.1f}, {d['at_px'][1]:.1f})"
-        out.append(f"  {c.name:<14} {fmt(c.held_out_mean_line_rms_px, 4, 10)} "
+        out.append(f"  {c.name:<{w}} {fmt(c.held_out_mean_line_rms_px, 4, 10)} "
                    f"{fmt(d['max_px'], 4, 9)} {fmt(d['rms_px'], 4, 9)}   {where:<17}"
                    f"{fmt(c.field_sigma_max_px, 4, 9)}")
     return "\n".join(out)

@@ -53,6 +53,16 @@ def model_notes(model: object) -> list[str]:
                        f"(largest at pixel {a['at_px'][0]:.1f}, {a['at_px'][1]:.1f})")
         except (KeyError, TypeError, IndexError, ValueError):
             continue
+    from ..models.composite import CompositeModel
+
+    if isinstance(model, CompositeModel):  # no other tool's camera holds its polynomial residual
+        physical = model.physical
+        added = model.residual_field()
+        out.append(f"calharp model: composite ({physical.type_name} then a polynomial residual "
+                   f"of degree {model.residual.degree}); the residual moves the "
+                   f"{physical.type_name} correction by up to {added['max_px']:.4f} px "
+                   f"(RMS {added['rms_px']:.4f} px) modulo a homography, which the exported "
+                   "camera's terms hold only as far as its fit residual says")
     return out
 
 

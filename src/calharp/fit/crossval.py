@@ -183,6 +183,8 @@ class FoldScores:
     n_fits: int
     last_model: Any = None
     """A physical candidate's model of the last fold (a warm start for a fit to all lines)."""
+    fold_models: tuple[tuple[int, Any], ...] = ()
+    """A physical candidate's (fold, model fitted without it), for `score_composite`."""
 
     @property
     def held(self) -> np.ndarray:
@@ -235,6 +237,7 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
             if c.is_poly and isinstance(c.degree, int) and c.degree % 2 == 1 and c.refine]
     top = max((candidates[k].degree for k in poly), default=0)
     warm: dict[int, Any] = {}
+    kept_models: list[list[tuple[int, Any]]] = [[] for _ in candidates]
     with _warnings.catch_warnings(), blas_limits():
         _warnings.simplefilter("ignore")  # fold fits may hold few orientations: scored, not told
         for f in ids:
@@ -279,6 +282,7 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
                     continue
                 if np.all(np.isfinite(models[k].params)):
                     warm[k] = same_type[c.model] = models[k]
+                kept_models[k].append((f, models[k]))
             for k in range(len(candidates)):
                 m = models.get(k)
                 if m is None:
@@ -297,7 +301,55 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
         failed = any(not np.isfinite(v) for v in per_fold[k])
         if failed:
             cnt[k][:] = 0
-        out.append(FoldScores(rms[k], cnt[k], tuple(per_fold[k]), n_fits[k], warm.get(k)))
+        out.append(FoldScores(rms[k], cnt[k], tuple(per_fold[k]), n_fits[k], warm.get(k),
+                              tuple(kept_models[k])))
+    return out
+
+
+def score_composite(lines: Sequence[LineObs], plan: FoldPlan, physical: FoldScores,
+                    weights: Sequence[float], image_size: Sequence[int]) -> list[FoldScores]:
+    """Score the composite (`calharp.fit.residual`) of a physical candidate at each weight on
+    the folds of `plan`: in each fold, the residual is fitted on top of the physical model
+    that fold fitted without its lines (`FoldScores.fold_models`), and the fold's lines are
+    measured under both."""
+    from .residual import fit_residuals
+
+    n = len(lines)
+    rms = [np.full(n, np.nan) for _ in weights]
+    cnt = [np.zeros(n, dtype=int) for _ in weights]
+    per_fold: list[list[float]] = [[] for _ in weights]
+    models = dict(physical.fold_models)
+    ids = sorted(set(plan.fold_of[plan.fold_of >= 0].tolist()))
+    with _warnings.catch_warnings(), blas_limits():
+        _warnings.simplefilter("ignore")
+        for f in ids:
+            test = [i for i in np.flatnonzero(plan.fold_of == f).tolist()
+                    if lines[i].points.shape[0] >= 3]
+            if not test:
+                continue
+            m = models.get(f)
+            pk_train = pack_all([o for o, fo in zip(lines, plan.fold_of, strict=True) if fo != f])
+            pk_test = pack_all([lines[i] for i in test])
+            comps: list[Any] = [None] * len(weights)
+            try:
+                if m is not None:
+                    comps = list(fit_residuals(m, pk_train, weights, image_size))
+            except (ValueError, np.linalg.LinAlgError):
+                pass
+            for j, comp in enumerate(comps):
+                r = np.array([np.nan]) if comp is None else residuals(comp, pk_test)
+                if not np.all(np.isfinite(r)):
+                    per_fold[j].append(float("nan"))
+                    continue
+                st = straightness_from_residuals(r, pk_test.lid, pk_test.n_lines)
+                rms[j][test] = st.line_rms_px
+                cnt[j][test] = [lines[i].points.shape[0] for i in test]
+                per_fold[j].append(st.mean_line_rms_px)
+    out = []
+    for j in range(len(weights)):
+        if any(not np.isfinite(v) for v in per_fold[j]):
+            cnt[j][:] = 0
+        out.append(FoldScores(rms[j], cnt[j], tuple(per_fold[j]), 0))
     return out
 
 

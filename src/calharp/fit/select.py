@@ -33,10 +33,12 @@ from .crossval import (
     auto_plan,
     positions_in_photos,
     rows_from_scores,
+    score_composite,
     score_folds,
 )
 from .lines import LineObs, as_lines, line_groups, n_orientations
 from .options import FitOptions, needed_orientations
+from .residual import RESIDUAL_DEGREE, RESIDUAL_WEIGHTS, fit_composite, physical_free_names
 
 __all__ = ["Candidate", "CandidateScore", "ModelChoice", "choose_model", "default_candidates"]
 
@@ -176,6 +178,80 @@ def within_noise(a: Any, b: Any) -> bool:
     return mean <= NOISE_SE * se
 
 
+def better_beyond_noise(a: Any, b: Any) -> bool:
+    """Whether the held-out line RMS of `a` is below that of `b` beyond the noise: the mean log
+    ratio of their paired held-out line RMS is more than `NOISE_SE` standard errors below zero
+    (the test of `within_noise`, the other way round).
+
+    Parameters
+    ----------
+    a, b : FoldScores
+        Two candidates scored on the same folds.
+    """
+    both = a.held & b.held & (a.line_rms_px > 0) & (b.line_rms_px > 0)
+    if both.sum() < 2:
+        return False
+    d = np.log(a.line_rms_px[both] / b.line_rms_px[both])
+    se = float(d.std(ddof=1)) / np.sqrt(d.size)
+    return float(d.mean()) < -NOISE_SE * se
+
+
+@dataclass(frozen=True)
+class _Composite:
+    """The composite candidate (`_score_residual`): its index among the candidates, its
+    physical candidate's, the best other candidate's, its weight, whether it goes first, its
+    note and the fits its scoring took."""
+
+    k: int
+    physical: int
+    other: int
+    weight: float
+    first: bool
+    notice: Notice
+    n_fits: int
+
+
+def _score_residual(kl: list[LineObs], candidates: Sequence[Candidate],
+                    constrained: Sequence[bool], ranked: list[int], sc: _Scoring,
+                    image_size: Sequence[int]
+                    ) -> tuple[list[Candidate], list[bool], _Composite | None]:
+    """Score the composite of the best physical candidate held out by orientations at every
+    weight of `RESIDUAL_WEIGHTS` (`score_composite`, on that candidate's fold models), keeping
+    the best weight; it goes first when it predicts the held-out orientations better than the
+    best other candidate beyond the noise. Returns the candidates and `constrained` with it
+    appended (unchanged when no physical candidate was held out by orientations) and what it
+    is."""
+    cands, cons = list(candidates), list(constrained)
+    phys = [k for k in ranked if not candidates[k].options.is_poly
+            and sc.level(k) == "orientations" and sc.scores[k].fold_models]
+    if not phys:
+        return cands, cons, None
+    kp, top = phys[0], ranked[0]
+    plan = sc.plans[kp][0]
+    scored = score_composite(kl, plan, sc.scores[kp], RESIDUAL_WEIGHTS, image_size)
+    finite = [j for j, s in enumerate(scored) if np.isfinite(s.mean_line_rms_px)]
+    k = len(cands)
+    cands.append(Candidate(f"{candidates[kp].name} + poly {RESIDUAL_DEGREE}",
+                           candidates[kp].options))
+    cons.append(True)
+    if not finite:
+        sc.skipped[k] = Notice("composite_not_scored", cands[k].name)
+        return cands, cons, None
+    j = min(finite, key=lambda i: scored[i].mean_line_rms_px)
+    sc.plans[k] = sc.plans[kp]
+    sc.scores[k] = scored[j]
+    first = (sc.level(top) == "orientations"
+             and np.array_equal(plan.fold_of, sc.plans[top][0].fold_of)
+             and better_beyond_noise(scored[j], sc.scores[top]))
+    notice = Notice("composite_scored", cands[k].name, {
+        "physical": candidates[kp].name, "degree": RESIDUAL_DEGREE,
+        "weight": RESIDUAL_WEIGHTS[j], "weights": list(RESIDUAL_WEIGHTS), "first": first,
+        "other": candidates[top].name})
+    # one residual fit per fold serves every weight (what does not depend on it is shared)
+    return cands, cons, _Composite(k, kp, top, RESIDUAL_WEIGHTS[j], first, notice,
+                                   plan.n_folds)
+
+
 @dataclass(frozen=True)
 class ModelChoice:
     """What `choose_model` found.
@@ -228,6 +304,7 @@ def choose_model(
     reference: FitResult | None = None,
     max_field_sigma_px: float | None = None,
     ambiguity: bool = True,
+    residual: bool = False,
 ) -> ModelChoice:
     """Fit every candidate without held-out lines; keep the one that predicts them best.
 
@@ -250,6 +327,12 @@ def choose_model(
     ambiguity : bool
         Fit the candidates whose predicted error is within the noise of the best's to all
         lines, and give their field difference to the chosen model (`CandidateScore`).
+    residual : bool
+        Score one more candidate where the set is held out by orientations: the best physical
+        candidate plus a regularised polynomial residual (`calharp.fit.residual`), its weight
+        chosen among `RESIDUAL_WEIGHTS` by the held-out orientations (`_score_residual`). It
+        is ranked first only when it predicts them better than the best other candidate
+        beyond the noise (`better_beyond_noise`), else reported and not chosen.
 
     Returns
     -------
@@ -293,8 +376,25 @@ def choose_model(
     eligible = [k for k in sc.scores if (constrained[k] or score_all)
                 and np.isfinite(sc.scores[k].mean_line_rms_px)]
     ranked = sorted(eligible, key=sc.rank)
+    comp: _Composite | None = None
+    if residual and ranked:
+        candidates, constrained, comp = _score_residual(kl, candidates, constrained, ranked,
+                                                        sc, image_size)
+        fits.candidates, fits.composite = candidates, comp
+        if comp is not None:
+            fits.n_fits += comp.n_fits
+            if comp.first:
+                ranked.insert(0, comp.k)
+                eligible.append(comp.k)
     best, reason, passed, notes = _pick(ranked, len(eligible), sc, fits, candidates,
                                         constrained, max_field_sigma_px)
+    if comp is not None and best == comp.k:
+        if fits.get(best) is None:  # the residual could not be fitted to all lines
+            best, passed = comp.physical, _passes(fits.get(comp.physical), max_field_sigma_px)
+        elif reason.code == "best_predictor":
+            reason = Decision("composite_predictor", candidates[best].name, {
+                **reason.figures, "other": candidates[comp.other].name,
+                "other_mean_line_rms_px": sc.scores[comp.other].mean_line_rms_px})
     if score_all:
         notes.append(Notice("unconstrained_set", figures={"n_orientations": n_groups}))
     fit = fits.chosen(best)
@@ -305,11 +405,12 @@ def choose_model(
     if ranked and ambiguity:
         alike, differences = _differences(ranked, best, fit, sc, fits, image_size)
     chosen = candidates[best]
-    cv = _chosen_cross_validation(best, sc, kl, idx, fit)
+    cv = _chosen_cross_validation(best, sc, kl, idx, fit,
+                                  comp if comp is not None and best == comp.k else None)
     return ModelChoice(
         name=chosen.name, options=chosen.options, fit=fit,
         scores=_score_table(candidates, best, sc, fits.done, constrained, n_groups, alike,
-                            differences),
+                            differences, comp),
         cross_validation=cv, reason=reason, notes=tuple(notes), n_fits=fits.n_fits,
         passed=passed,
         alternatives={candidates[k].name: f for k, f in fits.done.items() if k != best})
@@ -412,11 +513,27 @@ class _FullFits:
         self.done: dict[int, FitResult] = {}
         self.said: dict[int, list[Any]] = {}
         self.n_fits = 0
+        self.composite: _Composite | None = None
 
     def get(self, k: int, light: bool = False) -> FitResult | None:
         """Candidate `k` fitted to all lines (None when its fit fails). `light`: only to
         compare with, on the lines and points the reference kept, no rejection of its own,
         from its last fold's solution."""
+        comp = self.composite
+        if k not in self.done and comp is not None and k == comp.k:
+            # the composite: its physical candidate's fit to all lines, then the residual
+            base = self.get(comp.physical)
+            if base is None:
+                return None
+            self.n_fits += 1
+            try:
+                self.done[k] = fit_composite(
+                    self.obs, base, comp.weight, self.image_size,
+                    physical_free=physical_free_names(
+                        base.model, self.candidates[comp.physical].options))
+            except (ValueError, np.linalg.LinAlgError):
+                return None
+            self.said[k] = self.said.get(comp.physical, [])
         if k not in self.done:
             self.n_fits += 1
             try:
@@ -519,8 +636,8 @@ def _differences(ranked: list[int], best: int, fit: FitResult, sc: _Scoring, fit
 
 def _score_table(candidates: Sequence[Candidate], best: int, sc: _Scoring,
                  full_fits: dict[int, FitResult], constrained: Sequence[bool], n_groups: int,
-                 alike: set[int], differences: dict[int, dict[str, Any]]
-                 ) -> tuple[CandidateScore, ...]:
+                 alike: set[int], differences: dict[int, dict[str, Any]],
+                 comp: _Composite | None = None) -> tuple[CandidateScore, ...]:
     """Every candidate's `CandidateScore`, in the order given."""
     out = []
     for k, c in enumerate(candidates):
@@ -536,15 +653,17 @@ def _score_table(candidates: Sequence[Candidate], best: int, sc: _Scoring,
                                       within_noise=k in alike, difference=differences.get(k)))
             continue
         plan, pnote = sc.plans[k]
+        cnote: Notice | str | None = comp.notice if comp is not None and k == comp.k else pnote
         out.append(CandidateScore(
             c.name, plan.level, plan.n_folds, s.mean_line_rms_px, s.rms_px,
-            s.fold_mean_line_rms_px, constrained[k], k == best, pnote, field_sigma_max_px=sig,
+            s.fold_mean_line_rms_px, constrained[k], k == best, cnote, field_sigma_max_px=sig,
             within_noise=k in alike, difference=differences.get(k)))
     return tuple(out)
 
 
 def _chosen_cross_validation(best: int, sc: _Scoring, kl: list[LineObs], idx: list[int],
-                             fit: FitResult) -> CrossValidation | None:
+                             fit: FitResult, comp: _Composite | None = None
+                             ) -> CrossValidation | None:
     """The chosen candidate's held-out figures per photo (None when it was not scored)."""
     if best not in sc.scores:
         return None
@@ -553,6 +672,9 @@ def _chosen_cross_validation(best: int, sc: _Scoring, kl: list[LineObs], idx: li
     cv_notes = ["held-out figures use the lines and points the reference fit kept"]
     if pnote:
         cv_notes.append(pnote)
+    if comp is not None:
+        cv_notes.append(f"{describe(comp.notice)}; its weight was chosen on the same held-out "
+                        "orientations, so its held-out figure is slightly optimistic")
     if plan.level == "lines":
         cv_notes.append("alternate lines held out within photos: neighbouring lines carry "
                         "nearly the same information, so this underestimates the error on a "

@@ -7,6 +7,7 @@ pixel, x to the right, y down. Model files follow the ``calharp.model/1`` schema
 
 from .base import DegenerateModelError, DistortionModel, check_correction
 from .compare import FieldDifference, field_difference, fit_homography
+from .composite import CompositeModel
 from .division import DivisionModel
 from .io import SCHEMA, load_any_model, load_model, model_from_dict, save_model
 from .opencv import OpenCVModel
@@ -15,6 +16,7 @@ from .radial import RadialModel
 
 __all__ = [
     "SCHEMA",
+    "CompositeModel",
     "DegenerateModelError",
     "DistortionModel",
     "DivisionModel",

@@ -20,12 +20,14 @@ __all__ = ["SCHEMA", "is_calharp_model", "load_any_model", "load_model", "model_
            "provenance", "read_json", "require", "save_model"]
 
 def _registry() -> dict[str, type[DistortionModel]]:
+    from .composite import CompositeModel
     from .division import DivisionModel
     from .opencv import OpenCVModel
     from .poly import PolyModel
     from .radial import RadialModel
 
-    return {m.type_name: m for m in (PolyModel, RadialModel, DivisionModel, OpenCVModel)}
+    return {m.type_name: m for m in (PolyModel, RadialModel, DivisionModel, OpenCVModel,
+                                     CompositeModel)}
 
 
 #: Bounds on what a model file may ask for: a calharp model has a few hundred numbers at most.

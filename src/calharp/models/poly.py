@@ -238,7 +238,8 @@ class PolyModel(DistortionModel):
         jac[:, 1, 1] = dv @ self.coef_y
         return self._denormalise(m @ self.coef_x, m @ self.coef_y), jac
 
-    def fit_inverse(self, step: float | None = None, margin: float | None = None) -> None:
+    def fit_inverse(self, step: float | None = None, margin: float | None = None, *,
+                    points: np.ndarray | None = None) -> None:
         """Fit the inverse polynomial on a dense grid of the frame (plus a margin).
 
         Parameters
@@ -247,10 +248,14 @@ class PolyModel(DistortionModel):
             Grid spacing in pixels (default: the larger image side / 60).
         margin : float, optional
             Extra border in pixels (default: 3 % of the larger side).
+        points : ndarray of shape (N, 2), optional
+            Fit it on these points instead (the domain the polynomial is used on, when it is
+            not the frame: the residual of a `CompositeModel` acts on corrected points).
         """
         big = max(self.image_size)
         margin = big * 0.03 if margin is None else margin
-        p = frame_grid(self.image_size, step or big / 60.0, margin)
+        p = frame_grid(self.image_size, step or big / 60.0, margin) if points is None else \
+            as_points(points)
         q = self.undistort(p)
         uq, vq = self._normalise(q)
         up, vp = self._normalise(p)
