@@ -92,7 +92,7 @@ def test_the_command_line_spells_the_parameter_as_its_flag(tmp_path, capsys):
         p = tmp_path / f"h{seed}.png"
         cv2.imwrite(str(p), render_harp(480, 360, n_strings=8, k1=0.02, seed=seed).image)
         paths.append(str(p))
-    assert main(["calibrate", *paths, "-o", str(tmp_path / "m.json")]) == 1
+    assert main(["calibrate", *paths, "-o", str(tmp_path / "m.json"), "-q"]) == 1  # no progress
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1
     assert err.rstrip().endswith("(pass --allow-single-orientation to fit anyway)")
