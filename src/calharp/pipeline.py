@@ -603,7 +603,7 @@ def bar_edges(gray: np.ndarray, lines: list[RawLine], kind: str, prefilter_px: f
         quick = fit_bar(gray, a.points, b.points, dark=dark, sigma0=max(blur, 0.5), every=every)
         if quick is None or not needs_bar_fit(quick, prefilter_px):
             continue
-        fit = fit_bar(gray, a.points, b.points, dark=dark, sigma0=quick.sigma_px, hold=True)
+        fit = fit_bar(gray, a.points, b.points, dark=dark, start=quick)
         if fit is None:
             continue
         axis = 0 if np.ptp(fit.left[:, 1]) >= np.ptp(fit.left[:, 0]) else 1

@@ -58,9 +58,8 @@ _SMOOTH_ROWS = 15
 #: joint iterations (rows' edges and depths with the string's blur), final ones (edges only)
 _JOINT_ITERATIONS = 15
 _FINAL_ITERATIONS = 8
-#: iterations stop once no edge (nor the blur) moves by more than this (px); the joint
-#: ones sooner, the edges' own last iterations taking them the rest of the way
-_CONVERGED_PX = 1e-4
+#: iterations stop once a step moves no edge (nor the blur) by more than this (px): Gauss-
+#: Newton's convergence being quadratic, what is left is about its square
 _NEAR_PX = 1e-3
 #: a row's edge may move this far from Devernay's point (px), else the row is dropped
 _MAX_MOVE_PX = 1.0
@@ -82,6 +81,9 @@ class BarFit:
         The median distance between the edges along the rows (columns).
     rms : float
         RMS residual of the fit, intensity units.
+    shift_px : (float, float)
+        The median moves of the two edges from Devernay's points (their push apart, on a thin
+        string), left then right.
     """
 
     left: np.ndarray
@@ -89,6 +91,7 @@ class BarFit:
     sigma_px: float
     width_px: float
     rms: float
+    shift_px: tuple[float, float] = (0.0, 0.0)
 
 
 def may_need_bar_fit(width_px: float, blur_px: float | None, prefilter_px: float) -> bool:
@@ -126,7 +129,8 @@ def _along(points: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: bool = True,
-            sigma0: float = 0.5, every: int = 1, hold: bool = False) -> BarFit | None:
+            sigma0: float = 0.5, every: int = 1, start: BarFit | None = None
+            ) -> BarFit | None:
     """Fit the blurred-bar model across a string, row by row (module docstring).
 
     Parameters
@@ -141,9 +145,9 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
         Starting value of the profile's sigma, px.
     every : int, optional
         Fit only one row in ``every`` (a quick look at the string's blur and width).
-    hold : bool, optional
-        Fit the rows' own unknowns under ``sigma0`` first (a good estimate of the blur, from
-        a quick fit), then everything together.
+    start : BarFit, optional
+        A quick fit of the same string: its blur (in place of ``sigma0``) and its edges' mean
+        moves from Devernay's points start this one.
 
     Returns
     -------
@@ -165,8 +169,10 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     xa, na = _along(edge_a, t.astype(np.float64))
     xb, nb = _along(edge_b, t.astype(np.float64))
     lft0, r0 = np.minimum(xa, xb), np.maximum(xa, xb)
-    s = float(max(sigma0, PIXEL_BLUR_PX))
-    reach = 1.0 + 3.5 * max(s, 0.5)
+    s = float(max(sigma0 if start is None else start.sigma_px, PIXEL_BLUR_PX))
+    # the window: 3 blurs beyond the edges (the sheet's level is read beyond it), and at
+    # least half a pixel more
+    reach = 0.5 + 3.0 * max(s, 0.5)
     c0 = np.rint(0.5 * (lft0 + r0)).astype(np.int64)
     # one window for all rows, from the string's usual width (a row where it is much wider
     # is left out: its edges' points are not those of the bar)
@@ -189,10 +195,11 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     d = (sheet - prof) if dark else (prof - sheet)
     d, x = d[:, core], x[:, core]
     poly = np.ones((1, len(t)))
-    lft, r = lft0.copy(), r0.copy()
+    shift = (0.0, 0.0) if start is None else start.shift_px
+    lft, r = lft0 + shift[0], r0 + shift[1]
     depth = np.maximum(d.max(axis=1), 1e-6)
     coef = np.array([s])
-    if hold:
+    if start is not None:
         # the rows' own unknowns first, under the blur given, then all together
         sk = np.clip(coef @ poly, PIXEL_BLUR_PX, 10.0)
         for _ in range(_FINAL_ITERATIONS):
@@ -210,9 +217,9 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     sk = np.clip(coef @ poly, PIXEL_BLUR_PX, 10.0)
     for _ in range(_FINAL_ITERATIONS):
         lft, r, moved = _edges_step(d, x, lft, r, depth, sk)
-        if moved < _CONVERGED_PX:
+        if moved < _NEAR_PX:
             break
-    model = depth[:, None] * _basis(x, lft, r, sk)[0]
+    model = depth[:, None] * _basis(x, lft, r, sk, blur=False)[0]
     res = np.sqrt(np.mean((d - model) ** 2, axis=1))
     good = (np.isfinite(lft) & np.isfinite(r) & (r - lft > 0.2)
             & (np.abs(lft - lft0) <= _MAX_MOVE_PX) & (np.abs(r - r0) <= _MAX_MOVE_PX)
@@ -226,7 +233,8 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
         left, right = left[:, ::-1], right[:, ::-1]
     return BarFit(left=np.ascontiguousarray(left), right=np.ascontiguousarray(right),
                   sigma_px=float(median(sk[good])), width_px=float(median((r - lft)[good])),
-                  rms=float(np.sqrt(np.mean(res[good] ** 2))))
+                  rms=float(np.sqrt(np.mean(res[good] ** 2))),
+                  shift_px=(float(median((lft - lft0)[good])), float(median((r - r0)[good]))))
 
 
 def _running_mean(v: np.ndarray, n: int) -> np.ndarray:
@@ -249,32 +257,45 @@ def _ndtr(z: np.ndarray, density: np.ndarray) -> np.ndarray:
     return np.where(z >= 0.0, 1.0 - tail, tail)
 
 
-def _basis(x: np.ndarray, lft: np.ndarray, r: np.ndarray, s: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The bar's profile and its derivatives in l, r and s."""
+def _basis(x: np.ndarray, lft: np.ndarray, r: np.ndarray, s: np.ndarray, *, blur: bool = True
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The bar's profile and its derivatives in l, r and (with ``blur``) s."""
     zl = (x - lft[:, None]) / s[:, None]
     zr = (x - r[:, None]) / s[:, None]
-    gl = np.exp(-0.5 * zl * zl) / _SQRT_2PI
-    gr = np.exp(-0.5 * zr * zr) / _SQRT_2PI
+    gl = np.exp(-0.5 * zl * zl) * (1.0 / _SQRT_2PI)
+    gr = np.exp(-0.5 * zr * zr) * (1.0 / _SQRT_2PI)
     bar = _ndtr(zl, gl) - _ndtr(zr, gr)
-    return bar, -gl / s[:, None], gr / s[:, None], (zr * gr - zl * gl) / s[:, None]
+    inv_s = (1.0 / s)[:, None]
+    ds = (zr * gr - zl * gl) * inv_s if blur else None
+    return bar, -gl * inv_s, gr * inv_s, ds
 
 
 def _inverse(h: np.ndarray, g: np.ndarray, c: np.ndarray | None = None) -> np.ndarray:
-    """The inverses of the rows' normal matrices ``h`` (K, n, n); a row whose matrix is not
-    well conditioned (its bar out of reach of its samples) is held still: its matrix is the
-    identity, and its gradient ``g`` (and coupling ``c``) zero, in place."""
-    n = h.shape[1]
-    scale = np.einsum("kii->k", h) / n
-    ok = np.isfinite(h).all(axis=(1, 2)) & np.isfinite(g).all(axis=1) & (scale > 0)
-    det = np.where(ok, np.linalg.det(np.where(ok[:, None, None], h, np.eye(n))), 0.0)
-    ok &= np.abs(det) > 1e-10 * np.where(ok, scale, 1.0) ** n
+    """The inverses of the rows' symmetric 3 x 3 normal matrices ``h`` (K, 3, 3), by their
+    adjugates (a batched LAPACK call costs ten times more on such small matrices); a row whose
+    matrix is not well conditioned (its bar out of reach of its samples) is held still: its
+    inverse is the identity, and its gradient ``g`` (and coupling ``c``) zero, in place."""
+    a, b, cc = h[:, 0, 0], h[:, 0, 1], h[:, 0, 2]
+    d, e, f = h[:, 1, 1], h[:, 1, 2], h[:, 2, 2]
+    adj = np.empty_like(h)
+    adj[:, 0, 0] = d * f - e * e
+    adj[:, 0, 1] = adj[:, 1, 0] = cc * e - b * f
+    adj[:, 0, 2] = adj[:, 2, 0] = b * e - cc * d
+    adj[:, 1, 1] = a * f - cc * cc
+    adj[:, 1, 2] = adj[:, 2, 1] = b * cc - a * e
+    adj[:, 2, 2] = a * d - b * b
+    det = a * adj[:, 0, 0] + b * adj[:, 0, 1] + cc * adj[:, 0, 2]
+    scale = (a + d + f) / 3.0
+    with np.errstate(invalid="ignore", over="ignore"):
+        ok = (np.isfinite(det) & np.isfinite(g).all(axis=1) & (scale > 0)
+              & (np.abs(det) > 1e-10 * np.abs(scale) ** 3))
+    inv = adj / np.where(ok, det, 1.0)[:, None, None]
     if not ok.all():
-        h[~ok] = np.eye(n)
+        inv[~ok] = np.eye(3)
         g[~ok] = 0.0
         if c is not None:
             c[~ok] = 0.0
-    return np.linalg.inv(h)
+    return inv
 
 
 def _joint_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, depth: np.ndarray,
@@ -283,6 +304,7 @@ def _joint_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, de
     """One Gauss-Newton step on every row's (l, r, depth) and the string's blur together,
     the rows' blocks eliminated (Schur complement) so the system is 3 x 3."""
     bar, dl, dr, ds = _basis(x, lft, r, s)
+    assert ds is not None
     e = d - depth[:, None] * bar
     jr = (depth[:, None] * dl, depth[:, None] * dr, bar)   # the row's own unknowns
     jg = [depth[:, None] * ds * pk[:, None] for pk in poly]  # the string's blur
@@ -321,7 +343,7 @@ def _joint_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, de
 def _row_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, depth: np.ndarray,
               s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """One Gauss-Newton step on every row's (l, r, depth), the blur held."""
-    bar, dl, dr, _ = _basis(x, lft, r, s)
+    bar, dl, dr, _ = _basis(x, lft, r, s, blur=False)
     e = d - depth[:, None] * bar
     jr = (depth[:, None] * dl, depth[:, None] * dr, bar)
     h = np.empty((len(lft), 3, 3))
@@ -339,7 +361,7 @@ def _row_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, dept
 def _edges_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, depth: np.ndarray,
                 s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """One Gauss-Newton step on every row's two edges, depth and blur held."""
-    bar, dl, dr, _ = _basis(x, lft, r, s)
+    bar, dl, dr, _ = _basis(x, lft, r, s, blur=False)
     e = d - depth[:, None] * bar
     a, b = depth[:, None] * dl, depth[:, None] * dr
     haa, hab, hbb = (np.einsum("ij,ij->i", a, a), np.einsum("ij,ij->i", a, b),
