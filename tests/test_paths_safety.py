@@ -652,7 +652,8 @@ def test_16_output_onto_a_symlink_loop(harp, tmp_path, capsys):
 
 @pytest.mark.parametrize("cal", [
     {"model": 3}, {"model": [1, 2]}, {"model": {"a": 1}}, {"photos": "x"},
-    {"photos": [1, 2]}, "deep",
+    {"photos": [1, 2]}, "deep", {"model": None, "photos": [{"path": "harp.png", "n_lines": 8}]},
+    {"photos": [{"path": "harp.png", "before": {"mean_line_rms_px": "a"}, "in_sample": {}}]},
 ])
 def test_16_report_refuses_malformed_calibration_reports(harp, tmp_path, capsys, cal):
     p = tmp_path / "cal.json"

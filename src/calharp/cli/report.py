@@ -104,7 +104,24 @@ def _calibration(path: str | None) -> dict | None:
             isinstance(ph, dict) and isinstance(ph.get("path", ""), str) for ph in photos)):
         raise InputError(f"{path}: its 'photos' should be a list of objects with a text "
                          "'path'")
+    for k, ph in enumerate(photos or []):
+        if not all(_figures_or_none(ph.get(key), required=key != "held_out")
+                   for key in ("before", "in_sample", "held_out")):
+            raise InputError(f"{path}: its photo {k + 1} should hold the figures 'before' and "
+                             "'in_sample' (with their mean_line_rms_px, as calharp calibrate "
+                             "--json writes them)")
     return d
+
+
+def _figures_or_none(v: object, *, required: bool) -> bool:
+    """A calibration report's figures of a photo as the page reads them: an object with
+    ``mean_line_rms_px`` a number or null (or, when not required, null or absent)."""
+    if v is None:
+        return not required
+    if not isinstance(v, dict) or (required and "mean_line_rms_px" not in v):
+        return False
+    x = v.get("mean_line_rms_px")
+    return x is None or isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
 def _calibration_model(cal_path: str, cal: dict) -> str | None:
