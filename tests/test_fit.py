@@ -152,7 +152,9 @@ def test_single_orientation_refused():
         fit_model(lines, degree=5, image_size=SIZE)
     with pytest.warns(UserWarning, match="SINGLE ORIENTATION"):
         res = fit_model(lines, degree=5, image_size=SIZE, allow_single_orientation=True)
-    assert any(w.startswith("SINGLE ORIENTATION") for w in res.warnings)
+    one = next(w for w in res.warnings if w.code == "single_orientation")
+    assert one.figures["spread_deg"] < one.figures["min_spread_deg"] == 20.0
+    assert str(one).startswith("SINGLE ORIENTATION: all lines share one orientation")
     # Near-parallel lines (spread < 20 deg) count as one orientation too.
     lines2 = lines + _lines(RADIAL, angles=(10,), step=60.0)
     with pytest.raises(ValueError, match="one orientation"):
@@ -177,8 +179,10 @@ def test_outlier_line_and_points_dropped():
     assert res.dropped_points.get(7) == 5
     assert np.isnan(res.line_rms_px[bad_index])
     assert np.isnan(res.residuals_px[7][[3, 9, 15, 21, 27]]).all()
-    assert any("outlier lines" in w for w in res.warnings)
-    assert any("outlier points" in w for w in res.warnings)
+    by = {w.code: w.figures for w in res.warnings}
+    assert by["outlier_lines_dropped"]["lines"] == [bad_index]
+    assert by["outlier_points_dropped"]["n_points"] == 5
+    assert any("outlier points" in str(w) for w in res.warnings)
     assert 0.017 < res.rms_after_px < 0.021
     assert field_difference(res.model, RADIAL, SIZE).max_px < 0.1
 
@@ -190,7 +194,11 @@ def test_coverage_warning():
     assert len(res.orientations_deg) == 4
     assert res.coverage.shape == (6, 8)
     assert (res.coverage[:, 4:] == 0).all() and (res.coverage[:, :3] > 0).all()
-    assert any("hold no line point" in w for w in res.warnings)
+    empty = next(w for w in res.warnings if w.code == "empty_cells")
+    assert empty.figures["n_cells"] == 48
+    # every cell of the right half (columns 4..7 of 8, 6 rows) is empty
+    assert sum(col >= 4 for col, _ in empty.figures["cells"]) == 6 * 4
+    assert "hold no line point" in str(empty)
     counts = coverage_map(np.array([[0.0, 0.0], [3503.0, 2335.0]]), SIZE)
     assert counts.shape == (6, 8)
     assert counts[0, 0] == 1 and counts[5, 7] == 1 and counts.sum() == 2
@@ -227,7 +235,11 @@ def test_few_orientations_flagged():
     with pytest.warns(UserWarning, match="FEW ORIENTATIONS"):
         res = fit_model(lines, degree=5, image_size=SIZE)
     assert res.field_sigma_max_px > 1.0
-    assert any(w.startswith("POORLY CONSTRAINED") for w in res.warnings)
+    poor = next(w for w in res.warnings if w.code == "poorly_constrained")
+    assert poor.figures["field_sigma_max_px"] == res.field_sigma_max_px > 1.0
+    assert str(poor).startswith("POORLY CONSTRAINED")
+    few = next(w for w in res.warnings if w.code == "few_orientations")
+    assert few.figures["n_orientations"] == 2
     assert len(res.orientations_deg) == 2
     assert field_difference(res.model, RADIAL, SIZE).max_px > 1.0  # and truly wrong
     good = fit_model(_lines(RADIAL, step=60.0), degree=5, image_size=SIZE)

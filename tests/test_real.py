@@ -95,7 +95,7 @@ def test_line_grid_calibration(shared_photo, name, before_min, after_max, held_m
     assert ph.before.mean_line_rms_px > before_min
     assert ph.in_sample.mean_line_rms_px < after_max
     assert ph.held_out_mean_line_rms_px < held_max
-    assert any("ORIENTATIONS" in w or "orientation" in w for w in cal.fit.warnings)
+    assert any(w.code in ("few_orientations", "single_orientation") for w in cal.fit.warnings)
     assert cal.degree_chosen_by.code == "degree_held_out"
     assert str(cal.degree_chosen_by).startswith("held-out")
     # two directions leave maps x' = f(x), y' = g(y) unseen: the default model says so and

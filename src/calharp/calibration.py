@@ -187,7 +187,7 @@ class Calibration:
                     "dropped_lines": [self.labels[j] for j in f.dropped_lines],
                     "dropped_points": int(sum(f.dropped_points.values())),
                     "field_sigma_max_px": f.field_sigma_max_px,
-                    "warnings": list(f.warnings), "notes": notes,
+                    "warnings": [describe(w) for w in f.warnings], "notes": notes,
                     "coverage": np.asarray(f.coverage).tolist()},
         }
 

@@ -113,6 +113,44 @@ _WORDS: dict[str, Callable[[str, Mapping[str, Any]], str]] = {
 }
 
 
+def _one_orientation(s: str, f: Mapping[str, Any]) -> str:
+    return (f"all lines share one orientation (spread {f['spread_deg']:.1f} deg < "
+            f"{f['min_spread_deg']:g} deg): the model is unconstrained along the lines; "
+            "photograph the harp in several orientations")
+
+
+_WORDS.update({
+    # the fit's warnings (FitResult.warnings): the title first, in capitals where it is loud
+    "single_orientation": _one_orientation,
+    "few_orientations": lambda s, f: (
+        f"only {f['n_orientations']} line orientations "
+        f"({', '.join(f'{g:.0f}' for g in f['orientations_deg'])} deg): a polynomial model is "
+        "not constrained by fewer than 4 (three families of lines can be kept straight by maps "
+        "that are not homographies); expect errors of pixels away from the lines; add harp "
+        "orientations"),
+    "short_lines_left_out": lambda s, f: (
+        f"{len(f['lines'])} lines have fewer than {f['min_points']} points and were left out: "
+        f"{f['lines']}"),
+    "empty_cells": lambda s, f: (
+        f"{len(f['cells'])} of {f['n_cells']} frame cells hold no line point (col, row): "
+        f"{f['cells']}; the model is extrapolated there"),
+    "poorly_constrained": lambda s, f: (
+        f"the predicted 1-sigma uncertainty of the correction modulo a homography reaches "
+        f"{f['field_sigma_max_px']:.3g} px (grid cell col {f['col']}, row {f['row']} of "
+        f"{f['n_cols']} x {f['n_rows']}; point noise {f['noise_px']:.3g} px): the lines do not "
+        "pin the model down there; add orientations or cover the frame"),
+    "outlier_lines_dropped": lambda s, f: (
+        f"dropped {len(f['lines'])} outlier lines {f['lines']} (robust line RMS > "
+        f"{f['line_rms_threshold_px']:.3g} px)"),
+    "outlier_points_dropped": lambda s, f: (
+        f"dropped {f['n_points']} outlier points (|residual| > {f['threshold_px']:.3g} px)"),
+})
+
+#: the title a notice's words begin with (a warning the reader must not miss)
+_TITLES = {"single_orientation": "SINGLE ORIENTATION", "few_orientations": "FEW ORIENTATIONS",
+           "poorly_constrained": "POORLY CONSTRAINED"}
+
+
 @overload
 def describe(notice: Notice | str) -> str: ...
 
@@ -125,6 +163,12 @@ def describe(notice: Notice | str | None) -> str | None:
     """The words of a :class:`Notice` or :class:`Decision` (a string is its own words)."""
     if notice is None or isinstance(notice, str):
         return notice
+    title = _TITLES.get(notice.code)
+    return f"{title}: {body(notice)}" if title else body(notice)
+
+
+def body(notice: Notice) -> str:
+    """The words of a notice without its title."""
     return _WORDS[notice.code](notice.subject, notice.figures)
 
 

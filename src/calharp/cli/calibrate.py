@@ -195,7 +195,7 @@ def print_report(cal: Any, what: str, output: str, more_warnings: Any = ()) -> N
     library issued (``more_warnings``) overlap."""
     fit = cal.fit
     said: list[str] = []
-    for w in [*fit.warnings, *(str(m) for m in more_warnings)]:
+    for w in [*(describe(x) for x in fit.warnings), *(str(m) for m in more_warnings)]:
         if not any(w in x or x in w for x in said):
             said.append(w)
             print(f"calharp calibrate: warning: {w}", file=sys.stderr)

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..decisions import Notice, body, describe
 from ..errors import Name, ParameterError
 from ..models import DistortionModel, OpenCVModel, PolyModel
 from ._lsq import Packed, blas_limits
@@ -56,7 +57,9 @@ class FitResult:
         Kept points per frame cell (see `coverage_map`).
     degree_history : tuple of dict
         Per stage: ``{"stage", "degree", "n_params", "rms_px", "nfev"}``.
-    warnings : tuple of str
+    warnings : tuple of Notice
+        What the fit warns of (`calharp.decisions.Notice`: a code and its figures; ``str()``
+        gives its words).
     notes : tuple of str
         What the data cannot tell (always the homography note).
     residuals_px : tuple of ndarray
@@ -96,7 +99,7 @@ class FitResult:
     dropped_points: dict[int, int]
     coverage: np.ndarray
     degree_history: tuple[dict[str, Any], ...]
-    warnings: tuple[str, ...]
+    warnings: tuple[Notice, ...]
     notes: tuple[str, ...]
     residuals_px: tuple[np.ndarray, ...] = field(repr=False)
     field_sigma_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
@@ -116,28 +119,28 @@ class FitResult:
 
 
 def _check_orientations(obs: list[LineObs], active: list[int], options: FitOptions,
-                        warns: list[str]) -> list[float]:
+                        warns: list[Notice]) -> list[float]:
     angles = orientations_deg([obs[i] for i in active])
     spread = orientation_spread_deg(angles)
     if spread < options.min_orientation_spread_deg:
-        msg = (f"all lines share one orientation (spread {spread:.1f} deg < "
-               f"{options.min_orientation_spread_deg:g} deg): the model is unconstrained along "
-               "the lines; photograph the harp in several orientations")
+        one = Notice("single_orientation", figures={
+            "spread_deg": spread, "min_spread_deg": options.min_orientation_spread_deg})
         if not options.allow_single_orientation:
-            raise ParameterError(msg, " (pass ",
+            raise ParameterError(body(one), " (pass ",
                                  Name("allow_single_orientation", "allow_single_orientation=True"),
                                  " to fit anyway)", value=False)
-        warns.append("SINGLE ORIENTATION: " + msg)
-        _warnings.warn("SINGLE ORIENTATION: " + msg, UserWarning, stacklevel=3)
+        _warn(warns, one)
     groups = orientation_groups(angles)
     if options.is_poly and len(groups) < 4 and spread >= options.min_orientation_spread_deg:
-        msg = (f"only {len(groups)} line orientations ({', '.join(f'{g:.0f}' for g in groups)} "
-               "deg): a polynomial model is not constrained by fewer than 4 (three families of "
-               "lines can be kept straight by maps that are not homographies); expect errors of "
-               "pixels away from the lines; add harp orientations")
-        warns.append("FEW ORIENTATIONS: " + msg)
-        _warnings.warn("FEW ORIENTATIONS: " + msg, UserWarning, stacklevel=3)
+        _warn(warns, Notice("few_orientations", figures={"n_orientations": len(groups),
+                                                         "orientations_deg": list(groups)}))
     return groups
+
+
+def _warn(warns: list[Notice], notice: Notice) -> None:
+    """A warning of the fit: kept in its result, and told now (Python's warnings)."""
+    warns.append(notice)
+    _warnings.warn(describe(notice), UserWarning, stacklevel=4)
 
 
 def fit_model(lines: Iterable[Any], options: FitOptions | None = None, *,
@@ -184,15 +187,15 @@ def fit_model(lines: Iterable[Any], options: FitOptions | None = None, *,
     opts = FitOptions.from_kwargs(options, **changes)
     obs = as_lines(lines)
     size = (int(image_size[0]), int(image_size[1]))
-    warns: list[str] = []
+    warns: list[Notice] = []
     notes: list[str] = [HOMOGRAPHY_NOTE]
 
     masks = {i: np.ones(o.points.shape[0], dtype=bool) for i, o in enumerate(obs)}
     active = [i for i, o in enumerate(obs) if o.points.shape[0] >= opts.min_points]
     dropped = [i for i in range(len(obs)) if i not in active]
     if dropped:
-        warns.append(f"{len(dropped)} lines have fewer than {opts.min_points} points and were "
-                     f"left out: {dropped}")
+        warns.append(Notice("short_lines_left_out", figures={"lines": dropped,
+                                                              "min_points": opts.min_points}))
     if len(active) < 3:
         raise ValueError(f"at least 3 lines with >= {opts.min_points} points are needed, "
                          f"got {len(active)}")
@@ -241,8 +244,7 @@ def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejecti
     counts = coverage_map(pk.points, size)
     empty = empty_cells(counts)
     if empty:
-        warns.append(f"{len(empty)} of {counts.size} frame cells hold no line point (col, row): "
-                     f"{empty}; the model is extrapolated there")
+        warns.append(Notice("empty_cells", figures={"cells": empty, "n_cells": counts.size}))
     sigma_map, sigma_max, noise = np.zeros((0, 0)), float("nan"), float("nan")
     if opts.diagnostics:
         kept = [LineObs(obs[li].points[rej.masks[li]], obs[li].image, obs[li].weight)
@@ -251,12 +253,9 @@ def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejecti
         sigma_max = float(sigma_map.max())
         if sigma_max > opts.max_field_sigma_px:
             iy, ix = np.unravel_index(int(sigma_map.argmax()), sigma_map.shape)
-            warns.append(f"POORLY CONSTRAINED: the predicted 1-sigma uncertainty of the "
-                         f"correction modulo a homography reaches {sigma_max:.3g} px (grid cell "
-                         f"col {ix}, row {iy} "
-                         f"of {sigma_map.shape[1]} x {sigma_map.shape[0]}; point noise "
-                         f"{noise:.3g} px): the lines do not pin the model down there; add "
-                         "orientations or cover the frame")
+            warns.append(Notice("poorly_constrained", figures={
+                "field_sigma_max_px": sigma_max, "col": int(ix), "row": int(iy),
+                "n_cols": sigma_map.shape[1], "n_rows": sigma_map.shape[0], "noise_px": noise}))
         if isinstance(model, PolyModel):
             model.fit_inverse()
     if isinstance(model, OpenCVModel):
@@ -281,7 +280,7 @@ def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejecti
         "orientations_deg": groups,
         "n_dropped_points": int(sum(rej.dropped_points.values())),
         "degree_history": history,
-        "warnings": warns,
+        "warnings": [describe(w) for w in warns],
         "notes": notes,
     }
     return FitResult(

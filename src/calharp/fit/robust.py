@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..decisions import Notice
 from ..models import DistortionModel
 from ..outliers import line_outlier_limit, mad_sigma
 from ._lsq import Packed
@@ -67,7 +68,7 @@ class Rejection:
     masks: dict[int, np.ndarray]
     dropped_lines: list[int]
     dropped_points: dict[int, int] = field(default_factory=dict)
-    warnings: list[str] = field(default_factory=list)
+    warnings: list[Notice] = field(default_factory=list)
 
 
 def reject_outliers(model: DistortionModel, obs: Sequence[LineObs], rej: Rejection,
@@ -97,8 +98,8 @@ def reject_outliers(model: DistortionModel, obs: Sequence[LineObs], rej: Rejecti
             for li in bad_lines:
                 rej.active.remove(li)
                 rej.dropped_lines.append(li)
-            rej.warnings.append(f"dropped {len(bad_lines)} outlier lines {bad_lines} (robust "
-                                f"line RMS > {thr_line:.3g} px)")
+            rej.warnings.append(Notice("outlier_lines_dropped", figures={
+                "lines": bad_lines, "line_rms_threshold_px": thr_line}))
             changed = True
         else:
             thr = max(options.outlier_sigma * mad_sigma(r), options.outlier_min_px)
@@ -117,7 +118,8 @@ def reject_outliers(model: DistortionModel, obs: Sequence[LineObs], rej: Rejecti
                     if rej.masks[li].sum() < options.min_points:
                         rej.active.remove(li)
                         rej.dropped_lines.append(li)
-                rej.warnings.append(f"dropped {n_bad} outlier points (|residual| > {thr:.3g} px)")
+                rej.warnings.append(Notice("outlier_points_dropped", figures={
+                    "n_points": n_bad, "threshold_px": thr}))
         if not changed:
             break
         if len(rej.active) < 3:
