@@ -554,16 +554,32 @@ def _num(v: Any) -> float:
 
 
 def _arr(a: Any, cols: int) -> np.ndarray:
-    out = np.asarray(a, dtype=np.float64)
+    if isinstance(a, dict) and "f8_base64" in a:  # the exact form (`_packed`)
+        import base64
+
+        out = np.frombuffer(base64.b64decode(str(a["f8_base64"]), validate=True),
+                            dtype="<f8").astype(np.float64)
+    else:
+        out = np.asarray(a, dtype=np.float64)
     return out.reshape(-1, cols) if cols else out.reshape(-1)
+
+
+def _packed(a: np.ndarray) -> dict[str, str]:
+    """An array of floats exactly, as base64 of its little-endian float64 bytes: a journal's
+    points (hundreds of thousands on a line grid) are written ~20 times faster than as JSON
+    numbers, and take a third of the room."""
+    import base64
+
+    return {"f8_base64": base64.b64encode(
+        np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")}
 
 
 def _line_record(ln: LineResult) -> dict[str, Any]:
     d = {k: getattr(ln, k) for k in ("id", "string", "polarity", "n_points", "length_px",
                                      "angle_deg", "rms_px", "rms_raw_px", "max_px",
                                      "peak_to_peak_px", "outlier")}
-    d.update(points=ln.points.tolist(), raw_points=ln.raw_points.tolist(),
-             residuals_px=ln.residuals_px.tolist())
+    d.update(points=_packed(ln.points), raw_points=_packed(ln.raw_points),
+             residuals_px=_packed(ln.residuals_px))
     if ln.split is not None:
         d["split"] = ln.split.to_dict() | {"centre_ms_px2": ln.split.centre_ms_px2,
                                            "n_independent": ln.split.n_independent,
