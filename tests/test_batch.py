@@ -63,6 +63,8 @@ def _commands(paths: list[Path], model: Path, out: Path) -> dict[str, tuple[list
 
 
 COMMANDS = ["measure", "calibrate", "validate", "compare", "report"]
+# every command in the full suite, measure alone in the fast loop (-m "not slow")
+MEASURE_FAST = [c if c == "measure" else pytest.param(c, marks=pytest.mark.slow) for c in COMMANDS]
 
 
 def _content(path: Path, root: Path) -> str:
@@ -88,7 +90,7 @@ def test_jobs_2_gives_the_outputs_of_one_process(harps, tmp_path, command):
     assert _content(one[1], tmp_path / "one") == _content(two[1], tmp_path / "two")
 
 
-@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("command", MEASURE_FAST)
 def test_journal_and_resume_continue_an_interrupted_run(harps, tmp_path, monkeypatch, capsys,
                                                         command):
     """The run is interrupted while measuring its third photo: the journal holds the first
@@ -123,7 +125,7 @@ def test_journal_and_resume_continue_an_interrupted_run(harps, tmp_path, monkeyp
     assert _content(out, tmp_path / "cut") == _content(whole[1], tmp_path / "whole")
 
 
-@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("command", MEASURE_FAST)
 def test_the_default_journal_is_beside_the_output_and_removed(harps, tmp_path, command):
     paths, model = harps
     argv, out = _commands(paths, model, tmp_path)[command]

@@ -223,6 +223,7 @@ def test_fit_composite_keeps_the_physical_fits_lines(tmp_path):
     assert load_model(tmp_path / "m.json").meta["fit"]["residual_weight"] == 0.01
 
 
+@pytest.mark.slow
 def test_commands_read_a_composite_model(tmp_path, capsys):
     """export fits the target family to the whole composite correction and says, in its
     notes and on stderr, how much the polynomial residual moves the physical correction (what

@@ -50,6 +50,7 @@ def test_edges_of_one_string_report_one_angle():
 ANGLES = [0.0, 30.0, 89.99, 90.0, 134.0, 135.0, 136.0, 179.9]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bright", [False, True], ids=["dark", "bright"])
 @pytest.mark.parametrize("angle", ANGLES)
 def test_polarity_is_the_side_of_the_string_at_any_angle(angle, bright):

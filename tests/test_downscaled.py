@@ -40,7 +40,7 @@ def _match(place, ref):
     return x if abs(x - place) < 15 else None
 
 
-@pytest.mark.parametrize("k", [2, 3, 4, 5])
+@pytest.mark.parametrize("k", [2, *(pytest.param(k, marks=pytest.mark.slow) for k in (3, 4, 5))])
 def test_every_string_still_paired(full, k):
     gray, res1, ref = full
     assert len(ref) == 10  # the full photo: 10 strings (the 11th, in the dark ring, unparallel)
@@ -60,7 +60,7 @@ def test_every_string_still_paired(full, k):
         assert blur_text(q.edge_blur_px).startswith("edge blur below what can be measured")
 
 
-@pytest.mark.parametrize("k", [2, 3, 4, 5])
+@pytest.mark.parametrize("k", [2, *(pytest.param(k, marks=pytest.mark.slow) for k in (3, 4, 5))])
 def test_straightness_scales_with_the_factor(full, k):
     gray, _res1, ref = full
     res = measure_image(_reduce(gray, k), MeasureParams(t=30.0 / k))

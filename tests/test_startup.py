@@ -117,6 +117,7 @@ runpy.run_module("calharp", run_name="__main__", alter_sys=True)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="OpenBLAS found via /proc")
 def test_the_command_line_measures_with_one_blas_thread_unless_told(harp_photo, tmp_path):
     import os

@@ -90,7 +90,7 @@ def test_every_thin_string_found_and_paired(width, blur, noise):
     assert not any("not parallel" in w for w in q.warnings)
 
 
-@pytest.mark.parametrize("width", [2.0, 3.0])
+@pytest.mark.parametrize("width", [2.0, pytest.param(3.0, marks=pytest.mark.slow)])
 def test_thin_straight_strings_noise_floor(width):
     # straight thin strings: the noise floor of the straightness, as with 4 px strings
     res = measure_image(_thin(width, 0.3, 2.0, corner=0.0).image)
