@@ -154,3 +154,27 @@ def test_unpairable_photo_says_what_to_try(tmp_path, capsys):
     assert "only 1 string(s) with both edges" in err
     assert "try --strings bright" in err and "--max-string-width PX" in err
     assert "--keep-steps" in err
+
+
+@pytest.mark.slow
+def test_steps_on_a_thin_sharp_harp():
+    # the same frame, shadow and sheet border on 2 px strings at blur 0.3, whose edges come from
+    # the bar fit (calharp.profiles): the steps refused, no line on them, the strings measured
+    # across the shadow's edges (the fit's sheet level and depth are running medians)
+    harp = render_harp(1600, 1200, string_width_px=2.0, blur=0.3, contrast=160.0,
+                       background=235.0, noise=2.0, corner_shift_px=-15, corner_frame_px=250.0,
+                       shadow=(250.0, 150.0, 0.45, 90.0), sheet_border_px=120.0, seed=2)
+    res = measure_image(harp.image)
+    assert sorted(_named(_steps(res))) == ["border", "frame", "shadow", "shadow"]
+    assert len(res.centres) == len(harp.strings) - 1
+    errors = []
+    for ln in res.lines:
+        d = [np.mean(np.abs(edge_truth_distance(ln.raw_points, e)[0])) for e in harp.edges]
+        k = int(np.argmin(d))
+        assert d[k] < 0.1, f"line {ln.id} lies on no string edge"
+        true = tls_fit(edge_truth_distance(ln.raw_points, harp.edges[k])[1]).rms_px
+        errors.append(abs(ln.rms_px - true) / (0.005 + 0.01 * true))
+    assert len(errors) == 2 * len(res.centres)
+    # within the distorted figures' tolerance but for the string that leaves the frame's
+    # corner (1.2 times it; Devernay's points read 1.4 there, 2.7 on the central strings)
+    assert np.median(errors) < 0.5 and max(errors) < 1.5

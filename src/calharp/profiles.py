@@ -24,7 +24,9 @@ to both edges of the string at once and with no pre-filter: exact at every phase
 model holds. ``s`` is the string's; ``A`` is each row's, smoothed along the string; ``l``
 and ``r`` are each row's own, so the two edges keep their own noise and a string whose one
 edge bends shows it there. The sheet's level is read on each side beyond the blurred string
-and smoothed along it. A profile the model does not fit (its blur growing past the window,
+and smoothed along it (a running median, which keeps a shadow's edge a step). Rows the model
+does not fit (a shadow's edge, a frame in front of the string) have no say in the string's
+blur and are left out; a profile it does not fit at all (its blur growing past the window,
 edges moving more than a pixel from Devernay's) leaves Devernay's points in place.
 
 Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
@@ -53,7 +55,8 @@ _SQRT_2PI = float(np.sqrt(2.0 * np.pi))
 _SQRT_HALF = float(np.sqrt(0.5))
 #: pixels of sheet read on each side beyond the blurred string
 _PLATEAU_PX = 3
-#: rows over which the sheet's level and the bar's depth are smoothed along the string
+#: rows over which the sheet's level and the bar's depth are smoothed along the string (a
+#: running median)
 _SMOOTH_ROWS = 15
 #: joint iterations (rows' edges and depths with the string's blur), final ones (edges only)
 _JOINT_ITERATIONS = 15
@@ -64,6 +67,9 @@ _NEAR_PX = 1e-3
 #: a row's edge may move this far from Devernay's point (px), else the row is dropped
 _MAX_MOVE_PX = 1.0
 _MIN_ROWS = 50
+#: a row fits the model when its RMS residual is within 3-4 times the string's median, or
+#: within this fraction of the bar's depth (a photo without noise)
+_FIT_FLOOR = 0.01
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,9 +87,6 @@ class BarFit:
         The median distance between the edges along the rows (columns).
     rms : float
         RMS residual of the fit, intensity units.
-    shift_px : (float, float)
-        The median moves of the two edges from Devernay's points (their push apart, on a thin
-        string), left then right.
     """
 
     left: np.ndarray
@@ -91,7 +94,6 @@ class BarFit:
     sigma_px: float
     width_px: float
     rms: float
-    shift_px: tuple[float, float] = (0.0, 0.0)
 
 
 def may_need_bar_fit(width_px: float, blur_px: float | None, prefilter_px: float) -> bool:
@@ -146,8 +148,8 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     every : int, optional
         Fit only one row in ``every`` (a quick look at the string's blur and width).
     start : BarFit, optional
-        A quick fit of the same string: its blur (in place of ``sigma0``) and its edges' mean
-        moves from Devernay's points start this one.
+        A quick fit of the same string: its blur (in place of ``sigma0``) starts this one,
+        and the rows' own unknowns are fitted under it first.
 
     Returns
     -------
@@ -188,16 +190,21 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     x = cols.astype(np.float64)
     side_l, side_r, core = k < -half, k > half, np.abs(k) <= half
     n_smooth = max(1, _SMOOTH_ROWS // max(1, int(every)))
-    bl = _running_mean(prof[:, side_l].mean(axis=1), n_smooth)
-    br = _running_mean(prof[:, side_r].mean(axis=1), n_smooth)
+    bl = _running_median(prof[:, side_l].mean(axis=1), n_smooth)
+    br = _running_median(prof[:, side_r].mean(axis=1), n_smooth)
     xl, xr = x[:, side_l].mean(axis=1), x[:, side_r].mean(axis=1)
     sheet = bl[:, None] + ((br - bl) / (xr - xl))[:, None] * (x - xl[:, None])
     d = (sheet - prof) if dark else (prof - sheet)
     d, x = d[:, core], x[:, core]
     poly = np.ones((1, len(t)))
-    shift = (0.0, 0.0) if start is None else start.shift_px
-    lft, r = lft0 + shift[0], r0 + shift[1]
+    # the start: each row's centroid and mass (its width at the row's full depth), closer
+    # to the edges than Devernay's points, which a thin string pushes apart (Gauss-Newton on
+    # an erf converges from within about a blur of the edge)
     depth = np.maximum(d.max(axis=1), 1e-6)
+    mass = np.maximum(d.sum(axis=1), 1e-6)
+    centre = np.clip(np.einsum("ij,ij->i", d, x) / mass, lft0, r0)
+    half_w = np.clip(0.5 * mass / depth, 0.25, 0.5 * (r0 - lft0) + 0.5)
+    lft, r = centre - half_w, centre + half_w
     coef = np.array([s])
     if start is not None:
         # the rows' own unknowns first, under the blur given, then all together
@@ -213,7 +220,7 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
             break
         if coef[0] > reach:
             return None  # the profile is no bar (its blur grows past the window)
-    depth = _running_mean(depth, n_smooth)
+    depth = _running_median(depth, n_smooth)
     sk = np.clip(coef @ poly, PIXEL_BLUR_PX, 10.0)
     for _ in range(_FINAL_ITERATIONS):
         lft, r, moved = _edges_step(d, x, lft, r, depth, sk)
@@ -223,7 +230,7 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     res = np.sqrt(np.mean((d - model) ** 2, axis=1))
     good = (np.isfinite(lft) & np.isfinite(r) & (r - lft > 0.2)
             & (np.abs(lft - lft0) <= _MAX_MOVE_PX) & (np.abs(r - r0) <= _MAX_MOVE_PX)
-            & (res <= 4.0 * median(res) + 1e-9))
+            & (res <= 4.0 * median(res) + _FIT_FLOOR * median(depth)))
     if good.sum() < _MIN_ROWS // max(1, int(every)):
         return None
     tt = t[good].astype(np.float64)
@@ -233,17 +240,17 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
         left, right = left[:, ::-1], right[:, ::-1]
     return BarFit(left=np.ascontiguousarray(left), right=np.ascontiguousarray(right),
                   sigma_px=float(median(sk[good])), width_px=float(median((r - lft)[good])),
-                  rms=float(np.sqrt(np.mean(res[good] ** 2))),
-                  shift_px=(float(median((lft - lft0)[good])), float(median((r - r0)[good]))))
+                  rms=float(np.sqrt(np.mean(res[good] ** 2))))
 
 
-def _running_mean(v: np.ndarray, n: int) -> np.ndarray:
-    """Mean of ``v`` over ``n`` neighbours (odd ``n``; the end values repeated past the ends)."""
+def _running_median(v: np.ndarray, n: int) -> np.ndarray:
+    """Median of ``v`` over ``n`` neighbours (the end values repeated past the ends): a step
+    of the sheet's light (a shadow's edge) stays a step."""
     h = n // 2
     if h == 0 or len(v) < 2:
         return v.copy()
-    c = np.concatenate([[0.0], np.cumsum(np.pad(v, h, mode="edge"))])
-    return (c[2 * h + 1:] - c[:-2 * h - 1]) / (2 * h + 1)
+    win = np.lib.stride_tricks.sliding_window_view(np.pad(v, h, mode="edge"), 2 * h + 1)
+    return np.asarray(median(win, axis=1))
 
 
 def _ndtr(z: np.ndarray, density: np.ndarray) -> np.ndarray:
@@ -318,11 +325,17 @@ def _joint_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, de
             h[:, i, j] = h[:, j, i] = np.einsum("ij,ij->i", jr[i], jr[j])
         for j in range(m):
             c[:, i, j] = np.einsum("ij,ij->i", jr[i], jg[j])
+    # the rows the model does not fit (residual over 3 times the median: a shadow's edge
+    # across the string, a frame in front of it) have no say in the string's blur
+    res2 = np.einsum("ij,ij->i", e, e)
+    fits = res2 <= 9.0 * median(res2) + (_FIT_FLOOR * median(depth)) ** 2 * e.shape[1]
+    c[~fits] = 0.0
     hi = _inverse(h, g, c)
     hg = np.einsum("kij,kj->ki", hi, g)
     hc = np.einsum("kij,kjl->kil", hi, c)
-    gg = np.array([np.sum(jg[i] * e) for i in range(m)])
-    hh = np.array([[np.sum(jg[i] * jg[j]) for j in range(m)] for i in range(m)])
+    w = fits.astype(np.float64)[:, None]
+    gg = np.array([np.sum(w * jg[i] * e) for i in range(m)])
+    hh = np.array([[np.sum(w * jg[i] * jg[j]) for j in range(m)] for i in range(m)])
     lhs = hh - np.einsum("kim,kil->ml", c, hc)
     rhs = gg - np.einsum("kim,ki->m", c, hg)
     try:
@@ -336,7 +349,7 @@ def _joint_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, de
     dc = np.maximum(np.clip(dc, -lim, lim), PIXEL_BLUR_PX - coef)
     dp = hg - np.einsum("kil,l->ki", hc, dc)
     dp[:, :2] = np.clip(dp[:, :2], -0.5, 0.5)
-    moved = max(float(np.max(np.abs(dp[:, :2]))), float(np.max(np.abs(dc))))
+    moved = max(float(np.max(np.abs(dp[fits, :2]), initial=0.0)), float(np.max(np.abs(dc))))
     return (lft + dp[:, 0], r + dp[:, 1], np.maximum(depth + dp[:, 2], 1e-6), coef + dc, moved)
 
 
