@@ -448,7 +448,8 @@ def measure_image(
     which :func:`calharp.strings.group_segments` chains into whole edge curves; Devernay's
     sub-pixel points are computed only in a band around each (:func:`calharp.edges.band_points`),
     traced along the whole string (:func:`calharp.trace.trace_all`), then paired into strings
-    and numbered (:func:`calharp.lines.build_lines`).
+    and numbered (:func:`calharp.lines.build_lines`); the edges of thin or sharp strings are
+    then fitted with the model of a blurred bar (:func:`bar_edges`).
     """
     if params is not None and not isinstance(params, MeasureParams):
         raise TypeError(f"params should be a MeasureParams, got {type(params).__name__}")

@@ -34,7 +34,9 @@ halved where the reduction loses thin lines), proposes where the strings' edges 
 segments are chained into whole edge curves (a curved string edge that LSD cuts into pieces is
 one curve). Devernay's sub-pixel edge points are computed on the full photo in a band around
 each curve only, traced along the string (gaps bridged, dust specks left out), and the two edges
-of each string paired. Each line's points are then re-sampled uniformly, smoothed by a Gaussian
+of each string paired; a string too thin or too sharp for them (they err with the edge's place
+in its pixel) has its edges fitted row by row with the image model of a blurred bar instead
+(docs/method.md, section 3). Each line's points are then re-sampled uniformly, smoothed by a Gaussian
 of sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS distance of these
 points to their total-least-squares line. Each string's two edges also split that figure into
 the photo's noise (from their difference) and the shape the lines keep without it (the
