@@ -36,12 +36,12 @@ one curve). Devernay's sub-pixel edge points are computed on the full photo in a
 each curve only, traced along the string (gaps bridged, dust specks left out), and the two edges
 of each string paired; a string too thin or too sharp for them (they err with the edge's place
 in its pixel) has its edges fitted row by row with the image model of a blurred bar instead
-(docs/method.md, section 3). Each line's points are then re-sampled uniformly, smoothed by a Gaussian
-of sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS distance of these
-points to their total-least-squares line. Each string's two edges also split that figure into
-the photo's noise (from their difference) and the shape the lines keep without it (the
-"noise separated" lines and the per-string table; docs/method.md, section 6b). Results: a table
-on stdout, and on request JSON (schema calharp.measure/1, docs/schema-measure.md), CSV and
+(docs/method.md, section 3). Each line's points are then re-sampled uniformly, smoothed by a
+Gaussian of sigma 0.8 sqrt(t^2-1) and sub-sampled by t, and its straightness is the RMS distance
+of these points to their total-least-squares line. Each string's two edges also split that
+figure into the photo's noise (from their difference) and the shape the lines keep without it
+(the "noise separated" lines and the per-string table; docs/method.md, section 6b). Results: a
+table on stdout, and on request JSON (schema calharp.measure/1, docs/schema-measure.md), CSV and
 pictures.
 
 Batches: photos may be folders; one bad photo is reported in one line and recorded, the others
