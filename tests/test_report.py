@@ -591,3 +591,20 @@ def test_schema_keys_are_not_diagnostics(harp_set, tmp_path):
     assert keys <= an.LINE_KEYS, keys - an.LINE_KEYS
     text = build_report(data, base_dir=tmp_path)
     assert "lines: outlier" not in text and "outside the threshold" not in text
+
+
+def test_a_calibration_report_without_its_figures_reads_n_a(tmp_path, capsys):
+    """A hand-edited calibration report whose photo lacks its figures (or holds text there):
+    the page says n/a, no internal error, and no journal is left beside the page."""
+    import cv2
+
+    photo = tmp_path / "h.png"
+    cv2.imwrite(str(photo), render_harp(400, 300, n_strings=4, seed=1).image)
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps({"schema": "calharp.calibrate/1", "photos": [
+        {"path": "h.png", "before": [], "in_sample": {"mean_line_rms_px": "x"}}]}))
+    page = tmp_path / "page.html"
+    assert main(["report", str(photo), "--calibration", str(cal), "-o", str(page), "-q"]) == 0
+    text = page.read_text()
+    assert "before n/a, fitted n/a" in text and "internal error" not in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.json", "h.png", "page.html"]

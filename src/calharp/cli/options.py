@@ -219,14 +219,15 @@ def journal_path(a: argparse.Namespace, outputs: Sequence[str | None], beside: s
 @contextlib.contextmanager
 def journal_kept(journal: str | None, keep: bool) -> Iterator[None]:
     """Around a command's work: its default journal (``keep`` False) is removed once the
-    command is done, its outputs written or its result refused; it stays when the command is
-    interrupted (Ctrl-C, SIGTERM) or an output could not be written, for ``--resume``."""
-    from ..io import InputError, OutputError
+    command is done, its outputs written or its result refused (any error but a failed
+    write); it stays when the command is interrupted (Ctrl-C, SIGTERM) or an output could not
+    be written, for ``--resume``."""
+    from ..io import OutputError
 
     try:
         yield
-    except InputError as exc:
-        if journal and not keep and not isinstance(exc, OutputError):
+    except Exception as exc:
+        if journal and not keep and not isinstance(exc, (OutputError, OSError)):
             Path(journal).unlink(missing_ok=True)
         raise
     else:

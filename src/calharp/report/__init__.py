@@ -571,15 +571,23 @@ def _photo_figures(sm: Summary, aft: ImageResult | None, role: str, res: ImageRe
     return fig_rows
 
 
+def _figure(row: Any, key: str, sub: str = "mean_line_rms_px") -> float | None:
+    """A figure of a calibration report's photo (``row[key][sub]``), None where the report
+    (hand-edited, another version) does not hold a number there."""
+    v = (row.get(key) if isinstance(row, dict) else None) or {}
+    v = v.get(sub) if isinstance(v, dict) else None
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
 def _photo_calibration(s: _Set, k: int, name: str) -> str:
     """What the calibration says of a photo: its figures there, or that it was held out."""
     row = s.cal_rows.get(str(s.images_d[k].get("path"))) or s.cal_rows.get(name)
     if row:
         return (f'<p class="note">In the calibration (its fitted lines of this photo, '
-                f'mean line RMS): before {_f(row["before"]["mean_line_rms_px"])}, '
-                f'fitted {_f(row["in_sample"]["mean_line_rms_px"])}, in its own '
+                f'mean line RMS): before {_f(_figure(row, "before"))}, '
+                f'fitted {_f(_figure(row, "in_sample"))}, in its own '
                 f'cross-validation (held out by {esc(_split(s.cal_d))}) '
-                f'{_f((row.get("held_out") or {}).get("mean_line_rms_px"))} px.</p>')
+                f'{_f(_figure(row, "held_out"))} px.</p>')
     if s.role.get(k) == "held":
         return ('<p class="note">Not one of the calibration\'s photos: its figures '
                 'after the correction test the model on a photo it was not fitted to.'
@@ -702,7 +710,7 @@ def _summary_part(s: _Set, data: dict[str, Any]) -> tuple[list[str], list[tuple[
     if cal_d and cal_d.get("photos"):
         ph = cal_d["photos"]
         split = _split(cal_d)
-        mean = lambda key, sub: _mean([(p.get(key) or {}).get(sub) for p in ph])  # noqa: E731
+        mean = lambda key, sub: _mean([_figure(p, key, sub) for p in ph])  # noqa: E731
         for lab, key in (("calibration, its fitted lines: before", "before"),
                          ("calibration, its fitted lines: fitted", "in_sample"),
                          (f"calibration's own cross-validation (held out by {split})",
