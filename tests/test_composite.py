@@ -130,7 +130,8 @@ def test_uncertainty_through_both_stages_matches_refits(weight):
     """The composite's 1-sigma (pointwise, modulo a homography) against 16 refits of the
     whole two-stage fit (physical model, then residual) on fresh noise: the empirical spread
     of the field is within a factor 1.5 of the prediction over the frame (median ratio), and
-    within a factor 2 everywhere."""
+    within a factor 2 everywhere (measured: median 0.94 at weight 0.01, 0.82 at weight 1). At
+    weight 1 the physical stage's own uncertainty is most of it."""
     from calharp.fit import FitOptions, fit_model
     from calharp.fit.diagnostics import sigma_grid
     from calharp.models.compare import apply_homography, fit_homography
@@ -160,6 +161,12 @@ def test_uncertainty_through_both_stages_matches_refits(weight):
     ratio = empirical / both.ravel()
     assert 0.67 < float(np.median(ratio)) < 1.5
     assert 0.5 < ratio.min() and ratio.max() < 2.0
+    if weight >= 1.0:
+        # a stiff residual cannot absorb the physical fit's noise: the residual stage alone
+        # (physical parameters held fixed) would say several times less (2.85 measured)
+        alone, _ = composite_field_sigma(comp, lines, SIZE, physical_free=[],
+                                         simultaneous=False)
+        assert float(np.median(empirical / alone.ravel())) > 2.0
 
 
 @pytest.mark.slow
