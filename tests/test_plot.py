@@ -100,6 +100,22 @@ def test_plot_lines_downscaled(tmp_path, big):
     assert chroma(img, px - 4, py, r=0) < 8
 
 
+def test_plot_lines_labels_each_line_at_its_end_in_a_box_of_its_colour(tmp_path, big):
+    from calharp.plot import label_anchor
+
+    res, gray = big
+    img = read_png(plot_lines(res, gray, tmp_path / "lines.png", max_size=800))
+    s = 800 / 4000
+    dark = img.max(axis=2) < 90
+    for ln in res.lines:
+        x, y = to_png(*label_anchor(ln.raw_points, ln.polarity, 4000, 2500, 1 / s), s)
+        xi, yi = round(x), round(y)
+        assert dark[yi - 5:yi + 6, xi - 10:xi + 11].sum() > 8, ln.id  # the text
+        win = img[yi - 14:yi + 15, xi - 30:xi + 31].astype(int)
+        assert (win.max(axis=2) - win.min(axis=2)).max() > 60, ln.id  # the coloured edge
+        assert (win.min(axis=2) > 245).sum() > 40, ln.id  # the white box
+
+
 def test_plot_lines_small_photo_enlarged_and_no_photo(tmp_path):
     lines = [make_line(0, (50, 20), (60, 280), string=None),
              make_line(1, (300, 20), (310, 280), string=None)]

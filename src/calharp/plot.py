@@ -376,48 +376,91 @@ class _Pixels:
 
 
 class _Texts:
-    """Small texts (a residual page's titles and tick labels) drawn by Pillow's FreeType in
-    matplotlib's own font (DejaVu Sans, its basic layout) and blitted: 0.4 ms a text where a
-    matplotlib Text takes 2-3 ms (its shaping and glyph-by-glyph rendering), 0.2 s on a page
-    of 22 panels. :meth:`add` takes matplotlib's alignments at output pixel (x, y)."""
+    """Small texts (a residual page's titles and tick labels, the lines' boxed labels) drawn
+    by Pillow's FreeType in matplotlib's own font (DejaVu Sans, its basic layout) and blitted:
+    0.4 ms a text where a matplotlib Text takes 2-3 ms (its shaping and glyph-by-glyph
+    rendering), 0.15 s on a page of 22 panels. :meth:`add` takes matplotlib's alignments at
+    output pixel (x, y)."""
 
     _H = {"left": "l", "center": "m", "right": "r"}
     _V = {"top": "a", "bottom": "d", "center": "m", "center_baseline": "m", "baseline": "s"}
 
     def __init__(self) -> None:
         self.items: list[tuple[str, float, float, float, str]] = []
+        self.boxed: list[tuple[str, float, float, float, tuple[float, ...], float, float,
+                               float]] = []
 
     def add(self, s: str, x: float, y: float, *, size: float, ha: str = "left",
             va: str = "baseline") -> None:
         self.items.append((s, x, y, size, self._H[ha] + self._V[va]))
 
+    def add_boxed(self, s: str, x: float, y: float, *, size: float, edge: Sequence[float],
+                  pad: float = 0.18, lw: float = 1.2, alpha: float = 0.85) -> None:
+        """A label centred at (x, y) in a rounded white box edged with `edge` (RGB(A) in
+        0..1): matplotlib's ``bbox=dict(boxstyle="round,pad=...", fc="white", ec=edge,
+        lw=lw, alpha=alpha)`` around a Text of `size` points."""
+        self.boxed.append((s, x, y, size, tuple(edge[:3]), pad, lw, alpha))
+
     def artist(self) -> Any:
+        import cv2
         from matplotlib.artist import Artist
         from matplotlib.font_manager import FontProperties, findfont
         from PIL import Image, ImageDraw, ImageFont
 
-        items, path = self.items, findfont(FontProperties())
+        items, boxed, path = self.items, self.boxed, findfont(FontProperties())
         fonts: dict[float, Any] = {}
 
+        def font_of(px: float) -> Any:
+            if px not in fonts:
+                fonts[px] = ImageFont.truetype(path, size=px,
+                                               layout_engine=ImageFont.Layout.BASIC)
+            return fonts[px]
+
+        def boxed_label(s: str, size: float, edge: tuple[float, ...], pad: float, lw: float,
+                        alpha: float) -> np.ndarray:
+            k = 4  # drawn 4 times larger, then reduced: antialiased edges
+            font = font_of(size * DPI / 72.0 * k)
+            asc, desc = font.getmetrics()
+            tw = font.getlength(s)
+            p, e = pad * size * DPI / 72.0 * k, lw * DPI / 72.0 * k
+            bw, bh = tw + 2 * p + e, asc + desc + 2 * p + e
+            W, H = int(np.ceil(bw / k)) * k + k, int(np.ceil(bh / k)) * k + k
+            im = Image.new("RGBA", (W, H), (255, 255, 255, 0))
+            draw = ImageDraw.Draw(im)
+            x0, y0 = (W - bw) / 2, (H - bh) / 2
+            a8 = round(255 * alpha)
+            draw.rounded_rectangle((x0, y0, x0 + bw, y0 + bh), radius=p + e / 2,
+                                   fill=(255, 255, 255, a8),
+                                   outline=tuple(round(255 * c) for c in edge) + (a8,),
+                                   width=max(1, round(e)))
+            draw.text((W / 2, H / 2), s, font=font, fill=(0, 0, 0, 255), anchor="mm")
+            rgba = np.asarray(im).astype(np.float32)
+            rgba[..., :3] *= rgba[..., 3:] / 255.0  # reduced premultiplied, then back
+            small = cv2.resize(rgba, (W // k, H // k), interpolation=cv2.INTER_AREA)
+            a = small[..., 3:]
+            small[..., :3] = np.where(a > 0, small[..., :3] * 255.0 / np.maximum(a, 1e-6), 0)
+            return np.clip(np.round(small), 0, 255).astype(np.uint8)[::-1]
+
         class Texts(Artist):
-            zorder = 3
+            zorder = 5
 
             def draw(self, renderer: Any) -> None:
                 gc = renderer.new_gc()
+                for s, x, y, size, edge, pad, lw, alpha in boxed:
+                    rgba = boxed_label(s, size, edge, pad, lw, alpha)
+                    h, w = rgba.shape[:2]
+                    renderer.draw_image(gc, round(x - w / 2), round(y - h / 2), rgba)
                 for s, x, y, size, anchor in items:
-                    if size not in fonts:
-                        fonts[size] = ImageFont.truetype(path, size=size * DPI / 72.0,
-                                                         layout_engine=ImageFont.Layout.BASIC)
-                    font = fonts[size]
+                    font = font_of(size * DPI / 72.0)
                     left, top, right, bottom = font.getbbox(s, anchor=anchor)
                     if right <= left or bottom <= top:
                         continue
                     im = Image.new("L", (right - left, bottom - top))
                     ImageDraw.Draw(im).text((-left, -top), s, font=font, fill=255,
                                             anchor=anchor)
-                    alpha = np.asarray(im)[::-1]
-                    rgba = np.zeros(alpha.shape + (4,), dtype=np.uint8)
-                    rgba[..., 3] = alpha
+                    ink = np.asarray(im)[::-1]
+                    rgba = np.zeros(ink.shape + (4,), dtype=np.uint8)
+                    rgba[..., 3] = ink
                     renderer.draw_image(gc, round(x) + left, round(y) - bottom, rgba)
                 gc.restore()
 
@@ -492,6 +535,8 @@ def plot_lines(
     lw = LINE_PX * 72.0 / DPI
     outline = [withStroke(linewidth=lw + 2 * OUTLINE_PX * 72.0 / DPI, foreground="black")]
     fontsize = 8.5 if max(dw, dh) < 1000 else 10
+    labels = _Texts()
+    fig.add_artist(labels.artist())
     for ln in lines:
         xy = ln.raw_points if len(ln.raw_points) >= 2 else ln.points
         if len(xy) < 2:
@@ -501,11 +546,8 @@ def plot_lines(
         ax.plot(xy[:, 0], xy[:, 1], color=color, lw=lw,
                 ls=(0, UNPAIRED_DASH) if ln.string is None else "-",
                 path_effects=outline, solid_capstyle="butt", zorder=3)
-        pos = label_anchor(xy, ln.polarity, width, height, 1.0 / s)
-        ax.text(pos[0], pos[1], line_label(ln), fontsize=fontsize, ha="center", va="center",
-                zorder=5, color="black",
-                bbox={"boxstyle": "round,pad=0.18", "fc": "white", "ec": color, "lw": 1.2,
-                      "alpha": 0.85})
+        pos = ax.transData.transform(label_anchor(xy, ln.polarity, width, height, 1.0 / s))
+        labels.add_boxed(line_label(ln), pos[0], pos[1], size=fontsize, edge=color)
 
     summ = image_result.summary
     title = _name(image_result) + (f": lines corrected by {corrected_by}, drawn where the photo "
