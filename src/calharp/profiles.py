@@ -26,8 +26,9 @@ and ``r`` are each row's own, so the two edges keep their own noise and a string
 edge bends shows it there. The sheet's level is read on each side beyond the blurred string
 and smoothed along it (a running median, which keeps a shadow's edge a step). Rows the model
 does not fit (a shadow's edge, a frame in front of the string) have no say in the string's
-blur and are left out; a profile it does not fit at all (its blur growing past the window,
-edges moving more than a pixel from Devernay's) leaves Devernay's points in place.
+blur and are left out; a profile it does not fit (its blur growing past the window, edges
+moving more than a pixel from Devernay's, a residual above 1.5 times the sheet's own noise)
+leaves Devernay's points in place.
 
 Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 """
@@ -67,6 +68,9 @@ _NEAR_PX = 1e-3
 #: a row's edge may move this far from Devernay's point (px), else the row is dropped
 _MAX_MOVE_PX = 1.0
 _MIN_ROWS = 50
+#: a string fits the model when its RMS residual is within this many times the sheet's noise
+#: (1.0 on synthetic bars, 2.7-7.6 on the GoPro line grid's JPEG lines, which are no bars)
+_MAX_NOISE_RATIO = 1.5
 #: a row fits the model when its RMS residual is within 3-4 times the string's median, or
 #: within this fraction of the bar's depth (a photo without noise)
 _FIT_FLOOR = 0.01
@@ -233,6 +237,15 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
             & (res <= 4.0 * median(res) + _FIT_FLOOR * median(depth)))
     if good.sum() < _MIN_ROWS // max(1, int(every)):
         return None
+    # the model must hold: the profile's residual within 1.5 times the sheet's own noise (the
+    # spread of its pixels beside the string, each side's row mean removed)
+    sides = np.concatenate([prof[:, side_l] - prof[:, side_l].mean(axis=1, keepdims=True),
+                            prof[:, side_r] - prof[:, side_r].mean(axis=1, keepdims=True)],
+                           axis=1)
+    noise = float(np.sqrt(np.mean(sides**2) * _PLATEAU_PX / (_PLATEAU_PX - 1)))
+    rms = float(np.sqrt(np.mean(res[good] ** 2)))
+    if rms > _MAX_NOISE_RATIO * noise + _FIT_FLOOR * float(median(depth)):
+        return None
     tt = t[good].astype(np.float64)
     left = np.column_stack([lft[good], tt])
     right = np.column_stack([r[good], tt])
@@ -240,7 +253,7 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
         left, right = left[:, ::-1], right[:, ::-1]
     return BarFit(left=np.ascontiguousarray(left), right=np.ascontiguousarray(right),
                   sigma_px=float(median(sk[good])), width_px=float(median((r - lft)[good])),
-                  rms=float(np.sqrt(np.mean(res[good] ** 2))))
+                  rms=rms)
 
 
 def _running_median(v: np.ndarray, n: int) -> np.ndarray:
