@@ -593,9 +593,9 @@ def test_schema_keys_are_not_diagnostics(harp_set, tmp_path):
     assert "lines: outlier" not in text and "outside the threshold" not in text
 
 
-def test_a_calibration_report_without_its_figures_reads_n_a(tmp_path, capsys):
-    """A hand-edited calibration report whose photo lacks its figures (or holds text there):
-    the page says n/a, no internal error, and no journal is left beside the page."""
+def test_a_calibration_report_without_its_figures_is_refused_in_one_line(tmp_path, capsys):
+    """A hand-edited calibration report whose photo lacks its figures: one line, exit 1, no
+    page, and no journal left beside it (the default journal is removed on a refusal)."""
     import cv2
 
     photo = tmp_path / "h.png"
@@ -604,7 +604,7 @@ def test_a_calibration_report_without_its_figures_reads_n_a(tmp_path, capsys):
     cal.write_text(json.dumps({"schema": "calharp.calibrate/1", "photos": [
         {"path": "h.png", "before": [], "in_sample": {"mean_line_rms_px": "x"}}]}))
     page = tmp_path / "page.html"
-    assert main(["report", str(photo), "--calibration", str(cal), "-o", str(page), "-q"]) == 0
-    text = page.read_text()
-    assert "before n/a, fitted n/a" in text and "internal error" not in capsys.readouterr().err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.json", "h.png", "page.html"]
+    assert main(["report", str(photo), "--calibration", str(cal), "-o", str(page), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "internal error" not in err and "before" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.json", "h.png"]
