@@ -263,18 +263,31 @@ def _running_median(v: np.ndarray, n: int) -> np.ndarray:
     if h == 0 or len(v) < 2:
         return v.copy()
     win = np.lib.stride_tricks.sliding_window_view(np.pad(v, h, mode="edge"), 2 * h + 1)
-    return np.asarray(median(win, axis=1))
+    if np.isnan(v).any():
+        return np.asarray(median(win, axis=1))
+    # no NaN: the middle of each odd window, by one partition (median's own, less its search
+    # for a NaN at the end: the same values to the bit)
+    return np.partition(win, h, axis=1)[:, h]
 
 
 def _ndtr(z: np.ndarray, density: np.ndarray) -> np.ndarray:
     """The standard normal distribution at z, from its density there (``exp(-z^2/2) /
     sqrt(2 pi)``, already at hand): Abramowitz & Stegun's 7.1.26 for erfc, within 7e-8 (the
     bar's profile within 1e-5 of a grey level), three times faster than scipy's ``ndtr``
-    (which a measurement does not import)."""
-    t = 1.0 / (1.0 + (0.3275911 * _SQRT_HALF) * np.abs(z))
-    tail = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (
-        -1.453152027 + t * 1.061405429)))) * (0.5 * _SQRT_2PI) * density
-    return np.where(z >= 0.0, 1.0 - tail, tail)
+    (which a measurement does not import). Evaluated in place in two buffers (the same
+    operations in the same order as the written formula, so the same values to the bit)."""
+    t = np.abs(z)
+    t *= 0.3275911 * _SQRT_HALF
+    t += 1.0
+    np.divide(1.0, t, out=t)
+    tail = t * 1.061405429
+    for c in (-1.453152027, 1.421413741, -0.284496736, 0.254829592):
+        tail += c
+        tail *= t
+    tail *= 0.5 * _SQRT_2PI
+    tail *= density
+    np.subtract(1.0, tail, out=t)
+    return np.where(z >= 0.0, t, tail)
 
 
 def _basis(x: np.ndarray, lft: np.ndarray, r: np.ndarray, s: np.ndarray, *, blur: bool = True
@@ -282,12 +295,28 @@ def _basis(x: np.ndarray, lft: np.ndarray, r: np.ndarray, s: np.ndarray, *, blur
     """The bar's profile and its derivatives in l, r and (with ``blur``) s."""
     zl = (x - lft[:, None]) / s[:, None]
     zr = (x - r[:, None]) / s[:, None]
-    gl = np.exp(-0.5 * zl * zl) * (1.0 / _SQRT_2PI)
-    gr = np.exp(-0.5 * zr * zr) * (1.0 / _SQRT_2PI)
-    bar = _ndtr(zl, gl) - _ndtr(zr, gr)
+    gl, gr = _density(zl), _density(zr)
+    bar = _ndtr(zl, gl)
+    bar -= _ndtr(zr, gr)
     inv_s = (1.0 / s)[:, None]
-    ds = (zr * gr - zl * gl) * inv_s if blur else None
-    return bar, -gl * inv_s, gr * inv_s, ds
+    ds = None
+    if blur:
+        ds = zr * gr
+        ds -= zl * gl
+        ds *= inv_s
+    gl = np.negative(gl, out=gl)
+    gl *= inv_s
+    gr *= inv_s
+    return bar, gl, gr, ds
+
+
+def _density(z: np.ndarray) -> np.ndarray:
+    """``exp(-z^2 / 2) / sqrt(2 pi)``, in one buffer (the same values to the bit)."""
+    g = -0.5 * z
+    g *= z
+    np.exp(g, out=g)
+    g *= 1.0 / _SQRT_2PI
+    return g
 
 
 def _inverse(h: np.ndarray, g: np.ndarray, c: np.ndarray | None = None) -> np.ndarray:
@@ -351,10 +380,16 @@ def _joint_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, de
     hh = np.array([[np.sum(w * jg[i] * jg[j]) for j in range(m)] for i in range(m)])
     lhs = hh - np.einsum("kim,kil->ml", c, hc)
     rhs = gg - np.einsum("kim,ki->m", c, hg)
-    try:
-        dc = np.linalg.solve(lhs + 1e-12 * np.eye(m), rhs)
-    except np.linalg.LinAlgError:
-        dc = np.zeros(m)
+    if m == 1:
+        # one coefficient (a blur constant along the string): LAPACK's solve of a 1 x 1
+        # system is this division, at a tenth of its call's cost
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dc = rhs / (lhs[0] + 1e-12)
+    else:
+        try:
+            dc = np.linalg.solve(lhs + 1e-12 * np.eye(m), rhs)
+        except np.linalg.LinAlgError:
+            dc = np.zeros(m)
     if not np.isfinite(dc).all():
         dc = np.zeros(m)
     # a step of the blur at most 30 % of it, and never below a pixel's own
