@@ -120,3 +120,13 @@ def test_no_library_error_names_a_command_line_flag():
             if re.search(r"(^|[\s(,;:])(?<!calharp measure )--[a-z]", s):
                 found.append(f"{path.relative_to(SRC)}:{line}: {s!r}")
     assert not found, "\n".join(found)
+
+
+def test_no_decision_names_a_command_line_flag():
+    """The decisions' and notices' words (calharp.decisions), which Python users and the JSON
+    read, name no flag of the command line either."""
+    tree = ast.parse((SRC / "decisions.py").read_text(encoding="utf-8"))
+    found = [f"decisions.py:{n.lineno}: {n.value!r}" for n in ast.walk(tree)
+             if isinstance(n, ast.Constant) and isinstance(n.value, str)
+             and re.search(r"(^|[\s(,;:])--[a-z]", n.value)]
+    assert not found, "\n".join(found)

@@ -103,8 +103,8 @@ _WORDS: dict[str, Callable[[str, Mapping[str, Any]], str]] = {
         "orientations)" + ("" if f["first"] else
                            f"; not better than {f['other']} beyond the noise, so not chosen")),
     "composite_photo_folds": lambda s, f: (
-        f"--validate {f['folds']}: the composite model is held out by orientations only (its "
-        "weight is chosen on them); its held-out figures are those"),
+        f"{f['folds']} photo folds asked: the composite model is held out by orientations "
+        "only (its weight is chosen on them); its held-out figures are those"),
     "composite_not_scored": lambda s, f: (
         "not scored: the residual could not be fitted in every fold"),
     "unconstrained_set": lambda s, f: (
