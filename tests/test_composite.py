@@ -88,6 +88,7 @@ def test_composite_maps_derivatives_and_file(tmp_path):
         load_model(bad)
 
 
+@pytest.mark.slow
 def test_undistorted_image_of_a_composite_lens():
     """`undistort_image` resamples through the composite's distort: the edges of straight
     lines land where the model says (as for the physical families)."""
@@ -106,6 +107,7 @@ def test_undistorted_image_of_a_composite_lens():
     assert err.max() < 0.05 and np.sqrt(np.mean(err**2)) < 0.015
 
 
+@pytest.mark.slow
 def test_residual_fit_recovers_a_residual_the_lines_see():
     """Lines through a composite lens, the true physical part given: the residual fitted with
     a small weight brings the field near the truth (modulo a homography; RMS over the frame
