@@ -220,6 +220,46 @@ def fold_options(options: FitOptions) -> FitOptions:
                    max_nfev=cap)
 
 
+def _fold_ids(plan: FoldPlan) -> list[int]:
+    return sorted(set(plan.fold_of[plan.fold_of >= 0].tolist()))
+
+
+def _fold_test(lines: Sequence[LineObs], plan: FoldPlan, f: int) -> list[int]:
+    """The lines of fold `f` that can be measured (3 points or more)."""
+    return [i for i in np.flatnonzero(plan.fold_of == f).tolist()
+            if lines[i].points.shape[0] >= 3]
+
+
+class _Tally:
+    """One candidate's held-out straightness, fold by fold, as `FoldScores` collects it."""
+
+    def __init__(self, n: int) -> None:
+        self.rms = np.full(n, np.nan)
+        self.cnt = np.zeros(n, dtype=int)
+        self.per_fold: list[float] = []
+
+    def record(self, model: Any, pk_test: Any, test: list[int],
+               lines: Sequence[LineObs]) -> None:
+        """The fold's lines `test` (packed as `pk_test`) under `model`; a fold without a model,
+        or where its correction is not finite, counts as failed (NaN)."""
+        r = None if model is None else residuals(model, pk_test)
+        if r is None or not np.all(np.isfinite(r)):
+            self.per_fold.append(float("nan"))
+            return
+        st = straightness_from_residuals(r, pk_test.lid, pk_test.n_lines)
+        self.rms[test] = st.line_rms_px
+        self.cnt[test] = [lines[i].points.shape[0] for i in test]
+        self.per_fold.append(st.mean_line_rms_px)
+
+    def scores(self, n_fits: int, last_model: Any = None,
+               fold_models: tuple[tuple[int, Any], ...] = ()) -> FoldScores:
+        """A candidate that failed in any fold holds no line (it is not scored)."""
+        if any(not np.isfinite(v) for v in self.per_fold):
+            self.cnt[:] = 0
+        return FoldScores(self.rms, self.cnt, tuple(self.per_fold), n_fits, last_model,
+                          fold_models)
+
+
 def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[FitOptions],
                 image_size: Sequence[int]) -> list[FoldScores]:
     """Fit every candidate without each fold of `plan`, measure the fold's lines.
@@ -227,12 +267,8 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
     Polynomial candidates of odd degrees share one ladder per fold: the model after LM at each
     degree, then its linear refinement, is exactly what a fit to that degree gives.
     """
-    n = len(lines)
-    rms = [np.full(n, np.nan) for _ in candidates]
-    cnt = [np.zeros(n, dtype=int) for _ in candidates]
-    per_fold: list[list[float]] = [[] for _ in candidates]
+    tally = [_Tally(len(lines)) for _ in candidates]
     n_fits = [0] * len(candidates)
-    ids = sorted(set(plan.fold_of[plan.fold_of >= 0].tolist()))
     poly = [k for k, c in enumerate(candidates)
             if c.is_poly and isinstance(c.degree, int) and c.degree % 2 == 1 and c.refine]
     top = max((candidates[k].degree for k in poly), default=0)
@@ -240,10 +276,9 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
     kept_models: list[list[tuple[int, Any]]] = [[] for _ in candidates]
     with _warnings.catch_warnings(), blas_limits():
         _warnings.simplefilter("ignore")  # fold fits may hold few orientations: scored, not told
-        for f in ids:
+        for f in _fold_ids(plan):
             train = [o for o, fo in zip(lines, plan.fold_of, strict=True) if fo != f]
-            test = [i for i in np.flatnonzero(plan.fold_of == f).tolist()
-                    if lines[i].points.shape[0] >= 3]
+            test = _fold_test(lines, plan, f)
             if not test:
                 continue
             pk_test = pack_all([lines[i] for i in test])
@@ -283,27 +318,10 @@ def score_folds(lines: Sequence[LineObs], plan: FoldPlan, candidates: Sequence[F
                 if np.all(np.isfinite(models[k].params)):
                     warm[k] = same_type[c.model] = models[k]
                 kept_models[k].append((f, models[k]))
-            for k in range(len(candidates)):
-                m = models.get(k)
-                if m is None:
-                    per_fold[k].append(float("nan"))
-                    continue
-                r = residuals(m, pk_test)
-                if not np.all(np.isfinite(r)):
-                    per_fold[k].append(float("nan"))
-                    continue
-                st = straightness_from_residuals(r, pk_test.lid, pk_test.n_lines)
-                rms[k][test] = st.line_rms_px
-                cnt[k][test] = [lines[i].points.shape[0] for i in test]
-                per_fold[k].append(st.mean_line_rms_px)
-    out = []
-    for k in range(len(candidates)):
-        failed = any(not np.isfinite(v) for v in per_fold[k])
-        if failed:
-            cnt[k][:] = 0
-        out.append(FoldScores(rms[k], cnt[k], tuple(per_fold[k]), n_fits[k], warm.get(k),
-                              tuple(kept_models[k])))
-    return out
+            for k, t in enumerate(tally):
+                t.record(models.get(k), pk_test, test, lines)
+    return [t.scores(n_fits[k], warm.get(k), tuple(kept_models[k]))
+            for k, t in enumerate(tally)]
 
 
 def score_composite(lines: Sequence[LineObs], plan: FoldPlan, physical: FoldScores,
@@ -314,17 +332,12 @@ def score_composite(lines: Sequence[LineObs], plan: FoldPlan, physical: FoldScor
     measured under both."""
     from .residual import fit_residuals
 
-    n = len(lines)
-    rms = [np.full(n, np.nan) for _ in weights]
-    cnt = [np.zeros(n, dtype=int) for _ in weights]
-    per_fold: list[list[float]] = [[] for _ in weights]
+    tally = [_Tally(len(lines)) for _ in weights]
     models = dict(physical.fold_models)
-    ids = sorted(set(plan.fold_of[plan.fold_of >= 0].tolist()))
     with _warnings.catch_warnings(), blas_limits():
         _warnings.simplefilter("ignore")
-        for f in ids:
-            test = [i for i in np.flatnonzero(plan.fold_of == f).tolist()
-                    if lines[i].points.shape[0] >= 3]
+        for f in _fold_ids(plan):
+            test = _fold_test(lines, plan, f)
             if not test:
                 continue
             m = models.get(f)
@@ -336,21 +349,9 @@ def score_composite(lines: Sequence[LineObs], plan: FoldPlan, physical: FoldScor
                     comps = list(fit_residuals(m, pk_train, weights, image_size))
             except (ValueError, np.linalg.LinAlgError):
                 pass
-            for j, comp in enumerate(comps):
-                r = np.array([np.nan]) if comp is None else residuals(comp, pk_test)
-                if not np.all(np.isfinite(r)):
-                    per_fold[j].append(float("nan"))
-                    continue
-                st = straightness_from_residuals(r, pk_test.lid, pk_test.n_lines)
-                rms[j][test] = st.line_rms_px
-                cnt[j][test] = [lines[i].points.shape[0] for i in test]
-                per_fold[j].append(st.mean_line_rms_px)
-    out = []
-    for j in range(len(weights)):
-        if any(not np.isfinite(v) for v in per_fold[j]):
-            cnt[j][:] = 0
-        out.append(FoldScores(rms[j], cnt[j], tuple(per_fold[j]), 0))
-    return out
+            for t, comp in zip(tally, comps, strict=True):
+                t.record(comp, pk_test, test, lines)
+    return [t.scores(0) for t in tally]
 
 
 # ----------------------------------------------------------------------------------------------
