@@ -32,6 +32,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from procs import alive, descendants  # noqa: E402  (the tests' helpers of the process tree)
+
 TIMEOUT = 60.0
 W, H = 480, 360
 
@@ -330,30 +333,6 @@ def _many(d: Path, n: int = 10) -> list[Path]:
     return out
 
 
-def _descendants(pid: int) -> set[int]:
-    kids: dict[int, list[int]] = {}
-    for e in Path("/proc").iterdir():
-        if e.name.isdigit():
-            try:
-                ppid = int((e / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            kids.setdefault(ppid, []).append(int(e.name))
-    out, todo = set(), [pid]
-    while todo:
-        for c in kids.get(todo.pop(), []):
-            out.add(c)
-            todo.append(c)
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 @case("--jobs 2, one worker killed", "ok-but-1", 9)
 def _(d):
     ps = _many(d, 16)
@@ -362,10 +341,10 @@ def _(d):
     def during(proc):
         t0 = time.monotonic()
         while time.monotonic() - t0 < 30:
-            kids = [k for k in _descendants(proc.pid)
+            kids = [k for k in descendants(proc.pid)
                     if "forkserver" not in Path(f"/proc/{k}/cmdline").read_bytes().decode(
                         "utf-8", "replace") and k != proc.pid]
-            workers = [k for k in kids if _descendants(k) == set()]
+            workers = [k for k in kids if descendants(k) == set()]
             if len(workers) >= 2:
                 time.sleep(0.5)
                 os.kill(sorted(workers)[0], signal.SIGKILL)
@@ -390,14 +369,14 @@ def _(d):
     def during(proc):
         t0, kids = time.monotonic(), set()
         while time.monotonic() - t0 < 30 and len(kids) < 3:
-            kids = _descendants(proc.pid)
+            kids = descendants(proc.pid)
             time.sleep(0.05)
         proc.kill()
         proc.wait(10)
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 15 and any(_alive(k) for k in kids):
+        while time.monotonic() - t0 < 15 and any(alive(k) for k in kids):
             time.sleep(0.1)
-        state["left"] = [k for k in kids if _alive(k)]
+        state["left"] = [k for k in kids if alive(k)]
         for k in state["left"]:
             try:
                 os.kill(k, signal.SIGKILL)

@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from procs import alive, descendants
 
 from calharp.cli import main
 from calharp.io import ImageData
@@ -398,31 +399,6 @@ def test_9_one_killed_worker_fails_only_its_photo(harp):
     assert all(len(r.lines) == 8 for r in res.images if r.error is None)
 
 
-def _descendants(pid: int) -> set[int]:
-    kids: dict[int, list[int]] = {}
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            kids.setdefault(ppid, []).append(int(d.name))
-    out, todo = set(), [pid]
-    while todo:
-        for c in kids.get(todo.pop(), []):
-            out.add(c)
-            todo.append(c)
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 @pytest.fixture(scope="module")
 def many(tmp_path_factory, harp) -> list[str]:
     d = tmp_path_factory.mktemp("many")
@@ -443,15 +419,15 @@ def test_10_workers_end_when_the_parent_is_killed(many, tmp_path):
     try:
         t0, kids = time.monotonic(), set()
         while time.monotonic() - t0 < 30 and len(kids) < 3:  # fork server + 2 workers
-            kids = _descendants(p.pid)
+            kids = descendants(p.pid)
             time.sleep(0.05)
         assert len(kids) >= 3, "the workers did not start"
         p.kill()
         p.wait(10)
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 15 and any(_alive(k) for k in kids):
+        while time.monotonic() - t0 < 15 and any(alive(k) for k in kids):
             time.sleep(0.1)
-        left = [k for k in kids if _alive(k)]
+        left = [k for k in kids if alive(k)]
     finally:
         p.kill()
     for k in left:  # never leave them behind, even when the test fails
