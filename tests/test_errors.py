@@ -100,6 +100,11 @@ def test_the_command_line_spells_the_parameter_as_its_flag(tmp_path, capsys):
     assert not (tmp_path / "m.json").exists()
 
 
+# a flag of the command line in a text; "a calharp measure --json file" names a kind of file,
+# not a flag to give
+_FLAG = re.compile(r"(^|[\s(,;:])(?<!calharp measure )--[a-z]")
+
+
 def _raised_strings(tree: ast.AST):
     for node in ast.walk(tree):
         if isinstance(node, ast.Raise) and node.exc is not None:
@@ -116,8 +121,7 @@ def test_no_library_error_names_a_command_line_flag():
         if "cli" in path.relative_to(SRC).parts:
             continue
         for line, s in _raised_strings(ast.parse(path.read_text(encoding="utf-8"))):
-            # "a calharp measure --json file" names a kind of file, not a flag to give
-            if re.search(r"(^|[\s(,;:])(?<!calharp measure )--[a-z]", s):
+            if _FLAG.search(s):
                 found.append(f"{path.relative_to(SRC)}:{line}: {s!r}")
     assert not found, "\n".join(found)
 
@@ -128,5 +132,5 @@ def test_no_decision_names_a_command_line_flag():
     tree = ast.parse((SRC / "decisions.py").read_text(encoding="utf-8"))
     found = [f"decisions.py:{n.lineno}: {n.value!r}" for n in ast.walk(tree)
              if isinstance(n, ast.Constant) and isinstance(n.value, str)
-             and re.search(r"(^|[\s(,;:])--[a-z]", n.value)]
+             and _FLAG.search(n.value)]
     assert not found, "\n".join(found)
