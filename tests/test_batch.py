@@ -316,3 +316,131 @@ def test_report_is_a_library_function_through_the_runner(harps, tmp_path):
     # the saved results file's dictionary, its photos read from disk: the same page
     assert report(report_data(res), model=m, generated=when) == page
     assert page.count('<section class="photo"') == 2
+
+
+# -- measure --plot: each photo decoded once ----------------------------------------------------
+def _digest(data) -> str:
+    import hashlib
+
+    return hashlib.sha1(np.ascontiguousarray(data)).hexdigest()
+
+
+def _pixels(path: Path) -> np.ndarray:
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+
+
+def _decode_counter(monkeypatch) -> list[str]:
+    """Every decoding of a photo's bytes in this process (cv2.imdecode: calharp.io's reader and
+    plot.shown_plane's reduced JPEG), as the digest of the bytes decoded."""
+    import cv2
+
+    seen: list[str] = []
+    real = cv2.imdecode
+
+    def counting(buf, flags, *a):
+        seen.append(_digest(buf))
+        return real(buf, flags, *a)
+
+    monkeypatch.setattr(cv2, "imdecode", counting)
+    return seen
+
+
+def test_measure_plot_decodes_each_photo_once(harps, tmp_path, monkeypatch):
+    """``measure --plot`` draws each photo's picture from what the runner's ``keep`` hook
+    kept where the photo was decoded (plot.keep_backdrop): one decoding per photo, and the
+    pictures those of the photo read again for them (the way before), pixel for pixel."""
+    from calharp.batch import measure
+    from calharp.io import read_image
+    from calharp.plot import plot_lines
+
+    paths, _ = harps
+    ps = [str(p) for p in paths[:2]]
+    digest = {_digest(np.frombuffer(p.read_bytes(), np.uint8)): p.name for p in paths}
+    seen = _decode_counter(monkeypatch)
+    out = tmp_path / "plots"
+    assert _run(["measure", *ps, "--plot", str(out)]) == 0
+    assert sorted(digest.get(d, d) for d in seen) == ["h000.png", "h045.png"]
+    for r in measure(ps).images:  # the same results, each photo read again for its picture
+        stem = Path(str(r.path)).stem
+        again = plot_lines(r, read_image(str(r.path)).gray, tmp_path / f"{stem}_again.png")
+        assert np.array_equal(_pixels(out / f"{stem}_lines.png"), _pixels(again)), stem
+
+
+@pytest.mark.slow
+def test_measure_plot_resume_decodes_a_journal_photo_only_to_draw_it(harps, tmp_path,
+                                                                      monkeypatch):
+    """With ``--resume`` a photo the journal holds is not measured; it is decoded once, to be
+    drawn (its raw points recorded by the journal), and the others once where they are
+    measured: the pictures of an uninterrupted run."""
+    paths, _ = harps
+    ps = [str(p) for p in paths[:3]]
+    digest = {_digest(np.frombuffer(p.read_bytes(), np.uint8)): p.name for p in paths}
+    seen = _decode_counter(monkeypatch)
+    whole, resumed, journal = tmp_path / "whole", tmp_path / "resumed", tmp_path / "j.jsonl"
+    assert _run(["measure", *ps, "--plot", str(whole)]) == 0
+    assert _run(["measure", *ps[:2], "--journal", str(journal), "--raw-points",
+                 "--json", str(tmp_path / "r1.json")]) == 0
+    seen.clear()
+    assert _run(["measure", *ps, "--journal", str(journal), "--resume",
+                 "--json", str(tmp_path / "r2.json"), "--plot", str(resumed)]) == 0
+    assert sorted(digest.get(d, d) for d in seen) == ["h000.png", "h045.png", "h090.png"]
+    for p in paths[:3]:
+        for kind in ("lines", "residuals"):
+            assert np.array_equal(_pixels(resumed / f"{p.stem}_{kind}.png"),
+                                  _pixels(whole / f"{p.stem}_{kind}.png")), (p.name, kind)
+
+
+_SITECUSTOMIZE = '''
+import hashlib, os
+import cv2
+import numpy as np
+
+_real = cv2.imdecode
+
+
+def _counting(buf, flags, *a):
+    with open(os.environ["CALHARP_TEST_DECODES"], "a") as f:
+        f.write(f"{os.getpid()} {hashlib.sha1(np.ascontiguousarray(buf)).hexdigest()}\\n")
+    return _real(buf, flags, *a)
+
+
+cv2.imdecode = _counting
+'''
+
+
+@pytest.mark.slow
+def test_measure_plot_jobs_2_decodes_each_photo_once_in_its_worker(harps, tmp_path):
+    """With ``--jobs 2`` each photo is decoded once, in the worker process that measures it,
+    never in the batch's own process; the pictures are those of ``--jobs 1``. (The decoder is
+    counted in every process of the run by a sitecustomize module on its PYTHONPATH.)"""
+    import os
+    import subprocess
+    import sys
+
+    paths, _ = harps
+    ps = [str(p) for p in paths]
+    digest = {_digest(np.frombuffer(p.read_bytes(), np.uint8)): p.name for p in paths}
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(_SITECUSTOMIZE)
+    log = tmp_path / "decodes.txt"
+    env = {**os.environ, "CALHARP_TEST_DECODES": str(log),
+           "PYTHONPATH": os.pathsep.join([str(hook), *filter(None, [os.environ.get(
+               "PYTHONPATH")])])}
+    two, one = tmp_path / "two", tmp_path / "one"
+    proc = subprocess.Popen([sys.executable, "-m", "calharp", "measure", *ps, "--plot",
+                             str(two), "--jobs", "2", "-q"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    rows = [line.split() for line in log.read_text().splitlines()]
+    assert sorted(digest.get(d, d) for _, d in rows) == sorted(p.name for p in paths)
+    # every decoding in a worker process, none in the batch's own
+    assert str(proc.pid) not in {pid for pid, _ in rows}
+    assert _run(["measure", *ps, "--plot", str(one)]) == 0
+    for p in paths:
+        for kind in ("lines", "residuals"):
+            assert np.array_equal(_pixels(two / f"{p.stem}_{kind}.png"),
+                                  _pixels(one / f"{p.stem}_{kind}.png")), (p.name, kind)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -47,6 +48,9 @@ __all__ = [
     "hex_colour",
     "dimmed",
     "dimmed8",
+    "Backdrop",
+    "backdrop",
+    "keep_backdrop",
     "fmt_px",
 ]
 
@@ -210,9 +214,12 @@ def hex_colour(rgba: Sequence[float]) -> str:
     return f"#{r:02x}{g:02x}{b:02x}"
 
 
-def _frame_size(image_result: ImageResult, gray: np.ndarray | None) -> tuple[int, int]:
+def _frame_size(image_result: ImageResult, gray: np.ndarray | Backdrop | None
+                ) -> tuple[int, int]:
     if image_result.width and image_result.height:
         return int(image_result.width), int(image_result.height)
+    if isinstance(gray, Backdrop):
+        gray = gray.levels
     if gray is not None:
         return int(gray.shape[1]), int(gray.shape[0])
     pts = [ln.raw_points for ln in image_result.lines if len(ln.raw_points)]
@@ -350,6 +357,31 @@ def dimmed8(gray: np.ndarray, dw: int, dh: int) -> np.ndarray:
     return cv2.LUT(g, table)
 
 
+@dataclass(frozen=True)
+class Backdrop:
+    """The photo as :func:`plot_lines` draws it under the lines: :func:`dimmed8` of its plane
+    at the picture's size (``levels``, uint8, dh x dw), made once where the photo was decoded
+    (:func:`keep_backdrop`), so that the photo is not read again to be drawn. A few MB at the
+    most (2000 px on the long side), not the photo."""
+
+    levels: np.ndarray
+
+
+def backdrop(gray: np.ndarray, width: int, height: int, *, max_size: int = 2000,
+             min_size: int = 640) -> Backdrop:
+    """The :class:`Backdrop` of a photo's plane (`gray`, a plane of its W x H frame) for
+    :func:`plot_lines` with the same `max_size` and `min_size`."""
+    s = display_scale(width, height, max_size, min_size)
+    return Backdrop(dimmed8(gray, max(1, round(width * s)), max(1, round(height * s))))
+
+
+def keep_backdrop(img: Any, result: ImageResult) -> Backdrop:
+    """The per-photo hook of :func:`calharp.batch.measure` (``keep=``) for ``measure --plot``:
+    the photo's :class:`Backdrop`, made from the decoded photo where it was measured (a worker
+    process, a Dask worker), so that each photo is decoded once."""
+    return backdrop(img.gray, img.width, img.height)
+
+
 class _Pixels:
     """An 8-bit gray image drawn unresampled with its bottom-left corner at output pixel
     (x0, y0), below everything else (built on first use: matplotlib is imported lazily)."""
@@ -470,7 +502,7 @@ class _Texts:
 # -- the lines over the photo -------------------------------------------------------------------
 def plot_lines(
     image_result: ImageResult,
-    gray_image: np.ndarray | None,
+    gray_image: np.ndarray | Backdrop | None,
     path: str | os.PathLike,
     *,
     max_size: int = 2000,
@@ -492,7 +524,8 @@ def plot_lines(
     gray_image : ndarray of shape (M, N) or None
         The photo (any dtype; the gray plane of :func:`calharp.io.read_image`). It may be a
         reduced plane of the frame (a RAW green plane): it is stretched over the frame of
-        ``image_result.width x image_result.height``. None draws on a plain background.
+        ``image_result.width x image_result.height``. A :class:`Backdrop` (made with the same
+        `max_size` and `min_size`) is drawn as it is. None draws on a plain background.
     path : str or path-like
         The file to write (PNG; the format follows the extension).
     max_size : int
@@ -518,8 +551,17 @@ def plot_lines(
     fig = new_figure(fw, fh)
     ax = fig.add_axes((_ML / fw, _MB / fh, dw / fw, dh / fh))
     extent = (-0.5, width - 0.5, height - 0.5, -0.5)
-    bg = (dimmed8(gray_image, dw, dh) if gray_image is not None
-          else np.full((dh, dw), 217, dtype=np.uint8))  # 0.85
+    if isinstance(gray_image, Backdrop):
+        bg = gray_image.levels
+        if bg.shape != (dh, dw):  # made for another size: resized
+            import cv2
+
+            bg = cv2.resize(bg, (dw, dh), interpolation=cv2.INTER_AREA
+                            if dw < bg.shape[1] else cv2.INTER_LINEAR)
+    elif gray_image is not None:
+        bg = dimmed8(gray_image, dw, dh)
+    else:
+        bg = np.full((dh, dw), 217, dtype=np.uint8)  # 0.85
     # the photo's pixels are the axes' pixels: blitted as they are (imshow would resample and
     # colour-map them, 0.3 s at 2000 px)
     fig.add_artist(_Pixels(bg, _ML, _MB))

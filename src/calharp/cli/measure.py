@@ -181,23 +181,26 @@ def run(a: argparse.Namespace) -> int:
             plots += [Path(a.plot) / f"{stem}_lines.png", Path(a.plot) / f"{stem}_residuals.png"]
     # the model is read too: no output may replace it (nor the photos)
     check_outputs([a.json, a.csv, journal, *plots], [*paths, *([a.model] if a.model else [])])
-    plot_one = None
+    plot_one, keep_hook = None, None
     if a.plot:
-        from ..plot import preload
+        from ..plot import keep_backdrop, preload
 
         preload()  # matplotlib's import overlaps the measurement
-        plot_one = _plotter(a, model)
+        plot_one, keep_hook = _plotter(a, model), keep_backdrop
+    # with --plot each photo's picture is made where it is decoded and measured (keep=): no
+    # photo is read twice; only one taken from the journal (--resume) is read to be drawn
     res = measure_batch(a, paths, params, name="measure", model=model, model_path=a.model,
                         scale_model=a.scale_model, journal=journal, resume=a.resume,
-                        journal_raw=bool(a.raw_points or a.plot))
+                        journal_raw=bool(a.raw_points or a.plot), keep=keep_hook)
     for r in res.images:
         for doubt in harp_doubts(r):
             print(f"calharp measure: warning: {doubt}", file=sys.stderr)
     failed = 0
     if plot_one is not None:
-        for r in res.images:
+        kept = res.kept or [None] * len(res.images)
+        for r, backdrop in zip(res.images, kept, strict=True):
             if r.error is None:
-                failed += plot_one(r)
+                failed += plot_one(r, backdrop)
     res = MeasureResult(images=res.images, parameters=params.to_dict())
     if a.json:
         d = res.to_dict(raw=a.raw_points)
@@ -214,18 +217,20 @@ def run(a: argparse.Namespace) -> int:
 
 
 def _plotter(a: argparse.Namespace, model):
-    """Draw one photo's pictures (the photo is read again; errors are one line)."""
+    """Draw one photo's pictures over its backdrop (:func:`calharp.plot.keep_backdrop`, kept
+    where it was measured), or, for a photo taken from the journal, over the photo read now;
+    errors are one line."""
     from dataclasses import replace
 
     from ..io import InputError
 
-    def plot_one(r) -> int:
+    def plot_one(r, backdrop=None) -> int:
         from ..plot import plot_lines, plot_residuals, shown_plane
 
         try:
-            # the photo no larger than the picture shows it (a JPEG decoded reduced)
-            gray = shown_plane(r.path, r.width, r.height, channel=a.channel,
-                               max_pixels=int(a.max_pixels))
+            # a resumed photo: read no larger than the picture shows it (a JPEG decoded reduced)
+            gray = backdrop if backdrop is not None else shown_plane(
+                r.path, r.width, r.height, channel=a.channel, max_pixels=int(a.max_pixels))
             out, stem = Path(a.plot), Path(r.path).stem
             shown = r
             if model is not None:
