@@ -189,6 +189,10 @@ def test_the_choice_takes_the_composite_only_beyond_the_noise():
         assert comp.chosen and ch.fit.model.type_name == "composite"
         assert comp.note.code == "composite_scored" and comp.note.figures["first"]
         assert comp.split == "orientations"
+        # its held-out figure is that of the weight chosen on the same folds: the notes say so
+        optimistic = [n for n in ch.cross_validation.notes
+                      if n.code == "composite_weight_optimistic"]
+        assert [n.figures for n in optimistic] == [comp.note.figures]
         assert comp.held_out_mean_line_rms_px < 0.9 * by["opencv prism"].held_out_mean_line_rms_px
         assert ch.reason.code == "composite_predictor"
         assert ch.reason.figures["other"] == "opencv prism"
@@ -227,6 +231,12 @@ def test_fit_composite_keeps_the_physical_fits_lines(tmp_path):
     assert res.rms_after_px < phys.rms_after_px
     assert res.model.meta["fit"]["residual_weight"] == 0.01
     assert res.model.meta["fit"]["residual_field"]["max_px"] > 0
+    added = res.notes[-1]
+    assert res.notes[:-1] == phys.notes and added.code == "composite_residual"
+    field = res.model.meta["fit"]["residual_field"]
+    assert added.figures == {"physical": "opencv", "degree": res.model.residual.degree,
+                             "weight": 0.01, "max_px": field["max_px"], "rms_px": field["rms_px"]}
+    assert res.model.meta["fit"]["notes"][-1] == str(added)
     assert res.field_sigma_px.shape == (17, 25) and res.field_sigma_max_px > 0
     save_model(res.model, tmp_path / "m.json", command="test")
     assert load_model(tmp_path / "m.json").meta["fit"]["residual_weight"] == 0.01

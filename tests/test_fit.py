@@ -59,7 +59,7 @@ def test_poly_fit_reaches_noise(poly_fit, radial_data):
     assert res.degree_history[-1]["stage"] == "linear"
     assert res.dropped_lines == () and sum(res.dropped_points.values()) == 0
     assert set(res.image_rms_px) == {0, 1, 2, 3}
-    assert any("homography" in n for n in res.notes)
+    assert [n.code for n in res.notes] == ["modulo_homography"]
     assert res.model.n_params == 148 and res.model.gauge_violation() < 1e-12
     assert res.model.meta["fit"]["rms_after_px"] == res.rms_after_px
 
@@ -143,7 +143,8 @@ def test_opencv_rational_fit_does_not_shrink():
     res = fit_model(train, model="opencv", opencv_terms="rational", image_size=SIZE)
     assert 0.017 < res.rms_after_px < 0.021  # below the noise would mean a shrunk image
     assert field_difference(res.model, OPENCV, SIZE).max_px < 0.05
-    assert any("focal" in n for n in res.notes)
+    focal = [n.figures for n in res.notes if n.code == "opencv_nominal_focal"]
+    assert focal == [{"focal_px": res.model.focal}]
 
 
 def test_single_orientation_refused():
@@ -222,11 +223,21 @@ def test_cross_validate_four_orientations_splits_lines():
     # Leaving one of 4 orientations out leaves 3, which do not constrain a polynomial.
     lines = _lines(RADIAL, step=120.0, seed=6)
     forced = cross_validate(lines, degree=5, image_size=SIZE, split="photos", max_nfev=20)
-    assert any(n.startswith("WARNING") for n in forced.notes)
+    # every training fold keeps 3 of the 4 orientations: too few, and the notes say so
+    assert [(n.code, n.figures) for n in forced.notes] == [
+        ("held_out_kept_lines", {"fit": "full"}),
+        ("weak_training_folds", {"needed": 4, "folds": [(0, 3), (1, 3), (2, 3), (3, 3)]})]
+    assert str(forced.notes[1]).startswith("WARNING")
     assert forced.held_out_rms_px > 1.0  # pixels: the degeneracy is real
     cv = cross_validate(lines, degree=5, image_size=SIZE)
     assert cv.split == "lines" and cv.n_folds == 2
-    assert any("needs 4 line orientations" in n for n in cv.notes)
+    # by lines, as orientations and photos (one orientation each) would keep 3 in fold 0
+    assert [(n.code, n.figures) for n in cv.notes] == [
+        ("held_out_kept_lines", {"fit": "full"}),
+        ("weaker_split", {"split": "lines", "needed": 4, "affordable": True, "tried": [
+            {"split": "orientations", "fold": 0, "orientations": 3},
+            {"split": "photos", "fold": 0, "orientations": 3}]}),
+        ("alternate_lines", {})]
     assert len(cv.rows) == 4 and cv.held_out_rms_px < 0.03
 
 
@@ -252,7 +263,7 @@ def test_cross_validate_single_photo_splits_lines():
     lines = [(p, 0) for p, _ in _lines(RADIAL, step=60.0, seed=7)]
     cv = cross_validate(lines, degree=5, image_size=SIZE)
     assert cv.split == "lines" and cv.n_folds == 2 and len(cv.rows) == 1
-    assert any("alternate lines" in n for n in cv.notes)
+    assert "alternate_lines" in [n.code for n in cv.notes]
     assert cv.held_out_rms_px < 0.03
 
 

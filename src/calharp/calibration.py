@@ -159,8 +159,7 @@ class Calibration:
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
         cv = self.cross_validation
-        told: list[Notice | str] = [*f.notes, *self.notes, *(cv.notes if cv else ())]
-        notes = [describe(n) for n in told]
+        notes = [describe(n) for n in (*f.notes, *self.notes, *(cv.notes if cv else ()))]
         chosen = next((c for c in self.candidates if c.chosen), None)
         return {
             "schema": "calharp.calibrate/1", "model_type": self.model.type_name,

@@ -2,7 +2,8 @@
 subject), on which figures; and their words.
 
 `calharp.fit.choose_model` and `calharp.calibrate` say why they kept a model with a
-:class:`Decision` and what the set could not tell with a :class:`Notice`; tests and programs
+:class:`Decision` and what the set could not tell with a :class:`Notice`; `calharp.fit.fit_model`
+and `calharp.fit.cross_validate` give their warnings and notes as Notices too; tests and programs
 read their ``code`` and ``figures``. The prose is written here once, one template per code
 (:func:`describe`), for the command line, the report and the JSON's text fields, which keep
 the words they always had.
@@ -144,6 +145,53 @@ _WORDS.update({
         f"{f['line_rms_threshold_px']:.3g} px)"),
     "outlier_points_dropped": lambda s, f: (
         f"dropped {f['n_points']} outlier points (|residual| > {f['threshold_px']:.3g} px)"),
+})
+
+
+
+def _weaker_split(s: str, f: Mapping[str, Any]) -> str:
+    tried = "; ".join(f"{t['split']}: the set has one" if t["fold"] is None
+                      else f"{t['split']}: fold {t['fold']} would keep {t['orientations']}"
+                      for t in f["tried"])
+    return (f"held out by {f['split']}: the set cannot afford a stronger split (the model needs "
+            f"{f['needed']} line orientations in every training fold; {tried})"
+            + ("" if f["affordable"] else
+               "; its held-out figures mostly measure an unconstrained model"))
+
+
+_WORDS.update({
+    # the fit's notes (FitResult.notes): what straightness cannot tell
+    "modulo_homography": lambda s, f: (
+        "straightness cannot see a homography of the corrected image: the fitted model is "
+        "defined modulo a homography (poly: affine part fixed to the identity and 2 projective "
+        "terms fixed by a[u^2] + b[uv] = 0, a[uv] + b[v^2] = 0); compare models with "
+        "field_difference"),
+    "opencv_nominal_focal": lambda s, f: (
+        f"opencv: the focal length f = {f['focal_px']:.6g} px is a nominal normalisation, "
+        "unobservable from straightness (only k1/f^2, k2/f^4, ... matter)"),
+    "opencv_rational_cancel": lambda s, f: (
+        f"opencv: {', '.join(f['terms'])} are large: numerator and denominator of the rational "
+        "term nearly cancel, so the coefficients are poorly determined even though the map is "
+        "(compare maps with field_difference)"),
+    "composite_residual": lambda s, f: (
+        f"composite: {f['physical']} then a polynomial residual of degree {f['degree']} (ridge "
+        f"weight {f['weight']:g}, chosen by held-out orientations); the residual moves the "
+        f"physical correction by up to {f['max_px']:.3g} px ({f['rms_px']:.3g} px RMS) modulo "
+        "a homography"),
+    # the cross-validation's notes (CrossValidation.notes, a CandidateScore's split)
+    "held_out_kept_lines": lambda s, f: (
+        f"held-out figures use the lines and points the {f['fit']} fit kept"),
+    "weaker_split": _weaker_split,
+    "weak_training_folds": lambda s, f: (
+        f"WARNING: training folds with fewer than {f['needed']} line orientations (fold, "
+        f"orientations) {list(f['folds'])}: their held-out figures mostly measure "
+        "the unconstrained model"),
+    "alternate_lines": lambda s, f: (
+        "alternate lines held out within photos: neighbouring lines carry nearly the same "
+        "information, so this underestimates the error on a new photo"),
+    "composite_weight_optimistic": lambda s, f: (
+        _WORDS["composite_scored"](s, f) + "; its weight was chosen on the same held-out "
+        "orientations, so its held-out figure is slightly optimistic"),
 })
 
 #: the title a notice's words begin with (a warning the reader must not miss)

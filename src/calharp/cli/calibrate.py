@@ -147,7 +147,7 @@ def candidates_table(scores: Any) -> str:
         out.append(f"{s.name:<{w}} {s.split or '-':<13} {s.n_folds:>5} "
                    f"{fmt(s.held_out_mean_line_rms_px, 4, 10)}{mark}")
         # a composite's note says its weight, and whether it beat the others beyond the noise
-        if s.note and (s.split is None or getattr(s.note, "code", "") == "composite_scored"):
+        if s.note and (s.split is None or s.note.code == "composite_scored"):
             out.append(f"{'':<{w}} {describe(s.note)}")
     return "\n".join(out)
 

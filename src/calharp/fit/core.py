@@ -60,8 +60,9 @@ class FitResult:
     warnings : tuple of Notice
         What the fit warns of (`calharp.decisions.Notice`: a code and its figures; ``str()``
         gives its words).
-    notes : tuple of str
-        What the data cannot tell (always the homography note).
+    notes : tuple of Notice
+        What the data cannot tell (`calharp.decisions.Notice`; always the homography note,
+        ``HOMOGRAPHY_NOTE``).
     residuals_px : tuple of ndarray
         Per input line, the signed residual of every point after correction (NaN if dropped).
     field_sigma_px : ndarray of shape (17, 25)
@@ -100,7 +101,7 @@ class FitResult:
     coverage: np.ndarray
     degree_history: tuple[dict[str, Any], ...]
     warnings: tuple[Notice, ...]
-    notes: tuple[str, ...]
+    notes: tuple[Notice, ...]
     residuals_px: tuple[np.ndarray, ...] = field(repr=False)
     field_sigma_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
     field_sigma_max_px: float = 0.0
@@ -188,7 +189,7 @@ def fit_model(lines: Iterable[Any], options: FitOptions | None = None, *,
     obs = as_lines(lines)
     size = (int(image_size[0]), int(image_size[1]))
     warns: list[Notice] = []
-    notes: list[str] = [HOMOGRAPHY_NOTE]
+    notes: list[Notice] = [HOMOGRAPHY_NOTE]
 
     masks = {i: np.ones(o.points.shape[0], dtype=bool) for i, o in enumerate(obs)}
     active = [i for i, o in enumerate(obs) if o.points.shape[0] >= opts.min_points]
@@ -203,9 +204,7 @@ def fit_model(lines: Iterable[Any], options: FitOptions | None = None, *,
 
     current = initial_model(opts, size)
     if isinstance(current, OpenCVModel):
-        notes.append(f"opencv: the focal length f = {current.focal:.6g} px is a nominal "
-                     "normalisation, unobservable from straightness (only k1/f^2, k2/f^4, ... "
-                     "matter)")
+        notes.append(Notice("opencv_nominal_focal", figures={"focal_px": current.focal}))
     history: list[dict[str, Any]] = []
     rej = Rejection(active=active, masks=masks, dropped_lines=dropped, warnings=warns)
     free_final: list[str] | None = None
@@ -225,7 +224,7 @@ def fit_model(lines: Iterable[Any], options: FitOptions | None = None, *,
 
 def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejection,
             groups: list[float], free_final: list[str] | None, ladder: list[Stage],
-            history: list[dict[str, Any]], notes: list[str], opts: FitOptions,
+            history: list[dict[str, Any]], notes: list[Notice], opts: FitOptions,
             size: tuple[int, int], t_start: float) -> FitResult:
     warns = rej.warnings
     r = residuals(model, pk)
@@ -261,9 +260,7 @@ def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejecti
     if isinstance(model, OpenCVModel):
         big = [n for n in ("k4", "k5", "k6") if abs(model.coeffs[n]) > 1.0]
         if big:
-            notes.append(f"opencv: {', '.join(big)} are large: numerator and denominator of the "
-                         "rational term nearly cancel, so the coefficients are poorly determined "
-                         "even though the map is (compare maps with field_difference)")
+            notes.append(Notice("opencv_rational_cancel", figures={"terms": big}))
     kept_masks = {int(li): rej.masks[int(li)] for li in pk.line_idx}
     model.meta["fit"] = {
         "rms_before_px": before.rms_px,
@@ -281,7 +278,7 @@ def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejecti
         "n_dropped_points": int(sum(rej.dropped_points.values())),
         "degree_history": history,
         "warnings": [describe(w) for w in warns],
-        "notes": notes,
+        "notes": [describe(n) for n in notes],
     }
     return FitResult(
         model=model,

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..decisions import Notice
 from ..models import PolyModel
 from ._lsq import blas_limits
 from .core import FitResult, fit_model
@@ -150,27 +151,20 @@ def positions_in_photos(lines: Sequence[LineObs], idx: Sequence[int]) -> np.ndar
 
 def auto_plan(lines: Sequence[LineObs], need: int,
               positions: Sequence[int] | np.ndarray | None = None,
-              groups_of: np.ndarray | None = None) -> tuple[FoldPlan, str | None]:
+              groups_of: np.ndarray | None = None) -> tuple[FoldPlan, Notice | None]:
     """The strongest affordable split, and a note when it is not by orientations."""
-    tried = []
+    tried: list[dict[str, Any]] = []
     gidx = line_groups(lines) if groups_of is None else groups_of
     for level in LEVELS:
         plan = plan_folds(lines, level, need, positions=positions, groups_of=gidx)
         if plan.affordable:
             break
-        if plan.n_folds < 2:
-            tried.append(f"{level}: the set has one")
-        else:
-            f, n = plan.weak[0]
-            tried.append(f"{level}: fold {f} would keep {n}")
-    note = None
-    if plan.level != "orientations":
-        note = (f"held out by {plan.level}: the set cannot afford a stronger split (the model "
-                f"needs {need} line orientations in every training fold; " + "; ".join(tried)
-                + ")")
-        if not plan.affordable:
-            note += "; its held-out figures mostly measure an unconstrained model"
-    return plan, note
+        f, n = (None, None) if plan.n_folds < 2 else plan.weak[0]
+        tried.append({"split": level, "fold": f, "orientations": n})
+    if plan.level == "orientations":
+        return plan, None
+    return plan, Notice("weaker_split", figures={"split": plan.level, "needed": need,
+                                                 "tried": tried, "affordable": plan.affordable})
 
 
 @dataclass(frozen=True)
@@ -382,7 +376,8 @@ class CrossValidation:
     n_folds : int
     in_sample : FitResult
         The fit on all lines.
-    notes : tuple of str
+    notes : tuple of Notice
+        What the held-out figures rest on (`calharp.decisions.Notice`).
     n_fits : int
         Fits run for the folds (the full fit is reused, not repeated).
     """
@@ -393,7 +388,7 @@ class CrossValidation:
     split: str
     n_folds: int
     in_sample: FitResult
-    notes: tuple[str, ...]
+    notes: tuple[Notice, ...]
     n_fits: int = 0
 
 
@@ -465,7 +460,7 @@ def cross_validate(
     idx = [i for i, _ in kept]
     kl = [o for _, o in kept]
     need = needed_orientations(opts)
-    notes = ["held-out figures use the lines and points the full fit kept"]
+    notes = [Notice("held_out_kept_lines", figures={"fit": "full"})]
     pos = positions_in_photos(obs, idx)
     if held_out is not None or (split == "photos" and folds is not None):
         plan = plan_folds(kl, "photos", need, folds=folds, held_out=held_out)
@@ -476,12 +471,10 @@ def cross_validate(
     else:
         plan = plan_folds(kl, split, need, folds=folds, positions=pos)
     if plan.weak and split != "auto":
-        notes.append(f"WARNING: training folds with fewer than {need} line orientations "
-                     f"(fold, orientations) {list(plan.weak)}: their held-out figures mostly "
-                     "measure the unconstrained model")
+        notes.append(Notice("weak_training_folds", figures={"needed": need,
+                                                            "folds": list(plan.weak)}))
     if plan.level == "lines":
-        notes.append("alternate lines held out within photos: neighbouring lines carry nearly "
-                     "the same information, so this underestimates the error on a new photo")
+        notes.append(Notice("alternate_lines"))
     fit_opts = opts
     if opts.is_poly and not isinstance(opts.degree, int):
         assert isinstance(full.model, PolyModel)  # a poly fit

@@ -6,16 +6,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+from ..decisions import Notice
 from ..models import DistortionModel, PolyModel
 from ..outliers import LINE_OUTLIER_MIN_PX, LINE_OUTLIER_SIGMA
 
 __all__ = ["HOMOGRAPHY_NOTE", "OPENCV_TERMS", "FitOptions", "needed_orientations"]
 
-HOMOGRAPHY_NOTE = (
-    "straightness cannot see a homography of the corrected image: the fitted model is defined "
-    "modulo a homography (poly: affine part fixed to the identity and 2 projective terms fixed by "
-    "a[u^2] + b[uv] = 0, a[uv] + b[v^2] = 0); compare models with field_difference"
-)
+HOMOGRAPHY_NOTE = Notice("modulo_homography")
+"""The note of every fit: straightness cannot see a homography of the corrected image."""
 
 OPENCV_TERMS = {
     "radial": ("k1", "k2", "k3"),

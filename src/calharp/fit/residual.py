@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ..decisions import Notice, describe
 from ..models import CompositeModel, DistortionModel, OpenCVModel
 from ._lsq import Packed, blas_limits, residual_jac, tls
 from .diagnostics import remove_homography, sigma_grid, simultaneous_factor
@@ -294,16 +295,15 @@ def _fit_composite(obs: Sequence[LineObs], physical: Any, weight: float,
         sigma_max = float(sigma_map.max())
         model.fit_inverse()
     added = model.residual_field()
-    notes = (*physical.notes,
-             f"composite: {physical.model.type_name} then a polynomial residual of degree "
-             f"{degree} (ridge weight {weight:g}, chosen by held-out orientations); the "
-             f"residual moves the physical correction by up to {added['max_px']:.3g} px "
-             f"({added['rms_px']:.3g} px RMS) modulo a homography")
+    notes = (*physical.notes, Notice("composite_residual", figures={
+        "physical": physical.model.type_name, "degree": degree, "weight": weight,
+        "max_px": added["max_px"], "rms_px": added["rms_px"]}))
     meta = dict(physical.model.meta.get("fit") or {})
     meta.update({"rms_after_px": st.rms_px, "mean_line_rms_after_px": st.mean_line_rms_px,
                  "max_abs_after_px": st.max_abs_px,
                  "image_rms_px": {str(k): v for k, v in image_rms.items()},
-                 "field_sigma_max_px": sigma_max, "noise_px": noise, "notes": list(notes),
+                 "field_sigma_max_px": sigma_max, "noise_px": noise,
+                 "notes": [describe(n) for n in notes],
                  "residual_weight": weight, "residual_field": added})
     model.meta["fit"] = meta
     return replace(physical, model=model, rms_after_px=st.rms_px,

@@ -101,9 +101,9 @@ class CandidateScore:
     constrained : bool
         The whole set holds the orientations the family needs (4 for poly, 2 for the others).
     chosen : bool
-    note : Notice, str or None
-        Why it was not scored (a `calharp.decisions.Notice`), or why its split is weaker than
-        by orientations.
+    note : Notice or None
+        Why it was not scored, or why its split is weaker than by orientations (a
+        `calharp.decisions.Notice`).
     field_sigma_max_px : float
         Its fit to all lines: the largest 1-sigma of the field modulo a homography over the
         frame (`predicted_field_sigma`); NaN when it was not fitted to all lines.
@@ -123,7 +123,7 @@ class CandidateScore:
     fold_mean_line_rms_px: tuple[float, ...]
     constrained: bool
     chosen: bool = False
-    note: Notice | str | None = None
+    note: Notice | None = None
     field_sigma_max_px: float = float("nan")
     within_noise: bool = False
     difference: dict[str, Any] | None = None
@@ -449,7 +449,7 @@ class _Scoring:
     skipped : candidate index -> why it was not scored although it could have been (a Notice)
     """
 
-    plans: dict[int, tuple[FoldPlan, str | None]] = field(default_factory=dict)
+    plans: dict[int, tuple[FoldPlan, Notice | None]] = field(default_factory=dict)
     scores: dict[int, Any] = field(default_factory=dict)
     skipped: dict[int, Notice] = field(default_factory=dict)
     n_fits: int = 0
@@ -471,7 +471,7 @@ def _score(kl: list[LineObs], pos: np.ndarray, candidates: Sequence[Candidate],
     if not validate or (len({o.image for o in kl}) < 2 and len(kl) < 4):
         return sc
     gidx = line_groups(kl)
-    by_need: dict[int, tuple[FoldPlan, str | None]] = {}
+    by_need: dict[int, tuple[FoldPlan, Notice | None]] = {}
     for k, c in enumerate(candidates):
         if to_score[k]:
             need = needed_orientations(c.options)
@@ -653,7 +653,7 @@ def _score_table(candidates: Sequence[Candidate], best: int, sc: _Scoring,
                                       within_noise=k in alike, difference=differences.get(k)))
             continue
         plan, pnote = sc.plans[k]
-        cnote: Notice | str | None = comp.notice if comp is not None and k == comp.k else pnote
+        cnote = comp.notice if comp is not None and k == comp.k else pnote
         out.append(CandidateScore(
             c.name, plan.level, plan.n_folds, s.mean_line_rms_px, s.rms_px,
             s.fold_mean_line_rms_px, constrained[k], k == best, cnote, field_sigma_max_px=sig,
@@ -669,16 +669,14 @@ def _chosen_cross_validation(best: int, sc: _Scoring, kl: list[LineObs], idx: li
         return None
     plan, pnote = sc.plans[best]
     s = sc.scores[best]
-    cv_notes = ["held-out figures use the lines and points the reference fit kept"]
+    cv_notes = [Notice("held_out_kept_lines", figures={"fit": "reference"})]
     if pnote:
         cv_notes.append(pnote)
     if comp is not None:
-        cv_notes.append(f"{describe(comp.notice)}; its weight was chosen on the same held-out "
-                        "orientations, so its held-out figure is slightly optimistic")
+        cv_notes.append(Notice("composite_weight_optimistic", comp.notice.subject,
+                               comp.notice.figures))
     if plan.level == "lines":
-        cv_notes.append("alternate lines held out within photos: neighbouring lines carry "
-                        "nearly the same information, so this underestimates the error on a "
-                        "new photo")
+        cv_notes.append(Notice("alternate_lines"))
     return CrossValidation(rows=rows_from_scores(kl, idx, fit, s), held_out_rms_px=s.rms_px,
                            held_out_mean_line_rms_px=s.mean_line_rms_px, split=plan.level,
                            n_folds=plan.n_folds, in_sample=fit, notes=tuple(cv_notes),
