@@ -6,7 +6,7 @@ from scipy.special import ndtr
 
 from calharp import measure_image
 from calharp.edges import devernay
-from calharp.profiles import SHARP_PX, THIN_SIGMAS, BarFit, fit_bar, needs_bar_fit
+from calharp.profiles import SHARP_PX, THIN_SIGMAS, BarFit, BarJob, fit_bar, fit_bars, needs_bar_fit
 from calharp.straightness import tls_fit
 from calharp.synth import edge_truth_distance, render_harp
 
@@ -89,6 +89,62 @@ def test_which_strings_are_fitted():
     # the default synthetic harp (4 px at blur 1) and broad blurred strings keep Devernay's
     assert not needs_bar_fit(fit(np.hypot(1.0, 0.29), 4.0), 1.0)
     assert not needs_bar_fit(fit(2.0, 12.0), 1.0)
+
+
+def test_strings_fitted_together_as_each_alone():
+    # fit_bars puts the strings' rows side by side in the same arrays: each string's fit
+    # must be the one it gets alone (to round-off), whatever its neighbours: bars of two
+    # window widths, one across y (a string closer to horizontal), one bent, one too short,
+    # one bright sheet region that is no bar, quick looks (every 8th row) and full fits
+    # started from them, converging after different numbers of steps
+    rng = np.random.default_rng(7)
+    h, w = 420, 420
+    x = np.arange(w, dtype=np.float64)[None, :]
+    y = np.arange(h, dtype=np.float64)
+    img = np.full((h, w), 235.0)
+    bars = [(lambda t: 40.3 + 0.01 * t, 2.0, 0.42), (lambda t: 120.7 - 0.004 * t, 2.6, 0.55),
+            (lambda t: 200.1 + 0.3 * np.exp(-0.5 * ((t - 210.0) / 40.0) ** 2), 3.0, 0.7),
+            (lambda t: 300.5 + 0.002 * t, 6.0, 0.35)]
+    for left, width, s in bars:
+        img -= 160.0 * (ndtr((x - left(y)[:, None]) / s)
+                        - ndtr((x - left(y)[:, None] - width) / s))
+    # a horizontal bar across the right part of the photo (x from 340 on)
+    xs = np.arange(340.0, 420.0)
+    yy = y[:, None]
+    band = 160.0 * (ndtr((yy - 150.4) / 0.5) - ndtr((yy - 152.9) / 0.5))
+    img[:, 340:] -= band
+    img += rng.normal(0.0, 1.0, img.shape)
+    jobs = [BarJob(_start(left, y, -0.2), _start(lambda t, f=left, wd=width: f(t) + wd, y, 0.2),
+                   sigma0=0.5, every=8) for left, width, _ in bars]
+    jobs.append(BarJob(np.column_stack([xs, np.full_like(xs, 150.2)]),
+                       np.column_stack([xs, np.full_like(xs, 153.1)]), every=1))
+    yshort = np.arange(30.0)
+    jobs.append(BarJob(_start(lambda t: 40.3 + 0 * t, yshort), _start(lambda t: 42.3 + 0 * t,
+                                                                     yshort)))
+    # no bar there: the sheet alone between two made-up edges
+    jobs.append(BarJob(_start(lambda t: 160.0 + 0 * t, y), _start(lambda t: 163.0 + 0 * t, y)))
+    quick = fit_bars(img, jobs)
+    assert quick[5] is None and all(q is not None for q in quick[:5])
+    full_jobs = [BarJob(j.edge_a, j.edge_b, start=q)
+                 for j, q in zip(jobs[:4], quick[:4], strict=True)]
+    for batch in (jobs, full_jobs):
+        together = fit_bars(img, batch)
+        for job, got in zip(batch, together, strict=True):
+            alone = fit_bar(img, job.edge_a, job.edge_b, sigma0=job.sigma0, every=job.every,
+                            start=job.start)
+            assert (got is None) == (alone is None)
+            if alone is None:
+                continue
+            assert got.left.shape == alone.left.shape
+            for a, b in ((got.left, alone.left), (got.right, alone.right),
+                         (got.sigma_px, alone.sigma_px), (got.width_px, alone.width_px),
+                         (got.rms, alone.rms)):
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    # the bars' own edges found (the full fits)
+    for (left, width, _), fit in zip(bars, fit_bars(img, full_jobs), strict=True):
+        rows = fit.left[:, 1]
+        assert abs(np.median(fit.left[:, 0] - left(rows))) < 0.02
+        assert abs(fit.width_px - width) < 0.05
 
 
 def test_too_few_rows_is_none():

@@ -322,3 +322,41 @@ def test_smoothing_covariance_from_the_band_equals_the_dense_product(n, t, m):
     w = np.where(np.abs(d) > np.ceil(KERNEL_TRUNCATE * sigma), 0.0, np.exp(-0.5 * (d / sigma) ** 2))
     w /= w.sum(axis=1, keepdims=True)
     np.testing.assert_allclose(smoothing_covariance(pts, t=t, m=m), w @ w.T, rtol=0, atol=1e-15)
+
+
+_FAULTS_CHILD = r"""
+import resource, sys
+import numpy as np
+if sys.argv[1] == "reuse":
+    from calharp._memory import reuse_freed_memory
+    assert reuse_freed_memory()
+z = np.ones((16296, 9))  # the size of the bar fit's temporaries on a 2 Mpx photo (1.2 MB)
+def step():
+    a = z * 2.0
+    b = a * z
+    return float((b + a)[0, 0])
+step()
+r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    step()
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0) / 20)
+"""
+
+
+def test_freed_arrays_memory_reused_without_page_faults():
+    # glibc maps each array over its mmap threshold afresh and returns it when freed, so
+    # every temporary pays a page fault per 4 kB page; calharp._memory keeps them on the heap
+    import platform
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's allocator only")
+
+    def faults(mode):
+        out = subprocess.run([sys.executable, "-c", _FAULTS_CHILD, mode], capture_output=True,
+                             text=True, check=True).stdout
+        return float(out.split()[-1])
+
+    plain = faults("plain")
+    if plain < 100:
+        pytest.skip(f"this allocator reuses such arrays already ({plain:.0f} faults a step)")
+    assert faults("reuse") < 0.05 * plain

@@ -99,8 +99,11 @@ def worker_init(parent_pid: int | None = None) -> None:
     the fork server and the resource tracker alive."""
     import signal
 
+    from ._memory import reuse_freed_memory
+
     for var in _ONE_THREAD:  # read by the BLAS when numpy is first imported, just below
         os.environ.setdefault(var, "1")
+    reuse_freed_memory()
     # Ctrl-C reaches the whole process group: the parent answers it (one line, the journal
     # kept); workers would each print a traceback. SIGTERM kills a worker plainly.
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -21,7 +21,7 @@ from ._stats import median
 from .edges import band_points, edge_blur_px
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
 from .lines import LineParams, RawLine, build_lines, min_length_for
-from .profiles import fit_bar, may_need_bar_fit, needs_bar_fit
+from .profiles import BarJob, fit_bars, may_need_bar_fit, needs_bar_fit
 from .quality import assess, photo_figures, unparallel_warning
 from .ranges import OPEN_LOW, PARAM_RANGES
 from .results import ImageResult, LineResult, RefusedLine, flag_outliers
@@ -588,6 +588,7 @@ def bar_edges(gray: np.ndarray, lines: list[RawLine], kind: str, prefilter_px: f
             cur[rl.polarity] = rl
     out: dict[int, np.ndarray] = {}
     dark = kind != "bright"
+    pairs, quick_jobs = [], []
     for pair in by.values():
         if set(pair) != {-1, 1}:
             continue
@@ -601,10 +602,15 @@ def bar_edges(gray: np.ndarray, lines: list[RawLine], kind: str, prefilter_px: f
         # the quick look: about 100 rows
         every = max(8, int(min(np.ptp(a.points, axis=0).max(), np.ptp(b.points, axis=0).max())
                            // 100))
-        quick = fit_bar(gray, a.points, b.points, dark=dark, sigma0=max(blur, 0.5), every=every)
-        if quick is None or not needs_bar_fit(quick, prefilter_px):
-            continue
-        fit = fit_bar(gray, a.points, b.points, dark=dark, start=quick)
+        pairs.append((a, b))
+        quick_jobs.append(BarJob(a.points, b.points, sigma0=max(blur, 0.5), every=every))
+    # all the strings' fits together (calharp.profiles.fit_bars), the quick looks first
+    quick = fit_bars(gray, quick_jobs, dark=dark)
+    todo = [(ab, q) for ab, q in zip(pairs, quick, strict=True)
+            if q is not None and needs_bar_fit(q, prefilter_px)]
+    fits = fit_bars(gray, [BarJob(a.points, b.points, start=q) for (a, b), q in todo],
+                    dark=dark)
+    for ((a, b), _), fit in zip(todo, fits, strict=True):
         if fit is None:
             continue
         axis = 0 if np.ptp(fit.left[:, 1]) >= np.ptp(fit.left[:, 0]) else 1

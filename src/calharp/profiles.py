@@ -35,15 +35,17 @@ Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from ._stats import median, percentile
 from .lines import PIXEL_BLUR_PX
 
-__all__ = ["SHARP_PX", "THIN_SIGMAS", "BarFit", "fit_bar", "may_need_bar_fit",
-           "needs_bar_fit"]
+__all__ = ["SHARP_PX", "THIN_SIGMAS", "BarFit", "BarJob", "fit_bar", "fit_bars",
+           "may_need_bar_fit", "needs_bar_fit"]
 
 #: Gaussian sigma (px) of a string's profile below which its samples are aliased by more
 #: than 1e-3 (``exp(-2 pi^2 s^2)``) and Devernay's points are pixel-locked.
@@ -134,6 +136,29 @@ def _along(points: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x, near
 
 
+@dataclass(frozen=True, eq=False)
+class BarJob:
+    """One string to fit (:func:`fit_bars`): the arguments of :func:`fit_bar` but the photo's.
+
+    Attributes
+    ----------
+    edge_a, edge_b : ndarray of shape (K, 2)
+        The string's two edges (Devernay's points), to start from.
+    sigma0 : float
+        Starting value of the profile's sigma, px.
+    every : int
+        Fit only one row in ``every``.
+    start : BarFit or None
+        A quick fit of the same string, to start from.
+    """
+
+    edge_a: np.ndarray
+    edge_b: np.ndarray
+    sigma0: float = 0.5
+    every: int = 1
+    start: BarFit | None = None
+
+
 def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: bool = True,
             sigma0: float = 0.5, every: int = 1, start: BarFit | None = None
             ) -> BarFit | None:
@@ -160,22 +185,89 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     BarFit or None
         None where the string has fewer than 50 rows that can be fitted.
     """
+    return fit_bars(gray, [BarJob(edge_a, edge_b, sigma0=sigma0, every=every, start=start)],
+                    dark=dark)[0]
+
+
+def fit_bars(gray: np.ndarray, jobs: Sequence[BarJob], *, dark: bool = True
+             ) -> list[BarFit | None]:
+    """:func:`fit_bar` on several strings of a photo at once: the same fits (to round-off),
+    each string's rows side by side in the same arrays, so that each step of the Gauss-Newton
+    iterations costs one set of NumPy calls for all of them, not one per string; each string
+    stops iterating when its own fit has converged, as it would alone.
+
+    Parameters
+    ----------
+    gray : ndarray of shape (M, N)
+        The photo, intensity units.
+    jobs : sequence of BarJob
+        The strings.
+    dark : bool, optional
+        Dark strings on a bright sheet (True) or bright ones on a dark sheet.
+
+    Returns
+    -------
+    list of BarFit or None
+        One per job, in their order (None as :func:`fit_bar` says).
+    """
+    img = np.asarray(gray)
+    preps = [_prepare(img, job, dark) for job in jobs]
+    out: list[BarFit | None] = [None] * len(jobs)
+    # strings with windows of one width share arrays
+    groups: dict[int, list[_Prep]] = {}
+    for p in preps:
+        if p is not None:
+            groups.setdefault(p.d.shape[1], []).append(p)
+    for group in groups.values():
+        _fit_rows(group)
+    for i, p in enumerate(preps):
+        if p is not None and not p.failed:
+            out[i] = _finish(p)
+    return out
+
+
+@dataclass(eq=False)
+class _Prep:
+    """One string's rows across it (:func:`fit_bars`), and its unknowns as they are fitted."""
+
+    across_x: bool
+    every: int
+    t: np.ndarray
+    lft0: np.ndarray
+    r0: np.ndarray
+    d: np.ndarray
+    x: np.ndarray
+    n_smooth: int
+    reach: float
+    noise: float
+    coef: float
+    started: bool
+    lft: np.ndarray
+    r: np.ndarray
+    depth: np.ndarray
+    failed: bool = False
+    res: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sk: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def _prepare(img: np.ndarray, job: BarJob, dark: bool) -> _Prep | None:
+    """A string's profiles across it and the starting values of its fit (None: too few rows)."""
+    edge_a, edge_b, every, start = job.edge_a, job.edge_b, max(1, int(job.every)), job.start
     pts = np.concatenate([edge_a, edge_b])
     span = pts.max(axis=0) - pts.min(axis=0)
     across_x = bool(span[1] >= span[0])
-    img = np.asarray(gray)
     if not across_x:
         img = img.T
         edge_a, edge_b = edge_a[:, ::-1], edge_b[:, ::-1]
     lo = int(np.ceil(max(edge_a[:, 1].min(), edge_b[:, 1].min())))
     hi = int(np.floor(min(edge_a[:, 1].max(), edge_b[:, 1].max())))
-    t = np.arange(lo, hi + 1, max(1, int(every)), dtype=np.int64)
-    if len(t) < _MIN_ROWS // max(1, int(every)):
+    t = np.arange(lo, hi + 1, every, dtype=np.int64)
+    if len(t) < _MIN_ROWS // every:
         return None
     xa, na = _along(edge_a, t.astype(np.float64))
     xb, nb = _along(edge_b, t.astype(np.float64))
     lft0, r0 = np.minimum(xa, xb), np.maximum(xa, xb)
-    s = float(max(sigma0 if start is None else start.sigma_px, PIXEL_BLUR_PX))
+    s = float(max(job.sigma0 if start is None else start.sigma_px, PIXEL_BLUR_PX))
     # the window: 3 blurs beyond the edges (the sheet's level is read beyond it), and at
     # least half a pixel more
     reach = 0.5 + 3.0 * max(s, 0.5)
@@ -187,20 +279,25 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     cols = c0[:, None] + k[None, :]
     ok = (na & nb & (cols[:, 0] >= 0) & (cols[:, -1] < img.shape[1])
           & (0.5 * (r0 - lft0) + 1.0 <= half))
-    if ok.sum() < _MIN_ROWS // max(1, int(every)):
+    if ok.sum() < _MIN_ROWS // every:
         return None
     t, lft0, r0, cols = t[ok], lft0[ok], r0[ok], cols[ok]
     prof = img[t[:, None], cols].astype(np.float64)
     x = cols.astype(np.float64)
     side_l, side_r, core = k < -half, k > half, np.abs(k) <= half
-    n_smooth = max(1, _SMOOTH_ROWS // max(1, int(every)))
+    n_smooth = max(1, _SMOOTH_ROWS // every)
     bl = _running_median(prof[:, side_l].mean(axis=1), n_smooth)
     br = _running_median(prof[:, side_r].mean(axis=1), n_smooth)
     xl, xr = x[:, side_l].mean(axis=1), x[:, side_r].mean(axis=1)
     sheet = bl[:, None] + ((br - bl) / (xr - xl))[:, None] * (x - xl[:, None])
     d = (sheet - prof) if dark else (prof - sheet)
     d, x = d[:, core], x[:, core]
-    poly = np.ones((1, len(t)))
+    # the sheet's own noise: the spread of its pixels beside the string, each side's row
+    # mean removed
+    sides = np.concatenate([prof[:, side_l] - prof[:, side_l].mean(axis=1, keepdims=True),
+                            prof[:, side_r] - prof[:, side_r].mean(axis=1, keepdims=True)],
+                           axis=1)
+    noise = float(np.sqrt(np.mean(sides**2) * _PLATEAU_PX / (_PLATEAU_PX - 1)))
     # the start: each row's centroid and mass (its width at the row's full depth), closer
     # to the edges than Devernay's points, which a thin string pushes apart (Gauss-Newton on
     # an erf converges from within about a blur of the edge)
@@ -208,51 +305,133 @@ def fit_bar(gray: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray, *, dark: b
     mass = np.maximum(d.sum(axis=1), 1e-6)
     centre = np.clip(np.einsum("ij,ij->i", d, x) / mass, lft0, r0)
     half_w = np.clip(0.5 * mass / depth, 0.25, 0.5 * (r0 - lft0) + 0.5)
-    lft, r = centre - half_w, centre + half_w
-    coef = np.array([s])
-    if start is not None:
-        # the rows' own unknowns first, under the blur given, then all together
-        sk = np.clip(coef @ poly, PIXEL_BLUR_PX, 10.0)
-        for _ in range(_FINAL_ITERATIONS):
-            lft, r, depth, moved = _row_step(d, x, lft, r, depth, sk)
-            if moved < _NEAR_PX:
+    return _Prep(across_x=across_x, every=every, t=t, lft0=lft0, r0=r0, d=d, x=x,
+                 n_smooth=n_smooth, reach=reach, noise=noise, coef=s, started=start is not None,
+                 lft=centre - half_w, r=centre + half_w, depth=depth)
+
+
+class _Rows:
+    """The rows of several strings' fits one after the other, in the same arrays; strings
+    leave as their iterations end (:meth:`leave`), their unknowns written back."""
+
+    def __init__(self, preps: list[_Prep]) -> None:
+        self.preps = preps
+        self._stack()
+
+    def _stack(self) -> None:
+        ps = self.preps
+        n = np.array([len(p.lft) for p in ps])
+        self.starts = np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.intp)
+        self.ends = self.starts + n
+        self.sid = np.repeat(np.arange(len(ps)), n)
+        one = len(ps) == 1
+        self.d = ps[0].d if one else np.concatenate([p.d for p in ps])
+        self.x = ps[0].x if one else np.concatenate([p.x for p in ps])
+        self.lft = np.concatenate([p.lft for p in ps])
+        self.r = np.concatenate([p.r for p in ps])
+        self.depth = np.concatenate([p.depth for p in ps])
+        self.coef = np.array([p.coef for p in ps])
+
+    def blur(self) -> np.ndarray:
+        """Each row's blur, its string's coefficient within bounds."""
+        return np.clip(self.coef, PIXEL_BLUR_PX, 10.0)[self.sid]
+
+    def most(self, v: np.ndarray) -> np.ndarray:
+        """The largest of ``v`` (one value a row) over each string's rows (NaN if any is)."""
+        return np.maximum.reduceat(v, self.starts)
+
+    def total(self, v: np.ndarray) -> np.ndarray:
+        """The sum of ``v`` (one value a row) over each string's rows."""
+        return np.add.reduceat(v, self.starts)
+
+    def each(self, v: np.ndarray) -> list[np.ndarray]:
+        """``v`` (one value a row) cut into the strings' rows."""
+        return [v[a:b] for a, b in zip(self.starts, self.ends, strict=True)]
+
+    def leave(self, done: np.ndarray) -> bool:
+        """Write back the unknowns of every string, drop those ``done``; whether any is left."""
+        for i, p in enumerate(self.preps):
+            a, b = self.starts[i], self.ends[i]
+            p.lft, p.r, p.depth = self.lft[a:b], self.r[a:b], self.depth[a:b]
+            p.coef = float(self.coef[i])
+        if not done.any():
+            return True
+        self.preps = [p for p, dn in zip(self.preps, done, strict=True) if not dn]
+        if self.preps:
+            self._stack()
+        return bool(self.preps)
+
+
+def _fit_rows(preps: list[_Prep]) -> None:
+    """The iterations of :func:`fit_bar` on strings whose windows have one width, together."""
+    # the rows' own unknowns first, under the blur given, then all together
+    started = [p for p in preps if p.started]
+    if started:
+        rows = _Rows(started)
+        sk = rows.blur()
+        for it in range(_FINAL_ITERATIONS):
+            moved = _row_step(rows, sk)
+            last = it == _FINAL_ITERATIONS - 1
+            done = np.ones(len(moved), bool) if last else moved < _NEAR_PX
+            if not rows.leave(done):
                 break
-    for _ in range(_JOINT_ITERATIONS):
-        sk = np.clip(coef @ poly, PIXEL_BLUR_PX, 10.0)
-        lft, r, depth, coef, moved = _joint_step(d, x, lft, r, depth, sk, poly, coef)
-        if moved < _NEAR_PX:
+            if done.any():
+                sk = rows.blur()
+    rows = _Rows(preps)
+    for it in range(_JOINT_ITERATIONS):
+        moved = _joint_step(rows)
+        done = moved < _NEAR_PX
+        # the profile is no bar (its blur grows past the window)
+        failed = ~done & (rows.coef > np.array([p.reach for p in rows.preps]))
+        for p, f in zip(rows.preps, failed, strict=True):
+            p.failed = bool(f)
+        if it == _JOINT_ITERATIONS - 1:
+            done[:] = True
+        if not rows.leave(done | failed):
             break
-        if coef[0] > reach:
-            return None  # the profile is no bar (its blur grows past the window)
-    depth = _running_median(depth, n_smooth)
-    sk = np.clip(coef @ poly, PIXEL_BLUR_PX, 10.0)
-    for _ in range(_FINAL_ITERATIONS):
-        lft, r, moved = _edges_step(d, x, lft, r, depth, sk)
-        if moved < _NEAR_PX:
+    preps = [p for p in preps if not p.failed]
+    if not preps:
+        return
+    for p in preps:
+        p.depth = _running_median(p.depth, p.n_smooth)
+    rows = _Rows(preps)
+    sk = rows.blur()
+    for it in range(_FINAL_ITERATIONS):
+        moved = _edges_step(rows, sk)
+        last = it == _FINAL_ITERATIONS - 1
+        done = np.ones(len(moved), bool) if last else moved < _NEAR_PX
+        if not rows.leave(done):
             break
-    model = depth[:, None] * _basis(x, lft, r, sk, blur=False)[0]
-    res = np.sqrt(np.mean((d - model) ** 2, axis=1))
+        if done.any():
+            sk = rows.blur()
+    # the final model, all strings together
+    rows = _Rows(preps)
+    sk = rows.blur()
+    model = rows.depth[:, None] * _basis(rows.x, rows.lft, rows.r, sk, blur=False)[0]
+    res = np.sqrt(np.mean((rows.d - model) ** 2, axis=1))
+    for p, rp, sp in zip(preps, rows.each(res), rows.each(sk), strict=True):
+        p.res, p.sk = rp, sp
+
+
+def _finish(p: _Prep) -> BarFit | None:
+    """A string's fit from its rows' (None: too few rows fit the model, or the string not)."""
+    lft, r, res, depth = p.lft, p.r, p.res, p.depth
     good = (np.isfinite(lft) & np.isfinite(r) & (r - lft > 0.2)
-            & (np.abs(lft - lft0) <= _MAX_MOVE_PX) & (np.abs(r - r0) <= _MAX_MOVE_PX)
+            & (np.abs(lft - p.lft0) <= _MAX_MOVE_PX) & (np.abs(r - p.r0) <= _MAX_MOVE_PX)
             & (res <= 4.0 * median(res) + _FIT_FLOOR * median(depth)))
-    if good.sum() < _MIN_ROWS // max(1, int(every)):
+    if good.sum() < _MIN_ROWS // p.every:
         return None
-    # the model must hold: the profile's residual within 1.5 times the sheet's own noise (the
-    # spread of its pixels beside the string, each side's row mean removed)
-    sides = np.concatenate([prof[:, side_l] - prof[:, side_l].mean(axis=1, keepdims=True),
-                            prof[:, side_r] - prof[:, side_r].mean(axis=1, keepdims=True)],
-                           axis=1)
-    noise = float(np.sqrt(np.mean(sides**2) * _PLATEAU_PX / (_PLATEAU_PX - 1)))
+    # the model must hold: the profile's residual within 1.5 times the sheet's own noise
     rms = float(np.sqrt(np.mean(res[good] ** 2)))
-    if rms > _MAX_NOISE_RATIO * noise + _FIT_FLOOR * float(median(depth)):
+    if rms > _MAX_NOISE_RATIO * p.noise + _FIT_FLOOR * float(median(depth)):
         return None
-    tt = t[good].astype(np.float64)
+    tt = p.t[good].astype(np.float64)
     left = np.column_stack([lft[good], tt])
     right = np.column_stack([r[good], tt])
-    if not across_x:
+    if not p.across_x:
         left, right = left[:, ::-1], right[:, ::-1]
     return BarFit(left=np.ascontiguousarray(left), right=np.ascontiguousarray(right),
-                  sigma_px=float(median(sk[good])), width_px=float(median((r - lft)[good])),
+                  sigma_px=float(median(p.sk[good])), width_px=float(median((r - lft)[good])),
                   rms=rms)
 
 
@@ -311,10 +490,13 @@ def _basis(x: np.ndarray, lft: np.ndarray, r: np.ndarray, s: np.ndarray, *, blur
 
 
 def _density(z: np.ndarray) -> np.ndarray:
-    """``exp(-z^2 / 2) / sqrt(2 pi)``, in one buffer (the same values to the bit)."""
+    """``exp(-z^2 / 2) / sqrt(2 pi)``, in one buffer; the exponential by OpenCV's (vectorised,
+    within an ulp of NumPy's, which is scalar on CPUs without AVX-512)."""
     g = -0.5 * z
     g *= z
-    np.exp(g, out=g)
+    # OpenCV takes a C-ordered 2-D array: the transpose of a Fortran-ordered one
+    flat = g if g.flags.c_contiguous else g.T
+    cv2.exp(flat, dst=flat)
     g *= 1.0 / _SQRT_2PI
     return g
 
@@ -347,63 +529,63 @@ def _inverse(h: np.ndarray, g: np.ndarray, c: np.ndarray | None = None) -> np.nd
     return inv
 
 
-def _joint_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, depth: np.ndarray,
-                s: np.ndarray, poly: np.ndarray, coef: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-    """One Gauss-Newton step on every row's (l, r, depth) and the string's blur together,
-    the rows' blocks eliminated (Schur complement) so the system is 3 x 3."""
-    bar, dl, dr, ds = _basis(x, lft, r, s)
+def _joint_step(rows: _Rows) -> np.ndarray:
+    """One Gauss-Newton step on every row's (l, r, depth) and its string's blur together,
+    the rows' blocks eliminated (Schur complement) so each string's system is 1 x 1; the
+    unknowns of ``rows`` updated; returns how far each string's step moved it."""
+    d, x, lft, r, depth, sid = rows.d, rows.x, rows.lft, rows.r, rows.depth, rows.sid
+    bar, dl, dr, ds = _basis(x, lft, r, rows.blur())
     assert ds is not None
     e = d - depth[:, None] * bar
     jr = (depth[:, None] * dl, depth[:, None] * dr, bar)   # the row's own unknowns
-    jg = [depth[:, None] * ds * pk[:, None] for pk in poly]  # the string's blur
-    n, m = len(jr), len(jg)
+    jg = depth[:, None] * ds                               # the string's blur
+    n = len(jr)
     h = np.empty((len(lft), n, n))
     g = np.empty((len(lft), n))
-    c = np.empty((len(lft), n, m))
+    c = np.empty((len(lft), n))
     for i in range(n):
         g[:, i] = np.einsum("ij,ij->i", jr[i], e)
         for j in range(i, n):
             h[:, i, j] = h[:, j, i] = np.einsum("ij,ij->i", jr[i], jr[j])
-        for j in range(m):
-            c[:, i, j] = np.einsum("ij,ij->i", jr[i], jg[j])
+        c[:, i] = np.einsum("ij,ij->i", jr[i], jg)
     # the rows the model does not fit (residual over 3 times the median: a shadow's edge
     # across the string, a frame in front of it) have no say in the string's blur
     res2 = np.einsum("ij,ij->i", e, e)
-    fits = res2 <= 9.0 * median(res2) + (_FIT_FLOOR * median(depth)) ** 2 * e.shape[1]
+    cut = np.array([9.0 * median(v) + (_FIT_FLOOR * median(w)) ** 2 * e.shape[1]
+                    for v, w in zip(rows.each(res2), rows.each(depth), strict=True)])
+    fits = res2 <= cut[sid]
     c[~fits] = 0.0
     hi = _inverse(h, g, c)
     hg = np.einsum("kij,kj->ki", hi, g)
-    hc = np.einsum("kij,kjl->kil", hi, c)
+    hc = np.einsum("kij,kj->ki", hi, c)
     w = fits.astype(np.float64)[:, None]
-    gg = np.array([np.sum(w * jg[i] * e) for i in range(m)])
-    hh = np.array([[np.sum(w * jg[i] * jg[j]) for j in range(m)] for i in range(m)])
-    lhs = hh - np.einsum("kim,kil->ml", c, hc)
-    rhs = gg - np.einsum("kim,ki->m", c, hg)
-    if m == 1:
-        # one coefficient (a blur constant along the string): LAPACK's solve of a 1 x 1
-        # system is this division, at a tenth of its call's cost
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dc = rhs / (lhs[0] + 1e-12)
-    else:
-        try:
-            dc = np.linalg.solve(lhs + 1e-12 * np.eye(m), rhs)
-        except np.linalg.LinAlgError:
-            dc = np.zeros(m)
-    if not np.isfinite(dc).all():
-        dc = np.zeros(m)
+    gg = rows.total(np.einsum("ij,ij->i", w * jg, e))
+    hh = rows.total(np.einsum("ij,ij->i", w * jg, jg))
+    lhs = hh - rows.total(np.einsum("ki,ki->k", c, hc))
+    rhs = gg - rows.total(np.einsum("ki,ki->k", c, hg))
+    # one coefficient (a blur constant along the string): its 1 x 1 system a division
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dc = rhs / (lhs + 1e-12)
+    dc[~np.isfinite(dc)] = 0.0
     # a step of the blur at most 30 % of it, and never below a pixel's own
-    lim = 0.3 * float(coef[0])
+    coef = rows.coef
+    lim = 0.3 * coef
     dc = np.maximum(np.clip(dc, -lim, lim), PIXEL_BLUR_PX - coef)
-    dp = hg - np.einsum("kil,l->ki", hc, dc)
+    dp = hg - hc * dc[sid][:, None]
     dp[:, :2] = np.clip(dp[:, :2], -0.5, 0.5)
-    moved = max(float(np.max(np.abs(dp[fits, :2]), initial=0.0)), float(np.max(np.abs(dc))))
-    return (lft + dp[:, 0], r + dp[:, 1], np.maximum(depth + dp[:, 2], 1e-6), coef + dc, moved)
+    step = np.max(np.abs(dp[:, :2]), axis=1)
+    step[~fits] = 0.0
+    moved, dca = rows.most(step), np.abs(dc)
+    rows.lft, rows.r = lft + dp[:, 0], r + dp[:, 1]
+    rows.depth = np.maximum(depth + dp[:, 2], 1e-6)
+    rows.coef = coef + dc
+    return np.where(dca > moved, dca, moved)
 
 
-def _row_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, depth: np.ndarray,
-              s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """One Gauss-Newton step on every row's (l, r, depth), the blur held."""
+def _row_step(rows: _Rows, s: np.ndarray) -> np.ndarray:
+    """One Gauss-Newton step on every row's (l, r, depth), the blur ``s`` (a row's) held; the
+    unknowns of ``rows`` updated; returns how far each string's step moved it."""
+    d, x, lft, r, depth = rows.d, rows.x, rows.lft, rows.r, rows.depth
     bar, dl, dr, _ = _basis(x, lft, r, s, blur=False)
     e = d - depth[:, None] * bar
     jr = (depth[:, None] * dl, depth[:, None] * dr, bar)
@@ -415,13 +597,15 @@ def _row_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, dept
             h[:, i, j] = h[:, j, i] = np.einsum("ij,ij->i", jr[i], jr[j])
     dp = np.einsum("kij,kj->ki", _inverse(h, g), g)
     dp[:, :2] = np.clip(dp[:, :2], -0.5, 0.5)
-    moved = float(np.max(np.abs(dp[:, :2])))
-    return lft + dp[:, 0], r + dp[:, 1], np.maximum(depth + dp[:, 2], 1e-6), moved
+    rows.lft, rows.r = lft + dp[:, 0], r + dp[:, 1]
+    rows.depth = np.maximum(depth + dp[:, 2], 1e-6)
+    return rows.most(np.max(np.abs(dp[:, :2]), axis=1))
 
 
-def _edges_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, depth: np.ndarray,
-                s: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """One Gauss-Newton step on every row's two edges, depth and blur held."""
+def _edges_step(rows: _Rows, s: np.ndarray) -> np.ndarray:
+    """One Gauss-Newton step on every row's two edges, depth and blur held; the edges of
+    ``rows`` updated; returns how far each string's step moved it."""
+    d, x, lft, r, depth = rows.d, rows.x, rows.lft, rows.r, rows.depth
     bar, dl, dr, _ = _basis(x, lft, r, s, blur=False)
     e = d - depth[:, None] * bar
     a, b = depth[:, None] * dl, depth[:, None] * dr
@@ -432,5 +616,6 @@ def _edges_step(d: np.ndarray, x: np.ndarray, lft: np.ndarray, r: np.ndarray, de
     det = np.where(np.abs(det) > 1e-18, det, np.inf)
     step_l = np.clip((hbb * ga - hab * gb) / det, -0.5, 0.5)
     step_r = np.clip((haa * gb - hab * ga) / det, -0.5, 0.5)
-    moved = max(float(np.max(np.abs(step_l))), float(np.max(np.abs(step_r))))
-    return lft + step_l, r + step_r, moved
+    rows.lft, rows.r = lft + step_l, r + step_r
+    ml, mr = rows.most(np.abs(step_l)), rows.most(np.abs(step_r))
+    return np.where(mr > ml, mr, ml)

@@ -101,6 +101,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # measuring a 10 Mpx photo on a busy 2-core machine); the fits already take one
         # thread (calharp.fit._lsq.blas_limits)
         os.environ["OPENBLAS_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
+    from .._memory import reuse_freed_memory
+
+    reuse_freed_memory()
     argv = list(sys.argv[1:] if argv is None else argv)
     previous = None
     if threading.current_thread() is threading.main_thread():
