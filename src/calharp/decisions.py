@@ -169,6 +169,12 @@ _WORDS.update({
     "opencv_nominal_focal": lambda s, f: (
         f"opencv: the focal length f = {f['focal_px']:.6g} px is a nominal normalisation, "
         "unobservable from straightness (only k1/f^2, k2/f^4, ... matter)"),
+    "centre_on_bound": lambda s, f: (
+        f"the distortion centre ({f['centre_px'][0]:.1f}, {f['centre_px'][1]:.1f}) is held on "
+        f"the bound of the frame (centre_margin {f['centre_margin']:g}) in "
+        f"{' and '.join(f['coordinates'])}: the lines pull it further out, where the family "
+        "would stand for a non-radial warp rather than a lens's distortion about its centre "
+        "(docs/calibration.md)"),
     "opencv_rational_cancel": lambda s, f: (
         f"opencv: {', '.join(f['terms'])} are large: numerator and denominator of the rational "
         "term nearly cancel, so the coefficients are poorly determined even though the map is "

@@ -167,14 +167,25 @@ def blas_limits():
 
 
 def lm(fun_jac, theta0: np.ndarray, max_nfev: int | None, *, ftol: float = 1e-7,
-        max_iter: int = 100) -> tuple[np.ndarray, int]:
+        max_iter: int = 100, lower: np.ndarray | None = None,
+        upper: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Levenberg-Marquardt on the normal equations (Marquardt's diagonal scaling).
 
     The problems here are small (P <= ~150 parameters) and tall (N ~ 1e4 residuals), so forming
     J^T J with BLAS and a Cholesky solve per trial step is far cheaper than MINPACK's QR.
     ``fun_jac(theta, want_jac)`` returns ``(r, J or None)``.
+
+    `lower`, `upper` (optional, of theta's shape, +-inf where free) bound the parameters: a
+    step is clipped to the box, and a parameter on its bound whose gradient points out of the
+    box is held there for that step (an active set), so that the others are solved for without
+    it.
     """
     theta = np.asarray(theta0, dtype=np.float64).copy()
+    bounded = lower is not None or upper is not None
+    lo = np.full(theta.shape, -np.inf) if lower is None else np.asarray(lower, dtype=np.float64)
+    hi = np.full(theta.shape, np.inf) if upper is None else np.asarray(upper, dtype=np.float64)
+    if bounded:
+        theta = np.clip(theta, lo, hi)
     r, jac = fun_jac(theta, True)
     cost = float(r @ r)
     nfev = 1
@@ -184,15 +195,26 @@ def lm(fun_jac, theta0: np.ndarray, max_nfev: int | None, *, ftol: float = 1e-7,
         jtj = jac.T @ jac
         grad = jac.T @ r
         diag = np.maximum(np.diag(jtj).copy(), 1e-300)
+        free = None
+        if bounded:  # held on a bound where descent (-grad) points out of the box
+            held = ((theta <= lo) & (grad > 0)) | ((theta >= hi) & (grad < 0))
+            if held.any():
+                free = np.flatnonzero(~held)
         accepted = False
         while nfev < limit:
             a = jtj + lam * np.diag(diag)
             try:
-                step = -np.linalg.solve(a, grad)
+                if free is None:
+                    step = -np.linalg.solve(a, grad)
+                else:
+                    step = np.zeros_like(theta)
+                    step[free] = -np.linalg.solve(a[np.ix_(free, free)], grad[free])
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
             new_theta = theta + step
+            if bounded:
+                new_theta = np.clip(new_theta, lo, hi)
             new_r, _ = fun_jac(new_theta, False)
             nfev += 1
             new_cost = float(new_r @ new_r)

@@ -25,7 +25,7 @@ from .lines import (
 )
 from .options import HOMOGRAPHY_NOTE, FitOptions
 from .robust import Rejection, reject_outliers
-from .stages import Stage, initial_model, residuals, run_stages
+from .stages import Stage, initial_model, on_bound, residuals, run_stages
 
 __all__ = ["FitResult", "fit_model"]
 
@@ -218,6 +218,11 @@ def fit_model(lines: Iterable[Any], options: FitOptions | None = None, *,
             current, obs, rej, opts, lambda m, p: run_stages(m, p, opts, False, history)[0])
         if len(history) > n_stages:  # refitted on fewer points: the ladder is not theirs
             ladder = []
+        held = [] if isinstance(current, PolyModel) else on_bound(current, opts.centre_margin)
+        if held:
+            notes.append(Notice("centre_on_bound", figures={
+                "centre_px": list(current.centre), "coordinates": held,
+                "centre_margin": opts.centre_margin}))
         return _result(current, obs, pk, rej, groups, free_final, ladder, history, notes, opts,
                        size, t_start)
 

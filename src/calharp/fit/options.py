@@ -43,6 +43,15 @@ class FitOptions:
         Highest degree tried by ``degree="auto"``.
     centre, scale : optional
         Normalisation centre and length (poly) or initial centre and fixed scale (other models).
+    centre_margin : float or None
+        How far outside the frame the fitted distortion centre of a physical model (radial,
+        division, opencv) may lie, as a fraction of the frame's width (x) and height (y): 0
+        (default) keeps it within the frame, the pixel box ``[-0.5, W - 0.5] x [-0.5, H -
+        0.5]``; None leaves it free. The distortion centre of a real lens lies near the middle
+        of the frame; a centre far outside it is not a lens's but the family's limit (as the
+        centre recedes, radial terms about it turn into a smooth non-radial warp of the frame,
+        which with the tangential and prism terms follows whatever the lines leave, one slow
+        step after another). docs/calibration.md.
     n_radial : int
         Number of radial coefficients of the "radial" model (1 to 3).
     tangential : bool
@@ -93,6 +102,7 @@ class FitOptions:
     max_degree: int = 11
     centre: Sequence[float] | None = None
     scale: float | None = None
+    centre_margin: float | None = 0.0
     n_radial: int = 3
     tangential: bool = False
     n_division: int = 2
@@ -135,6 +145,8 @@ class FitOptions:
             unknown = set(terms) - set(OPENCV_COEFFS)
             if unknown:
                 raise ValueError(f"unknown opencv terms {sorted(unknown)}")
+        if self.centre_margin is not None and not float(self.centre_margin) >= 0:
+            raise ValueError(f"centre_margin should be >= 0 or None, got {self.centre_margin}")
         if self.min_points < 3:
             raise ValueError(f"min_points should be >= 3, got {self.min_points}")
 

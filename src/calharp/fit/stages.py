@@ -16,7 +16,8 @@ from ..models import DistortionModel, DivisionModel, OpenCVModel, PolyModel, Rad
 from ._lsq import Packed, lm, residual_jac, solve_normal, tls
 from .options import FitOptions
 
-__all__ = ["Stage", "initial_model", "linear_refine", "poly_ladder", "run_stages"]
+__all__ = ["Stage", "centre_bounds", "initial_model", "linear_refine", "on_bound", "poly_ladder",
+           "run_stages"]
 
 _BROWN = ("k1", "k2", "k3", "p1", "p2")
 
@@ -141,12 +142,41 @@ def _spread_ratio(q: np.ndarray, spread_p: float) -> float:
     return float(np.sqrt(np.sum(qc * qc) / spread_p))
 
 
+def centre_bounds(model: DistortionModel, free_names: Sequence[str], margin: float | None
+                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Bounds of the free parameters `free_names` for `lm`: the centre ``cx``, ``cy`` within
+    the frame widened by `margin` times its width and height (`FitOptions.centre_margin`),
+    the others free. (None, None) when nothing is bounded."""
+    if margin is None or not {"cx", "cy"} & set(free_names):
+        return None, None
+    w, h = model.image_size
+    box = {"cx": (-0.5 - margin * w, w - 0.5 + margin * w),
+           "cy": (-0.5 - margin * h, h - 0.5 + margin * h)}
+    lower = np.array([box.get(n, (-np.inf, np.inf))[0] for n in free_names])
+    upper = np.array([box.get(n, (-np.inf, np.inf))[1] for n in free_names])
+    return lower, upper
+
+
+def on_bound(model: DistortionModel, margin: float | None) -> list[str]:
+    """The centre coordinates of `model` that lie on the bound of `centre_bounds`."""
+    names = [n for n in ("cx", "cy") if n in model.param_names]
+    lower, upper = centre_bounds(model, names, margin)
+    if lower is None or upper is None:
+        return []
+    values = [model.params[model.param_names.index(n)] for n in names]
+    return [n for n, v, lo, hi in zip(names, values, lower, upper, strict=True)
+            if v <= lo or v >= hi]
+
+
 def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
-             max_nfev: int | None, scale_invariant: bool = False) -> tuple[DistortionModel, int]:
+             max_nfev: int | None, scale_invariant: bool = False,
+             centre_margin: float | None = None) -> tuple[DistortionModel, int]:
     """Levenberg-Marquardt on the parameters `free_names` of a model (analytic derivatives).
 
     With `scale_invariant`, the residuals are divided by rho = (spread of corrected points /
-    spread of photo points), so that shrinking the corrected image gains nothing.
+    spread of photo points), so that shrinking the corrected image gains nothing. With
+    `centre_margin` (not None), the centre stays within the frame widened by that fraction of
+    its size (`centre_bounds`).
     """
     names = model.param_names
     free = np.array([names.index(f) for f in free_names])
@@ -208,7 +238,8 @@ def fit_free(model: DistortionModel, pk: Packed, free_names: Sequence[str],
             res = res / rho
         return res, jac
 
-    theta, nfev = lm(fun_jac, base[free], max_nfev)
+    lower, upper = centre_bounds(model, [names[k] for k in free], centre_margin)
+    theta, nfev = lm(fun_jac, base[free], max_nfev, lower=lower, upper=upper)
     return model.with_params(full(theta)), nfev
 
 
@@ -267,12 +298,13 @@ def run_stages(start: DistortionModel, pk: Packed, options: FitOptions, full_lad
         for st in stages:
             rational = bool(set(st) - set(_BROWN) - {"s1", "s2", "s3", "s4"})
             m, nfev = fit_free(m, pk, ("cx", "cy", *st), options.max_nfev,
-                               scale_invariant=rational)
+                               scale_invariant=rational, centre_margin=options.centre_margin)
             history.append({"stage": "lm", "degree": None, "terms": list(st),
                             "n_params": 2 + len(st), "rms_px": _rms(residuals(m, pk)),
                             "nfev": nfev})
         return m, ["cx", "cy", *stages[-1]], []
-    m, nfev = fit_free(start, pk, start.param_names, options.max_nfev)
+    m, nfev = fit_free(start, pk, start.param_names, options.max_nfev,
+                       centre_margin=options.centre_margin)
     history.append({"stage": "lm", "degree": None, "n_params": m.n_params,
                     "rms_px": _rms(residuals(m, pk)), "nfev": nfev})
     return m, None, []
