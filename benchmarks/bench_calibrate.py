@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.against is not None and not a.process:
         ap.error("--against needs --process")
 
-    from calharp.synth import RadialLens, render_harp
+    from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
     w, h = 3504, 2336
     lens = RadialLens.for_corner_shift(w, h, -40)
@@ -159,8 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         paths = []
         for k, angle in enumerate((0, 45, 90, 135)):
             p = Path(d) / f"harp{angle:03d}.png"
-            cv2.imwrite(str(p), render_harp(w, h, n_strings=20, angle_deg=angle, lens=lens,
-                                            noise=1.0, seed=k).image)
+            cv2.imwrite(str(p), render(HarpScene(w, h, Strings(n_strings=20, angle_deg=angle),
+                                                 lens=lens, look=Look(noise=1.0, seed=k))).image)
             paths.append(str(p))
         model = str(Path(d) / "model.json")
         grid = Path(a.data) / "discorpy" / "line_pattern_01.jpg"

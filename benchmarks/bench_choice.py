@@ -37,11 +37,11 @@ def lens_for(width: int, height: int):
 def render_set(width: int, height: int, n_strings: int):
     """Measure the 6 photos; return the ImageResults."""
     from calharp import measure_image
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, Strings, render
 
     lens = lens_for(width, height)
-    return [measure_image(render_harp(width, height, n_strings=n_strings, angle_deg=a, lens=lens,
-                                      noise=1.0, seed=k).image)
+    return [measure_image(render(HarpScene(width, height, Strings(n_strings=n_strings, angle_deg=a),
+                                           lens=lens, look=Look(noise=1.0, seed=k))).image)
             for k, a in enumerate(ANGLES)]
 
 

@@ -48,18 +48,20 @@ def _paired(base, fn, repeat: int) -> tuple[float, float, float]:
 
 
 def _photo(width: int, height: int, n_strings: int, hard: bool, seed: int = 1):
-    from calharp.synth import degrade_photo, render_harp
+    from calharp.synth import HarpScene, Look, Strings, degrade_photo, render
 
     width_px = 7.0 * width / 3888
     if hard:
-        harp = render_harp(width, height, n_strings=n_strings, string_width_px=width_px,
-                           corner_shift_px=-40, blur=2.0, noise=3.0, contrast=100,
-                           vignetting=0.4, angle_deg=5, seed=seed)
+        look = Look(contrast=100, noise=3.0, blur=2.0, vignetting=0.4, seed=seed)
+        harp = render(HarpScene(width, height,
+                                Strings(n_strings=n_strings, angle_deg=5, string_width_px=width_px),
+                                look=look).with_corner_shift(-40))
         img = degrade_photo(harp.image, gradient=0.2, n_dust=int(400 * width * height / 1e7),
                             jpeg_quality=25, resave_quality=90, seed=seed)
         return img, 90
-    harp = render_harp(width, height, n_strings=n_strings, string_width_px=width_px,
-                       corner_shift_px=-40, noise=1.0, contrast=100, angle_deg=5, seed=seed)
+    harp = render(HarpScene(width, height,
+                            Strings(n_strings=n_strings, angle_deg=5, string_width_px=width_px),
+                            look=Look(contrast=100, noise=1.0, seed=seed)).with_corner_shift(-40))
     return harp.image, 95
 
 

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from calharp import measure_image
 from calharp.straightness import cubic_interp, separate_noise, smoothing_covariance, tls_fit
-from calharp.synth import degrade_photo, edge_truth_distance, render_harp
+from calharp.synth import HarpScene, Look, Strings, degrade_photo, edge_truth_distance, render
 
 
 def _match(harp):
@@ -82,23 +82,31 @@ def score(harp, res):
             s.noise_px / true_noise, true_noise, cov[0] / np.sqrt(cov[1] * cov[2]))
 
 
-CASES = [  # name, render options, JPEG quality, angles
-    ("straight, SNR 100", {}, None, (10, 45, 97)),
-    ("straight, SNR 30", {"noise": 10 / 3}, None, (10, 45, 97)),
-    ("straight, SNR 10", {"noise": 10.0}, None, (10, 45, 97)),
-    ("straight, JPEG q30", {}, 30, (10, 45, 97)),
-    ("bent 0.4 px, SNR 100", {"corner_shift_px": -0.4}, None, (10, 45, 97)),
-    ("bent 0.4 px, SNR 10", {"corner_shift_px": -0.4, "noise": 10.0}, None, (10, 45, 97)),
-    ("bent 0.4 px, JPEG q30", {"corner_shift_px": -0.4}, 30, (10, 45, 97)),
-    ("barrel 40 px, SNR 10", {"corner_shift_px": -40.0, "noise": 10.0}, None, (10, 45, 97)),
-    ("JPEG q30, 0 deg, 8 px strings", {"string_width_px": 8.0, "spacing_px": 96.0}, 30, (0,)),
-    ("JPEG q30, 0 deg, 12 px strings", {"string_width_px": 12.0, "spacing_px": 96.0}, 30, (0,)),
-    ("JPEG q30, 10 deg, 8 px strings", {"string_width_px": 8.0}, 30, (10,)),
-    ("JPEG q30, 10 deg, 16 px strings", {"string_width_px": 16.0}, 30, (10,)),
-    ("JPEG q30, 10 deg, 12 px strings", {"string_width_px": 12.0}, 30, (10,)),
-    ("JPEG q30, 3 deg, 8 px strings", {"string_width_px": 8.0}, 30, (3,)),
-    ("JPEG q30, 100 deg, 8 px strings", {"string_width_px": 8.0}, 30, (100,)),
-    ("thin 3 px, SNR 30", {"string_width_px": 3.0, "noise": 10 / 3}, None, (10, 45, 97)),
+#: every case's scene: 10 straight strings 6 px wide, contrast 100, noise 1 (SNR 100)
+BASE = HarpScene(1200, 900, Strings(n_strings=10, string_width_px=6.0),
+                 look=Look(contrast=100.0, noise=1.0))
+BENT = BASE.with_corner_shift(-0.4)
+CASES = [  # name, scene, JPEG quality, angles
+    ("straight, SNR 100", BASE, None, (10, 45, 97)),
+    ("straight, SNR 30", BASE.with_look(noise=10 / 3), None, (10, 45, 97)),
+    ("straight, SNR 10", BASE.with_look(noise=10.0), None, (10, 45, 97)),
+    ("straight, JPEG q30", BASE, 30, (10, 45, 97)),
+    ("bent 0.4 px, SNR 100", BENT, None, (10, 45, 97)),
+    ("bent 0.4 px, SNR 10", BENT.with_look(noise=10.0), None, (10, 45, 97)),
+    ("bent 0.4 px, JPEG q30", BENT, 30, (10, 45, 97)),
+    ("barrel 40 px, SNR 10", BASE.with_corner_shift(-40.0).with_look(noise=10.0), None,
+     (10, 45, 97)),
+    ("JPEG q30, 0 deg, 8 px strings", BASE.with_strings(string_width_px=8.0, spacing_px=96.0),
+     30, (0,)),
+    ("JPEG q30, 0 deg, 12 px strings", BASE.with_strings(string_width_px=12.0, spacing_px=96.0),
+     30, (0,)),
+    ("JPEG q30, 10 deg, 8 px strings", BASE.with_strings(string_width_px=8.0), 30, (10,)),
+    ("JPEG q30, 10 deg, 16 px strings", BASE.with_strings(string_width_px=16.0), 30, (10,)),
+    ("JPEG q30, 10 deg, 12 px strings", BASE.with_strings(string_width_px=12.0), 30, (10,)),
+    ("JPEG q30, 3 deg, 8 px strings", BASE.with_strings(string_width_px=8.0), 30, (3,)),
+    ("JPEG q30, 100 deg, 8 px strings", BASE.with_strings(string_width_px=8.0), 30, (100,)),
+    ("thin 3 px, SNR 30", BASE.with_strings(string_width_px=3.0).with_look(noise=10 / 3), None,
+     (10, 45, 97)),
 ]
 
 
@@ -108,14 +116,12 @@ def main(argv: list[str]) -> int:
     print("| photos | classic off px | shape off px | true shape px | noise est / true | "
           "true noise px | edge noise correlation |")
     print("|---|---|---|---|---|---|---|")
-    for name, opts, q, angles in CASES[:4] if quick else CASES:
+    for name, scene, q, angles in CASES[:4] if quick else CASES:
         if only not in name:
             continue
         rows = []
         for seed, angle in enumerate(angles, start=1):
-            o = {"string_width_px": 6.0, "noise": 1.0, **opts}
-            harp = render_harp(1200, 900, n_strings=10, angle_deg=angle, contrast=100.0,
-                               seed=seed, **o)
+            harp = render(scene.with_strings(angle_deg=angle).with_look(seed=seed))
             img = harp.image if q is None else degrade_photo(harp.image, jpeg_quality=q)
             rows.append(score(harp, measure_image(img)))
         r = np.array(rows)

@@ -29,13 +29,13 @@ import cv2
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def render(folder: Path, n: int, w: int, h: int) -> None:
+def write_photos(folder: Path, n: int, w: int, h: int) -> None:
     sys.path.insert(0, str(ROOT / "src"))
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, Strings, render
 
     for i in range(n):
-        img = render_harp(w, h, n_strings=6, angle_deg=(i * 37) % 180, corner_shift_px=-8,
-                          noise=1.0, seed=i).image
+        img = render(HarpScene(w, h, Strings(n_strings=6, angle_deg=(i * 37) % 180),
+                               look=Look(noise=1.0, seed=i)).with_corner_shift(-8)).image
         cv2.imwrite(str(folder / f"harp{i:03d}.png"), img)
 
 
@@ -66,7 +66,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp) / "photos"
         d.mkdir()
-        render(d, a.photos, w, h)
+        write_photos(d, a.photos, w, h)
         load0 = os.getloadavg()
         t1, c1 = run(d, Path(tmp) / "j1.json", 1)
         tn, cn = run(d, Path(tmp) / "jn.json", a.jobs)

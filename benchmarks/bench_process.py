@@ -75,7 +75,7 @@ TARGETS = {"real10": 1.0, "thin2": 1.5, "syn8": 1.0}
 def make_photos(folder: Path, names: list[str]) -> dict[str, Path]:
     """The benchmark photos, written into ``folder``."""
     sys.path.insert(0, str(ROOT / "src"))
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, Strings, render
 
     out: dict[str, Path] = {}
     if "real10" in names:
@@ -84,18 +84,20 @@ def make_photos(folder: Path, names: list[str]) -> dict[str, Path]:
         out["real10"] = folder / "real10.jpg"
         cv2.imwrite(str(out["real10"]), big, [cv2.IMWRITE_JPEG_QUALITY, 95])
     if "thin2" in names:
-        h = render_harp(1761, 1174, n_strings=14, string_width_px=2.5, blur=0.5,
-                        corner_shift_px=-20, noise=1.0, seed=3)
+        h = render(HarpScene(1761, 1174, Strings(n_strings=14, string_width_px=2.5),
+                             look=Look(noise=1.0, blur=0.5, seed=3)).with_corner_shift(-20))
         out["thin2"] = folder / "thin2.pgm"
         cv2.imwrite(str(out["thin2"]), np.clip(np.round(h.image), 0, 255).astype(np.uint8))
     if "real2" in names:
         out["real2"] = BUNDLED
     if "syn8" in names:
-        h = render_harp(3504, 2336, n_strings=20, corner_shift_px=-30, noise=1.0, seed=4)
+        h = render(HarpScene(3504, 2336, Strings(n_strings=20),
+                             look=Look(noise=1.0, seed=4)).with_corner_shift(-30))
         out["syn8"] = folder / "syn8.png"
         cv2.imwrite(str(out["syn8"]), np.clip(np.round(h.image), 0, 255).astype(np.uint8))
     if "icon" in names:
-        h = render_harp(320, 240, n_strings=4, string_width_px=3.0, noise=1.0, seed=5)
+        h = render(HarpScene(320, 240, Strings(n_strings=4, string_width_px=3.0),
+                             look=Look(noise=1.0, seed=5)))
         out["icon"] = folder / "icon.png"
         cv2.imwrite(str(out["icon"]), np.clip(np.round(h.image), 0, 255).astype(np.uint8))
     return out

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     w, h = (int(v) for v in a.size.lower().split("x"))
 
     sys.path.insert(0, str(ROOT / "src"))
-    from calharp.synth import RadialLens, render_harp
+    from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
     lens = RadialLens.for_corner_shift(w, h, -20)
     print(f"{'set':<22} {'photos':>6} {'measure s':>10} {'report s':>10} {'ratio':>7} "
@@ -89,8 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(a.photos):
             angle = (0, 45, 90, 135)[k % 4] + 3 * (k // 4)
             p = Path(d) / f"harp{k:02d}_{angle:03d}.png"
-            img = render_harp(w, h, n_strings=12, angle_deg=angle, lens=lens, noise=1.0,
-                              seed=k).image
+            img = render(HarpScene(w, h, Strings(n_strings=12, angle_deg=angle), lens=lens,
+                                   look=Look(noise=1.0, seed=k))).image
             cv2.imwrite(str(p), np.clip(np.round(img), 0, 255).astype(np.uint8))
             paths.append(str(p))
         out = Path(d) / "report.html"

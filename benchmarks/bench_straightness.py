@@ -23,7 +23,7 @@ import numpy as np
 from calharp import MeasureParams, measure_image
 from calharp.lines import LineParams
 from calharp.straightness import tls_fit
-from calharp.synth import edge_truth_distance, render_harp
+from calharp.synth import HarpScene, Look, Strings, edge_truth_distance, render
 
 
 def main() -> int:
@@ -33,7 +33,8 @@ def main() -> int:
     print("| angle | " + " | ".join(f"t = {t}" for t in ts) + " |")
     print("|---" * (len(ts) + 1) + "|")
     for a in angles:
-        harp = render_harp(1600, 1200, n_strings=10, angle_deg=a, contrast=100, noise=1.0, seed=7)
+        harp = render(HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=a),
+                                look=Look(contrast=100, noise=1.0, seed=7)))
         row = [measure_image(harp.image, MeasureParams(t=t)).summary.mean_line_rms_px for t in ts]
         print(f"| {a} deg | " + " | ".join(f"{v:.4f}" for v in row) + " |")
 
@@ -45,8 +46,8 @@ def main() -> int:
           "true straightness range px |")
     print("|---|---|---|---|---|---|---|")
     for a in (0, 30, 60):
-        harp = render_harp(1600, 1200, n_strings=10, angle_deg=a, corner_shift_px=-40,
-                           contrast=100, noise=1.0, seed=11)
+        harp = render(HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=a),
+                                look=Look(contrast=100, noise=1.0, seed=11)).with_corner_shift(-40))
         res = measure_image(harp.image)
         found: dict[int, list] = {}
         for ln in res.lines:

@@ -26,7 +26,7 @@ import sys
 import numpy as np
 
 from calharp import measure_image
-from calharp.synth import RadialLens, render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 from calharp.undistort import undistort_image
 
 
@@ -63,7 +63,8 @@ def main() -> int:
           "lines: same (px) |")
     print("|---|---|---|---|---|")
     for noise in (1.0, 0.0):
-        harp = render_harp(w, h, n_strings=10, angle_deg=20, lens=lens, noise=noise, seed=3)
+        harp = render(HarpScene(w, h, Strings(n_strings=10, angle_deg=20), lens=lens,
+                                look=Look(noise=noise, seed=3)))
         pts = measure_image(harp.image, model=model)
         variants = {
             "images, B-spline order 5": dict(method="spline", order=5),

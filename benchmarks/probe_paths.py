@@ -39,12 +39,13 @@ TIMEOUT = 60.0
 W, H = 480, 360
 
 
-def harp(path: Path, seed: int = 2, **kw) -> Path:
-    from calharp.synth import render_harp
+def harp(path: Path, seed: int = 2, *, n_strings: int = 4, angle_deg: float = 0.0,
+         corner_shift_px: float = -6) -> Path:
+    from calharp.synth import HarpScene, Look, Strings, render
 
-    kw.setdefault("n_strings", 4)
-    kw.setdefault("corner_shift_px", -6)
-    cv2.imwrite(str(path), render_harp(W, H, noise=0.5, seed=seed, **kw).image)
+    scene = HarpScene(W, H, Strings(n_strings=n_strings, angle_deg=angle_deg),
+                      look=Look(noise=0.5, seed=seed)).with_corner_shift(corner_shift_px)
+    cv2.imwrite(str(path), render(scene).image)
     return path
 
 
@@ -260,9 +261,10 @@ def _(d):
 
 # ---------------------------------------------------------------- 8 images
 def _frames():
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, Strings, render
 
-    return [render_harp(W, H, n_strings=4, noise=0.5, seed=s).image for s in (1, 2)]
+    return [render(HarpScene(W, H, Strings(n_strings=4),
+                             look=Look(noise=0.5, seed=s))).image for s in (1, 2)]
 
 
 @case("multi-page TIFF", "refuse", 8)

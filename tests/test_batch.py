@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from calharp.cli import main
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, Strings, render
 
 W, H = 480, 360
 ANGLES = (0, 45, 90, 135)
@@ -35,9 +35,9 @@ def _write(path: Path, img: np.ndarray) -> Path:
 def harps(tmp_path_factory) -> tuple[list[Path], Path]:
     """Four small harps in four orientations through one barrel lens, and a model of it."""
     d = tmp_path_factory.mktemp("harps")
+    scene = HarpScene(W, H, Strings(n_strings=8), look=Look(noise=0.5)).with_corner_shift(-8.0)
     paths = [_write(d / f"h{a:03d}.png",
-                    render_harp(W, H, n_strings=8, angle_deg=a, corner_shift_px=-8.0,
-                                noise=0.5, seed=k + 1).image)
+                    render(scene.with_strings(angle_deg=a).with_look(seed=k + 1)).image)
              for k, a in enumerate(ANGLES)]
     model = d / "model.json"
     assert main(["calibrate", *map(str, paths), "-o", str(model), "--validate", "0",
@@ -198,12 +198,12 @@ def test_compare_and_harp_doubts_are_library_functions(harps):
     assert cmp.pooled(0).mean_line_rms_px < 0.2 * res.summary.mean_line_rms_px
     assert harp_doubts(res.images[0]) == []
     # one string: only one pair of edges
-    r = measure(render_harp(W, H, n_strings=1, seed=3).image).images[0]
+    r = measure(render(HarpScene(W, H, Strings(n_strings=1), look=Look(seed=3))).image).images[0]
     assert [(d.code, d.figures) for d in harp_doubts(r)] == [
         ("few_strings", {"n_paired": 1, "n_lines": 2})]
     # strings crossing a third of the frame: lines under half its smaller side
     short = np.full((H, W), 200, np.uint8)
-    short[:160] = render_harp(W, 160, n_strings=3, seed=3).image
+    short[:160] = render(HarpScene(W, 160, Strings(n_strings=3), look=Look(seed=3))).image
     (d,) = harp_doubts(measure(short).images[0])
     assert d.code == "short_lines" and d.figures["side_px"] == H
     assert 120 < d.figures["longest_px"] < 160

@@ -19,7 +19,7 @@ from calharp.fit.lines import LineObs
 from calharp.models import DivisionModel, OpenCVModel, PolyModel, RadialModel
 from calharp.models.testing import synthetic_lines
 from calharp.pipeline import MeasureParams, remeasure
-from calharp.synth import RadialLens, render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
 W, H = 800, 600
 ANGLES = (0, 45, 90, 135, 0, 90)  # 45 and 135 appear once
@@ -33,8 +33,9 @@ def _lens():
 @pytest.fixture(scope="module")
 def six_photos():
     lens = _lens()
-    return [measure_image(render_harp(W, H, n_strings=8, angle_deg=a, lens=lens, noise=1.0,
-                                      seed=k).image) for k, a in enumerate(ANGLES)]
+    scene = HarpScene(W, H, Strings(n_strings=8), lens=lens, look=Look(noise=1.0))
+    return [measure_image(render(scene.with_strings(angle_deg=a).with_look(seed=k)).image)
+            for k, a in enumerate(ANGLES)]
 
 
 def _held_out(result, model):
@@ -223,8 +224,8 @@ def test_calibrate_command_reports_every_candidate(tmp_path, capsys):
     paths = []
     for k, a in enumerate((0, 60, 120)):
         p = tmp_path / f"h{a:03d}.png"
-        cv2.imwrite(str(p), render_harp(W, H, n_strings=8, angle_deg=a, lens=lens, noise=1.0,
-                                        seed=10 + k).image)
+        cv2.imwrite(str(p), render(HarpScene(W, H, Strings(n_strings=8, angle_deg=a), lens=lens,
+                                             look=Look(noise=1.0, seed=10 + k))).image)
         paths.append(str(p))
     model, report = tmp_path / "m.json", tmp_path / "r.json"
     assert main(["calibrate", *paths, "-o", str(model), "--json", str(report)]) == 0

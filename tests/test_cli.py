@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 
 from calharp.cli import main
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, Strings, render
 
 
 @pytest.fixture(scope="module")
 def harp_png(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
     p = d / "harp.png"
-    cv2.imwrite(str(p), render_harp(800, 600, n_strings=5, corner_shift_px=-15, noise=0.5,
-                                    seed=3).image)
+    scene = HarpScene(800, 600, Strings(n_strings=5), look=Look(noise=0.5, seed=3))
+    cv2.imwrite(str(p), render(scene.with_corner_shift(-15)).image)
     return p
 
 

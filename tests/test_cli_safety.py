@@ -17,15 +17,16 @@ import pytest
 import tifffile
 
 from calharp.cli import main
-from calharp.synth import RadialLens, render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
 W, H = 480, 360
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _harp(path, seed=2, angle=0.0, n=4, lens=None):
-    img = render_harp(W, H, n_strings=n, angle_deg=angle, corner_shift_px=None if lens else -6,
-                      lens=lens, noise=0.5, seed=seed).image
+    scene = HarpScene(W, H, Strings(n_strings=n, angle_deg=angle), lens=lens,
+                      look=Look(noise=0.5, seed=seed))
+    img = render(scene if lens else scene.with_corner_shift(-6)).image
     cv2.imwrite(str(path), img)
     return path
 
@@ -306,8 +307,8 @@ def test_calibrate_refuses_its_own_absurd_uncertainty(tmp_path, capsys):
     lens = RadialLens.for_corner_shift(W, H, -8)
     paths = []
     for a in (0, 45, 90, 135):
-        img = render_harp(W, H, n_strings=1, angle_deg=a, lens=lens, noise=0.5, seed=a + 1,
-                          string_width_px=5).image
+        img = render(HarpScene(W, H, Strings(n_strings=1, angle_deg=a, string_width_px=5),
+                               lens=lens, look=Look(noise=0.5, seed=a + 1))).image
         cv2.imwrite(str(tmp_path / f"one{a}.png"), img)
         paths.append(str(tmp_path / f"one{a}.png"))
     out = tmp_path / "m.json"

@@ -8,7 +8,7 @@ import pytest
 
 from calharp import load_model, measure_image
 from calharp.cli import main
-from calharp.synth import RadialLens, render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
 W, H = 1600, 1200
 
@@ -19,7 +19,8 @@ def harp_set(tmp_path_factory):
     lens = RadialLens.for_corner_shift(W, H, -40)
     paths = {}
     for a in (0, 45, 90, 135, 20):
-        harp = render_harp(W, H, n_strings=10, angle_deg=a, lens=lens, noise=1.0, seed=a + 1)
+        harp = render(HarpScene(W, H, Strings(n_strings=10, angle_deg=a), lens=lens,
+                                look=Look(noise=1.0, seed=a + 1)))
         p = d / f"harp{a:03d}.png"
         cv2.imwrite(str(p), harp.image)
         paths[a] = p

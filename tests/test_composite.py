@@ -252,7 +252,7 @@ def test_commands_read_a_composite_model(tmp_path, capsys):
 
     from calharp.cli import main
     from calharp.models.formats import load_calibration
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, Strings, render
 
     small = (800, 600)
     phys = OpenCVModel(small, {"k1": -0.06, "p1": 4e-4}, centre=(405.0, 296.0))
@@ -269,7 +269,8 @@ def test_commands_read_a_composite_model(tmp_path, capsys):
     assert "calharp model: composite (opencv then a polynomial residual" in out.read_text()
     assert load_calibration(out).K is not None
     photo = tmp_path / "harp.png"
-    cv2.imwrite(str(photo), render_harp(800, 600, n_strings=6, noise=1.0, seed=1).image)
+    cv2.imwrite(str(photo), render(HarpScene(800, 600, Strings(n_strings=6),
+                                             look=Look(noise=1.0, seed=1))).image)
     assert main(["measure", str(photo), "--model", str(model), "-q", "--json",
                  str(tmp_path / "m.json")]) == 0
     rep = json.loads((tmp_path / "m.json").read_text())

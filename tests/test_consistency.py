@@ -11,11 +11,12 @@ import pytest
 
 from calharp import measure_image
 from calharp.lines import string_normal
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, Strings, render
 
 
 def _matched(angle):
-    harp = render_harp(480, 360, n_strings=4, angle_deg=angle, noise=0.5, seed=2)
+    harp = render(HarpScene(480, 360, Strings(n_strings=4, angle_deg=angle),
+                            look=Look(noise=0.5, seed=2)))
     return _matched_harp(harp, measure_image(harp.image))
 
 
@@ -36,8 +37,8 @@ def test_polarity_agrees_with_synth_truth(angle):
 
 
 def test_edges_of_one_string_report_one_angle():
-    res = measure_image(render_harp(480, 360, n_strings=4, angle_deg=90.0, noise=0.5,
-                                    seed=2).image)
+    res = measure_image(render(HarpScene(480, 360, Strings(n_strings=4, angle_deg=90.0),
+                                         look=Look(noise=0.5, seed=2))).image)
     assert all(0.0 <= ln.angle_deg < 180.0 for ln in res.lines)
     by = {}
     for ln in res.lines:
@@ -54,9 +55,9 @@ ANGLES = [0.0, 30.0, 89.99, 90.0, 134.0, 135.0, 136.0, 179.9]
 @pytest.mark.parametrize("bright", [False, True], ids=["dark", "bright"])
 @pytest.mark.parametrize("angle", ANGLES)
 def test_polarity_is_the_side_of_the_string_at_any_angle(angle, bright):
-    kw = dict(background=60.0, contrast=-100.0) if bright else {}
-    harp = render_harp(640, 480, n_strings=5, angle_deg=angle, noise=0.5, seed=2,
-                       corner_shift_px=-8.0, **kw)
+    scene = HarpScene(640, 480, Strings(n_strings=5, angle_deg=angle),
+                      look=Look(noise=0.5, seed=2)).with_corner_shift(-8.0)
+    harp = render(scene.with_look(background=60.0, contrast=-100.0) if bright else scene)
     res = measure_image(harp.image)
     assert res.string_polarity == ("bright" if bright else "dark")
     by: dict[int, dict[int, np.ndarray]] = {}

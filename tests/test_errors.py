@@ -85,12 +85,14 @@ def test_a_model_for_another_size_names_scale_model():
 def test_the_command_line_spells_the_parameter_as_its_flag(tmp_path, capsys):
     import cv2
 
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
     paths = []
     for seed in (1, 2):  # two photos, every string in one orientation
         p = tmp_path / f"h{seed}.png"
-        cv2.imwrite(str(p), render_harp(480, 360, n_strings=8, k1=0.02, seed=seed).image)
+        cv2.imwrite(str(p), render(HarpScene(480, 360, Strings(n_strings=8),
+                                             lens=RadialLens.for_image(480, 360, k1=0.02),
+                                             look=Look(seed=seed))).image)
         paths.append(str(p))
     assert main(["calibrate", *paths, "-o", str(tmp_path / "m.json"), "-q"]) == 1  # no progress
     err = capsys.readouterr().err

@@ -16,7 +16,7 @@ from calharp.models import save_model
 from calharp.models.compare import apply_homography, fit_homography
 from calharp.models.formats import load_calibration
 from calharp.pipeline import remeasure
-from calharp.synth import RadialLens, render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
 W, H = 1000, 750
 CRIT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
@@ -30,7 +30,8 @@ def setup(tmp_path_factory):
     lens = RadialLens(lens.cx, lens.cy, lens.k1, 0.004, 0.0, 4e-4, -3e-4, r_norm=lens.r_norm)
     paths, results = {}, {}
     for a in (0, 45, 90, 135, 20, 110):
-        harp = render_harp(W, H, n_strings=9, angle_deg=a, lens=lens, noise=1.0, seed=a + 5)
+        harp = render(HarpScene(W, H, Strings(n_strings=9, angle_deg=a), lens=lens,
+                                look=Look(noise=1.0, seed=a + 5)))
         paths[a] = d / f"harp{a:03d}.png"
         cv2.imwrite(str(paths[a]), harp.image)
         results[a] = measure_image(paths[a])

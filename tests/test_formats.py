@@ -25,7 +25,7 @@ from calharp.models.formats import (
     parse_calibration,
     write_calibration,
 )
-from calharp.synth import RadialLens, render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
 W, H = 1000, 750
 RNG = np.random.default_rng(12)
@@ -509,7 +509,8 @@ def _write_opencv(path, k, d, size):
 def harp_and_truth(tmp_path_factory):
     w, h = 1600, 1200
     lens = RadialLens.for_image(w, h, k1=-0.08, k2=0.01)
-    harp = render_harp(w, h, n_strings=8, angle_deg=25, lens=lens, noise=1.0, seed=9)
+    harp = render(HarpScene(w, h, Strings(n_strings=8, angle_deg=25), lens=lens,
+                            look=Look(noise=1.0, seed=9)))
     d = tmp_path_factory.mktemp("tp")
     # Brown's model on coordinates divided by r_norm is OpenCV's with f = r_norm
     k = [[lens.r_norm, 0, lens.cx], [0, lens.r_norm, lens.cy], [0, 0, 1]]

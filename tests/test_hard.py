@@ -11,22 +11,23 @@ import pytest
 
 from calharp import measure_image
 from calharp.straightness import tls_fit
-from calharp.synth import degrade_photo, edge_truth_distance, render_harp
+from calharp.synth import HarpScene, Look, Strings, degrade_photo, edge_truth_distance, render
 
 # the recipe of the issue: 2400 x 1600, 14 strings 8 px wide, blur 2, noise 3, contrast 100,
 # vignetting 0.4, a 30 px barrel, back-light falling 20% across the frame, 250 dust specks of
 # radius 1-3.5 px and 35% depth, JPEG at quality 20-35 then re-saved at quality 90
-HARD = dict(n_strings=14, string_width_px=8.0, blur=2.0, noise=3.0, contrast=100.0,
-            vignetting=0.4, corner_shift_px=-30.0)
+HARD = HarpScene(2400, 1600, Strings(n_strings=14, string_width_px=8.0),
+                 look=Look(contrast=100.0, noise=3.0, blur=2.0, vignetting=0.4)
+                 ).with_corner_shift(-30.0)
 CASES = {
-    "hard": {},
-    "snr7": dict(contrast=40.0, noise=6.0, blur=3.0),
-    "thin": dict(string_width_px=3.0, blur=1.2),
+    "hard": HARD,
+    "snr7": HARD.with_look(contrast=40.0, noise=6.0, blur=3.0),
+    "thin": HARD.with_strings(string_width_px=3.0).with_look(blur=1.2),
 }
 
 
 def hard_photo(case: str, angle: float, seed: int):
-    harp = render_harp(2400, 1600, angle_deg=angle, seed=seed, **{**HARD, **CASES[case]})
+    harp = render(CASES[case].with_strings(angle_deg=angle).with_look(seed=seed))
     image = degrade_photo(harp.image, gradient=0.2, gradient_deg=angle + 60.0, n_dust=250,
                           jpeg_quality=20 + (seed * 7) % 16, resave_quality=90, seed=seed)
     return harp, image

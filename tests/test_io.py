@@ -341,9 +341,10 @@ def test_decoder_errors_are_input_errors(tmp_path):
 
 
 def test_corrupt_jpeg_is_flagged(tmp_path):
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, Strings, render
 
-    ok, buf = cv2.imencode(".jpg", render_harp(400, 300, n_strings=3, seed=1).image)
+    ok, buf = cv2.imencode(".jpg", render(HarpScene(400, 300, Strings(n_strings=3),
+                                                    look=Look(seed=1))).image)
     data = bytearray(buf.tobytes())
     good = tmp_path / "good.jpg"
     good.write_bytes(bytes(data))
@@ -499,9 +500,10 @@ def test_random_bytes_never_internal_error(tmp_path, data, ext):
 def test_12_bit_and_float_harps_are_measured_like_8_bit():
     """12-bit data in 16-bit files and floats in 0..4 or offset by -1000 gave "0 LSD segments"."""
     from calharp import measure_image
-    from calharp.synth import render_harp
+    from calharp.synth import HarpScene, Look, Strings, render
 
-    harp = render_harp(480, 360, n_strings=4, noise=0.5, seed=2, bit_depth=16)
+    harp = render(HarpScene(480, 360, Strings(n_strings=4),
+                            look=Look(noise=0.5, bit_depth=16, seed=2)))
     ref = measure_image(harp.image)
     assert len(ref.lines) == 8
     twelve = (harp.image >> 4).astype(np.uint16)  # a 12-bit sensor's values in a 16-bit file

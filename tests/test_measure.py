@@ -7,7 +7,15 @@ from calharp import MeasureParams, measure, measure_image
 from calharp.io import InputError
 from calharp.lines import LineParams
 from calharp.straightness import tls_fit
-from calharp.synth import RadialLens, edge_truth_distance, render_harp
+from calharp.synth import (
+    HarpScene,
+    Look,
+    Props,
+    RadialLens,
+    Strings,
+    edge_truth_distance,
+    render,
+)
 
 _MEASURABLE = LineParams().min_length_px + 2 * LineParams().border_px + 20
 
@@ -22,7 +30,8 @@ def _match(line, edges):
 @pytest.fixture(scope="module")
 def straight_harps():
     return {
-        a: render_harp(1600, 1200, n_strings=10, angle_deg=a, contrast=100, noise=1.0, seed=7)
+        a: render(HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=a),
+                            look=Look(contrast=100, noise=1.0, seed=7)))
         for a in (0, 10, 30, 45, 80)
     }
 
@@ -55,8 +64,8 @@ def test_more_smoothing_less_noise(straight_harps):
 @pytest.fixture(scope="module")
 def barrel():
     return {
-        a: render_harp(1600, 1200, n_strings=10, angle_deg=a, corner_shift_px=-40,
-                       contrast=100, noise=1.0, seed=11)
+        a: render(HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=a),
+                            look=Look(contrast=100, noise=1.0, seed=11)).with_corner_shift(-40))
         for a in (0, 30)
     }
 
@@ -89,8 +98,8 @@ def test_barrel_each_edge_is_one_line(barrel, angle):
 @pytest.mark.parametrize("angle", [0, 90])
 def test_string_pairs_have_opposite_polarity(angle):
     # 90 degrees: horizontal strings, whose two edges' own angles may read 0.1 and 179.9
-    harp = render_harp(1600, 1200, n_strings=10, angle_deg=angle, corner_shift_px=-40,
-                       noise=1.0, seed=11)
+    harp = render(HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=angle),
+                            look=Look(noise=1.0, seed=11)).with_corner_shift(-40))
     res = measure_image(harp.image)
     assert len(res.centres) == 10
     by_string: dict[int, list[int]] = {}
@@ -109,8 +118,9 @@ def test_string_pairs_have_opposite_polarity(angle):
 
 @pytest.mark.slow
 def test_frame_ring_and_vignetting_rejected():
-    harp = render_harp(1600, 1200, n_strings=10, angle_deg=5, corner_shift_px=-40, frame=True,
-                       ring_radius_frac=0.95, vignetting=0.5, noise=1.0, seed=3)
+    harp = render(HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=5),
+                            look=Look(noise=1.0, vignetting=0.5, ring_radius_frac=0.95, seed=3),
+                            props=Props(frame=True)).with_corner_shift(-40))
     res = measure_image(harp.image)
     assert len(res.lines) >= 16
     for ln in res.lines:
@@ -119,8 +129,8 @@ def test_frame_ring_and_vignetting_rejected():
 
 
 def test_true_lens_correction_straightens():
-    harp = render_harp(1600, 1200, n_strings=8, angle_deg=20, corner_shift_px=-40, noise=1.0,
-                       seed=5)
+    harp = render(HarpScene(1600, 1200, Strings(n_strings=8, angle_deg=20),
+                            look=Look(noise=1.0, seed=5)).with_corner_shift(-40))
     before = measure_image(harp.image).summary
     after = measure_image(harp.image, model=harp.lens).summary
     assert before.mean_line_rms_px > 0.5
@@ -130,11 +140,11 @@ def test_true_lens_correction_straightens():
 
 
 def test_16_bit_and_colour_keep_the_figures():
-    kw = dict(width=800, height=600, n_strings=5, angle_deg=12, corner_shift_px=-15, noise=0.5,
-              seed=2)
-    g8 = measure_image(render_harp(**kw).image)
-    g16 = measure_image(render_harp(bit_depth=16, **kw).image)
-    col = measure_image(render_harp(colour=True, **kw).image)
+    scene = HarpScene(800, 600, Strings(n_strings=5, angle_deg=12),
+                      look=Look(noise=0.5, seed=2)).with_corner_shift(-15)
+    g8 = measure_image(render(scene).image)
+    g16 = measure_image(render(scene.with_look(bit_depth=16)).image)
+    col = measure_image(render(scene.with_look(colour=True)).image)
     for other in (g16, col):
         assert len(other.lines) == len(g8.lines)
         a = np.array([ln.rms_px for ln in g8.lines])
@@ -143,7 +153,7 @@ def test_16_bit_and_colour_keep_the_figures():
 
 
 def test_measure_api_batch_records_errors(tmp_path):
-    harp = render_harp(640, 480, n_strings=4, noise=0.5, seed=1)
+    harp = render(HarpScene(640, 480, Strings(n_strings=4), look=Look(noise=0.5, seed=1)))
     bad = tmp_path / "missing.png"
     res = measure([harp.image, bad])
     assert res.images[0].error is None and len(res.images[0].lines) == 8
@@ -157,7 +167,7 @@ def test_measure_api_batch_records_errors(tmp_path):
 
 
 def test_overrides_and_uniform_image():
-    harp = render_harp(640, 480, n_strings=4, noise=0.5, seed=1)
+    harp = render(HarpScene(640, 480, Strings(n_strings=4), look=Look(noise=0.5, seed=1)))
     r = measure(harp.image, t=10, min_length_px=300)
     assert r.parameters["t"] == 10 and r.parameters["lines"]["min_length_px"] == 300
     with pytest.raises(InputError, match="uniform"):
@@ -172,7 +182,7 @@ def test_noise_only_has_no_string():
 
 
 def test_model_callable_is_applied():
-    harp = render_harp(800, 600, n_strings=4, noise=0.5, seed=4)
+    harp = render(HarpScene(800, 600, Strings(n_strings=4), look=Look(noise=0.5, seed=4)))
     shift = measure_image(harp.image, model=lambda p: p + 10.0)
     plain = measure_image(harp.image)
     assert np.allclose(shift.lines[0].points, plain.lines[0].points + 10.0)
@@ -188,8 +198,8 @@ def test_lens_fixture_sanity():
 def test_centre_lines_cancel_the_thin_string_bias():
     # 4 px strings under a 40 px barrel: each edge is pushed out by an amount that follows the
     # string's image width; the centre line is free of it
-    harp = render_harp(1600, 1200, n_strings=10, angle_deg=0, corner_shift_px=-40,
-                       string_width_px=4.0, noise=1.0, seed=1)
+    harp = render(HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=0, string_width_px=4.0),
+                            look=Look(noise=1.0, seed=1)).with_corner_shift(-40))
     res = measure_image(harp.image, model=harp.lens)
     assert len(res.centres) == 10
     assert all(c.polarity == 0 for c in res.centres)

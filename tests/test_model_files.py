@@ -19,7 +19,7 @@ from calharp.models import (
     check_correction,
     load_any_model,
 )
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, Strings, render
 
 W, H = 480, 360
 
@@ -56,8 +56,8 @@ def _radial_as_poly() -> PolyModel:
 def harp(tmp_path_factory):
     d = tmp_path_factory.mktemp("mf")
     p = d / "harp.png"
-    cv2.imwrite(str(p), render_harp(W, H, n_strings=4, corner_shift_px=-6, noise=0.5,
-                                    seed=2).image)
+    cv2.imwrite(str(p), render(HarpScene(W, H, Strings(n_strings=4),
+                                         look=Look(noise=0.5, seed=2)).with_corner_shift(-6)).image)
     return p
 
 

@@ -21,7 +21,15 @@ from calharp.straightness import (
     smoothing_covariance,
     tls_fit,
 )
-from calharp.synth import RadialLens, degrade_photo, edge_truth_distance, render_harp
+from calharp.synth import (
+    HarpScene,
+    Look,
+    RadialLens,
+    Strings,
+    degrade_photo,
+    edge_truth_distance,
+    render,
+)
 
 
 def _profiles(rng, rho=0.0, bend=1e-5, n=900, noise=0.05):
@@ -201,9 +209,9 @@ def test_shape_against_truth(lens, cond):
     contrast, noise, q = CONDITIONS[cond]
     rows = []
     for seed, angle in ((1, 10.0), (2, 45.0), (3, 97.0)):
-        harp = render_harp(1200, 900, n_strings=10, angle_deg=angle, contrast=contrast,
-                           noise=noise, string_width_px=6.0, seed=seed,
-                           corner_shift_px=LENSES[lens])
+        scene = HarpScene(1200, 900, Strings(n_strings=10, angle_deg=angle, string_width_px=6.0),
+                          look=Look(contrast=contrast, noise=noise, seed=seed))
+        harp = render(scene if LENSES[lens] is None else scene.with_corner_shift(LENSES[lens]))
         img = harp.image if q is None else degrade_photo(harp.image, jpeg_quality=q)
         rows.append(score(harp, measure_image(img)))
     r = np.array(rows)
@@ -227,7 +235,8 @@ def test_remeasure_splits_after_correction():
     """After correction by the true lens a bent harp's shape falls to the straight floor, the
     noise stays that of the edges."""
     lens = RadialLens.for_corner_shift(1200, 900, -30.0)
-    harp = render_harp(1200, 900, n_strings=8, angle_deg=10, noise=3.0, lens=lens, seed=3)
+    harp = render(HarpScene(1200, 900, Strings(n_strings=8, angle_deg=10), lens=lens,
+                            look=Look(noise=3.0, seed=3)))
     res = measure_image(harp.image)
     after = remeasure(res, lens)
     b, a = res.summary, after.summary
@@ -253,7 +262,8 @@ def test_remeasure_all_corrects_each_line_once():
     from dataclasses import replace
 
     lens = RadialLens.for_corner_shift(800, 600, -12.0)
-    harp = render_harp(800, 600, n_strings=6, angle_deg=10, noise=2.0, lens=lens, seed=5)
+    harp = render(HarpScene(800, 600, Strings(n_strings=6, angle_deg=10), lens=lens,
+                            look=Look(noise=2.0, seed=5)))
     res = measure_image(harp.image)
     kept = replace(res, lines=res.centres[1:], centres=[])
     calls = []
@@ -280,7 +290,8 @@ def test_remeasure_refuses_points_the_model_cannot_correct():
     them, instead of failing inside the smoothing."""
     from calharp.io import InputError
 
-    harp = render_harp(800, 600, n_strings=6, angle_deg=10, noise=2.0, seed=5)
+    harp = render(HarpScene(800, 600, Strings(n_strings=6, angle_deg=10),
+                            look=Look(noise=2.0, seed=5)))
     res = measure_image(harp.image)
 
     def model(xy):
@@ -297,7 +308,7 @@ def test_remeasure_refuses_points_the_model_cannot_correct():
 
 
 def test_unpaired_says_why():
-    harp = render_harp(800, 600, n_strings=4, noise=1.0, seed=2)
+    harp = render(HarpScene(800, 600, Strings(n_strings=4), look=Look(noise=1.0, seed=2)))
     res = measure_image(harp.image)
     lonely = [ln.__class__(**{**ln.__dict__, "string": None}) for ln in res.lines]
     s = summarize(lonely, strings=[])
@@ -324,7 +335,8 @@ def test_measure_outputs_the_split(tmp_path, capsys):
 
     from calharp.cli import main
 
-    harp = render_harp(900, 700, n_strings=5, noise=6.0, seed=4, corner_shift_px=-10.0)
+    harp = render(HarpScene(900, 700, Strings(n_strings=5),
+                            look=Look(noise=6.0, seed=4)).with_corner_shift(-10.0))
     photo = _write(tmp_path, "h.png", harp.image)
     j, c = tmp_path / "r.json", tmp_path / "r.csv"
     assert main(["measure", str(photo), "--json", str(j), "--csv", str(c)]) == 0
@@ -355,8 +367,8 @@ def test_unpaired_edges_say_not_available(tmp_path, capsys):
 
     from calharp.cli import main
 
-    harp = render_harp(900, 700, n_strings=2, string_width_px=120.0, spacing_px=400.0,
-                       noise=1.0, seed=5)
+    harp = render(HarpScene(900, 700, Strings(n_strings=2, string_width_px=120.0, spacing_px=400.0),
+                            look=Look(noise=1.0, seed=5)))
     photo = _write(tmp_path, "bars.png", harp.image)
     j = tmp_path / "r.json"
     main(["measure", str(photo), "--json", str(j), "--pairs", "keep", "--keep-steps"])
@@ -379,7 +391,8 @@ def test_validate_gives_shape_beside_classic(tmp_path, capsys):
     from calharp.cli import main
 
     lens = RadialLens.for_corner_shift(900, 700, -15.0)
-    harp = render_harp(900, 700, n_strings=6, noise=8.0, lens=lens, seed=6)
+    harp = render(HarpScene(900, 700, Strings(n_strings=6), lens=lens,
+                            look=Look(noise=8.0, seed=6)))
     photo = _write(tmp_path, "h.png", harp.image)
     model = tmp_path / "m.yml"  # the true lens as an OpenCV calibration (f = r_norm)
     fs = cv2.FileStorage(str(model), cv2.FILE_STORAGE_WRITE)
@@ -410,7 +423,8 @@ def test_calibrate_held_out_shape():
     from calharp.calibration import calibrate
 
     lens = RadialLens.for_corner_shift(900, 700, -15.0)
-    imgs = [render_harp(900, 700, n_strings=6, noise=8.0, lens=lens, seed=s, angle_deg=a).image
+    imgs = [render(HarpScene(900, 700, Strings(n_strings=6, angle_deg=a), lens=lens,
+                             look=Look(noise=8.0, seed=s))).image
             for s, a in ((1, 10.0), (2, 100.0), (3, 50.0))]
     cal = calibrate(imgs, model="radial")
     for ph in cal.photos:

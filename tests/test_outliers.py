@@ -25,13 +25,14 @@ from calharp.outliers import (
     line_outlier_limit,
     outlier_mask,
 )
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, Strings, render
 
 BENT = 3
 
 
 def _planted(seed=3, amp=4.0):
-    harp = render_harp(1200, 900, n_strings=8, corner_shift_px=-5.0, noise=0.0, seed=seed)
+    harp = render(HarpScene(1200, 900, Strings(n_strings=8),
+                            look=Look(noise=0.0, seed=seed)).with_corner_shift(-5.0))
     img0 = harp.image.astype(np.float64)
     h, w = img0.shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -84,7 +85,8 @@ def test_bent_string_flagged_and_the_rest_is_the_photo_without_it(planted, with_
 @pytest.mark.slow
 def test_flagged_in_every_command(planted, tmp_path, capsys):
     harp, bent, _erased = planted
-    h90 = render_harp(1200, 900, n_strings=8, angle_deg=90, lens=harp.lens, noise=1.0, seed=9)
+    h90 = render(HarpScene(1200, 900, Strings(n_strings=8, angle_deg=90), lens=harp.lens,
+                           look=Look(noise=1.0, seed=9)))
     pb, p90 = tmp_path / "bent.png", tmp_path / "h90.png"
     cv2.imwrite(str(pb), bent)
     cv2.imwrite(str(p90), h90.image)
@@ -172,8 +174,8 @@ def test_calibrate_rule_is_the_flag_rule():
 def test_distorted_photo_without_model_flags_nothing():
     # the outer strings of a strong barrel bend most, smoothly: not outliers
     for n in (3, 12):
-        harp = render_harp(1600, 1200, n_strings=n, corner_shift_px=-100, noise=1.0, seed=1,
-                           angle_deg=10)
+        harp = render(HarpScene(1600, 1200, Strings(n_strings=n, angle_deg=10),
+                                look=Look(noise=1.0, seed=1)).with_corner_shift(-100))
         res = measure_image(harp.image)
         assert not any(ln.outlier for ln in res.lines + res.centres)
 

@@ -9,7 +9,7 @@ import pytest
 from calharp.cli import main
 from calharp.parallel import SerialExecutor, executor
 from calharp.pipeline import MeasureParams
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, Strings, render
 
 
 @pytest.fixture(scope="module")
@@ -18,8 +18,8 @@ def small_photos(tmp_path_factory):
     paths = []
     for i in range(3):
         p = d / f"s{i}.png"
-        cv2.imwrite(str(p), render_harp(320, 240, n_strings=3, corner_shift_px=-4, noise=0.5,
-                                        seed=i + 11).image)
+        scene = HarpScene(320, 240, Strings(n_strings=3), look=Look(noise=0.5, seed=i + 11))
+        cv2.imwrite(str(p), render(scene.with_corner_shift(-4)).image)
         paths.append(p)
     (d / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
     return d, paths + [d / "bad.png"]

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from calharp.cli import main  # noqa: E402
-from calharp.synth import render_harp  # noqa: E402
+from calharp.synth import HarpScene, Look, Strings, render  # noqa: E402
 
 FAST = settings(max_examples=25, deadline=10_000, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -52,7 +52,8 @@ def _check(rc: int, err: str, before: dict[str, str], after: dict[str, str],
 def world(tmp_path_factory):
     d = tmp_path_factory.mktemp("prop")
     photo = d / "harp.png"
-    cv2.imwrite(str(photo), render_harp(400, 300, n_strings=4, noise=0.5, seed=4).image)
+    cv2.imwrite(str(photo), render(HarpScene(400, 300, Strings(n_strings=4),
+                                             look=Look(noise=0.5, seed=4))).image)
     res = d / "r.json"
     j = d / "j.jsonl"
     assert main(["measure", str(photo), "--json", str(res), "--journal", str(j), "-q"]) == 0

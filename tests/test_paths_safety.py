@@ -24,7 +24,7 @@ from calharp.cli import main
 from calharp.io import ImageData
 from calharp.models import save_model
 from calharp.models.radial import RadialModel
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
 W, H = 480, 360
 
@@ -50,8 +50,8 @@ def snapshot(folder: Path) -> dict[str, str]:
 def harp(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("harp")
     p = d / "harp.png"
-    cv2.imwrite(str(p), render_harp(W, H, n_strings=4, corner_shift_px=-6, noise=0.5,
-                                    seed=2).image)
+    cv2.imwrite(str(p), render(HarpScene(W, H, Strings(n_strings=4),
+                                         look=Look(noise=0.5, seed=2)).with_corner_shift(-6)).image)
     return p
 
 
@@ -249,8 +249,9 @@ def test_5_remote_workers_get_absolute_paths(harp, tmp_path, monkeypatch):
     elsewhere = tmp_path / "worker"
     elsewhere.mkdir()
     # a different photo of the same name where the worker runs
-    cv2.imwrite(str(elsewhere / "harp.png"), render_harp(W, H, n_strings=4, noise=0.5,
-                                                         seed=9, k1=-0.05).image)
+    cv2.imwrite(str(elsewhere / "harp.png"), render(HarpScene(
+        W, H, Strings(n_strings=4), lens=RadialLens.for_image(W, H, k1=-0.05),
+        look=Look(noise=0.5, seed=9))).image)
     monkeypatch.chdir(harp.parent)
     ex = _Recorder(elsewhere)
     got = measure(["harp.png"], executor=ex)
@@ -282,8 +283,8 @@ def test_6_calibrate_never_writes_a_degenerate_model(tmp_path, capsys):
     photos = []
     for a in (0, 45, 90, 135):  # one string per photo: a division model "fits" exactly
         p = tmp_path / f"one{a}.png"
-        cv2.imwrite(str(p), render_harp(W, H, n_strings=1, angle_deg=a, noise=0.5, seed=a,
-                                        corner_shift_px=-4).image)
+        scene = HarpScene(W, H, Strings(n_strings=1, angle_deg=a), look=Look(noise=0.5, seed=a))
+        cv2.imwrite(str(p), render(scene.with_corner_shift(-4)).image)
         photos.append(str(p))
     before = snapshot(tmp_path)
     out = tmp_path / "model.json"
@@ -336,7 +337,8 @@ def test_7_opencv_file_without_size_is_not_applied_to_any_photo(harp, tmp_path, 
 # 8. damaged WebP, multi-frame files, measure ''
 # ----------------------------------------------------------------------------------------------
 def _frames() -> list[np.ndarray]:
-    return [render_harp(W, H, n_strings=4, noise=0.5, seed=s).image for s in (1, 2)]
+    return [render(HarpScene(W, H, Strings(n_strings=4),
+                             look=Look(noise=0.5, seed=s))).image for s in (1, 2)]
 
 
 def test_8_multi_frame_files_and_damaged_webp_are_refused(tmp_path, capsys):
@@ -744,7 +746,8 @@ def test_17_calibrate_degree_and_uncertainty_are_checked(harp):
 def test_17_calibrate_says_when_its_model_is_unconstrained_as_the_cli(tmp_path):
     import calharp
 
-    photos = [render_harp(W, H, n_strings=4, noise=0.5, seed=1, corner_shift_px=-4).image]
+    photos = [render(HarpScene(W, H, Strings(n_strings=4),
+                               look=Look(noise=0.5, seed=1)).with_corner_shift(-4)).image]
     cal = calharp.calibrate(photos, model="poly", degree=11, validate=0,
                             allow_single_orientation=True, max_uncertainty_px=5.0)
     assert not cal.passed and cal.fit.field_sigma_max_px > 5.0

@@ -8,7 +8,7 @@ from calharp import measure_image
 from calharp.edges import devernay
 from calharp.profiles import SHARP_PX, THIN_SIGMAS, BarFit, BarJob, fit_bar, fit_bars, needs_bar_fit
 from calharp.straightness import tls_fit
-from calharp.synth import edge_truth_distance, render_harp
+from calharp.synth import HarpScene, Look, Strings, edge_truth_distance, render
 
 
 def _bar_image(left, right, s, *, shape=(400, 200), sheet=235.0, depth=160.0, noise=0.0,
@@ -158,8 +158,9 @@ def test_too_few_rows_is_none():
 def test_sharp_wide_strings_measured_within_tolerance():
     # the pixel-locking was of sharp edges, not of thin strings alone: 6 px strings at blur
     # 0.3 read 3.0 times the tolerance with Devernay's points (noise-free), within it now
-    harp = render_harp(1600, 1200, string_width_px=6.0, blur=0.3, contrast=160.0,
-                       background=235.0, noise=2.0, corner_shift_px=-15.0, seed=1)
+    look = Look(background=235.0, contrast=160.0, noise=2.0, blur=0.3, seed=1)
+    harp = render(HarpScene(1600, 1200, Strings(string_width_px=6.0),
+                            look=look).with_corner_shift(-15.0))
     res = measure_image(harp.image)
     assert len(res.centres) == 12 and len(res.lines) == 24
     for ln in res.lines:

@@ -5,19 +5,21 @@ import pytest
 
 from calharp import measure_image
 from calharp.quality import THRESHOLDS, blockiness
-from calharp.synth import degrade_photo, render_harp
+from calharp.synth import HarpScene, Look, Strings, degrade_photo, render
 
-BASE = dict(width=1600, height=1200, n_strings=10, angle_deg=10, contrast=100, seed=1)
+CLEAN = HarpScene(1600, 1200, Strings(n_strings=10, angle_deg=10),
+                  look=Look(contrast=100, noise=0.5, seed=1))
+WIDE = CLEAN.with_strings(string_width_px=8)
 
 
-def _clean(**kw):
-    return render_harp(**{**BASE, "noise": 0.5, **kw}).image
+def _clean(scene=CLEAN):
+    return render(scene).image
 
 
 PHOTOS = {
     "clean": lambda: _clean(),
-    "snr7": lambda: _clean(contrast=40, noise=6, blur=3, string_width_px=8),
-    "blurred": lambda: _clean(blur=2.5, string_width_px=8),
+    "snr7": lambda: _clean(WIDE.with_look(contrast=40, noise=6, blur=3)),
+    "blurred": lambda: _clean(WIDE.with_look(blur=2.5)),
     "blocky": lambda: degrade_photo(_clean(), jpeg_quality=25, resave_quality=90),
     "clipped": lambda: np.clip(_clean().astype(float) * 1.4, 0, 255).astype(np.uint8),
     "shadowed": lambda: degrade_photo(_clean(), gradient=0.6),
@@ -92,8 +94,8 @@ def _bent(amp: float, n: int = 10, width: float = 6.0, w: int = 1600, h: int = 1
 def test_clean_distorted_harp_has_no_width_warning(angle):
     # a 40 px barrel changes the strings' width along them (the lens's magnification):
     # that is no fault of the string (figures measured: <= 0.05 px)
-    res = measure_image(render_harp(1600, 1200, angle_deg=angle, corner_shift_px=-40.0,
-                                    seed=1).image)
+    res = measure_image(render(HarpScene(1600, 1200, Strings(angle_deg=angle),
+                                         look=Look(seed=1)).with_corner_shift(-40.0)).image)
     q = res.quality
     assert len(q.strings) >= 10
     assert all(s.width_variation_px < 0.1 for s in q.strings)

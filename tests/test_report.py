@@ -20,7 +20,7 @@ from calharp.report import analysis as an
 from calharp.report import build_report, load_results
 from calharp.results import ImageResult, LineResult
 from calharp.straightness import tls_fit
-from calharp.synth import RadialLens, render_harp
+from calharp.synth import HarpScene, Look, RadialLens, Strings, render
 
 W, H = 560, 420
 ANGLES = (0, 45, 90, 135)
@@ -95,7 +95,8 @@ def harp_set(tmp_path_factory):
     lens = RadialLens.for_corner_shift(W, H, -6.0)
     paths = []
     for a in ANGLES:
-        harp = render_harp(W, H, n_strings=6, angle_deg=a, lens=lens, noise=1.0, seed=a + 3)
+        harp = render(HarpScene(W, H, Strings(n_strings=6, angle_deg=a), lens=lens,
+                                look=Look(noise=1.0, seed=a + 3)))
         p = d / f"h{a:03d}.png"
         cv2.imwrite(str(p), np.clip(np.round(harp.image), 0, 255).astype(np.uint8))
         paths.append(str(p))
@@ -599,7 +600,8 @@ def test_a_calibration_report_without_its_figures_is_refused_in_one_line(tmp_pat
     import cv2
 
     photo = tmp_path / "h.png"
-    cv2.imwrite(str(photo), render_harp(400, 300, n_strings=4, seed=1).image)
+    cv2.imwrite(str(photo), render(HarpScene(400, 300, Strings(n_strings=4),
+                                             look=Look(seed=1))).image)
     cal = tmp_path / "cal.json"
     cal.write_text(json.dumps({"schema": "calharp.calibrate/1", "photos": [
         {"path": "h.png", "before": [], "in_sample": {"mean_line_rms_px": "x"}}]}))

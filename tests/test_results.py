@@ -8,12 +8,12 @@ import numpy as np
 
 from calharp import measure
 from calharp.results import ImageResult, LineResult
-from calharp.synth import render_harp
+from calharp.synth import HarpScene, Look, Strings, render
 
 
 def _photo() -> ImageResult:
-    return measure(render_harp(480, 360, n_strings=4, corner_shift_px=-6, noise=0.5,
-                               seed=2).image).images[0]
+    scene = HarpScene(480, 360, Strings(n_strings=4), look=Look(noise=0.5, seed=2))
+    return measure(render(scene.with_corner_shift(-6)).image).images[0]
 
 
 def _same_line(a: LineResult, b: LineResult) -> bool:

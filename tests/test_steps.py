@@ -13,7 +13,7 @@ import pytest
 from calharp import MeasureParams, measure_image
 from calharp.lines import LineParams
 from calharp.straightness import tls_fit
-from calharp.synth import edge_truth_distance, render_harp
+from calharp.synth import HarpScene, Look, Props, Strings, edge_truth_distance, render
 
 _MEASURABLE = LineParams().min_length_px + 2 * LineParams().border_px + 20
 
@@ -22,8 +22,9 @@ _MEASURABLE = LineParams().min_length_px + 2 * LineParams().border_px + 20
 def stepped():
     # the frame's edge crosses the top-left corner, a horizontal shadow band 150 px wide
     # darkens the sheet and the strings by 45%, the sheet ends 120 px from the right border
-    return render_harp(1600, 1200, corner_shift_px=-15, noise=1.0, corner_frame_px=250.0,
-                       shadow=(250.0, 150.0, 0.45, 90.0), sheet_border_px=120.0, seed=2)
+    return render(HarpScene(1600, 1200, look=Look(noise=1.0, seed=2),
+                            props=Props(corner_frame_px=250.0, shadow=(250.0, 150.0, 0.45, 90.0),
+                                        sheet_border_px=120.0)).with_corner_shift(-15))
 
 
 def _steps(res):
@@ -77,8 +78,8 @@ def test_steps_refused_and_named(stepped, pairs):
 
 def test_steps_refused_with_one_string():
     # one string: 'auto' keeps the unpaired lines then, yet not the steps
-    harp = render_harp(1200, 900, n_strings=1, noise=1.0, corner_frame_px=200.0,
-                       sheet_border_px=100.0, seed=4)
+    harp = render(HarpScene(1200, 900, Strings(n_strings=1), look=Look(noise=1.0, seed=4),
+                            props=Props(corner_frame_px=200.0, sheet_border_px=100.0)))
     res = measure_image(harp.image)
     assert sorted(_named_small(_steps(res))) == ["border", "frame"]
     assert len(res.centres) == 1 and len(res.lines) == 2
@@ -104,13 +105,14 @@ def test_keep_steps_measures_them(stepped):
 
 def test_string_edges_are_not_steps():
     # dark and bright strings, thin and wide: never refused as steps
-    for kw in (dict(string_width_px=2.0, blur=0.3), dict(string_width_px=30.0),
-               dict(background=40.0, contrast=-120.0)):
-        harp = render_harp(1200, 900, n_strings=6, corner_shift_px=-10, noise=1.0, seed=5,
-                           **kw)
-        res = measure_image(harp.image)
-        assert _steps(res) == [], kw
-        assert len(res.centres) == 6, kw
+    base = HarpScene(1200, 900, Strings(n_strings=6),
+                     look=Look(noise=1.0, seed=5)).with_corner_shift(-10)
+    for scene in (base.with_strings(string_width_px=2.0).with_look(blur=0.3),
+                  base.with_strings(string_width_px=30.0),
+                  base.with_look(background=40.0, contrast=-120.0)):
+        res = measure_image(render(scene).image)
+        assert _steps(res) == [], scene
+        assert len(res.centres) == 6, scene
 
 
 def test_synth_cli_draws_the_steps(tmp_path, capsys):
@@ -146,7 +148,8 @@ def test_unpairable_photo_says_what_to_try(tmp_path, capsys):
     # one string and a frame's corner: the warning names the options that could help
     from calharp.cli import main
 
-    harp = render_harp(800, 600, n_strings=1, noise=1.0, corner_frame_px=150.0, seed=1)
+    harp = render(HarpScene(800, 600, Strings(n_strings=1), look=Look(noise=1.0, seed=1),
+                            props=Props(corner_frame_px=150.0)))
     p = tmp_path / "one.png"
     cv2.imwrite(str(p), harp.image)
     assert main(["measure", str(p)]) == 0
@@ -161,9 +164,11 @@ def test_steps_on_a_thin_sharp_harp():
     # the same frame, shadow and sheet border on 2 px strings at blur 0.3, whose edges come from
     # the bar fit (calharp.profiles): the steps refused, no line on them, the strings measured
     # across the shadow's edges (the fit's sheet level and depth are running medians)
-    harp = render_harp(1600, 1200, string_width_px=2.0, blur=0.3, contrast=160.0,
-                       background=235.0, noise=2.0, corner_shift_px=-15, corner_frame_px=250.0,
-                       shadow=(250.0, 150.0, 0.45, 90.0), sheet_border_px=120.0, seed=2)
+    harp = render(HarpScene(1600, 1200, Strings(string_width_px=2.0),
+                            look=Look(background=235.0, contrast=160.0, noise=2.0, blur=0.3,
+                                      seed=2),
+                            props=Props(corner_frame_px=250.0, shadow=(250.0, 150.0, 0.45, 90.0),
+                                        sheet_border_px=120.0)).with_corner_shift(-15))
     res = measure_image(harp.image)
     assert sorted(_named(_steps(res))) == ["border", "frame", "shadow", "shadow"]
     assert len(res.centres) == len(harp.strings) - 1

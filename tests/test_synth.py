@@ -14,10 +14,14 @@ from scipy.special import ndtr
 from calharp.cli import main
 from calharp.synth import (
     SCHEMA,
+    HarpScene,
+    Look,
+    Props,
     RadialLens,
+    Strings,
     edge_truth_distance,
     ideal_map,
-    render_harp,
+    render,
 )
 
 LENSES = [
@@ -101,8 +105,9 @@ def _bar(d: np.ndarray, w: float, s: float) -> np.ndarray:
 
 
 def test_undistorted_profile_matches_analytic_bar() -> None:
-    harp = render_harp(400, 120, n_strings=5, string_width_px=3.3, noise=0, blur=0.8,
-                       bit_depth=16, background=210, contrast=150)
+    harp = render(HarpScene(400, 120, Strings(n_strings=5, string_width_px=3.3),
+                            look=Look(background=210, contrast=150, noise=0, blur=0.8,
+                                      bit_depth=16)))
     img = harp.image.astype(float) * (255.0 / 65535.0)
     s = math.sqrt(0.8**2 + 1 / 12)
     x = np.arange(400, dtype=float)
@@ -134,8 +139,8 @@ def _crossing(profile: np.ndarray, level: float, guess: float) -> float:
 
 @pytest.mark.parametrize("angle", [0.0, 15.0, -30.0])
 def test_truth_polylines_lie_at_half_contrast(angle: float) -> None:
-    harp = render_harp(640, 480, n_strings=6, angle_deg=angle, corner_shift_px=-12, noise=0,
-                       blur=1.0, bit_depth=16, string_width_px=5.0)
+    harp = render(HarpScene(640, 480, Strings(n_strings=6, angle_deg=angle, string_width_px=5.0),
+                            look=Look(noise=0, blur=1.0, bit_depth=16)).with_corner_shift(-12))
     img = harp.image.astype(float) * (255.0 / 65535.0)
     half = 200.0 - 100.0 / 2
     assert len(harp.edges) >= 10
@@ -154,7 +159,8 @@ def test_truth_polylines_lie_at_half_contrast(angle: float) -> None:
 
 
 def test_horizontal_strings_and_polarity() -> None:
-    harp = render_harp(300, 400, n_strings=4, angle_deg=90, noise=0, corner_shift_px=5)
+    harp = render(HarpScene(300, 400, Strings(n_strings=4, angle_deg=90),
+                            look=Look(noise=0)).with_corner_shift(5))
     img = harp.image.astype(float)
     for edge in harp.edges:
         a, b, _ = edge.line
@@ -168,7 +174,8 @@ def test_horizontal_strings_and_polarity() -> None:
 
 
 def test_edge_truth_distance_recovers_known_offsets() -> None:
-    harp = render_harp(800, 600, n_strings=4, angle_deg=25, corner_shift_px=-30, noise=0)
+    harp = render(HarpScene(800, 600, Strings(n_strings=4, angle_deg=25),
+                            look=Look(noise=0)).with_corner_shift(-30))
     edge = harp.edges[3]
     t = np.linspace(*edge.t_range, 40)
     on = edge.curve(t)
@@ -188,7 +195,9 @@ def test_edge_truth_distance_recovers_known_offsets() -> None:
 
 @pytest.mark.parametrize("k1", [-0.12, 0.15])
 def test_polyline_spacing_and_clipping(k1: float) -> None:
-    harp = render_harp(500, 400, n_strings=7, angle_deg=40, k1=k1, noise=0, margin_px=3)
+    harp = render(HarpScene(500, 400, Strings(n_strings=7, angle_deg=40),
+                            lens=RadialLens.for_image(500, 400, k1=k1), look=Look(noise=0),
+                            margin_px=3))
     for edge in harp.edges:
         seg = np.hypot(*np.diff(edge.points, axis=0).T)
         assert seg.max() <= 0.25
@@ -198,9 +207,10 @@ def test_polyline_spacing_and_clipping(k1: float) -> None:
 
 
 def test_true_straightness() -> None:
-    straight = render_harp(600, 400, n_strings=5, noise=0)
+    straight = render(HarpScene(600, 400, Strings(n_strings=5), look=Look(noise=0)))
     assert max(e.rms_px for e in straight.edges) < 1e-9
-    curved = render_harp(600, 400, n_strings=5, noise=0, corner_shift_px=-20)
+    curved = render(HarpScene(600, 400, Strings(n_strings=5),
+                              look=Look(noise=0)).with_corner_shift(-20))
     rms = np.array([e.rms_px for e in curved.edges])
     ptp = np.array([e.ptp_px for e in curved.edges])
     assert rms.max() > 0.5 and np.all(ptp >= rms)
@@ -211,29 +221,30 @@ def test_true_straightness() -> None:
 
 
 def test_noise_std_and_seed() -> None:
-    kw = dict(n_strings=3, bit_depth=16)
-    clean = render_harp(400, 300, noise=0, **kw).image.astype(float)
-    noisy = render_harp(400, 300, noise=3.0, seed=7, **kw).image.astype(float)
+    scene = HarpScene(400, 300, Strings(n_strings=3), look=Look(bit_depth=16))
+    clean = render(scene.with_look(noise=0)).image.astype(float)
+    noisy = render(scene.with_look(noise=3.0, seed=7)).image.astype(float)
     diff = (noisy - clean) * (255.0 / 65535.0)
     assert diff.std() == pytest.approx(3.0, rel=0.02)
     assert abs(diff.mean()) < 0.05
-    again = render_harp(400, 300, noise=3.0, seed=7, **kw).image
-    other = render_harp(400, 300, noise=3.0, seed=8, **kw).image
+    again = render(scene.with_look(noise=3.0, seed=7)).image
+    other = render(scene.with_look(noise=3.0, seed=8)).image
     np.testing.assert_array_equal(again, noisy.astype(np.uint16))
     assert np.any(other != again)
 
 
 def test_16_bit_keeps_precision() -> None:
-    im8 = render_harp(300, 200, n_strings=3, noise=0).image
-    im16 = render_harp(300, 200, n_strings=3, noise=0, bit_depth=16).image
+    im8 = render(HarpScene(300, 200, Strings(n_strings=3), look=Look(noise=0))).image
+    im16 = render(HarpScene(300, 200, Strings(n_strings=3), look=Look(noise=0, bit_depth=16))).image
     assert im8.dtype == np.uint8 and im16.dtype == np.uint16
     assert np.abs(im16 / 257.0 - im8).max() <= 0.5 + 1e-3
     assert np.mean(im16 % 257 != 0) > 0.01  # values between the 8-bit levels
 
 
 def test_colour_luminance_equals_gray() -> None:
-    gray = render_harp(300, 200, n_strings=3, noise=1.0).image.astype(float)
-    rgb = render_harp(300, 200, n_strings=3, noise=1.0, colour=True).image
+    gray = render(HarpScene(300, 200, Strings(n_strings=3),
+                            look=Look(noise=1.0))).image.astype(float)
+    rgb = render(HarpScene(300, 200, Strings(n_strings=3), look=Look(noise=1.0, colour=True))).image
     assert rgb.shape == (200, 300, 3) and rgb.dtype == np.uint8
     luma = rgb.astype(float) @ [0.299, 0.587, 0.114]
     assert np.abs(luma - gray).max() < 1.0
@@ -241,8 +252,9 @@ def test_colour_luminance_equals_gray() -> None:
 
 
 def test_vignetting_ring_and_frame() -> None:
-    harp = render_harp(600, 400, n_strings=6, noise=0, vignetting=0.4, ring_radius_frac=0.9,
-                       frame=True, frame_px=30)
+    harp = render(HarpScene(600, 400, Strings(n_strings=6),
+                            look=Look(noise=0, vignetting=0.4, ring_radius_frac=0.9),
+                            props=Props(frame=True, frame_px=30)))
     img = harp.image.astype(float)
     assert img[0, 0] == 0  # outside the image circle
     assert img[200, 15] == pytest.approx(100 * (1 - 0.4 * (284.5 / 360.2) ** 2), abs=1)
@@ -257,15 +269,15 @@ def test_vignetting_ring_and_frame() -> None:
 
 def test_invalid_parameters() -> None:
     with pytest.raises(ValueError, match="bit_depth"):
-        render_harp(100, 100, bit_depth=12)
+        render(HarpScene(100, 100, look=Look(bit_depth=12)))
     with pytest.raises(ValueError, match="vignetting"):
-        render_harp(100, 100, vignetting=1.0)
+        render(HarpScene(100, 100, look=Look(vignetting=1.0)))
     with pytest.raises(ValueError, match="spacing"):
-        render_harp(100, 100, spacing_px=3.0)
+        render(HarpScene(100, 100, Strings(spacing_px=3.0)))
 
 
 def test_truth_dict_is_json() -> None:
-    harp = render_harp(400, 300, n_strings=4, corner_shift_px=-8)
+    harp = render(HarpScene(400, 300, Strings(n_strings=4)).with_corner_shift(-8))
     truth = json.loads(json.dumps(harp.truth_dict()))
     assert truth["schema"] == SCHEMA
     assert (truth["width_px"], truth["height_px"]) == (400, 300)
@@ -332,19 +344,28 @@ def synth_main(argv: list[str]) -> int:
     return main(["synth", *argv])
 
 
-def test_render_of_a_grouped_scene_is_render_harp():
-    """render_harp is render(HarpScene) with the scene's fields given one by one: the same
-    photo and truth, the lens given one way (lens_for) or another."""
-    from calharp.synth import HarpScene, Look, Props, Strings, lens_for, render
+def test_scene_helpers_change_one_part_of_the_scene():
+    """with_corner_shift gives the scene the lens of that corner shift (recorded in the truth);
+    with_strings and with_look replace fields of one part and keep the rest."""
+    from calharp.synth import lens_for
 
-    flat = render_harp(320, 240, n_strings=5, angle_deg=20.0, corner_shift_px=-6.0, noise=2.0,
-                       contrast=80.0, vignetting=0.2, corner_frame_px=30.0, seed=4)
-    scene = HarpScene(320, 240, Strings(5, 20.0), lens_for(320, 240, corner_shift_px=-6.0),
-                      Look(contrast=80.0, noise=2.0, vignetting=0.2, seed=4),
-                      Props(corner_frame_px=30.0), corner_shift_px=-6.0)
-    grouped = render(scene)
-    assert np.array_equal(flat.image, grouped.image)
-    assert flat.truth_dict() == grouped.truth_dict()
+    base = HarpScene(320, 240, Strings(n_strings=5, angle_deg=20.0),
+                     look=Look(contrast=80.0, noise=2.0, vignetting=0.2, seed=4),
+                     props=Props(corner_frame_px=30.0))
+    bent = base.with_corner_shift(-6.0)
+    assert bent.lens == RadialLens.for_corner_shift(320, 240, -6.0) == lens_for(
+        320, 240, corner_shift_px=-6.0)
+    assert bent.corner_shift_px == -6.0 and bent.strings == base.strings
+    assert bent.with_corner_shift(-6.0, k2=0.01).lens.k2 == 0.01
+    harp = render(bent)
+    corner = np.array([[0.0, 0.0]])
+    shift = np.hypot(*(harp.lens.distort(corner) - [159.5, 119.5])[0]) - np.hypot(159.5, 119.5)
+    assert shift == pytest.approx(-6.0, abs=1e-9)
+    assert harp.truth_dict()["params"]["corner_shift_px"] == -6.0
+    turned = bent.with_strings(angle_deg=30.0).with_look(seed=5)
+    assert turned.strings == Strings(n_strings=5, angle_deg=30.0)
+    assert turned.look == Look(contrast=80.0, noise=2.0, vignetting=0.2, seed=5)
+    assert (turned.lens, turned.props) == (bent.lens, bent.props)
     assert render(HarpScene(64, 48, Strings(2), look=Look(noise=0))).lens.k1 == 0.0
     with pytest.raises(ValueError, match="n_strings should be >= 1"):
         render(HarpScene(64, 48, Strings(0)))

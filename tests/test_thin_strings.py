@@ -20,14 +20,15 @@ from calharp import measure_image
 from calharp.lines import PIXEL_BLUR_PX
 from calharp.quality import blur_text, measurable_blur
 from calharp.straightness import tls_fit
-from calharp.synth import edge_truth_distance, render_harp
+from calharp.synth import HarpScene, Look, Strings, edge_truth_distance, render
 
 CASES = [(w, b, n) for w in (2.0, 2.5, 3.0) for b in (0.3, 0.5) for n in (2.0, 160.0 / 30.0)]
 
 
 def _thin(width, blur, noise, corner=-15.0, seed=1):
-    return render_harp(1600, 1200, string_width_px=width, blur=blur, contrast=160.0,
-                       background=235.0, noise=noise, corner_shift_px=corner, seed=seed)
+    look = Look(background=235.0, contrast=160.0, noise=noise, blur=blur, seed=seed)
+    return render(HarpScene(1600, 1200, Strings(string_width_px=width),
+                            look=look).with_corner_shift(corner))
 
 
 def _truth_rms(points, edges):

@@ -141,8 +141,8 @@ def measure(
 
     Examples
     --------
-    >>> from calharp.synth import render_harp
-    >>> harp = render_harp(640, 480, n_strings=4, noise=0.5, seed=1)
+    >>> from calharp.synth import HarpScene, Look, Strings, render
+    >>> harp = render(HarpScene(640, 480, Strings(n_strings=4), look=Look(noise=0.5, seed=1)))
     >>> res = measure(harp.image)
     >>> res.summary.n_lines
     8

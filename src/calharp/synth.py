@@ -96,7 +96,7 @@ non-linearity nor demosaicing; it cannot invert lenses that fold (very strong ba
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -850,6 +850,23 @@ class HarpScene:
     margin_px: float = 2.0
     min_edge_length_px: float = 20.0
     corner_shift_px: float | None = None
+
+    def with_corner_shift(self, shift_px: float, *, k2: float = 0.0) -> HarpScene:
+        """This scene seen through the radial lens whose ``k1`` moves the farthest image corner
+        radially by ``shift_px`` (signed, negative = barrel; :meth:`RadialLens.for_corner_shift`),
+        the shift recorded in the truth."""
+        return replace(self, lens=lens_for(self.width, self.height, k2=k2,
+                                           corner_shift_px=shift_px),
+                       corner_shift_px=shift_px)
+
+    def with_strings(self, **changes: Any) -> HarpScene:
+        """This scene with its `Strings` changed (e.g. another angle)."""
+        return replace(self, strings=replace(self.strings, **changes))
+
+    def with_look(self, **changes: Any) -> HarpScene:
+        """This scene photographed otherwise: its `Look` with ``changes`` (e.g. another noise
+        and seed)."""
+        return replace(self, look=replace(self.look, **changes))
 
 
 def lens_for(width: float, height: float, *, k1: float = 0.0, k2: float = 0.0,
