@@ -118,7 +118,6 @@ __all__ = [
     "ideal_map",
     "lens_for",
     "render",
-    "render_harp",
     "SCHEMA",
 ]
 
@@ -784,7 +783,21 @@ def _string_cover(
 
 @dataclass(frozen=True)
 class Strings:
-    """The harp's strings (see `render_harp` for each field)."""
+    """The harp's strings.
+
+    Attributes
+    ----------
+    n_strings : int
+        Number of strings (default 12).
+    angle_deg : float
+        Angle of the strings' normal from +x towards +y (default 0: vertical strings; 90:
+        horizontal).
+    string_width_px : float
+        String width in ideal pixels (default 4).
+    spacing_px : float, optional
+        Distance between string centre lines; default: the strings cover the (ideal) visible
+        field, or the inside of the frame, evenly, half a spacing from its ends.
+    """
 
     n_strings: int = 12
     angle_deg: float = 0.0
@@ -794,8 +807,32 @@ class Strings:
 
 @dataclass(frozen=True)
 class Look:
-    """How the photo records the scene: the sheet's levels, noise, optics, sampling, encoding
-    (see `render_harp` for each field)."""
+    """How the photo records the scene: the sheet's levels, noise, optics, sampling, encoding.
+
+    Attributes
+    ----------
+    background : float
+        Bright level in 8-bit units (default 200).
+    contrast : float
+        Background minus the level of a fully opaque string (default 100; negative: bright
+        strings).
+    noise : float
+        Standard deviation of the additive Gaussian noise in 8-bit units (default 1; 0: none).
+    blur : float
+        Gaussian optical blur sigma in pixels (default 1).
+    vignetting : float
+        ``v`` in [0, 1): brightness falls as ``1 - v (r / r_max)**2`` (default 0).
+    ring_radius_frac : float, optional
+        Black border outside a circle of radius ``ring_radius_frac * r_max`` (default none).
+    bit_depth : {8, 16}
+        Output depth (default 8); 16-bit values are the 8-bit ones times 65535/255.
+    colour : bool
+        RGB output with a light-blue tint of the same luminance (default False).
+    supersample : int
+        Sub-pixel samples per axis (default 1; the pixel box is then modelled by its variance).
+    seed : int
+        Seed of ``numpy.random.default_rng`` for the noise (default 0).
+    """
 
     background: float = 200.0
     contrast: float = 100.0
@@ -812,7 +849,28 @@ class Look:
 @dataclass(frozen=True)
 class Props:
     """What else the photo shows besides the strings on the sheet: a frame, a corner of a
-    frame, a shadow, the sheet's end (see `render_harp` for each field)."""
+    frame, a shadow, the sheet's end (none by default).
+
+    Attributes
+    ----------
+    frame : bool
+        Draw a dark frame band around the ideal image (default False).
+    frame_px : float, optional
+        Frame band width (default 6 % of the smaller side).
+    corner_frame_px : float, optional
+        A dark frame edge crossing the top-left corner, in front of the strings: the ideal
+        points with ``(x + y) / sqrt(2) < corner_frame_px`` are at the strings' level (a step
+        from the sheet to the frame, bent by the lens like the strings).
+    shadow : (offset_px, width_px, depth, angle_deg), optional
+        A shadow band across the sheet and the strings: the ideal points whose distance along
+        the band's normal (``angle_deg`` from +x towards +y) from the image centre is within
+        ``width_px / 2`` of ``offset_px`` are darkened by the factor ``1 - depth``; its edges
+        are blurred 3 times as much as the strings'.
+    sheet_border_px : float, optional
+        The back-lit sheet ends this far from the right border of the ideal image: beyond it
+        a uniform dark level (background less 0.75 contrast), in front of which no string is
+        seen.
+    """
 
     frame: bool = False
     frame_px: float | None = None
@@ -829,16 +887,29 @@ class HarpScene:
     Attributes
     ----------
     width, height : int
+        Image size in pixels (default 1600 x 1200).
     strings : Strings
     lens : RadialLens or None
         The true lens, the one way to give the distortion (None: no distortion). Build it with
-        :meth:`RadialLens.for_image` (k1, k2) or :meth:`RadialLens.for_corner_shift`.
+        :meth:`RadialLens.for_image` (k1, k2, ...), or give the scene the lens of a corner
+        shift with :meth:`with_corner_shift`.
     look : Look
     props : Props
-    margin_px, min_edge_length_px : float
-        As in `render_harp`.
+    margin_px : float
+        Truth polylines keep at least this distance from the image border (default 2).
+    min_edge_length_px : float
+        Visible edges shorter than this are not reported (default 20).
     corner_shift_px : float, optional
         The corner shift the lens was made for, recorded in the truth (``params``) only.
+
+    Examples
+    --------
+    >>> scene = HarpScene(320, 240, Strings(n_strings=4), look=Look(noise=0))
+    >>> harp = render(scene.with_corner_shift(-5))
+    >>> harp.image.shape, len(harp.edges)
+    ((240, 320), 8)
+    >>> render(scene.with_look(noise=2.0, seed=1)).image.dtype
+    dtype('uint8')
     """
 
     width: int = 1600
@@ -879,130 +950,29 @@ def lens_for(width: float, height: float, *, k1: float = 0.0, k2: float = 0.0,
     return RadialLens.for_image(int(width), int(height), k1=k1, k2=k2)
 
 
-def render_harp(
-    width: int = 1600,
-    height: int = 1200,
-    *,
-    n_strings: int = 12,
-    angle_deg: float = 0.0,
-    string_width_px: float = 4.0,
-    spacing_px: float | None = None,
-    k1: float = 0.0,
-    k2: float = 0.0,
-    corner_shift_px: float | None = None,
-    lens: RadialLens | None = None,
-    background: float = 200.0,
-    contrast: float = 100.0,
-    noise: float = 1.0,
-    blur: float = 1.0,
-    vignetting: float = 0.0,
-    ring_radius_frac: float | None = None,
-    bit_depth: int = 8,
-    colour: bool = False,
-    margin_px: float = 2.0,
-    frame: bool = False,
-    frame_px: float | None = None,
-    supersample: int = 1,
-    min_edge_length_px: float = 20.0,
-    corner_frame_px: float | None = None,
-    shadow: tuple[float, float, float, float] | None = None,
-    sheet_border_px: float | None = None,
-    seed: int = 0,
-) -> SynthHarp:
-    """Render a synthetic calibration-harp photo with its ground truth.
-
-    The fields of a `HarpScene` given one by one (its `Strings`, `Look` and `Props`): this
-    builds the scene and calls `render`. The distortion is the scene's one ``lens``; here it
-    may also be given by ``k1``, ``k2`` or ``corner_shift_px`` (`lens_for`).
+def render(scene: HarpScene) -> SynthHarp:
+    """Render a synthetic calibration-harp photo of `scene` with its ground truth.
 
     Parameters
     ----------
-    width, height : int
-        Image size in pixels (default 1600 x 1200).
-    n_strings : int
-        Number of strings (default 12).
-    angle_deg : float
-        Angle of the strings' normal from +x towards +y (default 0: vertical strings; 90:
-        horizontal).
-    string_width_px : float
-        String width in ideal pixels (default 4).
-    spacing_px : float, optional
-        Distance between string centre lines; default: the strings cover the (ideal) visible
-        field, or the inside of the frame, evenly, half a spacing from its ends.
-    k1, k2 : float
-        Radial coefficients of the true lens (default 0), ``r_norm`` = half diagonal, centre
-        at the image centre.
-    corner_shift_px : float, optional
-        If given, overrides ``k1`` (:meth:`RadialLens.for_corner_shift`, signed, negative =
-        barrel).
-    lens : RadialLens, optional
-        If given, the true lens (overrides ``k1``, ``k2`` and ``corner_shift_px``).
-    background : float
-        Bright level in 8-bit units (default 200).
-    contrast : float
-        Background minus the level of a fully opaque string (default 100).
-    noise : float
-        Standard deviation of the additive Gaussian noise in 8-bit units (default 1; 0: none).
-    blur : float
-        Gaussian optical blur sigma in pixels (default 1).
-    vignetting : float
-        ``v`` in [0, 1): brightness falls as ``1 - v (r / r_max)**2`` (default 0).
-    ring_radius_frac : float, optional
-        Black border outside a circle of radius ``ring_radius_frac * r_max`` (default none).
-    bit_depth : {8, 16}
-        Output depth (default 8); 16-bit values are the 8-bit ones times 65535/255.
-    colour : bool
-        RGB output with a light-blue tint of the same luminance (default False).
-    margin_px : float
-        Truth polylines keep at least this distance from the image border (default 2).
-    frame : bool
-        Draw a dark frame band around the ideal image (default False).
-    frame_px : float, optional
-        Frame band width (default 6 % of the smaller side).
-    supersample : int
-        Sub-pixel samples per axis (default 1; the pixel box is then modelled by its variance).
-    min_edge_length_px : float
-        Visible edges shorter than this are not reported (default 20).
-    corner_frame_px : float, optional
-        A dark frame edge crossing the top-left corner, in front of the strings: the ideal
-        points with ``(x + y) / sqrt(2) < corner_frame_px`` are at the strings' level (a step
-        from the sheet to the frame, bent by the lens like the strings). Default none.
-    shadow : (offset_px, width_px, depth, angle_deg), optional
-        A shadow band across the sheet and the strings: the ideal points whose distance along
-        the band's normal (``angle_deg`` from +x towards +y) from the image centre is within
-        ``width_px / 2`` of ``offset_px`` are darkened by the factor ``1 - depth``; its edges
-        are blurred 3 times as much as the strings'. Default none.
-    sheet_border_px : float, optional
-        The back-lit sheet ends this far from the right border of the ideal image: beyond it
-        a uniform dark level (background less 0.75 contrast), in front of which no string is
-        seen. Default none.
-    seed : int
-        Seed of ``numpy.random.default_rng`` for the noise (default 0).
+    scene : HarpScene
+        What to draw: the frame, the strings, the true lens, the photo's look, the props.
 
     Returns
     -------
     SynthHarp
+        The photo and its truth (the lens, every string, every visible edge).
+
+    Raises
+    ------
+    ValueError
+        A field out of its range (e.g. "n_strings should be >= 1").
 
     Examples
     --------
-    >>> harp = render_harp(320, 240, n_strings=4, corner_shift_px=-5, noise=0)
-    >>> harp.image.shape, len(harp.edges)
-    ((240, 320), 8)
-    """
-    if lens is None:
-        lens = lens_for(width, height, k1=k1, k2=k2, corner_shift_px=corner_shift_px)
-    return render(HarpScene(
-        width, height, Strings(n_strings, angle_deg, string_width_px, spacing_px), lens,
-        Look(background, contrast, noise, blur, vignetting, ring_radius_frac, bit_depth, colour,
-             supersample, seed),
-        Props(frame, frame_px, corner_frame_px, shadow, sheet_border_px),
-        margin_px, min_edge_length_px, corner_shift_px))
-
-
-def render(scene: HarpScene) -> SynthHarp:
-    """Render a synthetic calibration-harp photo of `scene` with its ground truth.
-
-    `render_harp` is this with the scene's fields given one by one.
+    >>> harp = render(HarpScene(320, 240, Strings(n_strings=4), look=Look(noise=0)))
+    >>> harp.image.shape, len(harp.strings), harp.lens.k1
+    ((240, 320), 4, 0.0)
     """
     sc, st, lk, pr = scene, scene.strings, scene.look, scene.props
     width, height, lens = sc.width, sc.height, sc.lens
@@ -1172,7 +1142,7 @@ def degrade_photo(
     Parameters
     ----------
     image : ndarray of shape (M, N), uint8
-        A grey photo, e.g. ``render_harp(...).image``.
+        A grey photo, e.g. ``render(scene).image``.
     gradient : float
         Back-light falling linearly by this fraction from one side of the frame to the other
         (default 0).
@@ -1198,7 +1168,7 @@ def degrade_photo(
     Notes
     -----
     Gradient and dust multiply the light, as a sheet's uneven back-light and specks on it do;
-    the geometric truth of :func:`render_harp` is unchanged (a speck changes the edge only where
+    the geometric truth of :func:`render` is unchanged (a speck changes the edge only where
     it lies on it). JPEG goes through Pillow (libjpeg, 4:2:0 is irrelevant for grey images).
     """
     _check(image.ndim == 2 and image.dtype == np.uint8, "degrade_photo needs a grey uint8 image")
