@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pages import differences_beyond_last_digit
 
 from calharp.cli import main
 from calharp.synth import HarpScene, Look, Strings, render
@@ -313,8 +314,14 @@ def test_report_is_a_library_function_through_the_runner(harps, tmp_path):
     res = measure(ps, keep=keep_photo)
     assert all(k is not None for k in res.kept)
     assert report(res, model=m, generated=when) == page
-    # the saved results file's dictionary, its photos read from disk: the same page
-    assert report(report_data(res), model=m, generated=when) == page
+    # the saved results file's dictionary (its photos read from disk): the same page, up to
+    # the last digit of the figures of the lines corrected from its rounded raw points
+    saved = report(report_data(res), model=m, generated=when)
+    assert differences_beyond_last_digit(saved, page) == []
+    # and exactly the page of the results it reads back
+    from calharp.results import MeasureResult
+
+    assert report(MeasureResult.from_dict(report_data(res)), model=m, generated=when) == saved
     assert page.count('<section class="photo"') == 2
 
 
@@ -444,3 +451,22 @@ def test_measure_plot_jobs_2_decodes_each_photo_once_in_its_worker(harps, tmp_pa
         for kind in ("lines", "residuals"):
             assert np.array_equal(_pixels(two / f"{p.stem}_{kind}.png"),
                                   _pixels(one / f"{p.stem}_{kind}.png")), (p.name, kind)
+
+
+def test_report_of_a_measurement_does_not_go_through_its_json(harps, monkeypatch):
+    """report() renders the results themselves: a MeasureResult's page is built without its
+    JSON form (no rounding of its points), from the same objects as a saved file's."""
+    from calharp import measure
+    from calharp.report import report
+    from calharp.results import ImageResult, LineResult, MeasureResult
+
+    paths, _ = harps
+    res = measure([str(p) for p in paths[:1]])
+    for kind in (MeasureResult, ImageResult, LineResult):
+        monkeypatch.setattr(kind, "to_dict", _refused_to_dict)
+    page = report(res)
+    assert page.count('<section class="photo"') == 1
+
+
+def _refused_to_dict(self, *a, **k):
+    raise AssertionError(f"{type(self).__name__}.to_dict called by the report")

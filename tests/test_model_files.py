@@ -366,7 +366,7 @@ def test_the_report_and_the_runner_fit_a_model_to_a_frame_alike():
     cam = CameraCalibration(k, np.array([-0.05, 0.01, 0, 0, 0]), image_size=(800, 600))
     for w, h, scale, usable in [(800, 600, False, True), (400, 300, True, True),
                                 (400, 300, False, False), (400, 400, True, False)]:
-        in_report, why = _fit_model(cam, {"width": w, "height": h}, scale)
+        in_report, why = _fit_model(cam, (w, h), scale)
         try:
             model_for_frame(cam, w, h, scale=scale)
             measured = True

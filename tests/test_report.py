@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from pages import differences_beyond_last_digit
 
 from calharp.cli import main
 from calharp.report import analysis as an
@@ -170,7 +171,10 @@ def test_same_page_with_a_model(harp_set, model_file, tmp_path):
     assert main(["measure", *paths, "--json", str(js), "--raw-points", "-q"]) == 0
     a = run_report([*paths, "--model", str(model), "-o", str(tmp_path / "a.html")])
     b = run_report([str(js), "--model", str(model), "-o", str(tmp_path / "b.html")])
-    assert strip_stamp(a) == strip_stamp(b)
+    # the page of the photos is computed from their full-precision points, the saved file's
+    # from its rounded raw points: the same page, the corrected lines' figures (thousandths
+    # of a pixel) at most one unit apart in their last digit
+    assert differences_beyond_last_digit(a, b) == []
     check_page(a)
     fields = a.split('<svg class="field"')[1:]
     assert len(fields) == 2  # the correction field and its uncertainty
@@ -495,8 +499,7 @@ def test_verdict_groups_warnings_by_kind_with_counts_and_worst_case():
     from calharp.report import verdict as vd
 
     im = _quality_image()
-    res = ImageResult.from_dict(im)
-    pd = vd.photo_diagnostics(im, res.lines)
+    pd = vd.photo_diagnostics(ImageResult.from_dict(im))
     kinds = [f.kind for f in pd.findings]
     assert sorted(kinds) == sorted(["clipped_frac", "snr", "edge_blur_px", "blockiness",
                                     "width_variation_px", "background_nonuniformity"])
@@ -554,7 +557,7 @@ def test_step_edges_and_left_out_edges():
                                  "frame, ...): (739, 594)-(739, 5); (278, 5)-(5, 278)"]
     im["refused"] = [{"reason": "step: the two sides differ"}] * 2 + [
         {"reason": "unpaired: no partner edge (clutter)"}]
-    pd = vd.photo_diagnostics(im, ImageResult.from_dict(im).lines)
+    pd = vd.photo_diagnostics(ImageResult.from_dict(im))
     step = next(f for f in pd.findings if f.kind == "steps")
     assert step.text.startswith("2 step edges refused as lines") and "--keep-steps" in step.advice
     row = next(d for d in pd.rows if d.key == "refused")

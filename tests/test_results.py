@@ -52,3 +52,47 @@ def test_the_json_form_gives_back_the_figures_as_written():
         del x["outlier"]
     assert [ln.outlier for ln in ImageResult.from_dict(d).lines] == [ln.outlier
                                                                     for ln in r.lines]
+
+
+def test_the_json_form_gives_back_the_photos_diagnostics_and_what_else_it_carries():
+    """A ``measure --json`` photo of this version reads back with its quality and refused
+    edges as objects (the same JSON written again); another tool's keys (of the photo, of its
+    lines, of the file) and another version's quality block are kept as read, in order, and
+    written back."""
+    from calharp.quality import Quality
+    from calharp.results import MeasureResult, RefusedLine
+
+    r = _photo()
+    r = ImageResult(**{**r.__dict__, "refused": [RefusedLine(
+        "step: the two sides differ", 40, 120.5, 89.9, (3.0, 4.0), (3.5, 124.0))]})
+    d = json.loads(json.dumps(r.to_dict()))
+    back = ImageResult.from_dict(d)
+    assert isinstance(back.quality, Quality) and back.quality.to_dict() == d["quality"]
+    assert [x.kind for x in back.refused] == ["step"]
+    assert (back.sigma_px, back.string_polarity) == (r.sigma_px, r.string_polarity)
+    assert back.extra == {}
+
+    def written(x: dict) -> str:  # (the summaries are recomputed from the rounded points)
+        return json.dumps({k: v for k, v in x.items() if not k.endswith("summary")})
+
+    assert written(back.to_dict()) == written(d)
+    # another tool's and another version's: kept as read, written back in place
+    d["exposure"] = {"value": 0.01, "threshold": 0.02, "ok": True}
+    d["quality"] = {"snr": 12.0, "thresholds": {"snr": 20}, "warnings": ["low"]}
+    d["refused"] = [{"reason": "step"}]
+    d["lines"][0]["contrast_dn"] = 41.0
+    back = ImageResult.from_dict(d)
+    assert back.quality is None and back.refused == []
+    assert list(back.extra) == ["quality", "refused", "exposure"]
+    assert back.lines[0].extra == {"contrast_dn": 41.0} and back.lines[1].extra == {}
+    assert written(back.to_dict()) == written(d)
+    # a measurement: its file's own summary and top-level keys of another tool
+    m = MeasureResult(images=[r], parameters={"t": 30.0})
+    md = json.loads(json.dumps(m.to_dict()))
+    md["tool"] = "other"
+    mb = MeasureResult.from_dict(md)
+    assert mb.extra == {"tool": "other"} and mb.to_dict()["tool"] == "other"
+    assert mb.saved_summary is not None and mb.saved_summary.rms_px == m.summary.rms_px
+    # (recomputed from the rounded points, the summary itself differs in the last digits)
+    assert np.isclose(mb.summary.rms_px, m.summary.rms_px, rtol=1e-4)
+    assert MeasureResult.from_dict({"images": []}).saved_summary is None

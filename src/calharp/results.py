@@ -40,6 +40,21 @@ _SPLIT_KEYS = ("noise_px", "noise_err_px", "shape_rms_px", "shape_rms_err_px", "
                "detrend_deg")
 
 
+#: the keys of a line of ``calharp.measure/1`` (an edge's; a centre line adds its noise split)
+LINE_KEYS = frozenset({"id", "string", "polarity", "n_points", "length_px", "angle_deg",
+                       "rms_px", "rms_raw_px", "max_px", "peak_to_peak_px", "points",
+                       "raw_points", "outlier"})
+#: what :meth:`LineResult.from_dict` reads into the line's own fields (the rest is ``extra``)
+_LINE_OWN = LINE_KEYS | set(_SPLIT_KEYS) | {"left_out", "split_note", "residuals_px", "split"}
+#: the keys of a photo of ``calharp.measure/1`` that are its measurement (the figures of its
+#: lines, recomputed from them when read back); the photo's diagnostics come beside them
+IMAGE_KEYS = frozenset({"path", "width", "height", "error", "lines", "summary", "centres",
+                        "centre_summary"})
+#: what :meth:`ImageResult.from_dict` reads into the photo's own fields or recomputes (the
+#: counts); the rest is ``extra``
+_IMAGE_OWN = IMAGE_KEYS | {"counts", "string_polarity", "sigma_px", "quality", "refused",
+                           "n_edge_points", "n_segments"}
+
 #: why a string's figures are not in its photo's pooled ones
 LEFT_OUT = ("left out of the pooled figures: its noise is more than 3 times the median of the "
             "photo's strings, so its half difference holds more than noise (a width that "
@@ -136,6 +151,9 @@ class LineResult:
     outlier : bool
         Flagged as an outlier among its photo's lines of its kind (edges, or centre lines):
         :mod:`calharp.outliers`, the rule calibrate drops lines by.
+    extra : dict
+        What a saved file's line holds beyond this schema (another tool's figures of the
+        line), as it was read; written back by :meth:`to_dict`. Empty for a measured line.
     """
 
     id: int
@@ -153,6 +171,7 @@ class LineResult:
     residuals_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     split: NoiseSplit | None = None
     outlier: bool = False
+    extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     def to_dict(self, *, raw: bool = False, full: bool = False) -> dict[str, Any]:
         """The line as JSON: as ``calharp measure --json`` writes it (figures and smoothed
@@ -178,6 +197,7 @@ class LineResult:
             d.update(split_dict(self.split))
         if raw:
             d["raw_points"] = np.round(self.raw_points, 4).tolist()
+        d.update((k, v) for k, v in self.extra.items() if k not in d)
         return d
 
     @classmethod
@@ -205,7 +225,8 @@ class LineResult:
             rms_px=_num(d.get("rms_px")), rms_raw_px=_num(d.get("rms_raw_px")),
             max_px=_num(d.get("max_px")), peak_to_peak_px=_num(d.get("peak_to_peak_px")),
             points=pts, raw_points=raw, residuals_px=res, split=split,
-            outlier=bool(d.get("outlier", False)))
+            outlier=bool(d.get("outlier", False)),
+            extra={k: v for k, v in d.items() if k not in _LINE_OWN})
 
 
 @dataclass(frozen=True)
@@ -328,6 +349,23 @@ class Summary:
         return {**self.figures(), "n_outliers": self.n_outliers,
                 "without_outliers": self.clean.figures()}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], default: Summary | None = None) -> Summary:
+        """The figures :meth:`to_dict` wrote; a figure the dictionary lacks (a file of another
+        tool or version) is `default`'s (None without one)."""
+        base = default or cls(0, 0, None, None, None, None)
+
+        def get(key: str) -> Any:
+            return d[key] if key in d else getattr(base, key)
+
+        out = cls(**{k: get(k) for k in base.figures()})
+        n_out = int(get("n_outliers") or 0)
+        wo = d.get("without_outliers")
+        if n_out and isinstance(wo, dict):
+            return replace(out, n_outliers=n_out,
+                           without_outliers=cls.from_dict(wo, base.clean))
+        return replace(out, n_outliers=n_out, without_outliers=None)
+
 def _pool(lines: list[LineResult], cen: list[LineResult]) -> Summary:
     split = pool_splits([ln.split for ln in cen])
     if not lines:
@@ -389,6 +427,12 @@ class ImageResult:
     ``lines`` are the string edges. ``centres`` are the strings' centre lines (the mid-line of
     each string's two edges, polarity 0): free of the bias by which the two edges of a thin
     string push each other apart, which varies with the string's image width.
+
+    ``extra`` holds what a saved file's photo carries beyond what this type holds, as it was
+    read, in the file's order: another tool's diagnostics, and a ``quality`` or ``refused``
+    of another version that does not read back exactly as :class:`~calharp.quality.Quality`
+    or :class:`RefusedLine` (kept under its key, with ``quality``/``refused`` then empty).
+    :meth:`to_dict` writes it back; a measured photo has none.
     """
 
     path: str | None
@@ -404,6 +448,7 @@ class ImageResult:
     quality: Quality | None = None
     sigma_px: float | None = None
     refused: list[RefusedLine] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -432,8 +477,9 @@ class ImageResult:
                     "centres": [ln.to_dict(full=True) for ln in self.centres],
                     "string_polarity": self.string_polarity, "sigma_px": self.sigma_px,
                     "quality": None if self.quality is None else self.quality.to_dict(),
-                    "refused": [r.to_dict() for r in self.refused]}
-        return {
+                    "refused": [r.to_dict() for r in self.refused]} | (
+                        {"extra": self.extra} if self.extra else {})
+        d = {
             "path": self.path,
             "width": self.width,
             "height": self.height,
@@ -448,12 +494,15 @@ class ImageResult:
             "refused": [r.to_dict() for r in self.refused],
             "counts": counts_of([self]),
         }
+        d.update(self.extra)  # (a quality or refused kept as read replaces the empty one)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ImageResult:
         """A photo from either form of :meth:`to_dict`: a journal's record (``full``) whole;
         a ``calharp measure --json`` file's photo (which the report reads, leniently) its
-        frame, error and lines, its diagnostics and refused lines left to the dictionary.
+        frame, error, lines, diagnostics and refused lines, what it carries beyond them in
+        ``extra``. The JSON's per-photo summaries and counts are recomputed from the lines.
         Outlier lines are flagged by :func:`flag_outliers` where the dictionary does not say.
         Raises KeyError/TypeError/ValueError when malformed."""
         from .quality import Quality
@@ -464,15 +513,28 @@ class ImageResult:
             return out if all("outlier" in x for x in raw) else flag_outliers(out)
 
         out = cls(path=d.get("path"), width=d.get("width"), height=d.get("height"),
-                  lines=lines("lines"), error=d.get("error"), centres=lines("centres"))
-        if "n_edge_points" not in d:  # the JSON form
-            return out
-        q = d["quality"]
-        return replace(out, n_edge_points=int(d["n_edge_points"]),
-                       n_segments=int(d["n_segments"]),
-                       string_polarity=d.get("string_polarity"), sigma_px=d.get("sigma_px"),
-                       quality=None if q is None else Quality.from_dict(q),
-                       refused=[RefusedLine.from_dict(r) for r in d.get("refused", [])])
+                  lines=lines("lines"), error=d.get("error"), centres=lines("centres"),
+                  string_polarity=d.get("string_polarity"), sigma_px=d.get("sigma_px"))
+        if "n_edge_points" in d:  # the journal's record
+            q = d["quality"]
+            return replace(out, n_edge_points=int(d["n_edge_points"]),
+                           n_segments=int(d["n_segments"]),
+                           quality=None if q is None else Quality.from_dict(q),
+                           refused=[RefusedLine.from_dict(r) for r in d.get("refused", [])],
+                           extra=dict(d.get("extra") or {}))
+        # the JSON form: a quality and refused lines as this version writes them become
+        # objects; anything else is kept as read, in the file's order
+        quality: Quality | None = None
+        refused: list[RefusedLine] | None = None
+        extra: dict[str, Any] = {}
+        for key, v in d.items():
+            if key == "quality" and (quality := _read_back(Quality, v)) is not None:
+                continue
+            if key == "refused" and (refused := _read_back_all(RefusedLine, v)) is not None:
+                continue
+            if key not in _IMAGE_OWN or key in ("quality", "refused"):
+                extra[key] = v
+        return replace(out, quality=quality, refused=refused or [], extra=extra)
 
 
 @dataclass(frozen=True)
@@ -480,11 +542,18 @@ class MeasureResult:
     """Measurement of a set of photos.
 
     ``kept``: with :func:`calharp.batch.measure`'s ``keep`` hook, what it kept of each decoded
-    photo (None where a photo failed or came from the journal); not part of the JSON."""
+    photo (None where a photo failed or came from the journal); not part of the JSON.
+
+    Read back from a saved file (:meth:`from_dict`): ``saved_summary`` is the summary the file
+    states (computed when it was written from the lines' full-precision residuals, which the
+    file does not hold; :attr:`summary` recomputes it from the rounded points), ``extra`` the
+    file's other top-level keys (another tool's). None and empty for a measurement."""
 
     images: list[ImageResult]
     parameters: dict[str, Any]
     kept: list[Any] | None = field(default=None, repr=False, compare=False)
+    saved_summary: Summary | None = field(default=None, repr=False, compare=False)
+    extra: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def summary(self) -> Summary:
@@ -504,7 +573,22 @@ class MeasureResult:
             "summary": {**self.summary.to_dict(), "n_images": len(self.images),
                         "n_failed": self.n_failed,
                         "counts": counts_of([im for im in self.images if im.error is None])},
-        }
+        } | self.extra
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MeasureResult:
+        """A measurement from :meth:`to_dict` (a ``calharp measure --json`` file, read
+        leniently: a file of another tool or version keeps what it carries beyond the schema
+        in ``extra``, its stated summary in ``saved_summary``). Raises KeyError/TypeError/
+        ValueError when malformed."""
+        images = [ImageResult.from_dict(im) for im in d.get("images") or []]
+        out = cls(images=images, parameters=dict(d.get("parameters") or {}),
+                  extra={k: v for k, v in d.items()
+                         if k not in ("schema", "calharp_version", "parameters", "images",
+                                      "summary")})
+        js = d.get("summary")
+        return replace(out, saved_summary=Summary.from_dict(js, out.summary)
+                       if isinstance(js, dict) else None)
 
     def to_csv(self) -> str:
         """One row per line (and one per failed image), for spreadsheets.
@@ -547,6 +631,27 @@ def counts_of(images: list[ImageResult]) -> dict[str, Any]:
             "centres": sum(len(im.centres) for im in images),
             "orientations": [{"angle_deg": g, "strings": n} for g, n in groups],
             "n_orientations": len(groups)}
+
+
+def _read_back(kind: Any, v: Any) -> Any:
+    """``kind.from_dict(v)`` when it gives back exactly `v` (``to_dict`` of it, in its order:
+    written by this version), else None (another version's or tool's record, kept as read)."""
+    import json
+
+    try:
+        obj = kind.from_dict(v)
+        same = json.dumps(obj.to_dict()) == json.dumps(v)
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError):
+        return None
+    return obj if same else None
+
+
+def _read_back_all(kind: Any, v: Any) -> list[Any] | None:
+    """:func:`_read_back` of every record of a list, or None when one does not read back."""
+    if not isinstance(v, list):
+        return None
+    out = [_read_back(kind, x) for x in v]
+    return None if any(x is None for x in out) else out
 
 
 def _num(v: Any) -> float:

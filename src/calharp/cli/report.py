@@ -30,9 +30,10 @@ HELP = """Write one self-contained HTML page to look at: photos, strings, residu
 
 The photos are measured as by `calharp measure` (same options), or a saved `calharp measure
 --json` file is rendered without measuring again (the photos it names are read for the pictures,
-relative to the JSON file's folder first; the page is the same as measuring again). The page
-needs no network: every picture is embedded (the photos downscaled to 1100 px, as JPEG, the
-lines and charts as SVG); it reads on a phone and prints.
+relative to the JSON file's folder first; the page is the same as measuring again, up to the
+last digit of figures computed again from the file's rounded points, such as those of lines
+corrected by a model). The page needs no network: every picture is embedded (the photos
+downscaled to 1100 px, as JPEG, the lines and charts as SVG); it reads on a phone and prints.
 
 On the page: the set's headline figures (photos, strings, mean line RMS, pooled RMS, d_max),
 then the verdict: what concerns the whole set (coverage, orientations, a warning every photo

@@ -1,8 +1,10 @@
 """One page to look at: a self-contained HTML report of a harp measurement.
 
-The page is built from a ``calharp.measure/1`` dictionary (a saved ``calharp measure --json``
-file, or :func:`report_data` of a fresh measurement), so a saved file and measuring again give the
-same page. It holds, with no network access and every picture embedded:
+The page is built from a :class:`~calharp.results.MeasureResult`: a fresh measurement as it is,
+or a saved ``calharp measure --json`` file read back by
+:meth:`~calharp.results.MeasureResult.from_dict` (what it carries beyond the schema, another
+tool's diagnostics, in the results' ``extra``), so a saved file and measuring again give the same
+page. It holds, with no network access and every picture embedded:
 
 - a summary: the headline figures (photos, strings, mean line RMS, pooled RMS, d_max; with a
   model the figures after the correction, those of the photos the calibration was fitted to
@@ -20,7 +22,7 @@ Example
 -------
 >>> import calharp, calharp.report as rep                          # doctest: +SKIP
 >>> res = calharp.measure(["h000.jpg", "h045.jpg"])                 # doctest: +SKIP
->>> html = rep.build_report(rep.report_data(res))                   # doctest: +SKIP
+>>> html = rep.build_report(res)                                    # doctest: +SKIP
 >>> rep.write_report("report.html", html)                           # doctest: +SKIP
 """
 
@@ -54,7 +56,8 @@ __all__ = ["report", "build_report", "report_data", "write_report", "load_result
 
 def report_data(result: Any, *, raw: bool = True) -> dict[str, Any]:
     """The ``calharp.measure/1`` dictionary of a :class:`~calharp.results.MeasureResult`, exactly
-    as a ``calharp measure --json`` file reads back (NaN as null, floats through JSON).
+    as a ``calharp measure --json`` file reads back (NaN as null, floats through JSON): what a
+    saved file gives :func:`build_report` (the page itself is built from the results).
 
     `raw` keeps each line's raw edge points (needed to correct the lines by a model)."""
     # as write_json_atomic writes it (non-finite numbers as null) and json reads it back
@@ -171,18 +174,18 @@ def _default_reader(base: Path | None, channel: str | None) -> Callable[[str], n
     return read
 
 
-def _fit_model(model: Any, im: dict[str, Any], scale: bool) -> tuple[Any, str | None]:
+def _fit_model(model: Any, size: tuple[int, int], scale: bool) -> tuple[Any, str | None]:
     """The model for a photo's frame (:func:`calharp.models.base.sized_for_frame`), or why
     not, in the page's words."""
     from ..models.base import sized_for_frame
 
-    w, h = int(im["width"]), int(im["height"])
+    w, h = int(size[0]), int(size[1])
     try:
         return sized_for_frame(model, w, h, scale=scale), None
     except InputError:
-        size = getattr(model, "image_size", None) or ("?", "?")
+        made = getattr(model, "image_size", None) or ("?", "?")
         crop = ", another aspect ratio" if scale and hasattr(model, "scaled_to") else ""
-        return None, f"the model is for {size[0]}x{size[1]} images, the photo is {w}x{h}{crop}"
+        return None, f"the model is for {made[0]}x{made[1]} images, the photo is {w}x{h}{crop}"
 
 
 def _summary_row(s: Summary) -> list[float | None]:
@@ -245,9 +248,10 @@ def report(
         Photos are measured through the one runner, :func:`calharp.batch.measure` (``params``
         and ``**batch``: ``executor``, ``journal``, ``resume``, ``progress``), each photo's
         picture made from the decoded photo where it was measured (its ``keep`` hook,
-        :func:`keep_photo`). A MeasureResult is used as it is, its kept pictures with it (the
-        others read from disk); a saved results file's dictionary (:func:`load_results`) is
-        rendered as it reads, its photos read relative to `base_dir` first.
+        :func:`keep_photo`). A MeasureResult is used as it is (its full-precision points), its
+        kept pictures with it (the others read from disk); a saved results file's dictionary
+        (:func:`load_results`) is read back by :meth:`MeasureResult.from_dict` and rendered
+        the same way, its photos read relative to `base_dir` first.
     model, model_label, calibration, scale_model, title, generated
         As :func:`build_report`.
 
@@ -258,23 +262,31 @@ def report(
     """
     photos: dict[str, np.ndarray] = {}
     if isinstance(images, Mapping):
-        data = dict(images)
+        result = _from_dict(images)
     else:
         if not isinstance(images, MeasureResult):
             from ..batch import measure
 
             images = measure(list(images), params, keep=keep_photo, **batch)
+        result = images
         kept = images.kept or [None] * len(images.images)
         photos = {str(r.path): k for r, k in zip(images.images, kept, strict=True)
                   if k is not None}
-        data = report_data(images, raw=model is not None)
-    return build_report(data, model=model, model_label=model_label, calibration=calibration,
+    return build_report(result, model=model, model_label=model_label, calibration=calibration,
                         photos=photos, base_dir=base_dir, scale_model=scale_model, title=title,
                         generated=generated)
 
 
+def _from_dict(data: Mapping[str, Any]) -> MeasureResult:
+    """The results of a ``calharp.measure/1`` dictionary (:meth:`MeasureResult.from_dict`);
+    ValueError for anything else."""
+    if data.get("schema") != SCHEMA_MEASURE:
+        raise ValueError(f"not a {SCHEMA_MEASURE} measurement (schema {data.get('schema')!r})")
+    return MeasureResult.from_dict(dict(data))
+
+
 def build_report(
-    data: dict[str, Any],
+    result: MeasureResult | Mapping[str, Any],
     *,
     model: Any = None,
     model_label: str | None = None,
@@ -290,11 +302,13 @@ def build_report(
 
     Parameters
     ----------
-    data : dict
-        A ``calharp.measure/1`` dictionary (:func:`load_results`, :func:`report_data`).
+    result : MeasureResult or dict
+        The measurement (:func:`calharp.measure`), or a ``calharp.measure/1`` dictionary
+        (:func:`load_results`), read by :meth:`MeasureResult.from_dict` first.
     model : object with ``undistort(xy)``, optional
-        A correction: the lines are corrected by it (from their raw points, which `data` must
-        hold) and the page shows before and after, the correction field and its uncertainty.
+        A correction: the lines are corrected by it (from their raw points, which `result`
+        must hold) and the page shows before and after, the correction field and its
+        uncertainty.
     model_label : str, optional
         How the page names the model (its file name).
     calibration : Calibration or dict, optional
@@ -318,8 +332,8 @@ def build_report(
     Raises
     ------
     ValueError
-        `data` is not a measurement, or a model is given and `data` lacks the raw points or was
-        already corrected.
+        `result` is not a measurement, or a model is given and `result` lacks the raw points or
+        was already corrected.
 
     Notes
     -----
@@ -330,8 +344,9 @@ def build_report(
     (:func:`_model_section`), the summary (:func:`_summary_part`) and the verdict; the page
     itself is :data:`calharp.report.page.PAGE` filled by :func:`_page`.
     """
-    _check_data(data, model)
-    s = _prepare(data, model, model_label, calibration, photos, read_photo, base_dir,
+    res = result if isinstance(result, MeasureResult) else _from_dict(result)
+    _check_data(res, model)
+    s = _prepare(res, model, model_label, calibration, photos, read_photo, base_dir,
                  scale_model)
     parts = [_photo_part(s, k) for k in s.order]
     table_rows = [p.table_row for p in parts]
@@ -344,7 +359,7 @@ def build_report(
         model_html = _model_section(model, model_label, calibration, s.before, s.after,
                                     s.set_idx, s.size, s.params, scale_model, s.profile,
                                     bow_svg, s.role)
-    cards, rows = _summary_part(s, data)
+    cards, rows = _summary_part(s)
     verdict = _verdict_html([(s.names[k], f"photo-{k + 1}", s.role.get(k), findings[k])
                              for k in s.order], s.cov, s.groups, any_external, len(s.ok_idx))
     return _page(s, title or "calharp report", generated, cards, verdict, rows, table_rows,
@@ -353,11 +368,10 @@ def build_report(
 
 @dataclass
 class _Set:
-    """What the steps of :func:`build_report` read: the photos' dictionaries and results, their
-    correction by the model, the frame of the set, its orientations and coverage, the
-    calibration's rows and each photo's role in it, how the photos are found."""
+    """What the steps of :func:`build_report` read: the photos' results, their correction by
+    the model, the frame of the set, its orientations and coverage, the calibration's rows
+    and each photo's role in it, how the photos are found."""
 
-    images_d: list[dict[str, Any]]
     params: dict[str, Any]
     corrected_by: Any
     model: Any
@@ -376,6 +390,7 @@ class _Set:
     role: dict[int, str]
     photos: dict[str, np.ndarray]
     reader: Callable[[str], np.ndarray | None]
+    saved_summary: Summary | None = None
     counter: Any = field(default_factory=lambda: iter(range(10**9)))
     profiles: dict[int, Any] = field(default_factory=dict)
 
@@ -386,58 +401,54 @@ class _Set:
         return self.profiles[id(ln)][1]
 
 
-def _check_data(data: dict[str, Any], model: Any) -> None:
-    """Refuse what is not a measurement, or cannot be corrected by a model."""
-    if data.get("schema") != SCHEMA_MEASURE:
-        raise ValueError(f"not a {SCHEMA_MEASURE} measurement (schema {data.get('schema')!r})")
-    params = data.get("parameters") or {}
-    corrected_by = params.get("model")
+def _check_data(result: MeasureResult, model: Any) -> None:
+    """Refuse what cannot be corrected by a model."""
+    corrected_by = result.parameters.get("model")
     if model is not None:
         if corrected_by:
             raise ValueError(f"these results were measured through a model already "
                              f"({corrected_by}); report the photos measured without one")
-        if not an.has_raw_points(list(data.get("images") or [])):
+        if not an.has_raw_points(result.images):
             raise ParameterError("these results hold no raw edge points, which correcting the "
                                  "lines by a model needs: measure with ",
                                  Name("raw_points", "raw=True"), ", or report the photos")
 
 
-def _prepare(data: dict[str, Any], model: Any, model_label: str | None, calibration: Any,
+def _prepare(result: MeasureResult, model: Any, model_label: str | None, calibration: Any,
              photos: Mapping[str, np.ndarray] | None,
              read_photo: Callable[[str], np.ndarray | None] | None,
              base_dir: str | os.PathLike | None, scale_model: bool) -> _Set:
     """The photos' results, corrected by the model; the set's frame, orientations, coverage;
     the calibration's rows and each photo's role in it; the natural order of the photos."""
-    images_d: list[dict[str, Any]] = list(data.get("images") or [])
-    params = data.get("parameters") or {}
+    params = result.parameters
     reader = read_photo or _default_reader(Path(base_dir) if base_dir else None,
                                            params.get("channel"))
-    before = [ImageResult.from_dict(im) for im in images_d]
-    ok_idx = [k for k, im in enumerate(images_d) if not im.get("error")]
-    after, after_err = _correct(model, images_d, before, ok_idx, params, scale_model)
-    size = an.main_size(images_d)
-    set_idx = [k for k in ok_idx if size and (images_d[k]["width"], images_d[k]["height"]) == size]
+    before = list(result.images)
+    ok_idx = [k for k, im in enumerate(before) if not im.error]
+    after, after_err = _correct(model, before, ok_idx, params, scale_model)
+    size = an.main_size(before)
+    set_idx = [k for k in ok_idx if size and (before[k].width, before[k].height) == size]
     # orientations and coverage over the photos of one camera frame (the most common size)
     # (an orientation needs more than one string: calharp.counts, as calibrate counts them)
     groups = an.string_orientations([before[k] for k in set_idx])
     cov = an.coverage([before[k] for k in set_idx], size, groups) if size else None
     cal_rows, cal_d = _calib_rows(calibration)
-    names = [Path(str(im.get("path") or f"photo {k + 1}")).name for k, im in enumerate(images_d)]
-    order = sorted(range(len(images_d)), key=lambda k: natural_key(names[k]))
+    names = [Path(str(im.path or f"photo {k + 1}")).name for k, im in enumerate(before)]
+    order = sorted(range(len(before)), key=lambda k: natural_key(names[k]))
     # which photos the model was fitted to
     role: dict[int, str] = {}
     if cal_d is not None:
         for k in ok_idx:
-            found = cal_rows.get(str(images_d[k].get("path"))) or cal_rows.get(names[k])
+            found = cal_rows.get(str(before[k].path)) or cal_rows.get(names[k])
             role[k] = "fit" if found else "held"
-    return _Set(images_d=images_d, params=params, corrected_by=params.get("model"),
+    return _Set(params=params, corrected_by=params.get("model"),
                 model=model, before=before, ok_idx=ok_idx, after=after, after_err=after_err,
                 size=size, set_idx=set_idx, groups=groups, cov=cov, cal_rows=cal_rows,
                 cal_d=cal_d, names=names, order=order, role=role, photos=dict(photos or {}),
-                reader=reader)
+                reader=reader, saved_summary=result.saved_summary)
 
 
-def _correct(model: Any, images_d: list[dict[str, Any]], before: list[ImageResult],
+def _correct(model: Any, before: list[ImageResult],
              ok_idx: list[int], params: dict[str, Any], scale_model: bool
              ) -> tuple[dict[int, ImageResult], dict[int, str]]:
     """Each measured photo's edges corrected by the model (the page shows no corrected centre
@@ -450,7 +461,7 @@ def _correct(model: Any, images_d: list[dict[str, Any]], before: list[ImageResul
 
     mp = MeasureParams(t=float(params.get("t", 30.0)), m=int(params.get("m", 1)))
     for k in ok_idx:
-        m, err = _fit_model(model, images_d[k], scale_model)
+        m, err = _fit_model(model, before[k].size, scale_model)
         if m is None:
             after_err[k] = str(err)
             continue
@@ -461,7 +472,7 @@ def _correct(model: Any, images_d: list[dict[str, Any]], before: list[ImageResul
 @dataclass(frozen=True)
 class _PhotoPart:
     """One photo's row of the summary table, its section, its findings for the verdict, and
-    whether its dictionary holds keys of another tool."""
+    whether it carries photo-quality figures (its own, or another tool's)."""
 
     table_row: str
     section: str
@@ -472,19 +483,18 @@ class _PhotoPart:
 def _photo_part(s: _Set, k: int) -> _PhotoPart:
     """One photo: its row in the summary's table and its section (the photo with its lines,
     its figures, its diagnostics, the residual profiles)."""
-    im = s.images_d[k]
     name = s.names[k]
     anchor = f"photo-{k + 1}"
     res = s.before[k]
     role = s.role
-    if im.get("error"):
+    if res.error:
         return _PhotoPart(
             f'<tr><td><a href="#{anchor}">{esc(name)}</a></td>'
-            f'<td colspan="8" class="bad">{esc(im["error"])}</td></tr>',
+            f'<td colspan="8" class="bad">{esc(res.error)}</td></tr>',
             f'<section class="photo" id="{anchor}"><h3>{esc(name)}</h3>'
-            f'<p class="bad">Not measured: {esc(im["error"])}</p></section>',
-            vd.photo_diagnostics(im, []).findings, False)
-    w, h = int(im["width"]), int(im["height"])
+            f'<p class="bad">Not measured: {esc(res.error)}</p></section>',
+            vd.photo_diagnostics(res).findings, False)
+    w, h = res.size
     shown = res.lines
     aft = s.after.get(k)
     if aft is not None:
@@ -494,12 +504,12 @@ def _photo_part(s: _Set, k: int) -> _PhotoPart:
                  if ln.id in by_id else ln for ln in res.lines]
     prof_lines = aft.lines if aft is not None else res.lines
     pal = fg.Palette([ln.rms_px for ln in shown])
-    gray = s.photos.get(str(im.get("path"))) if im.get("path") else None
-    if gray is None and im.get("path"):
-        gray = s.reader(str(im["path"]))
+    gray = s.photos.get(str(res.path)) if res.path else None
+    if gray is None and res.path:
+        gray = s.reader(str(res.path))
     uri = fg.jpeg_data_uri(gray) if gray is not None else None
-    pd = vd.photo_diagnostics(im, res.lines)
-    external = any(key not in an.IMAGE_KEYS for key in im)
+    pd = vd.photo_diagnostics(res)
+    external = vd.carries_diagnostics(res)
     if aft is None and k in s.after_err:
         pd.rows.append(an.Diagnostic("corrected by the model", "no", None, False,
                                      s.after_err[k]))
@@ -581,7 +591,7 @@ def _figure(row: Any, key: str, sub: str = "mean_line_rms_px") -> float | None:
 
 def _photo_calibration(s: _Set, k: int, name: str) -> str:
     """What the calibration says of a photo: its figures there, or that it was held out."""
-    row = s.cal_rows.get(str(s.images_d[k].get("path"))) or s.cal_rows.get(name)
+    row = s.cal_rows.get(str(s.before[k].path)) or s.cal_rows.get(name)
     if row:
         return (f'<p class="note">In the calibration (its fitted lines of this photo, '
                 f'mean line RMS): before {_f(_figure(row, "before"))}, '
@@ -657,7 +667,7 @@ def _set_part(s: _Set) -> tuple[list[str], str]:
     return set_html, bow_svg
 
 
-def _summary_part(s: _Set, data: dict[str, Any]) -> tuple[list[str], list[tuple[Any, ...]]]:
+def _summary_part(s: _Set) -> tuple[list[str], list[tuple[Any, ...]]]:
     """The headline cards and the table of figures over all photos: as measured, corrected
     (fitted and held-out photos apart), the calibration's own figures, the centre lines."""
     ok_idx, before, after, role, order = s.ok_idx, s.before, s.after, s.role, s.order
@@ -665,24 +675,25 @@ def _summary_part(s: _Set, data: dict[str, Any]) -> tuple[list[str], list[tuple[
     all_lines = [ln for k in ok_idx for ln in before[k].lines]
     n_ok = len(ok_idx)
     s_all = summarize(all_lines, strings=[c for k in ok_idx for c in before[k].centres])
-    js = data.get("summary") or {}
-    pooled = js.get("rms_px", s_all.rms_px)
+    # a saved file's stated figures (from the full-precision residuals it does not hold)
+    js = s.saved_summary or s_all
+    pooled = js.rms_px
     n_fit = sum(r == "fit" for r in role.values())
     n_held = sum(r == "held" for r in role.values())
-    cards = [card("photos", f"{n_ok}" + (f" (+{len(s.images_d) - n_ok} failed)"
-                                         if n_ok < len(s.images_d) else ""),
+    cards = [card("photos", f"{n_ok}" + (f" (+{len(before) - n_ok} failed)"
+                                         if n_ok < len(before) else ""),
                   f"{n_fit} fitted, {n_held} held out" if role else ""),
              card("strings", str(sum(an.n_strings(before[k].lines) for k in ok_idx))),
              card("lines", str(len(all_lines))),
-             card("mean line RMS", _f(js.get("mean_line_rms_px", s_all.mean_line_rms_px), " px"),
+             card("mean line RMS", _f(js.mean_line_rms_px, " px"),
                   "as measured" + (f", through {corrected_by}" if corrected_by else "")),
              ]
     tail = [card("pooled RMS", _f(pooled, " px")),
-            card("d_max", _f(js.get("d_max_px", s_all.d_max_px), " px"))]
+            card("d_max", _f(js.d_max_px, " px"))]
     rows: list[tuple[Any, ...]] = [
         ("as measured" + (f" (through {corrected_by})" if corrected_by else ""),
-         [pooled, js.get("mean_line_rms_px"), js.get("d_max_px"), js.get("max_px"),
-          js.get("shape_rms_px", s_all.shape_rms_px), js.get("noise_px", s_all.noise_px)])]
+         [pooled, js.mean_line_rms_px, js.d_max_px, js.max_px, js.shape_rms_px,
+          js.noise_px])]
     if s_all.n_outliers:
         rows.append((f"as measured, without the {_n_out(s_all)}", _summary_row(s_all.clean)))
     if after:
@@ -910,7 +921,7 @@ def _model_section(model: Any, label: str | None, calibration: Any,
     from ..plot import CMAP, FIELD_CMAP, field_samples
 
     name = label or getattr(model, "type_name", "") or type(model).__name__
-    m, err = _fit_model(model, {"width": size[0], "height": size[1]}, scale)
+    m, err = _fit_model(model, size, scale)
     parts = [f'<section id="model"><h2>The model: {esc(name)}</h2>']
     desc = getattr(model, "type_name", type(model).__name__)
     if hasattr(model, "degree"):

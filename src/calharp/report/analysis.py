@@ -1,40 +1,36 @@
-"""What the report computes from a measurement: lines back from JSON, coverage, orientations,
-distance from the centre, diagnostics, and the uncertainty of a correction.
+"""What the report computes from a measurement: coverage, orientations, distance from the
+centre, diagnostics, and the uncertainty of a correction.
 
-Everything here works on the ``calharp.measure/1`` dictionaries (``MeasureResult.to_dict()`` or a
-saved ``calharp measure --json`` file), so that a saved file and a fresh measurement give the same
-numbers. Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
+Everything here works on the results (:class:`~calharp.results.ImageResult`, a saved
+``calharp measure --json`` file read back by ``from_dict``), so that a saved file and a fresh
+measurement give the same numbers. Coordinates: (0, 0) is the centre of the top-left pixel, x to
+the right, y down.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+# the schema's keys of a photo and of a line (what is not a diagnostic), where they were
+from ..results import IMAGE_KEYS as IMAGE_KEYS
+from ..results import LINE_KEYS as LINE_KEYS
 from ..results import ImageResult, LineResult
-
-#: Keys of the measurement schema the report knows; any other key of an image or a line is a
-#: diagnostic (photo-quality figures) and is rendered generically.
-IMAGE_KEYS = frozenset({"path", "width", "height", "error", "lines", "summary", "centres",
-                        "centre_summary"})
-LINE_KEYS = frozenset({"id", "string", "polarity", "n_points", "length_px", "angle_deg", "rms_px",
-                       "rms_raw_px", "max_px", "peak_to_peak_px", "points", "raw_points",
-                       "outlier"})
 
 ZONE_NAMES = (("top-left corner", "top edge", "top-right corner"),
               ("left edge", "centre", "right edge"),
               ("bottom-left corner", "bottom edge", "bottom-right corner"))
 
 
-def has_raw_points(images: Iterable[dict[str, Any]]) -> bool:
+def has_raw_points(images: Iterable[ImageResult]) -> bool:
     """Whether every line of every measured photo carries its raw edge points."""
-    return all("raw_points" in ln for im in images if not im.get("error")
-               for ln in (im.get("lines") or []) + (im.get("centres") or []))
+    return all(len(ln.raw_points) for im in images if not im.error
+               for ln in [*im.lines, *im.centres])
 
 
 # -- strings, their orientations and where they are ----------------------------------------
@@ -202,10 +198,10 @@ def chord_fraction(ln: LineResult, size: tuple[int, int]) -> float:
     return extent / chord if chord > 0 else float("nan")
 
 
-def main_size(images: Sequence[dict[str, Any]]) -> tuple[int, int] | None:
+def main_size(images: Sequence[ImageResult]) -> tuple[int, int] | None:
     """The most common photo size of the measured photos."""
-    sizes = Counter((int(im["width"]), int(im["height"])) for im in images
-                    if not im.get("error") and im.get("width") and im.get("height"))
+    sizes = Counter((int(im.width), int(im.height)) for im in images
+                    if not im.error and im.width and im.height)
     return sizes.most_common(1)[0][0] if sizes else None
 
 
@@ -298,19 +294,17 @@ def _diag_from(name: str, v: Any) -> list[Diagnostic]:
     return []
 
 
-def external_diagnostics(image: dict[str, Any]) -> list[Diagnostic]:
-    """The diagnostics a photo's JSON carries beyond the measurement schema (photo-quality
-    figures per photo, and per line aggregated: how many lines fail each)."""
+def external_diagnostics(figures: Mapping[str, Any], lines: Sequence[LineResult] = ()
+                         ) -> list[Diagnostic]:
+    """Diagnostics of any records, rendered generically: a photo's `figures` by name (what a
+    file carries beyond the schema, :attr:`ImageResult.extra`; the photo's counts), and its
+    `lines`' own (:attr:`LineResult.extra`) aggregated over the lines: how many fail each."""
     out: list[Diagnostic] = []
-    for key, v in image.items():
-        if key not in IMAGE_KEYS:
-            out += _diag_from(key, v)
+    for key, v in figures.items():
+        out += _diag_from(key, v)
     per_name: dict[str, list[Diagnostic]] = {}
-    lines = image.get("lines") or []
     for ln in lines:
-        for key, v in ln.items():
-            if key in LINE_KEYS:
-                continue
+        for key, v in ln.extra.items():
             for d in _diag_from(key, v):
                 per_name.setdefault(d.name, []).append(d)
     for name, ds in per_name.items():

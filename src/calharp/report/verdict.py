@@ -22,7 +22,7 @@ import numpy as np
 
 from ..numbers import short
 from ..quality import ADVICE
-from ..results import ImageResult, LineResult
+from ..results import ImageResult, LineResult, counts_of
 from . import analysis as an
 from .analysis import Diagnostic
 
@@ -333,10 +333,9 @@ def _finding(kind: str, text: str, details: dict[str, list[str]], worst: float |
 
 
 # -- a photo -----------------------------------------------------------------------------------
-def _measurement(image: dict[str, Any], lines: Sequence[LineResult]) -> PhotoDiagnostics:
+def _measurement(size: tuple[int, int], lines: Sequence[LineResult]) -> PhotoDiagnostics:
     """The rows and findings of the measurement itself: strings found, paired, whole."""
     out = PhotoDiagnostics()
-    size = (int(image["width"]), int(image["height"]))
     ns = an.n_strings(lines)
     paired = len({ln.string for ln in lines if ln.string is not None})
     unpaired = sum(ln.string is None for ln in lines)
@@ -372,38 +371,48 @@ def _measurement(image: dict[str, Any], lines: Sequence[LineResult]) -> PhotoDia
     return out
 
 
-def photo_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> PhotoDiagnostics:
+def photo_diagnostics(image: ImageResult) -> PhotoDiagnostics:
     """The rows of a photo's diagnostics table and the findings of its verdict.
 
     Parameters
     ----------
-    image : dict
-        One photo of a ``calharp.measure/1`` dictionary.
-    lines : sequence of LineResult
-        Its lines (:meth:`calharp.results.ImageResult.from_dict`).
+    image : ImageResult
+        One photo: measured, or read back from a saved file (its ``extra``: what the file
+        carries beyond the schema, rendered generically).
+
+    Notes
+    -----
+    The rows, in order: the photo-quality block (:attr:`ImageResult.quality`, its figures as
+    ``calharp measure --json`` writes them; or another version's block with its thresholds,
+    as read), the pre-filter and the strings' polarity, the refused edges by kind, the
+    photo's counts and what else it carries (generically), then the measurement's own.
     """
-    if image.get("error"):
-        return PhotoDiagnostics([Diagnostic("measured", "no", None, False, str(image["error"]))],
-                                [Finding("failed", f"not measured: {image['error']}")])
+    if image.error:
+        return PhotoDiagnostics([Diagnostic("measured", "no", None, False, str(image.error))],
+                                [Finding("failed", f"not measured: {image.error}")])
     out = PhotoDiagnostics()
-    q = image.get("quality")
+    extra = dict(image.extra)
+    q: Any = image.quality.to_dict() if image.quality is not None else extra.get("quality")
     if isinstance(q, dict) and isinstance(q.get("thresholds"), dict):
         out = _quality(q)
-    rest = {k: v for k, v in image.items() if not (k == "quality" and out.rows)}
-    for key, label, meaning in (("sigma_px", "edge detector's pre-filter (sigma)",
-                                 "Gaussian pre-filter the sub-pixel edges were found with"),
-                                ("string_polarity", "strings against the sheet",
-                                 "darker or brighter than the back-lit sheet")):
-        if key in rest:
-            v = rest.pop(key)
-            out.rows.append(Diagnostic(label, fmt(v, "px") if key == "sigma_px" else v,
-                                       meaning=meaning, key=key))
-    refused = rest.pop("refused", None)
+        extra.pop("quality", None)
+    if image.sigma_px is not None:
+        out.rows.append(Diagnostic("edge detector's pre-filter (sigma)",
+                                   fmt(image.sigma_px, "px"),
+                                   meaning="Gaussian pre-filter the sub-pixel edges were found "
+                                           "with", key="sigma_px"))
+    if image.string_polarity is not None:
+        out.rows.append(Diagnostic("strings against the sheet", image.string_polarity,
+                                   meaning="darker or brighter than the back-lit sheet",
+                                   key="string_polarity"))
+    # refused edges: as measured, or another version's records as read (their reason only)
+    refused: Any = [r.kind for r in image.refused] or extra.pop("refused", None)
     if isinstance(refused, list) and refused:
         kinds: dict[str, int] = {}
         for r in refused:
-            k = str((r or {}).get("reason", "other")).split(":", 1)[0] if isinstance(r, dict) \
-                else "other"
+            k = (r if isinstance(r, str) else
+                 str((r or {}).get("reason", "other")).split(":", 1)[0] if isinstance(r, dict)
+                 else "other")
             kinds[k] = kinds.get(k, 0) + 1
         out.rows.append(Diagnostic(
             "edges left out of the figures", ", ".join(
@@ -412,15 +421,26 @@ def photo_diagnostics(image: dict[str, Any], lines: Sequence[LineResult]) -> Pho
             meaning="edges traced whole but not measured: steps (a frame, a shadow, the "
                     "sheet's border), strings whose edges are not parallel, unpaired clutter",
             key="refused"))
-    for d in an.external_diagnostics(rest):
+    generic = {"quality": extra.pop("quality")} if "quality" in extra else {}
+    generic["counts"] = counts_of([image])
+    for d in an.external_diagnostics(generic | extra, image.lines):
         out.rows.append(d)
         if d.ok is False:
             out.findings.append(Finding("other:" + d.name, f"{d.name}: {d.message or d.value}",
                                         "", (d.message,) if d.message else ()))
-    m = _measurement(image, lines)
+    m = _measurement(image.size, image.lines)
     out.rows += m.rows
     out.findings += m.findings
     return out
+
+
+def carries_diagnostics(image: ImageResult) -> bool:
+    """Whether a photo carries figures beyond its lines (its photo-quality block, the
+    pre-filter, the polarity, refused edges; another tool's): if none does, the page says
+    that its diagnostics are the measurement's own."""
+    return bool(image.quality is not None or image.sigma_px is not None
+                or image.string_polarity is not None or image.refused or image.extra
+                or any(ln.extra for ln in image.lines))
 
 
 def outliers(lines: Sequence[LineResult], corrected: Sequence[LineResult] | None = None
