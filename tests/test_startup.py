@@ -202,6 +202,34 @@ def test_nearest_equals_a_kd_trees_query():
         assert np.array_equal(i, i_ref)
 
 
+def test_nearest_within_its_window_equals_the_search_of_all_points():
+    # _nearest looks only at the points within the bound along one axis: the same distances
+    # and indices (of equally near points, the first) as over all points, on lines along x
+    # and along y, with repeated points (ties) and points at the bound
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        t = np.sort(rng.uniform(0.0, 2500.0, 2000))
+        p = np.column_stack([t, 300.0 + 0.002 * (t - 1200.0) ** 2 / 100 + rng.normal(0, 0.5,
+                                                                                   len(t))])
+        p[::7] = p[3::7][: len(p[::7])] if trial % 2 else p[::7]   # repeated points: ties
+        if trial % 3 == 0:
+            p = p[:, ::-1].copy()   # a line along y
+        p = p[rng.permutation(len(p))] if trial % 4 == 1 else p
+        q = p[rng.integers(0, len(p), 41)] + rng.normal(0.0, 30.0, (41, 2))
+        q[0] = p[11] + [60.0, 80.0]  # at 100 from p[11]
+        # equally near points on either side along the axis, the first one further along
+        q[1] = p[20] + [50.0, 50.0]
+        p[5], p[9] = q[1] + [3.0, 4.0], q[1] + [-3.0, 4.0]
+        for bound in (5.0, 63.0, 100.0, 126.0):
+            d2 = (q[:, 0:1] - p[:, 0]) ** 2 + (q[:, 1:2] - p[:, 1]) ** 2
+            nn = np.argmin(d2, axis=1)
+            dist = np.sqrt(d2[np.arange(len(q)), nn])
+            far = ~(dist < bound)
+            d, i = _nearest(q, p, bound)
+            assert np.array_equal(d, np.where(far, np.inf, dist))
+            assert np.array_equal(i, np.where(far, len(p), nn))
+
+
 @pytest.mark.parametrize("dtype, top", [(np.uint8, 256), (np.uint16, 65536)])
 def test_luminance_tables_equal_the_products_and_sums_of_float32(dtype, top):
     from calharp.io import _LUMA, _luminance

@@ -209,20 +209,50 @@ def _chebyshev_fit(x: np.ndarray, y: np.ndarray, deg: int) -> np.ndarray:
     return c0 + c1 * x
 
 
-def _nearest(q: np.ndarray, p: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+def _by_axis(p: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """``p`` sorted along the axis of its longer extent, for :func:`_nearest`: that axis, the
+    order and the sorted coordinates."""
+    ax = int(np.ptp(p[:, 1]) > np.ptp(p[:, 0])) if len(p) else 0
+    order = np.argsort(p[:, ax], kind="stable")
+    return ax, order, p[order, ax]
+
+
+def _nearest(q: np.ndarray, p: np.ndarray, bound: float,
+             by_axis: tuple[int, np.ndarray, np.ndarray] | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
     """For each point of ``q``, the distance to its nearest point of ``p`` and that point's
     index; distance inf (and index ``len(p)``) where none is closer than ``bound``.
 
-    By brute force: a few dozen samples against at most 2000 points (a k-d tree's import
-    costs more than every search of a photo).
+    By brute force over the points of ``p`` within ``bound`` of each point of ``q`` along the
+    axis of ``p``'s longer extent (:func:`_by_axis`, given when ``p`` is searched again): a
+    few dozen samples against at most 2000 points along a line (a k-d tree's import costs
+    more than every search of a photo). The same distances and indices as over all of ``p``
+    (of equally near points, the first).
     """
-    dx = q[:, 0:1] - p[:, 0]
-    dy = q[:, 1:2] - p[:, 1]
+    n = len(p)
+    if n == 0:
+        return np.full(len(q), np.inf), np.full(len(q), 0)
+    ax, order, keys = by_axis if by_axis is not None else _by_axis(p)
+    # a point nearer than the bound is nearer than it along the axis (a margin for the
+    # rounding of the window's ends: its points are then tested whole)
+    reach = bound * (1.0 + 1e-9) + 1e-9
+    lo = np.searchsorted(keys, q[:, ax] - reach, side="left")
+    hi = np.searchsorted(keys, q[:, ax] + reach, side="right")
+    w = int(np.max(hi - lo, initial=0))
+    if w == 0:
+        return np.full(len(q), np.inf), np.full(len(q), n)
+    at = lo[:, None] + np.arange(w)
+    inside = at < hi[:, None]
+    idx = order[np.minimum(at, n - 1)]
+    dx = q[:, 0:1] - p[idx, 0]
+    dy = q[:, 1:2] - p[idx, 1]
     d2 = dx * dx + dy * dy
-    nn = np.argmin(d2, axis=1)
-    dist = np.sqrt(d2[np.arange(len(q)), nn])
+    d2[~inside] = np.inf
+    least = np.min(d2, axis=1)
+    nn = np.min(np.where(inside & (d2 == least[:, None]), idx, n), axis=1)
+    dist = np.sqrt(least)
     far = ~(dist < bound)
-    return np.where(far, np.inf, dist), np.where(far, len(p), nn)
+    return np.where(far, np.inf, dist), np.where(far, n, nn)
 
 
 def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -246,6 +276,7 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
                         for s in samples])
     dirs = np.array([ln.direction for ln in lines], dtype=np.float64)
     subs: dict[int, np.ndarray] = {}
+    sorted_subs: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
     for i, ln in enumerate(lines):
         sp, sg = samples[i]
         chord = tls_fit(sp) if len(sp) >= 2 else None
@@ -259,7 +290,8 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
             if j not in subs:
                 pj = lines[j].points
                 subs[j] = np.ascontiguousarray(pj[:: max(1, len(pj) // 2000)], dtype=np.float64)
-            dist, nn = _nearest(sp, subs[j], wmax)
+                sorted_subs[j] = _by_axis(subs[j])
+            dist, nn = _nearest(sp, subs[j], wmax, sorted_subs[j])
             ok = np.isfinite(dist)
             if np.mean(ok) < 0.5:
                 continue
