@@ -15,6 +15,7 @@ from calharp.plot import (
     plot_lines,
     plot_residuals,
     residual_page_paths,
+    writing_behind,
 )
 from calharp.results import ImageResult, LineResult
 from calharp.straightness import tls_fit
@@ -128,6 +129,43 @@ def test_plot_lines_small_photo_enlarged_and_no_photo(tmp_path):
     assert chroma(img, *to_png(180, 150, s)) < 8
     img2 = read_png(plot_lines(res, None, tmp_path / "b.png"))
     assert img2.shape == img.shape
+
+
+def test_pictures_written_behind_are_the_same_and_written_at_the_end(tmp_path, monkeypatch):
+    # within writing_behind the PNGs are encoded and written by a thread: each file the same
+    # bytes as written in place, every one there when the block ends, none left half-written,
+    # and a failed write raised at the end
+    import calharp.plot as plot
+
+    lines = [make_line(0, (50, 20), (60, 280)), make_line(1, (300, 20), (310, 280))]
+    res = make_result(400, 300, lines)
+    gray = np.random.default_rng(4).uniform(0, 255, (300, 400)).astype(np.uint8)
+    here = [plot_lines(res, gray, tmp_path / "a.png"),
+            *plot_residuals(res, tmp_path / "a_res.png")]
+    started = []
+    encode = plot._save.__globals__["write_atomic"]
+
+    def slow(dest, fn):  # the writes still running when the drawing is done
+        started.append(dest)
+        import time
+
+        time.sleep(0.2)
+        return encode(dest, fn)
+
+    monkeypatch.setattr(plot, "write_atomic", slow)
+    (tmp_path / "later").mkdir()
+    with writing_behind():
+        later = [plot_lines(res, gray, tmp_path / "later" / "a.png"),
+                 *plot_residuals(res, tmp_path / "later" / "a_res.png")]
+        assert not (tmp_path / "later" / "a_res.png").exists()
+    assert len(started) == 2
+    for a, b in zip(here, later, strict=True):
+        assert a.read_bytes() == b.read_bytes()
+    (tmp_path / "file").write_text("not a folder")
+    from calharp.errors import OutputError
+
+    with pytest.raises(OutputError, match="cannot write"), writing_behind():
+        plot_lines(res, gray, tmp_path / "file" / "a.png")
 
 
 def test_plot_lines_failed_image(tmp_path):

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -110,6 +112,35 @@ def new_figure(width_px: float, height_px: float) -> Figure:
     return fig
 
 
+#: within :func:`writing_behind` (in the thread that entered it): its writer thread and the
+#: writes that :func:`_save` left to it
+_BEHIND: ContextVar[tuple[Any, list[Any]] | None] = ContextVar("calharp_plot_behind",
+                                                                default=None)
+
+
+@contextmanager
+def writing_behind() -> Iterator[None]:
+    """Within it, the PNG pictures are encoded and written in a thread (OpenCV's encoder lets
+    go of the interpreter) while the next one is drawn; all are written when it ends (the
+    first error raised then). ``measure --plot``: a 10 Mpx photo's lines picture (2000 px,
+    0.06-0.08 s of encoding) while its residual page is drawn."""
+    if _BEHIND.get() is not None:  # nested: the outer one waits
+        yield
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="calharp-png")
+    pending: list[Any] = []
+    token = _BEHIND.set((pool, pending))
+    try:
+        yield
+    finally:
+        _BEHIND.reset(token)
+        pool.shutdown(wait=True)
+        for job in pending:
+            job.result()
+
+
 def _save(fig: Figure, path: str | os.PathLike) -> Path:
     dest = Path(path)
     if dest.suffix.lower() != ".png":
@@ -131,10 +162,19 @@ def _save(fig: Figure, path: str | os.PathLike) -> Path:
     params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
     if hasattr(cv2, "IMWRITE_PNG_FILTER"):  # OpenCV >= 4.11
         params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
-    ok, buf = cv2.imencode(".png", img, params)
-    if not ok:  # pragma: no cover - OpenCV encodes any 8-bit image
-        raise RuntimeError(f"{dest}: the picture could not be encoded as PNG")
-    write_atomic(dest, lambda tmp: tmp.write_bytes(buf.tobytes()))
+
+    def write() -> None:
+        ok, buf = cv2.imencode(".png", img, params)
+        if not ok:  # pragma: no cover - OpenCV encodes any 8-bit image
+            raise RuntimeError(f"{dest}: the picture could not be encoded as PNG")
+        write_atomic(dest, lambda tmp: tmp.write_bytes(buf.tobytes()))
+
+    behind = _BEHIND.get()
+    if behind is None:
+        write()
+    else:
+        pool, pending = behind
+        pending.append(pool.submit(write))
     return dest
 
 

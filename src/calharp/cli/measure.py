@@ -225,7 +225,7 @@ def _plotter(a: argparse.Namespace, model):
     from ..io import InputError
 
     def plot_one(r, backdrop=None) -> int:
-        from ..plot import plot_lines, plot_residuals, shown_plane
+        from ..plot import plot_lines, plot_residuals, shown_plane, writing_behind
 
         try:
             # a resumed photo: read no larger than the picture shows it (a JPEG decoded reduced)
@@ -240,8 +240,10 @@ def _plotter(a: argparse.Namespace, model):
                 shown = replace(r, lines=[replace(ln, raw_points=m.distort(ln.raw_points))
                                           for ln in r.lines])
             by = Path(a.model).name if model is not None else None
-            plot_lines(shown, gray, out / f"{stem}_lines.png", corrected_by=by)
-            plot_residuals(r, out / f"{stem}_residuals.png", corrected_by=by)
+            # the lines picture encoded and written while the residual page is drawn
+            with writing_behind():
+                plot_lines(shown, gray, out / f"{stem}_lines.png", corrected_by=by)
+                plot_residuals(r, out / f"{stem}_residuals.png", corrected_by=by)
         except InputError as exc:
             print(f"calharp measure: {words(exc)}", file=sys.stderr)
             return 1
