@@ -390,16 +390,27 @@ def test_chromium_renders_the_lines(harp_set, tmp_path):
 
 
 @pytest.mark.slow
-def test_api_with_a_calibration_object(harp_set):
-    """From Python: the Calibration's own uncertainty map and per-photo held-out figures."""
+def test_api_with_a_calibration_object(harp_set, monkeypatch):
+    """From Python: the Calibration's own uncertainty map and per-photo held-out figures, read
+    from the object (not from its JSON form)."""
     import calharp
-    from calharp.report import report_data
+    from calharp.calibration import Calibration
 
     _, paths = harp_set
     res = calharp.measure(paths)
     cal = calharp.calibrate(res.images, validate=2)
-    text = build_report(report_data(res), model=cal.model, calibration=cal,
-                        model_label="fitted")
+    saved = json.loads(json.dumps(cal.to_dict()))
+
+    def refused(self):
+        raise AssertionError("the report called Calibration.to_dict")
+
+    monkeypatch.setattr(Calibration, "to_dict", refused)
+    text = build_report(res, model=cal.model, calibration=cal, model_label="fitted")
+    # its saved report gives the same figures of the photos and the same cross-validation
+    from_saved = build_report(res, model=cal.model, calibration=saved, model_label="fitted")
+    for pat in (r"In the calibration \(its fitted lines of this photo[^<]*",
+                r"calibration&#x27;s own cross-validation</span><b>[^<]*"):
+        assert re.findall(pat, text) == re.findall(pat, from_saved) != []
     check_page(text)
     assert "The model: fitted" in text and "the calibration&#x27;s own" in text
     peak = float(re.search(r"1-sigma uncertainty of the corrected position modulo a homography "

@@ -96,3 +96,25 @@ def test_the_json_form_gives_back_the_photos_diagnostics_and_what_else_it_carrie
     # (recomputed from the rounded points, the summary itself differs in the last digits)
     assert np.isclose(mb.summary.rms_px, m.summary.rms_px, rtol=1e-4)
     assert MeasureResult.from_dict({"images": []}).saved_summary is None
+
+
+def test_a_calibration_photo_reads_back_from_its_saved_report():
+    """PhotoReport.from_dict: a calibrate --json photo gives back its figures; a hand-edited
+    one its numbers, None where it holds none."""
+    from calharp.calibration import PhotoReport
+    from calharp.results import summarize
+
+    r = _photo()
+    ph = PhotoReport(path="h000.png", n_lines=8, n_dropped=1, before=summarize(r.lines),
+                     in_sample=summarize(r.centres, strings=r.centres),
+                     held_out_rms_px=0.01, held_out_mean_line_rms_px=0.009)
+    d = json.loads(json.dumps(ph.to_dict()))
+    back = PhotoReport.from_dict(d)
+    assert back.to_dict() == d | {"before": back.before.to_dict(),
+                                  "in_sample": back.in_sample.to_dict()}
+    assert back.before.mean_line_rms_px == ph.before.mean_line_rms_px
+    assert back.held_out_mean_line_rms_px == 0.009 and back.held_out_shape_rms_px is None
+    odd = PhotoReport.from_dict({"path": "a.png", "before": {"mean_line_rms_px": "x"},
+                                 "in_sample": {"mean_line_rms_px": 0.1, "rms_px": True}})
+    assert odd.before.mean_line_rms_px is None and odd.in_sample.mean_line_rms_px == 0.1
+    assert odd.in_sample.rms_px is None and odd.held_out_mean_line_rms_px is None

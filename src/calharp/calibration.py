@@ -67,6 +67,38 @@ class PhotoReport:
                              "shape_rms_px": self.held_out_shape_rms_px,
                              "shape_rms_err_px": self.held_out_shape_rms_err_px}}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PhotoReport:
+        """A photo of a saved ``calharp calibrate --json`` report (:meth:`to_dict`), read
+        leniently: a figure that is not a number there (hand-edited, another version) is
+        None."""
+
+        def num(v: Any) -> float | None:
+            return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+        def summary(v: Any) -> Summary:
+            v = v if isinstance(v, dict) else {}
+            return Summary(n_lines=int(num(v.get("n_lines")) or 0),
+                           n_points=int(num(v.get("n_points")) or 0),
+                           rms_px=num(v.get("rms_px")), max_px=num(v.get("max_px")),
+                           mean_line_rms_px=num(v.get("mean_line_rms_px")),
+                           d_max_px=num(v.get("d_max_px")), noise_px=num(v.get("noise_px")),
+                           noise_err_px=num(v.get("noise_err_px")),
+                           shape_rms_px=num(v.get("shape_rms_px")),
+                           shape_rms_err_px=num(v.get("shape_rms_err_px")))
+
+        h = d.get("held_out")
+        held: dict[str, Any] = h if isinstance(h, dict) else {}
+        path = d.get("path")
+        return cls(path=None if path is None else str(path),
+                   n_lines=int(num(d.get("n_lines")) or 0),
+                   n_dropped=int(num(d.get("n_dropped")) or 0),
+                   before=summary(d.get("before")), in_sample=summary(d.get("in_sample")),
+                   held_out_rms_px=num(held.get("rms_px")),
+                   held_out_mean_line_rms_px=num(held.get("mean_line_rms_px")),
+                   held_out_shape_rms_px=num(held.get("shape_rms_px")),
+                   held_out_shape_rms_err_px=num(held.get("shape_rms_err_px")))
+
 
 @dataclass(frozen=True)
 class Calibration:
@@ -151,6 +183,13 @@ class Calibration:
                   else "centres and edges")
         return {**counts_of(ok), "fitted": fitted}
 
+    @property
+    def predicted_error_px(self) -> float | None:
+        """The chosen candidate's predicted error on a new photo (its held-out mean line
+        RMS), None without validation."""
+        chosen = next((c for c in self.candidates if c.chosen), None)
+        return None if chosen is None else chosen.held_out_mean_line_rms_px
+
     def closest(self) -> CandidateScore | None:
         """The candidate fitted to all lines whose uncertainty came lowest (None: none)."""
         fitted = [c for c in self.candidates if np.isfinite(c.field_sigma_max_px)]
@@ -160,13 +199,12 @@ class Calibration:
         f = self.fit
         cv = self.cross_validation
         notes = [describe(n) for n in (*f.notes, *self.notes, *(cv.notes if cv else ()))]
-        chosen = next((c for c in self.candidates if c.chosen), None)
         return {
             "schema": "calharp.calibrate/1", "model_type": self.model.type_name,
             "degree": getattr(self.model, "degree", None),
             "degree_chosen_by": describe(self.degree_chosen_by),
             "model_chosen_by": describe(self.model_chosen_by),
-            "predicted_error_px": None if chosen is None else chosen.held_out_mean_line_rms_px,
+            "predicted_error_px": self.predicted_error_px,
             "validation_split": None if cv is None else cv.split,
             "candidates": [c.to_dict() for c in self.candidates],
             "uncertainty": {"field_sigma_max_px": _none_if_nan(f.field_sigma_max_px),

@@ -215,16 +215,40 @@ def _outliers_html(lines: Sequence[Any], after: Sequence[Any] | None) -> str:
             '"without" leave them out.</p>')
 
 
-def _calib_rows(calibration: Any) -> tuple[dict[str, dict[str, Any]], dict[str, Any] | None]:
-    if calibration is None:
-        return {}, None
-    d = calibration.to_dict() if hasattr(calibration, "to_dict") else dict(calibration)
-    rows = {}
-    for ph in d.get("photos") or []:
-        if ph.get("path"):
-            rows[str(ph["path"])] = ph
-            rows.setdefault(Path(str(ph["path"])).name, ph)
-    return rows, d
+@dataclass(frozen=True)
+class _Calibration:
+    """What the page shows of a calibration: its photos' figures (before, fitted, held out),
+    its predicted error and what its cross-validation held out; from a :class:`Calibration`,
+    or from a saved ``calharp calibrate --json`` report (:meth:`PhotoReport.from_dict`), which
+    holds these but not the fit."""
+
+    photos: list[Any]
+    predicted_error_px: Any
+    split: str
+
+    @classmethod
+    def of(cls, calibration: Any) -> _Calibration | None:
+        from ..calibration import PhotoReport
+
+        if calibration is None:
+            return None
+        if isinstance(calibration, Mapping):
+            d = dict(calibration)
+            return cls([PhotoReport.from_dict(ph) for ph in d.get("photos") or []],
+                       d.get("predicted_error_px"),
+                       str(d.get("validation_split") or "orientations"))
+        cv = calibration.cross_validation
+        return cls(list(calibration.photos), calibration.predicted_error_px,
+                   str((cv.split if cv is not None else None) or "orientations"))
+
+    def rows(self) -> dict[str, Any]:
+        """Its photos by path, and by file name."""
+        rows: dict[str, Any] = {}
+        for ph in self.photos:
+            if ph.path:
+                rows[str(ph.path)] = ph
+                rows.setdefault(Path(str(ph.path)).name, ph)
+        return rows
 
 
 def report(
@@ -383,8 +407,8 @@ class _Set:
     set_idx: list[int]
     groups: list[tuple[float, int]]
     cov: an.Coverage | None
-    cal_rows: dict[str, dict[str, Any]]
-    cal_d: dict[str, Any] | None
+    cal_rows: dict[str, Any]
+    cal: _Calibration | None
     names: list[str]
     order: list[int]
     role: dict[int, str]
@@ -432,19 +456,20 @@ def _prepare(result: MeasureResult, model: Any, model_label: str | None, calibra
     # (an orientation needs more than one string: calharp.counts, as calibrate counts them)
     groups = an.string_orientations([before[k] for k in set_idx])
     cov = an.coverage([before[k] for k in set_idx], size, groups) if size else None
-    cal_rows, cal_d = _calib_rows(calibration)
+    cal = _Calibration.of(calibration)
+    cal_rows = cal.rows() if cal is not None else {}
     names = [Path(str(im.path or f"photo {k + 1}")).name for k, im in enumerate(before)]
     order = sorted(range(len(before)), key=lambda k: natural_key(names[k]))
     # which photos the model was fitted to
     role: dict[int, str] = {}
-    if cal_d is not None:
+    if cal is not None:
         for k in ok_idx:
             found = cal_rows.get(str(before[k].path)) or cal_rows.get(names[k])
             role[k] = "fit" if found else "held"
     return _Set(params=params, corrected_by=params.get("model"),
                 model=model, before=before, ok_idx=ok_idx, after=after, after_err=after_err,
                 size=size, set_idx=set_idx, groups=groups, cov=cov, cal_rows=cal_rows,
-                cal_d=cal_d, names=names, order=order, role=role, photos=dict(photos or {}),
+                cal=cal, names=names, order=order, role=role, photos=dict(photos or {}),
                 reader=reader, saved_summary=result.saved_summary)
 
 
@@ -582,11 +607,15 @@ def _photo_figures(sm: Summary, aft: ImageResult | None, role: str, res: ImageRe
 
 
 def _figure(row: Any, key: str, sub: str = "mean_line_rms_px") -> float | None:
-    """A figure of a calibration report's photo (``row[key][sub]``), None where the report
-    (hand-edited, another version) does not hold a number there."""
-    v = (row.get(key) if isinstance(row, dict) else None) or {}
-    v = v.get(sub) if isinstance(v, dict) else None
-    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+    """A figure of a calibration's photo (a :class:`~calharp.calibration.PhotoReport`):
+    `sub` of its ``before`` or ``in_sample`` summary, or of its held-out figures; None where
+    it has none."""
+    if key == "held_out":
+        v = {"rms_px": row.held_out_rms_px, "mean_line_rms_px": row.held_out_mean_line_rms_px,
+             "shape_rms_px": row.held_out_shape_rms_px}.get(sub)
+    else:
+        v = getattr(getattr(row, key), sub)
+    return None if v is None else float(v)
 
 
 def _photo_calibration(s: _Set, k: int, name: str) -> str:
@@ -596,7 +625,7 @@ def _photo_calibration(s: _Set, k: int, name: str) -> str:
         return (f'<p class="note">In the calibration (its fitted lines of this photo, '
                 f'mean line RMS): before {_f(_figure(row, "before"))}, '
                 f'fitted {_f(_figure(row, "in_sample"))}, in its own '
-                f'cross-validation (held out by {esc(_split(s.cal_d))}) '
+                f'cross-validation (held out by {esc(s.cal.split if s.cal else "")}) '
                 f'{_f(_figure(row, "held_out"))} px.</p>')
     if s.role.get(k) == "held":
         return ('<p class="note">Not one of the calibration\'s photos: its figures '
@@ -671,7 +700,7 @@ def _summary_part(s: _Set) -> tuple[list[str], list[tuple[Any, ...]]]:
     """The headline cards and the table of figures over all photos: as measured, corrected
     (fitted and held-out photos apart), the calibration's own figures, the centre lines."""
     ok_idx, before, after, role, order = s.ok_idx, s.before, s.after, s.role, s.order
-    corrected_by, cal_d = s.corrected_by, s.cal_d
+    corrected_by, cal = s.corrected_by, s.cal
     all_lines = [ln for k in ok_idx for ln in before[k].lines]
     n_ok = len(ok_idx)
     s_all = summarize(all_lines, strings=[c for k in ok_idx for c in before[k].centres])
@@ -718,9 +747,9 @@ def _summary_part(s: _Set) -> tuple[list[str], list[tuple[Any, ...]]]:
                 rows.append(("corrected by the model", _summary_row(sa)))
                 if sa.n_outliers:
                     rows.append((f"corrected, without the {_n_out(sa)}", _summary_row(sa.clean)))
-    if cal_d and cal_d.get("photos"):
-        ph = cal_d["photos"]
-        split = _split(cal_d)
+    if cal is not None and cal.photos:
+        ph = cal.photos
+        split = cal.split
         mean = lambda key, sub: _mean([_figure(p, key, sub) for p in ph])  # noqa: E731
         for lab, key in (("calibration, its fitted lines: before", "before"),
                          ("calibration, its fitted lines: fitted", "in_sample"),
@@ -730,7 +759,7 @@ def _summary_part(s: _Set) -> tuple[list[str], list[tuple[Any, ...]]]:
                          [mean(key, "rms_px"), mean(key, "mean_line_rms_px"),
                           mean(key, "d_max_px"), mean(key, "max_px"),
                           mean(key, "shape_rms_px"), mean(key, "noise_px")], "fit"))
-        pred = cal_d.get("predicted_error_px")
+        pred = cal.predicted_error_px
         if pred is None:
             pred = mean("held_out", "mean_line_rms_px")
         cards.append(card("calibration's own cross-validation", _f(pred, " px"),
@@ -830,11 +859,6 @@ def _role_badge(r: str | None) -> str:
     if r is None:
         return ""
     return f'<span class="role {r}" title="{esc(_ROLE_TIP[r])}">{_ROLE_TEXT[r]}</span>'
-
-
-def _split(cal_d: dict[str, Any] | None) -> str:
-    """What the calibration's own cross-validation held out."""
-    return str((cal_d or {}).get("validation_split") or "orientations")
 
 
 def _item(f: vd.Finding) -> str:
