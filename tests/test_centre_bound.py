@@ -22,6 +22,7 @@ def test_bounded_lm_holds_a_parameter_on_its_bound_and_solves_the_others():
     bounded solution is theta_0 = 1 and the others the least squares solution given it."""
     rng = np.random.default_rng(0)
     a = rng.normal(size=(40, 3))
+    a[:, 1] += 0.9 * a[:, 0]  # correlated: held at its bound, theta_0 moves theta_1's optimum
     truth = np.array([3.0, -1.0, 0.5])
     b = a @ truth
 
@@ -31,10 +32,14 @@ def test_bounded_lm_holds_a_parameter_on_its_bound_and_solves_the_others():
     free, _ = lm(fun_jac, np.zeros(3), None)
     assert np.allclose(free, truth, atol=1e-6)
     upper = np.array([1.0, np.inf, np.inf])
-    got, _ = lm(fun_jac, np.zeros(3), None, upper=upper)
+    got, nfev = lm(fun_jac, np.zeros(3), None, upper=upper)
     rest = np.linalg.lstsq(a[:, 1:], b - a[:, 0] * 1.0, rcond=None)[0]
     assert got[0] == 1.0
     assert np.allclose(got[1:], rest, atol=1e-6)
+    # the step that reaches the bound solves the others given it, so two steps do (the first
+    # there, the second finds nothing left: 5 evaluations); a clipped step would leave them a
+    # step meant for theta_0 = 3 to undo (7)
+    assert nfev <= 5
     # a start outside the box is brought into it; a bound that does not bind changes nothing
     got, _ = lm(fun_jac, np.array([5.0, 0.0, 0.0]), None, upper=upper)
     assert got[0] == 1.0

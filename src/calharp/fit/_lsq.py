@@ -204,11 +204,8 @@ def lm(fun_jac, theta0: np.ndarray, max_nfev: int | None, *, ftol: float = 1e-7,
         while nfev < limit:
             a = jtj + lam * np.diag(diag)
             try:
-                if free is None:
-                    step = -np.linalg.solve(a, grad)
-                else:
-                    step = np.zeros_like(theta)
-                    step[free] = -np.linalg.solve(a[np.ix_(free, free)], grad[free])
+                step = (-np.linalg.solve(a, grad) if free is None and not bounded
+                        else _bounded_step(a, grad, theta, lo, hi, free))
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
@@ -235,6 +232,33 @@ def lm(fun_jac, theta0: np.ndarray, max_nfev: int | None, *, ftol: float = 1e-7,
         if gain <= ftol * max(cost, 1e-300) or nfev >= limit:
             break
     return theta, nfev
+
+
+def _bounded_step(a: np.ndarray, grad: np.ndarray, theta: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray, free: np.ndarray | None) -> np.ndarray:
+    """The damped step ``a step = -grad`` over the parameters `free` (None: all), the others
+    held; a parameter the step would carry out of ``[lo, hi]`` is moved onto its bound and
+    held there, and the rest solved for again given that move (not merely clipped: the
+    others' step assumed it moved further)."""
+    n = theta.size
+    move = np.zeros(n)
+    fixed = np.zeros(n, dtype=bool)
+    if free is not None:
+        fixed[:] = True
+        fixed[free] = False
+    for _ in range(n):
+        f = np.flatnonzero(~fixed)
+        step = move.copy()
+        if f.size:
+            rhs = grad[f] + a[np.ix_(f, fixed)] @ move[fixed]
+            step[f] = -np.linalg.solve(a[np.ix_(f, f)], rhs)
+        new = theta + step
+        out = ~fixed & ((new < lo) | (new > hi))
+        if not out.any():
+            return step
+        move[out] = np.clip(new[out], lo[out], hi[out]) - theta[out]
+        fixed |= out
+    return move
 
 
 def solve_normal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
