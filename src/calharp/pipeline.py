@@ -600,8 +600,8 @@ def bar_edges(gray: np.ndarray, lines: list[RawLine], kind: str, prefilter_px: f
             continue
         blur = 0.0 if blur is None else blur
         # the quick look: about 100 rows
-        every = max(8, int(min(np.ptp(a.points, axis=0).max(), np.ptp(b.points, axis=0).max())
-                           // 100))
+        every = max(8, int(min(max(np.ptp(a.points[:, 0]), np.ptp(a.points[:, 1])),
+                               max(np.ptp(b.points[:, 0]), np.ptp(b.points[:, 1]))) // 100))
         pairs.append((a, b))
         quick_jobs.append(BarJob(a.points, b.points, sigma0=max(blur, 0.5), every=every))
     # all the strings' fits together (calharp.profiles.fit_bars), the quick looks first

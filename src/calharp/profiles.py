@@ -210,7 +210,7 @@ def fit_bars(gray: np.ndarray, jobs: Sequence[BarJob], *, dark: bool = True
     list of BarFit or None
         One per job, in their order (None as :func:`fit_bar` says).
     """
-    img = np.asarray(gray)
+    img = np.ascontiguousarray(gray)
     preps = [_prepare(img, job, dark) for job in jobs]
     out: list[BarFit | None] = [None] * len(jobs)
     # strings with windows of one width share arrays
@@ -251,16 +251,22 @@ class _Prep:
 
 
 def _prepare(img: np.ndarray, job: BarJob, dark: bool) -> _Prep | None:
-    """A string's profiles across it and the starting values of its fit (None: too few rows)."""
+    """A string's profiles across it and the starting values of its fit (None: too few rows);
+    ``img`` C-ordered."""
+    flat = img.ravel()
     edge_a, edge_b, every, start = job.edge_a, job.edge_b, max(1, int(job.every)), job.start
-    pts = np.concatenate([edge_a, edge_b])
-    span = pts.max(axis=0) - pts.min(axis=0)
+    # the extents by columns (numpy's reductions over the rows of an (N, 2) array are ten
+    # times slower)
+    ext_a = [(float(edge_a[:, i].min()), float(edge_a[:, i].max())) for i in (0, 1)]
+    ext_b = [(float(edge_b[:, i].min()), float(edge_b[:, i].max())) for i in (0, 1)]
+    span = [max(ext_a[i][1], ext_b[i][1]) - min(ext_a[i][0], ext_b[i][0]) for i in (0, 1)]
     across_x = bool(span[1] >= span[0])
+    ax = 1 if across_x else 0   # the coordinate along the string
     if not across_x:
         img = img.T
         edge_a, edge_b = edge_a[:, ::-1], edge_b[:, ::-1]
-    lo = int(np.ceil(max(edge_a[:, 1].min(), edge_b[:, 1].min())))
-    hi = int(np.floor(min(edge_a[:, 1].max(), edge_b[:, 1].max())))
+    lo = int(np.ceil(max(ext_a[ax][0], ext_b[ax][0])))
+    hi = int(np.floor(min(ext_a[ax][1], ext_b[ax][1])))
     t = np.arange(lo, hi + 1, every, dtype=np.int64)
     if len(t) < _MIN_ROWS // every:
         return None
@@ -282,7 +288,10 @@ def _prepare(img: np.ndarray, job: BarJob, dark: bool) -> _Prep | None:
     if ok.sum() < _MIN_ROWS // every:
         return None
     t, lft0, r0, cols = t[ok], lft0[ok], r0[ok], cols[ok]
-    prof = img[t[:, None], cols].astype(np.float64)
+    # the pixels by their flat indices in the photo (of which img is a view, transposed for a
+    # string closer to horizontal): twice as fast as numpy's indexing by row and column
+    st0, st1 = (v // img.itemsize for v in img.strides)
+    prof = flat.take(t[:, None] * st0 + cols * st1).astype(np.float64)
     x = cols.astype(np.float64)
     side_l, side_r, core = k < -half, k > half, np.abs(k) <= half
     n_smooth = max(1, _SMOOTH_ROWS // every)
