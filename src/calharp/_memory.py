@@ -6,21 +6,22 @@ import sys
 
 #: arrays below this size come from the allocator's heap (glibc's M_MMAP_THRESHOLD) rather
 #: than from pages mapped for each one and returned when it is freed
-MMAP_THRESHOLD = 8 << 20
+MMAP_THRESHOLD = 32 << 20
 #: the heap's free top is kept up to this size (M_TRIM_THRESHOLD)
-TRIM_THRESHOLD = 32 << 20
+TRIM_THRESHOLD = 64 << 20
 
 
 def reuse_freed_memory() -> bool:
-    """Let glibc's allocator reuse the memory of freed arrays of up to 8 MB instead of
+    """Let glibc's allocator reuse the memory of freed arrays of up to 32 MB instead of
     mapping new pages for each (whose first touch costs a page fault, 1-2 us a 4 kB page on
     this kind of machine: 800 for one of the bar fit's 1.2 MB temporaries); whether it was
     done (not on other C libraries).
 
     A process-wide setting, made by the command line (:func:`calharp.cli.main`) and its
-    worker processes, not by the library: measuring the thin-string photo of
-    ``benchmarks/bench_process.py`` takes 15 000 page faults instead of 23 000; the peak
-    memory on a 10 Mpx photo moves by a few MB.
+    worker processes, not by the library. On ``benchmarks/bench_process.py``'s photos,
+    ``calharp measure`` takes 15 000 page faults instead of 20 000 on thin2, 26 000 instead
+    of 32 000-38 000 on real10 (10 Mpx JPEG) and 21 000 instead of 33 000 on syn8; peak
+    memory 236 MB on real10 (238 before), 231 MB on syn8 (203: freed memory kept for reuse).
     """
     if not sys.platform.startswith("linux"):
         return False
