@@ -284,6 +284,8 @@ def _texts(monkeypatch, draw) -> list[str]:
         from matplotlib.text import Text
 
         seen.extend(t.get_text() for t in fig.findobj(Text))
+        # and those drawn by Pillow (calharp.plot._Texts: titles, panel titles, labels)
+        seen.extend(s for a in fig.findobj() for s in getattr(a, "calharp_texts", []))
         return save(fig, path)
 
     monkeypatch.setattr(cp, "_save", capture)

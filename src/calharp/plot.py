@@ -458,13 +458,22 @@ class _Texts:
     _V = {"top": "a", "bottom": "d", "center": "m", "center_baseline": "m", "baseline": "s"}
 
     def __init__(self) -> None:
-        self.items: list[tuple[str, float, float, float, str]] = []
+        self.items: list[tuple[str, float, float, float, str, bool, float, float | None]] = []
         self.boxed: list[tuple[str, float, float, float, tuple[float, ...], float, float,
                                float]] = []
 
     def add(self, s: str, x: float, y: float, *, size: float, ha: str = "left",
-            va: str = "baseline") -> None:
-        self.items.append((s, x, y, size, self._H[ha] + self._V[va]))
+            va: str = "baseline", bold: bool = False, grey: float = 0.0,
+            wrap_px: float | None = None) -> None:
+        """A text at output pixel (x, y) (from the bottom) in `size` points, bold or not, in
+        `grey` (0 black, 1 white); broken at spaces into lines of at most `wrap_px` pixels
+        (matplotlib's ``wrap=True`` at the figure's edge), 1.2 sizes apart."""
+        self.items.append((s, x, y, size, self._H[ha] + self._V[va], bold, grey, wrap_px))
+
+    @property
+    def texts(self) -> list[str]:
+        """Every text, as given."""
+        return [b[0] for b in self.boxed] + [i[0] for i in self.items]
 
     def add_boxed(self, s: str, x: float, y: float, *, size: float, edge: Sequence[float],
                   pad: float = 0.18, lw: float = 1.2, alpha: float = 0.85) -> None:
@@ -479,14 +488,28 @@ class _Texts:
         from matplotlib.font_manager import FontProperties, findfont
         from PIL import Image, ImageDraw, ImageFont
 
-        items, boxed, path = self.items, self.boxed, findfont(FontProperties())
-        fonts: dict[float, Any] = {}
+        items, boxed = self.items, self.boxed
+        paths: dict[bool, str] = {}
+        fonts: dict[tuple[float, bool], Any] = {}
 
-        def font_of(px: float) -> Any:
-            if px not in fonts:
-                fonts[px] = ImageFont.truetype(path, size=px,
-                                               layout_engine=ImageFont.Layout.BASIC)
-            return fonts[px]
+        def font_of(px: float, bold: bool = False) -> Any:
+            if (px, bold) not in fonts:
+                if bold not in paths:
+                    paths[bold] = findfont(FontProperties(weight="bold" if bold else "normal"))
+                fonts[px, bold] = ImageFont.truetype(paths[bold], size=px,
+                                                     layout_engine=ImageFont.Layout.BASIC)
+            return fonts[px, bold]
+
+        def wrapped(s: str, font: Any, width: float | None) -> list[str]:
+            if width is None or font.getlength(s) <= width:
+                return [s]
+            rows: list[str] = []
+            for word in s.split(" "):
+                if rows and font.getlength(rows[-1] + " " + word) <= width:
+                    rows[-1] += " " + word
+                else:
+                    rows.append(word)
+            return rows
 
         def boxed_label(s: str, size: float, edge: tuple[float, ...], pad: float, lw: float,
                         alpha: float) -> np.ndarray:
@@ -522,21 +545,27 @@ class _Texts:
                     rgba = boxed_label(s, size, edge, pad, lw, alpha)
                     h, w = rgba.shape[:2]
                     renderer.draw_image(gc, round(x - w / 2), round(y - h / 2), rgba)
-                for s, x, y, size, anchor in items:
-                    font = font_of(size * DPI / 72.0)
-                    left, top, right, bottom = font.getbbox(s, anchor=anchor)
-                    if right <= left or bottom <= top:
-                        continue
-                    im = Image.new("L", (right - left, bottom - top))
-                    ImageDraw.Draw(im).text((-left, -top), s, font=font, fill=255,
-                                            anchor=anchor)
-                    ink = np.asarray(im)[::-1]
-                    rgba = np.zeros(ink.shape + (4,), dtype=np.uint8)
-                    rgba[..., 3] = ink
-                    renderer.draw_image(gc, round(x) + left, round(y) - bottom, rgba)
+                for text, x, y0, size, anchor, bold, grey, wrap_px in items:
+                    px = size * DPI / 72.0
+                    font = font_of(px, bold)
+                    for j, s in enumerate(wrapped(text, font, wrap_px)):
+                        y = y0 - 1.2 * px * j
+                        left, top, right, bottom = font.getbbox(s, anchor=anchor)
+                        if right <= left or bottom <= top:
+                            continue
+                        im = Image.new("L", (right - left, bottom - top))
+                        ImageDraw.Draw(im).text((-left, -top), s, font=font, fill=255,
+                                                anchor=anchor)
+                        ink = np.asarray(im)[::-1]
+                        rgba = np.zeros(ink.shape + (4,), dtype=np.uint8)
+                        rgba[..., :3] = round(255 * grey)
+                        rgba[..., 3] = ink
+                        renderer.draw_image(gc, round(x) + left, round(y) - bottom, rgba)
                 gc.restore()
 
-        return Texts()
+        artist = Texts()
+        artist.calharp_texts = self.texts  # type: ignore[attr-defined]
+        return artist
 
 
 # -- the lines over the photo -------------------------------------------------------------------
@@ -640,11 +669,11 @@ def plot_lines(
         sub = (f"{summ.n_lines} lines, pooled RMS {fmt_px(summ.rms_px)}, "
                f"mean line RMS {fmt_px(summ.mean_line_rms_px)}, d_max {fmt_px(summ.d_max_px)}, "
                f"max {fmt_px(summ.max_px)}")
-    fig.text(_ML / fw, 1 - 6 / fh, title, ha="left", va="top", fontsize=12, weight="bold")
-    fig.text(_ML / fw, 1 - 26 / fh, sub, ha="left", va="top", fontsize=10, wrap=True)
-    fig.text(_ML / fw, 1 - 44 / fh,
-             f"{width}x{height} px; labels id\u00b7s<string>; solid: edge of a paired string, "
-             "dashed: unpaired edge", ha="left", va="top", fontsize=8.5, color="0.3")
+    # the titles by Pillow too (a matplotlib Text costs 10-20 ms, wrapped)
+    labels.add(title, _ML, fh - 6, size=12, va="top", bold=True)
+    labels.add(sub, _ML, fh - 26, size=10, va="top", wrap_px=fw - _ML)
+    labels.add(f"{width}x{height} px; labels id\u00b7s<string>; solid: edge of a paired string, "
+               "dashed: unpaired edge", _ML, fh - 44, size=8.5, va="top", grey=0.3)
 
     cax = fig.add_axes(((_ML + dw + 16) / fw, (_MB + 0.1 * dh) / fh, 16 / fw, 0.8 * dh / fh))
     cb = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax)
@@ -847,15 +876,15 @@ def plot_residuals(
               else "y range per panel (lines differ a lot)")
         what = (f"residuals of the lines corrected by {corrected_by}, to each corrected line's "
                 "TLS line" if corrected_by else "residuals to each line's TLS line")
-        fig.text(10 / fw, 1 - 6 / fh, f"{name}: {what}", ha="left", va="top", fontsize=12,
-                 weight="bold")
-        fig.text(10 / fw, 1 - 26 / fh,
-                 f"{summ.n_lines} lines, pooled RMS {fmt_px(summ.rms_px)}, d_max "
-                 f"{fmt_px(summ.d_max_px)}; grey: raw edge points, colour (line RMS): smoothed "
-                 "points", ha="left", va="top", fontsize=9)
-        fig.text(10 / fw, 1 - 44 / fh, page_note + yr + "; title: id\u00b7s<string>, rms and "
-                 "peak-to-peak of the smoothed points (px)", ha="left", va="top", fontsize=8.5,
-                 color="0.3")
+        # the page's titles by Pillow (as the panels' own: calharp.plot._Texts)
+        head_texts = _Texts()
+        head_texts.add(f"{name}: {what}", 10, fh - 6, size=12, va="top", bold=True)
+        head_texts.add(f"{summ.n_lines} lines, pooled RMS {fmt_px(summ.rms_px)}, d_max "
+                       f"{fmt_px(summ.d_max_px)}; grey: raw edge points, colour (line RMS): "
+                       "smoothed points", 10, fh - 26, size=9, va="top")
+        head_texts.add(page_note + yr + "; title: id\u00b7s<string>, rms and peak-to-peak of "
+                       "the smoothed points (px)", 10, fh - 44, size=8.5, va="top", grey=0.3)
+        fig.add_artist(head_texts.artist())
         if map_h:
             _residual_map(fig, image_result, lines, profiles, float(exaggerate or 1.0), norm,
                           rect=(70 / fw, 1 - (head + map_h - 30) / fh, 1 - 80 / fw,
