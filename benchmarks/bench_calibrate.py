@@ -144,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
                          "../shared/data beside the checkout)")
     ap.add_argument("--process", action="store_true",
                     help="fresh processes of measure and calibrate, alternated (see above)")
+    ap.add_argument("--sets", default="harps,grid",
+                    help="with --process: which sets, of harps and grid (default: both)")
     ap.add_argument("--against", type=Path, metavar="DIR",
                     help="with --process: also the calharp sources in DIR, alternated with "
                          "this checkout's")
@@ -168,8 +170,9 @@ def main(argv: list[str] | None = None) -> int:
             trees = {"this checkout": Path(__file__).resolve().parents[1] / "src"}
             if a.against is not None:
                 trees[str(a.against)] = a.against
-            sets = [("4 synthetic harps of 3504x2336 (8 Mpx)", paths)]
-            if grid.exists():
+            which = set(a.sets.split(","))
+            sets = [("4 synthetic harps of 3504x2336 (8 Mpx)", paths)] if "harps" in which else []
+            if grid.exists() and "grid" in which:
                 sets.append((f"discorpy line grid {grid.name}", [str(grid)]))
             for title, ps in sets:
                 print("\n".join(_process_table(title, ps, model, a.repeat, trees,

@@ -126,14 +126,24 @@ def fit_residuals(physical: DistortionModel, pk: Packed, weights: Sequence[float
     n_pts = q.shape[0]
     dq = (dqx, dqy)
 
-    def state(th: np.ndarray, lam: float, jac: bool = True):
-        r, jm = residual_jac(q + np.column_stack([dqx @ th, dqy @ th]), dq if jac else None,
-                             pkq, jac)
-        return float(r @ r + lam * th @ ptp @ th), r, jm
+    def corrected(th: np.ndarray) -> np.ndarray:
+        return q + np.column_stack([dqx @ th, dqy @ th])
 
-    def step(r: np.ndarray, jm: np.ndarray, th: np.ndarray, lam: float, mu: float
-             ) -> np.ndarray:
-        m = jm.T @ jm + lam * ptp
+    def resid(th: np.ndarray) -> np.ndarray:
+        return residual_jac(corrected(th), None, pkq, False)[0]
+
+    def jacobian(th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # the Jacobian and its normal matrix, only where a step starts (not at a trial step
+        # that fails, nor at the last one), once for every weight at the zero residual
+        jm = residual_jac(corrected(th), dq, pkq)[1]
+        return jm, jm.T @ jm
+
+    def cost(th: np.ndarray, r: np.ndarray, lam: float) -> float:
+        return float(r @ r + lam * th @ ptp @ th)
+
+    def step(r: np.ndarray, jm: np.ndarray, jtj: np.ndarray, th: np.ndarray, lam: float,
+             mu: float) -> np.ndarray:
+        m = jtj + lam * ptp
         d = np.sqrt(np.maximum(np.diag(m), 1e-300))
         ms = m / d[:, None] / d[None, :] + mu * np.eye(m.shape[0])
         g = (jm.T @ r + lam * ptp @ th) / d
@@ -143,25 +153,29 @@ def fit_residuals(physical: DistortionModel, pk: Packed, weights: Sequence[float
             return -np.linalg.lstsq(ms, g, rcond=None)[0] / d
 
     theta0 = np.zeros(template.n_params)
-    c0, r0, j0 = state(theta0, 0.0)
+    r0 = resid(theta0)
+    c0 = cost(theta0, r0, 0.0)
+    j0, jtj0 = jacobian(theta0)
     out = []
     for w in weights:
         # Gauss-Newton on the exact Jacobian of the TLS residuals (the residual is linear in
         # its coefficients; only the lines' normals move), damped when a step fails
         lam = float(w) * n_pts / g.shape[0]
-        theta, c, r, jm, mu = theta0, c0, r0, j0, 0.0
+        theta, c, r, jm, jtj, mu = theta0, c0, r0, j0, jtj0, 0.0
         for _ in range(max_rounds):
-            new = theta + step(r, jm, theta, lam, mu)
-            c_new, r_new, j_new = state(new, lam)
+            new = theta + step(r, jm, jtj, theta, lam, mu)
+            r_new = resid(new)
+            c_new = cost(new, r_new, lam)
             if not c_new <= c:
                 mu = max(10.0 * mu, 1e-6)
                 if mu > 1e6:
                     break
                 continue
             done = np.sqrt(max(c - c_new, 0.0) / n_pts) < tol_px
-            theta, c, r, jm, mu = new, c_new, r_new, j_new, mu / 10.0
+            theta, c, r, mu = new, c_new, r_new, mu / 10.0
             if done:
                 break
+            jm, jtj = jacobian(theta)
         out.append(CompositeModel(physical, template.with_params(theta), weight=float(w)))
     return out
 
