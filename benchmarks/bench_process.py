@@ -13,7 +13,10 @@ cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD).detect(g)"``. The two run ``--
 in turn after one warm-up each, and the ratio is the median of the ratios of each pair (the
 machine is shared: its load moves both runs of a pair alike). The CPU time of each child (user
 + system, all its threads, from ``wait4``) is compared the same way: on a saturated machine it
-says more than the wall time (a second thread gains nothing there). The photos:
+says more than the wall time (a second thread gains nothing there). On a free machine it
+flatters the small photos: the baseline's numpy starts OpenBLAS's threads, whose worker
+spin-waits (~0.1 s of CPU on the other core, no wall time), while ``calharp measure`` runs one
+BLAS thread; read the wall ratio there (docs/benchmarks.md). The photos:
 
 - ``real10``: the bundled real harp photo (``src/calharp/data/harp_test.png``, the PJLab photo of
   ../shared/data, 1920 x 1200) upscaled bicubically to 4000 x 2500 and saved as a JPEG (q95):
