@@ -200,8 +200,10 @@ def test_compare_and_harp_doubts_are_library_functions(harps):
     assert harp_doubts(res.images[0]) == []
     # one string: only one pair of edges
     r = measure(render(HarpScene(W, H, Strings(n_strings=1), look=Look(seed=3))).image).images[0]
+    # the default reach of the pairing: max(20 px, 3% of the frame's diagonal)
+    reach = max(20.0, 0.03 * float(np.hypot(W, H)))
     assert [(d.code, d.figures) for d in harp_doubts(r)] == [
-        ("few_strings", {"n_paired": 1, "n_lines": 2})]
+        ("few_strings", {"n_paired": 1, "n_lines": 2, "string_reach_px": reach})]
     # strings crossing a third of the frame: lines under half its smaller side
     short = np.full((H, W), 200, np.uint8)
     short[:160] = render(HarpScene(W, 160, Strings(n_strings=3), look=Look(seed=3))).image

@@ -73,3 +73,21 @@ def test_chessboard_recovers_the_camera(tmp_path, capsys):
     assert np.abs(cam.undistort(g) - true).max() < 0.3
     assert main(["chessboard", str(blank), "--pattern", "9x6", "-o", str(out)]) == 1
     assert "found in 0 photo(s)" in capsys.readouterr().err
+
+
+def test_the_camera_written_is_the_calibration_found():
+    """ChessboardCalibration.camera: the OpenCV camera the command writes, its notes saying
+    how it was made."""
+    from calharp.chessboard import ChessboardCalibration
+
+    k = np.array([[500.0, 0, 320], [0, 510.0, 240], [0, 0, 1]], dtype=np.float32)
+    d = np.array([-0.1, 0.01, 0.001, -0.002, 0.0])
+    cal = ChessboardCalibration(k, d, (640, 480), 0.123456, [("a.png", 54, 0.1)] * 3, [],
+                                pattern=(9, 6))
+    cam = cal.camera(command="calharp chessboard a.png")
+    assert cam.K.dtype == np.float64 and np.array_equal(cam.K, k.astype(np.float64))
+    assert cam.dist is d and cam.image_size == (640, 480) and not cam.fisheye
+    assert cam.source == "calharp chessboard"
+    assert cam.meta["notes"] == ["calharp chessboard a.png",
+                                 "cv2.calibrateCamera on 3 photo(s) of a 9x6 board: "
+                                 "reprojection RMS 0.1235 px"]

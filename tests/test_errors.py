@@ -102,9 +102,9 @@ def test_the_command_line_spells_the_parameter_as_its_flag(tmp_path, capsys):
     assert not (tmp_path / "m.json").exists()
 
 
-# a flag of the command line in a text; "a calharp measure --json file" names a kind of file,
-# not a flag to give
-_FLAG = re.compile(r"(^|[\s(,;:])(?<!calharp measure )--[a-z]")
+# a flag of the command line in a text; "a calharp measure --json file" and "a calharp
+# calibrate --json report" name a kind of file, not a flag to give
+_FLAG = re.compile(r"(^|[\s(,;:])(?<!calharp measure )(?<!calharp calibrate )--[a-z]")
 
 
 def _raised_strings(tree: ast.AST):

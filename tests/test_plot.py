@@ -309,12 +309,14 @@ def test_titles_say_the_lines_were_corrected_by_the_model(tmp_path, monkeypatch)
 
 
 def test_compare_pictures_named_and_labelled_after_the_models(tmp_path, monkeypatch):
-    from calharp.cli.compare import plot_names
+    from calharp.comparison import field_plot_names
 
-    assert plot_names(["pjlab.yml", "harp.json", "old model.json"], [(0, 1), (0, 2)]) == [
+    assert field_plot_names(["pjlab.yml", "harp.json", "old model.json"], [(0, 1), (0, 2)]) == [
         "field_pjlab_vs_harp.png", "field_pjlab_vs_old_model.png"]
-    assert plot_names(["a/m.json", "b/m.json"], [(0, 1), (0, 1)]) == [
+    assert field_plot_names(["a/m.json", "b/m.json"], [(0, 1), (0, 1)]) == [
         "field_m_vs_m.png", "field_m_vs_m_2.png"]
+    assert field_plot_names(["a.yml", "b.json", "c.json"]) == [
+        "field_a_vs_b.png", "field_a_vs_c.png", "field_b_vs_c.png"]
     texts = _texts(monkeypatch, lambda: plot_field(
         lambda p: p + 0.01 * p, (320, 240), tmp_path / "f.png", title="a vs b",
         what="difference of the two corrections", bar_label="difference between the two "
@@ -350,3 +352,36 @@ def test_preload_imports_matplotlib_in_a_thread():
     t = preload()
     t.join(timeout=60)
     assert not t.is_alive() and "matplotlib.figure" in sys.modules
+
+
+def test_plot_photo_draws_the_corrected_lines_where_they_are_seen(tmp_path):
+    """plot_photo (measure --plot): with a model, the lines picture is that of the lines
+    mapped back through the model's distort (lines_as_seen), the residuals those of the
+    corrected lines; a model for another frame is refused naming it."""
+    from calharp.io import InputError
+    from calharp.models import RadialModel
+    from calharp.plot import lines_as_seen, photo_plot_paths, plot_photo
+
+    lines = [make_line(0, (50, 20), (60, 280), string=0, polarity=1),
+             make_line(1, (80, 20), (90, 280), string=0, polarity=-1)]
+    res = make_result(400, 300, lines)
+    gray = np.random.default_rng(3).uniform(0, 255, (300, 400)).astype(np.uint8)
+    model = RadialModel((400, 300), [0.05, 0.0], centre=(200.0, 150.0))
+    seen = lines_as_seen(res, model)
+    for ln, s in zip(res.lines, seen.lines, strict=True):
+        assert np.array_equal(s.raw_points, model.distort(ln.raw_points))
+        assert s.rms_px == ln.rms_px  # the figures are the corrected lines'
+    assert np.abs(seen.lines[0].raw_points - lines[0].raw_points).max() > 0.5
+    out = plot_photo(res, tmp_path / "a", backdrop=gray, model=model, model_name="m/lens.json")
+    assert out == photo_plot_paths(res.path, tmp_path / "a") == (
+        tmp_path / "a" / "synthetic_400x300_lines.png",
+        tmp_path / "a" / "synthetic_400x300_residuals.png")
+    plot_lines(seen, gray, tmp_path / "l.png", corrected_by="lens.json")
+    plot_residuals(res, tmp_path / "r.png", corrected_by="lens.json")
+    assert out[0].read_bytes() == (tmp_path / "l.png").read_bytes()
+    assert out[1].read_bytes() == (tmp_path / "r.png").read_bytes()
+    plain = plot_photo(res, tmp_path / "b", backdrop=gray)
+    assert plain[0].read_bytes() != out[0].read_bytes()  # the lines drawn where measured
+    with pytest.raises(InputError, match="the model m/lens.json"):
+        plot_photo(res, tmp_path / "c", backdrop=gray,
+                   model=RadialModel((640, 300), [0.05, 0.0]), model_name="m/lens.json")

@@ -400,6 +400,7 @@ def test_api_with_a_calibration_object(harp_set, monkeypatch):
     res = calharp.measure(paths)
     cal = calharp.calibrate(res.images, validate=2)
     saved = json.loads(json.dumps(cal.to_dict()))
+    report_obj = cal.saved(model="m.json", n_images=len(paths))  # a CalibrationReport
 
     def refused(self):
         raise AssertionError("the report called Calibration.to_dict")
@@ -408,9 +409,11 @@ def test_api_with_a_calibration_object(harp_set, monkeypatch):
     text = build_report(res, model=cal.model, calibration=cal, model_label="fitted")
     # its saved report gives the same figures of the photos and the same cross-validation
     from_saved = build_report(res, model=cal.model, calibration=saved, model_label="fitted")
+    from_obj = build_report(res, model=cal.model, calibration=report_obj, model_label="fitted")
     for pat in (r"In the calibration \(its fitted lines of this photo[^<]*",
                 r"calibration&#x27;s own cross-validation</span><b>[^<]*"):
         assert re.findall(pat, text) == re.findall(pat, from_saved) != []
+        assert re.findall(pat, from_obj) == re.findall(pat, from_saved)
     check_page(text)
     assert "The model: fitted" in text and "the calibration&#x27;s own" in text
     peak = float(re.search(r"1-sigma uncertainty of the corrected position modulo a homography "
@@ -624,3 +627,20 @@ def test_a_calibration_report_without_its_figures_is_refused_in_one_line(tmp_pat
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "internal error" not in err and "before" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.json", "h.png"]
+
+
+def test_a_results_files_photos_are_inputs_of_its_page(tmp_path):
+    """named_photos: each photo a results file names, as written and relative to its folder
+    (the output guard refuses them all); photo_counts: photos and failures, of a file or of
+    a measurement."""
+    from calharp.report import named_photos, photo_counts
+    from calharp.results import MeasureResult
+
+    d = {"images": [{"path": "a.png"}, {"path": "/abs/b.png", "error": "unreadable"},
+                    {"path": ""}, {"path": 3}]}
+    assert named_photos(d, tmp_path) == ["a.png", str(tmp_path / "a.png"), "/abs/b.png"]
+    assert photo_counts(d) == (4, 1)
+    res = MeasureResult(images=[ImageResult(path="a.png", width=4, height=4, lines=[]),
+                                ImageResult(path="b.png", width=None, height=None, lines=[],
+                                            error="unreadable")], parameters={})
+    assert photo_counts(res) == (2, 1)

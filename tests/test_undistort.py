@@ -109,3 +109,22 @@ def test_checks(photo):
         undistort_image(photo[:, :-1], MODEL)
     with pytest.raises(ValueError, match="fit should be"):
         undistort_image(photo, MODEL, fit="crop")
+
+
+def test_outputs_planned_before_any_work(tmp_path):
+    """plan_outputs: each photo's output in the folder, with the suffix; an output that is a
+    photo, or that two photos share, is refused (OutputClash) naming both."""
+    from calharp.errors import OutputClash
+    from calharp.undistort import plan_outputs
+
+    a, b = tmp_path / "d1" / "x.png", tmp_path / "d2" / "y.tif"
+    assert plan_outputs([a, b], tmp_path / "out", suffix="_u") == [
+        (a, tmp_path / "out" / "x_u.png"), (b, tmp_path / "out" / "y_u.tif")]
+    with pytest.raises(OutputClash) as e:
+        plan_outputs([a, tmp_path / "d2" / "x.png"], tmp_path / "out")
+    assert (e.value.source, e.value.output, e.value.other) == (
+        str(tmp_path / "d2" / "x.png"), str(tmp_path / "out" / "x.png"), str(a))
+    with pytest.raises(OutputClash) as e:  # the photos' own folder, no suffix
+        plan_outputs([a], tmp_path / "d1")
+    assert e.value.other is None and e.value.output == str(a)
+    assert plan_outputs([a], tmp_path / "d1", suffix="_u") == [(a, tmp_path / "d1" / "x_u.png")]

@@ -22,6 +22,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -35,7 +36,8 @@ if TYPE_CHECKING:  # the fit is imported when a calibration runs, not with this 
     from .fit import CandidateScore, CrossValidation, FitResult
     from .models import DistortionModel
 
-__all__ = ["Calibration", "PhotoReport", "calibrate", "fit_lines"]
+__all__ = ["Calibration", "CalibrationReport", "PhotoAdvice", "PhotoReport",
+           "read_calibration_report", "calibrate", "fit_lines"]
 
 
 @dataclass(frozen=True)
@@ -69,15 +71,21 @@ class PhotoReport:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PhotoReport:
-        """A photo of a saved ``calharp calibrate --json`` report (:meth:`to_dict`), read
-        leniently: a figure that is not a number there (hand-edited, another version) is
-        None."""
+        """A photo of a saved ``calharp calibrate --json`` report (:meth:`to_dict`): a summary
+        as this version writes it is read whole; another (hand-edited, another version) is
+        read leniently: a figure that is not a number there is None."""
 
         def num(v: Any) -> float | None:
             return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
         def summary(v: Any) -> Summary:
             v = v if isinstance(v, dict) else {}
+            try:  # as this version writes it: read whole
+                exact = Summary.from_dict(v)
+                if exact.to_dict() == v:
+                    return exact
+            except (TypeError, ValueError, KeyError):
+                pass
             return Summary(n_lines=int(num(v.get("n_lines")) or 0),
                            n_points=int(num(v.get("n_points")) or 0),
                            rms_px=num(v.get("rms_px")), max_px=num(v.get("max_px")),
@@ -98,6 +106,208 @@ class PhotoReport:
                    held_out_mean_line_rms_px=num(held.get("mean_line_rms_px")),
                    held_out_shape_rms_px=num(held.get("shape_rms_px")),
                    held_out_shape_rms_err_px=num(held.get("shape_rms_err_px")))
+
+
+SCHEMA_CALIBRATE = "calharp.calibrate/1"
+
+#: The keys of a saved calibration report, in the order :meth:`CalibrationReport.to_dict`
+#: writes them (those of :meth:`Calibration.to_dict`, then the run's).
+REPORT_KEYS = ("schema", "model_type", "degree", "degree_chosen_by", "model_chosen_by",
+               "predicted_error_px", "validation_split", "candidates", "uncertainty",
+               "ambiguity", "n_fits", "photos", "errors", "counts", "fit", "calharp_version",
+               "model", "n_images", "n_failed")
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    """A calibration as its saved report holds it (schema ``calharp.calibrate/1``): the
+    figures of the fit and of its photos, not the fit itself (a :class:`Calibration` is made
+    by fitting; what it says is saved by :meth:`Calibration.saved` and read back by
+    :meth:`from_dict`, and the HTML report reads either).
+
+    Attributes
+    ----------
+    photos : list of PhotoReport
+        Per photo: before, in-sample, held out.
+    predicted_error_px : float or None
+        The chosen candidate's predicted error on a new photo.
+    validation_split : str or None
+        What the cross-validation held out: "orientations", "photos", "lines" (None: none).
+    model : str or None
+        The model file written, as the report names it.
+    errors : list of str
+        One line per photo that could not be measured.
+    n_images : int or None
+        The photos given (None: not recorded).
+    calharp_version : str or None
+        The version that wrote the report.
+    rest : dict
+        Everything else the report holds (the model's type and choice, the candidates, the
+        uncertainty, the ambiguity, the counts, the fit's figures...), as written.
+    """
+
+    photos: list[PhotoReport]
+    predicted_error_px: float | None = None
+    validation_split: str | None = None
+    model: str | None = None
+    errors: list[str] = field(default_factory=list)
+    n_images: int | None = None
+    calharp_version: str | None = None
+    rest: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_failed(self) -> int:
+        """The photos that could not be measured."""
+        return len(self.errors)
+
+    def model_path(self, beside: str | os.PathLike | None = None) -> str | None:
+        """The model file the report names: in the folder `beside` (the report's own) when it
+        is there, else as written (None: the report names none)."""
+        if not self.model:
+            return None
+        if beside is not None:
+            there = Path(beside) / self.model
+            if there.exists():
+                return str(there)
+        return self.model
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``calharp.calibrate/1`` document (what ``calharp calibrate`` writes)."""
+        typed: dict[str, Any] = {
+            "schema": SCHEMA_CALIBRATE, "predicted_error_px": self.predicted_error_px,
+            "validation_split": self.validation_split,
+            "photos": [p.to_dict() for p in self.photos], "errors": list(self.errors),
+            "calharp_version": self.calharp_version, "model": self.model,
+            "n_images": self.n_images, "n_failed": self.n_failed}
+        out: dict[str, Any] = {}
+        for k in REPORT_KEYS:
+            if k in typed:
+                if typed[k] is not None or k in ("predicted_error_px", "validation_split"):
+                    out[k] = typed[k]
+            elif k in self.rest:
+                out[k] = self.rest[k]
+        out.update((k, v) for k, v in self.rest.items() if k not in out)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Any) -> CalibrationReport:
+        """Read a saved report (:meth:`to_dict`), checked to hold what it is read for.
+
+        Raises
+        ------
+        ValueError
+            Not a ``calharp.calibrate/1`` document, or its model, photos or their figures
+            are not as ``calharp calibrate`` writes them.
+        """
+        if not isinstance(d, dict) or d.get("schema") != SCHEMA_CALIBRATE:
+            raise ValueError("not a calharp calibrate --json report (schema "
+                             "calharp.calibrate/1)")
+        model = d.get("model")
+        if model is not None and (not isinstance(model, str) or not model.strip()):
+            raise ValueError("its 'model' should be the model file's path (text), got "
+                             f"{type(model).__name__}")
+        photos = d.get("photos")
+        if photos is not None and (not isinstance(photos, list) or not all(
+                isinstance(ph, dict) and isinstance(ph.get("path", ""), str) for ph in photos)):
+            raise ValueError("its 'photos' should be a list of objects with a text 'path'")
+        for k, ph in enumerate(photos or []):
+            if not all(_figures_or_none(ph.get(key), required=key != "held_out")
+                       for key in ("before", "in_sample", "held_out")):
+                raise ValueError(f"its photo {k + 1} should hold the figures 'before' and "
+                                 "'in_sample' (with their mean_line_rms_px, as calharp "
+                                 "calibrate --json writes them)")
+        pred = d.get("predicted_error_px")
+        split = d.get("validation_split")
+        errors = d.get("errors")
+        n_images = d.get("n_images")
+        version = d.get("calharp_version")
+        typed = {"schema", "predicted_error_px", "validation_split", "photos", "errors",
+                 "calharp_version", "model", "n_images", "n_failed"}
+        return cls(
+            photos=[PhotoReport.from_dict(ph) for ph in photos or []],
+            predicted_error_px=float(pred) if isinstance(pred, (int, float)) and not isinstance(
+                pred, bool) else None,
+            validation_split=split if isinstance(split, str) else None,
+            model=model, errors=[str(e) for e in errors] if isinstance(errors, list) else [],
+            n_images=n_images if isinstance(n_images, int) and not isinstance(
+                n_images, bool) else None,
+            calharp_version=version if isinstance(version, str) else None,
+            rest={k: v for k, v in d.items() if k not in typed})
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _figures_or_none(v: object, *, required: bool) -> bool:
+    """A saved report's figures of a photo as they are read: an object with
+    ``mean_line_rms_px`` a number or null (or, when not required, null or absent)."""
+    if v is None:
+        return not required
+    if not isinstance(v, dict) or (required and "mean_line_rms_px" not in v):
+        return False
+    x = v.get("mean_line_rms_px")
+    return x is None or _is_number(x)
+
+
+def read_calibration_report(path: str | os.PathLike) -> CalibrationReport:
+    """Read a ``calharp calibrate --json`` report (:meth:`CalibrationReport.from_dict`).
+
+    Raises
+    ------
+    calharp.io.InputError
+        No such file, not JSON, or not a calibration report as it is read; naming the file.
+    """
+    from .io import check_regular_file
+    from .models.io import read_json
+
+    try:
+        check_regular_file(path, "calibration report")
+        d = read_json(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such calibration report") from None
+    except InputError:
+        raise
+    except ValueError as exc:
+        raise InputError(f"{path}: not a usable JSON file ({exc})") from None
+    try:
+        return CalibrationReport.from_dict(d)
+    except ValueError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+#: The orientations a harp set should hold (degrees of the strings, modulo 180), and how far a
+#: photographed one may be from one of them to count as it.
+ORIENTATIONS_DEG = (0, 45, 90, 135)
+ORIENTATION_TOLERANCE_DEG = 22.5
+
+
+@dataclass(frozen=True)
+class PhotoAdvice:
+    """What photos would constrain a calibration's model better (:meth:`Calibration.advice`).
+
+    Attributes
+    ----------
+    orientations_deg : tuple of float
+        The orientations the set's strings hold (each of 2 or more strings), modulo 180.
+    missing_deg : tuple of int
+        Those of :data:`ORIENTATIONS_DEG` no orientation of the set is within
+        :data:`ORIENTATION_TOLERANCE_DEG` of.
+    peak_px : (float, float) or None
+        The photo pixel where the uncertainty of the field peaks (None: not computed).
+    peak_column, peak_row : str or None
+        Its third of the frame: "left", "centre" or "right"; "top", "middle" or "bottom".
+    n_empty_cells, n_cells : int
+        The cells of the coverage map that hold no line point, of all its cells.
+    """
+
+    orientations_deg: tuple[float, ...]
+    missing_deg: tuple[int, ...]
+    peak_px: tuple[float, float] | None
+    peak_column: str | None
+    peak_row: str | None
+    n_empty_cells: int
+    n_cells: int
 
 
 @dataclass(frozen=True)
@@ -184,16 +394,68 @@ class Calibration:
         return {**counts_of(ok), "fitted": fitted}
 
     @property
+    def validation_split(self) -> str | None:
+        """What the chosen model's cross-validation held out ("orientations", "photos",
+        "lines"; None without validation)."""
+        cv = self.cross_validation
+        return None if cv is None else cv.split
+
+    @property
     def predicted_error_px(self) -> float | None:
         """The chosen candidate's predicted error on a new photo (its held-out mean line
         RMS), None without validation."""
         chosen = next((c for c in self.candidates if c.chosen), None)
         return None if chosen is None else chosen.held_out_mean_line_rms_px
 
+    @property
+    def uncertainty_peak_px(self) -> list[float] | None:
+        """The photo pixel (x, y) where the model's uncertainty peaks (:func:`sigma_peak_px`)."""
+        return sigma_peak_px(self.fit, self.model.image_size)
+
+    @property
+    def n_fitted_to_all(self) -> int:
+        """The candidates fitted to all lines (their uncertainty over the frame is not NaN)."""
+        return sum(1 for c in self.candidates if not np.isnan(c.field_sigma_max_px))
+
+    def advice(self) -> PhotoAdvice:
+        """What photos would constrain the model better: the orientations the set lacks, the
+        part of the frame where the uncertainty peaks, the cells no line crosses."""
+        have = tuple(float(o["angle_deg"]) % 180.0 for o in self.counts["orientations"])
+        missing = tuple(t for t in ORIENTATIONS_DEG
+                        if all(min(abs(t - g), 180.0 - abs(t - g)) > ORIENTATION_TOLERANCE_DEG
+                               for g in have))
+        at = self.uncertainty_peak_px
+        col = row = None
+        if at is not None:
+            w, h = self.model.image_size
+            col = "left" if at[0] < w / 3 else "right" if at[0] > 2 * w / 3 else "centre"
+            row = "top" if at[1] < h / 3 else "bottom" if at[1] > 2 * h / 3 else "middle"
+        cells = np.asarray(self.fit.coverage)
+        return PhotoAdvice(orientations_deg=have, missing_deg=missing,
+                           peak_px=None if at is None else (at[0], at[1]),
+                           peak_column=col, peak_row=row,
+                           n_empty_cells=int((cells == 0).sum()) if cells.size else 0,
+                           n_cells=int(cells.size))
+
     def closest(self) -> CandidateScore | None:
         """The candidate fitted to all lines whose uncertainty came lowest (None: none)."""
         fitted = [c for c in self.candidates if np.isfinite(c.field_sigma_max_px)]
         return min(fitted, key=lambda c: c.field_sigma_max_px) if fitted else None
+
+    def saved(self, *, model: str | None = None, n_images: int | None = None,
+              errors: Sequence[str] | None = None,
+              calharp_version: str | None = None) -> CalibrationReport:
+        """What a saved report of this calibration holds (:class:`CalibrationReport`): its
+        figures (:meth:`to_dict`), and the run's: the model file written, the photos given,
+        those that failed (`errors`, default :attr:`errors`), the version (default this one)."""
+        from .io import json_form
+
+        if calharp_version is None:
+            from . import __version__ as calharp_version
+        d = {**self.to_dict(), "calharp_version": calharp_version, "model": model,
+             "n_images": n_images,
+             "errors": list(self.errors if errors is None else errors)}
+        return CalibrationReport.from_dict(json_form(d))  # what the file holds
 
     def to_dict(self) -> dict[str, Any]:
         f = self.fit
@@ -205,7 +467,7 @@ class Calibration:
             "degree_chosen_by": describe(self.degree_chosen_by),
             "model_chosen_by": describe(self.model_chosen_by),
             "predicted_error_px": self.predicted_error_px,
-            "validation_split": None if cv is None else cv.split,
+            "validation_split": self.validation_split,
             "candidates": [c.to_dict() for c in self.candidates],
             "uncertainty": {"field_sigma_max_px": _none_if_nan(f.field_sigma_max_px),
                             "at_px": sigma_peak_px(f, self.model.image_size),

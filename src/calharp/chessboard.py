@@ -12,12 +12,15 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import Name
 from .io import InputError
+
+if TYPE_CHECKING:
+    from .models.formats import CameraCalibration
 
 __all__ = ["SCHEMA_CHESSBOARD", "ChessboardCalibration", "calibrate_chessboard",
            "find_corners", "MAX_CORNERS_SIDE", "TERMS"]
@@ -98,6 +101,20 @@ class ChessboardCalibration:
             "distortion_coefficients": self.distortion.tolist(),
             "photos": [{"path": p, "reprojection_rms_px": e} for p, _n, e in self.photos],
             "not_found": list(self.not_found)}
+
+    def camera(self, command: str = "") -> CameraCalibration:
+        """The calibration as an OpenCV camera (:class:`calharp.models.formats.CameraCalibration`,
+        what :func:`calharp.models.formats.write_calibration` writes), its notes saying how it
+        was made: `command` (the command line that ran it, if any) and the reprojection RMS."""
+        from .models.formats import CameraCalibration
+
+        cols, rows = self.pattern
+        notes = [command,
+                 f"cv2.calibrateCamera on {len(self.photos)} photo(s) of a {cols}x{rows} board: "
+                 f"reprojection RMS {self.reprojection_rms_px:.4f} px"]
+        return CameraCalibration(np.asarray(self.camera_matrix, dtype=np.float64),
+                                 self.distortion, False, self.image_size, "calharp chessboard",
+                                 {"notes": notes})
 
 
 def _cv_error(exc: Exception) -> str:

@@ -34,7 +34,7 @@ if TYPE_CHECKING:
     from .models.compare import FieldDifference
 
 __all__ = ["SCHEMA_COMPARE", "ComparedPhoto", "FieldComparison", "Comparison", "compare",
-           "model_labels"]
+           "field_plot_names", "model_labels", "model_pairs"]
 
 SCHEMA_COMPARE = "calharp.compare/1"
 
@@ -47,6 +47,32 @@ def model_labels(names: Sequence[str]) -> list[str]:
     if len(set(labels)) < len(labels):
         labels = [f"{n} #{i + 1}" for i, n in enumerate(labels)]
     return labels
+
+
+def model_pairs(n_models: int) -> list[tuple[int, int]]:
+    """Every pair of `n_models` models, in the order the comparison gives their fields."""
+    return [(i, j) for i in range(n_models) for j in range(i + 1, n_models)]
+
+
+def field_plot_names(labels: Sequence[str], pairs: Sequence[tuple[int, int]] | None = None
+                     ) -> list[str]:
+    """The pictures of each pair's field difference, named after the models:
+    ``field_<a>_vs_<b>.png`` (their file names without extension, characters other than
+    letters, digits, ``.``, ``-`` and ``_`` replaced by ``_``; a pair whose name is taken gets
+    ``_2``, ``_3``...). `pairs` default: :func:`model_pairs` of the labels."""
+    import re
+
+    def safe(label: str) -> str:
+        return re.sub(r"[^A-Za-z0-9._-]+", "_", Path(label).stem or label).strip("_") or "model"
+
+    out: list[str] = []
+    for i, j in model_pairs(len(labels)) if pairs is None else pairs:
+        base = f"field_{safe(labels[i])}_vs_{safe(labels[j])}"
+        name, k = f"{base}.png", 2
+        while name in out:
+            name, k = f"{base}_{k}.png", k + 1
+        out.append(name)
+    return out
 
 
 @dataclass(frozen=True)
@@ -216,7 +242,7 @@ def compare(
         size = size or r.size
         photos.append(ComparedPhoto(path=r.path, before=r,
                                     after=[remeasure(r, m, p) for m in ms]))
-    pairs = [(i, j) for i in range(len(models)) for j in range(i + 1, len(models))]
+    pairs = model_pairs(len(models))
     fields = []
     if pairs:
         if size is None:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 __all__ = ["CalharpError", "DegenerateModelError", "InputError", "MissingDependency", "Name",
-           "OutputError", "ParameterError", "Text", "spelled"]
+           "OutputClash", "OutputError", "ParameterError", "Text", "spelled"]
 
 
 class Name(str):
@@ -116,6 +116,32 @@ class InputError(_Worded, ValueError):
 
 class OutputError(InputError):
     """An output cannot be written (an input, a folder, no space left...); the message says why."""
+
+
+class OutputClash(OutputError):
+    """An output that would replace an input (``other`` None), or that another input's output
+    is also written to (``other``, that input), found before any work.
+
+    Parameters
+    ----------
+    *parts : str
+        The message (:class:`Text`).
+    source : str
+        The input whose output it is.
+    output : str
+        The output path.
+    other : str, optional
+        The other input written to the same output.
+    """
+
+    source: str
+    output: str
+    other: str | None
+
+    def __init__(self, *parts: str, source: str, output: str, other: str | None = None
+                 ) -> None:
+        super().__init__(*parts)
+        self.source, self.output, self.other = source, output, other
 
 
 class ParameterError(InputError):

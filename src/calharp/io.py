@@ -46,6 +46,7 @@ __all__ = [
     "write_atomic",
     "write_text_atomic",
     "write_json_atomic",
+    "json_form",
     "write_image",
     "clean_stale_temps",
     "DEFAULT_MAX_PIXELS",
@@ -833,6 +834,12 @@ def _finite(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return _finite(obj.item())
     return obj
+
+
+def json_form(obj: Any) -> Any:
+    """`obj` as a JSON file holds it and reads it back (:func:`write_json_atomic`): NaN and
+    infinities as None, tuples as lists, numpy scalars as Python numbers."""
+    return json.loads(json.dumps(_finite(obj), allow_nan=False))
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:

@@ -37,6 +37,9 @@ __all__ = [
     "plot_field",
     "lines_png_size",
     "residual_page_paths",
+    "photo_plot_paths",
+    "plot_photo",
+    "lines_as_seen",
     "CMAP",
     "FIELD_CMAP",
     "field_samples",
@@ -723,6 +726,92 @@ def residual_page_paths(
     p = Path(path)
     n_pages = max(1, math.ceil(n_lines / per_page))
     return [p] + [p.with_name(f"{p.stem}_{k}{p.suffix}") for k in range(2, n_pages + 1)]
+
+
+def photo_plot_paths(photo: str | os.PathLike, out_dir: str | os.PathLike
+                     ) -> tuple[Path, Path]:
+    """The pictures :func:`plot_photo` writes of a photo: ``out_dir/<stem>_lines.png`` and
+    ``out_dir/<stem>_residuals.png`` (the first page of the residuals,
+    :func:`residual_page_paths`)."""
+    stem = Path(photo).stem
+    return Path(out_dir) / f"{stem}_lines.png", Path(out_dir) / f"{stem}_residuals.png"
+
+
+def lines_as_seen(image_result: ImageResult, model: Any) -> ImageResult:
+    """A photo's lines measured through a correction, drawn where they are seen: each line's
+    raw points (corrected pixels) mapped back into the photo by ``model.distort``; the
+    figures are those of the corrected lines. `model` is the model for the photo's frame
+    (:func:`calharp.models.base.model_for_frame`)."""
+    from dataclasses import replace
+
+    return replace(image_result, lines=[replace(ln, raw_points=model.distort(ln.raw_points))
+                                        for ln in image_result.lines])
+
+
+def plot_photo(
+    image_result: ImageResult,
+    out_dir: str | os.PathLike,
+    *,
+    backdrop: Backdrop | np.ndarray | None = None,
+    model: Any = None,
+    model_name: str | None = None,
+    scale_model: bool = False,
+    channel: str | None = None,
+    max_pixels: int | None = None,
+) -> tuple[Path, Path]:
+    """The pictures of one measured photo (``calharp measure --plot``): its lines over the
+    photo (:func:`plot_lines`) and their residuals (:func:`plot_residuals`), at
+    :func:`photo_plot_paths`.
+
+    Parameters
+    ----------
+    image_result : ImageResult
+        The photo's measurement (with the lines' raw points).
+    out_dir : path-like
+        Where the pictures go.
+    backdrop : Backdrop or ndarray, optional
+        The photo's plane (:func:`keep_backdrop`, kept where it was measured); by default
+        the photo is read now, no larger than it is shown (:func:`shown_plane`, with
+        `channel` and `max_pixels`).
+    model : DistortionModel or a third-party calibration, optional
+        The correction the photo was measured through: it is fitted to the photo's frame
+        (:func:`calharp.models.base.model_for_frame`, `scale_model`) and the corrected lines
+        are drawn where they are seen (:func:`lines_as_seen`).
+    model_name : str, optional
+        The model's file: named as its source in errors, its file name in the titles.
+
+    Returns
+    -------
+    (Path, Path)
+        The lines picture and the residuals' first page.
+
+    Raises
+    ------
+    calharp.io.InputError
+        The photo cannot be read, or the model is refused for its frame.
+    ValueError
+        `image_result` is not of a measured photo (no path or frame).
+    """
+    r = image_result
+    if r.path is None or r.width is None or r.height is None:
+        raise ValueError("plot_photo draws a measured photo: its path and frame are needed")
+    w, h = r.width, r.height
+    lines_png, residuals_png = photo_plot_paths(r.path, out_dir)
+    gray = backdrop if backdrop is not None else shown_plane(
+        r.path, w, h, channel=channel, max_pixels=max_pixels)
+    shown, by = r, None
+    if model is not None:
+        from .models.base import model_for_frame
+
+        m = model_for_frame(model, w, h, scale=scale_model, name=str(r.path),
+                            source=f"the model {model_name}" if model_name else "the model")
+        shown = lines_as_seen(r, m)
+        by = Path(model_name).name if model_name else getattr(model, "type_name", "model")
+    # the lines picture encoded and written while the residual page is drawn
+    with writing_behind():
+        plot_lines(shown, gray, lines_png, corrected_by=by)
+        plot_residuals(r, residuals_png, corrected_by=by)
+    return lines_png, residuals_png
 
 
 def _grid(n: int) -> tuple[int, int]:

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from ._stats import median, percentile
-from .lines import PIXEL_BLUR_PX, width_variation
+from .lines import PIXEL_BLUR_PX, LineParams, string_reach_px, width_variation
 
 __all__ = ["THRESHOLDS", "WIDTH_DETREND_DEG", "PhotoFigures", "Quality", "StringQuality",
            "assess", "steps_warning", "blur_text", "measurable_blur", "blockiness", "photo_figures",
@@ -505,7 +505,8 @@ class HarpDoubt:
     path : str or None
         The photo.
     figures : dict
-        ``few_strings``: ``n_paired`` (strings with both edges), ``n_lines``;
+        ``few_strings``: ``n_paired`` (strings with both edges), ``n_lines``,
+        ``string_reach_px`` (the widest string the pairing takes by default);
         ``short_lines``: ``longest_px``, ``side_px`` (the frame's smaller side).
     """
 
@@ -538,8 +539,10 @@ def harp_doubts(result: Any) -> list[HarpDoubt]:
     paired = [s for s in strings
               if {ln.polarity for ln in result.lines if ln.string == s} >= {-1, 1}]
     if len(paired) < 2:
+        reach = string_reach_px(LineParams(), (result.height or 0, result.width or 0))
         out.append(HarpDoubt("few_strings", result.path,
-                             {"n_paired": len(paired), "n_lines": len(result.lines)}))
+                             {"n_paired": len(paired), "n_lines": len(result.lines),
+                              "string_reach_px": reach}))
     longest = max(ln.length_px for ln in result.lines)
     side = min(result.width or 0, result.height or 0)
     if side and longest < 0.5 * side:

@@ -13,6 +13,7 @@ the size of the precision the harp measures; it is there for comparison only.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -24,7 +25,7 @@ from scipy.interpolate import RectBivariateSpline
 from .models.base import DistortionModel
 
 __all__ = ["UndistortedImage", "output_frame", "undistort_file", "undistort_image",
-           "undistort_maps", "MAX_MAP_ERROR_PX", "MAX_FRAME_FACTOR"]
+           "undistort_maps", "plan_outputs", "MAX_MAP_ERROR_PX", "MAX_FRAME_FACTOR"]
 
 #: Largest accepted interpolation error of the coarse map against the exact ``distort`` (px):
 #: the map is typically good to 1e-4 px; beyond this the model varies too fast for it.
@@ -334,3 +335,45 @@ def undistort_file(
         raise InputError(f"{src_p}: {exc}") from None
     write_image(dest_p, res.image, exif_from=src_p)
     return res
+
+
+def plan_outputs(photos: Sequence[str | os.PathLike], out_dir: str | os.PathLike, *,
+                 suffix: str = "") -> list[tuple[Path, Path]]:
+    """The output of each photo, ``out_dir/<stem><suffix><ext>``, all known before any is
+    written (what :func:`undistort_file` is then called with).
+
+    Paths are compared as the file system resolves them (links followed, case folded where
+    the system folds it).
+
+    Returns
+    -------
+    list of (photo, output)
+        In the order given.
+
+    Raises
+    ------
+    calharp.errors.OutputClash
+        An output that is one of the photos (``other`` None), or that two photos share
+        (``other``, the first of them).
+    """
+    from .errors import OutputClash
+
+    def key(p: Path) -> str:
+        return os.path.normcase(os.path.realpath(p))
+
+    srcs = [Path(p) for p in photos]
+    inputs = {key(p) for p in srcs}
+    taken: dict[str, Path] = {}
+    plan = []
+    for src in srcs:
+        dest = Path(out_dir) / f"{src.stem}{suffix}{src.suffix}"
+        k = key(dest)
+        if k in inputs:
+            raise OutputClash(f"{src}: the output {dest} would overwrite an input photo",
+                              source=str(src), output=str(dest))
+        if k in taken:
+            raise OutputClash(f"{src}: the output {dest} is also the output of {taken[k]}",
+                              source=str(src), output=str(dest), other=str(taken[k]))
+        taken[k] = src
+        plan.append((src, dest))
+    return plan

@@ -154,12 +154,10 @@ def candidates_table(scores: Any) -> str:
 
 def uncertainty_text(cal: Any) -> str:
     """One line: the model's 1-sigma uncertainty of the field modulo a homography."""
-    from ..calibration import sigma_peak_px
-
     sigma = float(cal.fit.field_sigma_max_px)
     if sigma != sigma:
         return "uncertainty: not computed"
-    at = sigma_peak_px(cal.fit, cal.model.image_size)
+    at = cal.uncertainty_peak_px
     where = f" at pixel ({at[0]:.1f}, {at[1]:.1f})" if at else ""
     lim = cal.max_uncertainty_px
     verdict = "" if lim is None else (f" (limit {lim:g} px)" if cal.passed else
@@ -254,8 +252,7 @@ def refusal(cal: Any, limit: float) -> str:
         closest = (f"; the closest candidate, {close.name}, reaches "
                    f"{close.field_sigma_max_px:.3g} px")
     elif close is not None:
-        n = sum(1 for c in cal.candidates if c.field_sigma_max_px == c.field_sigma_max_px)
-        closest = f", the closest of the {n} candidates fitted to all lines"
+        closest = f", the closest of the {cal.n_fitted_to_all} candidates fitted to all lines"
     return (f"refused: no candidate's predicted uncertainty (1-sigma of the field modulo a "
             f"homography) is within --max-uncertainty {limit:g} px: the chosen "
             f"{cal.model.type_name} model reaches {sigma:.3g} px{closest}; "
@@ -265,13 +262,8 @@ def refusal(cal: Any, limit: float) -> str:
 def photo_advice(cal: Any) -> str:
     """What photos would constrain the model: the orientations missing from the set, and the
     part of the frame where the uncertainty peaks."""
-    import numpy as np
-
-    from ..calibration import sigma_peak_px
-
-    have = [float(o["angle_deg"]) % 180.0 for o in cal.counts["orientations"]]
-    missing = [t for t in (0, 45, 90, 135)
-               if all(min(abs(t - g), 180.0 - abs(t - g)) > 22.5 for g in have)]
+    adv = cal.advice()
+    have, missing = adv.orientations_deg, adv.missing_deg
     parts = []
     if missing:
         held = (f"{len(have)} orientation(s) of 2 or more strings: "
@@ -282,17 +274,13 @@ def photo_advice(cal: Any) -> str:
     else:
         parts.append("photograph the harp in more orientations (0/45/90/135 degrees), each "
                      "more than once")
-    at = sigma_peak_px(cal.fit, cal.model.image_size)
-    if at is not None:
-        w, h = cal.model.image_size
-        col = "left" if at[0] < w / 3 else "right" if at[0] > 2 * w / 3 else "centre"
-        row = "top" if at[1] < h / 3 else "bottom" if at[1] > 2 * h / 3 else "middle"
+    if adv.peak_px is not None:
+        at, col, row = adv.peak_px, adv.peak_column, adv.peak_row
         where = "the centre" if (col, row) == ("centre", "middle") else f"the {row} {col}"
         parts.append(f"with strings reaching {where} of the frame, where the uncertainty peaks "
                      f"(pixel {at[0]:.1f}, {at[1]:.1f})")
-    counts = np.asarray(cal.fit.coverage)
-    if counts.size and (counts == 0).any():
-        parts.append(f"{int((counts == 0).sum())} of {counts.size} cells of the frame hold no "
+    if adv.n_empty_cells:
+        parts.append(f"{adv.n_empty_cells} of {adv.n_cells} cells of the frame hold no "
                      "line point")
     return ", ".join(parts)
 
@@ -366,9 +354,9 @@ def run(a: argparse.Namespace) -> int:
         if a.json:
             from .. import __version__
 
-            write_json_atomic(a.json, {**cal.to_dict(), "calharp_version": __version__,
-                                       "model": str(a.output), "n_images": len(measured.images),
-                                       "n_failed": len(errors), "errors": errors})
+            saved = cal.saved(model=str(a.output), n_images=len(measured.images),
+                              errors=errors, calharp_version=__version__)
+            write_json_atomic(a.json, saved.to_dict())
         if field_png is not None:  # --plot
             from ..plot import plot_field
 

@@ -66,7 +66,7 @@ def run(a: argparse.Namespace) -> int:
 
     from ..chessboard import calibrate_chessboard
     from ..io import expand_inputs, write_json_atomic
-    from ..models.formats import CameraCalibration, write_calibration
+    from ..models.formats import write_calibration
 
     if Path(a.output).suffix.lower() not in (".yml", ".yaml", ".xml", ".json"):
         raise UsageError(f"the output is an OpenCV file: .yml, .yaml, .xml or .json, not "
@@ -79,18 +79,14 @@ def run(a: argparse.Namespace) -> int:
                                fix_aspect=a.fix_aspect)
     for problem in cal.problems:
         print(f"calharp chessboard: {words(problem)}", file=sys.stderr)
-    k, d, rms, (cols, rows) = cal.camera_matrix, cal.distortion, cal.reprojection_rms_px, a.pattern
+    k, d, rms = cal.camera_matrix, cal.distortion, cal.reprojection_rms_px
     print(f"{'photo':<40} {'corners':>7} {'reproj RMS px':>13}")
     for path, n, e in cal.photos:
         print(f"{Path(path).name:<40} {n:>7} {e:>13.4f}")
     print(f"\n{len(cal.photos)} photo(s), reprojection RMS {rms:.4f} px; fx {k[0, 0]:.3f} "
           f"fy {k[1, 1]:.3f} cx {k[0, 2]:.3f} cy {k[1, 2]:.3f}; "
           f"dist {np.array2string(d, precision=6, separator=', ')}")
-    notes = ["calharp chessboard " + " ".join(getattr(a, "argv", []) or []),
-             f"cv2.calibrateCamera on {len(cal.photos)} photo(s) of a {cols}x{rows} board: "
-             f"reprojection RMS {rms:.4f} px"]
-    cam = CameraCalibration(np.asarray(k, dtype=np.float64), d, False, cal.image_size,
-                            "calharp chessboard", {"notes": notes})
+    cam = cal.camera(command="calharp chessboard " + " ".join(getattr(a, "argv", []) or []))
     write_calibration(cam, a.output, "opencv")
     if a.json:
         write_json_atomic(a.json, cal.to_dict())

@@ -63,35 +63,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_measurement_group(p)
 
 
-def plot_names(labels: list[str], pairs: list[tuple[int, int]]) -> list[str]:
-    """The pictures of --plot, named after the models: ``field_<a>_vs_<b>.png`` (their file
-    names without extension, characters other than letters, digits, ``.``, ``-`` and ``_``
-    replaced by ``_``; a pair whose name is taken gets ``_2``, ``_3``...)."""
-    import re
-
-    def safe(label: str) -> str:
-        return re.sub(r"[^A-Za-z0-9._-]+", "_", Path(label).stem or label).strip("_") or "model"
-
-    out: list[str] = []
-    for i, j in pairs:
-        base = f"field_{safe(labels[i])}_vs_{safe(labels[j])}"
-        name, k = f"{base}.png", 2
-        while name in out:
-            name, k = f"{base}_{k}.png", k + 1
-        out.append(name)
-    return out
-
-
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp compare``; return the exit status."""
-    from ..comparison import compare, model_labels
+    from ..comparison import compare, field_plot_names, model_labels
     from ..io import expand_inputs, natural_key, write_json_atomic
 
     params = params_from_args(a)
     paths = sorted(expand_inputs(a.images), key=natural_key)  # harp2 before harp10
     labels = model_labels(a.models)
-    pairs = [(i, j) for i in range(len(a.models)) for j in range(i + 1, len(a.models))]
-    plots = [Path(a.plot) / n for n in plot_names(labels, pairs)] if a.plot else []
+    plots = [Path(a.plot) / n for n in field_plot_names(labels)] if a.plot else []
     journal, keep = journal_path(a, [a.json])
     check_outputs([a.json, journal, *plots], [*paths, *a.models])
     if len(set(a.models)) < len(a.models):

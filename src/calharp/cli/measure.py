@@ -19,7 +19,6 @@ from .options import (
     journal_path,
     load_model_arg,
     measure_batch,
-    model_for_image,
     outlier_notes,
     params_from_args,
     split_text,
@@ -176,9 +175,9 @@ def run(a: argparse.Namespace) -> int:
     journal, keep = journal_path(a, [a.json, a.csv])
     plots = []
     if a.plot:
-        for path in paths:
-            stem = Path(path).stem
-            plots += [Path(a.plot) / f"{stem}_lines.png", Path(a.plot) / f"{stem}_residuals.png"]
+        from ..plot import photo_plot_paths
+
+        plots = [p for path in paths for p in photo_plot_paths(path, a.plot)]
     # the model is read too: no output may replace it (nor the photos)
     check_outputs([a.json, a.csv, journal, *plots], [*paths, *([a.model] if a.model else [])])
     plot_one, keep_hook = None, None
@@ -217,33 +216,18 @@ def run(a: argparse.Namespace) -> int:
 
 
 def _plotter(a: argparse.Namespace, model):
-    """Draw one photo's pictures over its backdrop (:func:`calharp.plot.keep_backdrop`, kept
+    """Draw one photo's pictures (:func:`calharp.plot.plot_photo`) over its backdrop (kept
     where it was measured), or, for a photo taken from the journal, over the photo read now;
     errors are one line."""
-    from dataclasses import replace
-
     from ..io import InputError
 
     def plot_one(r, backdrop=None) -> int:
-        from ..plot import plot_lines, plot_residuals, shown_plane, writing_behind
+        from ..plot import plot_photo
 
         try:
-            # a resumed photo: read no larger than the picture shows it (a JPEG decoded reduced)
-            gray = backdrop if backdrop is not None else shown_plane(
-                r.path, r.width, r.height, channel=a.channel, max_pixels=int(a.max_pixels))
-            out, stem = Path(a.plot), Path(r.path).stem
-            shown = r
-            if model is not None:
-                m = model_for_image(model, a.model, r.width, r.height, a.scale_model,
-                                    str(r.path))
-                # the figures are of the corrected lines; draw them where they are seen
-                shown = replace(r, lines=[replace(ln, raw_points=m.distort(ln.raw_points))
-                                          for ln in r.lines])
-            by = Path(a.model).name if model is not None else None
-            # the lines picture encoded and written while the residual page is drawn
-            with writing_behind():
-                plot_lines(shown, gray, out / f"{stem}_lines.png", corrected_by=by)
-                plot_residuals(r, out / f"{stem}_residuals.png", corrected_by=by)
+            plot_photo(r, a.plot, backdrop=backdrop, model=model, model_name=a.model,
+                       scale_model=a.scale_model, channel=a.channel,
+                       max_pixels=int(a.max_pixels))
         except InputError as exc:
             print(f"calharp measure: {words(exc)}", file=sys.stderr)
             return 1

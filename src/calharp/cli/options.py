@@ -414,16 +414,6 @@ def load_model_arg(path: str, camera_id: int | None = None) -> Any:
         raise InputError(f"{path}: not a usable model file ({msg})") from None
 
 
-def model_for_image(model: Any, path: str, width: int, height: int, scale: bool,
-                    name: str) -> Any:
-    """The model fitted to a photo's size, checked to be a correction of its frame
-    (:func:`calharp.models.base.model_for_frame`)."""
-    from ..models.base import model_for_frame
-
-    return model_for_frame(model, width, height, scale=scale, name=name,
-                           source=f"the model {path}")
-
-
 def path_key(p: Path) -> str:
     return os.path.normcase(os.path.realpath(p))
 
@@ -489,20 +479,19 @@ def harp_doubts(result: Any) -> list[str]:
         if d.code == "few_strings":
             out.append(f"{d.path}: only {f['n_paired']} string(s) with both edges found among "
                        f"{f['n_lines']} lines; is this a harp photo? the figures describe "
-                       f"these lines, not the lens; {pairing_advice(result)}")
+                       f"these lines, not the lens; "
+                       f"{pairing_advice(result, f['string_reach_px'])}")
         else:
             out.append(f"{d.path}: the longest line is {f['longest_px']:.0f} px, under half "
                        f"the frame's {f['side_px']} px; harp strings cross most of the frame")
     return out
 
 
-def pairing_advice(result: Any) -> str:
-    """What to try when a photo's edges do not pair into strings (one clause)."""
-    import math
-
+def pairing_advice(result: Any, reach_px: float) -> str:
+    """What to try when a photo's edges do not pair into strings (one clause); `reach_px`,
+    the widest string the pairing takes by default (:func:`calharp.quality.harp_doubts`)."""
     other = "bright" if result.string_polarity != "bright" else "dark"
-    w, h = result.width or 0, result.height or 0
-    wmax = max(20.0, 0.03 * math.hypot(w, h))
+    wmax = reach_px
     tips = [f"--strings {other} if the strings are {other}er than the sheet",
             f"--max-string-width PX if they are wider than {wmax:.0f} px"]
     kinds = [r.kind for r in getattr(result, "refused", [])]

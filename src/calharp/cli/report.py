@@ -77,75 +77,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_measurement_group(p)
 
 
-def _calibration(path: str | None) -> dict | None:
-    """A ``calharp calibrate --json`` report, checked to hold what the page reads."""
-    from ..io import InputError, check_regular_file
-    from ..models.io import read_json
-
-    if path is None:
-        return None
-    try:
-        check_regular_file(path, "calibration report")
-        d = read_json(path)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such calibration report") from None
-    except InputError:
-        raise
-    except ValueError as exc:
-        raise InputError(f"{path}: not a usable JSON file ({exc})") from None
-    if not isinstance(d, dict) or d.get("schema") != "calharp.calibrate/1":
-        raise InputError(f"{path}: not a calharp calibrate --json report (schema "
-                         "calharp.calibrate/1)")
-    model = d.get("model")
-    if model is not None and (not isinstance(model, str) or not model.strip()):
-        raise InputError(f"{path}: its 'model' should be the model file's path (text), got "
-                         f"{type(model).__name__}")
-    photos = d.get("photos")
-    if photos is not None and (not isinstance(photos, list) or not all(
-            isinstance(ph, dict) and isinstance(ph.get("path", ""), str) for ph in photos)):
-        raise InputError(f"{path}: its 'photos' should be a list of objects with a text "
-                         "'path'")
-    for k, ph in enumerate(photos or []):
-        if not all(_figures_or_none(ph.get(key), required=key != "held_out")
-                   for key in ("before", "in_sample", "held_out")):
-            raise InputError(f"{path}: its photo {k + 1} should hold the figures 'before' and "
-                             "'in_sample' (with their mean_line_rms_px, as calharp calibrate "
-                             "--json writes them)")
-    return d
-
-
-def _figures_or_none(v: object, *, required: bool) -> bool:
-    """A calibration report's figures of a photo as the page reads them: an object with
-    ``mean_line_rms_px`` a number or null (or, when not required, null or absent)."""
-    if v is None:
-        return not required
-    if not isinstance(v, dict) or (required and "mean_line_rms_px" not in v):
-        return False
-    x = v.get("mean_line_rms_px")
-    return x is None or isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
-def _calibration_model(cal_path: str, cal: dict) -> str | None:
-    """The model file a calibration report names: beside the report first, else as written."""
-    name = cal.get("model")
-    if not name:
-        return None
-    beside = Path(cal_path).parent / name
-    return str(beside) if beside.exists() else str(name)
-
-
-def _named_photos(data: dict, base: Path) -> list[str]:
-    """Every path a results file's photos may be read from (relative to its folder first)."""
-    out = []
-    for im in data.get("images") or []:
-        p = im.get("path")
-        if isinstance(p, str) and p:
-            out.append(p)
-            if not Path(p).is_absolute():
-                out.append(str(base / p))
-    return out
-
-
 def _preload_matplotlib() -> None:
     try:
         import matplotlib.colors  # noqa: F401
@@ -168,10 +99,14 @@ def run(a: argparse.Namespace) -> int:
         raise UsageError("give either photos or one calharp measure --json file, not both")
     params = params_from_args(a)
     inputs = [a.inputs[0]] if from_json else expand_inputs(a.inputs)
-    cal = _calibration(a.calibration)
+    cal = None
+    if a.calibration is not None:
+        from ..calibration import read_calibration_report
+
+        cal = read_calibration_report(a.calibration)
     model_path = a.model
     if model_path is None and cal is not None:
-        model_path = _calibration_model(a.calibration, cal)
+        model_path = cal.model_path(beside=Path(a.calibration).parent)
 
     from .. import report as rep
 
@@ -187,7 +122,7 @@ def run(a: argparse.Namespace) -> int:
         base = Path(inputs[0]).parent
     # every file read is an input, with those named inside the inputs (the calibration's
     # model, the photos of a results file): none may be replaced by the page
-    named = _named_photos(data, base) if data is not None and base is not None else []
+    named = rep.named_photos(data, base) if data is not None and base is not None else []
     if from_json and (a.resume or a.journal):
         raise UsageError("--journal and --resume are for photos measured here; a results "
                          "file is not measured again")
@@ -223,10 +158,7 @@ def run(a: argparse.Namespace) -> int:
             raise InputError(f"{inputs[0]}: a malformed calharp measure --json file "
                              f"({type(exc).__name__}: {what})") from None
         rep.write_report(a.output, text)
-        images = (data.get("images") or []) if data is not None else measured.images
-        n_failed = sum(bool(im.get("error") if isinstance(im, dict) else im.error)
-                       for im in images)
-        n = len(images)
+        n, n_failed = rep.photo_counts(data if data is not None else measured)
         print(f"report of {n - n_failed} photo(s) written to {a.output} "
               f"({len(text.encode('utf-8')) / 1e6:.2f} MB)", file=sys.stderr)
         return EXIT_FAILED if n_failed else EXIT_OK

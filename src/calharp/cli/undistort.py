@@ -15,7 +15,6 @@ from .options import (
     bounded,
     check_outputs,
     load_model_arg,
-    path_key,
     words,
 )
 
@@ -67,8 +66,9 @@ def run(a: argparse.Namespace) -> int:
     """Run ``calharp undistort``; return the exit status."""
     if not 1 <= a.order <= 5:
         raise UsageError(f"--order should be 1 to 5, got {a.order}")
+    from ..errors import OutputClash
     from ..io import InputError, expand_inputs
-    from ..undistort import undistort_file
+    from ..undistort import plan_outputs, undistort_file
 
     paths = [Path(p) for p in expand_inputs(a.images)]
     out_dir = Path(a.output)
@@ -76,32 +76,23 @@ def run(a: argparse.Namespace) -> int:
         raise UsageError(f"-o {out_dir} is a file; give a folder")
     # every output is known before any is written: one that is an input or that two photos
     # share is a usage error before any work (exit 2), and the writer refuses every input
-    plan: list[tuple[Path, Path | None, str | None]] = []
-    inputs = {path_key(p) for p in paths}
-    taken: dict[str, Path] = {}
-    for src in paths:
-        dest = out_dir / f"{src.stem}{a.suffix}{src.suffix}"
-        k = path_key(dest)
-        if k in inputs:
-            raise UsageError(f"{src}: the output {dest} would overwrite an input photo; "
-                             "choose another -o folder or a --suffix")
-        if k in taken:
-            raise UsageError(f"{src}: the output {dest} is also the output of {taken[k]}; "
-                             "photos of one name from several folders need separate runs or "
-                             "a --suffix")
-        taken[k] = src
-        plan.append((src, dest, None))
-    check_outputs([d for _s, d, _e in plan if d is not None], [*paths, a.model])
+    try:
+        plan = plan_outputs(paths, out_dir, suffix=a.suffix)
+    except OutputClash as exc:
+        if exc.other is None:
+            raise UsageError(f"{exc.source}: the output {exc.output} would overwrite an input "
+                             "photo; choose another -o folder or a --suffix") from None
+        raise UsageError(f"{exc.source}: the output {exc.output} is also the output of "
+                         f"{exc.other}; photos of one name from several folders need separate "
+                         "runs or a --suffix") from None
+    check_outputs([d for _s, d in plan], [*paths, a.model])
     model = load_model_arg(a.model, a.camera_id)
     from types import SimpleNamespace
 
     failed = 0
     bar = Progress(len(plan), "undistort", a.quiet)
-    for src, out, err in plan:
+    for src, out in plan:
         try:
-            if err is not None:
-                raise InputError(err)
-            assert out is not None  # planned without an error
             res = undistort_file(src, out, model, fit=a.fit, order=a.order, method=a.method,
                                  max_pixels=int(a.max_pixels), scale_model=a.scale_model,
                                  max_map_error_px=a.max_map_error)

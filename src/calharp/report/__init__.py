@@ -51,7 +51,7 @@ from .figures import esc
 from .page import CSS, PAGE, card, diag_table, figures_table
 
 __all__ = ["report", "build_report", "report_data", "write_report", "load_results",
-           "photo_for_report", "keep_photo"]
+           "named_photos", "photo_counts", "photo_for_report", "keep_photo"]
 
 
 def report_data(result: Any, *, raw: bool = True) -> dict[str, Any]:
@@ -96,6 +96,28 @@ def load_results(path: str | os.PathLike) -> dict[str, Any]:
                          f"{SCHEMA_MEASURE!r})")
     _check_results(d, p)
     return d
+
+
+def named_photos(data: Mapping[str, Any], base_dir: str | os.PathLike) -> list[str]:
+    """Every path a results file's photos may be read from (:func:`load_results`'s
+    dictionary; each path as written, and relative to `base_dir`, the file's folder): the
+    files a page of it reads, which nothing it writes may replace."""
+    out = []
+    for im in data.get("images") or []:
+        p = im.get("path")
+        if isinstance(p, str) and p:
+            out.append(p)
+            if not Path(p).is_absolute():
+                out.append(str(Path(base_dir) / p))
+    return out
+
+
+def photo_counts(images: MeasureResult | Mapping[str, Any]) -> tuple[int, int]:
+    """The photos of a measurement (or of a results file's dictionary) and how many of them
+    failed."""
+    ims = (images.get("images") or []) if isinstance(images, Mapping) else images.images
+    failed = sum(bool(im.get("error") if isinstance(im, Mapping) else im.error) for im in ims)
+    return len(ims), failed
 
 
 def _check_results(d: dict[str, Any], p: Path) -> None:
@@ -218,9 +240,9 @@ def _outliers_html(lines: Sequence[Any], after: Sequence[Any] | None) -> str:
 @dataclass(frozen=True)
 class _Calibration:
     """What the page shows of a calibration: its photos' figures (before, fitted, held out),
-    its predicted error and what its cross-validation held out; from a :class:`Calibration`,
-    or from a saved ``calharp calibrate --json`` report (:meth:`PhotoReport.from_dict`), which
-    holds these but not the fit."""
+    its predicted error and what its cross-validation held out; from a :class:`Calibration`
+    or a :class:`CalibrationReport` (a saved ``calharp calibrate --json`` report, read by
+    :meth:`CalibrationReport.from_dict`, holds these but not the fit)."""
 
     photos: list[Any]
     predicted_error_px: Any
@@ -228,18 +250,14 @@ class _Calibration:
 
     @classmethod
     def of(cls, calibration: Any) -> _Calibration | None:
-        from ..calibration import PhotoReport
+        from ..calibration import CalibrationReport
 
         if calibration is None:
             return None
         if isinstance(calibration, Mapping):
-            d = dict(calibration)
-            return cls([PhotoReport.from_dict(ph) for ph in d.get("photos") or []],
-                       d.get("predicted_error_px"),
-                       str(d.get("validation_split") or "orientations"))
-        cv = calibration.cross_validation
+            calibration = CalibrationReport.from_dict(dict(calibration))
         return cls(list(calibration.photos), calibration.predicted_error_px,
-                   str((cv.split if cv is not None else None) or "orientations"))
+                   str(calibration.validation_split or "orientations"))
 
     def rows(self) -> dict[str, Any]:
         """Its photos by path, and by file name."""
@@ -335,8 +353,9 @@ def build_report(
         uncertainty.
     model_label : str, optional
         How the page names the model (its file name).
-    calibration : Calibration or dict, optional
-        The :class:`calharp.Calibration` (or its ``calibrate --json`` dictionary) the model
+    calibration : Calibration, CalibrationReport or dict, optional
+        The :class:`calharp.Calibration` (or its saved report, a
+        :class:`~calharp.calibration.CalibrationReport` or its dictionary) the model
         came from: per-photo in-sample and held-out figures, and the fit's own uncertainty map.
     photos : mapping of path to ndarray, optional
         The photos as :func:`photo_for_report` gives them; the others are read from disk
