@@ -241,6 +241,11 @@ def _bounded_step(a: np.ndarray, grad: np.ndarray, theta: np.ndarray, lo: np.nda
     held there, and the rest solved for again given that move (not merely clipped: the
     others' step assumed it moved further)."""
     n = theta.size
+    if free is None:  # nothing held: the plain step, unless it leaves the box
+        step = -np.linalg.solve(a, grad)
+        new = theta + step
+        if not np.any((new < lo) | (new > hi)):
+            return step
     move = np.zeros(n)
     fixed = np.zeros(n, dtype=bool)
     if free is not None:
