@@ -102,6 +102,28 @@ class ChessboardCalibration:
             "photos": [{"path": p, "reprojection_rms_px": e} for p, _n, e in self.photos],
             "not_found": list(self.not_found)}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ChessboardCalibration:
+        """Read a ``calharp.chessboard/1`` document (:meth:`to_dict`). Each photo listed had
+        its whole board found (all ``cols x rows`` corners); the document keeps no problems
+        (they are reported as they happen), so ``problems`` is empty and ``n_failed`` 0.
+
+        Raises
+        ------
+        ValueError
+            Not a ``calharp.chessboard/1`` document.
+        """
+        if not isinstance(d, dict) or d.get("schema") != SCHEMA_CHESSBOARD:
+            raise ValueError(f"not a chessboard calibration (schema {SCHEMA_CHESSBOARD})")
+        cols, rows = (int(v) for v in d["pattern"])
+        w, h = (int(v) for v in d["image_size"])
+        return cls(camera_matrix=np.asarray(d["camera_matrix"], dtype=np.float64),
+                   distortion=np.asarray(d["distortion_coefficients"], dtype=np.float64),
+                   image_size=(w, h), reprojection_rms_px=float(d["reprojection_rms_px"]),
+                   photos=[(str(ph["path"]), cols * rows, float(ph["reprojection_rms_px"]))
+                           for ph in d["photos"]],
+                   not_found=[str(p) for p in d["not_found"]], pattern=(cols, rows))
+
     def camera(self, command: str = "") -> CameraCalibration:
         """The calibration as an OpenCV camera (:class:`calharp.models.formats.CameraCalibration`,
         what :func:`calharp.models.formats.write_calibration` writes), its notes saying how it

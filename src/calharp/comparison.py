@@ -33,7 +33,8 @@ if TYPE_CHECKING:
     from .models import DistortionModel
     from .models.compare import FieldDifference
 
-__all__ = ["SCHEMA_COMPARE", "ComparedPhoto", "FieldComparison", "Comparison", "compare",
+__all__ = ["SCHEMA_COMPARE", "ComparedPhoto", "ComparedPhotoReport", "FieldComparison",
+           "FieldDifferenceReport", "Comparison", "ComparisonReport", "PooledFigures", "compare",
            "field_plot_names", "model_labels", "model_pairs"]
 
 SCHEMA_COMPARE = "calharp.compare/1"
@@ -87,22 +88,23 @@ class ComparedPhoto:
     after: list[ImageResult] = field(default_factory=list)
     error: str | None = None
 
-    def to_dict(self, labels: Sequence[str]) -> dict[str, Any]:
+    def saved(self, labels: Sequence[str]) -> ComparedPhotoReport:
+        """What the saved document holds of the photo (the models by their `labels`)."""
         r = self.before
         if r is None:
-            return {"path": self.path, "error": self.error}
-        out: dict[str, Any] = {
-            "path": self.path, "width": r.width, "height": r.height,
-            "uncorrected": r.summary.to_dict(),
-            "uncorrected_centres": r.centre_summary.to_dict(),
-            "models": {lb: a.summary.to_dict() for lb, a in zip(labels, self.after, strict=True)},
-            "centres": {lb: a.centre_summary.to_dict()
-                        for lb, a in zip(labels, self.after, strict=True)},
-        }
-        out["outliers"] = {"(uncorrected)": [ln.id for ln in r.lines if ln.outlier],
-                           **{lb: [ln.id for ln in a.lines if ln.outlier]
-                              for lb, a in zip(labels, self.after, strict=True)}}
-        return out
+            return ComparedPhotoReport(path=self.path, error=self.error)
+        after = list(zip(labels, self.after, strict=True))
+        return ComparedPhotoReport(
+            path=self.path, width=r.width, height=r.height, uncorrected=r.summary,
+            uncorrected_centres=r.centre_summary,
+            models={lb: a.summary for lb, a in after},
+            centres={lb: a.centre_summary for lb, a in after},
+            outliers={"(uncorrected)": [ln.id for ln in r.lines if ln.outlier],
+                      **{lb: [ln.id for ln in a.lines if ln.outlier] for lb, a in after}})
+
+    def to_dict(self, labels: Sequence[str]) -> dict[str, Any]:
+        """:meth:`saved`'s dictionary."""
+        return self.saved(labels).to_dict()
 
 
 @dataclass(frozen=True)
@@ -125,6 +127,134 @@ class FieldComparison:
         ma, mb = self.fitted
         return p + (ma.undistort(p) - apply_homography(self.difference.homography,
                                                        mb.undistort(p)))
+
+
+def _summaries(d: dict[str, Any]) -> dict[str, Summary]:
+    return {k: Summary.from_dict(v) for k, v in d.items()}
+
+
+@dataclass(frozen=True)
+class ComparedPhotoReport:
+    """One photo of a saved comparison: its figures uncorrected and under each model (by
+    label), its outlier lines' ids; or its error (``uncorrected`` None)."""
+
+    path: str | None
+    width: int | None = None
+    height: int | None = None
+    uncorrected: Summary | None = None
+    uncorrected_centres: Summary | None = None
+    models: dict[str, Summary] = field(default_factory=dict)
+    centres: dict[str, Summary] = field(default_factory=dict)
+    outliers: dict[str, list[int]] = field(default_factory=dict)
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.uncorrected is None or self.uncorrected_centres is None:
+            return {"path": self.path, "error": self.error}
+        return {"path": self.path, "width": self.width, "height": self.height,
+                "uncorrected": self.uncorrected.to_dict(),
+                "uncorrected_centres": self.uncorrected_centres.to_dict(),
+                "models": {k: v.to_dict() for k, v in self.models.items()},
+                "centres": {k: v.to_dict() for k, v in self.centres.items()},
+                "outliers": {k: list(v) for k, v in self.outliers.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ComparedPhotoReport:
+        if "uncorrected" not in d:
+            return cls(path=d["path"], error=d.get("error"))
+        return cls(path=d["path"], width=d["width"], height=d["height"],
+                   uncorrected=Summary.from_dict(d["uncorrected"]),
+                   uncorrected_centres=Summary.from_dict(d["uncorrected_centres"]),
+                   models=_summaries(d["models"]), centres=_summaries(d["centres"]),
+                   outliers={k: list(v) for k, v in d["outliers"].items()})
+
+
+@dataclass(frozen=True)
+class PooledFigures:
+    """A model's figures pooled over the photos measured under it, and what they hold."""
+
+    summary: Summary
+    n_images: int
+    n_failed: int
+    counts: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.summary.to_dict(), "n_images": self.n_images, "n_failed": self.n_failed,
+                "counts": self.counts}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PooledFigures:
+        return cls(summary=Summary.from_dict(d), n_images=d["n_images"],
+                   n_failed=d["n_failed"], counts=d["counts"])
+
+
+@dataclass(frozen=True)
+class FieldDifferenceReport:
+    """Two models' corrections compared over the frame, by label (:class:`FieldComparison`
+    as saved)."""
+
+    a: str
+    b: str
+    max_px: float
+    rms_px: float
+    raw_max_px: float
+    raw_rms_px: float
+    n_points: int
+    homography_b_to_a: list[list[float]]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"a": self.a, "b": self.b, "max_px": self.max_px, "rms_px": self.rms_px,
+                "raw_max_px": self.raw_max_px, "raw_rms_px": self.raw_rms_px,
+                "n_points": self.n_points, "homography_b_to_a": self.homography_b_to_a}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FieldDifferenceReport:
+        return cls(**{k: d[k] for k in ("a", "b", "max_px", "rms_px", "raw_max_px",
+                                         "raw_rms_px", "n_points", "homography_b_to_a")})
+
+
+@dataclass(frozen=True)
+class ComparisonReport:
+    """A comparison as its saved document holds it (schema ``calharp.compare/1``): the
+    figures per photo, pooled, and the fields' differences; not the lines nor the fitted
+    models (a :class:`Comparison` saved by :meth:`Comparison.saved`, read back by
+    :meth:`from_dict`)."""
+
+    model_names: list[str]
+    labels: list[str]
+    parameters: dict[str, Any]
+    photos: list[ComparedPhotoReport]
+    pooled: dict[str, PooledFigures]
+    field_differences: list[FieldDifferenceReport]
+    errors: list[str]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``calharp.compare/1`` document (docs/schemas.md)."""
+        return {"schema": SCHEMA_COMPARE, "models": list(self.model_names),
+                "labels": list(self.labels), "parameters": self.parameters,
+                "photos": [ph.to_dict() for ph in self.photos],
+                "pooled": {k: v.to_dict() for k, v in self.pooled.items()},
+                "field_differences": [f.to_dict() for f in self.field_differences],
+                "errors": list(self.errors)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ComparisonReport:
+        """Read a saved comparison (:meth:`to_dict`).
+
+        Raises
+        ------
+        ValueError
+            Not a ``calharp.compare/1`` document.
+        """
+        if not isinstance(d, dict) or d.get("schema") != SCHEMA_COMPARE:
+            raise ValueError(f"not a comparison document (schema {SCHEMA_COMPARE})")
+        return cls(model_names=list(d["models"]), labels=list(d["labels"]),
+                   parameters=d["parameters"],
+                   photos=[ComparedPhotoReport.from_dict(ph) for ph in d["photos"]],
+                   pooled={k: PooledFigures.from_dict(v) for k, v in d["pooled"].items()},
+                   field_differences=[FieldDifferenceReport.from_dict(f)
+                                      for f in d["field_differences"]],
+                   errors=[str(e) for e in d["errors"]])
 
 
 @dataclass(frozen=True)
@@ -157,26 +287,31 @@ class Comparison:
         return MeasureResult(images=[ph.after[k] for ph in self.measured],
                              parameters={}).summary
 
-    def to_dict(self) -> dict[str, Any]:
-        """The ``calharp.compare/1`` document (docs/schemas.md)."""
+    def saved(self) -> ComparisonReport:
+        """What its saved document holds (:class:`ComparisonReport`): the figures, not the
+        lines nor the fitted models."""
         ok = self.measured
         pooled = {}
         if ok:
             for k, lb in enumerate(self.labels):
-                pooled[lb] = {**self.pooled(k).to_dict(), "n_images": len(self.photos),
-                              "n_failed": len(self.photos) - len(ok),
-                              "counts": counts_of([ph.after[k] for ph in ok])}
+                pooled[lb] = PooledFigures(self.pooled(k), n_images=len(self.photos),
+                                           n_failed=len(self.photos) - len(ok),
+                                           counts=counts_of([ph.after[k] for ph in ok]))
         diffs = []
         for fc in self.fields:
             fd = fc.difference
-            diffs.append({"a": self.labels[fc.a], "b": self.labels[fc.b], "max_px": fd.max_px,
-                          "rms_px": fd.rms_px, "raw_max_px": fd.raw_max_px,
-                          "raw_rms_px": fd.raw_rms_px, "n_points": fd.n_points,
-                          "homography_b_to_a": fd.homography.tolist()})
-        return {"schema": SCHEMA_COMPARE, "models": list(self.model_names),
-                "labels": list(self.labels), "parameters": self.parameters,
-                "photos": [ph.to_dict(self.labels) for ph in self.photos], "pooled": pooled,
-                "field_differences": diffs, "errors": self.errors}
+            diffs.append(FieldDifferenceReport(
+                a=self.labels[fc.a], b=self.labels[fc.b], max_px=fd.max_px, rms_px=fd.rms_px,
+                raw_max_px=fd.raw_max_px, raw_rms_px=fd.raw_rms_px, n_points=fd.n_points,
+                homography_b_to_a=fd.homography.tolist()))
+        return ComparisonReport(model_names=list(self.model_names), labels=list(self.labels),
+                                parameters=self.parameters,
+                                photos=[ph.saved(self.labels) for ph in self.photos],
+                                pooled=pooled, field_differences=diffs, errors=self.errors)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``calharp.compare/1`` document (docs/schemas.md): :meth:`saved`'s."""
+        return self.saved().to_dict()
 
 
 def compare(

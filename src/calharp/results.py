@@ -565,12 +565,15 @@ class MeasureResult:
         return sum(im.error is not None for im in self.images)
 
     def to_dict(self, *, raw: bool = False) -> dict[str, Any]:
+        """The ``calharp.measure/1`` document; a result read from one (:meth:`from_dict`)
+        writes the summary the file stated (``saved_summary``), as it was read."""
+        summary = self.saved_summary if self.saved_summary is not None else self.summary
         return {
             "schema": SCHEMA_MEASURE,
             "calharp_version": __version__,
             "parameters": self.parameters,
             "images": [im.to_dict(raw=raw) for im in self.images],
-            "summary": {**self.summary.to_dict(), "n_images": len(self.images),
+            "summary": {**summary.to_dict(), "n_images": len(self.images),
                         "n_failed": self.n_failed,
                         "counts": counts_of([im for im in self.images if im.error is None])},
         } | self.extra

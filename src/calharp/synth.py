@@ -416,6 +416,15 @@ class RadialLens:
                      s4=self.s4)
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RadialLens:
+        """The lens :meth:`to_dict` wrote (the thin-prism terms 0 when it has none)."""
+        if d.get("model") not in ("radial-tangential", "radial-tangential-prism"):
+            raise ValueError(f"not a synthetic lens (model {d.get('model')!r})")
+        return cls(d["cx_px"], d["cy_px"], d["k1"], d["k2"], d["k3"], d["p1"], d["p2"],
+                   d.get("s1", 0.0), d.get("s2", 0.0), d.get("s3", 0.0), d.get("s4", 0.0),
+                   r_norm=d["r_norm_px"])
+
 
 def ideal_map(
     lens: RadialLens,

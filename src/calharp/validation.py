@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from .batch import measure
@@ -19,7 +19,8 @@ from .io import InputError
 from .pipeline import MeasureParams, remeasure
 from .results import ImageResult, MeasureResult, Summary
 
-__all__ = ["SCHEMA_VALIDATE", "Validation", "ValidationRow", "validate"]
+__all__ = ["SCHEMA_VALIDATE", "OutlierLine", "ValidatedPhoto", "Validation", "ValidationReport",
+           "ValidationRow", "validate"]
 
 SCHEMA_VALIDATE = "calharp.validate/1"
 
@@ -34,6 +35,86 @@ class ValidationRow:
 
 
 @dataclass(frozen=True)
+class OutlierLine:
+    """A line flagged as an outlier after the correction: its id, its string, its RMS."""
+
+    line: int
+    string: int | None
+    rms_px: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"line": self.line, "string": self.string, "rms_px": self.rms_px}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> OutlierLine:
+        return cls(line=d["line"], string=d["string"], rms_px=d["rms_px"])
+
+
+@dataclass(frozen=True)
+class ValidatedPhoto:
+    """One photo of a saved validation: its figures before and after, its outlier lines."""
+
+    path: str | None
+    before: Summary
+    after: Summary
+    outliers_after: list[OutlierLine] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"path": self.path, "before": self.before.to_dict(),
+                "after": self.after.to_dict(),
+                "outliers_after": [o.to_dict() for o in self.outliers_after]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ValidatedPhoto:
+        return cls(path=d["path"], before=Summary.from_dict(d["before"]),
+                   after=Summary.from_dict(d["after"]),
+                   outliers_after=[OutlierLine.from_dict(o) for o in d["outliers_after"]])
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    """A validation as its saved document holds it (schema ``calharp.validate/1``): the
+    figures of each photo before and after, not the lines (a :class:`Validation` saved by
+    :meth:`Validation.saved`, read back by :meth:`from_dict`)."""
+
+    model: str
+    photos: list[ValidatedPhoto]
+    after: Summary
+    n_images: int
+    errors: list[str] = field(default_factory=list)
+    lines: str = "edges"
+    calharp_version: str | None = None
+
+    @property
+    def n_failed(self) -> int:
+        return len(self.errors)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``calharp.validate/1`` document (docs/schemas.md)."""
+        return {"schema": SCHEMA_VALIDATE, "calharp_version": self.calharp_version,
+                "model": self.model, "lines": self.lines,
+                "photos": [ph.to_dict() for ph in self.photos], "after": self.after.to_dict(),
+                "n_images": self.n_images, "n_failed": self.n_failed,
+                "errors": list(self.errors)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ValidationReport:
+        """Read a saved validation (:meth:`to_dict`).
+
+        Raises
+        ------
+        ValueError
+            Not a ``calharp.validate/1`` document.
+        """
+        if not isinstance(d, dict) or d.get("schema") != SCHEMA_VALIDATE:
+            raise ValueError(f"not a validation document (schema {SCHEMA_VALIDATE})")
+        return cls(model=d["model"], photos=[ValidatedPhoto.from_dict(ph) for ph in d["photos"]],
+                   after=Summary.from_dict(d["after"]), n_images=d["n_images"],
+                   errors=[str(e) for e in d["errors"]], lines=d["lines"],
+                   calharp_version=d.get("calharp_version"))
+
+
+@dataclass(frozen=True)
 class Validation:
     """Result of :func:`validate`: the photos validated, and the errors of the others."""
 
@@ -42,21 +123,22 @@ class Validation:
     n_images: int
     model: str
 
-    def to_dict(self) -> dict[str, Any]:
-        """The ``calharp.validate/1`` document (docs/schemas.md)."""
+    def saved(self) -> ValidationReport:
+        """What its saved document holds (:class:`ValidationReport`): the figures, not the
+        lines."""
         from . import __version__
 
-        return {"schema": SCHEMA_VALIDATE, "calharp_version": __version__, "model": self.model,
-                "lines": "edges",
-                "photos": [{"path": r.path, "before": r.before.summary.to_dict(),
-                            "after": r.after.summary.to_dict(),
-                            "outliers_after": [{"line": ln.id, "string": ln.string,
-                                                "rms_px": ln.rms_px}
-                                               for ln in r.after.lines if ln.outlier]}
-                           for r in self.rows],
-                "after": self.after.to_dict(),
-                "n_images": self.n_images, "n_failed": len(self.errors),
-                "errors": list(self.errors)}
+        photos = [ValidatedPhoto(path=r.path, before=r.before.summary, after=r.after.summary,
+                                 outliers_after=[OutlierLine(ln.id, ln.string, ln.rms_px)
+                                                 for ln in r.after.lines if ln.outlier])
+                  for r in self.rows]
+        return ValidationReport(model=self.model, photos=photos, after=self.after,
+                                n_images=self.n_images, errors=list(self.errors),
+                                calharp_version=__version__)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``calharp.validate/1`` document (docs/schemas.md): :meth:`saved`'s."""
+        return self.saved().to_dict()
 
     def to_csv(self) -> str:
         """One row per validated photo: its figures before and after (``calharp validate
