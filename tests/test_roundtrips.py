@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,7 +21,9 @@ from calharp.calibration import CalibrationReport, PhotoReport
 from calharp.chessboard import ChessboardCalibration
 from calharp.comparison import ComparisonReport
 from calharp.io import json_form
+from calharp.lines import PAIRS, LineParams
 from calharp.models.io import model_from_dict
+from calharp.pipeline import MeasureParams
 from calharp.results import ImageResult, MeasureResult, Summary
 from calharp.straightness import NoiseSplit
 from calharp.synth import RadialLens
@@ -49,8 +52,6 @@ NOT_READ = {
     "CandidateScore": "note saved as words",
     # the truth of a synthetic photo for other tools: its polyline decimated to spacing_px
     "EdgeTruth": "decimated polyline",
-    # the measurement's parameters (pipeline.py, outside this change): asdict
-    "MeasureParams": "not done",
 }
 
 
@@ -228,3 +229,33 @@ def test_a_chessboard_calibration_reads_back(cols, rows, errs, dist):
             back.reprojection_rms_px) == ((640, 480), cal.photos, ["none.png"], (cols, rows),
                                           0.25)
     assert json_form(back.to_dict()) == d
+
+
+def test_the_measurement_parameters_a_file_states_read_back():
+    """A measure file's ``parameters``: MeasureParams.to_dict, plus the model's path that the
+    command line adds (not a parameter of the measurement)."""
+    for run in ("measure_bundled", "measure_synth", "measure_model"):
+        d = {k: v for k, v in _golden_file(run, f"{run}.json")["parameters"].items()
+             if k != "model"}
+        p = MeasureParams.from_dict(d)
+        assert p.to_dict() == d and list(p.to_dict()) == list(d)
+    assert MeasureParams.from_dict(d) == MeasureParams()  # the goldens ran the defaults
+
+
+@given(st.floats(1.5, 100.0), st.integers(1, 8), st.none() | st.floats(0.3, 3.0),
+       st.sampled_from(["ipol", "seed"]), st.none() | st.floats(0.1, 50.0),
+       st.floats(1.0, 1e4), st.sampled_from(PAIRS))
+@settings(max_examples=40, deadline=None)
+def test_measurement_parameters_read_back(t, m, sigma, variant, low, min_length, pairs):
+    lines = LineParams(min_length_px=min_length, pairs=pairs)
+    p = MeasureParams(t=t, m=m, sigma=sigma, variant=variant, low=low, lines=lines)
+    back = MeasureParams.from_dict(json.loads(json.dumps(p.to_dict())))
+    assert back == p
+
+
+def test_a_parameter_of_another_version_is_named():
+    d = MeasureParams().to_dict()
+    with pytest.raises(ValueError, match="not a measurement parameter: gamma, lines.reach_px"):
+        MeasureParams.from_dict({**d, "gamma": 2.2, "lines": {**d["lines"], "reach_px": 9}})
+    with pytest.raises(ValueError, match="t should be"):
+        MeasureParams.from_dict({**d, "t": -1.0})

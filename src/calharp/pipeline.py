@@ -12,7 +12,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -122,6 +122,26 @@ class MeasureParams:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MeasureParams:
+        """The parameters `to_dict` wrote (``lines`` as a dictionary of `LineParams`).
+
+        Raises
+        ------
+        ValueError
+            For a key that is no parameter (a file of another version or tool), naming it;
+            the values are checked as the constructor checks them.
+        """
+        known = {f.name for f in fields(cls)}
+        line_known = {f.name for f in fields(LineParams)}
+        lines = d.get("lines", {})
+        if not isinstance(lines, dict):
+            raise TypeError(f"lines should be a dictionary, got {type(lines).__name__}")
+        unknown = sorted(set(d) - known) + sorted(f"lines.{k}" for k in set(lines) - line_known)
+        if unknown:
+            raise ValueError(f"not a measurement parameter: {', '.join(unknown)}")
+        return cls(**{**d, "lines": LineParams(**lines)})
 
 
 _OPTIONAL = ("sigma", "low", "high", "lsd_scale")
