@@ -35,7 +35,7 @@ Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -376,16 +376,7 @@ def _fit_rows(preps: list[_Prep]) -> None:
     # the rows' own unknowns first, under the blur given, then all together
     started = [p for p in preps if p.started]
     if started:
-        rows = _Rows(started)
-        sk = rows.blur()
-        for it in range(_FINAL_ITERATIONS):
-            moved = _row_step(rows, sk)
-            last = it == _FINAL_ITERATIONS - 1
-            done = np.ones(len(moved), bool) if last else moved < _NEAR_PX
-            if not rows.leave(done):
-                break
-            if done.any():
-                sk = rows.blur()
+        _settle(_Rows(started), _row_step)
     rows = _Rows(preps)
     for it in range(_JOINT_ITERATIONS):
         moved = _joint_step(rows)
@@ -403,16 +394,7 @@ def _fit_rows(preps: list[_Prep]) -> None:
         return
     for p in preps:
         p.depth = _running_median(p.depth, p.n_smooth)
-    rows = _Rows(preps)
-    sk = rows.blur()
-    for it in range(_FINAL_ITERATIONS):
-        moved = _edges_step(rows, sk)
-        last = it == _FINAL_ITERATIONS - 1
-        done = np.ones(len(moved), bool) if last else moved < _NEAR_PX
-        if not rows.leave(done):
-            break
-        if done.any():
-            sk = rows.blur()
+    _settle(_Rows(preps), _edges_step)
     # the final model, all strings together
     rows = _Rows(preps)
     sk = rows.blur()
@@ -420,6 +402,21 @@ def _fit_rows(preps: list[_Prep]) -> None:
     res = np.sqrt(np.mean((rows.d - model) ** 2, axis=1))
     for p, rp, sp in zip(preps, rows.each(res), rows.each(sk), strict=True):
         p.res, p.sk = rp, sp
+
+
+def _settle(rows: _Rows, step: Callable[[_Rows, np.ndarray], np.ndarray]) -> None:
+    """Steps of `step` under each string's blur until a string moves less than ``_NEAR_PX``
+    (it then leaves the batch), ``_FINAL_ITERATIONS`` at most; the blur is read again for
+    the strings left whenever one leaves."""
+    sk = rows.blur()
+    for it in range(_FINAL_ITERATIONS):
+        moved = step(rows, sk)
+        last = it == _FINAL_ITERATIONS - 1
+        done = np.ones(len(moved), bool) if last else moved < _NEAR_PX
+        if not rows.leave(done):
+            break
+        if done.any():
+            sk = rows.blur()
 
 
 def _finish(p: _Prep) -> BarFit | None:
