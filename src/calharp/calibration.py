@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .decisions import GIVEN, Decision, Notice, describe
-from .io import InputError
+from .io import InputError, require_schema
 from .pipeline import MeasureParams, remeasure_all
 from .results import ImageResult, MeasureResult, Summary, pool_splits
 
@@ -199,9 +199,7 @@ class CalibrationReport:
             Not a ``calharp.calibrate/1`` document, or its model, photos or their figures
             are not as ``calharp calibrate`` writes them.
         """
-        if not isinstance(d, dict) or d.get("schema") != SCHEMA_CALIBRATE:
-            raise ValueError("not a calharp calibrate --json report (schema "
-                             "calharp.calibrate/1)")
+        require_schema(d, SCHEMA_CALIBRATE, "calharp calibrate --json report")
         model = d.get("model")
         if model is not None and (not isinstance(model, str) or not model.strip()):
             raise ValueError("its 'model' should be the model file's path (text), got "

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import Name
-from .io import InputError
+from .io import InputError, require_schema
 
 if TYPE_CHECKING:
     from .models.formats import CameraCalibration
@@ -113,8 +113,7 @@ class ChessboardCalibration:
         ValueError
             Not a ``calharp.chessboard/1`` document.
         """
-        if not isinstance(d, dict) or d.get("schema") != SCHEMA_CHESSBOARD:
-            raise ValueError(f"not a chessboard calibration (schema {SCHEMA_CHESSBOARD})")
+        require_schema(d, SCHEMA_CHESSBOARD, "chessboard calibration")
         cols, rows = (int(v) for v in d["pattern"])
         w, h = (int(v) for v in d["image_size"])
         return cls(camera_matrix=np.asarray(d["camera_matrix"], dtype=np.float64),

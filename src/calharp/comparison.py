@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .io import InputError
+from .io import InputError, require_schema
 from .pipeline import MeasureParams, remeasure
 from .results import ImageResult, MeasureResult, Summary, counts_of
 
@@ -246,8 +246,7 @@ class ComparisonReport:
         ValueError
             Not a ``calharp.compare/1`` document.
         """
-        if not isinstance(d, dict) or d.get("schema") != SCHEMA_COMPARE:
-            raise ValueError(f"not a comparison document (schema {SCHEMA_COMPARE})")
+        require_schema(d, SCHEMA_COMPARE, "comparison document")
         return cls(model_names=list(d["models"]), labels=list(d["labels"]),
                    parameters=d["parameters"],
                    photos=[ComparedPhotoReport.from_dict(ph) for ph in d["photos"]],

@@ -842,6 +842,13 @@ def json_form(obj: Any) -> Any:
     return json.loads(json.dumps(_finite(obj), allow_nan=False))
 
 
+def require_schema(d: Any, schema: str, what: str) -> None:
+    """Refuse a document that is not a dictionary of `schema` (its ``"schema"`` key):
+    ValueError "not a `what` (schema `schema`)"."""
+    if not isinstance(d, dict) or d.get("schema") != schema:
+        raise ValueError(f"not a {what} (schema {schema})")
+
+
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented JSON, atomically; NaN and infinities are written as null."""
     write_text_atomic(path, json.dumps(_finite(obj), indent=1, allow_nan=False) + "\n")

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .batch import measure
-from .io import InputError
+from .io import InputError, require_schema
 from .pipeline import MeasureParams, remeasure
 from .results import ImageResult, MeasureResult, Summary
 
@@ -106,8 +106,7 @@ class ValidationReport:
         ValueError
             Not a ``calharp.validate/1`` document.
         """
-        if not isinstance(d, dict) or d.get("schema") != SCHEMA_VALIDATE:
-            raise ValueError(f"not a validation document (schema {SCHEMA_VALIDATE})")
+        require_schema(d, SCHEMA_VALIDATE, "validation document")
         return cls(model=d["model"], photos=[ValidatedPhoto.from_dict(ph) for ph in d["photos"]],
                    after=Summary.from_dict(d["after"]), n_images=d["n_images"],
                    errors=[str(e) for e in d["errors"]], lines=d["lines"],
