@@ -204,8 +204,8 @@ def lm(fun_jac, theta0: np.ndarray, max_nfev: int | None, *, ftol: float = 1e-7,
         while nfev < limit:
             a = jtj + lam * np.diag(diag)
             try:
-                step = (-np.linalg.solve(a, grad) if free is None and not bounded
-                        else _bounded_step(a, grad, theta, lo, hi, free))
+                step = (_bounded_step(a, grad, theta, lo, hi, free) if bounded
+                        else -np.linalg.solve(a, grad))
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
