@@ -399,3 +399,31 @@ def test_orientations_of_a_fit_count_lines():
     # ...unless no direction has more
     tiny = [next(ln for ln, k in zip(lines, g, strict=True) if k == v) for v in np.unique(g)]
     assert n_orientations(tiny) == 4
+
+
+class _Near(RadialModel):
+    """A correction defined only within `radius` px of the frame's centre (an inverse that
+    fails elsewhere returns NaN, as the implicit models do)."""
+
+    def __init__(self, other, radius):
+        super().__init__(other.image_size, [0.0])
+        self._other, self._radius = other, radius
+
+    def undistort(self, xy):
+        q = np.array(self._other.undistort(xy), dtype=np.float64)
+        p = np.asarray(xy, dtype=np.float64)
+        far = np.hypot(p[:, 0] - SIZE[0] / 2, p[:, 1] - SIZE[1] / 2) > self._radius
+        q[far] = np.nan
+        return q
+
+
+def test_field_difference_over_the_points_both_correct():
+    from calharp.errors import DegenerateModelError
+
+    # a wide disc: compared where both are defined, exactly zero there
+    fd = field_difference(RADIAL, _Near(RADIAL, 800.0), SIZE, grid=(36, 24))
+    assert 4 <= fd.n_points < 36 * 24
+    assert fd.max_px < 1e-9
+    # a disc holding no grid point: a clear error, not an IndexError from an empty sample
+    with pytest.raises(DegenerateModelError, match=r"only 0 of 864 points .* needs 4"):
+        field_difference(RADIAL, _Near(RADIAL, 10.0), SIZE, grid=(36, 24))

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .errors import DegenerateModelError
 from .io import InputError, require_schema
 from .pipeline import MeasureParams, remeasure
 from .results import ImageResult, MeasureResult, Summary, counts_of
@@ -389,7 +390,11 @@ def compare(
             mi, mj = (model_for_frame(models[k], size[0], size[1], scale=scale_model,
                                       name="the comparison", source=f"the model {names[k]}")
                       for k in (i, j))
-            fields.append(FieldComparison(a=i, b=j, difference=field_difference(mi, mj, size),
-                                          fitted=(mi, mj)))
+            try:
+                difference = field_difference(mi, mj, size)
+            except DegenerateModelError as exc:
+                raise InputError(f"cannot compare the fields of {names[i]} and {names[j]}: "
+                                 f"{exc}") from None
+            fields.append(FieldComparison(a=i, b=j, difference=difference, fitted=(mi, mj)))
     return Comparison(model_names=names, labels=model_labels(names), parameters=p.to_dict(),
                       photos=photos, fields=fields, size=size)

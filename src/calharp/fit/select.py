@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..decisions import Decision, Notice, describe
+from ..errors import DegenerateModelError
 from ..models.compare import field_difference
 from ._lsq import blas_limits
 from .core import FitResult, fit_model
@@ -627,8 +628,11 @@ def _differences(ranked: list[int], best: int, fit: FitResult, sc: _Scoring, fit
         other = fits.get(k, light=True)
         if other is None:
             continue
-        with blas_limits():  # small products: a second BLAS thread only waits
-            fd = field_difference(fit.model, other.model, image_size, grid=AMBIGUITY_GRID)
+        try:
+            with blas_limits():  # small products: a second BLAS thread only waits
+                fd = field_difference(fit.model, other.model, image_size, grid=AMBIGUITY_GRID)
+        except DegenerateModelError:  # the other cannot correct the frame: no figure for it
+            continue
         differences[k] = {"max_px": fd.max_px, "rms_px": fd.rms_px,
                           "at_px": [float(v) for v in fd.max_at_px]}
     return alike, differences

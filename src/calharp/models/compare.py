@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import DistortionModel
+from .base import DegenerateModelError, DistortionModel
 
 __all__ = ["FieldDifference", "apply_homography", "field_difference", "fit_homography"]
 
@@ -161,7 +161,13 @@ def field_difference(
     Returns
     -------
     FieldDifference
-        Max and RMS of ``|undistort_a(p) - H(undistort_b(p))|`` after fitting the best H.
+        Max and RMS of ``|undistort_a(p) - H(undistort_b(p))|`` after fitting the best H,
+        over the grid points both models correct.
+
+    Raises
+    ------
+    DegenerateModelError
+        Fewer than 4 grid points are corrected by both models (a homography needs 4).
     """
     w, h = image_size if image_size is not None else model_a.image_size
     nx, ny = (grid, grid) if isinstance(grid, int) else grid
@@ -170,6 +176,11 @@ def field_difference(
     qa = model_a.undistort(p)
     qb = model_b.undistort(p)
     ok = np.all(np.isfinite(qa), axis=1) & np.all(np.isfinite(qb), axis=1)
+    if int(ok.sum()) < 4:
+        raise DegenerateModelError(
+            f"the two corrections are both defined at only {int(ok.sum())} of {ok.size} points "
+            f"of the {w}x{h} frame; comparing them modulo a homography needs 4 (is one of "
+            "them a correction of this frame?)")
     qa, qb = qa[ok], qb[ok]
     hmat = fit_homography(qb, qa)
     d = np.hypot(*(qa - apply_homography(hmat, qb)).T)
