@@ -108,20 +108,24 @@ def test_opencv_undistort_of_many_points_from_the_grid_start():
     x, y = m._solve(p, p)  # every point from itself
     alone = m._to_px(x, y)
     calls = []
-    forward = m._forward_n
+    forward = m._map_n
 
     def counted(xa, ya):
         calls.append(xa.size)
         return forward(xa, ya)
 
-    m._forward_n = counted  # type: ignore[method-assign]
+    m._map_n = counted  # type: ignore[method-assign]
     batch = m.undistort(p)
     ok = np.all(np.isfinite(alone), axis=1)
     assert ok.all() and np.all(np.isfinite(batch))
     assert np.abs(batch - alone).max() < 1e-8
     assert np.abs(m.distort(batch) - p).max() < 1e-8
-    # the full set of points is iterated a few times only (the rest is the small grid)
-    assert sum(1 for n in calls if n > opencv.GRID_START_NODES * 2) <= 5
+    # the map is evaluated at each point a few times only (the rest is the small grid's
+    # nodes, solved from themselves)
+    at_points = sum(calls)
+    calls.clear()
+    m._start_grid(p, 50)
+    assert at_points - sum(calls) <= 4 * len(p)
 
 
 def test_poly_gauge_and_params():

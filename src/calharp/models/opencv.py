@@ -34,6 +34,8 @@ GRID_START_MIN = 4096
 """From this many points on, `OpenCVModel.undistort` starts Newton from a coarse grid's solution."""
 GRID_START_NODES = 1024
 """Nodes of that grid (over the points' bounding box)."""
+SOLVE_CHUNK = 8192
+"""Points `OpenCVModel.undistort` iterates together (their arrays stay in the cache)."""
 
 
 class OpenCVModel(DistortionModel):
@@ -131,10 +133,9 @@ class OpenCVModel(DistortionModel):
         p = np.column_stack([self._centre[0] + self.focal * xd, self._centre[1] + self.focal * yd])
         return p, jac
 
-    def _forward_n(self, x: np.ndarray, y: np.ndarray):
-        """The map in normalised coordinates: (xd, yd) and the Jacobian entries j00, j01, j10,
-        j11 (d xd / d x, ...; the same as d p / d q in pixels), with the terms the parameter
-        derivatives need."""
+    def _map_n(self, x: np.ndarray, y: np.ndarray):
+        """The map in normalised coordinates: (xd, yd), with the terms its Jacobian reuses
+        (`_jac_n`)."""
         c = self.coeffs
         r2 = x * x + y * y
         r4 = r2 * r2
@@ -142,20 +143,37 @@ class OpenCVModel(DistortionModel):
         a = 1 + c["k1"] * r2 + c["k2"] * r4 + c["k3"] * r6
         b = 1 + c["k4"] * r2 + c["k5"] * r4 + c["k6"] * r6
         rad = a / b
+        p1, p2 = c["p1"], c["p2"]
+        xy = x * y
+        xd = x * rad + 2 * p1 * xy + p2 * (r2 + 2 * x * x) + c["s1"] * r2 + c["s2"] * r4
+        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * xy + c["s3"] * r2 + c["s4"] * r4
+        return xd, yd, (r2, r4, r6, a, b, rad, xy)
+
+    def _jac_n(self, x: np.ndarray, y: np.ndarray, terms: tuple[np.ndarray, ...]):
+        """The Jacobian entries j00, j01, j10, j11 of the map (d xd / d x, ...; the same as
+        d p / d q in pixels) at (x, y), from the terms `_map_n` gave there."""
+        c = self.coeffs
+        r2, r4, _, a, b, rad, xy = terms
         da = c["k1"] + 2 * c["k2"] * r2 + 3 * c["k3"] * r4
         db = c["k4"] + 2 * c["k5"] * r2 + 3 * c["k6"] * r4
         drad = (da * b - a * db) / (b * b)
         p1, p2 = c["p1"], c["p2"]
         sx = c["s1"] + 2 * c["s2"] * r2
         sy = c["s3"] + 2 * c["s4"] * r2
-        xy = x * y
-        xd = x * rad + 2 * p1 * xy + p2 * (r2 + 2 * x * x) + c["s1"] * r2 + c["s2"] * r4
-        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * xy + c["s3"] * r2 + c["s4"] * r4
         off = 2 * xy * drad + 2 * p1 * x + 2 * p2 * y
         j00 = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x + 2 * x * sx
         j01 = off + 2 * y * sx
         j10 = off + 2 * x * sy
         j11 = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x + 2 * y * sy
+        return j00, j01, j10, j11
+
+    def _forward_n(self, x: np.ndarray, y: np.ndarray):
+        """The map in normalised coordinates: (xd, yd) and the Jacobian entries j00, j01, j10,
+        j11 (d xd / d x, ...; the same as d p / d q in pixels), with the terms the parameter
+        derivatives need."""
+        xd, yd, terms = self._map_n(x, y)
+        j00, j01, j10, j11 = self._jac_n(x, y, terms)
+        r2, r4, r6, a, b, _, _ = terms
         return xd, yd, j00, j01, j10, j11, (r2, r4, r6, a, b)
 
     def _solve(self, p: np.ndarray, start: np.ndarray, *, tol: float = 1e-9,
@@ -164,8 +182,24 @@ class OpenCVModel(DistortionModel):
         coordinates: each point stops when its residual is below `tol` px, steps are clipped to
         0.1 f, points that do not converge are NaN).
 
+        The points are solved `SOLVE_CHUNK` at a time (each point's iterations are its own,
+        so the solution is the same; a chunk's arrays stay in the processor's cache).
+
         Returns the normalised solution (x, y), shape (N,) each.
         """
+        n = p.shape[0]
+        if n <= SOLVE_CHUNK:
+            return self._solve_chunk(p, start, tol, max_iter)
+        x, y = np.empty(n), np.empty(n)
+        for s in range(0, n, SOLVE_CHUNK):
+            e = min(s + SOLVE_CHUNK, n)
+            x[s:e], y[s:e] = self._solve_chunk(p[s:e], start[s:e], tol, max_iter)
+        return x, y
+
+    def _solve_chunk(self, p: np.ndarray, start: np.ndarray, tol: float, max_iter: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """`_solve` of one chunk of points: the map at every point still iterating, its
+        Jacobian only at those that have not converged."""
         f = self.focal
         cx, cy = self._centre
         tx = (p[:, 0] - cx) / f
@@ -181,7 +215,7 @@ class OpenCVModel(DistortionModel):
         for _ in range(max_iter):
             if xa.size == 0:
                 break
-            xd, yd, j00, j01, j10, j11, _ = self._forward_n(xa, ya)
+            xd, yd, terms = self._map_n(xa, ya)
             rx = xd - txa
             ry = yd - tya
             err = np.hypot(rx, ry)
@@ -194,11 +228,12 @@ class OpenCVModel(DistortionModel):
                 y[idx[done]] = ya[done]
             if not keep.all():
                 active = idx[keep]
-                xa, ya, txa, tya = xa[keep], ya[keep], txa[keep], tya[keep]
-                rx, ry, j00, j01, j10, j11 = rx[keep], ry[keep], j00[keep], j01[keep], \
-                    j10[keep], j11[keep]
+                xa, ya, txa, tya, rx, ry = xa[keep], ya[keep], txa[keep], tya[keep], \
+                    rx[keep], ry[keep]
                 if xa.size == 0:
                     break
+                terms = tuple(t[keep] for t in terms)
+            j00, j01, j10, j11 = self._jac_n(xa, ya, terms)
             det = j00 * j11 - j01 * j10
             with np.errstate(divide="ignore", invalid="ignore"):
                 dx = (j11 * rx - j01 * ry) / det
@@ -209,7 +244,7 @@ class OpenCVModel(DistortionModel):
             ya -= dy * factor
         if xa.size:
             idx = np.arange(n) if active is None else active
-            xd, yd, *_ = self._forward_n(xa, ya)
+            xd, yd, _ = self._map_n(xa, ya)
             ok = np.hypot(xd - txa, yd - tya) < tol_n
             conv[idx[ok]] = True
             x[idx] = xa
@@ -241,7 +276,13 @@ class OpenCVModel(DistortionModel):
         if p.shape[0] < GRID_START_MIN:
             x, y = self._solve(p, p, max_iter=max_iter)
             return self._to_px(x, y)
-        x, y = self._solve(p, self._grid_start(p, max_iter), max_iter=max_iter)
+        grid = self._start_grid(p, max_iter)
+        n = p.shape[0]
+        x, y = np.empty(n), np.empty(n)
+        for s in range(0, n, SOLVE_CHUNK):  # each chunk's start, then its solution
+            e = min(s + SOLVE_CHUNK, n)
+            pc = p[s:e]
+            x[s:e], y[s:e] = self._solve_chunk(pc, self._grid_interp(grid, pc), 1e-9, max_iter)
         bad = ~np.isfinite(x)
         if bad.any():
             x[bad], y[bad] = self._solve(p[bad], p[bad], max_iter=max_iter)
@@ -251,12 +292,20 @@ class OpenCVModel(DistortionModel):
         """Starting points for `undistort`: its solution on a grid of about `GRID_START_NODES`
         nodes over the bounding box of `p`, interpolated bilinearly (the photo point where a
         cell has a node that did not converge, or where `p` is not finite)."""
-        ok = np.all(np.isfinite(p), axis=1)
-        start = p.copy()
-        if not ok.any():
-            return start
-        lo = p[ok].min(axis=0)
-        hi = p[ok].max(axis=0)
+        return self._grid_interp(self._start_grid(p, max_iter), p)
+
+    def _start_grid(self, p: np.ndarray, max_iter: int
+                    ) -> tuple[float, float, float, int, int, np.ndarray, np.ndarray] | None:
+        """The grid of `_grid_start`: (x0, y0, step, nx, ny, dx, dy), the solution's offsets
+        from the nodes flat, row by row (None where no point of `p` is finite)."""
+        px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+        ok = np.isfinite(px) & np.isfinite(py)
+        if not ok.all():
+            if not ok.any():
+                return None
+            px, py = px[ok], py[ok]
+        lo = np.array([px.min(), py.min()])
+        hi = np.array([px.max(), py.max()])
         span = np.maximum(hi - lo, 1e-9)
         step = max(float(np.sqrt(span[0] * span[1] / GRID_START_NODES)), 1.0)
         nx = int(np.ceil(span[0] / step)) + 1
@@ -266,24 +315,37 @@ class OpenCVModel(DistortionModel):
         mx, my = np.meshgrid(gx, gy)
         nodes = np.column_stack([mx.ravel(), my.ravel()])
         qx, qy = self._solve(nodes, nodes, max_iter=max_iter)
-        dx = (self._centre[0] + self.focal * qx - nodes[:, 0]).reshape(ny, nx)
-        dy = (self._centre[1] + self.focal * qy - nodes[:, 1]).reshape(ny, nx)
-        u = (p[ok, 0] - lo[0]) / step
-        v = (p[ok, 1] - lo[1]) / step
-        i = np.clip(np.floor(u).astype(int), 0, max(nx - 2, 0))
-        j = np.clip(np.floor(v).astype(int), 0, max(ny - 2, 0))
+        dx = self._centre[0] + self.focal * qx - nodes[:, 0]
+        dy = self._centre[1] + self.focal * qy - nodes[:, 1]
+        return float(lo[0]), float(lo[1]), step, nx, ny, dx, dy
+
+    @staticmethod
+    def _grid_interp(grid: tuple[float, float, float, int, int, np.ndarray, np.ndarray] | None,
+                     p: np.ndarray) -> np.ndarray:
+        """The starts of `_grid_start` at the points `p` from its grid (`_start_grid`)."""
+        if grid is None:
+            return p.copy()
+        x0, y0, step, nx, ny, dx, dy = grid
+        px, py = p[:, 0], p[:, 1]
+        u = (px - x0) / step
+        v = (py - y0) / step
+        with np.errstate(invalid="ignore"):  # a point that is not finite: its start is itself
+            i = np.clip(np.floor(u).astype(int), 0, max(nx - 2, 0))
+            j = np.clip(np.floor(v).astype(int), 0, max(ny - 2, 0))
         fu, fv = u - i, v - j
         i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
+        k00, k01, k10, k11 = j * nx + i, j * nx + i1, j1 * nx + i, j1 * nx + i1
+        gu, gv = 1 - fu, 1 - fv
 
         def interp(g: np.ndarray) -> np.ndarray:
-            return ((1 - fv) * ((1 - fu) * g[j, i] + fu * g[j, i1])
-                    + fv * ((1 - fu) * g[j1, i] + fu * g[j1, i1]))
+            return (gv * (gu * g.take(k00) + fu * g.take(k01))
+                    + fv * (gu * g.take(k10) + fu * g.take(k11)))
 
         sx, sy = interp(dx), interp(dy)
         good = np.isfinite(sx) & np.isfinite(sy)
-        rows = np.flatnonzero(ok)[good]
-        start[rows, 0] += sx[good]
-        start[rows, 1] += sy[good]
+        start = np.empty_like(p)
+        start[:, 0] = np.where(good, px + sx, px)
+        start[:, 1] = np.where(good, py + sy, py)
         return start
 
     def jacobian(self, xy: Any) -> np.ndarray:
