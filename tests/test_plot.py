@@ -174,6 +174,24 @@ def test_plot_lines_failed_image(tmp_path):
     assert (img.shape[1], img.shape[0]) == lines_png_size(320, 240)
 
 
+def test_plot_lines_failed_image_says_why_above_the_photo(tmp_path, monkeypatch):
+    # a long message in a small picture: two rows at most, ended by an ellipsis, all above the
+    # photo (no caption of labels and dashes, no colour scale: there is no line)
+    from calharp.plot import _MT
+
+    why = ("/data/harps/IMG_0001.JPG: no string edge found (23 LSD segments, 0 edge curves); "
+           "is this a harp photo? strings should cross most of the frame, lit from behind, "
+           "with the whole frame in focus and nothing else in view")
+    res = ImageResult(path="x.png", width=320, height=240, lines=[], error=why)
+    texts = _texts(monkeypatch, lambda: plot_lines(res, None, tmp_path / "f.png"))
+    assert f"measurement failed: {why}" in texts
+    assert not any("dashed" in t or "line RMS" in t for t in texts)
+    img = read_png(tmp_path / "f.png").astype(int)
+    ink = (img.max(axis=2) - img.min(axis=2) > 0) | (img.max(axis=2) < 100)
+    assert ink[:_MT].any(axis=1).sum() >= 3 * 10  # the title and two rows of the message
+    assert not ink[_MT + 1:].any()  # nothing written over the photo or beside it
+
+
 def test_plot_residuals_zero_lines(tmp_path):
     res = make_result(640, 480, [])
     paths = plot_residuals(res, tmp_path / "r.png")

@@ -461,17 +461,20 @@ class _Texts:
     _V = {"top": "a", "bottom": "d", "center": "m", "center_baseline": "m", "baseline": "s"}
 
     def __init__(self) -> None:
-        self.items: list[tuple[str, float, float, float, str, bool, float, float | None]] = []
+        self.items: list[tuple[str, float, float, float, str, bool, float, float | None,
+                               int | None]] = []
         self.boxed: list[tuple[str, float, float, float, tuple[float, ...], float, float,
                                float]] = []
 
     def add(self, s: str, x: float, y: float, *, size: float, ha: str = "left",
             va: str = "baseline", bold: bool = False, grey: float = 0.0,
-            wrap_px: float | None = None) -> None:
+            wrap_px: float | None = None, max_rows: int | None = None) -> None:
         """A text at output pixel (x, y) (from the bottom) in `size` points, bold or not, in
         `grey` (0 black, 1 white); broken at spaces into lines of at most `wrap_px` pixels
-        (matplotlib's ``wrap=True`` at the figure's edge), 1.2 sizes apart."""
-        self.items.append((s, x, y, size, self._H[ha] + self._V[va], bold, grey, wrap_px))
+        (matplotlib's ``wrap=True`` at the figure's edge), 1.2 sizes apart, at most `max_rows`
+        of them (the last one then cut at a word and ended by an ellipsis)."""
+        self.items.append((s, x, y, size, self._H[ha] + self._V[va], bold, grey, wrap_px,
+                           max_rows))
 
     @property
     def texts(self) -> list[str]:
@@ -503,7 +506,8 @@ class _Texts:
                                                      layout_engine=ImageFont.Layout.BASIC)
             return fonts[px, bold]
 
-        def wrapped(s: str, font: Any, width: float | None) -> list[str]:
+        def wrapped(s: str, font: Any, width: float | None, max_rows: int | None = None
+                    ) -> list[str]:
             if width is None or font.getlength(s) <= width:
                 return [s]
             rows: list[str] = []
@@ -512,6 +516,12 @@ class _Texts:
                     rows[-1] += " " + word
                 else:
                     rows.append(word)
+            if max_rows is not None and len(rows) > max_rows:
+                rows = rows[:max_rows]
+                last = rows[-1]
+                while " " in last and font.getlength(last + " \u2026") > width:
+                    last = last.rsplit(" ", 1)[0]
+                rows[-1] = last + " \u2026"
             return rows
 
         def boxed_label(s: str, size: float, edge: tuple[float, ...], pad: float, lw: float,
@@ -539,8 +549,15 @@ class _Texts:
             small[..., :3] = np.where(a > 0, small[..., :3] * 255.0 / np.maximum(a, 1e-6), 0)
             return np.clip(np.round(small), 0, 255).astype(np.uint8)[::-1]
 
+        texts = self
+
         class Texts(Artist):
             zorder = 5
+
+            @property
+            def calharp_texts(self) -> list[str]:
+                """Every text, as given (those added after the artist too)."""
+                return texts.texts
 
             def draw(self, renderer: Any) -> None:
                 gc = renderer.new_gc()
@@ -548,10 +565,10 @@ class _Texts:
                     rgba = boxed_label(s, size, edge, pad, lw, alpha)
                     h, w = rgba.shape[:2]
                     renderer.draw_image(gc, round(x - w / 2), round(y - h / 2), rgba)
-                for text, x, y0, size, anchor, bold, grey, wrap_px in items:
+                for text, x, y0, size, anchor, bold, grey, wrap_px, max_rows in items:
                     px = size * DPI / 72.0
                     font = font_of(px, bold)
-                    for j, s in enumerate(wrapped(text, font, wrap_px)):
+                    for j, s in enumerate(wrapped(text, font, wrap_px, max_rows)):
                         y = y0 - 1.2 * px * j
                         left, top, right, bottom = font.getbbox(s, anchor=anchor)
                         if right <= left or bottom <= top:
@@ -566,9 +583,7 @@ class _Texts:
                         renderer.draw_image(gc, round(x) + left, round(y) - bottom, rgba)
                 gc.restore()
 
-        artist = Texts()
-        artist.calharp_texts = self.texts  # type: ignore[attr-defined]
-        return artist
+        return Texts()
 
 
 # -- the lines over the photo -------------------------------------------------------------------
@@ -674,13 +689,20 @@ def plot_lines(
                f"max {fmt_px(summ.max_px)}")
     # the titles by Pillow too (a matplotlib Text costs 10-20 ms, wrapped)
     labels.add(title, _ML, fh - 6, size=12, va="top", bold=True)
-    labels.add(sub, _ML, fh - 26, size=10, va="top", wrap_px=fw - _ML)
-    labels.add(f"{width}x{height} px; labels id\u00b7s<string>; solid: edge of a paired string, "
-               "dashed: unpaired edge", _ML, fh - 44, size=8.5, va="top", grey=0.3)
+    if image_result.error:
+        # no line to explain: the message takes the caption's row too (two rows at most,
+        # above the photo)
+        labels.add(sub, _ML, fh - 26, size=10, va="top", wrap_px=fw - 2 * _ML, max_rows=2)
+    else:
+        labels.add(sub, _ML, fh - 26, size=10, va="top", wrap_px=fw - _ML)
+        labels.add(f"{width}x{height} px; labels id\u00b7s<string>; solid: edge of a paired "
+                   "string, dashed: unpaired edge", _ML, fh - 44, size=8.5, va="top", grey=0.3)
 
-    cax = fig.add_axes(((_ML + dw + 16) / fw, (_MB + 0.1 * dh) / fh, 16 / fw, 0.8 * dh / fh))
-    cb = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax)
-    cb.set_label("line RMS (px)")
+    if lines:  # the scale of the lines' colours (none for a photo without lines)
+        cax = fig.add_axes(((_ML + dw + 16) / fw, (_MB + 0.1 * dh) / fh, 16 / fw,
+                            0.8 * dh / fh))
+        cb = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax)
+        cb.set_label("line RMS (px)")
     return _save(fig, path)
 
 
