@@ -153,13 +153,13 @@ def test_chebyshev_fit_equals_numpys_to_the_bit():
         assert np.array_equal(_chebyshev_fit(x, y, deg), want)
 
 
-def test_detrender_equals_the_one_of_numpys_legendre_basis_to_the_bit():
-    from calharp.straightness import _detrender
+def test_poly_basis_equals_the_one_of_numpys_legendre_basis_to_the_bit():
+    from calharp.straightness import _poly_basis
 
     for n, deg in [(5, 1), (60, 1), (60, 3), (301, 5)]:
         u = np.linspace(-1.0, 1.0, n) ** 3
         q, _ = np.linalg.qr(np.polynomial.legendre.legvander(u, deg))
-        assert np.array_equal(_detrender(u, deg), np.eye(n) - q @ q.T)
+        assert np.array_equal(_poly_basis(u, deg), q)
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 8, 33, 200, 201])

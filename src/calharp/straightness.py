@@ -65,6 +65,13 @@ def _resample_uniform(points: np.ndarray, step: float) -> np.ndarray:
     return np.column_stack([np.interp(si, s[keep], x[keep]), np.interp(si, s[keep], y[keep])])
 
 
+def _resampled_count(points: np.ndarray, step: float) -> int:
+    """The number of points `_resample_uniform` gives (without resampling them)."""
+    x, y = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    return int(np.floor(s[-1] / step + 1e-9)) + 1
+
+
 def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndarray:
     """Re-sample, smooth and sub-sample the edge points of one line.
 
@@ -122,7 +129,8 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
     return res[start::step].copy()
 
 
-def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndarray:
+def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1,
+                         keep_every: int = 1) -> np.ndarray:
     """Covariance of the points :func:`smooth_points` returns, for unit white noise across
     the line on each re-sampled point.
 
@@ -130,6 +138,10 @@ def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> 
     ----------
     points : ndarray of shape (N, 2)
         The raw edge points, as given to :func:`smooth_points` with the same ``t`` and ``m``.
+    keep_every : int, optional
+        Of the smoothed points, one in ``keep_every`` (the first, then every
+        ``keep_every``-th): their covariance only, the same values as the full matrix's
+        ``[::keep_every, ::keep_every]``.
 
     Returns
     -------
@@ -140,15 +152,16 @@ def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> 
     """
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) < 2:
-        return np.eye(len(pts))
+        return np.eye(len(pts))[::keep_every, ::keep_every]
     spacing = float(np.mean(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))))
     if spacing <= 0:
         return np.eye(1)
-    n = len(_resample_uniform(pts, spacing / m))
+    n = _resampled_count(pts, spacing / m)
     sigma = gaussian_sigma(t) * m
     step = max(1, int(round(m * t)))
     start = ((n - 1) % step) // 2
-    idx = np.arange(start, n, step)
+    idx = np.arange(start, n, step)[::keep_every]
+    step *= keep_every  # between the samples kept
     if sigma <= 0:
         return np.eye(len(idx))
     # W is a band: each row holds 2 r + 1 weights around its sample (r the kernel's
@@ -156,16 +169,23 @@ def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> 
     # 5000 re-sampled points against a kernel of 193: the dense product cost 0.3 s a photo)
     r = int(np.ceil(KERNEL_TRUNCATE * sigma))
     off = np.arange(-r, r + 1)
-    cols = idx[:, None] + off[None, :]
-    w = np.where((cols >= 0) & (cols < n), np.exp(-0.5 * (off / sigma) ** 2)[None, :], 0.0)
+    kernel = np.exp(-0.5 * (off / sigma) ** 2)
+    w = np.broadcast_to(kernel, (len(idx), len(off))).copy()
+    # only the rows whose band leaves the line (its ends) lose weights
+    ends = np.flatnonzero((idx < r) | (idx > n - 1 - r))
+    if ends.size:
+        cols = idx[ends, None] + off[None, :]
+        w[ends] = np.where((cols >= 0) & (cols < n), kernel[None, :], 0.0)
     w /= w.sum(axis=1, keepdims=True)
     k = len(idx)
     cov = np.zeros((k, k))
+    flat = cov.reshape(-1)
     for lag in range(min(k, (2 * r) // step + 1)):
         shift = lag * step  # row a + lag's band starts shift columns after row a's
         v = np.einsum("ij,ij->i", w[:k - lag, shift:], w[lag:, :w.shape[1] - shift])
-        cov[np.arange(k - lag), np.arange(lag, k)] = v
-        cov[np.arange(lag, k), np.arange(k - lag)] = v
+        # the lag-th diagonals above and below, as strided views of the matrix
+        flat[lag:lag + (k - lag) * (k + 1):k + 1] = v
+        flat[lag * k:lag * k + (k - lag) * (k + 1):k + 1] = v
     return cov
 
 
@@ -387,14 +407,13 @@ def noise_ms(raw_points: np.ndarray, raw_var_px2: float, *, t: float = 30.0, m: 
         The variance of a mean square of such noise about the line (Gaussian noise:
         ``2 raw_var_px2^2 tr((Q R)^2) / K^2``), px^4.
     """
-    r = smoothing_covariance(raw_points, t=t, m=m)[::keep_every, ::keep_every]
+    r = smoothing_covariance(raw_points, t=t, m=m, keep_every=keep_every)
     k = len(r)
     if k < 3:
         return float("nan"), k, float("nan")
-    q = _detrender(np.linspace(-1.0, 1.0, k), 1)
-    qr = q @ r
+    t1, t11 = _projected_traces(r, _poly_basis(np.linspace(-1.0, 1.0, k), 1))
     v = float(raw_var_px2)
-    return v * float(np.trace(qr)) / k, k, 2.0 * v * v * float(np.sum(qr * qr.T)) / k**2
+    return v * t1 / k, k, 2.0 * v * v * t11 / k**2
 
 
 #: a string whose noise is this many times the median of its photo's is left out of the pooled
@@ -417,10 +436,14 @@ def flag_noisy_strings(splits: list[NoiseSplit | None]) -> list[NoiseSplit | Non
             for sp in splits]
 
 
-def _detrender(u: np.ndarray, deg: int) -> np.ndarray:
-    """The projector I - V V^+ onto the complement of the polynomials of degree ``deg``."""
-    # NumPy's legvander(u, deg) step for step, without the import of numpy.polynomial (30 ms
-    # of a fresh process)
+def _poly_basis(u: np.ndarray, deg: int) -> np.ndarray:
+    """An orthonormal basis (N, deg + 1) of the polynomials of degree ``deg`` at ``u``, the
+    Q of the QR of their Legendre Vandermonde matrix (``I - V V^T`` projects the
+    polynomials out); for a lower degree ``d`` its first ``d + 1`` columns serve (they are
+    the Q of the first ``d + 1`` columns).
+
+    NumPy's ``legvander(u, deg)`` step for step, without the import of numpy.polynomial
+    (30 ms of a fresh process)."""
     x = np.array(u, ndmin=1) + 0.0
     v = np.empty((deg + 1,) + x.shape, dtype=x.dtype)
     v[0] = x * 0 + 1
@@ -429,7 +452,22 @@ def _detrender(u: np.ndarray, deg: int) -> np.ndarray:
         for i in range(2, deg + 1):
             v[i] = (v[i - 1] * x * (2 * i - 1) - v[i - 2] * (i - 1)) / i
     q, _ = np.linalg.qr(np.moveaxis(v, 0, -1))
-    return np.eye(len(u)) - q @ q.T
+    return q
+
+
+def _projected_traces(r: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """``tr(Q R)`` and ``tr((Q R)^2)`` for a symmetric ``R`` and ``Q = I - V V^T`` (``V``
+    orthonormal columns), without forming ``Q``: with ``W = R V`` and ``A = V^T W``, they
+    are ``tr R - tr A`` and ``|R|^2 - 2 |W|^2 + |A|^2`` (Frobenius norms)."""
+    w = r @ v
+    a = v.T @ w
+    return (float(np.trace(r)) - float(np.trace(a)),
+            float(np.sum(r * r)) - 2.0 * float(np.sum(w * w)) + float(np.sum(a * a)))
+
+
+def _project(v: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``(I - V V^T) x`` (``V`` orthonormal columns)."""
+    return x - v @ (v.T @ x)
 
 
 def cubic_interp(x: np.ndarray, y: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -551,7 +589,6 @@ def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = Non
     n = len(s)
     span = max(float(s[-1] - s[0]), 1e-9)
     u = 2.0 * (s - s[0]) / span - 1.0
-    q1 = _detrender(u, 1)
     if cov is not None:
         rho = np.asarray(cov, dtype=np.float64)[np.ix_(inside, inside)]
     else:
@@ -559,21 +596,22 @@ def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = Non
             raise ValueError("separate_noise needs cov or corr_px")
         lag = s[:, None] - s[None, :]
         rho = np.exp(-0.25 * (lag / max(float(corr_px), 1e-6)) ** 2)
+    # the projectors Q = I - V V^T through their bases V only (N x N products avoided)
+    basis = _poly_basis(u, max(detrend_deg, 1))
+    v1 = basis[:, :2]
+    tr_rho = float(np.trace(rho))
     for deg in range(detrend_deg, min(detrend_deg, 2) - 1, -1):
         if n <= deg + 2:
             continue
-        q2 = _detrender(u, deg)
-        q2r = q2 @ rho
-        t2 = float(np.trace(q2r))
-        if t2 >= MIN_NOISE_KEPT * float(np.trace(rho)):
+        v2 = basis[:, :deg + 1]
+        t2, t22 = _projected_traces(rho, v2)
+        if t2 >= MIN_NOISE_KEPT * tr_rho:
             break
     else:
         return None
-    c = q1 @ (0.5 * (ra + rb))
-    d = q2 @ (0.5 * (ra - rb))
-    q1r = q1 @ rho
-    t1 = float(np.trace(q1r))
-    t11, t22 = float(np.sum(q1r * q1r.T)), float(np.sum(q2r * q2r.T))
+    c = _project(v1, 0.5 * (ra + rb))
+    d = _project(v2, 0.5 * (ra - rb))
+    t1, t11 = _projected_traces(rho, v1)
     cms, dms = float(c @ c) / n, float(d @ d) / n
     var_n = dms * n / t2  # the noise of c and d, per unit of R (s2 / 2)
     shape_ms = cms - var_n * t1 / n
@@ -585,8 +623,8 @@ def separate_noise(a: np.ndarray, b: np.ndarray, *, cov: np.ndarray | None = Non
     shape_se = float(np.sqrt(max(shape_var, 0.0)))
     shape_rms = float(np.sqrt(max(shape_ms, 0.0)))
     nu = t2**2 / max(t22, 1e-300)
-    noise = float(np.sqrt(2.0 * var_n * np.trace(rho) / n))
-    qa, qb = q1 @ ra, q1 @ rb
+    noise = float(np.sqrt(2.0 * var_n * tr_rho / n))
+    qa, qb = _project(v1, ra), _project(v1, rb)
     den = float(np.sqrt((qa @ qa) * (qb @ qb)))
     return NoiseSplit(
         noise_px=noise, noise_err_px=noise / np.sqrt(2.0 * nu),
