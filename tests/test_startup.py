@@ -371,6 +371,52 @@ print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0) / 20)
 """
 
 
+_PREFAULT_CHILD = r"""
+import resource, sys
+import calharp._memory as mem
+assert mem.reuse_freed_memory()
+if sys.argv[1] == "prefault":
+    mem._free_cpu = lambda: True  # whatever the machine's load (tested below)
+    mem.prefault_heap().join()
+import numpy as np
+r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+# a measurement's first arrays: 25 of 1.2 MB alive at once (30 MB of fresh heap)
+keep = [np.ones((16296, 9)) for _ in range(25)]
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
+"""
+
+
+def test_the_heap_is_touched_ahead_on_the_other_core():
+    # a fresh process maps each page of its first arrays one fault at a time: prefault_heap
+    # takes them in a thread at start-up and gives the memory back to the allocator
+    import platform
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's allocator only")
+
+    def faults(mode):
+        return int(subprocess.run([sys.executable, "-c", _PREFAULT_CHILD, mode],
+                                  capture_output=True, text=True, check=True).stdout.split()[-1])
+
+    plain = faults("plain")
+    assert plain > 5000  # 7300 4 kB pages
+    assert faults("prefault") < 0.05 * plain
+
+
+@pytest.mark.parametrize(("cpus", "load", "free"),
+                         [(2, 0.9, True), (2, 1.6, False), (1, 0.0, False), (4, 3.4, True)])
+def test_the_heap_is_touched_ahead_only_when_a_cpu_is_free(monkeypatch, cpus, load, free):
+    import os
+
+    from calharp import _memory
+
+    monkeypatch.setattr(_memory, "usable_cpus", lambda: cpus)
+    monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
+    assert _memory._free_cpu() is free
+    if not free:
+        assert _memory.prefault_heap() is None
+
+
 def test_freed_arrays_memory_reused_without_page_faults():
     # glibc maps each array over its mmap threshold afresh and returns it when freed, so
     # every temporary pays a page fault per 4 kB page; calharp._memory keeps them on the heap

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future
 from typing import Any
 
+from ._memory import usable_cpus
 from .errors import MissingDependency, Name
 
 __all__ = ["ProcessPool", "SerialExecutor", "WorkerDied", "auto_jobs", "executor", "worker_init"]
@@ -23,14 +24,6 @@ __all__ = ["ProcessPool", "SerialExecutor", "WorkerDied", "auto_jobs", "executor
 #: in all: the pool's start (a fork server importing the measurement, 0.3-1 s) must be small
 #: against what the second core saves.
 AUTO_MIN_PIXELS = 8e6
-
-
-def usable_cpus() -> int:
-    """CPUs this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def _pixels(path: Any) -> float:

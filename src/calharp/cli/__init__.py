@@ -56,6 +56,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: the commands that measure photos in this process (calharp._memory.prefault_heap)
+MEASURING = frozenset({"measure", "calibrate", "validate", "compare", "report"})
+
+
 def command_parser(name: str) -> Parser:
     """The full parser of one command (its module imported)."""
     mod = importlib.import_module(COMMANDS[name][0])
@@ -92,7 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     import signal
     import threading
 
-    if "numpy" not in sys.modules and not any(
+    # a fresh process (the command line's start-up), not a call from Python
+    fresh = "numpy" not in sys.modules
+    if fresh and not any(
             v in os.environ for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                                       "OMP_NUM_THREADS")):
         # One BLAS thread, read by OpenBLAS (or MKL) when numpy loads, unless the caller chose:
@@ -101,10 +107,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         # measuring a 10 Mpx photo on a busy 2-core machine); the fits already take one
         # thread (calharp.fit._lsq.blas_limits)
         os.environ["OPENBLAS_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
-    from .._memory import reuse_freed_memory
+    from .._memory import prefault_heap, reuse_freed_memory
 
-    reuse_freed_memory()
     argv = list(sys.argv[1:] if argv is None else argv)
+    words = [w for w in argv if w != "--debug"]
+    if reuse_freed_memory() and fresh and words and words[0] in MEASURING:
+        # the first measurement's pages taken on the other core while the modules load
+        prefault_heap()
     previous = None
     if threading.current_thread() is threading.main_thread():
         # from the first instant: a SIGTERM while the modules load ends the run as later
