@@ -121,7 +121,7 @@ CLI_MAY_IMPORT: dict[str, set[str]] = {
     "calharp": {"__version__", "report"},
     "calharp._memory": {"prefault_heap", "reuse_freed_memory"},
     "calharp.batch": {"measure"},
-    "calharp.calibration": {"calibrate", "read_calibration_report"},
+    "calharp.calibration": {"calibrate", "preload", "read_calibration_report"},
     "calharp.chessboard": {"MAX_CORNERS_SIDE", "calibrate_chessboard"},
     "calharp.comparison": {"compare", "field_plot_names", "model_labels"},
     "calharp.counts": {"n_strings"},

@@ -605,6 +605,28 @@ def held_out_shape(result: ImageResult, lines: list[Any], rms_px: float, *,
     return shape, float(np.sqrt(max(ms, 0.0) + se)) - shape
 
 
+def preload() -> Any:
+    """Import in a thread (returned, started) what a fit needs and a measurement does not:
+    :mod:`calharp.fit`, and numpy.ma and numpy.random, which its first ``np.unique`` and its
+    draws import (together ~0.08 s of a fresh process), to overlap them with the measurement
+    of the photos. A fit started before it ends waits for the modules it needs (Python's
+    import locks), and any error of the import is met again, and reported, by the fit."""
+    import threading
+
+    def run() -> None:
+        try:
+            import numpy.ma  # noqa: F401
+            import numpy.random  # noqa: F401
+
+            from . import fit  # noqa: F401
+        except Exception:  # pragma: no cover - the fit's own import reports it
+            pass
+
+    t = threading.Thread(target=run, name="calharp-fit-import", daemon=True)
+    t.start()
+    return t
+
+
 def measured_photos(images: Any, params: MeasureParams, **batch: Any) -> list[ImageResult]:
     """The photos of ``images`` measured, in order: a MeasureResult's, ImageResults as they
     are, the others measured by :func:`calharp.batch.measure` with ``batch``'s options (a

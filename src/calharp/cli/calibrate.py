@@ -295,7 +295,7 @@ def run(a: argparse.Namespace) -> int:
         raise UsageError(f"--validate should be 'loo', 0 or a number of folds, got {a.validate!r}")
     params = params_from_args(a)
 
-    from ..calibration import calibrate
+    from ..calibration import calibrate, preload
     from ..io import expand_inputs, write_json_atomic
     from ..models import save_model
 
@@ -313,6 +313,7 @@ def run(a: argparse.Namespace) -> int:
     # the photos are measured as a batch (--jobs, --scheduler, progress, each bad photo one
     # line), then fitted
     with journal_kept(journal, keep):
+        preload()  # the fit's imports overlap the measurement
         measured = measure_batch(a, inputs, params, name="calibrate", journal=journal,
                                  resume=a.resume)
         ok = [r for r in measured.images if r.error is None]
