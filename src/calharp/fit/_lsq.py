@@ -44,21 +44,32 @@ class Packed:
 
 def tls(q: np.ndarray, pk: Packed):
     """Per-line TLS: normals n, directions t, signed residuals r, abscissae s, eigenvalue gap."""
-    lid, cnt = pk.lid, pk.counts
-    mx = np.bincount(lid, q[:, 0], pk.n_lines) / cnt
-    my = np.bincount(lid, q[:, 1], pk.n_lines) / cnt
-    dx = q[:, 0] - mx[lid]
-    dy = q[:, 1] - my[lid]
+    n, t, r, s, gap, _ = _tls(q, pk)
+    return n, t, r, s, gap
+
+
+def _tls(q: np.ndarray, pk: Packed):
+    """`tls`, and each point's line direction (tx, ty) (the normal is (-ty, tx)): the lines
+    are contiguous, so per-line values reach their points by ``np.repeat`` (two to three times
+    faster than fancy indexing by line, the same values)."""
+    lid, cnt, npts = pk.lid, pk.counts, pk.n_points
+    qx, qy = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
+    mx = np.bincount(lid, qx, pk.n_lines) / cnt
+    my = np.bincount(lid, qy, pk.n_lines) / cnt
+    dx = qx - np.repeat(mx, npts)
+    dy = qy - np.repeat(my, npts)
     sxx = np.bincount(lid, dx * dx, pk.n_lines) / cnt
     syy = np.bincount(lid, dy * dy, pk.n_lines) / cnt
     sxy = np.bincount(lid, dx * dy, pk.n_lines) / cnt
     phi = 0.5 * np.arctan2(2 * sxy, sxx - syy)
-    t = np.column_stack([np.cos(phi), np.sin(phi)])
-    n = np.column_stack([-t[:, 1], t[:, 0]])
+    cos, sin = np.cos(phi), np.sin(phi)
+    t = np.column_stack([cos, sin])
+    n = np.column_stack([-sin, cos])
     gap = np.hypot(sxx - syy, 2 * sxy)
-    r = dx * n[lid, 0] + dy * n[lid, 1]
-    s = dx * t[lid, 0] + dy * t[lid, 1]
-    return n, t, r, s, gap
+    tx, ty = np.repeat(cos, npts), np.repeat(sin, npts)
+    r = dx * -ty + dy * tx
+    s = dx * tx + dy * ty
+    return n, t, r, s, gap, (tx, ty)
 
 
 def residual_jac(q: np.ndarray, dq: tuple[np.ndarray, np.ndarray] | None, pk: Packed,
@@ -70,18 +81,17 @@ def residual_jac(q: np.ndarray, dq: tuple[np.ndarray, np.ndarray] | None, pk: Pa
     ``n . (dq_i - dqbar) + s_i (t^T dC n) / (lambda_n - lambda_t)``, with
     ``t^T dC n = mean_j (r_j t . dq_j + s_j n . dq_j)`` (first-order eigenvector perturbation).
     """
-    n, t, r, s, gap = tls(q, pk)
+    n, t, r, s, gap, (tx, ty) = _tls(q, pk)
     res = r * pk.sqrt_w
     if not want_jac or dq is None:
         return res, None
     dqx, dqy = dq
-    lid = pk.lid
-    nx, ny = n[lid, 0], n[lid, 1]
+    nx, ny = -ty, tx
     # Lines are contiguous: per-line sums are np.add.reduceat over their rows.
     jac = dqx * nx[:, None]
     jac += dqy * ny[:, None]
-    wx = (r * t[lid, 0] + s * nx)[:, None]
-    wy = (r * t[lid, 1] + s * ny)[:, None]
+    wx = (r * tx + s * nx)[:, None]
+    wy = (r * ty + s * ny)[:, None]
     b = dqx * wx
     b += dqy * wy
     inv_cnt = (1.0 / pk.counts)[:, None]
