@@ -220,12 +220,20 @@ class OpenCVModel(DistortionModel):
             ry = yd - tya
             err = np.hypot(rx, ry)
             done = err < tol_n
+            if done.all():  # the usual last iteration: every point converged
+                where = slice(None) if active is None else active
+                conv[where] = True
+                x[where] = xa
+                y[where] = ya
+                xa = xa[:0]
+                break
             keep = ~done & np.isfinite(err)
             idx = np.arange(n) if active is None else active
             if done.any():
-                conv[idx[done]] = True
-                x[idx[done]] = xa[done]
-                y[idx[done]] = ya[done]
+                sel = idx[done]
+                conv[sel] = True
+                x[sel] = xa[done]
+                y[sel] = ya[done]
             if not keep.all():
                 active = idx[keep]
                 xa, ya, txa, tya, rx, ry = xa[keep], ya[keep], txa[keep], tya[keep], \
