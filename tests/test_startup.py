@@ -104,6 +104,13 @@ def test_median_and_percentile_equal_numpys_to_the_bit(dtype):
                     for q in (0, 0.5, 33.3, 50, 90, 95, 99.5, 100):
                         assert same(percentile(x, q, axis=axis),
                                     np.percentile(x, q, axis=axis)), (shape, axis, q)
+    # a vector's shortcut: its sign of zero and its NaN as numpy's, along axis -1 too
+    for x in (np.full(5, -0.0), np.full(6, -0.0), np.array([-0.0, np.nan, 1.0]),
+              np.array([3.0, -1.0, np.inf, 2.0])):
+        x = x.astype(dtype) if np.dtype(dtype).kind == "f" else x
+        for axis in (None, 0, -1):
+            m, ref = median(x, axis=axis), np.median(x, axis=axis)
+            assert same(m, ref) and np.signbit(m) == np.signbit(ref), (x, axis)
 
 
 _BLAS_CHILD = r"""

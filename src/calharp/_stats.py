@@ -16,6 +16,17 @@ def median(a: Any, axis: int | None = None) -> Any:
             or a.dtype.kind not in "biuf"):
         return np.median(a, axis=axis)
     n = a.size if axis is None else a.shape[axis]
+    if a.ndim == 1 and a.dtype == np.float64 and axis in (None, 0, -1):
+        # the same steps on a vector without np.mean's and np.take's overheads (a third
+        # of the time of a median of a few hundred values): the middle values' sum from
+        # zero (np.add.reduce, as np.mean takes it) divided by their count
+        half = n // 2
+        part = np.partition(a, [half - 1, half, -1] if n % 2 == 0 else [half, -1])
+        last = part[-1]
+        if last != last:
+            return last
+        lo = half - 1 + n % 2
+        return np.add.reduce(part[lo:half + 1]) / (half + 1 - lo)
     kth = [n // 2 - 1, n // 2] if n % 2 == 0 else [(n - 1) // 2]
     inexact = a.dtype.kind == "f"
     if inexact:
