@@ -507,32 +507,42 @@ def _density(z: np.ndarray) -> np.ndarray:
     return g
 
 
-def _inverse(h: np.ndarray, g: np.ndarray, c: np.ndarray | None = None) -> np.ndarray:
-    """The inverses of the rows' symmetric 3 x 3 normal matrices ``h`` (K, 3, 3), by their
-    adjugates (a batched LAPACK call costs ten times more on such small matrices); a row whose
-    matrix is not well conditioned (its bar out of reach of its samples) is held still: its
-    inverse is the identity, and its gradient ``g`` (and coupling ``c``) zero, in place."""
-    a, b, cc = h[:, 0, 0], h[:, 0, 1], h[:, 0, 2]
-    d, e, f = h[:, 1, 1], h[:, 1, 2], h[:, 2, 2]
-    adj = np.empty_like(h)
-    adj[:, 0, 0] = d * f - e * e
-    adj[:, 0, 1] = adj[:, 1, 0] = cc * e - b * f
-    adj[:, 0, 2] = adj[:, 2, 0] = b * e - cc * d
-    adj[:, 1, 1] = a * f - cc * cc
-    adj[:, 1, 2] = adj[:, 2, 1] = b * cc - a * e
-    adj[:, 2, 2] = a * d - b * b
-    det = a * adj[:, 0, 0] + b * adj[:, 0, 1] + cc * adj[:, 0, 2]
+def _solve3(h: tuple[np.ndarray, ...], *rhs: list[np.ndarray]) -> list[list[np.ndarray]]:
+    """Each row's symmetric 3 x 3 normal matrix ``h`` (its entries h00, h01, h02, h11, h12,
+    h22, one array each) applied inverted to right-hand sides (lists of 3 arrays, the first
+    the gradient), by its adjugate (a batched LAPACK call costs ten times more on such small
+    matrices); a row whose matrix is not well conditioned (its bar out of reach of its
+    samples) is held still: its inverse is the identity and its right-hand sides zero, in
+    place. Each product's three terms are summed in the order numpy's (2.x) einsum takes
+    ((0 + 2) + 1): the steps of ``einsum("kij,kj->ki", inverse, g)`` to the bit."""
+    a, b, cc, d, e, f = h
+    adj = [[d * f - e * e, cc * e - b * f, b * e - cc * d], [None, a * f - cc * cc, b * cc - a * e],
+           [None, None, a * d - b * b]]
+    adj[1][0], adj[2][0], adj[2][1] = adj[0][1], adj[0][2], adj[1][2]
+    det = a * adj[0][0] + b * adj[0][1] + cc * adj[0][2]
     scale = (a + d + f) / 3.0
+    g = rhs[0]
     with np.errstate(invalid="ignore", over="ignore"):
-        ok = (np.isfinite(det) & np.isfinite(g).all(axis=1) & (scale > 0)
-              & (np.abs(det) > 1e-10 * np.abs(scale) ** 3))
-    inv = adj / np.where(ok, det, 1.0)[:, None, None]
+        ok = (np.isfinite(det) & np.isfinite(g[0]) & np.isfinite(g[1]) & np.isfinite(g[2])
+              & (scale > 0) & (np.abs(det) > 1e-10 * np.abs(scale) ** 3))
+    inv_det = np.where(ok, det, 1.0)
+    inv = [[adj[i][j] / inv_det for j in range(3)] for i in range(3)]
     if not ok.all():
-        inv[~ok] = np.eye(3)
-        g[~ok] = 0.0
-        if c is not None:
-            c[~ok] = 0.0
-    return inv
+        bad = ~ok
+        for i in range(3):
+            for j in range(3):
+                inv[i][j][bad] = 1.0 if i == j else 0.0
+        for v in rhs:
+            for x in v:
+                x[bad] = 0.0
+    return [[inv[i][0] * v[0] + inv[i][2] * v[2] + inv[i][1] * v[1] for i in range(3)]
+            for v in rhs]
+
+
+def _dot3(u: list[np.ndarray], v: list[np.ndarray]) -> np.ndarray:
+    """Rows' dot products of 3-vectors held as 3 arrays, summed as numpy's einsum sums
+    them (``einsum("ki,ki->k")`` to the bit)."""
+    return u[0] * v[0] + u[2] * v[2] + u[1] * v[1]
 
 
 def _joint_step(rows: _Rows) -> np.ndarray:
@@ -546,29 +556,23 @@ def _joint_step(rows: _Rows) -> np.ndarray:
     jr = (depth[:, None] * dl, depth[:, None] * dr, bar)   # the row's own unknowns
     jg = depth[:, None] * ds                               # the string's blur
     n = len(jr)
-    h = np.empty((len(lft), n, n))
-    g = np.empty((len(lft), n))
-    c = np.empty((len(lft), n))
-    for i in range(n):
-        g[:, i] = np.einsum("ij,ij->i", jr[i], e)
-        for j in range(i, n):
-            h[:, i, j] = h[:, j, i] = np.einsum("ij,ij->i", jr[i], jr[j])
-        c[:, i] = np.einsum("ij,ij->i", jr[i], jg)
+    hs = {(i, j): np.einsum("ij,ij->i", jr[i], jr[j]) for i in range(n) for j in range(i, n)}
+    g = [np.einsum("ij,ij->i", jr[i], e) for i in range(n)]
+    c = [np.einsum("ij,ij->i", jr[i], jg) for i in range(n)]
     # the rows the model does not fit (residual over 3 times the median: a shadow's edge
     # across the string, a frame in front of it) have no say in the string's blur
     res2 = np.einsum("ij,ij->i", e, e)
     cut = np.array([9.0 * median(v) + (_FIT_FLOOR * median(w)) ** 2 * e.shape[1]
                     for v, w in zip(rows.each(res2), rows.each(depth), strict=True)])
     fits = res2 <= cut[sid]
-    c[~fits] = 0.0
-    hi = _inverse(h, g, c)
-    hg = np.einsum("kij,kj->ki", hi, g)
-    hc = np.einsum("kij,kj->ki", hi, c)
+    for ci in c:
+        ci[~fits] = 0.0
+    hg, hc = _solve3((hs[0, 0], hs[0, 1], hs[0, 2], hs[1, 1], hs[1, 2], hs[2, 2]), g, c)
     w = fits.astype(np.float64)[:, None]
     gg = rows.total(np.einsum("ij,ij->i", w * jg, e))
     hh = rows.total(np.einsum("ij,ij->i", w * jg, jg))
-    lhs = hh - rows.total(np.einsum("ki,ki->k", c, hc))
-    rhs = gg - rows.total(np.einsum("ki,ki->k", c, hg))
+    lhs = hh - rows.total(_dot3(c, hc))
+    rhs = gg - rows.total(_dot3(c, hg))
     # one coefficient (a blur constant along the string): its 1 x 1 system a division
     with np.errstate(divide="ignore", invalid="ignore"):
         dc = rhs / (lhs + 1e-12)
@@ -577,13 +581,14 @@ def _joint_step(rows: _Rows) -> np.ndarray:
     coef = rows.coef
     lim = 0.3 * coef
     dc = np.maximum(np.clip(dc, -lim, lim), PIXEL_BLUR_PX - coef)
-    dp = hg - hc * dc[sid][:, None]
-    dp[:, :2] = np.clip(dp[:, :2], -0.5, 0.5)
-    step = np.max(np.abs(dp[:, :2]), axis=1)
+    dcs = dc[sid]
+    step_l = np.clip(hg[0] - hc[0] * dcs, -0.5, 0.5)
+    step_r = np.clip(hg[1] - hc[1] * dcs, -0.5, 0.5)
+    step = np.maximum(np.abs(step_l), np.abs(step_r))
     step[~fits] = 0.0
     moved, dca = rows.most(step), np.abs(dc)
-    rows.lft, rows.r = lft + dp[:, 0], r + dp[:, 1]
-    rows.depth = np.maximum(depth + dp[:, 2], 1e-6)
+    rows.lft, rows.r = lft + step_l, r + step_r
+    rows.depth = np.maximum(depth + (hg[2] - hc[2] * dcs), 1e-6)
     rows.coef = coef + dc
     return np.where(dca > moved, dca, moved)
 
@@ -595,17 +600,14 @@ def _row_step(rows: _Rows, s: np.ndarray) -> np.ndarray:
     bar, dl, dr, _ = _basis(x, lft, r, s, blur=False)
     e = d - depth[:, None] * bar
     jr = (depth[:, None] * dl, depth[:, None] * dr, bar)
-    h = np.empty((len(lft), 3, 3))
-    g = np.empty((len(lft), 3))
-    for i in range(3):
-        g[:, i] = np.einsum("ij,ij->i", jr[i], e)
-        for j in range(i, 3):
-            h[:, i, j] = h[:, j, i] = np.einsum("ij,ij->i", jr[i], jr[j])
-    dp = np.einsum("kij,kj->ki", _inverse(h, g), g)
-    dp[:, :2] = np.clip(dp[:, :2], -0.5, 0.5)
-    rows.lft, rows.r = lft + dp[:, 0], r + dp[:, 1]
-    rows.depth = np.maximum(depth + dp[:, 2], 1e-6)
-    return rows.most(np.max(np.abs(dp[:, :2]), axis=1))
+    hs = {(i, j): np.einsum("ij,ij->i", jr[i], jr[j]) for i in range(3) for j in range(i, 3)}
+    g = [np.einsum("ij,ij->i", jr[i], e) for i in range(3)]
+    (step_l, step_r, step_d), = _solve3((hs[0, 0], hs[0, 1], hs[0, 2], hs[1, 1], hs[1, 2],
+                                         hs[2, 2]), g)
+    step_l, step_r = np.clip(step_l, -0.5, 0.5), np.clip(step_r, -0.5, 0.5)
+    rows.lft, rows.r = lft + step_l, r + step_r
+    rows.depth = np.maximum(depth + step_d, 1e-6)
+    return rows.most(np.maximum(np.abs(step_l), np.abs(step_r)))
 
 
 def _edges_step(rows: _Rows, s: np.ndarray) -> np.ndarray:
