@@ -641,6 +641,7 @@ def measured_photos(images: Any, params: MeasureParams, **batch: Any) -> list[Im
         items = list(images)
     todo = [k for k, it in enumerate(items) if not isinstance(it, ImageResult)]
     if todo:
+        preload()  # the fit's imports overlap the measurement
         res = measure([items[k] for k in todo], params, **batch)
         for k, r in zip(todo, res.images, strict=True):
             items[k] = r
