@@ -73,19 +73,32 @@ class RadialModel(ExplicitUndistort):
     def scale(self) -> float:
         return self._scale
 
-    def _forward(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def undistort(self, xy: Any) -> np.ndarray:
+        return self._forward(as_points(xy), False)[0]
+
+    def _forward(self, p: np.ndarray, want_jac: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Corrected points and, with `want_jac` (else an empty array), their Jacobian."""
         s = self._scale
         u = (p[:, 0] - self._centre[0]) / s
         v = (p[:, 1] - self._centre[1]) / s
         r2 = u * u + v * v
         lam = np.ones_like(r2)
-        dlam = np.zeros_like(r2)  # dL / d(r^2)
+        dlam = np.zeros_like(r2) if want_jac else None  # dL / d(r^2)
         rp = np.ones_like(r2)
         for n, kn in enumerate(self.k, start=1):
-            dlam += n * kn * rp
+            if dlam is not None:
+                dlam += n * kn * rp
             rp = rp * r2
             lam += kn * rp
         qu, qv = u * lam, v * lam
+        if dlam is None:
+            if self.tangential is not None:
+                p1, p2 = self.tangential
+                qu = qu + p1 * (r2 + 2 * u * u) + 2 * p2 * u * v
+                qv = qv + p2 * (r2 + 2 * v * v) + 2 * p1 * u * v
+            return (np.column_stack([self._centre[0] + s * qu, self._centre[1] + s * qv]),
+                    np.empty((0, 2, 2)))
         jac = np.empty((u.size, 2, 2))
         jac[:, 0, 0] = lam + 2 * u * u * dlam
         jac[:, 0, 1] = 2 * u * v * dlam
