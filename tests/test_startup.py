@@ -180,6 +180,25 @@ def test_running_median_equals_scipys_median_filter(n):
                                   median_filter(x, size=size, mode="nearest"))
 
 
+@pytest.mark.parametrize("n", [2, 3, 7, 100, 1101])
+def test_the_bar_fits_running_median_and_row_means_equal_scipy_and_numpy(n):
+    # calharp.profiles' own: the sheet's level along a string (odd windows, ends repeated)
+    # and the means of a row's few sheet pixels, to the bit
+    from calharp.profiles import _row_mean, _running_median
+
+    rng = np.random.default_rng(n)
+    v = rng.normal(100.0, 30.0, n)
+    v[::4] = v[1]  # ties
+    for size in (1, 3, 7, 15):
+        assert np.array_equal(_running_median(v, size),
+                              median_filter(v, size=size, mode="nearest")), size
+    a = rng.normal(100.0, 30.0, (n, 9)) * rng.uniform(0.0, 10.0, (n, 1))
+    for cols in (np.s_[:, :3], np.s_[:, -3:], np.s_[:, 2:4]):
+        assert np.array_equal(_row_mean(a[cols]), a[cols].mean(axis=1))
+    f = np.asfortranarray(a)
+    assert np.array_equal(_row_mean(f[:, :3]), f[:, np.arange(9) < 3].mean(axis=1))
+
+
 @pytest.mark.parametrize("n, m, r", [(50, 60, 30.0), (3000, 2000, 80.0), (200, 300, 5000.0),
                                      (1, 1, 1.0), (500, 10, 0.5), (0, 5, 1.0)])
 def test_pairs_within_equal_a_kd_trees(n, m, r):

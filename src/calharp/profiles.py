@@ -293,18 +293,23 @@ def _prepare(img: np.ndarray, job: BarJob, dark: bool) -> _Prep | None:
     st0, st1 = (v // img.itemsize for v in img.strides)
     prof = flat.take(t[:, None] * st0 + cols * st1).astype(np.float64)
     x = cols.astype(np.float64)
-    side_l, side_r, core = k < -half, k > half, np.abs(k) <= half
+    # the sheet's first and last _PLATEAU_PX columns, the bar's between
+    side_l, side_r = slice(None, _PLATEAU_PX), slice(-_PLATEAU_PX, None)
+    core = slice(_PLATEAU_PX, -_PLATEAU_PX)
     n_smooth = max(1, _SMOOTH_ROWS // every)
-    bl = _running_median(prof[:, side_l].mean(axis=1), n_smooth)
-    br = _running_median(prof[:, side_r].mean(axis=1), n_smooth)
-    xl, xr = x[:, side_l].mean(axis=1), x[:, side_r].mean(axis=1)
+    ml, mr = _row_mean(prof[:, side_l]), _row_mean(prof[:, side_r])
+    bl = _running_median(ml, n_smooth)
+    br = _running_median(mr, n_smooth)
+    xl, xr = _row_mean(x[:, side_l]), _row_mean(x[:, side_r])
     sheet = bl[:, None] + ((br - bl) / (xr - xl))[:, None] * (x - xl[:, None])
     d = (sheet - prof) if dark else (prof - sheet)
-    d, x = d[:, core], x[:, core]
+    # Fortran-ordered, as numpy's indexing by a mask of columns gives them: the fit's
+    # elementwise steps then run along the rows, and its sums over each row keep their order
+    d, x = np.asfortranarray(d[:, core]), np.asfortranarray(x[:, core])
     # the sheet's own noise: the spread of its pixels beside the string, each side's row
-    # mean removed
-    sides = np.concatenate([prof[:, side_l] - prof[:, side_l].mean(axis=1, keepdims=True),
-                            prof[:, side_r] - prof[:, side_r].mean(axis=1, keepdims=True)],
+    # mean removed (the columns gathered by masks: the layout, so the sum's order, of
+    # numpy's fancy indexing)
+    sides = np.concatenate([prof[:, k < -half] - ml[:, None], prof[:, k > half] - mr[:, None]],
                            axis=1)
     noise = float(np.sqrt(np.mean(sides**2) * _PLATEAU_PX / (_PLATEAU_PX - 1)))
     # the start: each row's centroid and mass (its width at the row's full depth), closer
@@ -441,13 +446,28 @@ def _finish(p: _Prep) -> BarFit | None:
                   rms=rms)
 
 
+def _row_mean(a: np.ndarray) -> np.ndarray:
+    """``a.mean(axis=1)`` of a few columns, summed one column after the other as numpy sums
+    fewer than 8 (the same values to the bit, a third of the time: numpy's reductions
+    along short rows are slow)."""
+    out = a[:, 0] + a[:, 1]
+    for j in range(2, a.shape[1]):
+        out += a[:, j]
+    out /= a.shape[1]
+    return out
+
+
 def _running_median(v: np.ndarray, n: int) -> np.ndarray:
     """Median of ``v`` over ``n`` neighbours (the end values repeated past the ends): a step
     of the sheet's light (a shadow's edge) stays a step."""
     h = n // 2
     if h == 0 or len(v) < 2:
         return v.copy()
-    win = np.lib.stride_tricks.sliding_window_view(np.pad(v, h, mode="edge"), 2 * h + 1)
+    # the windows as a strided view of the padded values (np.pad and sliding_window_view
+    # cost three times the partition of 100 values)
+    pad = np.concatenate((np.full(h, v[0]), v, np.full(h, v[-1])))
+    win = np.lib.stride_tricks.as_strided(pad, (len(v), 2 * h + 1), pad.strides * 2,
+                                          writeable=False)
     if np.isnan(v).any():
         return np.asarray(median(win, axis=1))
     # no NaN: the middle of each odd window, by one partition (median's own, less its search
