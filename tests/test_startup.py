@@ -429,6 +429,21 @@ def test_the_heap_is_touched_ahead_on_the_other_core():
     assert faults("prefault") < 0.05 * plain
 
 
+@pytest.mark.parametrize(("words", "here"), [
+    (["measure", "a.png"], True), (["calibrate", "a.png", "-o", "m.json"], True),
+    (["measure", "a.png", "-j", "1"], True), (["measure", "a.png", "--jobs=1"], True),
+    (["measure", "d/", "-j", "2"], False), (["measure", "d/", "-j2"], False),
+    (["measure", "d/", "--jobs", "0"], False), (["measure", "d/", "--jobs=4"], False),
+    (["measure", "d/", "--scheduler", "tcp://h:8786"], False),
+    (["measure", "d/", "--scheduler=tcp://h:8786"], False),
+    (["measure", "--", "-j2"], True), (["export", "--model", "m.json"], False),
+    (["synth", "a.png"], False), ([], False)])
+def test_the_heap_is_touched_ahead_only_where_photos_are_measured(words, here):
+    from calharp.cli import measures_here
+
+    assert measures_here(words) is here
+
+
 @pytest.mark.parametrize(("cpus", "load", "free"),
                          [(2, 0.9, True), (2, 1.6, False), (1, 0.0, False), (4, 3.4, True)])
 def test_the_heap_is_touched_ahead_only_when_a_cpu_is_free(monkeypatch, cpus, load, free):

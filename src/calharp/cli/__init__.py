@@ -60,6 +60,29 @@ COMMANDS: dict[str, tuple[str, str]] = {
 MEASURING = frozenset({"measure", "calibrate", "validate", "compare", "report"})
 
 
+def measures_here(words: Sequence[str]) -> bool:
+    """Whether a command line (its words after ``calharp``) measures photos in this process:
+    a command of :data:`MEASURING` without ``--scheduler`` (a Dask cluster measures) nor
+    ``-j``/``--jobs`` other than 1 (worker processes do, each with its own allocator)."""
+    if not words or words[0] not in MEASURING:
+        return False
+    rest = list(words[1:]) + [""]
+    for w, after in zip(rest, rest[1:], strict=False):
+        if w == "--":
+            break
+        if w == "--scheduler" or w.startswith("--scheduler="):
+            return False
+        if w in ("-j", "--jobs"):
+            jobs = after
+        elif w.startswith(("--jobs=", "-j")):
+            jobs = w.split("=", 1)[1] if w.startswith("--") else w[2:]
+        else:
+            continue
+        if jobs.strip() != "1":
+            return False
+    return True
+
+
 def command_parser(name: str) -> Parser:
     """The full parser of one command (its module imported)."""
     mod = importlib.import_module(COMMANDS[name][0])
@@ -110,8 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .._memory import prefault_heap, reuse_freed_memory
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    words = [w for w in argv if w != "--debug"]
-    if reuse_freed_memory() and fresh and words and words[0] in MEASURING:
+    if reuse_freed_memory() and fresh and measures_here([w for w in argv if w != "--debug"]):
         # the first measurement's pages taken on the other core while the modules load
         prefault_heap()
     previous = None
