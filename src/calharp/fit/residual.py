@@ -119,8 +119,7 @@ def fit_residuals(physical: DistortionModel, pk: Packed, weights: Sequence[float
     g = _penalty_grid(physical, image_size)
     phi = _phi(template, g)
     ptp = phi.T @ phi
-    _, dq3 = template.dundistort_dparams(q)
-    dqx, dqy = np.ascontiguousarray(dq3[:, 0, :]), np.ascontiguousarray(dq3[:, 1, :])
+    dqx, dqy = template.dundistort_dparams_xy(q)
     pkq = copy.copy(pk)
     pkq.points = q
     n_pts = q.shape[0]

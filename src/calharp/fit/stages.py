@@ -61,8 +61,7 @@ class Stage:
 
 
 def _poly_dq(model: PolyModel, pk: Packed) -> tuple[np.ndarray, np.ndarray]:
-    _, dq3 = model.dundistort_dparams(pk.points)
-    return np.ascontiguousarray(dq3[:, 0, :]), np.ascontiguousarray(dq3[:, 1, :])
+    return model.dundistort_dparams_xy(pk.points)
 
 
 def _fit_poly_degree(model: PolyModel, pk: Packed, max_nfev: int | None):

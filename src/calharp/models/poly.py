@@ -338,6 +338,14 @@ class PolyModel(DistortionModel):
             dq = dq[:, :, np.asarray(free)]
         return self._denormalise(m @ self.coef_x, m @ self.coef_y), dq
 
+    def dundistort_dparams_xy(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The derivatives of `dundistort_dparams` (every parameter) as the two C-contiguous
+        (N, P) arrays of x and of y, the same values (without the (N, 2, P) array the fit
+        would split again)."""
+        m = self.basis(xy)
+        tx, ty, _ = self._maps()
+        return (m @ tx) * self._scale, (m @ ty) * self._scale
+
     # -- serialisation --------------------------------------------------------------------------
     def _parameters_dict(self) -> dict[str, Any]:
         if self._inv is None:
