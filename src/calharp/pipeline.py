@@ -296,8 +296,9 @@ def correct_all(point_sets: Sequence[np.ndarray], correct: Corrector | None,
     if correct is None or not sets:
         return sets
     flat = np.asarray(correct(np.concatenate(sets)), dtype=np.float64)
-    bad = ~np.all(np.isfinite(flat), axis=1)
-    if bad.any():
+    # every value finite, at once (a reduction over the rows of an (N, 2) array is slow)
+    if not np.isfinite(flat).all():
+        bad = ~np.all(np.isfinite(flat), axis=1)
         from .io import InputError
 
         raise InputError(

@@ -239,8 +239,9 @@ def _result(model: DistortionModel, obs: list[LineObs], pk: Packed, rej: Rejecti
     line_rms = np.full(len(obs), np.nan)
     line_rms[pk.line_idx] = after.line_rms_px
     res_px = [np.full(o.points.shape[0], np.nan) for o in obs]
-    for k, li in enumerate(pk.line_idx):
-        res_px[li][np.flatnonzero(rej.masks[li])] = r[pk.lid == k]
+    for k, li in enumerate(pk.line_idx):  # the lines' points are contiguous in pk
+        a = int(pk.starts[k])
+        res_px[li][rej.masks[li]] = r[a:a + int(pk.n_points[k])]
     images = np.array([obs[li].image for li in pk.line_idx])[pk.lid]
     image_rms = {int(im): float(np.sqrt(np.mean(r[images == im] ** 2)))
                  for im in np.unique(images)}
