@@ -372,6 +372,35 @@ def test_preload_imports_matplotlib_in_a_thread():
     assert not t.is_alive() and "matplotlib.figure" in sys.modules
 
 
+def test_preload_without_3d_leaves_matplotlibs_3d_axes_out_quietly(tmp_path):
+    # a fresh interpreter (matplotlib not yet imported), every warning an error: the command
+    # line's preload imports no mpl_toolkits.mplot3d and warns of nothing, the pictures are
+    # drawn, and the 3-D toolkit can still be imported afterwards
+    import subprocess
+    import sys
+
+    code = "\n".join([
+        "import sys, warnings",
+        "warnings.simplefilter('error')",
+        "from calharp.plot import plot_lines, preload",
+        "from calharp.results import ImageResult",
+        "preload(without_3d=True).join(60)",
+        "assert 'matplotlib.figure' in sys.modules",
+        "assert 'mpl_toolkits.mplot3d' not in sys.modules",
+        "import matplotlib.projections as p",
+        "assert '3d' not in p.get_projection_names() and 'polar' in p.get_projection_names()",
+        "r = ImageResult(path='x.png', width=320, height=240, lines=[], error='unreadable')",
+        f"plot_lines(r, None, {str(tmp_path / 'f.png')!r})",
+        "import mpl_toolkits.mplot3d",
+        "print('ok')",
+    ])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
+    assert read_png(tmp_path / "f.png").shape[0] > 100
+
+
 def test_plot_photo_draws_the_corrected_lines_where_they_are_seen(tmp_path):
     """plot_photo (measure --plot): with a model, the lines picture is that of the lines
     mapped back through the model's distort (lines_as_seen), the residuals those of the

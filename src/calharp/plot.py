@@ -79,7 +79,42 @@ _PER_PAGE = 48
 
 
 # -- helpers ------------------------------------------------------------------------------------
-def _import_matplotlib() -> None:
+#: the start of the warning matplotlib gives when its 3-D axes cannot be imported
+_NO_3D_WARNING = "Unable to import Axes3D"
+
+
+def _import_projections_without_3d() -> None:
+    """Import matplotlib's projections without its 3-D axes, unless either is imported.
+
+    ``matplotlib.figure`` imports ``matplotlib.projections``, which imports
+    ``mpl_toolkits.mplot3d`` as an optional part: a failed import only leaves the ``'3d'``
+    projection unregistered, with a warning. No calharp picture is 3-D, and that import is
+    about 60 ms of the 0.45 s matplotlib takes in a fresh process (4-7 % of ``calharp
+    measure --plot`` on a 10 Mpx photo, alternated fresh processes). Made to fail (a None in
+    ``sys.modules``), its warning filtered out, then allowed again: a later ``import
+    mpl_toolkits.mplot3d`` works, but ``projection='3d'`` stays unknown in this process, so
+    only the command line asks for it (:func:`preload`'s ``without_3d``). A matplotlib whose
+    projections cannot do without it is imported whole.
+    """
+    import sys
+    import warnings
+
+    if "matplotlib.projections" in sys.modules or "mpl_toolkits.mplot3d" in sys.modules:
+        return
+    warnings.filterwarnings("ignore", message=_NO_3D_WARNING, category=UserWarning)
+    sys.modules["mpl_toolkits.mplot3d"] = None  # type: ignore[assignment]
+    try:
+        import matplotlib.projections  # noqa: F401
+    except ImportError:
+        pass  # this matplotlib needs it: imported whole by the caller
+    finally:
+        if "mpl_toolkits.mplot3d" in sys.modules and sys.modules["mpl_toolkits.mplot3d"] is None:
+            del sys.modules["mpl_toolkits.mplot3d"]
+
+
+def _import_matplotlib(without_3d: bool = False) -> None:
+    if without_3d:
+        _import_projections_without_3d()
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
     from matplotlib.cm import ScalarMappable  # noqa: F401
     from matplotlib.collections import LineCollection  # noqa: F401
@@ -88,16 +123,18 @@ def _import_matplotlib() -> None:
     from matplotlib.ticker import MaxNLocator  # noqa: F401
 
 
-def preload() -> Any:
+def preload(*, without_3d: bool = False) -> Any:
     """Import matplotlib in a thread (returned, started), to overlap its import (about 0.45 s)
     with the measurement of the photos the pictures are of. A picture started before it ends
     waits for the modules it needs (Python's import locks), and any error of the import is
-    met again, and reported, by the picture itself."""
+    met again, and reported, by the picture itself. ``without_3d``: without matplotlib's 3-D
+    axes (:func:`_import_projections_without_3d`; for a process that draws only calharp's
+    pictures, as the command line's)."""
     import threading
 
     def run() -> None:
         try:
-            _import_matplotlib()
+            _import_matplotlib(without_3d)
         except Exception:  # pragma: no cover - the picture's own import reports it
             pass
 

@@ -184,7 +184,9 @@ def run(a: argparse.Namespace) -> int:
     if a.plot:
         from ..plot import keep_backdrop, preload
 
-        preload()  # matplotlib's import overlaps the measurement
+        # matplotlib's import (without its 3-D axes: this process draws only calharp's
+        # pictures) overlaps the measurement
+        preload(without_3d=True)
         plot_one, keep_hook = _plotter(a, model), keep_backdrop
     # with --plot each photo's picture is made where it is decoded and measured (keep=): no
     # photo is read twice; only one taken from the journal (--resume) is read to be drawn
