@@ -104,14 +104,20 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _free_cpu() -> bool:
-    """Whether another CPU is free for this process: two usable, and the 1-minute load
-    average below their number less one half (the rule of :func:`calharp.parallel.auto_jobs`).
-    """
+def cpus_free(cpus: int) -> bool:
+    """Whether ``cpus`` CPUs are free: the 1-minute load average below their number less one
+    half (True where the load is not known). The rule of :func:`calharp.parallel.auto_jobs`
+    and of :func:`prefault_heap`."""
     import os
 
-    cpus = usable_cpus()
     try:
-        return cpus >= 2 and os.getloadavg()[0] < cpus - 0.5
+        return os.getloadavg()[0] < cpus - 0.5
     except (AttributeError, OSError):
-        return cpus >= 2
+        return True
+
+
+def _free_cpu() -> bool:
+    """Whether another CPU is free for this process: two usable, and free (:func:`cpus_free`).
+    """
+    cpus = usable_cpus()
+    return cpus >= 2 and cpus_free(cpus)

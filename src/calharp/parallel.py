@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, Future
 from typing import Any
 
-from ._memory import usable_cpus
+from ._memory import cpus_free, usable_cpus
 from .errors import MissingDependency, Name
 
 __all__ = ["ProcessPool", "SerialExecutor", "WorkerDied", "auto_jobs", "executor", "worker_init"]
@@ -56,11 +56,7 @@ def auto_jobs(items: Sequence[Any]) -> int:
     cpus = usable_cpus()
     if cpus < 2 or len(items) < 2:
         return 1
-    try:
-        busy = os.getloadavg()[0] >= cpus - 0.5
-    except (AttributeError, OSError):
-        busy = False
-    if busy or sum(_pixels(p) for p in items) < AUTO_MIN_PIXELS:
+    if not cpus_free(cpus) or sum(_pixels(p) for p in items) < AUTO_MIN_PIXELS:
         return 1
     return min(cpus, len(items))
 
