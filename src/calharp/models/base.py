@@ -308,11 +308,12 @@ class ExplicitUndistort(DistortionModel):
     solved by Newton's method to 1e-9 px."""
 
     @abstractmethod
-    def _forward(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Corrected points of photo points ``p`` (N, 2), and d corrected / d photo (N, 2, 2)."""
+    def _forward(self, p: np.ndarray, want_jac: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Corrected points of photo points ``p`` (N, 2), and d corrected / d photo (N, 2, 2)
+        (with ``want_jac``; else an empty array, the same points without that work)."""
 
     def undistort(self, xy: Any) -> np.ndarray:
-        return self._forward(as_points(xy))[0]
+        return self._forward(as_points(xy), False)[0]
 
     def jacobian(self, xy: Any) -> np.ndarray:
         return self._forward(as_points(xy))[1]

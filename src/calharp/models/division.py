@@ -78,12 +78,8 @@ class DivisionModel(ExplicitUndistort):
         dden = k1 + 2 * k2 * r2  # d den / d(r^2)
         return u, v, r2, den, dden
 
-    def undistort(self, xy: Any) -> np.ndarray:
-        return self._forward(as_points(xy), False)[0]
-
     def _forward(self, p: np.ndarray, want_jac: bool = True
                  ) -> tuple[np.ndarray, np.ndarray]:
-        """Corrected points and, with `want_jac` (else an empty array), their Jacobian."""
         u, v, _, den, dden = self._terms(p)
         q = np.column_stack([self._centre[0] + self._scale * u / den,
                              self._centre[1] + self._scale * v / den])

@@ -73,12 +73,8 @@ class RadialModel(ExplicitUndistort):
     def scale(self) -> float:
         return self._scale
 
-    def undistort(self, xy: Any) -> np.ndarray:
-        return self._forward(as_points(xy), False)[0]
-
     def _forward(self, p: np.ndarray, want_jac: bool = True
                  ) -> tuple[np.ndarray, np.ndarray]:
-        """Corrected points and, with `want_jac` (else an empty array), their Jacobian."""
         s = self._scale
         u = (p[:, 0] - self._centre[0]) / s
         v = (p[:, 1] - self._centre[1]) / s
@@ -92,27 +88,23 @@ class RadialModel(ExplicitUndistort):
             rp = rp * r2
             lam += kn * rp
         qu, qv = u * lam, v * lam
+        if self.tangential is not None:
+            p1, p2 = self.tangential
+            qu = qu + p1 * (r2 + 2 * u * u) + 2 * p2 * u * v
+            qv = qv + p2 * (r2 + 2 * v * v) + 2 * p1 * u * v
+        q = np.column_stack([self._centre[0] + s * qu, self._centre[1] + s * qv])
         if dlam is None:
-            if self.tangential is not None:
-                p1, p2 = self.tangential
-                qu = qu + p1 * (r2 + 2 * u * u) + 2 * p2 * u * v
-                qv = qv + p2 * (r2 + 2 * v * v) + 2 * p1 * u * v
-            return (np.column_stack([self._centre[0] + s * qu, self._centre[1] + s * qv]),
-                    np.empty((0, 2, 2)))
+            return q, np.empty((0, 2, 2))
         jac = np.empty((u.size, 2, 2))
         jac[:, 0, 0] = lam + 2 * u * u * dlam
         jac[:, 0, 1] = 2 * u * v * dlam
         jac[:, 1, 0] = jac[:, 0, 1]
         jac[:, 1, 1] = lam + 2 * v * v * dlam
         if self.tangential is not None:
-            p1, p2 = self.tangential
-            qu = qu + p1 * (r2 + 2 * u * u) + 2 * p2 * u * v
-            qv = qv + p2 * (r2 + 2 * v * v) + 2 * p1 * u * v
             jac[:, 0, 0] += 6 * p1 * u + 2 * p2 * v
             jac[:, 0, 1] += 2 * p1 * v + 2 * p2 * u
             jac[:, 1, 0] += 2 * p2 * u + 2 * p1 * v
             jac[:, 1, 1] += 6 * p2 * v + 2 * p1 * u
-        q = np.column_stack([self._centre[0] + s * qu, self._centre[1] + s * qv])
         return q, jac
 
     @property
