@@ -18,7 +18,7 @@ the combinations k1 / f^2, ... are measured. Quote f with the coefficients.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -176,8 +176,8 @@ class OpenCVModel(DistortionModel):
         r2, r4, r6, a, b, _, _ = terms
         return xd, yd, j00, j01, j10, j11, (r2, r4, r6, a, b)
 
-    def _solve(self, p: np.ndarray, start: np.ndarray, *, tol: float = 1e-9,
-               max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    def _solve(self, p: np.ndarray, start: np.ndarray | Callable[[np.ndarray], np.ndarray], *,
+               tol: float = 1e-9, max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
         """Newton's method for ``distort(q) = p`` from `start` (as `newton_solve`, in normalised
         coordinates: each point stops when its residual is below `tol` px, steps are clipped to
         0.1 f, points that do not converge are NaN).
@@ -185,15 +185,20 @@ class OpenCVModel(DistortionModel):
         The points are solved `SOLVE_CHUNK` at a time (each point's iterations are its own,
         so the solution is the same; a chunk's arrays stay in the processor's cache).
 
+        `start` may also be a function of a chunk's points giving their starts (made chunk by
+        chunk, as `undistort` makes them from its grid).
+
         Returns the normalised solution (x, y), shape (N,) each.
         """
         n = p.shape[0]
         if n <= SOLVE_CHUNK:
-            return self._solve_chunk(p, start, tol, max_iter)
+            return self._solve_chunk(p, start(p) if callable(start) else start, tol, max_iter)
         x, y = np.empty(n), np.empty(n)
         for s in range(0, n, SOLVE_CHUNK):
             e = min(s + SOLVE_CHUNK, n)
-            x[s:e], y[s:e] = self._solve_chunk(p[s:e], start[s:e], tol, max_iter)
+            pc = p[s:e]
+            x[s:e], y[s:e] = self._solve_chunk(pc, start(pc) if callable(start) else start[s:e],
+                                               tol, max_iter)
         return x, y
 
     def _solve_chunk(self, p: np.ndarray, start: np.ndarray, tol: float, max_iter: int
@@ -285,12 +290,8 @@ class OpenCVModel(DistortionModel):
             x, y = self._solve(p, p, max_iter=max_iter)
             return self._to_px(x, y)
         grid = self._start_grid(p, max_iter)
-        n = p.shape[0]
-        x, y = np.empty(n), np.empty(n)
-        for s in range(0, n, SOLVE_CHUNK):  # each chunk's start, then its solution
-            e = min(s + SOLVE_CHUNK, n)
-            pc = p[s:e]
-            x[s:e], y[s:e] = self._solve_chunk(pc, self._grid_interp(grid, pc), 1e-9, max_iter)
+        # each chunk's start, then its solution
+        x, y = self._solve(p, lambda pc: self._grid_interp(grid, pc), max_iter=max_iter)
         bad = ~np.isfinite(x)
         if bad.any():
             x[bad], y[bad] = self._solve(p[bad], p[bad], max_iter=max_iter)
