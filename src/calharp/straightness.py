@@ -53,11 +53,21 @@ def gaussian_sigma(t: float) -> float:
     return 0.8 * float(np.sqrt(t * t - 1.0))
 
 
-def _resample_uniform(points: np.ndarray, step: float) -> np.ndarray:
+def _arc(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A polyline's x and y, its segments' lengths, and the arc length at each point."""
     x, y = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
     seg = np.hypot(np.diff(x), np.diff(y))
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    n = int(np.floor(s[-1] / step + 1e-9)) + 1
+    return x, y, seg, np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def _n_samples(length: float, step: float) -> int:
+    """Samples `step` apart that a polyline of this length holds."""
+    return int(np.floor(length / step + 1e-9)) + 1
+
+
+def _resample_uniform(points: np.ndarray, step: float) -> np.ndarray:
+    x, y, seg, s = _arc(points)
+    n = _n_samples(s[-1], step)
     # centre the samples on the polyline so both ends are treated alike
     start = 0.5 * (s[-1] - (n - 1) * step)
     si = start + step * np.arange(n)
@@ -67,9 +77,7 @@ def _resample_uniform(points: np.ndarray, step: float) -> np.ndarray:
 
 def _resampled_count(points: np.ndarray, step: float) -> int:
     """The number of points `_resample_uniform` gives (without resampling them)."""
-    x, y = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
-    return int(np.floor(s[-1] / step + 1e-9)) + 1
+    return _n_samples(_arc(points)[3][-1], step)
 
 
 def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndarray:
