@@ -29,6 +29,7 @@ import numpy as np
 
 from .decisions import GIVEN, Decision, Notice, describe
 from .io import InputError, require_schema
+from .numbers import is_number
 from .pipeline import MeasureParams, remeasure_all
 from .results import ImageResult, MeasureResult, Summary, pool_splits
 
@@ -76,7 +77,7 @@ class PhotoReport:
         read leniently: a figure that is not a number there is None."""
 
         def num(v: Any) -> float | None:
-            return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+            return float(v) if is_number(v) else None
 
         def summary(v: Any) -> Summary:
             v = v if isinstance(v, dict) else {}
@@ -223,18 +224,13 @@ class CalibrationReport:
                  "calharp_version", "model", "n_images", "n_failed"}
         return cls(
             photos=[PhotoReport.from_dict(ph) for ph in photos or []],
-            predicted_error_px=float(pred) if isinstance(pred, (int, float)) and not isinstance(
-                pred, bool) else None,
+            predicted_error_px=float(pred) if is_number(pred) else None,
             validation_split=split if isinstance(split, str) else None,
             model=model, errors=[str(e) for e in errors] if isinstance(errors, list) else [],
             n_images=n_images if isinstance(n_images, int) and not isinstance(
                 n_images, bool) else None,
             calharp_version=version if isinstance(version, str) else None,
             rest={k: v for k, v in d.items() if k not in typed})
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def _figures_or_none(v: object, *, required: bool) -> bool:
@@ -245,7 +241,7 @@ def _figures_or_none(v: object, *, required: bool) -> bool:
     if not isinstance(v, dict) or (required and "mean_line_rms_px" not in v):
         return False
     x = v.get("mean_line_rms_px")
-    return x is None or _is_number(x)
+    return x is None or is_number(x)
 
 
 def read_calibration_report(path: str | os.PathLike) -> CalibrationReport:

@@ -13,9 +13,14 @@ Nothing here imports numpy, so that the command line's help stays instant.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, TypeGuard
 
-__all__ = ["caption", "fixed", "is_missing", "short", "table"]
+__all__ = ["caption", "fixed", "is_missing", "is_number", "short", "table"]
+
+
+def is_number(v: Any) -> TypeGuard[int | float]:
+    """A number as JSON holds one: an int or a float, not a bool (``true`` is no figure)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def is_missing(v: Any) -> bool:

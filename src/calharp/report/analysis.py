@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from ..numbers import is_number
+
 # the schema's keys of a photo and of a line (what is not a diagnostic), where they were
 from ..results import IMAGE_KEYS as IMAGE_KEYS
 from ..results import LINE_KEYS as LINE_KEYS
@@ -237,7 +239,7 @@ def _records(name: str, rows: list[dict[str, Any]], thresholds: dict[str, Any]
     keys = [k for k in rows[0] if k not in ("string", "id", "name", "warnings", "line")]
     for k in keys:
         vals = [r.get(k) for r in rows]
-        nums = [float(x) for x in vals if isinstance(x, (int, float)) and not isinstance(x, bool)]
+        nums = [float(x) for x in vals if is_number(x)]
         if not nums:
             continue
         value = (f"median {_fmt_value(float(np.median(nums)))} "
@@ -258,7 +260,7 @@ def _diag_from(name: str, v: Any) -> list[Diagnostic]:
                 continue
             if isinstance(x, list) and x and all(isinstance(r, dict) for r in x):
                 out += _records(f"{name}.{k}", x, thr)
-            elif isinstance(x, (int, float)) and not isinstance(x, bool) or x is None:
+            elif is_number(x) or x is None:
                 out.append(Diagnostic(f"{name}.{k}", _fmt_value(x), _fmt_value(thr.get(k))))
         warns = [str(w) for w in v.get("warnings") or []]
         for w in warns:
@@ -309,8 +311,7 @@ def external_diagnostics(figures: Mapping[str, Any], lines: Sequence[LineResult]
                 per_name.setdefault(d.name, []).append(d)
     for name, ds in per_name.items():
         bad = [d for d in ds if d.ok is False]
-        vals = [d.value for d in ds if isinstance(d.value, (int, float))
-                and not isinstance(d.value, bool)]
+        vals = [d.value for d in ds if is_number(d.value)]
         value = f"median {_fmt_value(float(np.median(vals)))}" if vals else None
         judged = [d for d in ds if d.ok is not None]
         ok = (not bad) if judged else None

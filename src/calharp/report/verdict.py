@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..numbers import short
+from ..numbers import is_number, short
 from ..quality import ADVICE
 from ..results import ImageResult, LineResult, counts_of
 from . import analysis as an
@@ -182,7 +182,7 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
     for key, v in q.items():
         if key in ("thresholds", "warnings", "strings", "snr_reason",
                    "edge_blur_below_measurable") or not (
-                v is None or isinstance(v, (int, float)) and not isinstance(v, bool)):
+                v is None or is_number(v)):
             continue
         name, meaning, unit = FIGURES.get(key, (key.replace("_", " "), "", ""))
         t_text, sign = _threshold(key, thr.get(key))
@@ -204,7 +204,7 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
             if k not in ("string", "warnings", "id", "line")]
     for key in keys:
         vals = [(int(s.get("string", j)), float(s[key])) for j, s in enumerate(strings)
-                if isinstance(s.get(key), (int, float)) and not isinstance(s.get(key), bool)]
+                if is_number(s.get(key))]
         below = sum(bool(st.get(f"{key[:-3]}_below_measurable")) for st in strings
                     if key.endswith("_px") and st.get(key) is None)
         name, meaning, unit = FIGURES.get(key, (key.replace("_", " "), "", ""))
@@ -321,8 +321,7 @@ def _quality(q: dict[str, Any]) -> PhotoDiagnostics:
 
 
 def _string_range(strings: list[dict[str, Any]], key: str, unit: str) -> str:
-    vals = [float(s[key]) for s in strings if isinstance(s.get(key), (int, float))
-            and not isinstance(s.get(key), bool)]
+    vals = [float(s[key]) for s in strings if is_number(s.get(key))]
     return span(vals, unit) if len(vals) > 1 else ""
 
 
