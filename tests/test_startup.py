@@ -476,3 +476,57 @@ def test_freed_arrays_memory_reused_without_page_faults():
     if plain < 100:
         pytest.skip(f"this allocator reuses such arrays already ({plain:.0f} faults a step)")
     assert faults("reuse") < 0.05 * plain
+
+
+_EXIT_CHILD = r"""
+import atexit, pathlib, sys, tempfile, threading, time
+out = pathlib.Path(sys.argv[1])
+if sys.argv[2] == "library":
+    import numpy  # noqa: F401  (not a fresh command-line process: Python's own exit)
+
+
+class Finalised:
+    def __del__(self):
+        (out / "finalised").write_text("1")
+
+
+keep = Finalised()
+atexit.register(lambda: (out / "atexit").write_text("1"))
+scratch = tempfile.TemporaryDirectory(dir=out)  # removed by its finaliser at exit
+(pathlib.Path(scratch.name) / "f").write_text("1")
+
+
+def late():
+    time.sleep(0.3)
+    (out / "thread").write_text("1")
+
+
+threading.Thread(target=late).start()
+sys.argv = ["calharp", *sys.argv[3:]]
+from calharp.cli import entry
+entry()
+"""
+
+
+@pytest.mark.parametrize("how", ["program", "library"])
+def test_the_program_ends_without_finalising_once_its_work_is_safe(harp_photo, tmp_path, how):
+    """A fresh ``calharp`` process skips the interpreter's finalisation (an object freed by it
+    would write "finalised") but waits for its threads, runs the atexit functions (temporary
+    folders removed), flushes a long standard output whole and keeps the exit status; where
+    numpy was imported first, Python's own exit runs as before."""
+    out = tmp_path / how
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-c", _EXIT_CHILD, str(out), how, "measure",
+                        str(harp_photo), "--json", "-", "--raw-points"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    assert (out / "atexit").exists() and (out / "thread").exists()
+    assert [p.name for p in out.iterdir() if p.is_dir()] == []  # the temporary folder
+    assert (out / "finalised").exists() == (how == "library")
+    import json
+
+    doc = json.loads(r.stdout)  # 1.7 MB through a pipe, whole
+    assert len(doc["images"][0]["lines"]) > 10
+    bad = subprocess.run([sys.executable, "-c", _EXIT_CHILD, str(out), how, "measure",
+                          str(tmp_path / "absent.png")], capture_output=True, text=True)
+    assert bad.returncode == 1 and "absent.png" in bad.stderr

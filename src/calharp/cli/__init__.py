@@ -155,6 +155,50 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
+def entry() -> None:
+    """The ``calharp`` program (its console script and ``python -m calharp``): :func:`main`,
+    then the process ends as soon as what it wrote is safe (:func:`_leave`)."""
+    fresh = "numpy" not in sys.modules
+    status = main()
+    if fresh:
+        _leave(status)
+    sys.exit(status)
+
+
+def _leave(status: int) -> None:
+    """End the process now, with Python's exit steps that keep anything safe and without its
+    finalisation.
+
+    Done here, in the order the interpreter does them when it exits: the threads joined (the
+    worker threads of every executor stopped and waited for, any other thread that is not a
+    daemon waited for), the ``atexit`` functions (multiprocessing's clean-up of its
+    processes, the removal of temporary folders, logging's flush) and the standard streams
+    flushed. What is skipped is the interpreter's finalisation: every module's objects freed
+    one by one and the garbage collector's last passes (20-30 ms of a fresh ``calharp
+    measure`` on a 2 Mpx photo, more with matplotlib loaded), which write nothing. Returns
+    (leaving the exit to Python) where those steps are not available or a stream cannot be
+    flushed.
+    """
+    import atexit
+    import os
+    import threading
+
+    join = getattr(threading, "_shutdown", None)
+    run_exit = getattr(atexit, "_run_exitfuncs", None)
+    if join is None or run_exit is None or threading.current_thread() is not \
+            threading.main_thread():
+        return
+    join()
+    run_exit()
+    try:
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None:
+                stream.flush()
+    except (OSError, ValueError):
+        return  # Python's own exit says what it says about it
+    os._exit(status)
+
+
 #: SIGTERMs re-sent shortly after arriving inside an import (see :func:`_on_sigterm`)
 _DEFERRED: list[Any] = []
 
