@@ -530,3 +530,90 @@ def test_the_program_ends_without_finalising_once_its_work_is_safe(harp_photo, t
     bad = subprocess.run([sys.executable, "-c", _EXIT_CHILD, str(out), how, "measure",
                           str(tmp_path / "absent.png")], capture_output=True, text=True)
     assert bad.returncode == 1 and "absent.png" in bad.stderr
+
+
+def _twins(**kw):
+    """The same class made by dataclasses.dataclass and by calharp._record.record."""
+    import dataclasses
+
+    from calharp._record import record
+
+    def body():
+        class Rec:
+            """A record."""
+            a: int
+            b: object = None
+            c: list = dataclasses.field(default_factory=list, repr=False, hash=False)
+            d: float = dataclasses.field(default=0.5, compare=False)
+            e: str = dataclasses.field(default="e", hash=False)
+        return Rec
+    return dataclasses.dataclass(**kw)(body()), record(**kw)(body())
+
+
+@pytest.mark.parametrize("kw", [{}, {"frozen": True}, {"eq": False}, {"frozen": True, "eq": False}])
+def test_records_repr_compare_and_hash_as_dataclasses_do(kw):
+    import dataclasses
+    import threading
+
+    dc, rc = _twins(**kw)
+    assert dataclasses.is_dataclass(rc) and rc.__match_args__ == dc.__match_args__
+    assert [f.name for f in dataclasses.fields(rc)] == [f.name for f in dataclasses.fields(dc)]
+    args = [(1,), (1, "x", [2], 0.25, "f"), (2, 3.0), (1, None, [9], 7.0)]
+    for a in args:
+        d, r = dc(*a), rc(*a)
+        assert repr(r) == repr(d).replace(dc.__qualname__, rc.__qualname__)
+        assert dataclasses.asdict(r) == dataclasses.asdict(d)
+        assert dataclasses.replace(r, a=5).a == 5
+        for b in args:
+            assert (r == rc(*b)) == (d == dc(*b))
+            assert (r != rc(*b)) == (d != dc(*b))
+        assert (r == a) is False and r.__eq__(a) is d.__eq__(a)
+        if dc.__hash__ is None:
+            assert rc.__hash__ is None
+        elif kw.get("eq", True):
+            assert hash(r) == hash(d) == hash((a[0], a[1] if len(a) > 1 else None))
+        else:
+            assert hash(r) == object.__hash__(r)
+    if kw.get("frozen"):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            rc(1).a = 2
+    # a record holding itself: '...' where the dataclass writes it, from any thread
+    r, d = rc(1), dc(1)
+    object.__setattr__(r, "b", r)
+    object.__setattr__(d, "b", d)
+    assert repr(r) == repr(d).replace(dc.__qualname__, rc.__qualname__) == \
+        f"{rc.__qualname__}(a=1, b=..., d=0.5, e='e')"
+    seen = []
+    t = threading.Thread(target=lambda: seen.append(repr(r)))
+    t.start()
+    t.join()
+    assert seen == [repr(r)]
+
+
+def test_the_measurement_results_repr_and_compare_as_dataclasses(harp_photo):
+    """The records of a real measurement: repr and == as dataclass's compiled methods give."""
+    import dataclasses
+
+    from calharp.pipeline import measure_image
+
+    res = measure_image(harp_photo)
+    lines = res.lines[:3] + [res.summary, res.quality]
+    for obj in lines:
+        cls = type(obj)
+        fs = dataclasses.fields(obj)
+        twin = dataclasses.dataclass(frozen=True)(type(cls.__name__, (), {
+            "__annotations__": {f.name: "object" for f in fs},
+            **{f.name: dataclasses.field(repr=f.repr, compare=f.compare, hash=f.hash)
+               for f in fs},
+            "__qualname__": cls.__qualname__}))
+        t = twin(**{f.name: getattr(obj, f.name) for f in fs})
+        assert repr(obj) == repr(t)
+        other = dataclasses.replace(obj)
+        assert (obj == other) is True
+
+        def hashed(x):
+            try:
+                return hash(x)
+            except TypeError as e:  # a field holds an array: unhashable, both ways
+                return str(e)
+        assert hashed(obj) == hashed(t)

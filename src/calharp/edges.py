@@ -26,11 +26,11 @@ of their implementations (all GPL/AGPL) was used.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from ._record import record
 from ._stats import median
 
 __all__ = ["BandPoints", "EdgePoints", "band_points", "chains", "devernay", "edge_blur_px",
@@ -60,7 +60,7 @@ _DIFF_Y = _DIFF_X.T.copy()
 _BORDER = 2
 
 
-@dataclass(frozen=True, eq=False)
+@record(frozen=True, eq=False)
 class EdgePoints:
     """Sub-pixel edge points and the links that chain them.
 
@@ -239,7 +239,7 @@ def devernay(
     )
 
 
-@dataclass(frozen=True, eq=False)
+@record(frozen=True, eq=False)
 class BandPoints:
     """Sub-pixel edge points found inside a mask, without chains.
 
@@ -393,7 +393,7 @@ def band_points(
                       int(sum(p.mosaic.size for p in parts)))
 
 
-@dataclass(frozen=True, eq=False)
+@record(frozen=True, eq=False)
 class _Mosaic:
     """Rectangles of a photo side by side (``tall``: one above the other), with their offsets.
 

@@ -25,12 +25,13 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._record import record
 from .errors import InputError, Name, OutputError, ParameterError
 
 __all__ = [
@@ -60,7 +61,7 @@ RAW_EXTENSIONS = {".cr2", ".cr3", ".nef", ".arw", ".dng", ".orf", ".rw2", ".raf"
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # R, G, B
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class ImageData:
     """A photo reduced to one float32 plane, with the map back to the photo's pixel grid.
 

@@ -24,10 +24,9 @@ The edges come whole from :mod:`calharp.trace` (step 3 of the detector). Here:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from ._record import record
 from ._stats import median
 from .straightness import tls_fit
 
@@ -45,7 +44,7 @@ PIXEL_BLUR_PX = float(1.0 / np.sqrt(12.0))
 PAIRS = ("auto", "require", "keep")
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class LineParams:
     """Parameters of edge tracing and line building; meant for harp photos of any size.
 
@@ -109,7 +108,7 @@ class LineParams:
             raise ValueError(f"max_gap_px should be >= 0, got {self.max_gap_px}")
 
 
-@dataclass
+@record()
 class RawLine:
     """One line: its edge points in order, and what is known of it before smoothing.
 

@@ -21,10 +21,10 @@ centre, smoothly) from flagging its outermost strings: on synthetic barrels of 1
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
+from ._record import record
 from ._stats import median
 
 __all__ = ["LINE_OUTLIER_MIN_PX", "LINE_OUTLIER_SIGMA", "line_outlier_limit", "mad_sigma",
@@ -78,7 +78,7 @@ def outlier_mask(rms: np.ndarray, *, sigma: float = LINE_OUTLIER_SIGMA,
     return r > line_outlier_limit(r, sigma=sigma, min_px=min_px)
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class OutlierRule:
     """Which term of :func:`line_outlier_limit` set the limit of a photo's lines.
 

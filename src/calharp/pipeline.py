@@ -12,11 +12,12 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, field, fields, replace
 from typing import Any
 
 import numpy as np
 
+from ._record import record
 from ._stats import median
 from .edges import band_points, edge_blur_px
 from .io import DEFAULT_MAX_PIXELS, ImageData, InputError, as_image_data
@@ -55,7 +56,7 @@ class NoLinesError(InputError):
     """The photo holds no usable string edge."""
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class MeasureParams:
     """Every parameter of a measurement, with its default.
 

@@ -36,11 +36,12 @@ Coordinates: (0, 0) is the centre of the top-left pixel, x to the right, y down.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import field
 
 import cv2
 import numpy as np
 
+from ._record import record
 from ._stats import median, percentile
 from .lines import PIXEL_BLUR_PX
 
@@ -78,7 +79,7 @@ _MAX_NOISE_RATIO = 1.5
 _FIT_FLOOR = 0.01
 
 
-@dataclass(frozen=True, eq=False)
+@record(frozen=True, eq=False)
 class BarFit:
     """The bar model fitted across one string.
 
@@ -136,7 +137,7 @@ def _along(points: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x, near
 
 
-@dataclass(frozen=True, eq=False)
+@record(frozen=True, eq=False)
 class BarJob:
     """One string to fit (:func:`fit_bars`): the arguments of :func:`fit_bar` but the photo's.
 
@@ -226,7 +227,7 @@ def fit_bars(gray: np.ndarray, jobs: Sequence[BarJob], *, dark: bool = True
     return out
 
 
-@dataclass(eq=False)
+@record(eq=False)
 class _Prep:
     """One string's rows across it (:func:`fit_bars`), and its unknowns as they are fitted."""
 

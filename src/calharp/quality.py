@@ -26,11 +26,12 @@ when it is crossed (``docs/method.md`` has the measurements behind the threshold
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import field
 from typing import Any
 
 import numpy as np
 
+from ._record import record
 from ._stats import median, percentile
 from .lines import PIXEL_BLUR_PX, LineParams, string_reach_px, width_variation
 
@@ -137,7 +138,7 @@ def _check(name: str, value: float | None) -> str | None:
     return _WARN[name].format(v=value, t=t, p=100 * value, tp=100 * t)
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class StringQuality:
     """Diagnostics of one string (both edges)."""
 
@@ -165,7 +166,7 @@ class StringQuality:
                    warnings=list(d.get("warnings", [])))
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class Quality:
     """Diagnostics of one photo; ``warnings`` holds one line per figure that crosses its
     threshold (photo-wide first, then the strings')."""
@@ -356,7 +357,7 @@ def unparallel_warning(points: np.ndarray, variation: float, limit: float,
                               t=limit, k=ratio)
 
 
-@dataclass(frozen=True, eq=False)
+@record(frozen=True, eq=False)
 class PhotoFigures:
     """The figures of a photo that do not depend on its strings (:func:`photo_figures`).
 
@@ -493,7 +494,7 @@ def assess(gray: np.ndarray, lines: list[Any], *, blur_of: dict[int, float] | No
                    warnings=warnings, snr_reason=reason)
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class HarpDoubt:
     """A sign that a measured photo may not be a harp photo (:func:`harp_doubts`).
 

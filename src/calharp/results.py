@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass, field, replace
+from dataclasses import field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import __version__
+from ._record import record
 from .straightness import NoiseSplit
 
 if TYPE_CHECKING:  # read back from JSON on first use, not imported with the results
@@ -107,7 +108,7 @@ def pool_splits(splits: list[NoiseSplit | None], *, note: str = NO_STRINGS
             "n_strings_split": len(got), "split_note": None}
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class LineResult:
     """Straightness of one edge line.
 
@@ -229,7 +230,7 @@ class LineResult:
             extra={k: v for k, v in d.items() if k not in _LINE_OWN})
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class RefusedLine:
     """An edge traced whole but left out of the figures, and why.
 
@@ -273,7 +274,7 @@ class RefusedLine:
                    end=(float(d["end"][0]), float(d["end"][1])))
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class Summary:
     """Figures pooled over lines.
 
@@ -420,7 +421,7 @@ def flag_outliers(lines: list[LineResult]) -> list[LineResult]:
             for ln, b in zip(lines, bad, strict=True)]
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class ImageResult:
     """Measurement of one photo; ``error`` is set (and ``lines`` empty) when it failed.
 
@@ -537,7 +538,7 @@ class ImageResult:
         return replace(out, quality=quality, refused=refused or [], extra=extra)
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class MeasureResult:
     """Measurement of a set of photos.
 

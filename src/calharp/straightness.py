@@ -16,11 +16,11 @@ noise).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ._record import record
 from ._stats import median
 
 __all__ = ["LineFit", "NoiseSplit", "common_profiles", "cubic_interp", "flag_noisy_strings",
@@ -197,7 +197,7 @@ def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1,
     return cov
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class LineFit:
     """Total-least-squares line through points, and the straightness figures.
 
@@ -306,7 +306,7 @@ MIN_SEPARATION_SAMPLES = 8
 MIN_NOISE_KEPT = 0.5
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class NoiseSplit:
     """The straightness of one string split into the photo's noise and the lines' shape.
 

@@ -26,16 +26,16 @@ Coordinates: (0, 0) is the centre of the top-left pixel of the photo, x right, y
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import numpy as np
 
+from ._record import record
 from .support import Segments
 
 __all__ = ["EdgeCurve", "GroupParams", "fit_curve", "group_segments"]
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class GroupParams:
     """Parameters of the grouping of segments into edge hypotheses (photo pixels).
 
@@ -66,7 +66,7 @@ class GroupParams:
     max_sagitta_ratio: float = 0.15
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class EdgeCurve:
     """A smooth edge curve ``p(s) = origin + s * axis + f(s) * normal``.
 

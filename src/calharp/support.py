@@ -20,10 +20,11 @@ reduction is halved.
 from __future__ import annotations
 
 from concurrent.futures import Executor
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from ._record import record
 
 __all__ = ["Segments", "auto_factor", "detect_segments", "reduce"]
 
@@ -35,7 +36,7 @@ ANGLE_TOL_DEG = 22.5
 LOST_EDGE_RATIO = 1.5
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class Segments:
     """LSD segments in photo-plane pixel coordinates ((0, 0) = centre of the top-left pixel).
 

@@ -20,11 +20,10 @@ Coordinates: (0, 0) is the centre of the top-left pixel, x right, y down.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
+from ._record import record
 from ._stats import median, percentile
 from .edges import BandPoints, edge_blur_px
 from .lines import bin_medians
@@ -35,7 +34,7 @@ __all__ = ["TraceParams", "TracedEdge", "band_mask", "edge_mask", "kinks", "samp
            "strong_blur", "trace_edge", "trace_all"]
 
 
-@dataclass(frozen=True)
+@record(frozen=True)
 class TraceParams:
     """Parameters of edge tracing (photo pixels).
 
@@ -79,7 +78,7 @@ class TraceParams:
     max_kink_deg: float = 2.0
 
 
-@dataclass
+@record()
 class TracedEdge:
     """One traced edge: its points in order along the string.
 
