@@ -432,3 +432,46 @@ def test_plot_photo_draws_the_corrected_lines_where_they_are_seen(tmp_path):
     with pytest.raises(InputError, match="the model m/lens.json"):
         plot_photo(res, tmp_path / "c", backdrop=gray,
                    model=RadialModel((640, 300), [0.05, 0.0]), model_name="m/lens.json")
+
+
+def test_a_drawer_process_draws_the_same_pictures_and_says_what_failed(tmp_path):
+    """calharp.cli.drawing.Drawer (measure --plot's pictures drawn by a child process): the
+    same PNG files, to the byte, as plot_photo in this process, a model sent along; a photo
+    that cannot be drawn is its error in the command line's words, the others still drawn;
+    a child that is gone answers None (the caller then draws)."""
+    from calharp.cli.drawing import Drawer
+    from calharp.models import RadialModel
+    from calharp.plot import backdrop, photo_plot_paths, plot_photo
+
+    lines = [make_line(0, (50, 20), (60, 280), string=0, polarity=1),
+             make_line(1, (80, 20), (90, 280), string=0, polarity=-1)]
+    res = make_result(400, 300, lines)
+    gray = np.random.default_rng(3).uniform(0, 255, (300, 400)).astype(np.uint8)
+    bd = backdrop(gray, 400, 300)
+    model = RadialModel((400, 300), [0.05, 0.0], centre=(200.0, 150.0))
+    here, there = tmp_path / "here", tmp_path / "there"
+    plot_photo(res, here, backdrop=bd, model=model, model_name="m.json")
+    absent = ImageResult(path=str(tmp_path / "gone.png"), width=400, height=300, lines=lines)
+    kw = {"out_dir": there, "model": model, "model_name": "m.json"}
+    with Drawer() as d:
+        errors, said = d.draw([(absent, None, kw), (res, bd, kw)])
+    assert errors[1] is None and said == []
+    assert errors[0] is not None and "gone.png" in errors[0] and "\n" not in errors[0]
+    for a, b in zip(photo_plot_paths(res.path, here), photo_plot_paths(res.path, there),
+                    strict=True):
+        assert a.read_bytes() == b.read_bytes()
+    assert not any(p.exists() for p in photo_plot_paths(absent.path, there))
+    with Drawer() as d:
+        assert d.proc is not None
+        d.proc.kill()
+        d.proc.wait()
+        assert d.draw([(res, bd, kw)]) is None
+
+
+def test_a_drawer_left_unused_is_ended():
+    from calharp.cli.drawing import Drawer
+
+    with Drawer() as d:
+        proc = d.proc
+        assert proc is not None and proc.poll() is None
+    assert proc.returncode is not None and d.proc is None

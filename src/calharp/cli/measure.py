@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from .options import (
     EXIT_FAILED,
@@ -166,6 +167,36 @@ def print_table(result, file=None) -> None:
 
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp measure``; return the exit status."""
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        # --plot's pictures drawn by a child process, which imports matplotlib from now on
+        drawer = _start_drawer(a)
+        if drawer is not None:
+            stack.enter_context(drawer)
+        return _run(a, drawer)
+
+
+def _start_drawer(a: argparse.Namespace) -> Any:
+    """A :class:`calharp.cli.drawing.Drawer` for --plot in a process that has not imported
+    matplotlib yet (the command line's), where the photos are measured on this machine and a
+    CPU is free for it; else None: this process draws."""
+    if not a.plot or getattr(a, "scheduler", None) or "matplotlib" in sys.modules:
+        return None
+    from .._memory import cpus_free, usable_cpus
+
+    cpus = usable_cpus()
+    if cpus < 2 or not cpus_free(cpus):
+        return None
+    from .drawing import Drawer
+
+    try:
+        return Drawer()
+    except OSError:
+        return None
+
+
+def _run(a: argparse.Namespace, drawer: Any) -> int:
     from ..io import expand_inputs, write_json_atomic, write_text_atomic
     from ..results import MeasureResult
 
@@ -184,9 +215,10 @@ def run(a: argparse.Namespace) -> int:
     if a.plot:
         from ..plot import keep_backdrop, preload
 
-        # matplotlib's import (without its 3-D axes: this process draws only calharp's
-        # pictures) overlaps the measurement
-        preload(without_3d=True)
+        if drawer is None:
+            # matplotlib's import (without its 3-D axes: this process draws only calharp's
+            # pictures) overlaps the measurement
+            preload(without_3d=True)
         plot_one, keep_hook = _plotter(a, model), keep_backdrop
     # with --plot each photo's picture is made where it is decoded and measured (keep=): no
     # photo is read twice; only one taken from the journal (--resume) is read to be drawn
@@ -199,9 +231,23 @@ def run(a: argparse.Namespace) -> int:
     failed = 0
     if plot_one is not None:
         kept = res.kept or [None] * len(res.images)
-        for r, backdrop in zip(res.images, kept, strict=True):
-            if r.error is None:
+        todo = [(r, backdrop) for r, backdrop in zip(res.images, kept, strict=True)
+                if r.error is None]
+        drawn = None if drawer is None else drawer.draw(
+            [(r, backdrop, _plot_keywords(a, model)) for r, backdrop in todo])
+        if drawn is None:  # this process draws them
+            for r, backdrop in todo:
                 failed += plot_one(r, backdrop)
+        else:
+            import warnings
+
+            errors, said = drawn
+            for err in errors:
+                if err is not None:
+                    print(f"calharp measure: {err}", file=sys.stderr)
+                    failed += 1
+            for text in said:
+                warnings.warn(text, UserWarning, stacklevel=1)
     res = MeasureResult(images=res.images, parameters=params.to_dict())
     if a.json:
         d = res.to_dict(raw=a.raw_points)
@@ -217,6 +263,13 @@ def run(a: argparse.Namespace) -> int:
     return EXIT_FAILED if res.n_failed or failed else EXIT_OK
 
 
+def _plot_keywords(a: argparse.Namespace, model: Any) -> dict[str, Any]:
+    """The keywords of :func:`calharp.plot.plot_photo` for a photo of this command line."""
+    return {"out_dir": a.plot, "model": model, "model_name": a.model,
+            "scale_model": a.scale_model, "channel": a.channel,
+            "max_pixels": int(a.max_pixels)}
+
+
 def _plotter(a: argparse.Namespace, model):
     """Draw one photo's pictures (:func:`calharp.plot.plot_photo`) over its backdrop (kept
     where it was measured), or, for a photo taken from the journal, over the photo read now;
@@ -227,9 +280,7 @@ def _plotter(a: argparse.Namespace, model):
         from ..plot import plot_photo
 
         try:
-            plot_photo(r, a.plot, backdrop=backdrop, model=model, model_name=a.model,
-                       scale_model=a.scale_model, channel=a.channel,
-                       max_pixels=int(a.max_pixels))
+            plot_photo(r, backdrop=backdrop, **_plot_keywords(a, model))
         except InputError as exc:
             print(f"calharp measure: {words(exc)}", file=sys.stderr)
             return 1
