@@ -617,3 +617,51 @@ def test_the_measurement_results_repr_and_compare_as_dataclasses(harp_photo):
             except TypeError as e:  # a field holds an array: unhashable, both ways
                 return str(e)
         assert hashed(obj) == hashed(t)
+
+
+_GC_CHILD = r"""
+import gc, sys
+starts = []
+gc.callbacks.append(lambda phase, info: starts.append(1) if phase == "start" else None)
+if sys.argv[1] == "library":
+    import numpy
+import calharp._memory as M
+seen = {}
+resume = M.resume_collector
+
+
+def watched():
+    seen.setdefault("at_resume", (len(starts) - before, gc.isenabled(), "cv2" in sys.modules,
+                                  "calharp.pipeline" in sys.modules))
+    resume()
+
+
+M.resume_collector = watched
+from calharp.cli import main
+before = len(starts)
+status = main(sys.argv[2:])
+print(status, seen.get("at_resume"), gc.isenabled(), gc.get_freeze_count() > 10000)
+"""
+
+
+@pytest.mark.parametrize("how", ["program", "library"])
+def test_no_garbage_collection_while_a_fresh_measure_loads_its_modules(harp_photo, tmp_path,
+                                                                      how):
+    """A fresh ``calharp measure`` runs no collection until numpy, OpenCV and calharp's
+    measurement path are loaded, then collects as usual with those objects frozen; the
+    collector is on again after a failed run too; called from Python (numpy loaded), the
+    collector is left alone."""
+    def child(*words):
+        r = subprocess.run([sys.executable, "-c", _GC_CHILD, how, *words], capture_output=True,
+                           text=True)
+        return r.stdout.split(maxsplit=1)[0], r.stdout.split(maxsplit=1)[1].strip()
+
+    status, rest = child("measure", str(harp_photo), "-q")
+    assert status == "0"
+    if how == "program":
+        assert rest == "(0, False, True, True) True True"
+    else:
+        assert rest.startswith("(") and not rest.startswith("(0,") and rest.endswith(
+            "True False")
+    status, rest = child("measure", str(tmp_path / "absent.png"), "-q")
+    assert status == "1" and rest.endswith("True True" if how == "program" else "True False")

@@ -1,5 +1,6 @@
 """The C library's allocator told to keep the memory of freed arrays for the next ones, and
-its heap made ready at start-up on the other core."""
+its heap made ready at start-up on the other core; Python's garbage collector kept off the
+modules a fresh process loads."""
 
 from __future__ import annotations
 
@@ -17,6 +18,39 @@ TRIM_THRESHOLD = 64 << 20
 PREFAULT_BYTES = 48 << 20
 #: glibc's mallopt parameters
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8
+#: whether :func:`pause_collector` paused the garbage collector
+_PAUSED = False
+
+
+def pause_collector() -> None:
+    """Pause Python's cyclic garbage collector while a fresh ``calharp measure`` loads its
+    modules, until :func:`resume_collector`.
+
+    While numpy, OpenCV and calharp load, the collector otherwise runs some 50 times and
+    finds nothing to free: the ~30 000 objects they make (functions, classes, their
+    dictionaries) live until the process ends (6-10 ms of a fresh ``calharp measure`` on a
+    2 Mpx photo). Made by the command line (:func:`calharp.cli.main`) only; nothing is done
+    when the collector is off already.
+    """
+    global _PAUSED
+    import gc
+
+    if gc.isenabled():
+        gc.disable()
+        _PAUSED = True
+
+
+def resume_collector() -> None:
+    """Start the collector that :func:`pause_collector` paused (elsewhere, nothing), the
+    objects made until then moved out of its reach (:func:`gc.freeze`: no later collection
+    goes through them again); those made after it are collected as usual."""
+    global _PAUSED
+    if _PAUSED:
+        import gc
+
+        _PAUSED = False
+        gc.freeze()
+        gc.enable()
 
 
 def reuse_freed_memory() -> bool:

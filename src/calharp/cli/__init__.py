@@ -130,10 +130,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         # measuring a 10 Mpx photo on a busy 2-core machine); the fits already take one
         # thread (calharp.fit._lsq.blas_limits)
         os.environ["OPENBLAS_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
-    from .._memory import prefault_heap, reuse_freed_memory
+    from .._memory import pause_collector, prefault_heap, resume_collector, reuse_freed_memory
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    if reuse_freed_memory() and fresh and measures_here([w for w in argv if w != "--debug"]):
+    command = [w for w in argv if w != "--debug"]
+    if fresh and command[:1] == ["measure"]:
+        # no garbage collection while the modules load (resumed by cli.options.measure_batch)
+        pause_collector()
+    if reuse_freed_memory() and fresh and measures_here(command):
         # the first measurement's pages taken on the other core while the modules load
         prefault_heap()
     previous = None
@@ -146,6 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("calharp: terminated", file=sys.stderr)
         return 143
     finally:
+        resume_collector()
         if previous is not None:
             # a SIGTERM deferred out of an import comes too late once the command is done:
             # it is dropped, and nothing may interrupt this clean-up

@@ -309,9 +309,12 @@ def measure_batch(a: argparse.Namespace, paths: list[str], params: Any, *, name:
     """Measure photos as the batch options say (--jobs, --scheduler, -q, the journal and
     --resume) through the one runner, :func:`calharp.batch.measure`; errors of single photos
     are printed as they come, once each, and recorded in the result."""
+    from .._memory import resume_collector
     from ..batch import measure
     from ..io import InputError
     from ..parallel import executor
+
+    resume_collector()  # the modules of a measurement are loaded (calharp.cli.main)
 
     refused: tuple[type[Exception], ...] = ()
     if model is not None:  # (the models' modules only when there is one)
