@@ -16,6 +16,7 @@ noise).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -62,22 +63,18 @@ def _arc(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
 
 def _n_samples(length: float, step: float) -> int:
     """Samples `step` apart that a polyline of this length holds."""
-    return int(np.floor(length / step + 1e-9)) + 1
+    return math.floor(length / step + 1e-9) + 1
 
 
-def _resample_uniform(points: np.ndarray, step: float) -> np.ndarray:
-    x, y, seg, s = _arc(points)
+def _resample_uniform(points: np.ndarray, step: float,
+                      arc: tuple[np.ndarray, ...] | None = None) -> np.ndarray:
+    x, y, seg, s = _arc(points) if arc is None else arc
     n = _n_samples(s[-1], step)
     # centre the samples on the polyline so both ends are treated alike
     start = 0.5 * (s[-1] - (n - 1) * step)
     si = start + step * np.arange(n)
     keep = np.concatenate([[True], seg > 0])
     return np.column_stack([np.interp(si, s[keep], x[keep]), np.interp(si, s[keep], y[keep])])
-
-
-def _resampled_count(points: np.ndarray, step: float) -> int:
-    """The number of points `_resample_uniform` gives (without resampling them)."""
-    return _n_samples(_arc(points)[3][-1], step)
 
 
 def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndarray:
@@ -110,10 +107,11 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
         raise ValueError(f"the re-sampling factor m should be a positive integer, got {m}")
     if len(pts) < 2:
         return pts.copy()
-    spacing = float(np.mean(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))))
+    arc = _arc(pts)  # the mean spacing and the re-sampling from the same segments
+    spacing = float(np.mean(arc[2]))
     if spacing <= 0:
         return pts[:1].copy()
-    res = _resample_uniform(pts, spacing / m)
+    res = _resample_uniform(pts, spacing / m, arc)
     sigma = gaussian_sigma(t) * m
     step = max(1, int(round(m * t)))
     n = len(res)
@@ -161,10 +159,11 @@ def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1,
     pts = np.asarray(points, dtype=np.float64)
     if len(pts) < 2:
         return np.eye(len(pts))[::keep_every, ::keep_every]
-    spacing = float(np.mean(np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))))
+    arc = _arc(pts)
+    spacing = float(np.mean(arc[2]))
     if spacing <= 0:
         return np.eye(1)
-    n = _resampled_count(pts, spacing / m)
+    n = _n_samples(arc[3][-1], spacing / m)
     sigma = gaussian_sigma(t) * m
     step = max(1, int(round(m * t)))
     start = ((n - 1) % step) // 2
@@ -264,7 +263,9 @@ def tls_fit(points: np.ndarray) -> LineFit:
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
         raise ValueError(f"points should have shape (N, 2) with N >= 2, got {pts.shape}")
     # on the two coordinates as contiguous vectors (numpy's reductions over the rows of an
-    # (N, 2) array are several times slower)
+    # (N, 2) array are several times slower), the 2 x 2 problem's scalars in Python floats
+    # (math's atan2, cos, sin and sqrt are the C library's, as numpy's on a scalar: the same
+    # values; numpy's scalar calls cost ten times more)
     x, y = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     n = len(pts)
     cx, cy = float(np.add.reduce(x)) / n, float(np.add.reduce(y)) / n
@@ -272,22 +273,23 @@ def tls_fit(points: np.ndarray) -> LineFit:
     y = y - cy
     sxx, syy, sxy = float(x @ x), float(y @ y), float(x @ y)
     # the major axis of the 2x2 covariance, in closed form
-    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    direction = np.array([np.cos(theta), np.sin(theta)])
-    if direction[1] < 0 or (direction[1] == 0 and direction[0] < 0):
-        direction = -direction
-    normal = np.array([-direction[1], direction[0]])
-    r = x * normal[0] + y * normal[1]
-    c = np.array([cx, cy])
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    dx, dy = math.cos(theta), math.sin(theta)
+    if dy < 0 or (dy == 0 and dx < 0):
+        dx, dy = -dx, -dy
+    r = x * -dy + y * dx
+    # from the residuals, not sqrt(w[0]): the small eigenvalue loses digits to cancellation
+    # (np.mean's sum divided by the count)
+    rms = math.sqrt(float(np.add.reduce(r * r)) / n)
+    hi, lo = float(np.maximum.reduce(r)), float(np.minimum.reduce(r))
     return LineFit(
-        centroid=c,
-        direction=direction,
-        normal=normal,
+        centroid=np.array([cx, cy]),
+        direction=np.array([dx, dy]),
+        normal=np.array([-dy, dx]),
         residuals_px=r,
-        # from the residuals, not sqrt(w[0]): the small eigenvalue loses digits to cancellation
-        rms_px=float(np.sqrt(np.mean(r * r))),
-        max_px=float(np.max(np.abs(r))),
-        peak_to_peak_px=float(np.max(r) - np.min(r)),
+        rms_px=rms,
+        max_px=max(abs(hi), abs(lo)),
+        peak_to_peak_px=hi - lo,
     )
 
 
