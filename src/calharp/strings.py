@@ -120,8 +120,20 @@ class EdgeCurve:
         s = np.asarray(s, dtype=np.float64)
         return self.origin + s[:, None] * self.axis + self.offset(s)[:, None] * self.normal
 
+    @functools.cached_property
+    def _extents(self) -> dict[tuple[int, int, float], tuple[float, float]]:
+        return {}
+
     def extent_in(self, shape: tuple[int, int], step: float = 4.0) -> tuple[float, float]:
-        """The s-interval over which the (continued) curve lies inside a photo of ``shape``."""
+        """The s-interval over which the (continued) curve lies inside a photo of ``shape``
+        (kept: the bands' mask and the tracing both ask for it)."""
+        key = (int(shape[0]), int(shape[1]), float(step))
+        got = self._extents.get(key)
+        if got is None:
+            got = self._extents[key] = self._extent_in(shape, step)
+        return got
+
+    def _extent_in(self, shape: tuple[int, int], step: float) -> tuple[float, float]:
         h, w = shape
         span = float(np.hypot(h, w))
         s = np.arange(-span, span + step, step)
