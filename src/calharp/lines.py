@@ -456,7 +456,8 @@ def bin_medians(k: np.ndarray, v: np.ndarray, n_bins: int, *, lower: bool = Fals
     out = np.full(n_bins, np.nan)
     if len(v) == 0:
         return out
-    lo, span = float(v.min()), float(np.ptp(v))
+    lo = float(v.min())
+    span = float(v.max()) - lo  # np.ptp
     cnt = np.bincount(k, minlength=n_bins)
     used = np.flatnonzero(cnt)
     if span == 0.0:

@@ -264,8 +264,8 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
         cuts = np.searchsorted(s[run], kinks(s[run], d[run], bin_px=b,
                                              max_kink_deg=params.max_kink_deg))
         for piece in np.split(run, cuts):
-            q = np.column_stack([s[piece], d[piece]])
-            if len(q) > 1 and float(np.hypot(*np.diff(q, axis=0).T).sum()) >= params.min_length_px:
+            if len(piece) > 1 and float(np.hypot(np.diff(s[piece]), np.diff(d[piece])).sum()
+                                        ) >= params.min_length_px:
                 out.append(order[piece])
     return out
 
@@ -298,7 +298,10 @@ def running_median(x: np.ndarray, size: int) -> np.ndarray:
     if x.size == 0:
         return x.copy()
     padded = np.concatenate([np.full(h, x[0]), x, np.full(size - 1 - h, x[-1])])
-    windows = np.lib.stride_tricks.sliding_window_view(padded, size)
+    # the windows as a strided view (sliding_window_view's checks cost as much as the
+    # partition of a few hundred windows)
+    windows = np.lib.stride_tricks.as_strided(padded, (len(x), size), padded.strides * 2,
+                                              writeable=False)
     return np.partition(windows, h, axis=1)[:, h]
 
 
@@ -448,6 +451,7 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
     out: list[TracedEdge] = []
     meds: list[float] = []       # each traced edge's median offset from its own hypothesis
     chords: list[tuple[float, ...]] = []
+    dirs: list[np.ndarray] = []  # each traced edge's direction, -sense * its curve's axis
     cos45 = float(np.cos(np.radians(45.0)))
     for curve in curves:
         lo, hi = curve.extent_in(shape)
@@ -494,11 +498,12 @@ def trace_all(pts: BandPoints, curves: list[EdgeCurve], shape: tuple[int, int],
                 beside = np.abs(d_same - np.interp(s_same, sr, dr)) <= 2.0 * params.tol_px + 1
                 free[cand[same[within & beside]]] = False
                 new = _edge(idx, xy, grad, curve, sense, params)
-                host = _same_edge(out, meds, chords, new)
+                host = _same_edge(out, meds, chords, dirs, new)
                 if host is None:
                     out.append(new)
                     meds.append(float(median(dr)))
                     chords.append(_chord(new.points))
+                    dirs.append(-new.sense * new.curve.axis)
                 else:
                     # another stretch of an edge already traced (from another hypothesis)
                     old = out[host]
@@ -521,28 +526,29 @@ def _edge(idx: np.ndarray, xy: np.ndarray, grad: np.ndarray, curve: EdgeCurve, s
 
 
 def _same_edge(edges: list[TracedEdge], meds: list[float], chords: list[tuple[float, ...]],
-               new: TracedEdge, tol_px: float = 1.5) -> int | None:
+               dirs: list[np.ndarray], new: TracedEdge, tol_px: float = 1.5) -> int | None:
     """Index of an already traced edge that ``new`` continues (same edge, another stretch).
 
     ``meds`` holds each edge's median offset from its own hypothesis, ``chords`` its
-    :func:`_chord`.
+    :func:`_chord`, ``dirs`` its direction (``-sense * curve.axis``).
     """
     if not edges:
         return None
     dn = -new.sense * new.curve.axis
-    probe = new.points[np.linspace(0, len(new.points) - 1, 5).astype(np.int64)]
+    # (np.linspace(0, n - 1, 5).astype(int): k (n - 1) / 4 is exact, truncated)
+    probe = new.points[[k * (len(new.points) - 1) // 4 for k in range(5)]]
     # a first look at all the edges at once, on their chords: the new edge's probe points must
     # come within 20 px of an edge's hypothesis (offset by its median), which lies within the
     # edge's sagitta of its chord over its extent and departs from it by less than 0.6 px per
     # px beyond (a string's curve never turns more)
     ch = np.array(chords)
-    dirs = np.array([-e.sense * e.curve.axis for e in edges])
+    dirs_ = np.array(dirs)
     rel = probe[None, :, :] - ch[:, None, 0:2]
     along = rel[..., 0] * ch[:, None, 2] + rel[..., 1] * ch[:, None, 3]
     across = np.abs(rel[..., 1] * ch[:, None, 2] - rel[..., 0] * ch[:, None, 3])
     beyond = np.maximum(0.0, np.maximum(along - ch[:, None, 5], ch[:, None, 4] - along))
     reach = 25.0 + 2.0 * ch[:, None, 6] + np.abs(np.asarray(meds))[:, None] + 0.6 * beyond
-    maybe = (dirs @ dn >= 0.95) & np.any(across <= reach, axis=1)
+    maybe = (dirs_ @ dn >= 0.95) & np.any(across <= reach, axis=1)
     for k in np.flatnonzero(maybe).tolist():
         e = edges[k]
         # is the new edge anywhere near this one's hypothesis?
