@@ -575,8 +575,25 @@ def test_records_repr_compare_and_hash_as_dataclasses_do(kw):
         else:
             assert hash(r) == object.__hash__(r)
     if kw.get("frozen"):
-        with pytest.raises(dataclasses.FrozenInstanceError):
-            rc(1).a = 2
+        # what may be assigned and deleted, on the class and on a plain subclass of it:
+        # the same as on the frozen dataclass, with the same messages
+        def outcome(obj, act):
+            try:
+                act(obj)
+            except dataclasses.FrozenInstanceError as e:
+                return str(e)
+            return vars(obj).get("z", "deleted")
+
+        acts = [lambda o: setattr(o, "a", 2), lambda o: setattr(o, "z", 3),
+                lambda o: delattr(o, "a"), lambda o: delattr(o, "b"),
+                lambda o: (object.__setattr__(o, "z", 4), setattr(o, "z", 5))]
+        for d_cls, r_cls in ((dc, rc), (type("Sub", (dc,), {}), type("Sub", (rc,), {}))):
+            got = [outcome(r_cls(1), act) for act in acts]
+            assert got == [outcome(d_cls(1), act) for act in acts]
+            assert "cannot assign to field 'a'" in got
+        r = rc(1, "x")
+        object.__setattr__(r, "b", "y")  # as a __post_init__ does
+        assert r.b == "y"
     # a record holding itself: '...' where the dataclass writes it, from any thread
     r, d = rc(1), dc(1)
     object.__setattr__(r, "b", r)

@@ -1,16 +1,19 @@
-"""Dataclasses made without compiling their ``__repr__``, ``__eq__`` and ``__hash__``.
+"""Dataclasses made with one compiled method instead of five or six.
 
 :func:`dataclasses.dataclass` writes each method of a class as source text and compiles it when
-the class is made: with Python 3.11, about 0.15 ms a method, five or six methods a frozen class.
-The measurement path defines some 25 classes, so a fresh ``calharp measure`` spends ~25 ms
-compiling them, most of it on methods a measurement never calls (``__repr__``, ``__eq__``,
-``__hash__``). :func:`record` is :func:`~dataclasses.dataclass` with those three methods
-shared: one function each, reading the class's field names (kept when the class is made), that
-returns what the compiled method returns (the same text, the same tuples compared and hashed,
-``NotImplemented`` for another class, ``...`` for a recursive repr). The class is a dataclass
-like any other (:func:`~dataclasses.fields`, :func:`~dataclasses.replace`,
-:func:`~dataclasses.asdict`; its ``__init__`` and a frozen class's ``__setattr__`` are
-dataclass's own).
+the class is made: with Python 3.11, 0.1-0.2 ms a method in a fresh process, six methods for a
+frozen class with ``eq``. The measurement path defines some 25 classes, so a fresh
+``calharp measure`` spent ~25 ms compiling them, most of it on methods a measurement never
+calls. :func:`record` is :func:`~dataclasses.dataclass` with only ``__init__`` compiled; the
+others are shared functions, one of each kind, reading the class's field names (kept when the
+class is made), that return what the compiled methods return: ``__repr__`` (the same text,
+``...`` for a recursive repr), ``__eq__`` and ``__hash__`` (the same tuples compared and
+hashed, ``NotImplemented`` for another class) and a frozen class's ``__setattr__`` and
+``__delattr__`` (the same :class:`~dataclasses.FrozenInstanceError`). The one difference:
+the ``__init__`` of a frozen record is the one dataclass makes for an unfrozen class, so its
+``__setattr__`` lets a field be set while it is not yet set (each field once, as ``__init__``
+sets them), 0.3 us more a field. The class is a dataclass like any other
+(:func:`~dataclasses.fields`, :func:`~dataclasses.replace`, :func:`~dataclasses.asdict`).
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ T = TypeVar("T")
 
 @dataclass_transform(field_specifiers=(dataclasses.field, dataclasses.Field))
 def record(*, frozen: bool = False, eq: bool = True) -> Callable[[type[T]], type[T]]:
-    """``dataclasses.dataclass(frozen=frozen, eq=eq)`` with a shared ``__repr__`` (and
-    ``__eq__``, ``__hash__`` as dataclass would add them).
+    """``dataclasses.dataclass(frozen=frozen, eq=eq)`` with only its ``__init__`` compiled
+    (the module's docstring).
 
     Examples
     --------
@@ -44,8 +47,15 @@ def record(*, frozen: bool = False, eq: bool = True) -> Callable[[type[T]], type
     def wrap(cls: type[T]) -> type[T]:
         own = cls.__dict__
         explicit_hash = "__hash__" in own and not (own["__hash__"] is None and "__eq__" in own)
-        made = dataclasses.dataclass(frozen=frozen, repr=False, eq=False)(cls)
+        if frozen and ("__setattr__" in own or "__delattr__" in own):
+            raise TypeError(f"a frozen record may not define __setattr__ nor __delattr__: "
+                            f"{cls.__qualname__}")
+        made = dataclasses.dataclass(repr=False, eq=False)(cls)
         fields = dataclasses.fields(made)  # type: ignore[arg-type]
+        if frozen:
+            names = frozenset(f.name for f in fields)
+            _add(made, "__setattr__", _frozen_setattr(made, names))
+            _add(made, "__delattr__", _frozen_delattr(made, names))
         if "__repr__" not in own:
             _add(made, "__repr__", _repr_fn(tuple(f.name for f in fields if f.repr)))
         if eq:
@@ -70,6 +80,30 @@ def _add(cls: type, name: str, fn: Callable[..., Any]) -> None:
     fn.__name__ = name
     fn.__qualname__ = f"{cls.__qualname__}.{name}"
     setattr(cls, name, fn)
+
+
+def _frozen_setattr(owner: type[Any], names: frozenset[str]) -> Callable[[Any, str, Any], None]:
+    """A frozen dataclass's ``__setattr__``, but for the assignments of its ``__init__``: a
+    field not yet set may be set (once), as the (unfrozen) ``__init__`` dataclass made does."""
+    def __setattr__(self: Any, name: str, value: Any) -> None:
+        if name in names:
+            if name in self.__dict__:
+                raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}")
+        elif owner is type(self):
+            raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}")
+        super(owner, self).__setattr__(name, value)
+
+    return __setattr__
+
+
+def _frozen_delattr(owner: type[Any], names: frozenset[str]) -> Callable[[Any, str], None]:
+    """A frozen dataclass's ``__delattr__``."""
+    def __delattr__(self: Any, name: str) -> None:
+        if owner is type(self) or name in names:
+            raise dataclasses.FrozenInstanceError(f"cannot delete field {name!r}")
+        super(owner, self).__delattr__(name)
+
+    return __delattr__
 
 
 def _values(names: tuple[str, ...]) -> Callable[[Any], tuple]:
