@@ -157,7 +157,7 @@ def accept_line(pts: np.ndarray, length: float, params: LineParams) -> bool:
     s = fit.coordinates(pts)[0]
     ds = np.diff(s)
     step = np.sign(median(ds))
-    if np.mean(ds * step < -0.5) > 0.02:
+    if np.count_nonzero(ds * step < -0.5) / len(ds) > 0.02:  # (np.mean of the bools)
         return False  # folds back on itself
     span = float(np.ptp(s))
     if fit.peak_to_peak_px > params.max_sagitta_ratio * span:
@@ -292,14 +292,14 @@ def _partners(lines: list[RawLine], wmax: float) -> dict[str, tuple[np.ndarray, 
                 sorted_subs[j] = _by_axis(subs[j])
             dist, nn = _nearest(sp, subs[j], wmax, sorted_subs[j])
             ok = np.isfinite(dist)
-            if np.mean(ok) < 0.5:
+            if np.count_nonzero(ok) / len(ok) < 0.5:  # (np.mean of the bools)
                 continue
             vec = subs[j][nn[ok]] - sp[ok]
             # dark string: the gradient of this edge points away from the other edge
             side = np.einsum("ij,ij->i", vec, sg[ok])
             w = float(median(dist[ok]))
             for kind, good in (("dark", side < 0), ("bright", side > 0)):
-                if np.mean(good) >= 0.9 and w < width[kind][i]:
+                if np.count_nonzero(good) / len(good) >= 0.9 and w < width[kind][i]:
                     width[kind][i], best[kind][i] = w, j
     return {k: (best[k], width[k]) for k in best}
 

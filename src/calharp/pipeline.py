@@ -622,8 +622,8 @@ def bar_edges(gray: np.ndarray, lines: list[RawLine], kind: str, prefilter_px: f
             continue
         blur = 0.0 if blur is None else blur
         # the quick look: about 100 rows
-        every = max(8, int(min(max(np.ptp(a.points[:, 0]), np.ptp(a.points[:, 1])),
-                               max(np.ptp(b.points[:, 0]), np.ptp(b.points[:, 1]))) // 100))
+        every = max(8, int(min(max(_ptp(a.points[:, 0]), _ptp(a.points[:, 1])),
+                               max(_ptp(b.points[:, 0]), _ptp(b.points[:, 1]))) // 100))
         pairs.append((a, b))
         quick_jobs.append(BarJob(a.points, b.points, sigma0=max(blur, 0.5), every=every))
     # all the strings' fits together (calharp.profiles.fit_bars), the quick looks first
@@ -644,6 +644,11 @@ def bar_edges(gray: np.ndarray, lines: list[RawLine], kind: str, prefilter_px: f
                 pts = pts[::-1]
             out[id(rl)] = np.ascontiguousarray(pts)
     return out
+
+
+def _ptp(v: np.ndarray) -> float:
+    """``np.ptp`` of a vector (its maximum less its minimum), without its wrappers."""
+    return float(np.maximum.reduce(v)) - float(np.minimum.reduce(v))
 
 
 def _offsets(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -132,7 +132,7 @@ def _along(points: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     o = np.argsort(points[:, 1], kind="stable")
     ts, xs = points[o, 1], points[o, 0]
     x = np.interp(t, ts, xs)
-    i = np.clip(np.searchsorted(ts, t), 1, len(ts) - 1)
+    i = np.minimum(np.maximum(np.searchsorted(ts, t), 1), len(ts) - 1)
     near = np.minimum(np.abs(ts[i] - t), np.abs(ts[i - 1] - t)) <= 1.0
     return x, near
 

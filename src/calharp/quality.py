@@ -283,8 +283,8 @@ def _noise(gray: np.ndarray) -> float | None:
 
 def _sample(gray: np.ndarray, pts: np.ndarray) -> np.ndarray:
     h, w = gray.shape
-    c = np.clip(np.rint(pts[:, 0]).astype(np.int64), 0, w - 1)
-    r = np.clip(np.rint(pts[:, 1]).astype(np.int64), 0, h - 1)
+    c = np.minimum(np.maximum(np.rint(pts[:, 0]).astype(np.int64), 0), w - 1)
+    r = np.minimum(np.maximum(np.rint(pts[:, 1]).astype(np.int64), 0), h - 1)
     return gray[r, c].astype(np.float64)
 
 

@@ -107,8 +107,8 @@ def smooth_points(points: np.ndarray, *, t: float = 30.0, m: int = 1) -> np.ndar
         raise ValueError(f"the re-sampling factor m should be a positive integer, got {m}")
     if len(pts) < 2:
         return pts.copy()
-    arc = _arc(pts)  # the mean spacing and the re-sampling from the same segments
-    spacing = float(np.mean(arc[2]))
+    arc = _arc(pts)  # the mean spacing (np.mean's sum and division) and the re-sampling
+    spacing = float(np.add.reduce(arc[2])) / len(arc[2])
     if spacing <= 0:
         return pts[:1].copy()
     res = _resample_uniform(pts, spacing / m, arc)
@@ -160,7 +160,7 @@ def smoothing_covariance(points: np.ndarray, *, t: float = 30.0, m: int = 1,
     if len(pts) < 2:
         return np.eye(len(pts))[::keep_every, ::keep_every]
     arc = _arc(pts)
-    spacing = float(np.mean(arc[2]))
+    spacing = float(np.add.reduce(arc[2])) / len(arc[2])
     if spacing <= 0:
         return np.eye(1)
     n = _n_samples(arc[3][-1], spacing / m)

@@ -102,7 +102,7 @@ class EdgeCurve:
         """The curve's offset f(s) from its axis (linear continuation outside ``s_range``)."""
         s = np.asarray(s, dtype=np.float64)
         lo, hi = self.s_range
-        sc = np.clip(s, lo, hi)
+        sc = np.minimum(np.maximum(s, lo), hi)  # np.clip, without its wrappers
         u = sc / self.scale
         f = _horner(self.coef, u)
         if len(self.coef) > 1:
@@ -160,9 +160,13 @@ class EdgeCurve:
 
 
 def _horner(coef: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``np.polyval(coef, u)`` for an array ``u``, without its checks."""
-    out = np.full(u.shape, float(coef[0]))
-    for c in coef[1:]:
+    """``np.polyval(coef, u)`` for an array ``u``, without its checks (its first product
+    ``coef[0] * u`` made directly: the same values, products commute)."""
+    if len(coef) == 1:
+        return np.full(u.shape, float(coef[0]))
+    out = u * np.float64(coef[0])
+    out += coef[1]
+    for c in coef[2:]:
         out *= u
         out += c
     return out

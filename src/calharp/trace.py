@@ -123,13 +123,23 @@ def band_mask(curves: list[EdgeCurve], shape: tuple[int, int], half_width: float
         lo, hi = c.extent_in(shape)
         s = np.arange(lo - half_width, hi + half_width + 8.0, 8.0)
         p = c.points(s)
-        tangent = np.gradient(p, axis=0)
+        tangent = _gradient_rows(p)
         tangent /= np.maximum(np.hypot(tangent[:, 0], tangent[:, 1]), 1e-12)[:, None]
         off = reach * np.column_stack([-tangent[:, 1], tangent[:, 0]])
         poly = np.concatenate([p + off, (p - off)[::-1]])
         cv2.fillPoly(mask, [np.rint(poly * 16).astype(np.int32).reshape(-1, 1, 2)], 1,
                      lineType=cv2.LINE_8, shift=4)
     return mask
+
+
+def _gradient_rows(p: np.ndarray) -> np.ndarray:
+    """``np.gradient(p, axis=0)`` (unit spacing, first-order ends) of 2 or more rows, without
+    its generality: the same values."""
+    out = np.empty_like(p)
+    out[1:-1] = (p[2:] - p[:-2]) / 2.0
+    out[0] = p[1] - p[0]
+    out[-1] = p[-1] - p[-2]
+    return out
 
 
 def sample_tiles(mask: np.ndarray, *, tile: int = 64, every: int = 8) -> np.ndarray:
