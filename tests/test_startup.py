@@ -682,3 +682,16 @@ def test_no_garbage_collection_while_a_fresh_measure_loads_its_modules(harp_phot
             "True False")
     status, rest = child("measure", str(tmp_path / "absent.png"), "-q")
     assert status == "1" and rest.endswith("True True" if how == "program" else "True False")
+
+
+@pytest.mark.parametrize("shape", [(7, 7), (10, 12), (160, 3000), (300, 5)])
+def test_nonzero_pixels_by_opencv_equal_numpys_flatnonzero(shape):
+    from calharp.edges import _BORDER, _inner_to_linear, _nonzero_to_linear
+
+    rng = np.random.default_rng(shape[1])
+    full = (shape[0] + 2 * _BORDER, shape[1] + 2 * _BORDER)
+    for density in (0.0, 0.001, 0.3, 1.0):
+        m = ((rng.random(shape) < density) * 255).astype(np.uint8)
+        want = _inner_to_linear(np.flatnonzero(m), full)
+        got = _nonzero_to_linear(m, full)
+        assert got.dtype == want.dtype and np.array_equal(got, want)
