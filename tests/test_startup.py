@@ -37,8 +37,8 @@ _CLI_CHILD = r"""
 import atexit, runpy, sys
 def loaded():
     heavy = sorted(m for m in sys.modules if m.split(".")[0] in ("scipy", "matplotlib", "PIL")
-                   or m == "numpy.ma" or m.startswith(("numpy.polynomial", "numpy.ma.",
-                                                         "calharp.models", "calharp.fit")))
+                   or m in ("numpy.ma", "json", "csv") or m.startswith((
+                       "numpy.polynomial", "numpy.ma.", "calharp.models", "calharp.fit")))
     sys.__stdout__.write("LOADED " + " ".join(heavy) + "\n")
 atexit.register(loaded)
 sys.argv = ["calharp", *sys.argv[1:]]
@@ -51,7 +51,8 @@ def test_calharp_measure_loads_no_model_nor_numpy_polynomial(harp_photo, tmp_pat
     """The command as a user runs it: no distortion model's modules without --model, no
     numpy.polynomial (its fits are done in place), no numpy.ma (np.median and np.percentile
     import it: calharp._stats has them), no scipy, no matplotlib without --plot, no Pillow for
-    a PNG or a PGM (their sizes are read from their headers by hand)."""
+    a PNG or a PGM (their sizes are read from their headers by hand), no json nor csv when
+    only the table is printed."""
     import cv2
 
     photo = tmp_path / f"harp{ext}"

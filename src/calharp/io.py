@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import errno
-import json
 import os
 import re
 import shutil
@@ -840,6 +839,8 @@ def _finite(obj: Any) -> Any:
 def json_form(obj: Any) -> Any:
     """`obj` as a JSON file holds it and reads it back (:func:`write_json_atomic`): NaN and
     infinities as None, tuples as lists, numpy scalars as Python numbers."""
+    import json  # (only where JSON is written: a measurement printing its table needs none)
+
     return json.loads(json.dumps(_finite(obj), allow_nan=False))
 
 
@@ -852,6 +853,8 @@ def require_schema(d: Any, schema: str, what: str) -> None:
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented JSON, atomically; NaN and infinities are written as null."""
+    import json
+
     write_text_atomic(path, json.dumps(_finite(obj), indent=1, allow_nan=False) + "\n")
 
 

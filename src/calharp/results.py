@@ -6,7 +6,6 @@ right and y down. See ``docs/schema-measure.md`` for the schema.
 
 from __future__ import annotations
 
-import csv
 import io
 from dataclasses import field, replace
 from typing import TYPE_CHECKING, Any
@@ -601,6 +600,8 @@ class MeasureResult:
         :class:`~calharp.straightness.NoiseSplit`: the same on both edges of a string), empty
         for a line whose string has none.
         """
+        import csv  # (only for a CSV file)
+
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         cols = ["path", "line", "string", "polarity", "n_points", "length_px", "angle_deg",
