@@ -654,7 +654,16 @@ def watched():
     resume()
 
 
-M.resume_collector = watched
+pause = M.pause_collector
+
+
+def paused():  # collections are counted from the pause (one may come before it)
+    global before
+    pause()
+    before = len(starts)
+
+
+M.resume_collector, M.pause_collector = watched, paused
 from calharp.cli import main
 before = len(starts)
 status = main(sys.argv[2:])
