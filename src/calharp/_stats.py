@@ -75,3 +75,43 @@ def percentile(a: Any, q: float, axis: int | None = None) -> Any:
             return part[-1]
         out = np.where(nan, part[-1], out)
     return out
+
+
+def running_median(x: np.ndarray, size: int) -> np.ndarray:
+    """Running median of a 1-D signal over ``size`` samples, its ends extended by their values.
+
+    The same as ``scipy.ndimage.median_filter(x, size=size, mode="nearest")`` (an even
+    ``size`` takes the upper of the two middle values over ``x[i - size // 2 :][:size]``),
+    without importing scipy.ndimage for a few hundred samples.
+
+    Parameters
+    ----------
+    x : ndarray of shape (N,)
+    size : int
+        Window length, >= 1.
+
+    Returns
+    -------
+    ndarray of shape (N,)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> running_median(np.array([1.0, 9.0, 2.0, 3.0, 8.0]), 3).tolist()
+    [1.0, 2.0, 3.0, 3.0, 8.0]
+    """
+    x = np.asarray(x)
+    if x.size == 0:
+        return x.copy()
+    return np.partition(running_windows(x, size), size // 2, axis=1)[:, size // 2]
+
+
+def running_windows(x: np.ndarray, size: int) -> np.ndarray:
+    """The windows of :func:`running_median` (N, size), a read-only strided view of ``x``
+    with ``size // 2`` copies of its first value before it and ``size - 1 - size // 2`` of
+    its last after it (numpy's sliding_window_view's checks cost as much as the partition of
+    a few hundred windows); ``x`` not empty."""
+    h = size // 2
+    padded = np.concatenate([np.full(h, x[0]), x, np.full(size - 1 - h, x[-1])])
+    return np.lib.stride_tricks.as_strided(padded, (len(x), size), padded.strides * 2,
+                                           writeable=False)

@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 
 from ._record import record
-from ._stats import median, percentile
+from ._stats import median, percentile, running_median, running_windows
 from .lines import PIXEL_BLUR_PX
 
 __all__ = ["SHARP_PX", "THIN_SIGMAS", "BarFit", "BarJob", "fit_bar", "fit_bars",
@@ -464,16 +464,11 @@ def _running_median(v: np.ndarray, n: int) -> np.ndarray:
     h = n // 2
     if h == 0 or len(v) < 2:
         return v.copy()
-    # the windows as a strided view of the padded values (np.pad and sliding_window_view
-    # cost three times the partition of 100 values)
-    pad = np.concatenate((np.full(h, v[0]), v, np.full(h, v[-1])))
-    win = np.lib.stride_tricks.as_strided(pad, (len(v), 2 * h + 1), pad.strides * 2,
-                                          writeable=False)
     if np.isnan(v).any():
-        return np.asarray(median(win, axis=1))
+        return np.asarray(median(running_windows(v, 2 * h + 1), axis=1))
     # no NaN: the middle of each odd window, by one partition (median's own, less its search
     # for a NaN at the end: the same values to the bit)
-    return np.partition(win, h, axis=1)[:, h]
+    return running_median(v, 2 * h + 1)
 
 
 def _ndtr(z: np.ndarray, density: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from ._record import record
-from ._stats import median, percentile
+from ._stats import median, percentile, running_median
 from .edges import BandPoints, edge_blur_px
 from .lines import bin_medians
 from .straightness import tls_fit
@@ -278,41 +278,6 @@ def trace_edge(s: np.ndarray, d: np.ndarray, params: TraceParams
                                         ) >= params.min_length_px:
                 out.append(order[piece])
     return out
-
-
-def running_median(x: np.ndarray, size: int) -> np.ndarray:
-    """Running median of a 1-D signal over ``size`` samples, its ends extended by their values.
-
-    The same as ``scipy.ndimage.median_filter(x, size=size, mode="nearest")`` (an even
-    ``size`` takes the upper of the two middle values over ``x[i - size // 2 :][:size]``),
-    without importing scipy.ndimage for a few hundred samples.
-
-    Parameters
-    ----------
-    x : ndarray of shape (N,)
-    size : int
-        Window length, >= 1.
-
-    Returns
-    -------
-    ndarray of shape (N,)
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> running_median(np.array([1.0, 9.0, 2.0, 3.0, 8.0]), 3).tolist()
-    [1.0, 2.0, 3.0, 3.0, 8.0]
-    """
-    x = np.asarray(x)
-    h = size // 2
-    if x.size == 0:
-        return x.copy()
-    padded = np.concatenate([np.full(h, x[0]), x, np.full(size - 1 - h, x[-1])])
-    # the windows as a strided view (sliding_window_view's checks cost as much as the
-    # partition of a few hundred windows)
-    windows = np.lib.stride_tricks.as_strided(padded, (len(x), size), padded.strides * 2,
-                                              writeable=False)
-    return np.partition(windows, h, axis=1)[:, h]
 
 
 def kinks(s: np.ndarray, d: np.ndarray, *, bin_px: float = 16.0, window_bins: int = 5,
