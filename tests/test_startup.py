@@ -403,7 +403,7 @@ import resource, sys
 import calharp._memory as mem
 assert mem.reuse_freed_memory()
 if sys.argv[1] == "prefault":
-    mem._free_cpu = lambda: True  # whatever the machine's load (tested below)
+    mem.other_cpu_free = lambda: True  # whatever the machine's load (tested below)
     mem.prefault_heap().join()
 import numpy as np
 r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -455,7 +455,7 @@ def test_the_heap_is_touched_ahead_only_when_a_cpu_is_free(monkeypatch, cpus, lo
 
     monkeypatch.setattr(_memory, "usable_cpus", lambda: cpus)
     monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
-    assert _memory._free_cpu() is free
+    assert _memory.other_cpu_free() is free
     if not free:
         assert _memory.prefault_heap() is None
 

@@ -89,7 +89,7 @@ def prefault_heap(nbytes: int = PREFAULT_BYTES) -> Any:
     thread would only take the measurement's own time), nor on other C libraries.
     """
     libc = _glibc()
-    if libc is None or not _free_cpu() or not libc.mallopt(_M_ARENA_MAX, 1):
+    if libc is None or not other_cpu_free() or not libc.mallopt(_M_ARENA_MAX, 1):
         return None
     import ctypes
     import threading
@@ -150,8 +150,9 @@ def cpus_free(cpus: int) -> bool:
         return True
 
 
-def _free_cpu() -> bool:
+def other_cpu_free() -> bool:
     """Whether another CPU is free for this process: two usable, and free (:func:`cpus_free`).
-    """
+    The rule of :func:`prefault_heap` and of ``measure --plot``'s drawing process
+    (:mod:`calharp.cli.drawing`)."""
     cpus = usable_cpus()
     return cpus >= 2 and cpus_free(cpus)

@@ -7,7 +7,7 @@ turn with the measurement (each slows the other: ~0.3 s of a 10 Mpx photo's ``me
 matplotlib on the other CPU while this process measures, is sent the measured photos and
 their backdrops (:func:`calharp.plot.keep_backdrop`) once they are measured, and draws them
 with the same :func:`calharp.plot.plot_photo`: the same files, written atomically by the
-child. Used only where a CPU is free for it (:func:`calharp._memory.cpus_free`); a child that
+child. Used only where a CPU is free for it (:func:`calharp._memory.other_cpu_free`); a child that
 cannot start or dies leaves the pictures to this process.
 """
 

@@ -183,10 +183,9 @@ def _start_drawer(a: argparse.Namespace) -> Any:
     CPU is free for it; else None: this process draws."""
     if not a.plot or getattr(a, "scheduler", None) or "matplotlib" in sys.modules:
         return None
-    from .._memory import cpus_free, usable_cpus
+    from .._memory import other_cpu_free
 
-    cpus = usable_cpus()
-    if cpus < 2 or not cpus_free(cpus):
+    if not other_cpu_free():
         return None
     from .drawing import Drawer
 
