@@ -119,6 +119,7 @@ def test_the_command_line_is_on_top():
 #: numerics) is not among them: the library's command returns the figure, the CLI words it.
 CLI_MAY_IMPORT: dict[str, set[str]] = {
     "calharp": {"__version__", "report"},
+    "calharp._preload": {"in_background"},
     "calharp._memory": {"other_cpu_free", "pause_collector", "prefault_heap",
                         "resume_collector", "reuse_freed_memory"},
     "calharp.batch": {"measure"},

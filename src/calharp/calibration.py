@@ -607,20 +607,15 @@ def preload() -> Any:
     draws import (together ~0.08 s of a fresh process), to overlap them with the measurement
     of the photos. A fit started before it ends waits for the modules it needs (Python's
     import locks), and any error of the import is met again, and reported, by the fit."""
-    import threading
+    from ._preload import in_background
 
-    def run() -> None:
-        try:
-            import numpy.ma  # noqa: F401
-            import numpy.random  # noqa: F401
+    def load() -> None:
+        import numpy.ma  # noqa: F401
+        import numpy.random  # noqa: F401
 
-            from . import fit  # noqa: F401
-        except Exception:  # pragma: no cover - the fit's own import reports it
-            pass
+        from . import fit  # noqa: F401
 
-    t = threading.Thread(target=run, name="calharp-fit-import", daemon=True)
-    t.start()
-    return t
+    return in_background(load, "calharp-fit-import")
 
 
 def measured_photos(images: Any, params: MeasureParams, **batch: Any) -> list[ImageResult]:

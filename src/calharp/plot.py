@@ -130,17 +130,9 @@ def preload(*, without_3d: bool = False) -> Any:
     met again, and reported, by the picture itself. ``without_3d``: without matplotlib's 3-D
     axes (:func:`_import_projections_without_3d`; for a process that draws only calharp's
     pictures, as the command line's)."""
-    import threading
+    from ._preload import in_background
 
-    def run() -> None:
-        try:
-            _import_matplotlib(without_3d)
-        except Exception:  # pragma: no cover - the picture's own import reports it
-            pass
-
-    t = threading.Thread(target=run, name="calharp-matplotlib", daemon=True)
-    t.start()
-    return t
+    return in_background(lambda: _import_matplotlib(without_3d), "calharp-matplotlib")
 
 
 def new_figure(width_px: float, height_px: float) -> Figure:

@@ -77,22 +77,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_measurement_group(p)
 
 
-def _preload_matplotlib() -> None:
-    try:
-        import matplotlib.colors  # noqa: F401
-    except Exception:  # noqa: BLE001 - imported again (and reported) where it is needed
-        pass
+def _import_colours() -> None:
+    import matplotlib.colors  # noqa: F401
 
 
 def run(a: argparse.Namespace) -> int:
     """Run ``calharp report``; return the exit status."""
-    import threading
-
+    from .._preload import in_background
     from ..io import InputError, expand_inputs
 
     # The page's colours come from matplotlib's colour maps (the style of --plot); its import
     # takes about a second, which runs while the photos are read and measured.
-    threading.Thread(target=_preload_matplotlib, daemon=True).start()
+    in_background(_import_colours, "calharp-colours")
 
     from_json = len(a.inputs) == 1 and a.inputs[0].lower().endswith(".json")
     if not from_json and any(x.lower().endswith(".json") for x in a.inputs):
